@@ -1,0 +1,34 @@
+# One-command setup: every target creates .venv at the repository root and installs what it needs.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: test demo bench lint models clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices]'
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+demo: $(STAMP)
+	$(BIN)/qpctrl demo
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_tick.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check qpctrl tests benchmarks examples
+	$(BIN)/mypy
+
+models: $(STAMP)
+	$(BIN)/python -m qpctrl.description models
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache

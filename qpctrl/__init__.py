@@ -1,0 +1,36 @@
+"""qpctrl: per-tick QP control for teleoperating a redundant dual-arm robot.
+
+Implements Hayakawa et al., "Singularity Avoidance by Inputting Angular Velocity to a Redundant
+Axis During Cooperative Control of a Teleoperated Dual-Arm Robot": two 7-DOF PA10 arms hold an
+object with a controlled internal force; near a singularity the operator turns the redundant
+axis through the null space without disturbing the object.
+"""
+
+from __future__ import annotations
+
+from .errors import (
+    DeviceNotAvailable,
+    InvalidInput,
+    ModelError,
+    QpctrlError,
+    SolverNotAvailable,
+    TaskFileError,
+)
+from .robot import DualArm, KinematicState, SingularFamily, SingularityReport, known_models, load_robot
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DeviceNotAvailable",
+    "DualArm",
+    "InvalidInput",
+    "KinematicState",
+    "ModelError",
+    "QpctrlError",
+    "SingularFamily",
+    "SingularityReport",
+    "SolverNotAvailable",
+    "TaskFileError",
+    "known_models",
+    "load_robot",
+]

@@ -1,0 +1,202 @@
+"""Uchiyama-Dauchez symmetric formulation of two arms holding one object (REFERENCE.md section 3).
+
+Virtual sticks: each arm i carries a stick r_i, fixed in its hand frame Sigma_hi, from the hand
+origin to the object's representative point (the origin of Sigma_a). The stick tip's twist is
+``v_i = W(r_i) J_i qdot_i`` with ``W(r) = [[I, -[r]x], [0, I]]`` (r in world axes), so the
+stick-tip Jacobian is ``J_ti = W(r_i) J_i`` (6 x 7, world axes).
+
+Sign convention (Uchiyama's, the seed paper's ref. [11]; Chiacchio et al. use the opposite sign
+for the relative part):
+
+    absolute   v_a = (v_1 + v_2) / 2          h_a = h_1 + h_2
+    relative   v_r = v_1 - v_2                h_r = (h_1 - h_2) / 2
+
+where h_i is the wrench arm i applies to the object at its stick tip. These are dual by virtual
+work: ``h_a . v_a + h_r . v_r = h_1 . v_1 + h_2 . v_2``. With x_a pointing from arm 1 towards
+arm 2, squeezing the object makes ``[h_r]_x`` (in Sigma_a) positive. The cooperative Jacobian
+
+    J_c = [[J_t1 / 2, J_t2 / 2], [J_t1, -J_t2]]      (12 x 14),   tau = J_c^T [h_a; h_r]
+
+maps qdot to ``[v_a; v_r]``. Its pseudo-inverse decouples per arm
+(``v_1 = v_a + v_r/2``, ``v_2 = v_a - v_r/2``, ``qdot_i = J_ti^+ v_i``) and it has a 2-D null
+space, one self-motion per arm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from ._validate import as_finite_array
+from .description import DUAL_SCENE, OBJECT, TOOL
+from .robot import KinematicState, point_transform, skew
+
+__all__ = ["Grasp", "CooperativeKinematics", "cooperative_kinematics", "cooperative_jacobian",
+           "stick_tip_jacobians", "absolute_relative", "arm_twists", "split_wrench",
+           "combine_wrenches", "tip_wrenches_from_sensors", "internal_wrench_in_object",
+           "GRAVITY", "nominal_object_pose"]
+
+GRAVITY = np.array([0.0, 0.0, -9.81])  # [m/s^2], world frame
+
+
+def nominal_object_pose() -> np.ndarray:
+    """world_T_object of the nominal grasp (4, 4): x_a = world +y (arm 1 -> arm 2), z_a up."""
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    T[:3, 3] = DUAL_SCENE.object_centre
+    return T
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """A rigid two-handed grasp: each arm's virtual stick and object orientation in its hand.
+
+    Attributes:
+        sticks: (2, 3) stick r_i in hand frame Sigma_hi, hand origin -> object point [m].
+        hand_R_object: (2, 3, 3) orientation of Sigma_a seen from each hand frame.
+        object_mass: mass of the held object [kg] (for the expected h_a = -m g check).
+    """
+
+    sticks: np.ndarray
+    hand_R_object: np.ndarray
+    object_mass: float = OBJECT.mass
+
+    def __post_init__(self) -> None:
+        as_finite_array(self.sticks, (2, 3), "sticks")
+        R = as_finite_array(self.hand_R_object, (2, 3, 3), "hand_R_object")
+        for a in range(2):
+            if not np.allclose(R[a] @ R[a].T, np.eye(3), atol=1e-9) or np.linalg.det(R[a]) < 0:
+                from .errors import InvalidInput
+
+                raise InvalidInput(f"hand_R_object[{a}] must be a rotation matrix")
+
+    @classmethod
+    def from_object_pose(cls, world_T_hand: np.ndarray, world_T_object: np.ndarray,
+                         object_mass: float = OBJECT.mass) -> Grasp:
+        """The grasp that holds ``world_T_object`` with hands at ``world_T_hand`` (2, 4, 4)."""
+        Th = as_finite_array(world_T_hand, (2, 4, 4), "world_T_hand")
+        To = as_finite_array(world_T_object, (4, 4), "world_T_object")
+        sticks = np.stack([Th[a, :3, :3].T @ (To[:3, 3] - Th[a, :3, 3]) for a in range(2)])
+        R = np.stack([Th[a, :3, :3].T @ To[:3, :3] for a in range(2)])
+        return cls(sticks, R, object_mass)
+
+
+@dataclass
+class CooperativeKinematics:
+    """Stick tips and the cooperative Jacobian for one configuration.
+
+    Attributes:
+        world_T_tip: (2, 4, 4) each stick tip's frame (the object frame as carried by arm i).
+        J_tip: (2, 6, 7) stick-tip Jacobians J_ti, world axes.
+        J_c: (12, 14) cooperative Jacobian, rows [v_a; v_r].
+        world_T_object: (4, 4) the object frame: tip midpoint, orientation midway between tips.
+    """
+
+    world_T_tip: np.ndarray
+    J_tip: np.ndarray
+    J_c: np.ndarray
+    world_T_object: np.ndarray
+
+
+def stick_tip_jacobians(world_T_hand: np.ndarray, J_hand: np.ndarray,
+                        sticks: np.ndarray) -> np.ndarray:
+    """``J_ti = W(R_hi r_i) J_i`` for both arms, (2, 6, 7) [m/s, rad/s per rad/s]."""
+    out = np.empty_like(J_hand)
+    for a in range(2):
+        r_world = world_T_hand[a, :3, :3] @ sticks[a]
+        out[a] = point_transform(r_world) @ J_hand[a]
+    return out
+
+
+def cooperative_jacobian(J_tip: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``J_c = [[J_t1/2, J_t2/2], [J_t1, -J_t2]]`` (12, 14) from stick-tip Jacobians (2, 6, 7)."""
+    Jc = np.empty((12, 14)) if out is None else out
+    Jc[:6, :7] = 0.5 * J_tip[0]
+    Jc[:6, 7:] = 0.5 * J_tip[1]
+    Jc[6:, :7] = J_tip[0]
+    Jc[6:, 7:] = -J_tip[1]
+    return Jc
+
+
+def cooperative_kinematics(kin: KinematicState, grasp: Grasp) -> CooperativeKinematics:
+    """Stick tips, their Jacobians, J_c and the object frame from one kinematics pass."""
+    tips = np.empty((2, 4, 4))
+    tips[:] = np.eye(4)
+    for a in range(2):
+        R, p = kin.world_T_hand[a, :3, :3], kin.world_T_hand[a, :3, 3]
+        tips[a, :3, :3] = R @ grasp.hand_R_object[a]
+        tips[a, :3, 3] = p + R @ grasp.sticks[a]
+    J_tip = stick_tip_jacobians(kin.world_T_hand, kin.J_hand, grasp.sticks)
+    obj = np.eye(4)
+    obj[:3, 3] = 0.5 * (tips[0, :3, 3] + tips[1, :3, 3])
+    half = 0.5 * pin.log3(tips[0, :3, :3].T @ tips[1, :3, :3])
+    obj[:3, :3] = tips[0, :3, :3] @ pin.exp3(half)
+    return CooperativeKinematics(tips, J_tip, cooperative_jacobian(J_tip), obj)
+
+
+def absolute_relative(v1: np.ndarray, v2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stick-tip twists (6,) x 2 -> (v_a, v_r) = ((v1 + v2)/2, v1 - v2)."""
+    return 0.5 * (v1 + v2), v1 - v2
+
+
+def arm_twists(v_a: np.ndarray, v_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`absolute_relative`: (v_a + v_r/2, v_a - v_r/2)."""
+    return v_a + 0.5 * v_r, v_a - 0.5 * v_r
+
+
+def split_wrench(h1: np.ndarray, h2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tip wrenches applied to the object (6,) x 2 -> (h_a, h_r) = (h1 + h2, (h1 - h2)/2)."""
+    return h1 + h2, 0.5 * (h1 - h2)
+
+
+def combine_wrenches(h_a: np.ndarray, h_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of :func:`split_wrench`: (h_a/2 + h_r, h_a/2 - h_r)."""
+    return 0.5 * h_a + h_r, 0.5 * h_a - h_r
+
+
+def tip_wrenches_from_sensors(
+    sensor_wrenches: np.ndarray,
+    world_T_ft: np.ndarray,
+    tip_points: np.ndarray,
+    tool_mass: float = TOOL.mass,
+    tool_com: float = TOOL.com,
+    sensor_sign: float = 1.0,
+    gravity: np.ndarray = GRAVITY,
+) -> np.ndarray:
+    """Wrench each arm applies to the object at its stick tip, world axes, (2, 6) [N, N m].
+
+    The sensor measures (f_s, n_s) in its own frame at its origin s. With ``sensor_sign = +1``
+    that is the wrench the arm side exerts on the tool (MuJoCo's convention for a sensor site on
+    the tool body); use -1 for a sensor that reports the tool's action on the arm. Quasi-statics
+    of the tool (mass m, centre c on the sensor's z axis at ``tool_com``):
+
+        f_t = R f_s + m g
+        n_t = R n_s - (p_t - p_s) x R f_s + (p_c - p_t) x m g
+
+    Args:
+        sensor_wrenches: (2, 6) [f_s; n_s] of each sensor, sensor axes [N, N m].
+        world_T_ft: (2, 4, 4) sensor frame poses.
+        tip_points: (2, 3) stick-tip positions (the object point), world [m].
+        tool_mass: mass between sensor and object [kg]; tool_com: its offset along sensor z [m].
+    """
+    h = as_finite_array(sensor_wrenches, (2, 6), "wrenches") * sensor_sign
+    out = np.empty((2, 6))
+    for a in range(2):
+        R, ps = world_T_ft[a, :3, :3], world_T_ft[a, :3, 3]
+        f = R @ h[a, :3]
+        n = R @ h[a, 3:]
+        weight = tool_mass * gravity
+        pc = ps + R[:, 2] * tool_com
+        pt = tip_points[a]
+        out[a, :3] = f + weight
+        out[a, 3:] = n - skew(pt - ps) @ f + skew(pc - pt) @ weight
+    return out
+
+
+def internal_wrench_in_object(tip_wrenches: np.ndarray, world_R_object: np.ndarray) -> np.ndarray:
+    """h_r = (h_1 - h_2)/2 expressed in Sigma_a axes, (6,) [N, N m]; squeezing reads [h_r]_x > 0."""
+    _, h_r = split_wrench(tip_wrenches[0], tip_wrenches[1])
+    Rt = world_R_object.T
+    return np.concatenate([Rt @ h_r[:3], Rt @ h_r[3:]])

@@ -1,0 +1,419 @@
+"""The dual-arm robot: model loading, forward kinematics, Jacobians, manipulability, null vectors.
+
+Conventions:
+    * ``q`` is (14,) [rad], arm 1 (right, ``r_S1``..``r_W2``) first, then arm 2 (``l_S1``..``l_W2``).
+    * Twists are ``[v; omega]`` [m/s, rad/s]; Jacobians are 6 x 7 per arm, rows in that order.
+    * "World axes" Jacobians (Pinocchio's LOCAL_WORLD_ALIGNED) give the velocity of a point fixed
+      in a frame, expressed in world axes. The *spatial* Jacobian ``J_s`` has the joint twists at
+      the world origin as columns.
+    * Manipulability ``w = sqrt(det(J J^T))`` of the 6 x 7 flange Jacobian [m, rad]. It is the
+      same for every reference point and every frame rotation, so any of these Jacobians gives it.
+
+Pinocchio's own joint order (sorted by link name) is hidden behind index maps: callers only ever
+see the arm-1-first order above.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from ._paths import models_dir
+from ._validate import as_finite_array, check_choice
+from .errors import InvalidInput, ModelError
+
+__all__ = ["DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
+           "known_models", "skew", "point_transform"]
+
+JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
+PREFIXES = ("r_", "l_")
+FRAMES = ("flange", "ft_frame", "hand")
+
+
+def known_models() -> list[str]:
+    """Names of the dual-arm models shipped under models/ (folders holding ``<name>.urdf``)."""
+    root = models_dir()
+    return sorted(p.name for p in root.iterdir() if (p / f"{p.name}.urdf").is_file()
+                  and _is_dual(p / f"{p.name}.urdf"))
+
+
+def _is_dual(path: Path) -> bool:
+    text = path.read_text(errors="replace")
+    return all(f'name="{p}{j}"' in text for p in PREFIXES for j in JOINTS)
+
+
+def load_robot(name_or_path: str | Path) -> DualArm:
+    """Load a dual-arm model by name (a folder under models/) or from a URDF path.
+
+    Raises:
+        ModelError: unknown name (the message lists the known ones), unreadable or malformed file,
+            or a model without the 14 joints ``r_S1``..``r_W2``, ``l_S1``..``l_W2``.
+    """
+    candidate = Path(name_or_path)
+    if candidate.suffix.lower() == ".urdf" or candidate.exists():
+        return DualArm(candidate)
+    name = str(name_or_path)
+    path = models_dir() / name / f"{name}.urdf"
+    if not path.is_file() or not _is_dual(path):
+        raise ModelError(f"unknown robot model {name!r}; known models: {', '.join(known_models())} "
+                         "(or pass a path to a .urdf file)")
+    return DualArm(path)
+
+
+def skew(r: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[r]x`` of a 3-vector, so that ``skew(a) @ b == cross(a, b)``."""
+    return np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+
+
+def point_transform(r: np.ndarray) -> np.ndarray:
+    """``W(r) = [[I, -[r]x], [0, I]]`` (6, 6): moves a twist's reference point by ``r`` [m]."""
+    W = np.eye(6)
+    W[:3, 3:] = -skew(r)
+    return W
+
+
+class SingularFamily(enum.Enum):
+    """The PA10's singular families within its joint limits (REFERENCE.md section 1)."""
+
+    A = "E1 = 0 (elbow stretched)"
+    B_PLUS = "S2 = 0 and S3 = +90 deg (shoulder)"
+    B_MINUS = "S2 = 0 and S3 = -90 deg (shoulder)"
+    C_PLUS = "W1 = 0 and E2 = +90 deg (wrist)"
+    C_MINUS = "W1 = 0 and E2 = -90 deg (wrist)"
+    D = "S2 = 0 and W1 = 0"
+
+
+@dataclass(frozen=True)
+class SingularityReport:
+    """Which singular family one arm is nearest, and how near.
+
+    Attributes:
+        arm: 0 for arm 1 (right), 1 for arm 2 (left).
+        family: the nearest family.
+        distance: joint-space distance to that family's singular set [rad].
+        distances: the distance to every family [rad].
+        manipulability: w of the arm [m, rad].
+    """
+
+    arm: int
+    family: SingularFamily
+    distance: float
+    distances: dict[SingularFamily, float]
+    manipulability: float
+
+
+def _wrap(angle: float) -> float:
+    """Wrap to (-pi, pi]."""
+    return math.remainder(angle, 2 * math.pi)
+
+
+def _family_distances(qa: np.ndarray) -> dict[SingularFamily, float]:
+    s2, s3, e1, e2, w1 = qa[1], qa[2], qa[3], qa[4], qa[5]
+    half = math.pi / 2
+    return {
+        SingularFamily.A: abs(e1),
+        SingularFamily.B_PLUS: math.hypot(s2, _wrap(s3 - half)),
+        SingularFamily.B_MINUS: math.hypot(s2, _wrap(s3 + half)),
+        SingularFamily.C_PLUS: math.hypot(w1, _wrap(e2 - half)),
+        SingularFamily.C_MINUS: math.hypot(w1, _wrap(e2 + half)),
+        SingularFamily.D: math.hypot(s2, w1),
+    }
+
+
+class KinematicState:
+    """Everything one tick needs from the kinematics, computed in one pass.
+
+    Filled by :meth:`DualArm.kinematics`. The hand poses and hand Jacobians are computed eagerly
+    (the controller needs them every tick); the rest is derived from them on first access and
+    cached, so a tick pays only for what it reads.
+
+    Attributes (arm index first, arm 1 = 0):
+        q: (14,) configuration [rad].
+        world_T_hand: (2, 4, 4) hand (grip-face) frame poses [m].
+        J_hand: (2, 6, 7) Jacobians of the hand origin, world axes [m/s, rad/s per rad/s].
+        world_T_flange, world_T_ft: (2, 4, 4) flange and F/T-sensor frame poses [m] (derived).
+        J_spatial: (2, 6, 7) spatial Jacobians, joint twists at the world origin (derived).
+        manipulability: (2,) w of each arm [m, rad] (derived; w is point- and axes-invariant).
+    """
+
+    __slots__ = ("q", "world_T_hand", "J_hand", "_hand_T", "_cache")
+
+    def __init__(self, hand_T_flange: np.ndarray, hand_T_ft: np.ndarray) -> None:
+        self.q = np.zeros(14)
+        self.world_T_hand = np.tile(np.eye(4), (2, 1, 1))
+        self.J_hand = np.zeros((2, 6, 7))
+        self._hand_T = {"flange": hand_T_flange, "ft": hand_T_ft}
+        self._cache: dict[str, np.ndarray] = {}
+
+    def _invalidate(self) -> None:
+        self._cache.clear()
+
+    def _derived(self, key: str) -> np.ndarray:
+        if key not in self._cache:
+            if key in self._hand_T:
+                value = self.world_T_hand @ self._hand_T[key]
+            elif key == "J_spatial":
+                p = self.world_T_hand[:, :3, 3]
+                value = np.stack([point_transform(-p[a]) @ self.J_hand[a] for a in range(2)])
+            else:  # manipulability
+                value = _manipulability_batch(self.J_hand)
+            self._cache[key] = value
+        return self._cache[key]
+
+    @property
+    def world_T_flange(self) -> np.ndarray:
+        return self._derived("flange")
+
+    @property
+    def world_T_ft(self) -> np.ndarray:
+        return self._derived("ft")
+
+    @property
+    def J_spatial(self) -> np.ndarray:
+        return self._derived("J_spatial")
+
+    @property
+    def manipulability(self) -> np.ndarray:
+        return self._derived("manipulability")
+
+
+class DualArm:
+    """Two 7-DOF arms in one Pinocchio model, seen through the arm-1-first joint order.
+
+    Args:
+        urdf_path: a URDF with joints ``r_S1``..``r_W2`` and ``l_S1``..``l_W2`` and frames
+            ``<p>flange``, ``<p>ft_frame``, ``<p>hand`` (as generated by qpctrl.description).
+    """
+
+    nq = 14
+
+    def __init__(self, urdf_path: str | Path) -> None:
+        path = Path(urdf_path)
+        if not path.is_file():
+            raise ModelError(f"cannot read robot model file {str(path)!r}: no such file")
+        try:
+            model = pin.buildModelFromUrdf(str(path))
+        except (RuntimeError, ValueError) as err:
+            raise ModelError(f"malformed robot model file {str(path)!r}: {err}") from err
+        self.path = path
+        self.name = path.stem
+        self.joint_names: tuple[str, ...] = tuple(p + j for p in PREFIXES for j in JOINTS)
+        missing = [n for n in self.joint_names if not model.existJointName(n)]
+        if missing or model.nq != 14 or model.nv != 14:
+            raise ModelError(f"robot model {str(path)!r} is not a dual 7-DOF arm: expected the 14 "
+                             f"revolute joints {', '.join(self.joint_names)}; missing {missing}")
+        self._model = model
+        self._data = model.createData()
+        # Ours -> Pinocchio's index in q / v (identical for revolute joints). Each arm is one
+        # contiguous, increasing block in Pinocchio's order, so slices (views) do the mapping.
+        self._to_pin = np.array([model.idx_qs[model.getJointId(n)] for n in self.joint_names])
+        blocks = self._to_pin.reshape(2, 7)
+        if np.any(np.diff(blocks, axis=1) != 1):
+            raise ModelError(f"robot model {str(path)!r}: each arm's joints must form one chain "
+                             "S1..W2 from the base")
+        self._arm_cols = [slice(int(b[0]), int(b[0]) + 7) for b in blocks]
+        self._frame_ids = {}
+        for f in FRAMES:
+            for p in PREFIXES:
+                if not model.existFrame(p + f):
+                    raise ModelError(f"robot model {str(path)!r} has no frame {p + f!r}; "
+                                     f"required frames: {', '.join(FRAMES)} for each arm")
+                self._frame_ids[p + f] = model.getFrameId(p + f)
+        self._hand_ids = [self._frame_ids[p + "hand"] for p in PREFIXES]
+        self.lower = model.lowerPositionLimit[self._to_pin].copy()
+        self.upper = model.upperPositionLimit[self._to_pin].copy()
+        self.velocity_limit = model.velocityLimit[self._to_pin].copy()
+        for arr in (self.lower, self.upper, self.velocity_limit):
+            arr.flags.writeable = False
+        # Arm base poses (the fixed base links) and the constant hand -> flange / sensor offsets.
+        pin.framesForwardKinematics(model, self._data, pin.neutral(model))
+        oMf = self._data.oMf
+        self.base_poses = np.stack([oMf[model.getFrameId(p + "base")].homogeneous
+                                    for p in PREFIXES])
+        self.base_poses.flags.writeable = False
+        hand_T = {f: oMf[self._frame_ids["r_hand"]].actInv(oMf[self._frame_ids["r_" + f]]).homogeneous
+                  for f in ("flange", "ft_frame")}
+        self._hand_T_flange, self._hand_T_ft = hand_T["flange"], hand_T["ft_frame"]
+        self._state = self.new_state()
+        self._qpin = np.zeros(14)
+
+    def new_state(self) -> KinematicState:
+        """A fresh :class:`KinematicState` to pass as ``out=`` (one per independent user)."""
+        return KinematicState(self._hand_T_flange, self._hand_T_ft)
+
+    # ------------------------------------------------------------------------------------------
+    # validation
+
+    def check_q(self, q: object, name: str = "q") -> np.ndarray:
+        """Return q as a finite (14,) float array, or raise :class:`InvalidInput`."""
+        return as_finite_array(q, (14,), name)
+
+    def check_frame(self, frame: str) -> str:
+        """Return ``frame`` if it is one of ``flange``, ``ft_frame``, ``hand``; else raise."""
+        return check_choice(frame, FRAMES, "frame")
+
+    def within_limits(self, q: np.ndarray, margin: float = 0.0) -> bool:
+        """True if every joint is within its position limits shrunk by ``margin`` [rad]."""
+        return bool(np.all(q >= self.lower + margin) and np.all(q <= self.upper - margin))
+
+    # ------------------------------------------------------------------------------------------
+    # kinematics
+
+    def kinematics(self, q: object, out: KinematicState | None = None,
+                   validate: bool = True) -> KinematicState:
+        """One kinematics pass: frame poses, hand and spatial Jacobians, manipulability.
+
+        Args:
+            q: (14,) [rad].
+            out: a state to fill in place; by default the robot's own (overwritten next call).
+            validate: check shape and finiteness (the controller validates once itself).
+        """
+        qv = self.check_q(q) if validate else q
+        s = self._state if out is None else out
+        model, data, cols = self._model, self._data, self._arm_cols
+        qpin = self._qpin
+        qpin[cols[0]] = qv[:7]
+        qpin[cols[1]] = qv[7:]
+        s.q[:] = qv
+        s._invalidate()
+        pin.computeJointJacobians(model, data, qpin)
+        pin.updateFramePlacements(model, data)
+        for a, fid in enumerate(self._hand_ids):
+            s.world_T_hand[a] = data.oMf[fid].homogeneous
+            s.J_hand[a] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:, cols[a]]
+        return s
+
+    def flange_poses(self, q: object) -> np.ndarray:
+        """world_T_flange of both arms, (2, 4, 4) [m]."""
+        return self.kinematics(q).world_T_flange.copy()
+
+    def frame_poses(self, q: object, frame: str = "flange") -> np.ndarray:
+        """world_T_<frame> of both arms, (2, 4, 4) [m]; frame in flange, ft_frame, hand."""
+        self.check_frame(frame)
+        s = self.kinematics(q)
+        return {"flange": s.world_T_flange, "ft_frame": s.world_T_ft,
+                "hand": s.world_T_hand}[frame].copy()
+
+    def jacobians(self, q: object, frame: str = "flange",
+                  offset: object | None = None) -> np.ndarray:
+        """Per-arm Jacobians of a point fixed in ``frame``, in world axes, (2, 6, 7).
+
+        Args:
+            q: (14,) [rad].
+            frame: ``flange``, ``ft_frame`` or ``hand``.
+            offset: (2, 3) the point in each arm's ``frame`` coordinates [m]; default its origin.
+        """
+        self.check_frame(frame)
+        s = self.kinematics(q)
+        poses = {"flange": s.world_T_flange, "ft_frame": s.world_T_ft, "hand": s.world_T_hand}[frame]
+        off = np.zeros((2, 3)) if offset is None else as_finite_array(offset, (2, 3), "offset")
+        points = poses[:, :3, 3] + np.einsum("aij,aj->ai", poses[:, :3, :3], off)
+        return np.stack([point_transform(points[a]) @ s.J_spatial[a] for a in range(2)])
+
+    def spatial_jacobians(self, q: object) -> np.ndarray:
+        """Spatial Jacobians (2, 6, 7): columns are joint twists at the world origin."""
+        return self.kinematics(q).J_spatial.copy()
+
+    def manipulability(self, q: object) -> np.ndarray:
+        """w = sqrt(det(J J^T)) of each arm, (2,) [m, rad] (Yoshikawa; the paper's eq. 3)."""
+        return self.kinematics(q).manipulability.copy()
+
+    def manipulability_gradient(self, q: object) -> np.ndarray:
+        """Exact dw/dq of each arm, (2, 7) [m per rad] (the paper's eq. 2, no finite differences).
+
+        ``dw/dq_l = w tr((J J^T)^-1 (dJ/dq_l) J^T)`` with the spatial Jacobian, whose column k
+        moves as ``d xi_k / d q_l = xi_l x xi_k`` (motion cross product) for ``k > l``, else 0.
+        """
+        s = self.kinematics(q)
+        return np.stack([manipulability_gradient(s.J_spatial[a]) for a in range(2)])
+
+    def null_vectors(self, q: object) -> np.ndarray:
+        """Unit self-motion direction of each arm, (2, 7), signed like the cofactor vector."""
+        c = self.null_vectors_cofactor(q)
+        norms = np.linalg.norm(c, axis=1, keepdims=True)
+        return c / np.where(norms > 0.0, norms, 1.0)
+
+    def null_vectors_cofactor(self, q: object) -> np.ndarray:
+        """Cofactor null vector of each arm, (2, 7): ``c_k = (-1)^k det(J without column k)``.
+
+        ``J c = 0`` and, by Cauchy-Binet, ``|c| = w``. Independent of reference point and axes.
+        """
+        s = self.kinematics(q)
+        return np.stack([cofactor_null_vector(s.J_spatial[a]) for a in range(2)])
+
+    def singularity(self, q: object) -> tuple[SingularityReport, SingularityReport]:
+        """Classify each arm against the singular families A, B+-, C+-, D (REFERENCE.md 1)."""
+        qv = self.check_q(q)
+        w = self.manipulability(qv)
+        reports = []
+        for a in range(2):
+            dist = _family_distances(qv[7 * a: 7 * a + 7])
+            fam = min(dist, key=dist.__getitem__)
+            reports.append(SingularityReport(a, fam, dist[fam], dist, float(w[a])))
+        return reports[0], reports[1]
+
+    def arm_slice(self, arm: int) -> slice:
+        """Slice of ``q`` holding arm ``arm`` (0 or 1)."""
+        if arm not in (0, 1):
+            raise InvalidInput(f"arm must be 0 (arm 1, right) or 1 (arm 2, left), got {arm!r}")
+        return slice(7 * arm, 7 * arm + 7)
+
+    def __repr__(self) -> str:
+        return f"DualArm({self.name!r}, nq=14, path={str(self.path)!r})"
+
+
+# ----------------------------------------------------------------------------------------------
+# Arm-level formulas, shared with the closed form and the controller.
+
+
+def _manipulability_batch(J: np.ndarray) -> np.ndarray:
+    """w of a stack of Jacobians (k, 6, n) -> (k,); 0 where det(J J^T) <= 0 (rounding)."""
+    det = np.linalg.det(J @ J.transpose(0, 2, 1))
+    return np.sqrt(np.maximum(det, 0.0))
+
+
+def cross_columns(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise cross product of (3, k) arrays (np.cross is ~20x slower at this size)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                     a[0] * b[1] - a[1] * b[0]])
+
+
+def motion_cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Motion cross product of twists stored column-wise, ``[v; w]``: (6, k) x (6, k) -> (6, k)."""
+    va, wa, vb, wb = a[:3], a[3:], b[:3], b[3:]
+    return np.concatenate([cross_columns(wa, vb) + cross_columns(va, wb), cross_columns(wa, wb)])
+
+
+def jacobian_derivatives(Js: np.ndarray) -> np.ndarray:
+    """``dJ_s/dq_l`` for every joint l of a serial arm, (7, 6, 7): column k is xi_l x xi_k, k > l."""
+    n = Js.shape[1]
+    dJ = np.zeros((n, 6, n))
+    for l in range(n - 1):
+        dJ[l, :, l + 1:] = motion_cross(np.repeat(Js[:, l: l + 1], n - l - 1, axis=1), Js[:, l + 1:])
+    return dJ
+
+
+def manipulability_gradient(Js: np.ndarray) -> np.ndarray:
+    """Exact gradient of w for one arm from its spatial Jacobian (6, 7) -> (7,) [m per rad]."""
+    JJt = Js @ Js.T
+    det = float(np.linalg.det(JJt))
+    if det <= 0.0:
+        return np.zeros(Js.shape[1])
+    w = math.sqrt(det)
+    G = np.linalg.solve(JJt, Js)  # (J J^T)^-1 J, so tr(M dJ J^T) = sum_k G[:, k] . dJ[:, k]
+    dJ = jacobian_derivatives(Js)
+    return w * np.einsum("ik,lik->l", G, dJ)
+
+
+def cofactor_null_vector(J: np.ndarray) -> np.ndarray:
+    """``c_k = (-1)^k det(J without column k)`` for a 6 x 7 Jacobian, (7,)."""
+    n = J.shape[1]
+    c = np.empty(n)
+    for k in range(n):
+        c[k] = (-1.0) ** k * np.linalg.det(np.delete(J, k, axis=1))
+    return c
