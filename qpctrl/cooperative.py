@@ -31,12 +31,12 @@ import pinocchio as pin
 
 from ._validate import as_finite_array
 from .description import DUAL_SCENE, OBJECT, TOOL
-from .robot import KinematicState, point_transform, skew
+from .robot import DualArm, KinematicState, point_transform, skew
 
 __all__ = ["Grasp", "CooperativeKinematics", "cooperative_kinematics", "cooperative_jacobian",
            "stick_tip_jacobians", "absolute_relative", "arm_twists", "split_wrench",
            "combine_wrenches", "tip_wrenches_from_sensors", "internal_wrench_in_object",
-           "GRAVITY", "nominal_object_pose"]
+           "GRAVITY", "nominal_object_pose", "nominal_grasp"]
 
 GRAVITY = np.array([0.0, 0.0, -9.81])  # [m/s^2], world frame
 
@@ -200,3 +200,9 @@ def internal_wrench_in_object(tip_wrenches: np.ndarray, world_R_object: np.ndarr
     _, h_r = split_wrench(tip_wrenches[0], tip_wrenches[1])
     Rt = world_R_object.T
     return np.concatenate([Rt @ h_r[:3], Rt @ h_r[3:]])
+
+
+def nominal_grasp(robot: DualArm) -> Grasp:
+    """The grasp of the scene's nominal configuration: sticks to the object centre, x_a = +y."""
+    kin = robot.kinematics(np.array(DUAL_SCENE.nominal_q))
+    return Grasp.from_object_pose(kin.world_T_hand, nominal_object_pose())
