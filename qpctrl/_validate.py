@@ -25,7 +25,8 @@ def as_finite_array(value: object, shape: tuple[int, ...], name: str) -> np.ndar
         raise InvalidInput(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise InvalidInput(f"{name} must be finite; entry {tuple(int(i) for i in bad)} is {arr[tuple(bad)]}")
+        index = tuple(int(i) for i in bad)
+        raise InvalidInput(f"{name} must be finite; entry {index} is {arr[index]}")
     return arr
 
 
