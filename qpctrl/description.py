@@ -14,6 +14,10 @@ Tool stack beyond the flange (world-aligned with the flange frame, along its z a
 flange -> wrist force/torque sensor body (jointless) -> gripper (palm and a square pad). The sensor's
 measurement frame ``<p>ft_frame`` is at the sensor's tool-side face; the hand frame ``<p>hand`` (the
 paper's Sigma_h) is at the centre of the pad's grip face.
+
+``models/dual_pa10/scene.xml`` (:func:`mjcf_dual_scene`) is the simulated slave: the same arms with
+servo drives and gravity compensation, the held object, the pad-plate contact pairs and the
+object's fixture (see :mod:`qpctrl.sim`).
 """
 
 from __future__ import annotations
@@ -25,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ArmParameters", "ToolParameters", "SceneParameters", "PA10", "TOOL", "DUAL_SCENE",
-           "dh_transform", "write_models"]
+__all__ = ["ArmParameters", "ToolParameters", "SceneParameters", "SimParameters", "PA10", "TOOL",
+           "DUAL_SCENE", "SIM", "dh_transform", "write_models", "mjcf_dual_scene"]
 
 JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
 PREFIXES = ("r_", "l_")  # arm 1 (right), arm 2 (left)
@@ -304,8 +308,12 @@ def _mj_cylinder(name: str, seg: _Segment, rgba: str, contype: int = 0) -> str:
 
 
 def _mjcf_arm(p: str, pos: tuple[float, float, float], arm: ArmParameters,
-              tool: ToolParameters, indent: int = 4) -> str:
+              tool: ToolParameters, indent: int = 4, servo: bool = False) -> str:
+    """One arm's bodies. ``servo=True`` (the simulation scene) adds the servo drive's gravity
+    compensation on the arm-side bodies (links and sensor body, not the gripper beyond the sensor,
+    so the sensor still feels the tool's weight) and the joints' torque limits."""
     sp = " " * indent
+    gc = ' gravcomp="1"' if servo else ""
     base = _Segment(0.0, 0.06, 0.09, arm.base_mass)
     lines = [f'{sp}<body name="{p}base" pos="{_v(*pos)}">',
              f"{sp}  {_mj_inertial(base.mass, base.centre, base.inertia())}",
@@ -316,10 +324,12 @@ def _mjcf_arm(p: str, pos: tuple[float, float, float], arm: ArmParameters,
     for i, seg in enumerate(_link_segments(arm)):
         s = sp + "  " * depth
         q = _quat_rx(origin_alpha)
-        lines += [f'{s}<body name="{p}link{i + 1}" pos="0 0 {_f(origin_z)}" quat="{_v(*q)}">',
+        jx = (f' actuatorfrcrange="{_v(-arm.effort_limit[i], arm.effort_limit[i])}"'
+              ' actuatorgravcomp="true"') if servo else ""
+        lines += [f'{s}<body name="{p}link{i + 1}" pos="0 0 {_f(origin_z)}" quat="{_v(*q)}"{gc}>',
                   f"{s}  {_mj_inertial(seg.mass, seg.centre, seg.inertia())}",
                   f'{s}  <joint name="{p}{JOINTS[i]}" axis="0 0 1" '
-                  f'range="{_f(arm.lower[i])} {_f(arm.upper[i])}"/>',
+                  f'range="{_f(arm.lower[i])} {_f(arm.upper[i])}"{jx}/>',
                   f"{s}  {_mj_cylinder(f'{p}link{i + 1}_geom', seg, colours[i % 2])}"]
         depth += 1
         origin_z, origin_alpha = arm.d[i], arm.alpha[i]
@@ -328,7 +338,7 @@ def _mjcf_arm(p: str, pos: tuple[float, float, float], arm: ArmParameters,
     px, py, pz = tool.palm_size
     dx, dy, dz = tool.pad_size
     lines += [f'{s}<site name="{p}flange" pos="0 0 {_f(origin_z)}" size="0.01" group="3"/>',
-              f'{s}<body name="{p}ft_sensor" pos="0 0 {_f(origin_z)}">',
+              f'{s}<body name="{p}ft_sensor" pos="0 0 {_f(origin_z)}"{gc}>',
               f"{s}  {_mj_inertial(sensor.mass, sensor.centre, sensor.inertia())}",
               f"{s}  {_mj_cylinder(p + 'ft_sensor_geom', sensor, '0.8 0.6 0.1 1')}",
               f'{s}  <body name="{p}gripper" pos="0 0 {_f(tool.sensor_length)}">',
@@ -381,6 +391,98 @@ def mjcf_dual(scene: SceneParameters = DUAL_SCENE, arm: ArmParameters = PA10,
             + _mjcf_sensors(PREFIXES) + "</mujoco>\n")
 
 
+@dataclass(frozen=True)
+class SimParameters:
+    """The simulation scene's servo drives, grasp contacts and object build (all unverified).
+
+    Attributes:
+        kp: joint position-servo stiffness S1..W2 [N m/rad]; ``kv``: its velocity gain [N m s/rad].
+            Each joint's drive is ``tau = kp (q_d - q) + kv (qdot_d - qdot) + gravity``, where the
+            simulator integrates the commanded rate into ``q_d`` (so a constant command is
+            followed without lag); ``kv`` gives a damping ratio of about 1 for the reflected
+            inertias of the nominal posture.
+        friction: pad-plate friction (slide, torsion, roll, as MuJoCo's 5-vector) [-, m, m].
+        solref, solimp: MuJoCo soft-contact parameters of the pad-plate pairs.
+        plate_thickness, plate_mass: the acrylic grip plates at both ends [m], [kg] each.
+        timestep: physics step [s].
+    """
+
+    kp: tuple[float, ...] = (10000.0, 10000.0, 4000.0, 4000.0, 800.0, 800.0, 300.0)
+    kv: tuple[float, ...] = (350.0, 350.0, 120.0, 120.0, 15.0, 15.0, 8.0)
+    friction: tuple[float, ...] = (1.0, 1.0, 0.02, 0.002, 0.002)
+    solref: tuple[float, float] = (0.02, 1.0)
+    solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    plate_thickness: float = 0.002
+    plate_mass: float = 0.095
+    timestep: float = 0.001
+
+
+SIM = SimParameters()
+
+
+def mjcf_dual_scene(scene: SceneParameters = DUAL_SCENE, arm: ArmParameters = PA10,
+                    tool: ToolParameters = TOOL, obj: ObjectParameters = OBJECT,
+                    sim: SimParameters = SIM) -> str:
+    """MJCF of the simulated slave: both arms with servo drives, wrist sensors and the object.
+
+    The object is a free body (foam core and two acrylic grip plates) whose frame is Sigma_a of
+    the nominal grasp (x_a = world +y). Only the explicit pad-plate contact pairs collide. The
+    equality ``fixture`` (a site-to-site weld, object to world) holds the object until the grasp
+    has squeezed it; the simulator then releases it. Actuators, per arm and joint: a position
+    servo ``<p><J>_pos`` (ctrl = target angle) and a velocity servo ``<p><J>_vel`` (ctrl = rate).
+    """
+    body = "".join(_mjcf_arm(p, pos, arm, tool, servo=True)
+                   for p, pos in zip(PREFIXES, _base_positions(scene), strict=True))
+    c = scene.object_centre
+    half = obj.length / 2
+    t = sim.plate_thickness
+    core_mass = obj.mass - 2 * sim.plate_mass
+    w, h = obj.width / 2, obj.height / 2
+    q45 = _v(math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4))
+    plates = []
+    for side, sign in (("r", -1.0), ("l", 1.0)):
+        plates.append(f'      <geom name="object_plate_{side}" type="box" size="{_v(t / 2, w, h)}" '
+                      f'pos="{_v(sign * (half - t / 2), 0.0, 0.0)}" mass="{_f(sim.plate_mass)}" '
+                      'rgba="0.7 0.85 0.95 0.9" contype="0" conaffinity="0"/>')
+    obj_xml = "\n".join([
+        f'    <site name="fixture" pos="{_v(*c)}" quat="{q45}" size="0.01" group="3"/>',
+        f'    <body name="object" pos="{_v(*c)}" quat="{q45}">',
+        '      <freejoint name="object_free"/>',
+        f'      <geom name="object_core" type="box" size="{_v(half - t, w, h)}" '
+        f'mass="{_f(core_mass)}" rgba="0.95 0.95 0.9 1" contype="0" conaffinity="0"/>',
+        *plates,
+        '      <site name="object_frame" pos="0 0 0" size="0.01" group="3"/>',
+        "    </body>",
+    ]) + "\n"
+    fr = _v(*sim.friction)
+    pairs = "".join(
+        f'    <pair name="{p}grip" geom1="{p}pad" geom2="object_plate_{p[0]}" condim="6" '
+        f'friction="{fr}" solref="{_v(*sim.solref)}" solimp="{_v(*sim.solimp)}"/>\n'
+        for p in PREFIXES)
+    acts = []
+    for p in PREFIXES:
+        for j, name in enumerate(JOINTS):
+            acts.append(f'    <position name="{p}{name}_pos" joint="{p}{name}" kp="{_f(sim.kp[j])}"/>')
+    for p in PREFIXES:
+        for j, name in enumerate(JOINTS):
+            acts.append(f'    <velocity name="{p}{name}_vel" joint="{p}{name}" kv="{_f(sim.kv[j])}"/>')
+    header = _MJ_HEADER.format(name="dual_pa10_scene").replace(
+        'integrator="implicitfast"/>',
+        f'integrator="implicitfast" cone="elliptic" impratio="10"/>').replace(
+        'timestep="0.001"', f'timestep="{_f(sim.timestep)}"')
+    sensors = _mjcf_sensors(PREFIXES).replace(
+        "  </sensor>\n",
+        '    <framepos name="object_pos" objtype="site" objname="object_frame"/>\n'
+        '    <framequat name="object_quat" objtype="site" objname="object_frame"/>\n  </sensor>\n')
+    return (header + body + obj_xml + "  </worldbody>\n"
+            + "  <equality>\n"
+            '    <weld name="fixture" site1="object_frame" site2="fixture"/>\n'
+            + "  </equality>\n"
+            + "  <contact>\n" + pairs + "  </contact>\n"
+            + "  <actuator>\n" + "\n".join(acts) + "\n  </actuator>\n"
+            + sensors + "</mujoco>\n")
+
+
 def generated_files() -> dict[str, str]:
     """Relative path under models/ -> file contents, for every generated model file."""
     return {
@@ -388,6 +490,7 @@ def generated_files() -> dict[str, str]:
         "pa10/pa10.xml": mjcf_single(),
         "dual_pa10/dual_pa10.urdf": urdf_dual(),
         "dual_pa10/dual_pa10.xml": mjcf_dual(),
+        "dual_pa10/scene.xml": mjcf_dual_scene(),
     }
 
 

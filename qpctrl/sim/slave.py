@@ -1,0 +1,210 @@
+"""The slave robot interface, and the MuJoCo simulator behind it.
+
+Grasp model: **contact friction pads**, not soft site welds. Each gripper's pad (120 x 120 mm)
+presses on the object's acrylic plate through an explicit MuJoCo contact pair (elliptic friction
+cone, torsional and rolling friction, ``impratio`` 10). Contacts were chosen because they make the
+internal force physical: it exists only while the pads squeeze, it is measured by the wrist
+sensors exactly as on the real robot, and losing it has the real consequence (the object slips or
+drops). A weld would hold the object at any internal force, even a pulling one, so it could not
+show that the force loop works. Before the squeeze the object hangs on a temporary fixture (a
+site-to-site weld to the world, the "stand" of the experiment) that :meth:`MujocoSlave.release`
+removes once the pads carry it.
+
+Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` plus the drive's gravity
+compensation of the arm links (MuJoCo's ``gravcomp``, counted as actuator torque and limited with
+it). :meth:`MujocoSlave.command` sets ``qdot_d``; every physics step integrates it into ``q_d``, so a
+commanded rate is followed without a steady lag. (A pure velocity servo limit-cycled against the
+force loop; this position-plus-velocity drive did not.) The gravity compensation covers the links
+and the sensor body, not the gripper beyond the sensor, so the sensor feels the tool's weight and
+the controller subtracts it, as on the real arm.
+
+Wrist sensors: MuJoCo ``force``/``torque`` sensors at ``<p>ft_frame`` on the gripper body report,
+in the site's axes, the wrench that the parent (the arm side) exerts on the gripper subtree: the
+``sensor_sign = +1`` convention of :func:`qpctrl.cooperative.tip_wrenches_from_sensors`
+(tests/test_sim.py checks it against gravity).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import mujoco
+import numpy as np
+
+from .._paths import models_dir
+from .._validate import as_finite_array
+from ..description import DUAL_SCENE, JOINTS, PREFIXES
+from ..errors import InvalidInput, ModelError
+
+__all__ = ["Slave", "MujocoSlave", "scene_path"]
+
+JOINT_NAMES = tuple(p + j for p in PREFIXES for j in JOINTS)
+
+
+def scene_path(model: str = "dual_pa10") -> Path:
+    """The simulation scene of a model: ``models/<model>/scene.xml``."""
+    path = models_dir() / model / "scene.xml"
+    if not path.is_file():
+        raise ModelError(f"no simulation scene for robot model {model!r}: {path} does not exist "
+                         "(regenerate with `python -m qpctrl.description models`)")
+    return path
+
+
+@runtime_checkable
+class Slave(Protocol):
+    """What the controller needs from the slave robot; a real robot driver implements the same.
+
+    ``read`` returns the measured joint angles (14,) [rad] (arm 1 first) and the raw wrist
+    sensor wrenches (2, 6) ``[f; n]`` in each sensor's axes [N, N m]; ``command`` sets the joint
+    rates (14,) [rad/s] that the servos follow until the next command; ``step`` lets ``dt`` [s]
+    of real (or simulated) time pass; ``time`` is the slave's clock [s].
+    """
+
+    @property
+    def time(self) -> float: ...
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def command(self, qdot: np.ndarray) -> None: ...
+
+    def step(self, dt: float) -> None: ...
+
+
+class MujocoSlave:
+    """The dual-PA10 slave simulated in MuJoCo, holding the paper's object.
+
+    Args:
+        q0: (14,) initial joint angles [rad]; default the nominal grasp configuration, in which
+            the pads touch the plates with zero force.
+        model: robot model name (its folder under models/ must hold ``scene.xml``) or a path.
+        timestep: physics step [s]; default the scene's (1 ms).
+        object_mass: override the object's mass [kg] (scales core and plates together).
+    """
+
+    def __init__(self, q0: object | None = None, model: str | Path = "dual_pa10",
+                 timestep: float | None = None, object_mass: float | None = None) -> None:
+        path = Path(model) if Path(model).suffix == ".xml" else scene_path(str(model))
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as err:
+            raise ModelError(f"cannot load simulation scene {str(path)!r}: {err}") from err
+        m = self.model
+        if timestep is not None:
+            if not timestep > 0.0:
+                raise InvalidInput(f"timestep must be > 0 [s], got {timestep!r}")
+            m.opt.timestep = float(timestep)
+        obj = m.body("object").id
+        if object_mass is not None:
+            if not object_mass > 0.0:
+                raise InvalidInput(f"object_mass must be > 0 [kg], got {object_mass!r}")
+            scale = object_mass / m.body_mass[obj]
+            m.body_mass[obj] *= scale
+            m.body_inertia[obj] *= scale
+        self.data = mujoco.MjData(m)
+        self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in JOINT_NAMES])
+        self._vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in JOINT_NAMES])
+        # ctrl index of every servo input, through actuator_ctrladr (nu need not equal the
+        # number of actuators in MuJoCo 4).
+        self._pos_ctrl = np.array([m.actuator_ctrladr[m.actuator(n + "_pos").id] for n in JOINT_NAMES])
+        self._vel_ctrl = np.array([m.actuator_ctrladr[m.actuator(n + "_vel").id] for n in JOINT_NAMES])
+        self._sensor = []
+        for p in PREFIXES:
+            f, t = m.sensor(p + "ft_force"), m.sensor(p + "ft_torque")
+            self._sensor.append((int(m.sensor_adr[f.id]), int(m.sensor_adr[t.id])))
+        self._obj_pos = int(m.sensor_adr[m.sensor("object_pos").id])
+        self._obj_quat = int(m.sensor_adr[m.sensor("object_quat").id])
+        self._fixture = m.equality("fixture").id
+        self._obj_free = m.jnt_qposadr[m.joint("object_free").id]
+        self.object_mass = float(m.body_subtreemass[obj])
+        self.reset(q0)
+
+    # ------------------------------------------------------------------------------------------
+
+    @property
+    def timestep(self) -> float:
+        """Physics step [s]."""
+        return float(self.model.opt.timestep)
+
+    @property
+    def time(self) -> float:
+        """Simulated time since :meth:`reset` [s]."""
+        return float(self.data.time)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return JOINT_NAMES
+
+    @property
+    def fixture_active(self) -> bool:
+        """True while the object is still held by its fixture (before :meth:`release`)."""
+        return bool(self.data.eq_active[self._fixture])
+
+    def reset(self, q0: object | None = None) -> None:
+        """Back to ``q0`` (default nominal) at rest, object on its fixture, servos holding q0."""
+        q = np.array(DUAL_SCENE.nominal_q) if q0 is None else as_finite_array(q0, (14,), "q0")
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[self._qadr] = q
+        d.eq_active[self._fixture] = 1
+        self._q_d = q.copy()
+        self._qdot_d = np.zeros(14)
+        # Controls before the first mj_forward, or the first sensor reading is garbage.
+        d.ctrl[self._pos_ctrl] = self._q_d
+        d.ctrl[self._vel_ctrl] = 0.0
+        mujoco.mj_forward(m, d)
+
+    def release(self) -> None:
+        """Remove the object's fixture: from now on only the grip holds it."""
+        self.data.eq_active[self._fixture] = 0
+
+    # ------------------------------------------------------------------------------------------
+    # the Slave interface
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        """Measured joint angles (14,) [rad] and raw wrist wrenches (2, 6) in sensor axes."""
+        d = self.data
+        w = np.empty((2, 6))
+        for a, (fa, ta) in enumerate(self._sensor):
+            w[a, :3] = d.sensordata[fa:fa + 3]
+            w[a, 3:] = d.sensordata[ta:ta + 3]
+        return d.qpos[self._qadr].copy(), w
+
+    def command(self, qdot: object) -> None:
+        """Joint rates (14,) [rad/s] for the servos to follow from now on."""
+        self._qdot_d = as_finite_array(qdot, (14,), "qdot").copy()
+
+    def step(self, dt: float) -> None:
+        """Simulate ``dt`` [s] (rounded to whole physics steps, at least one)."""
+        m, d = self.model, self.data
+        h = m.opt.timestep
+        n = max(1, int(round(dt / h)))
+        pos, vel = self._pos_ctrl, self._vel_ctrl
+        d.ctrl[vel] = self._qdot_d
+        for _ in range(n):
+            self._q_d += self._qdot_d * h
+            d.ctrl[pos] = self._q_d
+            mujoco.mj_step(m, d)
+        # Sensors of the state reached (mj_step evaluates them before integrating).
+        mujoco.mj_forward(m, d)
+
+    # ------------------------------------------------------------------------------------------
+    # ground truth, for logs and tests (a real robot has no such thing)
+
+    def qdot(self) -> np.ndarray:
+        """Measured joint rates (14,) [rad/s]."""
+        return self.data.qvel[self._vadr].copy()
+
+    def object_pose(self) -> np.ndarray:
+        """world_T_object of the simulated object (4, 4) [m]."""
+        d = self.data
+        T = np.eye(4)
+        mat = np.empty(9)
+        mujoco.mju_quat2Mat(mat, d.sensordata[self._obj_quat:self._obj_quat + 4])
+        T[:3, :3] = mat.reshape(3, 3)
+        T[:3, 3] = d.sensordata[self._obj_pos:self._obj_pos + 3]
+        return T
+
+    def servo_target(self) -> np.ndarray:
+        """The servos' integrated target angles q_d (14,) [rad]."""
+        return self._q_d.copy()
