@@ -6,7 +6,9 @@ cone, torsional and rolling friction, ``impratio`` 10). Contacts were chosen bec
 internal force physical: it exists only while the pads squeeze, it is measured by the wrist
 sensors exactly as on the real robot, and losing it has the real consequence (the object slips or
 drops). A weld would hold the object at any internal force, even a pulling one, so it could not
-show that the force loop works. Before the squeeze the object hangs on a temporary fixture (a
+show that the force loop works. MuJoCo's soft friction lets a loaded contact creep (the object
+slid down about 0.1 mm/s at 50 N); the scene's noslip solver pass removes that, so static friction
+holds as it does between acrylic and rubber. Before the squeeze the object hangs on a temporary fixture (a
 site-to-site weld to the world, the "stand" of the experiment) that :meth:`MujocoSlave.release`
 removes once the pads carry it.
 
