@@ -319,6 +319,20 @@ class DualArm:
         """Spatial Jacobians (2, 6, 7): columns are joint twists at the world origin."""
         return self.kinematics(q).J_spatial.copy()
 
+    def skeleton_points(self, q: object) -> np.ndarray:
+        """Points along each arm for capsule models, (2, 6, 3) [m], world.
+
+        Base, shoulder centre (S1/S2/S3), elbow (E1), wrist centre (E2/W1/W2), flange, hand.
+        """
+        s = self.kinematics(q)
+        out = np.empty((2, 6, 3))
+        for a, p in enumerate(PREFIXES):
+            for k, joint in enumerate(("S1", "S2", "E1", "W1")):
+                out[a, k] = self._data.oMi[self._model.getJointId(p + joint)].translation
+            out[a, 4] = s.world_T_flange[a, :3, 3]
+            out[a, 5] = s.world_T_hand[a, :3, 3]
+        return out
+
     def manipulability(self, q: object) -> np.ndarray:
         """w = sqrt(det(J J^T)) of each arm, (2,) [m, rad] (Yoshikawa; the paper's eq. 3)."""
         return self.kinematics(q).manipulability.copy()

@@ -1,0 +1,100 @@
+"""The teleoperation state machine: every (phase, signal) pair against a table written by hand."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from qpctrl.teleop.phases import (
+    PHASES,
+    Phase,
+    RehearsalOutcome,
+    Signals,
+    next_phase,
+    update_held,
+)
+
+C, H, R, P, RH, E = (Phase.COOPERATIVE, Phase.HOLD, Phase.REDUNDANCY, Phase.PREVIEW,
+                     Phase.REHEARSAL, Phase.EXECUTION)
+LEVER_UP_PHASES = {R, P, RH, E}
+
+
+def _signals(phase: Phase, event: str) -> Signals:
+    """The steady signals of a phase (lever where that phase has it, w healthy), plus one event."""
+    s = Signals(manipulability=(0.15, 0.14), lever_up=phase in LEVER_UP_PHASES)
+    return {
+        "none": s,
+        "w_low": replace(s, manipulability=(0.15, 0.09), held=True),
+        "w_band": replace(s, manipulability=(0.15, 0.102), held=True),  # in the hysteresis band
+        "lever_up": replace(s, lever_up=True),
+        "lever_up_no_ghost": replace(s, lever_up=True, ghost=False),
+        "lever_down": replace(s, lever_up=False),
+        "lever_down_w_low": replace(s, lever_up=False, manipulability=(0.15, 0.09), held=True),
+        "select": replace(s, select=True),
+        "accepted": replace(s, rehearsal=RehearsalOutcome.ACCEPTED),
+        "refused": replace(s, rehearsal=RehearsalOutcome.REFUSED),
+        "done_lever_down": replace(s, execution_done=True, lever_up=False),
+        "done": replace(s, execution_done=True),  # lever stays where the phase has it
+    }[event]
+
+
+EVENTS = ("none", "w_low", "w_band", "lever_up", "lever_up_no_ghost", "lever_down",
+          "lever_down_w_low", "select", "accepted", "refused", "done_lever_down", "done")
+
+# (phase, event) -> expected next phase. Written from DESIGN.md section 3, not from the code.
+TABLE = {
+    C: dict(none=C, w_low=H, w_band=C, lever_up=P, lever_up_no_ghost=R, lever_down=C,
+            lever_down_w_low=H, select=C, accepted=C, refused=C, done_lever_down=C,
+            done=C),
+    H: dict(none=C, w_low=H, w_band=H, lever_up=P, lever_up_no_ghost=R, lever_down=C,
+            lever_down_w_low=H, select=C, accepted=C, refused=C, done_lever_down=C,
+            done=C),
+    R: dict(none=R, w_low=R, w_band=R, lever_up=R, lever_up_no_ghost=R, lever_down=C,
+            lever_down_w_low=H, select=R, accepted=R, refused=R, done_lever_down=C,
+            done=R),
+    P: dict(none=P, w_low=P, w_band=P, lever_up=P, lever_up_no_ghost=P, lever_down=C,
+            lever_down_w_low=H, select=RH, accepted=P, refused=P, done_lever_down=C,
+            done=P),
+    RH: dict(none=RH, w_low=RH, w_band=RH, lever_up=RH, lever_up_no_ghost=RH, lever_down=RH,
+             lever_down_w_low=RH, select=RH, accepted=E, refused=P, done_lever_down=RH,
+             done=RH),
+    E: dict(none=E, w_low=E, w_band=E, lever_up=E, lever_up_no_ghost=E, lever_down=E,
+            lever_down_w_low=E, select=E, accepted=E, refused=E, done_lever_down=C,
+            done=E),
+}
+
+
+@pytest.mark.parametrize("phase", list(Phase))
+@pytest.mark.parametrize("event", EVENTS)
+def test_transition_table(phase: Phase, event: str) -> None:
+    nxt, reason = next_phase(phase, _signals(phase, event))
+    assert nxt is TABLE[phase][event], f"{phase.name} + {event}: got {nxt.name} ({reason})"
+    # Every change of phase is explained; staying needs no reason.
+    assert bool(reason) == (nxt is not phase)
+
+
+def test_hold_reason_names_the_arm_and_threshold() -> None:
+    _, reason = next_phase(C, Signals(manipulability=(0.15, 0.0987)))
+    assert "arm 2" in reason and "0.0987" in reason and "0.1" in reason
+
+
+def test_hysteresis_latch() -> None:
+    held = False
+    trace = []
+    for w in (0.12, 0.101, 0.0999, 0.1001, 0.103, 0.1049, 0.1051, 0.102):
+        held = update_held(held, (0.2, w), threshold=0.1, hysteresis=0.005)
+        trace.append(held)
+    assert trace == [False, False, True, True, True, True, False, False]
+
+
+def test_phase_data() -> None:
+    """S1/S2 and what moves, per DESIGN.md section 3."""
+    assert PHASES[C].S1 == (1.0,) * 6 and not PHASES[C].S2
+    assert PHASES[H].moves == frozenset()
+    for ph in (R, P, RH, E):
+        assert PHASES[ph].S1 == (0.0,) * 6 and PHASES[ph].S2
+    assert PHASES[P].moves == {"ghost"}
+    assert PHASES[RH].moves == {"virtual"}
+    assert PHASES[E].moves == {"slave"}
+    assert PHASES[C].input_to == "object" and PHASES[P].input_to == "ghost"
