@@ -8,6 +8,7 @@ axis through the null space without disturbing the object.
 
 from __future__ import annotations
 
+from .controller import Command, Controller, Mode, Status, Tick
 from .errors import (
     DeviceNotAvailable,
     InvalidInput,
@@ -16,11 +17,25 @@ from .errors import (
     SolverNotAvailable,
     TaskFileError,
 )
-from .robot import DualArm, KinematicState, SingularFamily, SingularityReport, known_models, load_robot
+from .qp import available_solvers
+from .robot import (
+    DualArm,
+    KinematicState,
+    SingularFamily,
+    SingularityReport,
+    known_models,
+    load_robot,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Command",
+    "Controller",
+    "Mode",
+    "Status",
+    "Tick",
+    "available_solvers",
     "DeviceNotAvailable",
     "DualArm",
     "InvalidInput",

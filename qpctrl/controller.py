@@ -1,0 +1,479 @@
+"""One control tick of either mode: ``Controller.step(q, Command, wrenches) -> Tick``.
+
+Each tick solves, strictly by priority (DESIGN.md section 2), over qdot (14,) [rad/s]:
+
+    0  lb <= qdot <= ub                          velocity limits, position limits as velocity bounds
+    1  J_c qdot = [S1 v + K_p e_a ; v_r]          12 cooperative rows (absolute, relative)
+    2  [qdot_i]_j = omega_i,  i = 1, 2            redundancy mode only (S2 = I)
+    3  min ||qdot||^2                            (cooperative mode then equals J_c^+ v)
+
+``v_r`` comes per axis of Sigma_a from internal-force control ``K_f (h_r,d - h_r)`` or from
+relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). A level that cannot be met
+within the bounds is met in the least-squares sense and the tick is DEGRADED; a solver failure
+returns zero velocity with status FAILED. The returned velocity is always finite and within the
+bounds.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._validate import as_finite_array, check_choice, positive_float
+from .cooperative import Grasp, internal_wrench_in_object, nominal_grasp, tip_wrenches_from_sensors
+from .description import TOOL
+from .errors import InvalidInput
+from .qp.limits import VelocityBounds
+from .qp.problem import HierarchyProblem, level_residuals, save_problem
+from .qp.solvers import make_backend
+from .qp.tasks import CooperativeTask, RedundantRateTask
+from .robot import JOINTS, DualArm
+
+__all__ = ["Controller", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS", "Tick", "Status",
+           "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES"]
+
+log = logging.getLogger("qpctrl")
+
+RELATIVE_MODES = ("force", "position")
+# Joints that may be the redundant axis. E1 never takes part in the PA10's self-motion.
+_REDUNDANT_CHOICES = tuple(j for j in JOINTS if j != "E1")
+
+
+class Mode(enum.Enum):
+    """What the operator's input drives this tick."""
+
+    COOPERATIVE = "cooperative"  # the object (S1 = I), no null-space term (S2 = 0)
+    REDUNDANCY = "redundancy"  # the redundant axes through the null space (S1 = 0, S2 = I)
+
+
+class Status(enum.Enum):
+    """Outcome of a tick."""
+
+    OK = "ok"  # every level met
+    DEGRADED = "degraded"  # a level met only in the least-squares sense (bounds still exact)
+    FAILED = "failed"  # the solver failed: zero velocity
+
+
+@dataclass(frozen=True)
+class ModeSelection:
+    """The paper's selection matrices of one mode, as data.
+
+    Attributes:
+        S1: (6, 6) routes the master twist to the object.
+        S2: (14, 14) switches the per-arm null-space (redundant-axis) level on (I) or off (0).
+    """
+
+    S1: np.ndarray
+    S2: np.ndarray
+
+    @property
+    def redundancy_level(self) -> bool:
+        return bool(np.any(self.S2))
+
+    @property
+    def drives_object(self) -> bool:
+        return bool(np.any(self.S1))
+
+
+MODE_SELECTIONS = {
+    Mode.COOPERATIVE: ModeSelection(np.eye(6), np.zeros((14, 14))),
+    Mode.REDUNDANCY: ModeSelection(np.zeros((6, 6)), np.eye(14)),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """The operator's command for one tick.
+
+    Attributes:
+        mode: :class:`Mode`.
+        object_twist: (6,) twist of Sigma_a, world axes [m/s, rad/s] (used when S1 = I).
+        redundant_rates: (2,) rates of the redundant joint of arm 1 and arm 2 [rad/s] (S2 = I).
+    """
+
+    mode: Mode = Mode.COOPERATIVE
+    object_twist: object = None
+    redundant_rates: object = (0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class TickTimings:
+    """Wall-clock time of the parts of a tick [s]."""
+
+    kinematics: float
+    assembly: float
+    solve: float
+    total: float
+
+
+@dataclass(frozen=True, slots=True)
+class SolverStats:
+    """Which back-end solved the tick and how."""
+
+    name: str
+    path: str
+    status: str
+    iterations: int
+
+
+@dataclass(frozen=True, slots=True)
+class RedundantAuthority:
+    """An arm whose redundant joint has (almost) no part in its self-motion.
+
+    Attributes:
+        arm: 0 (arm 1) or 1 (arm 2).
+        joint: the configured redundant joint, e.g. ``r_S3``.
+        share: ``|n_j| / |n|`` of the self-motion direction n (0: no authority at all).
+        joints_with_authority: joints whose share is at least the threshold (E1 never is).
+    """
+
+    arm: int
+    joint: str
+    share: float
+    joints_with_authority: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Tick:
+    """The result of one :meth:`Controller.step`.
+
+    Attributes:
+        qdot: (14,) joint velocities [rad/s], always finite and within the tick's bounds.
+        status: :class:`Status`.
+        mode: the mode of the command.
+        degraded_level: the highest-priority level not met (1 cooperative, 2 redundant rates),
+            or None.
+        residual: ``||A_k qdot - b_k||`` of that level [m/s, rad/s], 0.0 when OK.
+        level_residuals: the residual of every level below the bounds, highest first.
+        timings: :class:`TickTimings`.
+        solver: :class:`SolverStats`.
+        weak_authority: one :class:`RedundantAuthority` per arm whose redundant joint has almost
+            no authority over the self-motion (redundancy mode only); empty otherwise.
+        h_r: (6,) measured internal wrench in Sigma_a [N, N m], or None without wrenches.
+        message: a short explanation when not OK.
+        failure_path: where the failing problem was saved (FAILED with ``failure_dir`` set).
+    """
+
+    qdot: np.ndarray
+    status: Status
+    mode: Mode
+    degraded_level: int | None = None
+    residual: float = 0.0
+    level_residuals: tuple[float, ...] = ()
+    timings: TickTimings | None = None
+    solver: SolverStats | None = None
+    weak_authority: tuple[RedundantAuthority, ...] = field(default_factory=tuple)
+    h_r: np.ndarray | None = None
+    message: str = ""
+    failure_path: Path | None = None
+
+
+def _joint_index(name: object, arm: int) -> int:
+    prefix = ("r_", "l_")[arm]
+    if isinstance(name, str) and name.startswith(prefix):
+        name = name[len(prefix):]
+    if name == "E1":
+        raise InvalidInput(
+            f"redundant_joint {prefix}E1 is not allowed: the elbow E1 never takes part in the "
+            "PA10's self-motion (its null-vector component is 0), so it cannot move through the "
+            f"null space; accepted values: {', '.join(_REDUNDANT_CHOICES)} (optionally with the "
+            f"arm prefix {prefix!r})")
+    short = check_choice(name, _REDUNDANT_CHOICES, f"redundant_joint of arm {arm + 1}")
+    return JOINTS.index(short)
+
+
+def _relative_mask(mode: object) -> np.ndarray:
+    modes = (mode,) * 6 if isinstance(mode, str) else tuple(mode)  # type: ignore[arg-type]
+    if len(modes) != 6:
+        raise InvalidInput(f"relative_mode must be one of {RELATIVE_MODES} or a sequence of 6 of "
+                           f"them (axes x, y, z, rx, ry, rz of Sigma_a), got {mode!r}")
+    for m in modes:
+        check_choice(m, RELATIVE_MODES, "relative_mode")
+    return np.array([m == "force" for m in modes])
+
+
+class Controller:
+    """The per-tick QP controller of both modes.
+
+    Args:
+        robot: the dual arm.
+        solver: a name from :func:`qpctrl.available_solvers` (``daqp``: native hierarchy).
+        dt: control period [s].
+        redundant_joint: the redundant joint of both arms (``"S3"``), or one per arm
+            (``("S3", "S2")`` or ``("r_S3", "l_S2")``). Any joint but E1.
+        grasp: the grasp; default :func:`qpctrl.cooperative.nominal_grasp`.
+        qp_path: ``fast`` (native hierarchy / warm solver object) or ``generic`` (qpsolvers).
+        kp: pose-feedback gain [1/s] on the object pose and the grasp's relative pose;
+            ``kp * dt`` must be below 1.
+        kf: internal-force gain (6,) or scalar [(m/s)/N on forces, (rad/s)/(N m) on torques];
+            0.001 worked at a 10 ms tick, 0.002 limit-cycled (REFERENCE.md section 5).
+        internal_force: the setpoint h_r,d (6,) in Sigma_a [N, N m]; squeezing is +x.
+        relative_mode: ``force`` or ``position`` for all six relative axes, or a sequence of six.
+        position_gamma: fraction of the distance to a position limit allowed per tick, (0, 1].
+        max_pose_error: (position [m], rotation [rad]) cap of the fed-back pose errors.
+        sensor_sign, tool_mass, tool_com: wrist F/T conversion, see
+            :func:`qpctrl.cooperative.tip_wrenches_from_sensors` (+1: the arm's wrench on the tool).
+        authority_threshold: report an arm when ``|n_j| / |n|`` of its redundant joint is below.
+        degraded_tol: a level residual above this makes the tick DEGRADED [m/s, rad/s].
+        failure_dir: if set, a FAILED tick saves its problem there as ``.npz`` for replay.
+    """
+
+    def __init__(self, robot: DualArm, solver: str = "daqp", dt: float = 0.001,
+                 redundant_joint: object = "S3", grasp: Grasp | None = None, *,
+                 qp_path: str = "fast", kp: float = 10.0, kf: object = 0.001,
+                 internal_force: object = (50.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                 relative_mode: object = "force", position_gamma: float = 0.5,
+                 max_pose_error: tuple[float, float] = (0.02, 0.1), sensor_sign: float = 1.0,
+                 tool_mass: float = TOOL.mass, tool_com: float = TOOL.com,
+                 authority_threshold: float = 0.02, degraded_tol: float = 1e-6,
+                 failure_dir: str | Path | None = None) -> None:
+        if not isinstance(robot, DualArm):
+            raise InvalidInput(f"robot must be a qpctrl.DualArm (from qpctrl.load_robot), got "
+                               f"{type(robot).__name__}")
+        self.robot = robot
+        self.dt = positive_float(dt, "dt")
+        self.kp = positive_float(kp, "kp")
+        if self.kp * self.dt >= 1.0:
+            raise InvalidInput(f"kp * dt must be below 1 for a stable pose loop, got kp={kp} "
+                               f"1/s with dt={dt} s")
+        gamma = positive_float(position_gamma, "position_gamma")
+        if gamma > 1.0:
+            raise InvalidInput(f"position_gamma must be in (0, 1], got {position_gamma}")
+        if isinstance(redundant_joint, str):
+            joints = (redundant_joint, redundant_joint)
+        else:
+            joints = tuple(redundant_joint)  # type: ignore[arg-type]
+            if len(joints) != 2:
+                raise InvalidInput("redundant_joint must be one joint name or one per arm "
+                                   f"(a pair), got {redundant_joint!r}")
+        self.joint_index = (_joint_index(joints[0], 0), _joint_index(joints[1], 1))
+        self.redundant_joints = tuple(robot.joint_names[7 * a + j]
+                                      for a, j in enumerate(self.joint_index))
+        self.solver_name = solver
+        self.qp_path = qp_path
+        self._backend = make_backend(solver, qp_path)
+        self.grasp = nominal_grasp(robot) if grasp is None else grasp
+        if not isinstance(self.grasp, Grasp):
+            raise InvalidInput(f"grasp must be a qpctrl.cooperative.Grasp or None, got "
+                               f"{type(grasp).__name__}")
+        mp, mr = (positive_float(v, "max_pose_error") for v in max_pose_error)
+        self.kf = kf
+        self.internal_force = internal_force
+        self.relative_mode = relative_mode
+        self.sensor_sign = float(sensor_sign)
+        if self.sensor_sign not in (1.0, -1.0):
+            raise InvalidInput(f"sensor_sign must be +1 or -1, got {sensor_sign!r}")
+        self.tool_mass, self.tool_com = float(tool_mass), float(tool_com)
+        self.authority_threshold = positive_float(authority_threshold, "authority_threshold")
+        self.degraded_tol = positive_float(degraded_tol, "degraded_tol")
+        self.failure_dir = None if failure_dir is None else Path(failure_dir)
+
+        self._kin = robot.new_state()
+        self._coop = CooperativeTask(self.grasp, self.kp, (mp, mr))
+        self._rates_task = RedundantRateTask(self.joint_index)
+        self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limit, self.dt, gamma)
+        self._problems: dict[Mode, HierarchyProblem] = {}
+        for mode, sel in MODE_SELECTIONS.items():
+            if sel.redundancy_level:
+                prob = HierarchyProblem((12, 2), (1, 2))
+                self._rates_task.fill_jacobian(prob.A[12:14])
+            else:
+                prob = HierarchyProblem((12,), (1,))
+            self._problems[mode] = prob
+        self._zero6 = np.zeros(6)
+        self._zero14 = np.zeros(14)
+        self._v_abs = np.zeros(6)
+        self._u_rel = np.zeros(6)
+        # cofactor null vector: column k deleted from each arm's 6 x 7 tip Jacobian
+        self._del_cols = np.array([[c for c in range(7) if c != k] for k in range(7)])
+        self._cof_sign = np.array([(-1.0) ** k for k in range(7)])
+        self._ticks = 0
+
+    # -- settings ------------------------------------------------------------------------------
+
+    @property
+    def relative_mode(self) -> tuple[str, ...]:
+        """Per-axis relative control of Sigma_a (x, y, z, rx, ry, rz): ``force`` or ``position``."""
+        return tuple("force" if f else "position" for f in self._force_axes)
+
+    @relative_mode.setter
+    def relative_mode(self, mode: object) -> None:
+        self._force_axes = _relative_mask(mode)
+
+    def set_relative_mode(self, mode: object) -> None:
+        """Switch the relative axes at run time: ``"force"``, ``"position"`` or six of them."""
+        self.relative_mode = mode
+
+    @property
+    def internal_force(self) -> np.ndarray:
+        """The internal-force setpoint h_r,d (6,) in Sigma_a [N, N m] (a copy)."""
+        return self._h_d.copy()
+
+    @internal_force.setter
+    def internal_force(self, h: object) -> None:
+        self._h_d = as_finite_array(h, (6,), "internal_force").copy()
+
+    def set_internal_force(self, h: object) -> None:
+        """Change the internal-force setpoint (6,) in Sigma_a [N, N m] at run time."""
+        self.internal_force = h
+
+    @property
+    def kf(self) -> np.ndarray:
+        """Internal-force gain (6,) [(m/s)/N, (rad/s)/(N m)] (a copy)."""
+        return self._kf.copy()
+
+    @kf.setter
+    def kf(self, gain: object) -> None:
+        arr = np.broadcast_to(as_finite_array(gain, np.shape(gain), "kf"), (6,)) \
+            if np.ndim(gain) == 0 else as_finite_array(gain, (6,), "kf")
+        if np.any(arr < 0):
+            raise InvalidInput(f"kf must be non-negative, got {gain!r}")
+        self._kf = np.array(arr, dtype=float)
+
+    @property
+    def object_reference(self) -> np.ndarray | None:
+        """The commanded object pose world_T_object (4, 4), or None before the first tick."""
+        c = self._coop
+        if not c.has_reference:
+            return None
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = c.R_ref, c.p_ref
+        return T
+
+    def reset(self) -> None:
+        """Forget the references (the next tick captures them) and the solvers' warm starts."""
+        self._coop.has_reference = False
+        self._backend.reset()
+
+    # -- the tick ------------------------------------------------------------------------------
+
+    def step(self, q: object, command: Command, wrenches: object = None) -> Tick:
+        """One tick: validate, one kinematics pass, assemble the levels, solve, check.
+
+        Args:
+            q: (14,) measured configuration [rad], arm 1 first.
+            command: :class:`Command`.
+            wrenches: (2, 6) raw wrist F/T readings, each in its sensor's own frame [N, N m],
+                or None (no force feedback: the relative twist only holds the grasp's pose).
+
+        Raises:
+            InvalidInput: wrong shape or non-finite q, twist, rates or wrenches; not a Command.
+        """
+        t0 = time.perf_counter()
+        qv = as_finite_array(q, (14,), "q")
+        if not isinstance(command, Command):
+            raise InvalidInput(f"command must be a qpctrl.Command, got {type(command).__name__}")
+        mode = command.mode
+        if not isinstance(mode, Mode):
+            raise InvalidInput(f"command.mode must be a qpctrl.Mode "
+                               f"({', '.join(m.name for m in Mode)}), got {mode!r}")
+        sel = MODE_SELECTIONS[mode]
+        twist = self._zero6 if command.object_twist is None else \
+            as_finite_array(command.object_twist, (6,), "object_twist")
+        rates = as_finite_array(command.redundant_rates, (2,), "redundant_rates")
+        sensed = None if wrenches is None else as_finite_array(wrenches, (2, 6), "wrenches")
+
+        kin = self.robot.kinematics(qv, out=self._kin, validate=False)
+        coop = self._coop
+        coop.update(kin)
+        t1 = time.perf_counter()
+        if not coop.has_reference:
+            coop.capture_reference()
+        coop.compute_errors()
+        prob = self._problems[mode]
+        self._bounds.compute(qv, prob.lb, prob.ub)
+        coop.fill_jacobian(prob.A)
+        drives = sel.drives_object
+        v_abs = np.dot(sel.S1, twist, out=self._v_abs) if drives else self._zero6
+        u = self._u_rel
+        np.multiply(coop.e_rel, self.kp, out=u)
+        h_r = None
+        if sensed is not None:
+            tips = tip_wrenches_from_sensors(sensed, kin.world_T_ft, coop.p_tip, self.tool_mass,
+                                             self.tool_com, self.sensor_sign)
+            h_r = internal_wrench_in_object(tips, coop.R_a)
+            fa = self._force_axes
+            u[fa] = (self._kf * (self._h_d - h_r))[fa]
+        coop.fill_targets(prob.b, v_abs, u)
+        if sel.redundancy_level:
+            prob.b[12:14] = rates
+        t2 = time.perf_counter()
+        result = self._backend.solve(prob)
+        t3 = time.perf_counter()
+        if drives:
+            coop.advance_reference(twist, self.dt)
+        tick = self._finish(prob, result, mode, sel, h_r, t0, t1, t2, t3, qv)
+        self._ticks += 1
+        return tick
+
+    def _finish(self, prob, result, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
+        stats = SolverStats(self.solver_name, result.path, result.status, result.iterations)
+        x = result.x
+        if x is None or not np.all(np.isfinite(x)):
+            path = self._save_failure(prob, mode, q, result.status)
+            log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
+                        result.status)
+            t4 = time.perf_counter()
+            return Tick(np.zeros(14), Status.FAILED, mode, None, float("inf"), (),
+                        TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, (), h_r,
+                        f"solver {self.solver_name} failed ({result.status}); zero velocity",
+                        path)
+        qdot = np.clip(x, prob.lb, prob.ub)  # solver tolerance never leaks past the bounds
+        res = level_residuals(prob, qdot)
+        status, level, residual, message = Status.OK, None, 0.0, ""
+        for k in range(len(res)):
+            if res[k] > self.degraded_tol:
+                status, level, residual = Status.DEGRADED, prob.level_ids[k], float(res[k])
+                message = (f"level {level} ({'cooperative rows' if level == 1 else 'redundant-axis rates'}) "
+                           f"met in the least-squares sense only, residual {residual:.3g}")
+                break
+        weak: tuple[RedundantAuthority, ...] = ()
+        if sel.redundancy_level:
+            weak = self._authority()
+            if weak:
+                message = (message + "; " if message else "") + "; ".join(
+                    f"{w.joint} has almost no part in arm {w.arm + 1}'s self-motion "
+                    f"(share {w.share:.3g}); joints with authority: {', '.join(w.joints_with_authority)}"
+                    for w in weak)
+        t4 = time.perf_counter()
+        return Tick(qdot, status, mode, level, residual, tuple(float(r) for r in res),
+                    TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, weak, h_r, message)
+
+    def _authority(self) -> tuple[RedundantAuthority, ...]:
+        """Arms whose redundant joint's share of the self-motion is below the threshold."""
+        J = self._coop.J_tip
+        minors = J[:, :, self._del_cols].transpose(0, 2, 1, 3)  # (2, 7, 6, 6)
+        c = np.linalg.det(minors) * self._cof_sign
+        norm = np.sqrt(np.einsum("ak,ak->a", c, c))
+        out = []
+        for a in range(2):
+            if norm[a] <= 0.0:
+                share = np.zeros(7)
+            else:
+                share = np.abs(c[a]) / norm[a]
+            j = self.joint_index[a]
+            if share[j] < self.authority_threshold:
+                names = tuple(self.robot.joint_names[7 * a + k] for k in range(7)
+                              if share[k] >= self.authority_threshold)
+                out.append(RedundantAuthority(a, self.redundant_joints[a], float(share[j]), names))
+        return tuple(out)
+
+    def _save_failure(self, prob, mode, q, status) -> Path | None:
+        if self.failure_dir is None:
+            return None
+        path = self.failure_dir / f"failed_tick_{self._ticks:07d}.npz"
+        try:
+            return save_problem(path, prob, q=q, mode=mode.value, solver=self.solver_name,
+                                qp_path=self.qp_path, status=status)
+        except OSError as err:
+            log.warning("could not save the failing problem to %s: %s", path, err)
+            return None
+
+    def __repr__(self) -> str:
+        return (f"Controller(solver={self.solver_name!r}, dt={self.dt}, redundant_joint="
+                f"{self.redundant_joints}, qp_path={self.qp_path!r})")

@@ -1,0 +1,125 @@
+"""The per-tick strict-priority problem: box bounds on top, then equality levels, then min-norm.
+
+One tick solves, lexicographically over the decision variable ``x = qdot`` (14,) [rad/s]:
+
+    level 0 (hard)   lb <= x <= ub
+    level k = 1..L   minimise ||A_k x - b_k||^2 over the optimal set of the levels above
+    last             minimise ||x||^2 over the optimal set of every level
+
+The rows of all levels are stacked into one preallocated ``A`` (m, 14) and ``b`` (m,);
+``level_ends`` holds the end row of each level, so level k is ``A[level_ends[k-1]:level_ends[k]]``.
+The controller fills these buffers in place every tick; back-ends read them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .._validate import as_finite_array
+from ..errors import InvalidInput
+
+__all__ = ["HierarchyProblem", "SolveResult", "level_residuals", "save_problem", "load_problem"]
+
+
+class HierarchyProblem:
+    """Preallocated buffers of one strict-priority problem (one structure, reused every tick).
+
+    Args:
+        level_sizes: number of equality rows of each level below the bounds, e.g. (12,) or (12, 2).
+        level_ids: the DESIGN.md level number of each entry (default 1, 2, ...).
+        n: number of variables (14).
+
+    Attributes:
+        lb, ub: (n,) bounds [rad/s]; A: (m, n); b: (m,); level_ends: end row of each level.
+        key: a hashable structure key; back-ends cache solver objects per key.
+    """
+
+    __slots__ = ("n", "lb", "ub", "A", "b", "level_ends", "level_ids", "key")
+
+    def __init__(self, level_sizes: tuple[int, ...], level_ids: tuple[int, ...] | None = None,
+                 n: int = 14) -> None:
+        self.n = n
+        ends = tuple(int(e) for e in np.cumsum(level_sizes))
+        self.level_ends = ends
+        self.level_ids = tuple(level_ids) if level_ids is not None else tuple(range(1, len(ends) + 1))
+        m = ends[-1] if ends else 0
+        self.lb = np.zeros(n)
+        self.ub = np.zeros(n)
+        self.A = np.zeros((m, n))
+        self.b = np.zeros(m)
+        self.key = (n, ends)
+
+    @property
+    def m(self) -> int:
+        return self.A.shape[0]
+
+    def level(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``(A_k, b_k)`` of the k-th level below the bounds (0-based), views."""
+        start = 0 if k == 0 else self.level_ends[k - 1]
+        end = self.level_ends[k]
+        return self.A[start:end], self.b[start:end]
+
+    def copy(self) -> HierarchyProblem:
+        sizes = np.diff((0, *self.level_ends))
+        out = HierarchyProblem(tuple(int(s) for s in sizes), self.level_ids, self.n)
+        out.lb[:], out.ub[:], out.A[:], out.b[:] = self.lb, self.ub, self.A, self.b
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class SolveResult:
+    """What a back-end returns.
+
+    Attributes:
+        x: (n,) solution, or None when the solver failed.
+        status: the solver's own status (exit flag or name), as text.
+        iterations: iterations of the solver (summed over a lexicographic sequence).
+        path: ``native-hierarchy``, ``warm`` (solver object kept alive), ``generic`` (qpsolvers),
+            with ``+lexicographic`` when the sequence of QPs ran.
+    """
+
+    x: np.ndarray | None
+    status: str
+    iterations: int
+    path: str
+
+
+def level_residuals(problem: HierarchyProblem, x: np.ndarray) -> np.ndarray:
+    """Euclidean residual ``||A_k x - b_k||`` of each level, (L,) [same units as b]."""
+    r = problem.A @ x - problem.b
+    out = np.empty(len(problem.level_ends))
+    start = 0
+    for k, end in enumerate(problem.level_ends):
+        seg = r[start:end]
+        out[k] = np.sqrt(seg @ seg)
+        start = end
+    return out
+
+
+def save_problem(path: str | Path, problem: HierarchyProblem, **extra: object) -> Path:
+    """Write a problem (and any extra arrays or strings) to ``path`` (.npz) for replay."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(p, lb=problem.lb, ub=problem.ub, A=problem.A, b=problem.b,
+             level_ends=np.array(problem.level_ends), level_ids=np.array(problem.level_ids),
+             **{k: np.asarray(v) for k, v in extra.items()})
+    return p
+
+
+def load_problem(path: str | Path) -> HierarchyProblem:
+    """Read a problem written by :func:`save_problem` (extra fields are ignored here)."""
+    try:
+        data = np.load(Path(path))
+    except (OSError, ValueError) as err:
+        raise InvalidInput(f"cannot read problem file {str(path)!r}: {err}") from err
+    ends = [int(e) for e in data["level_ends"]]
+    sizes = tuple(int(s) for s in np.diff([0, *ends]))
+    prob = HierarchyProblem(sizes, tuple(int(i) for i in data["level_ids"]), int(data["A"].shape[1]))
+    prob.lb[:] = as_finite_array(data["lb"], prob.lb.shape, "lb")
+    prob.ub[:] = as_finite_array(data["ub"], prob.ub.shape, "ub")
+    prob.A[:] = data["A"]
+    prob.b[:] = data["b"]
+    return prob

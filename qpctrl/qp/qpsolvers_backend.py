@@ -1,0 +1,69 @@
+"""The generic path: any installed qpsolvers back-end, one ``qpsolvers.solve_qp`` per QP.
+
+The hard attempt (every level as equalities, one QP) runs first; the lexicographic sequence of
+:mod:`qpctrl.qp.lexicographic` runs only when it is infeasible. qpsolvers passes a primal initial
+guess only, so this path does not warm-start.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .lexicographic import hard_attempt_ok, lexicographic_solve
+from .problem import HierarchyProblem, SolveResult
+
+__all__ = ["QpsolversBackend", "SOLVER_SETTINGS"]
+
+# Tightened settings so that the generic path is accurate (see tests/test_qp_backends.py).
+SOLVER_SETTINGS: dict[str, dict[str, object]] = {
+    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 100000},
+    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
+    "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
+    "piqp": {"eps_abs": 1e-11, "eps_rel": 1e-11},
+}
+
+# (feasibility tolerance of the hard attempt, band tau, regularisation delta) per solver.
+TOLERANCES: dict[str, tuple[float, float, float]] = {
+    "osqp": (1e-6, 1e-6, 1e-9),
+    "proxqp": (1e-7, 1e-7, 1e-9),
+}
+DEFAULT_TOLERANCES = (1e-8, 1e-9, 1e-10)
+
+
+class QpsolversBackend:
+    """Strict priorities through ``qpsolvers.solve_qp(..., solver=name)``."""
+
+    path = "generic"
+
+    def __init__(self, name: str, **settings: object) -> None:
+        import qpsolvers
+
+        self.name = name
+        self._solve_qp = qpsolvers.solve_qp
+        self._settings = {**SOLVER_SETTINGS.get(name, {}), **settings}
+        self.feas_tol, self.tau, self.delta = TOLERANCES.get(name, DEFAULT_TOLERANCES)
+        self._eye = np.eye(14)
+        self._zero = np.zeros(14)
+
+    def reset(self) -> None:
+        """Nothing is kept across ticks on this path."""
+
+    def _qp(self, P, q, G, h, A, b, lb, ub) -> tuple[np.ndarray | None, int]:
+        try:
+            x = self._solve_qp(P, q, G, h, A, b, lb, ub, solver=self.name, **self._settings)
+        except Exception:  # noqa: BLE001 - a back-end error is a failed solve, reported upstream
+            return None, 0
+        if x is None or not np.all(np.isfinite(x)):
+            return None, 0
+        return np.asarray(x, dtype=float), 0
+
+    def solve(self, problem: HierarchyProblem) -> SolveResult:
+        n = problem.n
+        eye = self._eye if n == 14 else np.eye(n)
+        zero = self._zero if n == 14 else np.zeros(n)
+        x, _ = self._qp(eye, zero, None, None, problem.A, problem.b, problem.lb, problem.ub)
+        if hard_attempt_ok(problem, x, self.feas_tol):
+            return SolveResult(x, "solved", 0, self.path)
+        x, it = lexicographic_solve(problem, self._qp, self.tau, self.delta)
+        status = "solved" if x is not None else "failed"
+        return SolveResult(x, status, it, self.path + "+lexicographic")
