@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,13 +30,14 @@ from .cooperative import Grasp, internal_wrench_in_object, nominal_grasp, tip_wr
 from .description import TOOL
 from .errors import InvalidInput
 from .qp.limits import VelocityBounds
-from .qp.problem import HierarchyProblem, level_residuals, save_problem
+from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import make_backend
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import JOINTS, DualArm
 
 __all__ = ["Controller", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS", "Tick", "Status",
-           "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES"]
+           "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
+           "redundant_authority"]
 
 log = logging.getLogger("qpctrl")
 
@@ -70,14 +72,12 @@ class ModeSelection:
 
     S1: np.ndarray
     S2: np.ndarray
+    redundancy_level: bool = field(init=False)  # level 2 present (S2 != 0)
+    drives_object: bool = field(init=False)  # the master twist reaches level 1 (S1 != 0)
 
-    @property
-    def redundancy_level(self) -> bool:
-        return bool(np.any(self.S2))
-
-    @property
-    def drives_object(self) -> bool:
-        return bool(np.any(self.S1))
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "redundancy_level", bool(np.any(self.S2)))
+        object.__setattr__(self, "drives_object", bool(np.any(self.S1)))
 
 
 MODE_SELECTIONS = {
@@ -138,7 +138,7 @@ class RedundantAuthority:
     joints_with_authority: tuple[str, ...]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Tick:
     """The result of one :meth:`Controller.step`.
 
@@ -152,11 +152,13 @@ class Tick:
         level_residuals: the residual of every level below the bounds, highest first.
         timings: :class:`TickTimings`.
         solver: :class:`SolverStats`.
-        weak_authority: one :class:`RedundantAuthority` per arm whose redundant joint has almost
-            no authority over the self-motion (redundancy mode only); empty otherwise.
         h_r: (6,) measured internal wrench in Sigma_a [N, N m], or None without wrenches.
         message: a short explanation when not OK.
         failure_path: where the failing problem was saved (FAILED with ``failure_dir`` set).
+        weak_authority: (property) one :class:`RedundantAuthority` per arm whose redundant
+            joint has almost no part in its self-motion, in redundancy mode; empty otherwise.
+            Computed on first access from this tick's Jacobians (it costs 14 6x6 determinants,
+            so ticks that nobody asks about do not pay for it).
     """
 
     qdot: np.ndarray
@@ -167,10 +169,76 @@ class Tick:
     level_residuals: tuple[float, ...] = ()
     timings: TickTimings | None = None
     solver: SolverStats | None = None
-    weak_authority: tuple[RedundantAuthority, ...] = field(default_factory=tuple)
     h_r: np.ndarray | None = None
     message: str = ""
     failure_path: Path | None = None
+    _authority_source: tuple | None = field(default=None, repr=False, compare=False)
+    _weak: tuple[RedundantAuthority, ...] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def weak_authority(self) -> tuple[RedundantAuthority, ...]:
+        if self._weak is None:
+            src = self._authority_source
+            self._weak = () if src is None else redundant_authority(*src)
+        return self._weak
+
+    def describe(self) -> str:
+        """One line: status, level, residual, message and any weak redundant joint."""
+        parts = [self.status.name]
+        if self.message:
+            parts.append(self.message)
+        parts += [f"{w.joint} has almost no part in arm {w.arm + 1}'s self-motion (share "
+                  f"{w.share:.3g}); joints with authority: {', '.join(w.joints_with_authority)}"
+                  for w in self.weak_authority]
+        return "; ".join(parts)
+
+
+_DEL_COLS = np.array([[c for c in range(7) if c != k] for k in range(7)])
+_COF_SIGN = np.array([(-1.0) ** k for k in range(7)])
+
+
+def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
+                        joint_names: tuple[str, ...], threshold: float
+                        ) -> tuple[RedundantAuthority, ...]:
+    """Arms whose redundant joint's share ``|n_j| / |n|`` of the self-motion is below threshold.
+
+    ``J_tip`` may also be the relative rows ``[J_t1, -J_t2]`` (6, 14) of J_c (signs do not matter).
+
+    ``n`` is the cofactor null vector ``c_k = (-1)^k det(J without column k)`` of each arm's
+    6 x 7 Jacobian (``|c| = w``), so the share is independent of the reference point.
+
+    Args:
+        J_tip: (2, 6, 7) Jacobians of both arms.
+        joint_index: redundant joint index in each arm; joint_names: the 14 names.
+    """
+    if J_tip.shape == (6, 14):
+        J_tip = np.stack([J_tip[:, :7], J_tip[:, 7:]])
+    minors = J_tip[:, :, _DEL_COLS].transpose(0, 2, 1, 3)  # (2, 7, 6, 6)
+    c = np.linalg.det(minors) * _COF_SIGN
+    norm = np.sqrt(np.einsum("ak,ak->a", c, c))
+    out = []
+    for a in range(2):
+        share = np.abs(c[a]) / norm[a] if norm[a] > 0.0 else np.zeros(7)
+        j = joint_index[a]
+        if share[j] < threshold:
+            names = tuple(joint_names[7 * a + k] for k in range(7) if share[k] >= threshold)
+            out.append(RedundantAuthority(a, joint_names[7 * a + j], float(share[j]), names))
+    return tuple(out)
+
+
+def _vector(value: object, n: int, name: str) -> np.ndarray:
+    """Validated (n,) float vector; a fast path for float64 arrays and float tuples."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
+        if math.isfinite(float(value @ value)):
+            return value
+    elif type(value) is tuple and len(value) == n:
+        try:
+            arr = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is not None and arr.shape == (n,) and math.isfinite(float(arr @ arr)):
+            return arr
+    return as_finite_array(value, (n,), name)
 
 
 def _joint_index(name: object, arm: int) -> int:
@@ -289,9 +357,6 @@ class Controller:
         self._zero14 = np.zeros(14)
         self._v_abs = np.zeros(6)
         self._u_rel = np.zeros(6)
-        # cofactor null vector: column k deleted from each arm's 6 x 7 tip Jacobian
-        self._del_cols = np.array([[c for c in range(7) if c != k] for k in range(7)])
-        self._cof_sign = np.array([(-1.0) ** k for k in range(7)])
         self._ticks = 0
 
     # -- settings ------------------------------------------------------------------------------
@@ -345,10 +410,16 @@ class Controller:
         T[:3, :3], T[:3, 3] = c.R_ref, c.p_ref
         return T
 
-    def reset(self) -> None:
-        """Forget the references (the next tick captures them) and the solvers' warm starts."""
+    def reset(self, keep_warm_start: bool = False) -> None:
+        """Forget the references (the next tick captures them) and the solvers' warm starts.
+
+        Args:
+            keep_warm_start: keep the solver objects and their active sets (only the pose
+                references are re-captured).
+        """
         self._coop.has_reference = False
-        self._backend.reset()
+        if not keep_warm_start:
+            self._backend.reset()
 
     # -- the tick ------------------------------------------------------------------------------
 
@@ -365,7 +436,7 @@ class Controller:
             InvalidInput: wrong shape or non-finite q, twist, rates or wrenches; not a Command.
         """
         t0 = time.perf_counter()
-        qv = as_finite_array(q, (14,), "q")
+        qv = _vector(q, 14, "q")
         if not isinstance(command, Command):
             raise InvalidInput(f"command must be a qpctrl.Command, got {type(command).__name__}")
         mode = command.mode
@@ -374,8 +445,8 @@ class Controller:
                                f"({', '.join(m.name for m in Mode)}), got {mode!r}")
         sel = MODE_SELECTIONS[mode]
         twist = self._zero6 if command.object_twist is None else \
-            as_finite_array(command.object_twist, (6,), "object_twist")
-        rates = as_finite_array(command.redundant_rates, (2,), "redundant_rates")
+            _vector(command.object_twist, 6, "object_twist")
+        rates = _vector(command.redundant_rates, 2, "redundant_rates")
         sensed = None if wrenches is None else as_finite_array(wrenches, (2, 6), "wrenches")
 
         kin = self.robot.kinematics(qv, out=self._kin, validate=False)
@@ -386,7 +457,7 @@ class Controller:
             coop.capture_reference()
         coop.compute_errors()
         prob = self._problems[mode]
-        self._bounds.compute(qv, prob.lb, prob.ub)
+        self._bounds.compute(qv, prob.bounds)
         coop.fill_jacobian(prob.A)
         drives = sel.drives_object
         v_abs = np.dot(sel.S1, twist, out=self._v_abs) if drives else self._zero6
@@ -414,54 +485,39 @@ class Controller:
     def _finish(self, prob, result, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
         stats = SolverStats(self.solver_name, result.path, result.status, result.iterations)
         x = result.x
-        if x is None or not np.all(np.isfinite(x)):
+        qdot = np.empty(14)
+        if x is not None:
+            # The solver's tolerance never leaks past the bounds; NaN survives and is caught.
+            np.maximum(x, prob.lb, out=qdot)
+            np.minimum(qdot, prob.ub, out=qdot)
+        if x is None or not math.isfinite(float(qdot @ qdot)):
             path = self._save_failure(prob, mode, q, result.status)
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
                         result.status)
             t4 = time.perf_counter()
             return Tick(np.zeros(14), Status.FAILED, mode, None, float("inf"), (),
-                        TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, (), h_r,
+                        TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, h_r,
                         f"solver {self.solver_name} failed ({result.status}); zero velocity",
                         path)
-        qdot = np.clip(x, prob.lb, prob.ub)  # solver tolerance never leaks past the bounds
-        res = level_residuals(prob, qdot)
+        r = (prob.A @ qdot - prob.b).tolist()
+        res = tuple(math.sqrt(sum(v * v for v in r[s:e]))
+                    for s, e in zip((0, *prob.level_ends[:-1]), prob.level_ends, strict=True))
         status, level, residual, message = Status.OK, None, 0.0, ""
-        for k in range(len(res)):
-            if res[k] > self.degraded_tol:
-                status, level, residual = Status.DEGRADED, prob.level_ids[k], float(res[k])
-                message = (f"level {level} ({'cooperative rows' if level == 1 else 'redundant-axis rates'}) "
-                           f"met in the least-squares sense only, residual {residual:.3g}")
+        for k, rk in enumerate(res):
+            if rk > self.degraded_tol:
+                status, level, residual = Status.DEGRADED, prob.level_ids[k], rk
+                what = "cooperative rows" if level == 1 else "redundant-axis rates"
+                message = (f"level {level} ({what}) met in the least-squares sense only, "
+                           f"residual {rk:.3g}")
                 break
-        weak: tuple[RedundantAuthority, ...] = ()
+        source = None
         if sel.redundancy_level:
-            weak = self._authority()
-            if weak:
-                message = (message + "; " if message else "") + "; ".join(
-                    f"{w.joint} has almost no part in arm {w.arm + 1}'s self-motion "
-                    f"(share {w.share:.3g}); joints with authority: {', '.join(w.joints_with_authority)}"
-                    for w in weak)
+            source = (prob.A[6:12].copy(), self.joint_index, self.robot.joint_names,
+                      self.authority_threshold)
         t4 = time.perf_counter()
-        return Tick(qdot, status, mode, level, residual, tuple(float(r) for r in res),
-                    TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, weak, h_r, message)
-
-    def _authority(self) -> tuple[RedundantAuthority, ...]:
-        """Arms whose redundant joint's share of the self-motion is below the threshold."""
-        J = self._coop.J_tip
-        minors = J[:, :, self._del_cols].transpose(0, 2, 1, 3)  # (2, 7, 6, 6)
-        c = np.linalg.det(minors) * self._cof_sign
-        norm = np.sqrt(np.einsum("ak,ak->a", c, c))
-        out = []
-        for a in range(2):
-            if norm[a] <= 0.0:
-                share = np.zeros(7)
-            else:
-                share = np.abs(c[a]) / norm[a]
-            j = self.joint_index[a]
-            if share[j] < self.authority_threshold:
-                names = tuple(self.robot.joint_names[7 * a + k] for k in range(7)
-                              if share[k] >= self.authority_threshold)
-                out.append(RedundantAuthority(a, self.redundant_joints[a], float(share[j]), names))
-        return tuple(out)
+        return Tick(qdot, status, mode, level, residual, res,
+                    TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, h_r, message, None,
+                    source)
 
     def _save_failure(self, prob, mode, q, status) -> Path | None:
         if self.failure_dir is None:

@@ -29,52 +29,39 @@ class DaqpHierarchy:
         import daqp  # noqa: F401  (import check: a core dependency, but fail clearly)
 
         self._settings = {"rho_soft": RHO_SOFT, **settings}
-        self._models: dict[object, tuple[object, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._models: dict[object, object] = {}
 
     def _setup(self, problem: HierarchyProblem) -> tuple:
         import daqp
 
         n, m = problem.n, problem.m
-        bu = np.empty(n + m)
-        bl = np.empty(n + m)
         sense = np.zeros(n + m, dtype=np.int32)
         sense[n:] = 8
         bp = np.array([n, *(n + e for e in problem.level_ends)], dtype=np.int32)
-        self._fill(problem, bu, bl)
+        problem.sync_packed()
         model = daqp.Model()
-        model.setup(np.eye(n), None, problem.A, bu, bl, sense.copy(), bp)
+        model.setup(np.eye(n), None, problem.A, problem.packed[1].copy(), problem.packed[0].copy(),
+                    sense, bp)
         model.settings = self._settings
-        entry = (model, bu, bl, sense, bp)
-        self._models[problem.key] = entry
-        return entry
-
-    @staticmethod
-    def _fill(problem: HierarchyProblem, bu: np.ndarray, bl: np.ndarray) -> None:
-        n = problem.n
-        bu[:n] = problem.ub
-        bl[:n] = problem.lb
-        bu[n:] = problem.b
-        bl[n:] = problem.b
+        self._models[problem.key] = model
+        return model
 
     def reset(self) -> None:
         """Forget every solver object (the next solve starts cold)."""
         self._models.clear()
 
     def solve(self, problem: HierarchyProblem) -> SolveResult:
-        entry = self._models.get(problem.key)
-        fresh = entry is None
+        model = self._models.get(problem.key)
+        fresh = model is None
         if fresh:
-            entry = self._setup(problem)
-        model, bu, bl, sense, _ = entry
-        if not fresh:
-            self._fill(problem, bu, bl)
-            model.update(A=problem.A, bupper=bu, blower=bl)
+            model = self._setup(problem)
+        else:
+            problem.sync_packed()
+            model.update(A=problem.A, bupper=problem.packed[1], blower=problem.packed[0])
         x, _, flag, info = model.solve()
         if flag <= 0 and not fresh:
             # A stale active set can fail; retry once from scratch.
-            del self._models[problem.key]
-            model, bu, bl, sense, _ = self._setup(problem)
+            model = self._setup(problem)
             x, _, flag, info = model.solve()
-        if flag <= 0:
-            return SolveResult(None, f"exitflag {flag}", int(info["iterations"]), self.path)
-        return SolveResult(x, f"exitflag {flag}", int(info["iterations"]), self.path)
+        return SolveResult(x if flag > 0 else None, f"exitflag {flag}", int(info["iterations"]),
+                           self.path)

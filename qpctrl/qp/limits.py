@@ -26,22 +26,19 @@ class VelocityBounds:
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray, velocity_limit: np.ndarray,
                  dt: float, gamma: float) -> None:
-        self.vmax = np.asarray(velocity_limit, dtype=float).copy()
-        self.lower = np.asarray(lower, dtype=float).copy()
-        self.upper = np.asarray(upper, dtype=float).copy()
-        self.scale = gamma / dt
-        self._tmp = np.empty_like(self.vmax)
-        self._neg_vmax = -self.vmax
+        vmax = np.asarray(velocity_limit, dtype=float)
+        scale = gamma / dt
+        self.scale = scale
+        self._limits = np.stack([np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)]) * scale
+        self._vmax = np.stack([-vmax, vmax])
+        self._t = np.empty(vmax.shape)
 
-    def compute(self, q: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> None:
-        """Write the bounds for configuration ``q`` into ``lb`` and ``ub`` (n,) [rad/s]."""
-        t = self._tmp
-        np.subtract(self.lower, q, out=t)
-        t *= self.scale
-        np.maximum(t, self._neg_vmax, out=lb)
-        np.subtract(self.upper, q, out=t)
-        t *= self.scale
-        np.minimum(t, self.vmax, out=ub)
+    def compute(self, q: np.ndarray, out: np.ndarray) -> None:
+        """Write the bounds for configuration ``q`` into ``out`` (2, n): [lb; ub] [rad/s]."""
+        t = self._t
+        np.multiply(q, self.scale, out=t)
+        np.subtract(self._limits, t, out=out)
+        np.maximum(out, self._vmax[0], out=out)
+        np.minimum(out, self._vmax[1], out=out)
         # Outside a limit the two can cross; keep lb <= ub (move back in, never further out).
-        np.minimum(lb, self.vmax, out=lb)
-        np.maximum(ub, lb, out=ub)
+        np.maximum(out[1], out[0], out=out[1])

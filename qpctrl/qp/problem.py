@@ -37,7 +37,7 @@ class HierarchyProblem:
         key: a hashable structure key; back-ends cache solver objects per key.
     """
 
-    __slots__ = ("n", "lb", "ub", "A", "b", "level_ends", "level_ids", "key")
+    __slots__ = ("n", "lb", "ub", "A", "b", "level_ends", "level_ids", "key", "packed", "bounds")
 
     def __init__(self, level_sizes: tuple[int, ...], level_ids: tuple[int, ...] | None = None,
                  n: int = 14) -> None:
@@ -46,11 +46,18 @@ class HierarchyProblem:
         self.level_ends = ends
         self.level_ids = tuple(level_ids) if level_ids is not None else tuple(range(1, len(ends) + 1))
         m = ends[-1] if ends else 0
-        self.lb = np.zeros(n)
-        self.ub = np.zeros(n)
+        # packed[0] = [lb; b], packed[1] = [ub; b]: DAQP's blower / bupper without copies
+        self.packed = np.zeros((2, n + m))
+        self.bounds = self.packed[:, :n]
+        self.lb = self.packed[0, :n]
+        self.ub = self.packed[1, :n]
+        self.b = self.packed[1, n:]
         self.A = np.zeros((m, n))
-        self.b = np.zeros(m)
         self.key = (n, ends)
+
+    def sync_packed(self) -> None:
+        """Copy ``b`` into the lower row of ``packed`` (call after writing ``b``)."""
+        self.packed[0, self.n:] = self.b
 
     @property
     def m(self) -> int:
