@@ -407,8 +407,8 @@ class SimParameters:
         timestep: physics step [s].
     """
 
-    kp: tuple[float, ...] = (10000.0, 10000.0, 4000.0, 4000.0, 800.0, 800.0, 300.0)
-    kv: tuple[float, ...] = (350.0, 350.0, 120.0, 120.0, 15.0, 15.0, 8.0)
+    kp: tuple[float, ...] = (10000.0, 10000.0, 8000.0, 8000.0, 3000.0, 3000.0, 1500.0)
+    kv: tuple[float, ...] = (350.0, 350.0, 170.0, 170.0, 30.0, 30.0, 18.0)
     friction: tuple[float, ...] = (1.0, 1.0, 0.02, 0.002, 0.002)
     solref: tuple[float, float] = (0.02, 1.0)
     solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)

@@ -126,32 +126,32 @@
   <actuator>
     <position name="r_S1_pos" joint="r_S1" kp="10000.0"/>
     <position name="r_S2_pos" joint="r_S2" kp="10000.0"/>
-    <position name="r_S3_pos" joint="r_S3" kp="4000.0"/>
-    <position name="r_E1_pos" joint="r_E1" kp="4000.0"/>
-    <position name="r_E2_pos" joint="r_E2" kp="800.0"/>
-    <position name="r_W1_pos" joint="r_W1" kp="800.0"/>
-    <position name="r_W2_pos" joint="r_W2" kp="300.0"/>
+    <position name="r_S3_pos" joint="r_S3" kp="8000.0"/>
+    <position name="r_E1_pos" joint="r_E1" kp="8000.0"/>
+    <position name="r_E2_pos" joint="r_E2" kp="3000.0"/>
+    <position name="r_W1_pos" joint="r_W1" kp="3000.0"/>
+    <position name="r_W2_pos" joint="r_W2" kp="1500.0"/>
     <position name="l_S1_pos" joint="l_S1" kp="10000.0"/>
     <position name="l_S2_pos" joint="l_S2" kp="10000.0"/>
-    <position name="l_S3_pos" joint="l_S3" kp="4000.0"/>
-    <position name="l_E1_pos" joint="l_E1" kp="4000.0"/>
-    <position name="l_E2_pos" joint="l_E2" kp="800.0"/>
-    <position name="l_W1_pos" joint="l_W1" kp="800.0"/>
-    <position name="l_W2_pos" joint="l_W2" kp="300.0"/>
+    <position name="l_S3_pos" joint="l_S3" kp="8000.0"/>
+    <position name="l_E1_pos" joint="l_E1" kp="8000.0"/>
+    <position name="l_E2_pos" joint="l_E2" kp="3000.0"/>
+    <position name="l_W1_pos" joint="l_W1" kp="3000.0"/>
+    <position name="l_W2_pos" joint="l_W2" kp="1500.0"/>
     <velocity name="r_S1_vel" joint="r_S1" kv="350.0"/>
     <velocity name="r_S2_vel" joint="r_S2" kv="350.0"/>
-    <velocity name="r_S3_vel" joint="r_S3" kv="120.0"/>
-    <velocity name="r_E1_vel" joint="r_E1" kv="120.0"/>
-    <velocity name="r_E2_vel" joint="r_E2" kv="15.0"/>
-    <velocity name="r_W1_vel" joint="r_W1" kv="15.0"/>
-    <velocity name="r_W2_vel" joint="r_W2" kv="8.0"/>
+    <velocity name="r_S3_vel" joint="r_S3" kv="170.0"/>
+    <velocity name="r_E1_vel" joint="r_E1" kv="170.0"/>
+    <velocity name="r_E2_vel" joint="r_E2" kv="30.0"/>
+    <velocity name="r_W1_vel" joint="r_W1" kv="30.0"/>
+    <velocity name="r_W2_vel" joint="r_W2" kv="18.0"/>
     <velocity name="l_S1_vel" joint="l_S1" kv="350.0"/>
     <velocity name="l_S2_vel" joint="l_S2" kv="350.0"/>
-    <velocity name="l_S3_vel" joint="l_S3" kv="120.0"/>
-    <velocity name="l_E1_vel" joint="l_E1" kv="120.0"/>
-    <velocity name="l_E2_vel" joint="l_E2" kv="15.0"/>
-    <velocity name="l_W1_vel" joint="l_W1" kv="15.0"/>
-    <velocity name="l_W2_vel" joint="l_W2" kv="8.0"/>
+    <velocity name="l_S3_vel" joint="l_S3" kv="170.0"/>
+    <velocity name="l_E1_vel" joint="l_E1" kv="170.0"/>
+    <velocity name="l_E2_vel" joint="l_E2" kv="30.0"/>
+    <velocity name="l_W1_vel" joint="l_W1" kv="30.0"/>
+    <velocity name="l_W2_vel" joint="l_W2" kv="18.0"/>
   </actuator>
   <sensor>
     <force name="r_ft_force" site="r_ft_frame"/>

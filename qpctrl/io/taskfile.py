@@ -1,0 +1,400 @@
+"""Task files: a teleoperation scenario in TOML (format documented in tasks/README.md).
+
+:func:`load_task` reads and validates a file and returns a :class:`Task`. Every mistake raises
+:class:`qpctrl.TaskFileError` naming the file, the key (dotted, e.g. ``timeline[2].duration``) and
+the line, and saying what is accepted.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .._paths import tasks_dir
+from ..description import DUAL_SCENE, JOINTS
+from ..errors import TaskFileError
+
+__all__ = ["Task", "Segment", "ControlSettings", "GraspSettings", "Thresholds", "load_task",
+           "find_task", "PHASES", "PROFILES", "RELATIVE_MODES"]
+
+PHASES = ("hold", "redundancy", "cooperative")
+PROFILES = ("constant", "sine", "trapezoid")
+RELATIVE_MODES = ("force", "position")
+KNOWN_SOLVERS = ("daqp", "proxqp", "osqp", "quadprog", "clarabel", "piqp")
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """The ``[control]`` table: controller and simulator rates, gains and per-axis modes."""
+
+    solver: str = "daqp"
+    dt: float = 0.01                    # control tick [s]
+    physics_dt: float = 0.001           # simulator step [s]
+    redundant_joint: str = "S3"
+    relative_mode: tuple[str, ...] = ("force",) * 6   # per Sigma_a axis: "force" | "position"
+    force_gain: float = 0.001           # K_f [(m/s)/N]
+    moment_gain: float = 0.01           # [(rad/s)/(N m)]
+    pose_gain: float = 5.0              # K_p [1/s]
+    internal_force: tuple[float, ...] = (50.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # h_r,d in Sigma_a
+
+
+@dataclass(frozen=True)
+class GraspSettings:
+    """The ``[grasp]`` table: squeeze from contact to the setpoint, then release the fixture."""
+
+    squeeze_time: float = 1.5           # smooth ramp 0 -> setpoint [s]
+    settle_time: float = 1.0            # hold at the setpoint before the fixture lets go [s]
+    after_release: float = 1.0          # hold after the release, before the timeline starts [s]
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """The ``[thresholds]`` table: the switch to HOLD and the pass bands of the summary."""
+
+    manipulability: float = 0.1         # [m, rad]
+    force_band: float = 3.0             # |h_r,x - h_r,d,x| allowed during the timeline [N]
+    drift_position: float = 1e-3        # flange drift allowed [m]
+    drift_orientation: float = 1e-3     # [rad]
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One ``[[timeline]]`` entry: the operator's input for ``duration`` seconds.
+
+    Attributes:
+        phase: "hold" | "redundancy" | "cooperative".
+        duration: [s].
+        redundant_rate: (2,) peak redundant-axis rate of arm 1, arm 2 [rad/s] (redundancy).
+        object_twist: (6,) peak object twist, world axes [m/s, rad/s] (cooperative).
+        profile: "constant", "sine" (half sine: smooth start and stop) or "trapezoid".
+        internal_force: (6,) new h_r,d from this segment on, or None to keep it.
+        force_ramp: time to move to the new setpoint, smoothly [s].
+        relative_mode: (6,) new per-axis modes from this segment on, or None.
+        line: where the entry starts in the file.
+    """
+
+    phase: str
+    duration: float
+    redundant_rate: tuple[float, float] = (0.0, 0.0)
+    object_twist: tuple[float, ...] = (0.0,) * 6
+    profile: str = "constant"
+    internal_force: tuple[float, ...] | None = None
+    force_ramp: float = 0.0
+    relative_mode: tuple[str, ...] | None = None
+    line: int = 0
+
+    def shape(self, tau: float) -> float:
+        """The profile's value at time ``tau`` [s] into the segment, in [0, 1]."""
+        if tau < 0.0 or tau > self.duration:
+            return 0.0
+        if self.profile == "sine":
+            return math.sin(math.pi * tau / self.duration)
+        if self.profile == "trapezoid":
+            ramp = min(0.2 * self.duration, 0.5)
+            return min(1.0, tau / ramp, (self.duration - tau) / ramp)
+        return 1.0
+
+    def travel(self) -> np.ndarray:
+        """Redundant-axis travel of each arm over the segment [rad] (profile integral)."""
+        n = 2001
+        tau = np.linspace(0.0, self.duration, n)
+        area = np.trapezoid([self.shape(t) for t in tau], tau)
+        return np.array(self.redundant_rate) * area
+
+
+@dataclass(frozen=True)
+class Task:
+    """A validated task file."""
+
+    path: Path
+    name: str
+    description: str
+    model: str
+    initial_q: np.ndarray
+    object_mass: float
+    control: ControlSettings
+    grasp: GraspSettings
+    thresholds: Thresholds
+    delay: float
+    timeline: tuple[Segment, ...]
+    raw: dict[str, Any] = field(repr=False, default_factory=dict)
+
+    @property
+    def grasp_duration(self) -> float:
+        g = self.grasp
+        return g.squeeze_time + g.settle_time + g.after_release
+
+    @property
+    def duration(self) -> float:
+        """Total run time: grasp, timeline, and the link delay [s]."""
+        return self.grasp_duration + sum(s.duration for s in self.timeline) + self.delay
+
+
+# ------------------------------------------------------------------------------------------------
+# line lookup: tomllib gives no positions, so scan the text for table headers and keys
+
+_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
+_KEY = re.compile(r"^\s*([A-Za-z0-9_\-]+)\s*=")
+
+
+class _Lines:
+    def __init__(self, text: str) -> None:
+        self.pos: dict[str, int] = {}
+        table = ""
+        counts: dict[str, int] = {}
+        for no, line in enumerate(text.splitlines(), start=1):
+            h = _HEADER.match(line)
+            if h:
+                name = h.group(2).replace('"', "").replace("'", "").strip()
+                if h.group(1) == "[[":
+                    counts[name] = counts.get(name, 0) + 1
+                    table = f"{name}[{counts[name]}]"
+                else:
+                    table = name
+                self.pos.setdefault(table, no)
+                continue
+            k = _KEY.match(line)
+            if k:
+                self.pos.setdefault(f"{table}.{k.group(1)}" if table else k.group(1), no)
+
+    def line(self, key: str) -> int | None:
+        while key:
+            if key in self.pos:
+                return self.pos[key]
+            key = key.rpartition(".")[0]
+        return None
+
+
+class _Reader:
+    """Typed access to the parsed document, raising TaskFileError with file, key and line."""
+
+    def __init__(self, path: Path, text: str, doc: dict[str, Any]) -> None:
+        self.path, self.doc, self.lines = path, doc, _Lines(text)
+
+    def fail(self, key: str, message: str) -> TaskFileError:
+        line = self.lines.line(key)
+        where = f"{self.path}:{line}" if line else str(self.path)
+        return TaskFileError(f"{where}: key {key!r}: {message}")
+
+    def table(self, name: str, required: bool = False) -> dict[str, Any]:
+        value = self.doc.get(name)
+        if value is None:
+            if required:
+                raise self.fail(name, f"missing table [{name}]")
+            return {}
+        if not isinstance(value, dict):
+            raise self.fail(name, f"must be a table [{name}], got {type(value).__name__}")
+        return value
+
+    def check_keys(self, table: dict[str, Any], prefix: str, allowed: tuple[str, ...]) -> None:
+        for k in table:
+            if k not in allowed:
+                raise self.fail(f"{prefix}.{k}" if prefix else k,
+                                f"unknown key; accepted keys here: {', '.join(allowed)}")
+
+    def number(self, table: dict[str, Any], prefix: str, key: str, default: float | None = None,
+               positive: bool = False, nonneg: bool = False) -> float:
+        full = f"{prefix}.{key}"
+        if key not in table:
+            if default is None:
+                raise self.fail(full, "missing required key (a number)")
+            return default
+        v = table[key]
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.fail(full, f"must be a number, got {type(v).__name__} {v!r}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.fail(full, f"must be finite, got {v!r}")
+        if positive and v <= 0.0:
+            raise self.fail(full, f"must be > 0, got {v!r}")
+        if nonneg and v < 0.0:
+            raise self.fail(full, f"must be >= 0, got {v!r}")
+        return v
+
+    def string(self, table: dict[str, Any], prefix: str, key: str, default: str | None = None,
+               choices: tuple[str, ...] | None = None) -> str:
+        full = f"{prefix}.{key}" if prefix else key
+        if key not in table:
+            if default is None:
+                raise self.fail(full, "missing required key (a string)")
+            return default
+        v = table[key]
+        if not isinstance(v, str):
+            raise self.fail(full, f"must be a string, got {type(v).__name__} {v!r}")
+        if choices is not None and v not in choices:
+            raise self.fail(full, f"unknown value {v!r}; accepted: {', '.join(choices)}")
+        return v
+
+    def vector(self, table: dict[str, Any], prefix: str, key: str, n: int,
+               default: tuple[float, ...] | None = None) -> tuple[float, ...]:
+        full = f"{prefix}.{key}"
+        if key not in table:
+            if default is None:
+                raise self.fail(full, f"missing required key (a list of {n} numbers)")
+            return default
+        v = table[key]
+        if isinstance(v, int | float) and not isinstance(v, bool) and n == 6 and key == "internal_force":
+            return (float(v), 0.0, 0.0, 0.0, 0.0, 0.0)  # the x_a component alone
+        if (not isinstance(v, list) or len(v) != n
+                or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)):
+            raise self.fail(full, f"must be a list of {n} numbers, got {v!r}")
+        out = tuple(float(x) for x in v)
+        if not all(math.isfinite(x) for x in out):
+            raise self.fail(full, f"must be finite, got {v!r}")
+        return out
+
+    def modes(self, table: dict[str, Any], prefix: str, key: str,
+              default: tuple[str, ...] | None) -> tuple[str, ...] | None:
+        full = f"{prefix}.{key}"
+        if key not in table:
+            return default
+        v = table[key]
+        if isinstance(v, str):
+            v = [v] * 6
+        if not isinstance(v, list) or len(v) != 6 or any(x not in RELATIVE_MODES for x in v):
+            raise self.fail(full, "must be \"force\", \"position\" or a list of 6 of them "
+                                  f"(one per Sigma_a axis x, y, z, rx, ry, rz), got {v!r}")
+        return tuple(v)
+
+
+def find_task(name_or_path: str | Path) -> Path:
+    """A task file path: an existing path, or a name (with or without .toml) under tasks/."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    for cand in (tasks_dir() / p.name, tasks_dir() / f"{p.name}.toml"):
+        if cand.is_file():
+            return cand
+    known = sorted(x.stem for x in tasks_dir().glob("*.toml"))
+    raise TaskFileError(f"{p}: no such task file; shipped tasks: {', '.join(known)}")
+
+
+def load_task(path: str | Path) -> Task:
+    """Read and validate a task file.
+
+    Raises:
+        TaskFileError: unreadable file, TOML syntax error, missing key, wrong type or value,
+            unknown solver / phase / profile, or an inconsistent timeline; the message names the
+            file, the key and the line.
+    """
+    path = find_task(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise TaskFileError(f"{path}: cannot read task file: {err}") from err
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise TaskFileError(f"{path}: not valid TOML: {err}") from err
+    r = _Reader(path, text, doc)
+    r.check_keys(doc, "", ("task", "robot", "object", "control", "grasp", "link", "thresholds",
+                           "timeline"))
+
+    t = r.table("task", required=True)
+    r.check_keys(t, "task", ("name", "description"))
+    name = r.string(t, "task", "name")
+    description = r.string(t, "task", "description", default="")
+
+    rb = r.table("robot")
+    r.check_keys(rb, "robot", ("model", "initial_q"))
+    model = r.string(rb, "robot", "model", default="dual_pa10")
+    if "initial_q" in rb and rb["initial_q"] != "nominal":
+        initial_q = np.array(r.vector(rb, "robot", "initial_q", 14))
+    else:
+        initial_q = np.array(DUAL_SCENE.nominal_q)
+
+    ob = r.table("object")
+    r.check_keys(ob, "object", ("mass",))
+    object_mass = r.number(ob, "object", "mass", default=1.23, positive=True)
+
+    c = r.table("control", required=True)
+    fields = ControlSettings.__dataclass_fields__
+    r.check_keys(c, "control", tuple(fields))
+    solver = r.string(c, "control", "solver", default="daqp")
+    if solver not in KNOWN_SOLVERS:
+        raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
+    control = ControlSettings(
+        solver=solver,
+        dt=r.number(c, "control", "dt", positive=True),
+        physics_dt=r.number(c, "control", "physics_dt", default=0.001, positive=True),
+        redundant_joint=r.string(c, "control", "redundant_joint", default="S3",
+                                 choices=tuple(j for j in JOINTS if j != "E1")),
+        relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
+        force_gain=r.number(c, "control", "force_gain", default=0.001, positive=True),
+        moment_gain=r.number(c, "control", "moment_gain", default=0.01, positive=True),
+        pose_gain=r.number(c, "control", "pose_gain", default=5.0, nonneg=True),
+        internal_force=r.vector(c, "control", "internal_force", 6),
+    )
+    ratio = control.dt / control.physics_dt
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise r.fail("control.dt", f"must be a whole multiple of control.physics_dt "
+                                   f"({control.physics_dt} s), got {control.dt} s")
+
+    g = r.table("grasp")
+    r.check_keys(g, "grasp", tuple(GraspSettings.__dataclass_fields__))
+    grasp = GraspSettings(
+        squeeze_time=r.number(g, "grasp", "squeeze_time", default=1.5, positive=True),
+        settle_time=r.number(g, "grasp", "settle_time", default=1.0, nonneg=True),
+        after_release=r.number(g, "grasp", "after_release", default=1.0, nonneg=True),
+    )
+
+    lk = r.table("link")
+    r.check_keys(lk, "link", ("delay",))
+    delay = r.number(lk, "link", "delay", default=0.0, nonneg=True)
+
+    th = r.table("thresholds")
+    r.check_keys(th, "thresholds", tuple(Thresholds.__dataclass_fields__))
+    thresholds = Thresholds(
+        manipulability=r.number(th, "thresholds", "manipulability", default=0.1, positive=True),
+        force_band=r.number(th, "thresholds", "force_band", default=3.0, positive=True),
+        drift_position=r.number(th, "thresholds", "drift_position", default=1e-3, positive=True),
+        drift_orientation=r.number(th, "thresholds", "drift_orientation", default=1e-3, positive=True),
+    )
+
+    timeline = _timeline(r, doc)
+    return Task(path=path, name=name, description=description, model=model, initial_q=initial_q,
+                object_mass=object_mass, control=control, grasp=grasp, thresholds=thresholds,
+                delay=delay, timeline=timeline, raw=doc)
+
+
+_SEGMENT_KEYS = ("phase", "duration", "redundant_rate", "object_twist", "profile", "internal_force",
+                 "force_ramp", "relative_mode")
+
+
+def _timeline(r: _Reader, doc: dict[str, Any]) -> tuple[Segment, ...]:
+    items = doc.get("timeline")
+    if items is None:
+        raise r.fail("timeline", "missing: the operator's input, as [[timeline]] entries")
+    if not isinstance(items, list) or not items or not all(isinstance(x, dict) for x in items):
+        raise r.fail("timeline", "must be one or more [[timeline]] tables")
+    out = []
+    for i, s in enumerate(items, start=1):
+        pre = f"timeline[{i}]"
+        r.check_keys(s, pre, _SEGMENT_KEYS)
+        phase = r.string(s, pre, "phase", choices=PHASES)
+        duration = r.number(s, pre, "duration", positive=True)
+        if phase != "redundancy" and "redundant_rate" in s:
+            raise r.fail(f"{pre}.redundant_rate", f"only a \"redundancy\" entry takes a redundant-axis "
+                                                  f"rate; this entry's phase is {phase!r}")
+        if phase != "cooperative" and "object_twist" in s:
+            raise r.fail(f"{pre}.object_twist", f"only a \"cooperative\" entry takes an object twist; "
+                                                f"this entry's phase is {phase!r}")
+        rate = (r.vector(s, pre, "redundant_rate", 2) if phase == "redundancy" else (0.0, 0.0))
+        twist = r.vector(s, pre, "object_twist", 6, default=(0.0,) * 6)
+        profile = r.string(s, pre, "profile", default="constant", choices=PROFILES)
+        force = r.vector(s, pre, "internal_force", 6, default=None) if "internal_force" in s else None
+        ramp = r.number(s, pre, "force_ramp", default=0.0, nonneg=True)
+        if ramp > duration:
+            raise r.fail(f"{pre}.force_ramp", f"must not exceed the entry's duration ({duration} s), "
+                                              f"got {ramp} s")
+        modes = r.modes(s, pre, "relative_mode", None)
+        out.append(Segment(phase=phase, duration=duration, redundant_rate=rate,  # type: ignore[arg-type]
+                           object_twist=twist, profile=profile, internal_force=force, force_ramp=ramp,
+                           relative_mode=modes, line=r.lines.line(pre) or 0))
+    return tuple(out)
