@@ -1,0 +1,312 @@
+"""Teleoperation task files (a ``[teleop]`` table and ``[[master]]`` script) and their runs.
+
+A teleoperation task file shares ``[task]``, ``[robot]``, ``[control]``, ``[grasp]``, ``[link]`` and
+``[thresholds]`` with the redundancy-experiment format (tasks/README.md) and adds:
+
+``[teleop]``: ``duration`` (master time after the grasp [s]), ``ghost`` (bool), ``K_a``
+[(rad/s)/N], ``rehearsal_speed``, ``track_gain`` [1/s], ``divergence_tolerance`` [m];
+``[[master]]``: the operator's script, segments of :class:`~qpctrl.teleop.devices.ScriptedMaster`
+(``t``, ``until``/``duration``, ``object_twist``, ``force_z``, ``lever``, ``select``).
+
+:func:`run_teleop_task` runs it headless and writes ``log.npz``, ``summary.json`` and the figures.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from ..description import DUAL_SCENE, JOINTS
+from ..errors import InvalidInput, TaskFileError
+from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task
+from ..robot import load_robot
+from .devices.scripted import ScriptedMaster, TimelineError
+from .phases import Phase
+from .session import TeleopConfig, TeleopSession
+
+__all__ = ["TeleopTask", "is_teleop_task", "load_teleop_task", "run_teleop_task", "summarize_teleop"]
+
+
+@dataclass(frozen=True)
+class TeleopTask:
+    path: Path
+    name: str
+    description: str
+    model: str
+    initial_q: np.ndarray
+    config: TeleopConfig
+    duration: float
+    master: tuple[dict[str, Any], ...]
+    force_band: float
+
+
+def is_teleop_task(path: str | Path) -> bool:
+    """True if the task file has a ``[teleop]`` table (else it is a redundancy-experiment file)."""
+    try:
+        return "teleop" in tomllib.loads(find_task(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
+
+
+def load_teleop_task(path: str | Path) -> TeleopTask:
+    """Read and validate a teleoperation task file; errors name the file, the key and the line."""
+    path = find_task(path)
+    text = path.read_text()
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise TaskFileError(f"{path}: not valid TOML: {err}") from err
+    r = _Reader(path, text, doc)
+    r.check_keys(doc, "", ("task", "robot", "control", "grasp", "link", "thresholds", "teleop",
+                           "master"))
+    t = r.table("task", required=True)
+    r.check_keys(t, "task", ("name", "description"))
+    rb = r.table("robot")
+    r.check_keys(rb, "robot", ("model", "initial_q"))
+    initial_q = (np.array(DUAL_SCENE.nominal_q) if rb.get("initial_q", "nominal") == "nominal"
+                 else np.array(r.vector(rb, "robot", "initial_q", 14)))
+    c = r.table("control", required=True)
+    r.check_keys(c, "control", ("solver", "dt", "physics_dt", "redundant_joint", "internal_force",
+                                "force_gain", "moment_gain", "pose_gain"))
+    solver = r.string(c, "control", "solver", default="daqp")
+    if solver not in KNOWN_SOLVERS:
+        raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
+    g = r.table("grasp")
+    r.check_keys(g, "grasp", ("squeeze_time", "settle_time", "after_release"))
+    lk = r.table("link")
+    r.check_keys(lk, "link", ("delay", "jitter"))
+    th = r.table("thresholds")
+    r.check_keys(th, "thresholds", ("manipulability", "hysteresis", "force_band"))
+    tp = r.table("teleop", required=True)
+    r.check_keys(tp, "teleop", ("duration", "ghost", "K_a", "rehearsal_speed", "track_gain",
+                                "divergence_tolerance"))
+    ghost = tp.get("ghost", True)
+    if not isinstance(ghost, bool):
+        raise r.fail("teleop.ghost", f"must be true or false, got {ghost!r}")
+    config = TeleopConfig(
+        dt=r.number(c, "control", "dt", default=0.01, positive=True),
+        physics_dt=r.number(c, "control", "physics_dt", default=0.001, positive=True),
+        solver=solver,
+        redundant_joint=r.string(c, "control", "redundant_joint", default="S3",
+                                 choices=tuple(j for j in JOINTS if j != "E1")),
+        delay=r.number(lk, "link", "delay", default=0.5, nonneg=True),
+        jitter=r.number(lk, "link", "jitter", default=0.0, nonneg=True),
+        threshold=r.number(th, "thresholds", "manipulability", default=0.1, positive=True),
+        hysteresis=r.number(th, "thresholds", "hysteresis", default=0.005, nonneg=True),
+        K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
+        internal_force=r.vector(c, "control", "internal_force", 6, default=(50.0, 0, 0, 0, 0, 0)),
+        force_gain=r.number(c, "control", "force_gain", default=0.001, positive=True),
+        moment_gain=r.number(c, "control", "moment_gain", default=0.01, positive=True),
+        pose_gain=r.number(c, "control", "pose_gain", default=5.0, positive=True),
+        squeeze_time=r.number(g, "grasp", "squeeze_time", default=1.5, positive=True),
+        settle_time=r.number(g, "grasp", "settle_time", default=1.0, nonneg=True),
+        after_release=r.number(g, "grasp", "after_release", default=1.0, nonneg=True),
+        ghost=ghost,
+        rehearsal_speed=r.number(tp, "teleop", "rehearsal_speed", default=1.0, positive=True),
+        track_gain=r.number(tp, "teleop", "track_gain", default=2.0, positive=True),
+        divergence_tolerance=r.number(tp, "teleop", "divergence_tolerance", default=0.01,
+                                      positive=True),
+    )
+    master = doc.get("master")
+    if not isinstance(master, list) or not master:
+        raise r.fail("master", "missing: the operator's script, as [[master]] entries")
+    try:
+        ScriptedMaster(master)
+    except TimelineError as err:
+        key = f"master[{err.index + 1}]" + (f".{err.key}" if err.key else "")
+        raise r.fail(key, err.detail) from err
+    return TeleopTask(path=path, name=r.string(t, "task", "name"),
+                      description=r.string(t, "task", "description", default=""),
+                      model=r.string(rb, "robot", "model", default="dual_pa10"), initial_q=initial_q,
+                      config=config, duration=r.number(tp, "teleop", "duration", positive=True),
+                      master=tuple(master),
+                      force_band=r.number(th, "thresholds", "force_band", default=5.0, positive=True))
+
+
+def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
+    """Largest position [m] and rotation [rad] drift of either flange from the first sample."""
+    if len(flanges) == 0:
+        return 0.0, 0.0
+    dp = np.linalg.norm(flanges[:, :, :3, 3] - flanges[0, :, :3, 3], axis=2).max()
+    dr = max(float(np.linalg.norm(pin.log3(flanges[0, a, :3, :3].T @ F[a, :3, :3])))
+             for F in flanges for a in range(2))
+    return float(dp), dr
+
+
+def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: TeleopTask,
+                     wall_time: float) -> dict[str, Any]:
+    """The figures the Sec. VI run must show (issue 5), as a JSON-ready dict."""
+    cfg, robot = task.config, session.robot
+    t, phase = L["t"], L["phase"]
+    spans = []
+    for k in range(len(t)):
+        if k == 0 or phase[k] != phase[k - 1]:
+            spans.append({"phase": str(phase[k]), "start": float(t[k]), "end": float(t[k])})
+        spans[-1]["end"] = float(t[k] + cfg.dt)
+    out: dict[str, Any] = {"task": task.name, "solver": cfg.solver, "delay": cfg.delay,
+                           "phases": spans,
+                           "transitions": [{"t": round(x.t, 3), "from": x.old.name, "to": x.new.name,
+                                            "reason": x.reason} for x in session.transitions],
+                           "events": [{"t": round(a, 3), "event": b} for a, b in session.events]}
+    hold = [x for x in session.transitions if x.new is Phase.HOLD and x.old is Phase.COOPERATIVE]
+    if hold:
+        k = int(np.searchsorted(t, hold[0].t))
+        out["hold"] = {"t": hold[0].t, "w_virtual": L["w_virtual"][k].tolist(),
+                       "threshold": cfg.threshold, "reason": hold[0].reason}
+
+    def mask(name: str) -> np.ndarray:
+        return phase == name
+
+    prev = mask("PREVIEW")
+    if prev.any():
+        out["preview"] = {
+            "virtual_joint_motion": float(np.abs(L["q_virtual"][prev] - L["q_virtual"][prev][0]).max()),
+            "slave_joint_motion": float(np.abs(L["q_slave"][prev] - L["q_slave"][prev][0]).max()),
+            "slave_flange_motion_mm": 1e3 * _max_drift(L["flange_slave"][prev])[0],
+            "ghost_redundant_travel": (np.nanmax(L["q_ghost"][prev][:, session._jidx], axis=0)
+                                       - np.nanmin(L["q_ghost"][prev][:, session._jidx], axis=0)).tolist(),
+        }
+    reh = mask("REHEARSAL")
+    if reh.any():
+        dp, dr = _max_drift(L["flange_virtual"][reh])
+        out["rehearsal"] = {"virtual_flange_drift_mm": dp * 1e3, "virtual_flange_drift_mrad": dr * 1e3,
+                            "check": session.rehearsal_report.summary() if session.rehearsal_report
+                            else None}
+    ex = mask("EXECUTION")
+    if ex.any():
+        dp, dr = _max_drift(L["flange_slave"][ex])
+        k_end = int(np.nonzero(ex)[0][-1])
+        target = session._virtual_path.q[-1] if session._virtual_path.q else L["q_virtual"][k_end]
+        out["execution"] = {
+            "slave_flange_drift_mm": dp * 1e3, "slave_flange_drift_mrad": dr * 1e3,
+            "slave_end_error_rad": float(np.abs(L["q_slave"][k_end] - target).max()),
+            "w_slave_end": L["w_slave"][k_end].tolist(),
+        }
+    settled = t >= cfg.grasp_duration
+    hr = L["h_r"][settled, 0]
+    out["internal_force"] = {"setpoint": cfg.internal_force[0], "min": float(hr.min()),
+                             "max": float(hr.max()), "band": task.force_band,
+                             "within_band": bool(np.all(np.abs(hr - cfg.internal_force[0]) <= task.force_band))}
+    q_all = np.concatenate([L["q_slave"], L["q_virtual"]])
+    out["joint_limits_ok"] = bool(np.all(q_all >= robot.lower) and np.all(q_all <= robot.upper))
+    out["min_manipulability"] = {"slave": L["w_slave"].min(axis=0).tolist(),
+                                 "virtual": L["w_virtual"].min(axis=0).tolist()}
+    out["max_divergence_mm"] = float(np.max(L["divergence"]) * 1e3)
+    tt = L["tick_time"][np.isfinite(L["tick_time"])] * 1e6
+    out["solver_tick_us"] = {"median": float(np.median(tt)), "p99": float(np.percentile(tt, 99))}
+    out["wall_time_s"] = wall_time
+    checks = {
+        "hold_at_threshold": bool(hold) and min(out["hold"]["w_virtual"]) < cfg.threshold,
+        "still_during_preview": "preview" in out and out["preview"]["virtual_joint_motion"] == 0.0
+        and out["preview"]["slave_flange_motion_mm"] < 0.5,
+        "rehearsal_within_0.5mm": "rehearsal" in out and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
+        "execution_within_1mm": "execution" in out and out["execution"]["slave_flange_drift_mm"] <= 1.0,
+        "slave_at_rehearsed_configuration": "execution" in out
+        and out["execution"]["slave_end_error_rad"] < 0.01
+        and min(out["execution"]["w_slave_end"]) >= cfg.threshold,
+        "internal_force_in_band": out["internal_force"]["within_band"],
+        "joint_limits_ok": out["joint_limits_ok"],
+    }
+    out["checks"] = checks
+    out["passed"] = all(checks.values())
+    return out
+
+
+def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"COOPERATIVE": "#cfe8cf", "HOLD": "#f6c6c6", "REDUNDANCY": "#d9d2f0",
+               "PREVIEW": "#fde3b0", "REHEARSAL": "#c9e0f5", "EXECUTION": "#b9ebe6"}
+    t, phase = L["t"], L["phase"]
+    paths = []
+
+    def shade(ax: Any) -> None:
+        start = 0
+        for k in range(1, len(t) + 1):
+            if k == len(t) or phase[k] != phase[start]:
+                ax.axvspan(t[start], t[min(k, len(t) - 1)], color=colours.get(str(phase[start]), "w"),
+                           lw=0, zorder=0)
+                start = k
+
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8.5), sharex=True)
+    ax = axes[0]
+    shade(ax)
+    ax.plot(t, L["w_virtual"][:, 0], color="tab:blue", label="arm 1 (virtual)")
+    ax.plot(t, L["w_virtual"][:, 1], color="tab:red", label="arm 2 (virtual)")
+    ax.plot(t, L["w_slave"][:, 1], color="tab:red", ls=":", label="arm 2 (slave)")
+    ax.plot(t, L["w_ghost"][:, 1], color="tab:orange", lw=2, label="arm 2 (ghost)")
+    ax.axhline(task.config.threshold, color="k", ls="--", lw=1, label="threshold")
+    ax.set_ylabel("manipulability w")
+    ax.legend(loc="lower left", ncol=3, fontsize=8)
+    ax.set_title(f"{task.name}: phases and manipulability (link delay {task.config.delay} s)")
+    for name, c in colours.items():
+        if (phase == name).any():
+            ax.plot([], [], color=c, lw=8, label=name)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for n, c in colours.items() if (phase == n).any()]
+    ax.figure.legend(handles, [n for n in colours if (phase == n).any()], loc="upper right", ncol=6,
+                     fontsize=8)
+    ax = axes[1]
+    shade(ax)
+    j = session._jidx
+    ax.plot(t, np.degrees(L["q_virtual"][:, j[1]]), color="tab:red", label="arm 2 S3 (virtual)")
+    ax.plot(t, np.degrees(L["q_slave"][:, j[1]]), color="tab:red", ls=":", label="arm 2 S3 (slave)")
+    ax.plot(t, np.degrees(L["q_ghost"][:, j[1]]), color="tab:orange", lw=2, label="arm 2 S3 (ghost)")
+    ax.set_ylabel("S3 [deg]")
+    ax.legend(loc="lower left", fontsize=8)
+    ax = axes[2]
+    shade(ax)
+    ax.plot(t, L["h_r"][:, 0], color="k", label="internal force along x_a (slave)")
+    ax.plot(t, L["h_r_des"][:, 0], color="tab:green", ls="--", label="setpoint")
+    ax.set_ylabel("[h_r]_x [N]")
+    ax.set_xlabel("time [s]")
+    ax.set_ylim(0, 1.3 * task.config.internal_force[0])
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    p = out / "timeline.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    return paths
+
+
+def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
+                    progress: bool = True, on_tick: Any = None) -> dict[str, Any]:
+    """Run a teleoperation task headless; write log.npz, summary.json, timeline.png; return summary."""
+    import time
+
+    from tqdm import tqdm
+
+    cfg = task.config
+    if solver is not None:
+        from dataclasses import replace
+
+        if solver not in KNOWN_SOLVERS:
+            raise InvalidInput(f"unknown solver {solver!r}; accepted values: {', '.join(KNOWN_SOLVERS)}")
+        cfg = replace(cfg, solver=solver)
+        task = replace(task, config=cfg)
+    robot = load_robot(task.model)
+    session = TeleopSession(robot, ScriptedMaster(list(task.master)), cfg, task.initial_q,
+                            on_tick=on_tick)
+    total = cfg.grasp_duration + task.duration
+    t0 = time.perf_counter()
+    with tqdm(total=round(total, 2), unit="sim s", disable=not progress,
+              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
+        L = session.run(task.duration, progress=bar.update)
+    wall = time.perf_counter() - t0
+    out_dir.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out_dir / "log.npz", **L)
+    summary = summarize_teleop(session, L, task, wall)
+    summary["figures"] = [str(p) for p in _figures(L, session, task, out_dir)]
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    summary["_log"] = L
+    summary["_session"] = session
+    return summary
