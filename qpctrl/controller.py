@@ -298,7 +298,7 @@ class Controller:
                  relative_mode: object = "force", position_gamma: float = 0.5,
                  max_pose_error: tuple[float, float] = (0.02, 0.1), sensor_sign: float = 1.0,
                  tool_mass: float = TOOL.mass, tool_com: float = TOOL.com,
-                 authority_threshold: float = 0.02, degraded_tol: float = 1e-6,
+                 authority_threshold: float = 0.02, degraded_tol: float = 1e-5,
                  failure_dir: str | Path | None = None) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm (from qpctrl.load_robot), got "

@@ -17,6 +17,10 @@ from .problem import HierarchyProblem, SolveResult
 __all__ = ["DaqpHierarchy"]
 
 RHO_SOFT = 1e-14
+# When a level cannot be met, the stiff 1e-14 weight can stall DAQP (exit flag 3, zero step on
+# the soft level); such ticks are re-solved with DAQP's default weight, which meets the higher
+# levels to ~1e-9 instead of ~1e-15 (a DEGRADED tick either way).
+RHO_SOFT_DEGRADED = 1e-6
 
 
 class DaqpHierarchy:
@@ -31,13 +35,12 @@ class DaqpHierarchy:
         self._settings = {"rho_soft": RHO_SOFT, **settings}
         self._models: dict[object, object] = {}
 
-    def _setup(self, problem: HierarchyProblem) -> tuple:
+    def _setup(self, problem: HierarchyProblem) -> object:
         import daqp
 
-        n, m = problem.n, problem.m
-        sense = np.zeros(n + m, dtype=np.int32)
-        sense[n:] = 8
-        bp = np.array([n, *(n + e for e in problem.level_ends)], dtype=np.int32)
+        n = problem.n
+        sense = self._sense(problem)
+        bp = self._break_points(problem)
         problem.sync_packed()
         model = daqp.Model()
         model.setup(np.eye(n), None, problem.A, problem.packed[1].copy(), problem.packed[0].copy(),
@@ -45,6 +48,17 @@ class DaqpHierarchy:
         model.settings = self._settings
         self._models[problem.key] = model
         return model
+
+    @staticmethod
+    def _sense(problem: HierarchyProblem) -> np.ndarray:
+        sense = np.zeros(problem.n + problem.m, dtype=np.int32)
+        sense[problem.n:] = 8  # soft: each level below the bounds is a least-squares level
+        return sense
+
+    @staticmethod
+    def _break_points(problem: HierarchyProblem) -> np.ndarray:
+        n = problem.n
+        return np.array([n, *(n + e for e in problem.level_ends)], dtype=np.int32)
 
     def reset(self) -> None:
         """Forget every solver object (the next solve starts cold)."""
@@ -63,5 +77,16 @@ class DaqpHierarchy:
             # A stale active set can fail; retry once from scratch.
             model = self._setup(problem)
             x, _, flag, info = model.solve()
+        if flag != 1:
+            import daqp
+
+            iters = int(info["iterations"])
+            # one-shot hierarchy (H = None, f = None) at the default weight; the kept model may
+            # hold a stalled active set, so it is rebuilt at the next tick
+            self._models.pop(problem.key, None)
+            x, _, flag, info = daqp.solve(None, None, problem.A, problem.packed[1].copy(),
+                                          problem.packed[0].copy(), self._sense(problem),
+                                          self._break_points(problem), rho_soft=RHO_SOFT_DEGRADED)
+            info["iterations"] += iters
         return SolveResult(x if flag > 0 else None, f"exitflag {flag}", int(info["iterations"]),
                            self.path)

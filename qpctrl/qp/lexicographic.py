@@ -59,6 +59,9 @@ def lexicographic_solve(problem: HierarchyProblem, qp: QpFunction, tau: float,
         t = Ak @ x
         G_rows += [Ak, -Ak]
         h_rows += [t + tau, -(t - tau)]
+    x_last = x
     x, it = qp(eye, np.zeros(n), np.vstack(G_rows) if G_rows else None,
                np.concatenate(h_rows) if h_rows else None, None, None, problem.lb, problem.ub)
-    return x, iters + it
+    # If the min-norm step fails (bands too tight for the solver), the last level's optimum still
+    # meets every level: return it rather than nothing.
+    return (x if x is not None else x_last), iters + it

@@ -69,7 +69,7 @@ class OsqpWarm:
             l[m:] = problem.lb
             u[m:] = problem.ub
             solver.update(Ax=Ax.ravel(), l=l, u=u)
-        res = solver.solve()
+        res = solver.solve(raise_error=False)
         iters = int(res.info.iter)
         x = None if res.x is None else np.array(res.x, dtype=float)
         if str(res.info.status).startswith("solved") and hard_attempt_ok(problem, x, self.feas_tol):

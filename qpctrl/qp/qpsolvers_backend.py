@@ -16,11 +16,14 @@ __all__ = ["QpsolversBackend", "SOLVER_SETTINGS"]
 
 # Tightened settings so that the generic path is accurate (see tests/test_qp_backends.py).
 SOLVER_SETTINGS: dict[str, dict[str, object]] = {
-    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 100000},
+    "osqp": {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000,
+             "verbose": False},
     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
     "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12},
     "piqp": {"eps_abs": 1e-11, "eps_rel": 1e-11},
 }
+
+LEX_SETTINGS: dict[str, dict[str, object]] = {"proxqp": {}}
 
 # (feasibility tolerance of the hard attempt, band tau, regularisation delta) per solver.
 TOLERANCES: dict[str, tuple[float, float, float]] = {
@@ -41,6 +44,8 @@ class QpsolversBackend:
         self.name = name
         self._solve_qp = qpsolvers.solve_qp
         self._settings = {**SOLVER_SETTINGS.get(name, {}), **settings}
+        # The sequence's bands are tight; proxqp fails them at the tightened settings above.
+        self._lex_settings = {**LEX_SETTINGS.get(name, self._settings), **settings}
         self.feas_tol, self.tau, self.delta = TOLERANCES.get(name, DEFAULT_TOLERANCES)
         self._eye = np.eye(14)
         self._zero = np.zeros(14)
@@ -48,14 +53,18 @@ class QpsolversBackend:
     def reset(self) -> None:
         """Nothing is kept across ticks on this path."""
 
-    def _qp(self, P, q, G, h, A, b, lb, ub) -> tuple[np.ndarray | None, int]:
+    def _qp(self, P, q, G, h, A, b, lb, ub, lex: bool = False) -> tuple[np.ndarray | None, int]:
+        settings = self._lex_settings if lex else self._settings
         try:
-            x = self._solve_qp(P, q, G, h, A, b, lb, ub, solver=self.name, **self._settings)
+            x = self._solve_qp(P, q, G, h, A, b, lb, ub, solver=self.name, **settings)
         except Exception:  # noqa: BLE001 - a back-end error is a failed solve, reported upstream
             return None, 0
         if x is None or not np.all(np.isfinite(x)):
             return None, 0
         return np.asarray(x, dtype=float), 0
+
+    def _qp_lex(self, P, q, G, h, A, b, lb, ub) -> tuple[np.ndarray | None, int]:
+        return self._qp(P, q, G, h, A, b, lb, ub, lex=True)
 
     def solve(self, problem: HierarchyProblem) -> SolveResult:
         n = problem.n
@@ -64,6 +73,6 @@ class QpsolversBackend:
         x, _ = self._qp(eye, zero, None, None, problem.A, problem.b, problem.lb, problem.ub)
         if hard_attempt_ok(problem, x, self.feas_tol):
             return SolveResult(x, "solved", 0, self.path)
-        x, it = lexicographic_solve(problem, self._qp, self.tau, self.delta)
+        x, it = lexicographic_solve(problem, self._qp_lex, self.tau, self.delta)
         status = "solved" if x is not None else "failed"
         return SolveResult(x, status, it, self.path + "+lexicographic")
