@@ -1,0 +1,135 @@
+"""The teleoperation system end to end (a short Sec. VI run) and a refused rehearsal."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qpctrl import TaskFileError
+from qpctrl.description import DUAL_SCENE
+from qpctrl.teleop.devices.scripted import ScriptedMaster
+from qpctrl.teleop.phases import Phase
+from qpctrl.teleop.safety import SafetyLimits
+from qpctrl.teleop.scenario import load_teleop_task, run_teleop_task
+from qpctrl.teleop.session import TeleopConfig, TeleopSession
+
+# A faster Sec. VI: carry at 0.06 m/s (HOLD near 5.5 s), scrub S3 at 0.2 rad/s for 6 s.
+SHORT_SCRIPT = [
+    dict(t=0.0, until=7.0, object_twist=[0.0, 0.06, 0.0, 0.0, 0.0, 0.0]),
+    dict(t=6.5, lever="up"),
+    dict(t=6.7, duration=6.0, force_z=[0.0, -20.0]),
+    dict(t=13.0, select=True),
+    dict(t=26.0, lever="down"),
+]
+
+
+def short_config(**kw) -> TeleopConfig:
+    return replace(TeleopConfig(squeeze_time=1.0, settle_time=0.5, after_release=0.5,
+                                rehearsal_speed=1.0, delay=0.5), **kw)
+
+
+@pytest.fixture(scope="module")
+def short_run(robot):
+    session = TeleopSession(robot, ScriptedMaster(SHORT_SCRIPT), short_config(),
+                            np.array(DUAL_SCENE.nominal_q))
+    return session, session.run(28.0)
+
+
+def test_short_sec6_run_goes_through_every_phase(short_run) -> None:
+    session, L = short_run
+    seq = [tr.new for tr in session.transitions]
+    assert seq == [Phase.COOPERATIVE, Phase.HOLD, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION,
+                   Phase.COOPERATIVE], [tr.reason for tr in session.transitions]
+
+
+def test_hold_is_entered_at_the_threshold(short_run) -> None:
+    session, L = short_run
+    hold = next(tr for tr in session.transitions if tr.new is Phase.HOLD)
+    k = int(np.searchsorted(L["t"], hold.t))
+    w = L["w_virtual"][k]
+    assert 0.095 < w.min() < 0.1 and w.argmin() == 1  # arm 2, just below 0.1
+    assert "arm 2" in hold.reason
+
+
+def test_virtual_and_slave_still_during_preview_ghost_moves(short_run) -> None:
+    session, L = short_run
+    m = L["phase"] == "PREVIEW"
+    assert np.abs(L["q_virtual"][m] - L["q_virtual"][m][0]).max() == 0.0
+    fl = L["flange_slave"][m][:, :, :3, 3]
+    assert np.linalg.norm(fl - fl[0], axis=2).max() < 5e-4
+    s3 = L["q_ghost"][m][:, 7 + 2]
+    assert s3.max() - s3.min() > 0.5  # the ghost's S3 travelled
+
+
+def test_rehearsal_and_execution_keep_the_hands_still(short_run) -> None:
+    session, L = short_run
+    for phase, key, tol in (("REHEARSAL", "flange_virtual", 5e-4), ("EXECUTION", "flange_slave", 1e-3)):
+        m = L["phase"] == phase
+        p = L[key][m][:, :, :3, 3]
+        assert np.linalg.norm(p - p[0], axis=2).max() < tol, phase
+
+
+def test_slave_ends_at_the_rehearsed_configuration(short_run, robot) -> None:
+    session, L = short_run
+    k = int(np.nonzero(L["phase"] == "EXECUTION")[0][-1])
+    target = session._virtual_path.q[-1]
+    assert np.abs(L["q_slave"][k] - target).max() < 0.01
+    assert np.all(robot.manipulability(L["q_slave"][k]) >= 0.1)
+
+
+def test_internal_force_and_limits(short_run, robot) -> None:
+    session, L = short_run
+    settled = L["t"] >= session.cfg.grasp_duration
+    hr = L["h_r"][settled, 0]
+    assert np.all(np.abs(hr - 50.0) <= 5.0), (hr.min(), hr.max())
+    for key in ("q_slave", "q_virtual"):
+        assert np.all(L[key] >= robot.lower) and np.all(L[key] <= robot.upper)
+
+
+def test_refused_rehearsal_returns_to_preview(robot) -> None:
+    """A demanding check (final w >= 0.3, unreachable) refuses the path and says why."""
+    cfg = short_config(safety=SafetyLimits(min_manipulability=0.3))
+    session = TeleopSession(robot, ScriptedMaster(SHORT_SCRIPT), cfg, np.array(DUAL_SCENE.nominal_q))
+    session.run(14.5)
+    phases = [tr.new for tr in session.transitions]
+    assert Phase.REHEARSAL in phases
+    k = phases.index(Phase.REHEARSAL)
+    assert phases[k + 1] is Phase.PREVIEW
+    assert "refused" in session.transitions[k + 1].reason
+    assert session.rehearsal_report is not None and not session.rehearsal_report.ok
+    assert any("below the threshold 0.3" in r for r in session.rehearsal_report.reasons)
+    assert Phase.EXECUTION not in phases
+
+
+def test_teleop_task_file_runs_and_writes_outputs(tmp_path: Path) -> None:
+    text = Path("tasks/singularity_avoidance.toml").read_text()
+    text = text.replace("duration = 50.0", "duration = 2.0")
+    f = tmp_path / "short.toml"
+    f.write_text(text)
+    task = load_teleop_task(f)
+    s = run_teleop_task(task, tmp_path / "out", progress=False)
+    for name in ("log.npz", "summary.json", "timeline.png"):
+        assert (tmp_path / "out" / name).is_file()
+    log = np.load(tmp_path / "out" / "log.npz")
+    for key in ("t", "phase", "q_virtual", "q_slave", "qdot_slave", "w_slave", "h_r", "s3_rate_cmd",
+                "joint_names"):
+        assert key in log.files
+    assert s["joint_limits_ok"]
+
+
+@pytest.mark.parametrize("edit, match", [
+    (("[teleop]", "[teleopp]"), "unknown key"),
+    (("K_a = 0.01", "K_a = \"fast\""), "teleop.K_a.*must be a number"),
+    (("lever = \"up\"", "lever = \"sideways\""), r"master\[2\].lever"),
+    (("solver = \"daqp\"", "solver = \"gurobi\""), "unknown solver 'gurobi'"),
+])
+def test_malformed_teleop_task_files(tmp_path: Path, edit, match) -> None:
+    text = Path("tasks/singularity_avoidance.toml").read_text().replace(*edit, 1)
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(TaskFileError, match=match) as info:
+        load_teleop_task(f)
+    assert str(f) in str(info.value)
