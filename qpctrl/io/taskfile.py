@@ -293,6 +293,9 @@ def load_task(path: str | Path) -> Task:
     except tomllib.TOMLDecodeError as err:
         raise TaskFileError(f"{path}: not valid TOML: {err}") from err
     r = _Reader(path, text, doc)
+    if "teleop" in doc:
+        raise r.fail("teleop", "this is a teleoperation task file (it has a [teleop] table); load it "
+                               "with qpctrl.teleop.scenario.load_teleop_task")
     r.check_keys(doc, "", ("task", "robot", "object", "control", "grasp", "link", "thresholds",
                            "timeline"))
 

@@ -174,7 +174,8 @@ def _measure(robot: DualArm, grasp: Grasp, q: np.ndarray, w: np.ndarray,
 
 
 def run_task(task: Task, controller_factory: ControllerFactory | None = None, solver: str | None = None,
-             progress: Callable[[float], None] | None = None) -> RunResult:
+             progress: Callable[[float], None] | None = None,
+             on_tick: Callable[..., None] | None = None) -> RunResult:
     """Simulate ``task`` and return its telemetry.
 
     Args:
@@ -183,6 +184,8 @@ def run_task(task: Task, controller_factory: ControllerFactory | None = None, so
             and virtual twin); default :class:`QPSlaveController`.
         solver: override ``task.control.solver``.
         progress: called with the simulated time advanced by each tick [s].
+        on_tick: called each tick as ``on_tick(t, phase, q_virtual, q_slave, object_pose, w)``
+            (a live viewer).
     """
     if controller_factory is None:
         controller_factory = QPSlaveController
@@ -237,6 +240,8 @@ def run_task(task: Task, controller_factory: ControllerFactory | None = None, so
         L["object_slave"].append(slave.object_pose())
         L["status"].append(status)
         L["tick_time"].append(tick_time)
+        if on_tick is not None:
+            on_tick(t, op.phase, q_v, q, L["object_slave"][-1], L["w_slave"][-1])
         slave.command(qd)
         slave.step(dt)
         q_v = q_v + dt * qd_v

@@ -1,0 +1,7 @@
+"""``python -m qpctrl``: the same as the ``qpctrl`` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,164 @@
+"""The ``qpctrl`` command: run task files against the simulated slave.
+
+    qpctrl run TASKFILE [--out DIR] [--solver NAME] [--viz | --no-viz] [--delay S]
+    qpctrl demo [--out DIR]
+    qpctrl tasks
+
+``run`` shows a progress bar, prints a summary table and writes ``log.npz``, ``summary.json``, the
+PNG figures and ``replay.html`` to ``DIR`` (default ``out/<task name>/``). Exit status: 0 when every
+check of the summary passed, 1 when one failed, 2 for a bad task file or argument.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from .errors import QpctrlError
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="qpctrl", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    run = sub.add_parser("run", help="run a task file against the simulated slave")
+    run.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
+    _common(run)
+    demo = sub.add_parser("demo", help="run the paper's Sec. V experiment headless "
+                                       "(tasks/redundancy_experiment.toml)")
+    demo.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>/)")
+    demo.add_argument("--solver", default=None, help="QP solver")
+    sub.add_parser("tasks", help="list the shipped task files")
+    return p
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>/)")
+    p.add_argument("--solver", default=None,
+                   help="QP solver, overriding the task file (daqp, proxqp, osqp, quadprog, "
+                        "clarabel, piqp)")
+    p.add_argument("--viz", action=argparse.BooleanOptionalAction, default=False,
+                   help="show the run live in a Meshcat viewer (127.0.0.1 only)")
+    p.add_argument("--delay", type=float, default=None, help="link delay [s], overriding the task file")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: float | None,
+         progress: bool = True) -> int:
+    from .io.figures import write_figures
+    from .io.taskfile import KNOWN_SOLVERS, load_task
+    from .io.telemetry import summarize, summary_table, write_log, write_summary
+    from .sim.experiment import run_task
+
+    task = load_task(taskfile)
+    if solver is not None and solver not in KNOWN_SOLVERS:
+        print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
+              file=sys.stderr)
+        return 2
+    if delay is not None:
+        if delay < 0:
+            print(f"qpctrl: --delay must be >= 0 [s], got {delay}", file=sys.stderr)
+            return 2
+        task = dataclasses.replace(task, delay=delay)
+    if solver is not None:
+        task = dataclasses.replace(task, control=dataclasses.replace(task.control, solver=solver))
+    out_dir = Path(out) if out is not None else Path("out") / task.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    scene = None
+    on_tick = None
+    if viz:
+        try:
+            from .viz import Scene
+        except ImportError as err:
+            print(f"qpctrl: --viz needs the Meshcat viewer (qpctrl.viz), which cannot be imported "
+                  f"here ({err}); running without it. Install meshcat, or run with --no-viz.",
+                  file=sys.stderr)
+        else:
+            from .robot import load_robot
+
+            scene = Scene(load_robot(task.model), live=True,
+                          threshold=task.thresholds.manipulability)
+            print(f"viewer: {scene.url}")
+
+            def on_tick(t, phase, q_v, q_s, obj, w):  # noqa: ANN001
+                scene.update(t, _viz_phase(phase), q_v, q_s, object_pose=obj, manipulability=w)
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=round(task.duration, 3), unit="sim s", desc=task.name,
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} sim s "
+                              "[{elapsed}<{remaining}]")
+    try:
+        result = run_task(task, solver=task.control.solver,
+                          progress=(lambda dt: bar.update(dt)) if bar is not None else None,
+                          on_tick=on_tick)
+    finally:
+        if bar is not None:
+            bar.update(bar.total - bar.n)
+            bar.close()
+        if scene is not None:
+            scene.close()
+    log = result.log
+    log["solver"] = __import__("numpy").array(task.control.solver)
+    summary = summarize(log, task, result.wall_time)
+    files = [write_log(log, out_dir / "log.npz"), write_summary(summary, out_dir / "summary.json")]
+    files += write_figures(log, out_dir, summary)
+    replay = _replay(log, task, out_dir)
+    if replay is not None:
+        files.append(replay)
+    print(summary_table(summary))
+    print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files))
+    return 0 if summary["passed"] else 1
+
+
+def _viz_phase(phase: str) -> str:
+    """The viewer's phase for a runner phase (the grasp shows as HOLD: nothing moves)."""
+    return "HOLD" if phase == "grasp" else phase.upper()
+
+
+def _replay(log: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
+    try:
+        from .viz import write_replay
+    except ImportError as err:
+        print(f"qpctrl: replay.html skipped: the Meshcat viewer (qpctrl.viz) cannot be imported "
+              f"({err})", file=sys.stderr)
+        return None
+    from .robot import load_robot
+
+    return write_replay(out_dir / "replay.html", load_robot(task.model), log["t"],
+                        [_viz_phase(str(p)) for p in log["phase"]], log["q_virtual"],
+                        q_slave=log["q_slave"], object_pose=log["object_slave"],
+                        manipulability=log["w_slave"], title=f"qpctrl replay: {task.name}",
+                        threshold=task.thresholds.manipulability)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "run":
+            return _run(args.taskfile, args.out, args.solver, args.viz, args.delay,
+                        progress=not args.no_progress)
+        if args.command == "demo":
+            print("qpctrl demo: the paper's Sec. V experiment (tasks/redundancy_experiment.toml), "
+                  "headless")
+            return _run("redundancy_experiment", args.out, args.solver, False, None)
+        if args.command == "tasks":
+            from ._paths import tasks_dir
+
+            for p in sorted(tasks_dir().glob("*.toml")):
+                print(p)
+            return 0
+    except QpctrlError as err:
+        print(f"qpctrl: {err}", file=sys.stderr)
+        return 2
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

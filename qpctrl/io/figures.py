@@ -1,0 +1,173 @@
+"""PNG figures of a run, mirroring the seed paper's Figs. 8-10, and the phase timeline.
+
+* ``fig8_redundant_rate.png``: the redundant-axis (S3) rate the operator commanded to each arm,
+  with the measured rate;
+* ``fig9_internal_force.png``: internal force along x_a, desired and measured, whole run and a
+  zoom on interval (i) with the pass band;
+* ``fig10_hand_pose.png``: position and orientation departure of both flanges from their pose at
+  the start of interval (i) [mm, mrad];
+* ``phase_timeline.png``: phases, redundant-joint angles and manipulability.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+__all__ = ["write_figures"]
+
+_PHASE_COLOURS = {"grasp": "#f4d7a1", "hold": "#dddddd", "redundancy": "#b9dcf2",
+                  "cooperative": "#c8e6c0"}
+_ARM = ("arm 1 (right)", "arm 2 (left)")
+_ARM_COLOURS = ("#1f5fa8", "#c0392b")
+
+
+def _interval(log: dict[str, np.ndarray]) -> tuple[float, float] | None:
+    idx = np.flatnonzero(log["phase_slave"] == "redundancy")
+    if idx.size == 0:
+        return None
+    dt = float(log["dt"])
+    return float(log["t"][idx[0]]), float(log["t"][idx[-1]] + dt)
+
+
+def _shade(ax: Any, span: tuple[float, float] | None, label: bool = True) -> None:
+    if span is not None:
+        ax.axvspan(*span, color="#b9dcf2", alpha=0.35, lw=0, label="interval (i)" if label else None)
+
+
+def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, Any],
+                  ) -> list[Path]:
+    """Write the PNG figures into ``out_dir`` and return their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 11, "axes.grid": True, "grid.alpha": 0.3})
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t = log["t"]
+    span = _interval(log)
+    joint = str(summary.get("redundant_travel", {}).get("joint", "S3"))
+    j = log["redundant_index"]
+    paths = []
+
+    # Fig. 8 --------------------------------------------------------------------------------
+    fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True, constrained_layout=True)
+    for a, ax in enumerate(axes):
+        _shade(ax, span)
+        ax.plot(t, log["s3_rate_cmd"][:, a], color=_ARM_COLOURS[a], lw=2.2,
+                label=f"commanded (master arm {a + 1})")
+        ax.plot(t, log["qdot_slave"][:, j[a]], color="k", lw=0.9, ls="--", label="measured (slave)")
+        ax.set_ylabel(f"{joint} rate [rad/s]")
+        ax.set_title(f"{_ARM[a]}", loc="left", fontsize=11)
+        ax.legend(loc="upper right", fontsize=9)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"Fig. 8 - {joint} angular velocity commanded from the master arms")
+    paths.append(out_dir / "fig8_redundant_rate.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    # Fig. 9 --------------------------------------------------------------------------------
+    hr, hd = log["h_r"][:, 0], log["h_r_des"][:, 0]
+    band = float(summary.get("checks", {}).get("internal_force_band", {}).get("limit", 3.0))
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True,
+                                   gridspec_kw={"width_ratios": [1.2, 1]})
+    _shade(ax0, span)
+    ax0.plot(t, hd, color="0.4", lw=2, ls="--", label="desired")
+    ax0.plot(t, hr, color=_ARM_COLOURS[0], lw=1.4, label="measured")
+    ax0.set_xlabel("time [s]")
+    ax0.set_ylabel("internal force along $x_a$ [N]")
+    ax0.set_title("whole run (grasp squeeze, then hold)", loc="left", fontsize=11)
+    ax0.legend(loc="lower right", fontsize=9)
+    if span is not None:
+        m = (t >= span[0]) & (t < span[1])
+        sp = float(np.median(hd[m]))
+        ax1.axhspan(sp - band, sp + band, color="#c8e6c0", alpha=0.5, label=f"pass band +/-{band:g} N")
+        ax1.axhspan(sp - 1, sp + 1, color="#8fcf87", alpha=0.5, label="+/-1 N")
+        ax1.plot(t[m], hd[m], color="0.4", lw=2, ls="--", label="desired")
+        ax1.plot(t[m], hr[m], color=_ARM_COLOURS[0], lw=1.4, label="measured")
+        ax1.set_ylim(sp - 1.6 * band, sp + 1.6 * band)
+        f = summary.get("internal_force_during_motion", {})
+        if f:
+            ax1.set_title(f"interval (i): {f['min']:.2f} .. {f['max']:.2f} N", loc="left",
+                          fontsize=11)
+        ax1.set_xlabel("time [s]")
+        ax1.legend(loc="lower right", fontsize=9)
+    fig.suptitle("Fig. 9 - internal force in the direction of $x_a$")
+    paths.append(out_dir / "fig9_internal_force.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    # Fig. 10 -------------------------------------------------------------------------------
+    F = log["flange_slave"]
+    i0 = int(np.flatnonzero(t >= span[0])[0]) if span is not None else 0
+    dp = (F[:, :, :3, 3] - F[i0][None, :, :3, 3]) * 1e3
+    dr = np.array([[pin.log3(F[i0, a, :3, :3].T @ F[k, a, :3, :3]) for a in range(2)]
+                   for k in range(len(t))]) * 1e3
+    dr = np.einsum("aij,kaj->kai", F[i0, :, :3, :3], dr)  # world axes
+    lim_p = float(summary.get("checks", {}).get("flange_position_drift", {}).get("limit", 1e-3)) * 1e3
+    lim_r = float(summary.get("checks", {}).get("flange_orientation_drift", {}).get("limit", 1e-3)) * 1e3
+    fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True, constrained_layout=True)
+    comp = ("x", "y", "z")
+    cc = ("#1b9e77", "#d95f02", "#7570b3")
+    sel = slice(i0, None)
+    for a in range(2):
+        for row, (data, unit, lim) in enumerate(((dp, "mm", lim_p), (dr, "mrad", lim_r))):
+            ax = axes[row, a]
+            _shade(ax, span, label=False)
+            for c in range(3):
+                ax.plot(t[sel], data[sel, a, c], color=cc[c], lw=1.3, label=comp[c])
+            ax.axhline(lim, color="r", lw=1, ls=":", label=f"limit +/-{lim:g}")
+            ax.axhline(-lim, color="r", lw=1, ls=":")
+            ax.set_ylim(-1.3 * lim, 1.3 * lim)
+            what = "position" if row == 0 else "orientation"
+            ax.set_ylabel(f"{what} change [{unit}]")
+            ax.set_title(f"{_ARM[a]} flange {what}", loc="left", fontsize=11)
+            ax.legend(loc="upper right", fontsize=8, ncol=4)
+        axes[1, a].set_xlabel("time [s]")
+    fig.suptitle("Fig. 10 - flange pose change from the start of interval (i), world axes")
+    paths.append(out_dir / "fig10_hand_pose.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    # phase timeline ------------------------------------------------------------------------
+    fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True,
+                                        gridspec_kw={"height_ratios": [0.6, 1.2, 1]})
+    for lane, key in ((1, "phase"), (0, "phase_slave")):
+        for s in _spans(t, log[key], float(log["dt"])):
+            ax0.barh(lane, s[2] - s[1], left=s[1], color=_PHASE_COLOURS.get(s[0], "#eeeeee"),
+                     edgecolor="k", lw=0.5)
+            if s[2] - s[1] > 0.06 * (t[-1] - t[0]):
+                ax0.text(0.5 * (s[1] + s[2]), lane, s[0], ha="center", va="center", fontsize=9)
+    ax0.set_yticks([0, 1], ["slave", "master"])
+    ax0.grid(False)
+    ax0.set_title("phases", loc="left", fontsize=11)
+    for a in range(2):
+        ax1.plot(t, log["q_slave"][:, j[a]], color=_ARM_COLOURS[a], lw=1.6, label=f"{_ARM[a]} slave")
+        ax1.plot(t, log["q_virtual"][:, j[a]], color=_ARM_COLOURS[a], lw=0.9, ls="--",
+                 label=f"{_ARM[a]} virtual")
+        ax2.plot(t, log["w_slave"][:, a], color=_ARM_COLOURS[a], lw=1.6, label=_ARM[a])
+    ax1.set_ylabel(f"{joint} [rad]")
+    ax1.legend(loc="upper right", fontsize=8, ncol=2)
+    ax2.set_ylabel("manipulability w")
+    ax2.set_xlabel("time [s]")
+    ax2.legend(loc="lower right", fontsize=8)
+    fig.suptitle("Phase timeline")
+    paths.append(out_dir / "phase_timeline.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def _spans(t: np.ndarray, phase: np.ndarray, dt: float) -> list[tuple[str, float, float]]:
+    out: list[list[Any]] = []
+    for i, p in enumerate(phase):
+        if out and out[-1][0] == p:
+            out[-1][2] = float(t[i] + dt)
+        else:
+            out.append([str(p), float(t[i]), float(t[i] + dt)])
+    return [(a, b, c) for a, b, c in out]

@@ -1,0 +1,83 @@
+"""`qpctrl run` end to end: a short Sec. V run (a few simulated seconds) and its outputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from qpctrl.cli import main
+
+SHORT_SEC5 = """
+[task]
+name = "short_sec5"
+[control]
+dt = 0.01
+relative_mode = ["force", "position", "position", "position", "position", "position"]
+internal_force = [50.0, 0, 0, 0, 0, 0]
+[grasp]
+squeeze_time = 0.8
+settle_time = 0.3
+after_release = 0.4
+[[timeline]]
+phase = "redundancy"
+duration = 1.2
+profile = "sine"
+redundant_rate = [0.3, 0.3]
+[[timeline]]
+phase = "redundancy"
+duration = 2.4
+profile = "sine"
+redundant_rate = [-0.3, -0.3]
+[[timeline]]
+phase = "hold"
+duration = 0.2
+"""
+
+LOG_KEYS = ("t", "phase", "q_virtual", "q_slave", "qdot_slave", "w_slave", "h_r", "s3_rate_cmd",
+            "joint_names")
+
+
+def test_short_sec5_run(tmp_path, capsys):
+    task = tmp_path / "short.toml"
+    task.write_text(SHORT_SEC5)
+    out = tmp_path / "out"
+    code = main(["run", str(task), "--out", str(out), "--no-progress", "--no-viz"])
+    printed = capsys.readouterr().out
+    assert "ALL CHECKS PASSED" in printed and str(out) in printed
+    assert code == 0
+    log = np.load(out / "log.npz")
+    n = log["t"].size
+    for key in LOG_KEYS:
+        assert key in log.files, key
+    assert log["q_slave"].shape == (n, 14) and log["w_slave"].shape == (n, 2)
+    assert log["h_r"].shape == (n, 6) and log["s3_rate_cmd"].shape == (n, 2)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["passed"]
+    f = s["internal_force_during_motion"]
+    assert 49.0 < f["min"] and f["max"] < 51.0
+    assert max(s["flange_drift_during_motion"]["position"]) < 1e-3
+    assert max(s["flange_drift_during_motion"]["orientation"]) < 1e-3
+    assert min(s["redundant_travel"]["plus"]) > 0.2 and max(s["redundant_travel"]["minus"]) < -0.2
+    assert s["joint_limit_margin"]["min"] > 0
+    for fig in ("fig8_redundant_rate.png", "fig9_internal_force.png", "fig10_hand_pose.png",
+                "phase_timeline.png"):
+        assert (out / fig).stat().st_size > 10_000
+
+
+def test_module_entry_point_reports_bad_task_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[task]\nname = "x"\n[control]\ndt = "fast"\n[[timeline]]\nphase = "hold"\n'
+                   "duration = 1.0\n")
+    proc = subprocess.run([sys.executable, "-m", "qpctrl", "run", str(bad), "--no-progress"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert f"{bad}:4" in proc.stderr and "control.dt" in proc.stderr
+
+
+def test_unknown_solver_flag(tmp_path, capsys):
+    assert main(["run", "redundancy_experiment", "--solver", "gurobi", "--no-progress",
+                 "--out", str(tmp_path)]) == 2
+    assert "accepted: daqp" in capsys.readouterr().err

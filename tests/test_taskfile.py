@@ -1,0 +1,94 @@
+"""Task files: the shipped ones load, and every kind of mistake names the file, key and line."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from qpctrl import TaskFileError
+from qpctrl._paths import tasks_dir
+from qpctrl.io import load_task
+
+GOOD = """\
+[task]
+name = "t"
+
+[control]
+solver = "daqp"
+dt = 0.01
+internal_force = [50.0, 0, 0, 0, 0, 0]
+
+[[timeline]]
+phase = "hold"
+duration = 1.0
+
+[[timeline]]
+phase = "redundancy"
+duration = 2.0
+profile = "sine"
+redundant_rate = [0.1, -0.1]
+"""
+
+
+def _write(tmp_path, text, name="task.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_shipped_tasks_load():
+    files = [f for f in sorted(tasks_dir().glob("*.toml"))
+             if "[teleop]" not in f.read_text()]  # teleop files have their own loader
+    assert files
+    for f in files:
+        task = load_task(f)
+        assert task.timeline and task.duration > 0
+
+
+def test_sec5_task_moves_s3_at_least_0_2_rad_each_way():
+    task = load_task("redundancy_experiment")
+    travel = sum((s.travel() for s in task.timeline if s.phase == "redundancy"), start=0.0)
+    moves = [s.travel() for s in task.timeline if s.phase == "redundancy"]
+    assert max(m[0] for m in moves) >= 0.2 and min(m[0] for m in moves) <= -0.2
+    assert abs(travel).max() < 1e-9  # and comes back
+
+
+def test_good_file(tmp_path):
+    task = load_task(_write(tmp_path, GOOD))
+    assert task.control.internal_force[0] == 50.0
+    assert task.timeline[1].redundant_rate == (0.1, -0.1)
+    assert task.timeline[1].line == 13
+
+
+@pytest.mark.parametrize("old,new,key,line,words", [
+    ('dt = 0.01\n', '', "control.dt", 4, "missing"),                                  # missing key
+    ('dt = 0.01', 'dt = "fast"', "control.dt", 6, "must be a number"),                # wrong type
+    ('solver = "daqp"', 'solver = "gurobi"', "control.solver", 5, "accepted: daqp"),  # unknown solver
+    ('phase = "hold"', 'phase = "dance"', "timeline[1].phase", 10, "accepted: hold"),  # bad timeline
+    ('duration = 1.0', 'duration = -1.0', "timeline[1].duration", 11, "> 0"),
+    ('phase = "hold"\n', 'phase = "hold"\nredundant_rate = [0.1, 0.1]\n',
+     "timeline[1].redundant_rate", 11, "only a \"redundancy\" entry"),
+    ('redundant_rate = [0.1, -0.1]', 'redundant_rate = [0.1]', "timeline[2].redundant_rate", 17,
+     "list of 2 numbers"),
+    ('profile = "sine"', 'profile = "zigzag"', "timeline[2].profile", 16, "accepted: constant"),
+    ('[task]', '[tsk]', "tsk", 1, "unknown key"),
+])
+def test_malformed(tmp_path, old, new, key, line, words):
+    assert old in GOOD
+    path = _write(tmp_path, GOOD.replace(old, new, 1))
+    with pytest.raises(TaskFileError) as err:
+        load_task(path)
+    msg = str(err.value)
+    assert str(path) in msg and f"key {key!r}" in msg and words in msg, msg
+    assert re.search(rf"{re.escape(str(path))}:{line}\b", msg), msg
+    assert isinstance(err.value, ValueError)
+
+
+def test_no_timeline_and_syntax_error(tmp_path):
+    with pytest.raises(TaskFileError, match="timeline.*missing"):
+        load_task(_write(tmp_path, GOOD.split("[[timeline]]")[0]))
+    with pytest.raises(TaskFileError, match=r"not valid TOML.*line 2"):
+        load_task(_write(tmp_path, "[task]\nname = \n"))
+    with pytest.raises(TaskFileError, match="no such task file"):
+        load_task(tmp_path / "absent.toml")
