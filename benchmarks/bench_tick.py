@@ -1,0 +1,213 @@
+"""Per-tick cost of the QP controller against the closed form and mink, in one run.
+
+Run with ``make bench`` (or ``python benchmarks/bench_tick.py [--ticks N] [--json PATH]``).
+Every row times the same two-arm problem near the nominal grasp: both arms, redundancy mode
+(S3 rates +-0.1 rad/s) unless the row says otherwise, consecutive ticks along the resulting
+trajectory so that warm starts are what a real loop sees. Prints a table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import platform
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import qpctrl  # noqa: E402
+from qpctrl.closed_form import dual_arm_law, fast_dual_arm_law  # noqa: E402
+from qpctrl.cooperative import nominal_grasp, stick_tip_jacobians  # noqa: E402
+from qpctrl.description import DUAL_SCENE  # noqa: E402
+
+
+def _time(fn, ticks: int, warmup: int = 200) -> np.ndarray:
+    for _ in range(warmup):
+        fn()
+    out = np.empty(ticks)
+    gc.disable()
+    try:
+        for i in range(ticks):
+            t0 = time.perf_counter()
+            fn()
+            out[i] = time.perf_counter() - t0
+    finally:
+        gc.enable()
+    return out * 1e6  # [us]
+
+
+def _trajectory(robot, n: int) -> np.ndarray:
+    """Configurations visited by n redundancy ticks from the nominal grasp (a real loop's input)."""
+    ctrl = qpctrl.Controller(robot)
+    q = np.array(DUAL_SCENE.nominal_q)
+    qs = np.empty((n, 14))
+    for i in range(n):
+        qs[i] = q
+        sign = 1.0 if (i // 500) % 2 == 0 else -1.0
+        q = q + ctrl.dt * ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None,
+                                                      (0.1 * sign, -0.1 * sign))).qdot
+    return qs
+
+
+def _cycle(qs: np.ndarray):
+    state = {"i": 0}
+    n = len(qs)
+
+    def nxt() -> np.ndarray:
+        i = state["i"]
+        state["i"] = (i + 1) % n
+        return qs[i]
+    return nxt
+
+
+def bench(ticks: int) -> dict:
+    robot = qpctrl.load_robot("dual_pa10")
+    grasp = nominal_grasp(robot)
+    qs = _trajectory(robot, 2000)
+    rates = np.array([0.1, -0.1])
+    zero6 = np.zeros(6)
+    kin_state = robot.new_state()
+    rows: dict[str, np.ndarray] = {}
+
+    nxt = _cycle(qs)
+    rows["kinematics only (Pinocchio pass + stick-tip Jacobians)"] = _time(
+        lambda: stick_tip_jacobians(*(lambda k: (k.world_T_hand, k.J_hand))(
+            robot.kinematics(nxt(), out=kin_state, validate=False)), grasp.sticks), ticks)
+
+    kin = robot.kinematics(qs[0], out=kin_state, validate=False)
+    J_tip = stick_tip_jacobians(kin.world_T_hand, kin.J_hand, grasp.sticks)
+    S1, S2 = np.zeros((6, 6)), np.eye(14)
+
+    def cf_fast_kin():
+        k = robot.kinematics(nxt(), out=kin_state, validate=False)
+        Jt = stick_tip_jacobians(k.world_T_hand, k.J_hand, grasp.sticks)
+        return fast_dual_arm_law(Jt, zero6, zero6, rates, 2, True)
+
+    def cf_pinv_kin():
+        k = robot.kinematics(nxt(), out=kin_state, validate=False)
+        Jt = stick_tip_jacobians(k.world_T_hand, k.J_hand, grasp.sticks)
+        return dual_arm_law(Jt, zero6, zero6, S1, S2, rates, robust=True)
+
+    rows["closed form, fast numpy, with kinematics"] = _time(cf_fast_kin, ticks)
+    rows["closed form, fast numpy, without kinematics"] = _time(
+        lambda: fast_dual_arm_law(J_tip, zero6, zero6, rates, 2, True), ticks)
+    rows["closed form, np.linalg.pinv, with kinematics"] = _time(cf_pinv_kin, ticks)
+    rows["closed form, np.linalg.pinv, without kinematics"] = _time(
+        lambda: dual_arm_law(J_tip, zero6, zero6, S1, S2, rates, robust=True), ticks)
+
+    red = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1))
+    coop = qpctrl.Command(qpctrl.Mode.COOPERATIVE, np.array([0.0, 0.0, 0.01, 0.0, 0.0, 0.0]))
+    solve_only: dict[str, np.ndarray] = {}
+    cases = [(s, "fast") for s in qpctrl.available_solvers()]
+    cases += [(s, "generic") for s in ("daqp", "proxqp", "osqp") if s in qpctrl.available_solvers()]
+    for solver, path in cases:
+        ctrl = qpctrl.Controller(robot, solver=solver, qp_path=path)
+        n = ticks if solver in ("daqp", "proxqp", "quadprog", "piqp") else max(ticks // 5, 200)
+        nxt = _cycle(qs)
+        last = {}
+
+        def tick(ctrl=ctrl, nxt=nxt, last=last):
+            last["t"] = ctrl.step(nxt(), red)
+        label = ctrl._backend.path if path == "fast" else "generic"
+        rows[f"Controller.step, {solver} ({label}), full tick"] = _time(tick, n)
+        if solver == "daqp" and path == "fast":
+            nxt2 = _cycle(qs)
+            rows["Controller.step, daqp (native-hierarchy), cooperative mode"] = _time(
+                lambda ctrl=ctrl, nxt2=nxt2: ctrl.step(nxt2(), coop), n)
+            wr = np.zeros((2, 6))
+            rows["Controller.step, daqp (native-hierarchy), with wrenches"] = _time(
+                lambda ctrl=ctrl, nxt2=nxt2: ctrl.step(nxt2(), red, wr), n)
+            ctrl_s = qpctrl.Controller(robot)
+            nxt3 = _cycle(qs)
+            solve_t = []
+
+            def tick_s():
+                solve_t.append(ctrl_s.step(nxt3(), red).timings.solve)
+            _time(tick_s, n)
+            solve_only["daqp solve only (inside the tick)"] = np.array(solve_t[-n:]) * 1e6
+
+    rows.update(solve_only)
+    rows["mink 1.3 solve_ik, two frame tasks, daqp"] = _bench_mink(robot, qs, ticks)
+
+    ref = "closed form, fast numpy, with kinematics"
+    default = "Controller.step, daqp (native-hierarchy), full tick"
+    mink = "mink 1.3 solve_ik, two frame tasks, daqp"
+    table = {k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99)),
+                 "n": int(len(v))} for k, v in rows.items()}
+    for v in table.values():
+        v["ratio_to_fast_closed_form"] = v["median_us"] / table[ref]["median_us"]
+    return {
+        "machine": {"python": platform.python_version(), "platform": platform.platform(),
+                    "processor": platform.processor()},
+        "reference": ref,
+        "results": table,
+        "targets": {
+            "default_tick_over_fast_closed_form": table[default]["median_us"] / table[ref]["median_us"],
+            "default_tick_over_mink": table[default]["median_us"] / table[mink]["median_us"],
+            "default_tick_p99_us": table[default]["p99_us"],
+        },
+    }
+
+
+def _bench_mink(robot, qs, ticks) -> np.ndarray:
+    """mink's solve_ik on the same two arms: a FrameTask on each hand site, daqp."""
+    try:
+        import mink
+        import mujoco
+    except ImportError:  # pragma: no cover
+        return np.array([np.nan])
+    model = mujoco.MjModel.from_xml_path(str(ROOT / "models" / "dual_pa10" / "dual_pa10.xml"))
+    cfg = mink.Configuration(model)
+    # our joint order -> MuJoCo qpos addresses
+    adr = np.array([model.jnt_qposadr[model.joint(n).id] for n in robot.joint_names])
+    tasks = [mink.FrameTask(f"{p}hand", "site", position_cost=1.0, orientation_cost=1.0)
+             for p in ("r_", "l_")]
+    qpos = np.zeros(model.nq)
+    qpos[adr] = qs[0]
+    cfg.update(qpos)
+    for t in tasks:
+        t.set_target_from_configuration(cfg)
+    nxt = _cycle(qs)
+    dt = 0.001
+
+    def step():
+        qpos[adr] = nxt()
+        cfg.update(qpos)
+        mink.solve_ik(cfg, tasks, dt, solver="daqp", damping=1e-12)
+    return _time(step, max(ticks // 2, 200))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=5000, help="timed ticks per row")
+    parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results.json")
+    args = parser.parse_args(argv)
+    warnings.simplefilter("ignore")
+    res = bench(args.ticks)
+    ref = res["results"][res["reference"]]["median_us"]
+    width = max(len(k) for k in res["results"])
+    print(f"| {'path'.ljust(width)} | median [us] | p99 [us] | / fast closed form |")
+    print(f"|{'-' * (width + 2)}|------------:|---------:|-------------------:|")
+    for k, v in res["results"].items():
+        print(f"| {k.ljust(width)} | {v['median_us']:11.1f} | {v['p99_us']:8.1f} | "
+              f"{v['median_us'] / ref:18.2f} |")
+    t = res["targets"]
+    print(f"\ndefault tick / fast closed form (with kinematics): "
+          f"{t['default_tick_over_fast_closed_form']:.2f} (target <= 1)")
+    print(f"default tick / mink solve_ik: {t['default_tick_over_mink']:.2f} (target <= 0.33)")
+    print(f"default tick p99: {t['default_tick_p99_us']:.1f} us (target < 100)")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(res, indent=2))
+    print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
