@@ -64,7 +64,7 @@ def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, 
         ax.plot(t, log["qdot_slave"][:, j[a]], color="k", lw=0.9, ls="--", label="measured (slave)")
         ax.set_ylabel(f"{joint} rate [rad/s]")
         ax.set_title(f"{_ARM[a]}", loc="left", fontsize=11)
-        ax.legend(loc="upper right", fontsize=9)
+        ax.legend(loc="upper left", fontsize=9)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"Fig. 8 - {joint} angular velocity commanded from the master arms")
     paths.append(out_dir / "fig8_redundant_rate.png")
@@ -141,7 +141,7 @@ def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, 
         for s in _spans(t, log[key], float(log["dt"])):
             ax0.barh(lane, s[2] - s[1], left=s[1], color=_PHASE_COLOURS.get(s[0], "#eeeeee"),
                      edgecolor="k", lw=0.5)
-            if s[2] - s[1] > 0.06 * (t[-1] - t[0]):
+            if s[2] - s[1] > 0.04 * (t[-1] - t[0]):
                 ax0.text(0.5 * (s[1] + s[2]), lane, s[0], ha="center", va="center", fontsize=9)
     ax0.set_yticks([0, 1], ["slave", "master"])
     ax0.grid(False)
