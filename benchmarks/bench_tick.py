@@ -123,12 +123,12 @@ def bench(ticks: int) -> dict:
                 lambda ctrl=ctrl, nxt2=nxt2: ctrl.step(nxt2(), coop), n)
             wr = np.zeros((2, 6))
             rows["Controller.step, daqp (native-hierarchy), with wrenches"] = _time(
-                lambda ctrl=ctrl, nxt2=nxt2: ctrl.step(nxt2(), red, wr), n)
+                lambda ctrl=ctrl, nxt2=nxt2, wr=wr: ctrl.step(nxt2(), red, wr), n)
             ctrl_s = qpctrl.Controller(robot)
             nxt3 = _cycle(qs)
             solve_t = []
 
-            def tick_s():
+            def tick_s(solve_t=solve_t, ctrl_s=ctrl_s, nxt3=nxt3):
                 solve_t.append(ctrl_s.step(nxt3(), red).timings.solve)
             _time(tick_s, n)
             solve_only["daqp solve only (inside the tick)"] = np.array(solve_t[-n:]) * 1e6
