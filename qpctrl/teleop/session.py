@@ -38,7 +38,7 @@ from ..cooperative import cooperative_kinematics, internal_wrench_in_object, nom
 from ..robot import DualArm
 from ..sim.slave import MujocoSlave
 from .link import DelayLine
-from .master import MasterDevice, redundant_rates_from_forces
+from .master import MasterDevice, MasterInput, redundant_rates_from_forces
 from .phases import PHASES, Phase, RehearsalOutcome, Signals, next_phase, update_held
 from .safety import SafetyLimits, SafetyReport, check_path
 
@@ -182,6 +182,7 @@ class TeleopSession:
         self.on_tick = on_tick
 
         self.t = 0.0
+        self.last_input: MasterInput | None = None
         self.phase = Phase.HOLD  # during the grasp; COOPERATIVE once the grasp has settled
         self.q_virtual = np.array(q0, dtype=float)
         self.q_ghost: np.ndarray | None = None
@@ -263,6 +264,7 @@ class TeleopSession:
         """One tick of the whole system."""
         cfg, dt, t = self.cfg, self.cfg.dt, self.t
         inp = self.master.read(max(0.0, t - cfg.grasp_duration))
+        self.last_input = inp
         in_grasp = t < cfg.grasp_duration
         w_v = tuple(float(x) for x in self.robot.manipulability(self.q_virtual))
         self.held = update_held(self.held, w_v, cfg.threshold, cfg.hysteresis)  # type: ignore[arg-type]
