@@ -27,8 +27,8 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a task file against the simulated slave")
     run.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
     _common(run)
-    demo = sub.add_parser("demo", help="run the paper's Sec. V experiment headless "
-                                       "(tasks/redundancy_experiment.toml)")
+    demo = sub.add_parser("demo", help="run the paper's Sec. VI scenario headless "
+                                       "(tasks/singularity_avoidance.toml)")
     demo.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>/)")
     demo.add_argument("--solver", default=None, help="QP solver")
     sub.add_parser("tasks", help="list the shipped task files")
@@ -53,6 +53,14 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     from .io.telemetry import summarize, summary_table, write_log, write_summary
     from .sim.experiment import run_task
 
+    from .teleop.scenario import is_teleop_task
+
+    if solver is not None and solver not in KNOWN_SOLVERS:
+        print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
+              file=sys.stderr)
+        return 2
+    if is_teleop_task(taskfile):
+        return _run_teleop(taskfile, out, solver, viz, delay, progress)
     task = load_task(taskfile)
     if solver is not None and solver not in KNOWN_SOLVERS:
         print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
@@ -117,6 +125,56 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     return 0 if summary["passed"] else 1
 
 
+def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
+                delay: float | None, progress: bool) -> int:
+    """A teleoperation task file (``[teleop]``, the paper's Sec. VI): the whole phase machine."""
+    from .robot import load_robot
+    from .teleop.scenario import load_teleop_task, run_teleop_task, summary_lines
+
+    task = load_teleop_task(taskfile)
+    if delay is not None:
+        if delay < 0:
+            print(f"qpctrl: --delay must be >= 0 [s], got {delay}", file=sys.stderr)
+            return 2
+        task = dataclasses.replace(task, config=dataclasses.replace(task.config, delay=delay))
+    out_dir = Path(out) if out is not None else Path("out") / task.name
+    robot = load_robot(task.model)
+    scene, on_tick = None, None
+    if viz:
+        try:
+            from .viz import Scene
+        except ImportError as err:
+            print(f"qpctrl: --viz needs qpctrl.viz ({err}); running without it.", file=sys.stderr)
+        else:
+            scene = Scene(robot, live=True, threshold=task.config.threshold)
+            print(f"viewer: {scene.url}")
+
+            def on_tick(s) -> None:  # noqa: ANN001
+                scene.update(s.t, s.phase.name, s.q_virtual, s.log["q_slave"][-1], s.q_ghost,
+                             s.log["object_slave"][-1], s.log["w_virtual"][-1])
+    try:
+        summary = run_teleop_task(task, out_dir, solver=solver, progress=progress, on_tick=on_tick)
+    finally:
+        if scene is not None:
+            scene.close()
+    log = summary.pop("_log")
+    summary.pop("_session")
+    files = [out_dir / "log.npz", out_dir / "summary.json"] + [Path(f) for f in summary["figures"]]
+    try:
+        from .viz import write_replay
+    except ImportError as err:
+        print(f"qpctrl: replay.html skipped: qpctrl.viz cannot be imported ({err})", file=sys.stderr)
+    else:
+        ghost = log["q_ghost"]
+        files.append(write_replay(out_dir / "replay.html", robot, log["t"], list(log["phase"]),
+                                  log["q_virtual"], q_slave=log["q_slave"], q_ghost=ghost,
+                                  object_pose=log["object_slave"], manipulability=log["w_virtual"],
+                                  title=f"qpctrl replay: {task.name}", threshold=task.config.threshold))
+    print("\n".join(summary_lines(summary)))
+    print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files))
+    return 0 if summary["passed"] else 1
+
+
 def _viz_phase(phase: str) -> str:
     """The viewer's phase for a runner phase (the grasp shows as HOLD: nothing moves)."""
     return "HOLD" if phase == "grasp" else phase.upper()
@@ -145,9 +203,9 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args.taskfile, args.out, args.solver, args.viz, args.delay,
                         progress=not args.no_progress)
         if args.command == "demo":
-            print("qpctrl demo: the paper's Sec. V experiment (tasks/redundancy_experiment.toml), "
-                  "headless")
-            return _run("redundancy_experiment", args.out, args.solver, False, None)
+            print("qpctrl demo: the paper's Sec. VI singularity avoidance "
+                  "(tasks/singularity_avoidance.toml), headless")
+            return _run("singularity_avoidance", args.out, args.solver, False, None)
         if args.command == "tasks":
             from ._paths import tasks_dir
 

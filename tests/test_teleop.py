@@ -133,3 +133,18 @@ def test_malformed_teleop_task_files(tmp_path: Path, edit, match) -> None:
     with pytest.raises(TaskFileError, match=match) as info:
         load_teleop_task(f)
     assert str(f) in str(info.value)
+
+
+def test_cli_routes_teleop_task_files(tmp_path: Path, capsys) -> None:
+    from qpctrl.cli import main
+
+    text = Path("tasks/singularity_avoidance.toml").read_text().replace("duration = 50.0", "duration = 1.0")
+    f = tmp_path / "short.toml"
+    f.write_text(text)
+    code = main(["run", str(f), "--out", str(tmp_path / "out"), "--no-progress", "--delay", "0.2"])
+    out = capsys.readouterr().out
+    assert "internal force" in out and "outputs in" in out
+    assert (tmp_path / "out" / "replay.html").is_file()
+    assert code == 1  # a 1 s run never reaches HOLD: the summary's checks say so
+    summary = __import__("json").loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["delay"] == 0.2 and not summary["checks"]["hold_at_threshold"]

@@ -30,7 +30,8 @@ from .devices.scripted import ScriptedMaster, TimelineError
 from .phases import Phase
 from .session import TeleopConfig, TeleopSession
 
-__all__ = ["TeleopTask", "is_teleop_task", "load_teleop_task", "run_teleop_task", "summarize_teleop"]
+__all__ = ["TeleopTask", "is_teleop_task", "load_teleop_task", "run_teleop_task", "summarize_teleop",
+           "summary_lines"]
 
 
 @dataclass(frozen=True)
@@ -186,6 +187,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
         out["execution"] = {
             "slave_flange_drift_mm": dp * 1e3, "slave_flange_drift_mrad": dr * 1e3,
             "slave_end_error_rad": float(np.abs(L["q_slave"][k_end] - target).max()),
+            "slave_end_redundant_error_rad": float(np.abs(L["q_slave"][k_end] - target)[session._jidx].max()),
             "w_slave_end": L["w_slave"][k_end].tolist(),
         }
     settled = t >= cfg.grasp_duration
@@ -208,7 +210,8 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
         "rehearsal_within_0.5mm": "rehearsal" in out and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
         "execution_within_1mm": "execution" in out and out["execution"]["slave_flange_drift_mm"] <= 1.0,
         "slave_at_rehearsed_configuration": "execution" in out
-        and out["execution"]["slave_end_error_rad"] < 0.01
+        and out["execution"]["slave_end_redundant_error_rad"] < 5e-3
+        and out["execution"]["slave_end_error_rad"] < 0.02
         and min(out["execution"]["w_slave_end"]) >= cfg.threshold,
         "internal_force_in_band": out["internal_force"]["within_band"],
         "joint_limits_ok": out["joint_limits_ok"],
@@ -229,11 +232,15 @@ def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask,
     t, phase = L["t"], L["phase"]
     paths = []
 
+    colours["GRASP"] = "#e4e4e4"
+    grasp_end = task.config.grasp_duration
+    labels = np.where(t < grasp_end, "GRASP", phase)  # the grasp runs in HOLD: show it apart
+
     def shade(ax: Any) -> None:
         start = 0
         for k in range(1, len(t) + 1):
-            if k == len(t) or phase[k] != phase[start]:
-                ax.axvspan(t[start], t[min(k, len(t) - 1)], color=colours.get(str(phase[start]), "w"),
+            if k == len(t) or labels[k] != labels[start]:
+                ax.axvspan(t[start], t[min(k, len(t) - 1)], color=colours.get(str(labels[start]), "w"),
                            lw=0, zorder=0)
                 start = k
 
@@ -246,14 +253,13 @@ def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask,
     ax.plot(t, L["w_ghost"][:, 1], color="tab:orange", lw=2, label="arm 2 (ghost)")
     ax.axhline(task.config.threshold, color="k", ls="--", lw=1, label="threshold")
     ax.set_ylabel("manipulability w")
-    ax.legend(loc="lower left", ncol=3, fontsize=8)
+    ax.legend(loc="upper right", ncol=5, fontsize=8, framealpha=0.9)
+    ax.set_ylim(0.09, 1.15 * np.nanmax(L["w_virtual"]))
     ax.set_title(f"{task.name}: phases and manipulability (link delay {task.config.delay} s)")
-    for name, c in colours.items():
-        if (phase == name).any():
-            ax.plot([], [], color=c, lw=8, label=name)
-    handles = [plt.Rectangle((0, 0), 1, 1, color=c) for n, c in colours.items() if (phase == n).any()]
-    ax.figure.legend(handles, [n for n in colours if (phase == n).any()], loc="upper right", ncol=6,
-                     fontsize=8)
+    shown = [n for n in ("GRASP", *colours) if (labels == n).any()]
+    shown = list(dict.fromkeys(shown))
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[n]) for n in shown]
+    ax.figure.legend(handles, shown, loc="upper center", ncol=len(shown), fontsize=9, frameon=False)
     ax = axes[1]
     shade(ax)
     j = session._jidx
@@ -261,7 +267,7 @@ def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask,
     ax.plot(t, np.degrees(L["q_slave"][:, j[1]]), color="tab:red", ls=":", label="arm 2 S3 (slave)")
     ax.plot(t, np.degrees(L["q_ghost"][:, j[1]]), color="tab:orange", lw=2, label="arm 2 S3 (ghost)")
     ax.set_ylabel("S3 [deg]")
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
     ax = axes[2]
     shade(ax)
     ax.plot(t, L["h_r"][:, 0], color="k", label="internal force along x_a (slave)")
@@ -270,7 +276,7 @@ def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask,
     ax.set_xlabel("time [s]")
     ax.set_ylim(0, 1.3 * task.config.internal_force[0])
     ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.tight_layout(rect=(0, 0, 1, 0.965))
     p = out / "timeline.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
@@ -310,3 +316,37 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
     summary["_log"] = L
     summary["_session"] = session
     return summary
+
+
+def summary_lines(s: dict[str, Any]) -> list[str]:
+    """The summary as a table for the terminal."""
+    rows = [("phases", " -> ".join(f"{p['phase']} {p['start']:.1f}s" for p in s["phases"]))]
+    if "hold" in s:
+        rows.append(("HOLD entered", f"t = {s['hold']['t']:.2f} s, w = "
+                     f"{s['hold']['w_virtual'][0]:.4f} / {s['hold']['w_virtual'][1]:.4f} "
+                     f"(threshold {s['hold']['threshold']:g})"))
+    if "preview" in s:
+        p = s["preview"]
+        rows.append(("PREVIEW", f"virtual moved {p['virtual_joint_motion']:.1e} rad, slave flange "
+                     f"{p['slave_flange_motion_mm']:.3f} mm; ghost S3 travel "
+                     f"{max(p['ghost_redundant_travel']):.2f} rad"))
+    if "rehearsal" in s:
+        rows.append(("REHEARSAL", f"virtual flange drift {s['rehearsal']['virtual_flange_drift_mm']:.3f} mm"
+                     f" ({s['rehearsal']['check']})"))
+    if "execution" in s:
+        e = s["execution"]
+        rows.append(("EXECUTION", f"slave flange drift {e['slave_flange_drift_mm']:.3f} mm / "
+                     f"{e['slave_flange_drift_mrad']:.3f} mrad; end error S3 "
+                     f"{e['slave_end_redundant_error_rad']:.4f} rad, all joints {e['slave_end_error_rad']:.4f} "
+                     f"rad (squeezed grasp); w = {e['w_slave_end'][0]:.3f} / {e['w_slave_end'][1]:.3f}"))
+    f = s["internal_force"]
+    rows.append(("internal force", f"{f['min']:.2f} .. {f['max']:.2f} N (setpoint {f['setpoint']:g} "
+                 f"+/- {f['band']:g} N)"))
+    rows.append(("joint limits", "never exceeded" if s["joint_limits_ok"] else "EXCEEDED"))
+    rows.append(("slave tick", f"median {s['solver_tick_us']['median']:.0f} us, "
+                 f"p99 {s['solver_tick_us']['p99']:.0f} us"))
+    for name, ok in s["checks"].items():
+        rows.append((f"check {name}", "pass" if ok else "FAIL"))
+    rows.append(("result", "PASSED" if s["passed"] else "FAILED"))
+    width = max(len(k) for k, _ in rows)
+    return [f"{k:<{width}}  {v}" for k, v in rows]
