@@ -16,8 +16,12 @@ from pathlib import Path
 import numpy as np
 
 import qpctrl
-from qpctrl.cooperative import cooperative_kinematics, internal_wrench_in_object, nominal_grasp, \
-    tip_wrenches_from_sensors
+from qpctrl.cooperative import (
+    cooperative_kinematics,
+    internal_wrench_in_object,
+    nominal_grasp,
+    tip_wrenches_from_sensors,
+)
 from qpctrl.description import DUAL_SCENE
 from qpctrl.sim import MujocoSlave
 

@@ -468,7 +468,7 @@ def mjcf_dual_scene(scene: SceneParameters = DUAL_SCENE, arm: ArmParameters = PA
             acts.append(f'    <velocity name="{p}{name}_vel" joint="{p}{name}" kv="{_f(sim.kv[j])}"/>')
     header = _MJ_HEADER.format(name="dual_pa10_scene").replace(
         'integrator="implicitfast"/>',
-        f'integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="10"/>').replace(
+        'integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="10"/>').replace(
         'timestep="0.001"', f'timestep="{_f(sim.timestep)}"')
     sensors = _mjcf_sensors(PREFIXES).replace(
         "  </sensor>\n",

@@ -27,8 +27,10 @@ def self_motion_path(robot, arm: int, steps: int, step: float = 0.002) -> np.nda
 def test_segment_distance_cases() -> None:
     o, x, y = np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
     assert segment_distance(o, x, o + [0, 0, 1], x + [0, 0, 1]) == pytest.approx(1.0)  # parallel
-    assert segment_distance(o, x, np.array([0.5, -1, 2]), np.array([0.5, 1, 2])) == pytest.approx(2.0)  # crossing
-    assert segment_distance(o, x, np.array([2.0, 0, 0]), np.array([3.0, 0, 0])) == pytest.approx(1.0)  # collinear
+    crossing = segment_distance(o, x, np.array([0.5, -1, 2]), np.array([0.5, 1, 2]))
+    assert crossing == pytest.approx(2.0)
+    collinear = segment_distance(o, x, np.array([2.0, 0, 0]), np.array([3.0, 0, 0]))
+    assert collinear == pytest.approx(1.0)
     assert segment_distance(o, o, y, y) == pytest.approx(1.0)  # points
 
 

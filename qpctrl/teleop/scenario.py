@@ -25,6 +25,7 @@ import pinocchio as pin
 from ..description import DUAL_SCENE, JOINTS
 from ..errors import InvalidInput, TaskFileError
 from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task
+from ..io.telemetry import write_log
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
 from .phases import Phase
@@ -192,9 +193,9 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
         }
     settled = t >= cfg.grasp_duration
     hr = L["h_r"][settled, 0]
+    in_band = bool(np.all(np.abs(hr - cfg.internal_force[0]) <= task.force_band))
     out["internal_force"] = {"setpoint": cfg.internal_force[0], "min": float(hr.min()),
-                             "max": float(hr.max()), "band": task.force_band,
-                             "within_band": bool(np.all(np.abs(hr - cfg.internal_force[0]) <= task.force_band))}
+                             "max": float(hr.max()), "band": task.force_band, "within_band": in_band}
     q_all = np.concatenate([L["q_slave"], L["q_virtual"]])
     out["joint_limits_ok"] = bool(np.all(q_all >= robot.lower) and np.all(q_all <= robot.upper))
     out["min_manipulability"] = {"slave": L["w_slave"].min(axis=0).tolist(),
@@ -309,7 +310,7 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
         L = session.run(task.duration, progress=bar.update)
     wall = time.perf_counter() - t0
     out_dir.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out_dir / "log.npz", **L)
+    write_log(L, out_dir / "log.npz")
     summary = summarize_teleop(session, L, task, wall)
     summary["figures"] = [str(p) for p in _figures(L, session, task, out_dir)]
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -337,8 +338,9 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         e = s["execution"]
         rows.append(("EXECUTION", f"slave flange drift {e['slave_flange_drift_mm']:.3f} mm / "
                      f"{e['slave_flange_drift_mrad']:.3f} mrad; end error S3 "
-                     f"{e['slave_end_redundant_error_rad']:.4f} rad, all joints {e['slave_end_error_rad']:.4f} "
-                     f"rad (squeezed grasp); w = {e['w_slave_end'][0]:.3f} / {e['w_slave_end'][1]:.3f}"))
+                     f"{e['slave_end_redundant_error_rad']:.4f} rad, all joints "
+                     f"{e['slave_end_error_rad']:.4f} rad (squeezed grasp); "
+                     f"w = {e['w_slave_end'][0]:.3f} / {e['w_slave_end'][1]:.3f}"))
     f = s["internal_force"]
     rows.append(("internal force", f"{f['min']:.2f} .. {f['max']:.2f} N (setpoint {f['setpoint']:g} "
                  f"+/- {f['band']:g} N)"))

@@ -33,8 +33,12 @@ import numpy as np
 import pinocchio as pin
 
 from ..controller import Command, Controller, Mode, Status
-from ..cooperative import cooperative_kinematics, internal_wrench_in_object, nominal_grasp, \
-    tip_wrenches_from_sensors
+from ..cooperative import (
+    cooperative_kinematics,
+    internal_wrench_in_object,
+    nominal_grasp,
+    tip_wrenches_from_sensors,
+)
 from ..robot import DualArm
 from ..sim.slave import MujocoSlave
 from .link import DelayLine
