@@ -91,7 +91,7 @@ def test_internal_force_and_limits(short_run, robot) -> None:
 
 def test_refused_rehearsal_returns_to_preview(robot) -> None:
     """A demanding check (final w >= 0.3, unreachable) refuses the path and says why."""
-    cfg = short_config(safety=SafetyLimits(min_manipulability=0.3))
+    cfg = short_config(safety=SafetyLimits(min_manipulability=0.3), divergence_tolerance=1e-4)
     session = TeleopSession(robot, ScriptedMaster(SHORT_SCRIPT), cfg, np.array(DUAL_SCENE.nominal_q))
     session.run(14.5)
     phases = [tr.new for tr in session.transitions]
@@ -102,6 +102,23 @@ def test_refused_rehearsal_returns_to_preview(robot) -> None:
     assert session.rehearsal_report is not None and not session.rehearsal_report.ok
     assert any("below the threshold 0.3" in r for r in session.rehearsal_report.reasons)
     assert Phase.EXECUTION not in phases
+    # The divergence monitor, set to 0.1 mm, reports the slave's tracking lag while carrying.
+    assert any("virtual/slave diverge" in e for _, e in session.events)
+
+
+def test_no_divergence_reported_in_a_normal_run(short_run) -> None:
+    session, L = short_run
+    assert not any("diverge" in e for _, e in session.events), session.events
+    assert L["divergence"].max() < session.cfg.divergence_tolerance
+
+
+def test_eq6_gates_the_master_force_by_S1() -> None:
+    from qpctrl.teleop.master import redundant_rates_from_forces
+
+    forces = np.zeros((2, 6))
+    forces[:, 2] = (10.0, -20.0)  # z-forces of Master Arm 1 and 2 [N]
+    np.testing.assert_allclose(redundant_rates_from_forces(forces, 0.01, np.zeros((6, 6))), (0.1, -0.2))
+    np.testing.assert_allclose(redundant_rates_from_forces(forces, 0.01, np.eye(6)), (0.0, 0.0))
 
 
 def test_teleop_task_file_runs_and_writes_outputs(tmp_path: Path) -> None:

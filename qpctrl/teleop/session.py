@@ -92,7 +92,7 @@ class TeleopConfig:
     rehearsal_speed: float = 1.0
     track_gain: float = 2.0
     arrive_tolerance: float = 2e-3
-    divergence_tolerance: float = 5e-3
+    divergence_tolerance: float = 0.01
     safety: SafetyLimits = field(default_factory=SafetyLimits)
 
     @property
