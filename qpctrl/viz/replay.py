@@ -1,0 +1,295 @@
+"""Self-contained HTML replays of a run: a Meshcat animation saved as one static page.
+
+The page embeds meshcat's viewer JavaScript (shipped with meshcat-python, so it works offline)
+and every scene command as a base64 ``data:`` URL: it opens in any browser with no server and no
+network. The animation is written directly in three.js's keyframe-track form with float32
+``times`` / ``values`` arrays (meshcat's msgpack ``Float32Array`` extension), which is about half
+the size of ``meshcat.animation``'s per-key lists; constant stretches are stored as two keys.
+
+Typical use after a run, from logged arrays::
+
+    write_replay("out/run/replay.html", robot, log["t"], log["phase"], log["q_virtual"],
+                 q_slave=log["q_slave"])
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import umsgpack
+
+from .._validate import as_finite_array, positive_float
+from ..errors import InvalidInput
+from ..robot import DualArm
+from .scene import FrameState, Scene, phase_name
+
+__all__ = ["Recorder", "write_replay", "static_html", "DEFAULT_FPS", "DEFAULT_MAX_BYTES"]
+
+_log = logging.getLogger("qpctrl")
+
+DEFAULT_FPS = 25.0
+DEFAULT_MAX_BYTES = 25_000_000
+_LINEAR, _DISCRETE = 2301, 2300  # three.js InterpolateLinear / InterpolateDiscrete
+
+
+def _viewer_js() -> str:
+    import meshcat
+
+    path = Path(meshcat.__file__).parent / "viewer" / "dist" / "main.min.js"
+    return path.read_text(encoding="utf-8")
+
+
+def static_html(commands: list[dict], title: str = "qpctrl replay") -> str:
+    """One self-contained HTML page that replays lowered Meshcat commands (like meshcat's
+    ``Visualizer.static_html()``, without a server)."""
+    js = _viewer_js().replace("</script", "<\\/script")
+    # data: URLs only (nothing is fetched from a network); applied strictly in order, so that
+    # the animation comes after the objects it animates.
+    calls = "".join(
+        'await fetch("data:application/octet-binary;base64,{}").then(r => r.arrayBuffer())'
+        ".then(b => viewer.handle_command_bytearray(new Uint8Array(b)));\n".format(
+            base64.b64encode(umsgpack.packb(c)).decode("ascii")) for c in commands)
+    calls = "(async () => {\n" + calls + "})();\n"
+    return f"""<!DOCTYPE html>
+<html>
+<head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body {{ margin: 0; }} #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
+</style></head>
+<body>
+<div id="meshcat-pane"></div>
+<script>{js}</script>
+<script>
+var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
+{calls}</script>
+</body>
+</html>
+"""
+
+
+def _f32(values: np.ndarray) -> umsgpack.Ext:
+    return umsgpack.Ext(0x17, np.ascontiguousarray(values, dtype=np.float32).tobytes())
+
+
+def _quat(T: np.ndarray) -> np.ndarray:
+    """three.js (x, y, z, w) of the rotation part (scale removed)."""
+    R = T[:3, :3] / np.linalg.norm(T[:3, :3], axis=0)
+    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
+    x = np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
+    y = np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2
+    z = np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2
+    x = np.copysign(x, R[2, 1] - R[1, 2])
+    y = np.copysign(y, R[0, 2] - R[2, 0])
+    z = np.copysign(z, R[1, 0] - R[0, 1])
+    return np.array([x, y, z, w])
+
+
+def _keep_mask(values: np.ndarray, tol: float) -> np.ndarray:
+    """Keys to keep: the ends, and every key that differs from a neighbour by more than tol."""
+    n = len(values)
+    keep = np.ones(n, dtype=bool)
+    if n > 2:
+        d = np.abs(np.diff(values.reshape(n, -1), axis=0)).max(axis=1) > tol
+        keep[1:-1] = d[:-1] | d[1:]
+    return keep
+
+
+class Recorder:
+    """Accumulates frames of a :class:`Scene` and writes them as ``replay.html``.
+
+    Frames are subsampled to ``fps`` on the way in (a change of phase is always kept); on
+    :meth:`write`, if the estimated file is larger than ``max_bytes``, the frame rate is lowered
+    further until it fits.
+
+    Args:
+        robot: the dual arm.
+        fps: frames per second of the replay.
+        max_bytes: upper bound of the HTML file size [bytes] (the viewer alone is about 1.2 MB).
+        scene_kwargs: passed to :class:`Scene` (``threshold``, ``grasp``, ``view_centre``, ...).
+    """
+
+    def __init__(self, robot: DualArm, fps: float = DEFAULT_FPS,
+                 max_bytes: int = DEFAULT_MAX_BYTES, **scene_kwargs: object) -> None:
+        self.fps = positive_float(fps, "fps")
+        self.max_bytes = int(positive_float(max_bytes, "max_bytes"))
+        self.scene = Scene(robot, live=False, **scene_kwargs)  # type: ignore[arg-type]
+        self._times: list[float] = []
+        self._phases: list[str] = []
+        self._tracks: dict[tuple[str, str], dict[int, object]] = {}
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    @property
+    def duration(self) -> float:
+        """Time span of the recorded frames [s]."""
+        return self._times[-1] - self._times[0] if self._times else 0.0
+
+    def add(self, t: float, phase: object, q_virtual: object, q_slave: object | None = None,
+            q_ghost: object | None = None, object_pose: object | None = None,
+            manipulability: object | None = None) -> bool:
+        """Record one instant (arguments as :meth:`Scene.frame_state`); True if kept."""
+        t = float(t)
+        name = phase_name(phase)
+        if self._times:
+            if t < self._times[-1]:
+                raise InvalidInput(f"t must not decrease: {t} after {self._times[-1]}")
+            if name == self._phases[-1] and t - self._times[-1] < 1.0 / self.fps - 1e-9:
+                return False
+        st = self.scene.frame_state(name, q_virtual, q_slave, q_ghost, object_pose,
+                                    manipulability)
+        self._append(t, name, st)
+        return True
+
+    def _append(self, t: float, name: str, st: FrameState) -> None:
+        i = len(self._times)
+        self._times.append(t)
+        self._phases.append(name)
+        for path, T in st.transforms.items():
+            self._tracks.setdefault((path, "transform"), {})[i] = T
+        for path, vis in st.visible.items():
+            self._tracks.setdefault((path, "visible"), {})[i] = bool(vis)
+        for path, color in st.colors.items():
+            self._tracks.setdefault((path, "color"), {})[i] = color
+        if i == 0:
+            self.scene.apply(st)  # the page's state before the animation starts
+
+    # ------------------------------------------------------------------------------------------
+
+    def _dense(self, samples: dict[int, object], n: int) -> list[object]:
+        """Forward-fill (and back-fill before the first sample) to n frames."""
+        first = min(samples)
+        out, last = [], samples[first]
+        for i in range(n):
+            last = samples.get(i, last)
+            out.append(last)
+        return out
+
+    def _animation(self, frames: np.ndarray) -> tuple[dict, int]:
+        n = len(self._times)
+        times = np.asarray(self._times)[frames] - self._times[0]
+        clips: dict[str, list[dict]] = {}
+        size = 0
+        for (path, kind), samples in self._tracks.items():
+            dense = self._dense(samples, n)
+            series = [dense[i] for i in frames]
+            if kind == "transform":
+                mats = np.stack(series)
+                pos = mats[:, :3, 3]
+                quat = np.stack([_quat(T) for T in mats])
+                for k in range(1, len(quat)):  # keep the sign continuous for interpolation
+                    if np.dot(quat[k], quat[k - 1]) < 0:
+                        quat[k] = -quat[k]
+                scale = np.linalg.norm(mats[:, :3, :3], axis=1)
+                parts = [("position", "vector3", pos, _LINEAR),
+                         ("quaternion", "quaternion", quat, _LINEAR)]
+                if np.abs(scale - 1.0).max() > 1e-9:
+                    parts.append(("scale", "vector3", scale, _LINEAR))
+                target = path
+            elif kind == "visible":
+                parts = [("visible", "boolean", np.array(series, dtype=float), _DISCRETE)]
+                target = path
+            else:
+                parts = [("material.color", "color", np.array(series, dtype=float), _DISCRETE)]
+                target = path + "/<object>"
+            for prop, jstype, values, interp in parts:
+                keep = _keep_mask(values, 1e-6 if interp == _LINEAR else 0.0)
+                v, tt = values[keep], times[keep]
+                track = {"name": "." + prop, "type": jstype, "times": _f32(tt),
+                         "interpolation": interp}
+                if jstype == "boolean":
+                    track["values"] = [bool(x) for x in v]
+                else:
+                    track["values"] = _f32(v.reshape(len(v), -1))
+                size += int(len(tt) * (4 + 4 * v.reshape(len(v), -1).shape[1]))
+                clips.setdefault(target, []).append(track)
+        animations = [{"path": path, "clip": {"fps": 1, "name": "default", "tracks": tracks}}
+                      for path, tracks in clips.items()]
+        command = {"type": "set_animation", "animations": animations,
+                   "options": {"play": True, "repetitions": 1}, "path": ""}
+        return command, size
+
+    def html(self, title: str = "qpctrl replay") -> str:
+        """The replay page as a string (see :meth:`write`)."""
+        if not self._times:
+            raise InvalidInput("the recorder holds no frames: call add() first")
+        base = self.scene._sink.commands()  # type: ignore[attr-defined]
+        base_size = len(static_html(base, title).encode("utf-8"))
+        phases = np.array(self._phases)
+        change = np.r_[True, phases[1:] != phases[:-1]]
+        change[-1] = True
+        step = 1
+        while True:
+            frames = np.flatnonzero(change | (np.arange(len(phases)) % step == 0))
+            command, size = self._animation(frames)
+            estimate = base_size + size * 4 // 3 + 4096
+            if estimate <= self.max_bytes or len(frames) <= int(change.sum()) + 1:
+                break
+            step = max(step + 1, int(step * estimate / self.max_bytes) + 1)
+        if step > 1:
+            _log.info("replay: %d of %d frames kept (every %d-th) to stay under %d bytes",
+                      len(frames), len(phases), step, self.max_bytes)
+        return static_html(base + [command], title)
+
+    def write(self, path: str | os.PathLike, title: str = "qpctrl replay") -> Path:
+        """Write the replay page to ``path`` (parent folders are created); returns the path."""
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(self.html(title), encoding="utf-8")
+        return out
+
+
+def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: object,
+                 q_virtual: object, q_slave: object | None = None, q_ghost: object | None = None,
+                 object_pose: object | None = None, manipulability: object | None = None, *,
+                 fps: float = DEFAULT_FPS, max_bytes: int = DEFAULT_MAX_BYTES,
+                 title: str = "qpctrl replay", **scene_kwargs: object) -> Path:
+    """Write ``replay.html`` from logged arrays of a run.
+
+    Args:
+        path: the HTML file to write.
+        robot: the dual arm.
+        t: (N,) time [s], non-decreasing.
+        phase: (N,) phase names (strings or enum members), one of :data:`PHASES` each.
+        q_virtual: (N, 14) virtual arms [rad].
+        q_slave: (N, 14) slave arms [rad], or None.
+        q_ghost: (N, 14) ghost [rad], or None; rows outside the ghost phases are ignored, and
+            rows with NaN hide the ghost.
+        object_pose: (N, 4, 4) world_T_object, or None (carried by virtual arm 1's stick).
+        manipulability: (N, 2) w shown by the colours [m, rad], or None (the virtual arms').
+        fps: replay frame rate; max_bytes: file size bound (the frame rate drops to fit).
+        scene_kwargs: passed to :class:`Scene`.
+
+    Returns:
+        The path written.
+    """
+    tt = np.asarray(t, dtype=float).reshape(-1)
+    n = len(tt)
+    if n == 0:
+        raise InvalidInput("t must hold at least one sample")
+    phases = list(phase) if not isinstance(phase, str) else [phase] * n
+    if len(phases) != n:
+        raise InvalidInput(f"phase must have length {n} (like t), got {len(phases)}")
+    qv = as_finite_array(q_virtual, (n, 14), "q_virtual")
+    qs = None if q_slave is None else as_finite_array(q_slave, (n, 14), "q_slave")
+    qg = None
+    if q_ghost is not None:
+        qg = np.asarray(q_ghost, dtype=float)
+        if qg.shape != (n, 14):
+            raise InvalidInput(f"q_ghost must have shape {(n, 14)}, got {qg.shape}")
+    To = None if object_pose is None else as_finite_array(object_pose, (n, 4, 4), "object_pose")
+    w = None if manipulability is None else as_finite_array(manipulability, (n, 2),
+                                                            "manipulability")
+    rec = Recorder(robot, fps=fps, max_bytes=max_bytes, **scene_kwargs)
+    for i in range(n):
+        g = None
+        if qg is not None and np.all(np.isfinite(qg[i])):
+            g = qg[i]
+        rec.add(tt[i], phases[i], qv[i], None if qs is None else qs[i], g,
+                None if To is None else To[i], None if w is None else w[i])
+    return rec.write(path, title)
+
