@@ -153,7 +153,7 @@ def text_png(lines: list[tuple[str, int]], background: tuple[float, float, float
         background: RGBA in [0, 1].
         size: image (width, height) [px].
     """
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
     img = Image.new("RGBA", size, (0, 0, 0, 0))
     draw = ImageDraw.Draw(img)

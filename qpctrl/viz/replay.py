@@ -48,13 +48,13 @@ def static_html(commands: list[dict], title: str = "qpctrl replay") -> str:
     """One self-contained HTML page that replays lowered Meshcat commands (like meshcat's
     ``Visualizer.static_html()``, without a server)."""
     js = _viewer_js().replace("</script", "<\\/script")
-    # data: URLs only (nothing is fetched from a network); applied strictly in order, so that
-    # the animation comes after the objects it animates.
-    calls = "".join(
-        'await fetch("data:application/octet-binary;base64,{}").then(r => r.arrayBuffer())'
-        ".then(b => viewer.handle_command_bytearray(new Uint8Array(b)));\n".format(
-            base64.b64encode(umsgpack.packb(c)).decode("ascii")) for c in commands)
-    calls = "(async () => {\n" + calls + "})();\n"
+    # Everything is inline (base64 strings decoded in place): nothing is fetched, not even a
+    # data: URL, and the commands are applied in order, the animation last.
+    calls = "".join('viewer.handle_command_bytearray(_b64("{}"));\n'.format(
+        base64.b64encode(umsgpack.packb(c)).decode("ascii")) for c in commands)
+    calls = ("function _b64(s) { const b = atob(s), a = new Uint8Array(b.length);\n"
+             "  for (let i = 0; i < b.length; i++) a[i] = b.charCodeAt(i);\n  return a; }\n"
+             + calls + "window.qpctrl_ready = true;\n")
     return f"""<!DOCTYPE html>
 <html>
 <head><meta charset="utf-8"><title>{html.escape(title)}</title>

@@ -12,7 +12,8 @@ What is drawn (Meshcat paths under ``/qpctrl``, one arm prefix ``r_`` / ``l_`` a
 * ``object``: the held object (box) with its frame Sigma_a as a triad; ``tips/<prefix>tip``: each
   virtual stick (a line from the hand) and its tip frame.
 * A head-up display attached to the camera (``/Cameras/default/rotated/<object>/qpctrl_hud``): the
-  phase as a coloured label, and one bar per arm showing w with a line at the threshold.
+  phase as a coloured label, and one bar per arm showing w (coloured like the arm) with a red line
+  at the threshold and, while the ghost is shown, a magenta tick at the ghost's w.
 
 The whole robot scene is shifted by ``-view_centre`` so that the viewer's orbit centre (the origin
 of the Meshcat world, which meshcat 0.3.2 cannot move) sits in the middle of the workspace; the
@@ -40,8 +41,7 @@ from ..cooperative import Grasp, nominal_grasp
 from ..description import TOOL
 from ..errors import InvalidInput
 from ..robot import DualArm
-from ._geometry import Visual, line_segments, read_urdf_visuals, rgb_int, \
-    text_png, textured_plane
+from ._geometry import Visual, line_segments, read_urdf_visuals, rgb_int, text_png, textured_plane
 
 __all__ = ["PHASES", "PHASE_COLORS", "PHASE_CAPTIONS", "GHOST_COLOR", "SLAVE_COLOR", "Scene",
            "FrameState", "phase_name", "manipulability_color"]
@@ -209,8 +209,8 @@ class Scene:
     def __init__(self, robot: DualArm, live: bool = True, *, threshold: float = 0.1,
                  grasp: Grasp | None = None, show_slave: bool = True,
                  ghost_phases: tuple[str, ...] = ("PREVIEW",),
-                 view_centre: tuple[float, float, float] = (0.35, 0.0, 0.55),
-                 camera_offset: tuple[float, float, float] = (1.10, -0.95, 0.62),
+                 view_centre: tuple[float, float, float] = (0.30, 0.0, 0.55),
+                 camera_offset: tuple[float, float, float] = (-1.30, -0.50, 0.80),
                  max_rate: float = 30.0, _sink: object | None = None) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm, got {type(robot).__name__}")
@@ -306,6 +306,11 @@ class Scene:
                 is_tool = v in self._tool or v.link.endswith("ft_sensor")
                 s.object(path, self._mesh(layer, v, is_tool))
                 s.transform(path, v.carrier_T_visual)
+                if layer == "ghost":  # a faint fill behind the wires, so the ghost reads at a glance
+                    s.object(path + "_fill", mg.Mesh(v.geometry(segments=8), mg.MeshBasicMaterial(
+                        color=rgb_int(GHOST_COLOR), opacity=0.18, transparent=True,
+                        depthWrite=False)))
+                    s.transform(path + "_fill", v.carrier_T_visual)
                 if layer == "virtual" and not is_tool:
                     self._colored[v.link[:2]].append(path)
         s.prop(f"{ROOT}/ghost", "visible", False)
@@ -383,6 +388,11 @@ class Scene:
             Tt[1, 3] = _GAUGE_Y0 + _GAUGE_H * self.threshold / _GAUGE_FULL
             Tt[2, 3] = 0.001
             s.transform(f"{base}/threshold", Tt)
+            s.object(f"{base}/ghost", mg.Mesh(  # the ghost's w, while the ghost is shown
+                mg.Box([_GAUGE_W + 0.03, 0.008, 0.001]),
+                mg.MeshBasicMaterial(color=rgb_int(GHOST_COLOR), opacity=0.98, transparent=True,
+                                     **hud)))
+            s.prop(f"{base}/ghost", "visible", False)
             label = text_png([(f"arm {a + 1}", 150)], (0.1, 0.1, 0.12, 0.7), size=(512, 256))
             s.object(f"{base}/label", textured_plane(label, 0.11, 0.055, **hud))
             Tl = np.eye(4)
@@ -434,8 +444,11 @@ class Scene:
             self._layer_state(st, "slave", self.robot.check_q(q_slave, "q_slave"))
         st.visible[f"{ROOT}/slave"] = slave_visible
         ghost_visible = q_ghost is not None and name in self.ghost_phases
+        w_ghost = None
         if q_ghost is not None:
-            self._layer_state(st, "ghost", self.robot.check_q(q_ghost, "q_ghost"))
+            qg = self.robot.check_q(q_ghost, "q_ghost")
+            self._layer_state(st, "ghost", qg)
+            w_ghost = self.robot.manipulability(qg)
         st.visible[f"{ROOT}/ghost"] = ghost_visible
         for a, p in enumerate(ARM_PREFIXES):
             color = manipulability_color(float(w[a]), self.threshold)
@@ -446,6 +459,12 @@ class Scene:
             Tbar[1, 3] = _GAUGE_Y0 + h / 2
             st.transforms[f"{HUD}/gauge/{p}/bar"] = Tbar
             st.colors[f"{HUD}/gauge/{p}/bar"] = color
+            st.visible[f"{HUD}/gauge/{p}/ghost"] = ghost_visible
+            if w_ghost is not None:
+                Tg = np.eye(4)
+                Tg[1, 3] = _GAUGE_Y0 + _GAUGE_H * float(np.clip(w_ghost[a] / _GAUGE_FULL, 0, 1))
+                Tg[2, 3] = 0.002
+                st.transforms[f"{HUD}/gauge/{p}/ghost"] = Tg
         for other in PHASES:
             st.visible[f"{HUD}/phase/{other}"] = other == name
         return st

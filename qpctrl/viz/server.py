@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 from ..errors import QpctrlError
 
-__all__ = ["HOST", "LoopbackBridge", "MeshcatServer", "ServerError", "main"]
+__all__ = ["HOST", "MeshcatServer", "ServerError", "main"]  # and LoopbackBridge (lazy)
 
 HOST = "127.0.0.1"
 _log = logging.getLogger("qpctrl")
