@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from ._validate import as_finite_array, check_choice, positive_float
-from .cooperative import Grasp, internal_wrench_in_object, nominal_grasp, tip_wrenches_from_sensors
+from .cooperative import GRAVITY, Grasp, _tip_wrenches, internal_wrench_in_object, nominal_grasp
 from .description import TOOL
 from .errors import InvalidInput
+from .qp.kinematics import TickKinematics
 from .qp.limits import VelocityBounds
 from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import make_backend
@@ -229,16 +230,36 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
 def _vector(value: object, n: int, name: str) -> np.ndarray:
     """Validated (n,) float vector; a fast path for float64 arrays and float tuples."""
     if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
-        if math.isfinite(float(value @ value)):
+        if math.isfinite(value.dot(value)):
             return value
     elif type(value) is tuple and len(value) == n:
         try:
             arr = np.array(value, dtype=np.float64)
         except (TypeError, ValueError):
             arr = None
-        if arr is not None and arr.shape == (n,) and math.isfinite(float(arr @ arr)):
+        if arr is not None and arr.shape == (n,) and math.isfinite(arr.dot(arr)):
             return arr
     return as_finite_array(value, (n,), name)
+
+
+def _pair(value: object, name: str) -> list[float]:
+    """Validated 2-vector as two floats; a fast path for a tuple or list of two floats."""
+    if (type(value) is tuple or type(value) is list) and len(value) == 2:  # noqa: E721
+        a, b = value  # type: ignore[misc]
+        if type(a) is float and type(b) is float and math.isfinite(a) and math.isfinite(b):
+            return [a, b]
+    return _vector(value, 2, name).tolist()
+
+
+class _ModeState:
+    """Per-mode constants of a tick, looked up once per tick."""
+
+    __slots__ = ("mode", "sel", "prob", "rate_level", "drives")
+
+    def __init__(self, mode: Mode, sel: ModeSelection, prob: HierarchyProblem) -> None:
+        self.mode, self.sel, self.prob = mode, sel, prob
+        self.rate_level = sel.redundancy_level
+        self.drives = sel.drives_object
 
 
 def _joint_index(name: object, arm: int) -> int:
@@ -341,11 +362,13 @@ class Controller:
         self.degraded_tol = positive_float(degraded_tol, "degraded_tol")
         self.failure_dir = None if failure_dir is None else Path(failure_dir)
 
-        self._kin = robot.new_state()
         self._coop = CooperativeTask(self.grasp, self.kp, (mp, mr))
+        self._tk = TickKinematics(robot, self._coop.hand_T_tip)
+        self._T_ft = np.tile(np.eye(4), (2, 1, 1))
         self._rates_task = RedundantRateTask(self.joint_index)
         self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limit, self.dt, gamma)
         self._problems: dict[Mode, HierarchyProblem] = {}
+        self._modes: dict[Mode, _ModeState] = {}
         for mode, sel in MODE_SELECTIONS.items():
             if sel.redundancy_level:
                 prob = HierarchyProblem((12, 2), (1, 2))
@@ -353,10 +376,10 @@ class Controller:
             else:
                 prob = HierarchyProblem((12,), (1,))
             self._problems[mode] = prob
+            self._modes[mode] = _ModeState(mode, sel, prob)
+        self._m_red, self._m_coop = self._modes[Mode.REDUNDANCY], self._modes[Mode.COOPERATIVE]
         self._zero6 = np.zeros(6)
-        self._zero14 = np.zeros(14)
-        self._v_abs = np.zeros(6)
-        self._u_rel = np.zeros(6)
+        self._stats: dict[tuple, SolverStats] = {}
         self._ticks = 0
 
     # -- settings ------------------------------------------------------------------------------
@@ -440,57 +463,79 @@ class Controller:
         if not isinstance(command, Command):
             raise InvalidInput(f"command must be a qpctrl.Command, got {type(command).__name__}")
         mode = command.mode
-        if not isinstance(mode, Mode):
+        if mode is Mode.REDUNDANCY:
+            ms = self._m_red
+        elif mode is Mode.COOPERATIVE:
+            ms = self._m_coop
+        elif not isinstance(mode, Mode):
             raise InvalidInput(f"command.mode must be a qpctrl.Mode "
                                f"({', '.join(m.name for m in Mode)}), got {mode!r}")
-        sel = MODE_SELECTIONS[mode]
+        else:  # pragma: no cover (only two modes today)
+            ms = self._modes[mode]
         twist = self._zero6 if command.object_twist is None else \
             _vector(command.object_twist, 6, "object_twist")
-        rates = _vector(command.redundant_rates, 2, "redundant_rates")
+        rates = _pair(command.redundant_rates, "redundant_rates")
         sensed = None if wrenches is None else as_finite_array(wrenches, (2, 6), "wrenches")
 
-        kin = self.robot.kinematics(qv, out=self._kin, validate=False)
-        coop = self._coop
-        coop.update(kin)
+        tk, coop = self._tk, self._coop
+        tk.update(qv)
+        coop.update(tk.tips, tk.J)
         t1 = time.perf_counter()
         if not coop.has_reference:
             coop.capture_reference()
         coop.compute_errors()
-        prob = self._problems[mode]
+        prob = ms.prob
         self._bounds.compute(qv, prob.bounds)
         coop.fill_jacobian(prob.A)
-        drives = sel.drives_object
-        v_abs = np.dot(sel.S1, twist, out=self._v_abs) if drives else self._zero6
-        u = self._u_rel
-        np.multiply(coop.e_rel, self.kp, out=u)
+        drives = ms.drives
+        v_abs = np.dot(ms.sel.S1, twist).tolist() if drives else None
+        u = coop.position_feedback()
         h_r = None
         if sensed is not None:
-            tips = tip_wrenches_from_sensors(sensed, kin.world_T_ft, coop.p_tip, self.tool_mass,
-                                             self.tool_com, self.sensor_sign)
+            T_ft = self._T_ft
+            T_ft[:, :3] = tk.ft
+            tips = _tip_wrenches(sensed, T_ft, coop.p_tip, self.tool_mass, self.tool_com,
+                                 self.sensor_sign, GRAVITY)
             h_r = internal_wrench_in_object(tips, coop.R_a)
-            fa = self._force_axes
-            u[fa] = (self._kf * (self._h_d - h_r))[fa]
-        coop.fill_targets(prob.b, v_abs, u)
-        if sel.redundancy_level:
-            prob.b[12:14] = rates
+            hr, kf, hd = h_r.tolist(), self._kf.tolist(), self._h_d.tolist()
+            for k, force in enumerate(self._force_axes.tolist()):
+                if force:
+                    u[k] = kf[k] * (hd[k] - hr[k])
+        b = coop.targets(v_abs, u)
+        if ms.rate_level:
+            b += rates
+        prob.set_b(b)
         t2 = time.perf_counter()
         result = self._backend.solve(prob)
         t3 = time.perf_counter()
         if drives:
             coop.advance_reference(twist, self.dt)
-        tick = self._finish(prob, result, mode, sel, h_r, t0, t1, t2, t3, qv)
+        tick = self._finish(prob, result, mode, ms.sel, h_r, t0, t1, t2, t3, qv)
         self._ticks += 1
         return tick
 
     def _finish(self, prob, result, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
-        stats = SolverStats(self.solver_name, result.path, result.status, result.iterations)
+        key = (result.path, result.status, result.iterations)
+        stats = self._stats.get(key)
+        if stats is None:  # frozen, so one instance per outcome is shared between ticks
+            if len(self._stats) > 256:
+                self._stats.clear()
+            stats = self._stats[key] = SolverStats(self.solver_name, *key)
         x = result.x
-        qdot = np.empty(14)
         if x is not None:
-            # The solver's tolerance never leaks past the bounds; NaN survives and is caught.
-            np.maximum(x, prob.lb, out=qdot)
-            np.minimum(qdot, prob.ub, out=qdot)
-        if x is None or not math.isfinite(float(qdot @ qdot)):
+            # The solver's tolerance never leaks past the bounds; NaN survives the clip.
+            qdot = np.asarray(x, dtype=float).clip(prob.lb, prob.ub)
+            r = np.subtract(prob.A.dot(qdot), prob.b).tolist()
+            ends = prob.level_ends
+            if len(ends) == 2:
+                res: tuple[float, ...] = (math.hypot(*r[:ends[0]]), math.hypot(*r[ends[0]:]))
+            else:
+                res = tuple(math.hypot(*r[s:e]) for s, e in zip((0, *ends[:-1]), ends,
+                                                                strict=True))
+            # A, b are finite and 0 * nan = nan: a non-finite qdot entry makes every residual
+            # non-finite, so this one test also checks qdot.
+            finite = math.isfinite(math.fsum(res))
+        if x is None or not finite:
             path = self._save_failure(prob, mode, q, result.status)
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
                         result.status)
@@ -499,12 +544,10 @@ class Controller:
                         TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, h_r,
                         f"solver {self.solver_name} failed ({result.status}); zero velocity",
                         path)
-        r = (prob.A @ qdot - prob.b).tolist()
-        res = tuple(math.sqrt(sum(v * v for v in r[s:e]))
-                    for s, e in zip((0, *prob.level_ends[:-1]), prob.level_ends, strict=True))
         status, level, residual, message = Status.OK, None, 0.0, ""
+        tol = self.degraded_tol
         for k, rk in enumerate(res):
-            if rk > self.degraded_tol:
+            if rk > tol:
                 status, level, residual = Status.DEGRADED, prob.level_ids[k], rk
                 what = "cooperative rows" if level == 1 else "redundant-axis rates"
                 message = (f"level {level} ({what}) met in the least-squares sense only, "

@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from ._validate import as_finite_array
 from .description import DUAL_SCENE, OBJECT, TOOL
-from .robot import DualArm, KinematicState, point_transform, skew
+from .robot import DualArm, KinematicState
 
 __all__ = ["Grasp", "CooperativeKinematics", "cooperative_kinematics", "cooperative_jacobian",
            "stick_tip_jacobians", "absolute_relative", "arm_twists", "split_wrench",
@@ -100,23 +100,32 @@ class CooperativeKinematics:
     world_T_object: np.ndarray
 
 
+# -[r]x flattened (row-major) = r @ _NEG_SKEW: [[0, r2, -r1], [-r2, 0, r0], [r1, -r0, 0]]
+_NEG_SKEW = np.zeros((3, 9))
+for _i, _k, _comp, _sign in ((0, 1, 2, 1.0), (0, 2, 1, -1.0), (1, 0, 2, -1.0), (1, 2, 0, 1.0),
+                             (2, 0, 1, 1.0), (2, 1, 0, -1.0)):
+    _NEG_SKEW[_comp, 3 * _i + _k] = _sign
+# J_c blocks: [[1/2, 1/2], [1, -1]] per (row block, arm), broadcast over (2, 6, 2, 7)
+_JC_COEF = np.array([[0.5, 0.5], [1.0, -1.0]]).reshape(2, 1, 2, 1)
+
+
 def stick_tip_jacobians(world_T_hand: np.ndarray, J_hand: np.ndarray,
                         sticks: np.ndarray) -> np.ndarray:
     """``J_ti = W(R_hi r_i) J_i`` for both arms, (2, 6, 7) [m/s, rad/s per rad/s]."""
-    out = np.empty_like(J_hand)
-    for a in range(2):
-        r_world = world_T_hand[a, :3, :3] @ sticks[a]
-        out[a] = point_transform(r_world) @ J_hand[a]
-    return out
+    r_world = np.matmul(world_T_hand[:, :3, :3], np.asarray(sticks)[:, :, None])  # (2, 3, 1)
+    W = np.empty((2, 6, 6))
+    W[:] = _EYE6
+    W[:, :3, 3:] = (r_world[:, :, 0] @ _NEG_SKEW).reshape(2, 3, 3)
+    return np.matmul(W, J_hand)
+
+
+_EYE6 = np.eye(6)
 
 
 def cooperative_jacobian(J_tip: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``J_c = [[J_t1/2, J_t2/2], [J_t1, -J_t2]]`` (12, 14) from stick-tip Jacobians (2, 6, 7)."""
     Jc = np.empty((12, 14)) if out is None else out
-    Jc[:6, :7] = 0.5 * J_tip[0]
-    Jc[:6, 7:] = 0.5 * J_tip[1]
-    Jc[6:, :7] = J_tip[0]
-    Jc[6:, 7:] = -J_tip[1]
+    np.multiply(_JC_COEF, np.asarray(J_tip).transpose(1, 0, 2), out=Jc.reshape(2, 6, 2, 7))
     return Jc
 
 
@@ -181,25 +190,41 @@ def tip_wrenches_from_sensors(
         tip_points: (2, 3) stick-tip positions (the object point), world [m].
         tool_mass: mass between sensor and object [kg]; tool_com: its offset along sensor z [m].
     """
-    h = as_finite_array(sensor_wrenches, (2, 6), "wrenches") * sensor_sign
-    out = np.empty((2, 6))
+    h = as_finite_array(sensor_wrenches, (2, 6), "wrenches")
+    return _tip_wrenches(h, world_T_ft, tip_points, tool_mass, tool_com, sensor_sign, gravity)
+
+
+def _tip_wrenches(h: np.ndarray, world_T_ft: np.ndarray, tip_points: np.ndarray,
+                  tool_mass: float, tool_com: float, sensor_sign: float,
+                  gravity: np.ndarray) -> np.ndarray:
+    """:func:`tip_wrenches_from_sensors` for validated readings: one product, then scalars."""
+    # [R f_s, R n_s] of both sensors in one product: (2, 3, 3) @ (2, 3, 2)
+    fn = np.matmul(world_T_ft[:, :3, :3], h.reshape(2, 2, 3).transpose(0, 2, 1)).tolist()
+    Rp = world_T_ft[:, :3, 2:].tolist()  # per row: [R[:, 2] (sensor z axis), p_s]
+    pts = np.asarray(tip_points).tolist()
+    wx, wy, wz = (tool_mass * g for g in np.asarray(gravity).tolist())
+    sgn = float(sensor_sign)
+    out = []
     for a in range(2):
-        R, ps = world_T_ft[a, :3, :3], world_T_ft[a, :3, 3]
-        f = R @ h[a, :3]
-        n = R @ h[a, 3:]
-        weight = tool_mass * gravity
-        pc = ps + R[:, 2] * tool_com
-        pt = tip_points[a]
-        out[a, :3] = f + weight
-        out[a, 3:] = n - skew(pt - ps) @ f + skew(pc - pt) @ weight
-    return out
+        (f0, n0), (f1, n1), (f2, n2) = fn[a]
+        # the sign scales the measurement before rotation in the formula; R (s h) = s (R h)
+        f0, f1, f2, n0, n1, n2 = (sgn * v for v in (f0, f1, f2, n0, n1, n2))
+        (z0, s0), (z1, s1), (z2, s2) = Rp[a]
+        t0, t1, t2 = pts[a]
+        d0, d1, d2 = t0 - s0, t1 - s1, t2 - s2  # p_t - p_s
+        c0, c1, c2 = s0 + z0 * tool_com - t0, s1 + z1 * tool_com - t1, s2 + z2 * tool_com - t2
+        out.append((f0 + wx, f1 + wy, f2 + wz,
+                    n0 - (d1 * f2 - d2 * f1) + (c1 * wz - c2 * wy),
+                    n1 - (d2 * f0 - d0 * f2) + (c2 * wx - c0 * wz),
+                    n2 - (d0 * f1 - d1 * f0) + (c0 * wy - c1 * wx)))
+    return np.array(out)
 
 
 def internal_wrench_in_object(tip_wrenches: np.ndarray, world_R_object: np.ndarray) -> np.ndarray:
     """h_r = (h_1 - h_2)/2 expressed in Sigma_a axes, (6,) [N, N m]; squeezing reads [h_r]_x > 0."""
     _, h_r = split_wrench(tip_wrenches[0], tip_wrenches[1])
-    Rt = world_R_object.T
-    return np.concatenate([Rt @ h_r[:3], Rt @ h_r[3:]])
+    # rows [f; n] times R is R^T applied to each
+    return np.matmul(h_r.reshape(2, 3), world_R_object).reshape(6)
 
 
 def nominal_grasp(robot: DualArm) -> Grasp:

@@ -19,6 +19,7 @@ import enum
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pinocchio as pin
@@ -141,11 +142,13 @@ class KinematicState:
         manipulability: (2,) w of each arm [m, rad] (derived; w is point- and axes-invariant).
     """
 
-    __slots__ = ("q", "world_T_hand", "J_hand", "_hand_T", "_cache")
+    __slots__ = ("q", "world_T_hand", "J_hand", "_hand_T", "_cache", "_T_rows", "_T_flat")
 
     def __init__(self, hand_T_flange: np.ndarray, hand_T_ft: np.ndarray) -> None:
         self.q = np.zeros(14)
         self.world_T_hand = np.tile(np.eye(4), (2, 1, 1))
+        self._T_rows = self.world_T_hand[:, :3]  # the [R | p] rows, filled by DualArm.kinematics
+        self._T_flat = self.world_T_hand.reshape(32)
         self.J_hand = np.zeros((2, 6, 7))
         self._hand_T = {"flange": hand_T_flange, "ft": hand_T_ft}
         self._cache: dict[str, np.ndarray] = {}
@@ -240,7 +243,16 @@ class DualArm:
                   for f in ("flange", "ft_frame")}
         self._hand_T_flange, self._hand_T_ft = hand_T["flange"], hand_T["ft_frame"]
         self._state = self.new_state()
-        self._qpin = np.zeros(14)
+        self._pin_q = pin_q_writer(self._arm_cols)
+        # Live views into Pinocchio's data (no per-call wrappers or copies): the spatial Jacobian
+        # of each arm in our order (2, 6, 7) and both hands' [R | p] (2, 3, 4).
+        self._J_arms = arm_jacobian_view(self._data.J, self._arm_cols)
+        self._hand_Rp = frame_pose_view(self._data, self._hand_ids)
+        # W(p_hand) of both arms, flattened, is linear in world_T_hand (its [3, 3] entries give
+        # the identity part): W.ravel() = _W_of_T @ world_T_hand.ravel().
+        self._W = np.empty((2, 6, 6))
+        self._W_flat = self._W.reshape(72)
+        self._W_of_T = _point_transform_map()
 
     def new_state(self) -> KinematicState:
         """A fresh :class:`KinematicState` to pass as ``out=`` (one per independent user)."""
@@ -275,17 +287,15 @@ class DualArm:
         """
         qv = self.check_q(q) if validate else q
         s = self._state if out is None else out
-        model, data, cols = self._model, self._data, self._arm_cols
-        qpin = self._qpin
-        qpin[cols[0]] = qv[:7]
-        qpin[cols[1]] = qv[7:]
+        model, data = self._model, self._data
         s.q[:] = qv
-        s._invalidate()
-        pin.computeJointJacobians(model, data, qpin)
+        s._cache.clear()
+        pin.computeJointJacobians(model, data, self._pin_q(qv))
         pin.updateFramePlacements(model, data)
-        for a, fid in enumerate(self._hand_ids):
-            s.world_T_hand[a] = data.oMf[fid].homogeneous
-            s.J_hand[a] = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:, cols[a]]
+        s._T_rows[:] = self._hand_Rp
+        # J_hand = W(p_hand) J_spatial (the LOCAL_WORLD_ALIGNED frame Jacobian), both arms at once
+        self._W_of_T.dot(s._T_flat, self._W_flat)
+        np.matmul(self._W, self._J_arms, out=s.J_hand)
         return s
 
     def flange_poses(self, q: object) -> np.ndarray:
@@ -379,6 +389,86 @@ class DualArm:
 
     def __repr__(self) -> str:
         return f"DualArm({self.name!r}, nq=14, path={str(self.path)!r})"
+
+
+# ----------------------------------------------------------------------------------------------
+# Zero-copy access to Pinocchio's data, shared with the controller's own kinematics pass.
+
+
+def pin_q_writer(arm_cols: list[slice]):
+    """A function ``q (ours, 14) -> q in Pinocchio's order`` for arm column slices ``arm_cols``.
+
+    Identity order passes ``q`` through; the swapped order (arm 2 first, as Pinocchio sorts the
+    link names) writes ``q`` twice into a 28-vector in one call and returns its middle 14.
+    """
+    if arm_cols[0].start == 0:
+        return lambda q: q
+    buf = np.zeros(28)
+    rows, middle = buf.reshape(2, 14), buf[7:21]
+
+    def write(q: np.ndarray) -> np.ndarray:
+        rows[:] = q
+        return middle
+    return write
+
+
+def arm_jacobian_view(J: np.ndarray, arm_cols: list[slice]) -> np.ndarray:
+    """(2, 6, 7) view of Pinocchio's (6, 14) ``data.J``: each arm's columns, arm 1 first."""
+    per_block = J.T.reshape(2, 7, 6).transpose(0, 2, 1)  # per_block[k] = J[:, 7k:7k+7]
+    view = per_block if arm_cols[0].start == 0 else per_block[::-1]
+    if not all(np.shares_memory(view, J) and np.array_equal(view[a], J[:, arm_cols[a]])
+               for a in range(2)):  # pragma: no cover (layout guard)
+        raise ModelError("unexpected memory layout of Pinocchio's data.J")
+    return view
+
+
+def frame_pose_view(data: pin.Data, frame_ids: list[int]) -> np.ndarray:
+    """(2, 3, 4) live view ``[R | p]`` of two frames' placements in ``data.oMf``.
+
+    Pinocchio stores an SE3 as its column-major rotation followed by its translation (12
+    doubles), which is exactly the column-major 3 x 4 matrix ``[R | p]``; the two frames sit in
+    one std::vector. The layout is checked from the actual addresses; if it ever differs, a
+    copying fallback is used instead.
+    """
+    placements = [data.oMf[f] for f in frame_ids]
+    R = [m.rotation for m in placements]
+    p = [m.translation for m in placements]
+    addr = [r.ctypes.data for r in R]
+    ok = all(r.strides == (8, 24) and t.strides == (8,) and t.ctypes.data == a + 72
+             for r, t, a in zip(R, p, addr, strict=True)) and (addr[1] - addr[0]) % 8 == 0
+    if ok:
+        view = np.lib.stride_tricks.as_strided(R[0], shape=(2, 3, 4),
+                                               strides=(addr[1] - addr[0], 8, 24))
+        view.flags.writeable = False
+        if all(np.array_equal(view[a], placements[a].homogeneous[:3]) for a in range(2)):
+            return view
+    return cast(np.ndarray, _CopiedPoses(placements))  # pragma: no cover (layout guard)
+
+
+class _CopiedPoses:  # pragma: no cover (only if Pinocchio's memory layout ever changes)
+    """Fallback for :func:`frame_pose_view`: assigning it copies the current placements."""
+
+    def __init__(self, placements: list) -> None:
+        self._placements = placements
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return np.stack([m.homogeneous[:3] for m in self._placements])
+
+    def __getitem__(self, key):
+        return np.asarray(self)[key]
+
+
+def _point_transform_map() -> np.ndarray:
+    """(72, 32) map from two stacked 4 x 4 poses (flattened) to W(p) of both (flattened)."""
+    E = np.zeros((2, 6, 6, 2, 4, 4))
+    for a in range(2):
+        for i in range(6):
+            E[a, i, i, a, 3, 3] = 1.0  # identity part, from the constant T[a, 3, 3] = 1
+        # -[p]x = [[0, p2, -p1], [-p2, 0, p0], [p1, -p0, 0]] in rows 0..2, columns 3..5
+        for i, k, comp, sign in ((0, 1, 2, 1.0), (0, 2, 1, -1.0), (1, 0, 2, -1.0),
+                                 (1, 2, 0, 1.0), (2, 0, 1, 1.0), (2, 1, 0, -1.0)):
+            E[a, i, 3 + k, a, comp, 3] = sign
+    return E.reshape(72, 32)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -70,8 +70,11 @@ class DaqpHierarchy:
         if fresh:
             model = self._setup(problem)
         else:
-            problem.sync_packed()
-            model.update(A=problem.A, bupper=problem.packed[1], blower=problem.packed[0])
+            if not problem.synced:
+                problem.sync_packed()
+            packed = problem.packed
+            model.update(A=problem.A, bupper=packed[1], blower=packed[0])
+        problem.synced = False  # whoever writes b next must say so again (set_b) or be synced
         x, _, flag, info = model.solve()
         if flag <= 0 and not fresh:
             # A stale active set can fail; retry once from scratch.

@@ -32,13 +32,17 @@ class VelocityBounds:
         self._limits = np.stack([np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)]) * scale
         self._vmax = np.stack([-vmax, vmax])
         self._t = np.empty(vmax.shape)
+        # With lower <= upper (and vmax >= 0) the clipped bounds cannot cross: (q_min - q) s and
+        # (q_max - q) s keep their order under rounding and clipping, so the final
+        # "keep lb <= ub" step is needed only for inconsistent limits.
+        self._may_cross = not (np.all(self._limits[0] <= self._limits[1]) and np.all(vmax >= 0))
 
     def compute(self, q: np.ndarray, out: np.ndarray) -> None:
         """Write the bounds for configuration ``q`` into ``out`` (2, n): [lb; ub] [rad/s]."""
         t = self._t
         np.multiply(q, self.scale, out=t)
         np.subtract(self._limits, t, out=out)
-        np.maximum(out, self._vmax[0], out=out)
-        np.minimum(out, self._vmax[1], out=out)
+        out.clip(self._vmax[0], self._vmax[1], out)  # max(., -vmax), then min(., vmax)
         # Outside a limit the two can cross; keep lb <= ub (move back in, never further out).
-        np.maximum(out[1], out[0], out=out[1])
+        if self._may_cross:
+            np.maximum(out[1], out[0], out=out[1])

@@ -1,0 +1,53 @@
+"""The controller's one kinematics pass per tick, read through live views of Pinocchio's data.
+
+The controller keeps its own copy of the robot's Pinocchio model with one extra frame per arm:
+the stick tip (the grasp's object frame as carried by that hand). One
+``computeJointJacobians`` + ``updateFramePlacements`` then gives everything a tick reads, with
+no per-tick Python wrappers or copies:
+
+    J      (2, 6, 7)  spatial Jacobian of each arm (joint twists at the world origin), arm 1 first
+    tips   (2, 3, 4)  [R | p] of both stick tips, world
+    ft     (2, 3, 4)  [R | p] of both wrist F/T sensor frames, world
+
+All three are views that change at the next :meth:`TickKinematics.update`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from ..robot import PREFIXES, DualArm, arm_jacobian_view, frame_pose_view, pin_q_writer
+
+__all__ = ["TickKinematics"]
+
+
+class TickKinematics:
+    """Per-controller Pinocchio model (with stick-tip frames) and its live views.
+
+    Args:
+        robot: the dual arm (its model is copied, never modified).
+        hand_T_tip: (2, 4, 4) each stick tip's pose in its hand frame.
+    """
+
+    def __init__(self, robot: DualArm, hand_T_tip: np.ndarray) -> None:
+        model = pin.Model(robot._model)
+        tip_ids = []
+        for a, p in enumerate(PREFIXES):
+            hand_id = robot._hand_ids[a]
+            hand = model.frames[hand_id]
+            placement = hand.placement * pin.SE3(np.asarray(hand_T_tip[a], dtype=float))
+            tip_ids.append(model.addFrame(pin.Frame(f"{p}qpctrl_stick_tip", hand.parentJoint,
+                                                    hand_id, placement, pin.FrameType.OP_FRAME)))
+        self._model = model
+        self._data = model.createData()
+        self._pin_q = pin_q_writer(robot._arm_cols)
+        self.J = arm_jacobian_view(self._data.J, robot._arm_cols)
+        self.tips = frame_pose_view(self._data, tip_ids)
+        self.ft = frame_pose_view(self._data, [model.getFrameId(p + "ft_frame") for p in PREFIXES])
+
+    def update(self, q: np.ndarray) -> None:
+        """One pass at ``q`` (14,) [rad], arm 1 first (validated by the caller)."""
+        model, data = self._model, self._data
+        pin.computeJointJacobians(model, data, self._pin_q(q))
+        pin.updateFramePlacements(model, data)
