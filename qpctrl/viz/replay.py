@@ -75,17 +75,32 @@ def _f32(values: np.ndarray) -> umsgpack.Ext:
     return umsgpack.Ext(0x17, np.ascontiguousarray(values, dtype=np.float32).tobytes())
 
 
-def _quat(T: np.ndarray) -> np.ndarray:
-    """three.js (x, y, z, w) of the rotation part (scale removed)."""
-    R = T[:3, :3] / np.linalg.norm(T[:3, :3], axis=0)
-    w = np.sqrt(max(0.0, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    x = np.sqrt(max(0.0, 1.0 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
-    y = np.sqrt(max(0.0, 1.0 - R[0, 0] + R[1, 1] - R[2, 2])) / 2
-    z = np.sqrt(max(0.0, 1.0 - R[0, 0] - R[1, 1] + R[2, 2])) / 2
-    x = np.copysign(x, R[2, 1] - R[1, 2])
-    y = np.copysign(y, R[0, 2] - R[2, 0])
-    z = np.copysign(z, R[1, 0] - R[0, 1])
-    return np.array([x, y, z, w])
+def _quats(mats: np.ndarray) -> np.ndarray:
+    """three.js (x, y, z, w) quaternions of a stack of poses (k, 4, 4) (scale removed)."""
+    R = mats[:, :3, :3] / np.linalg.norm(mats[:, :3, :3], axis=1, keepdims=True)
+    # Shepperd's method, branch chosen per row by the largest of trace and diagonal (robust at
+    # 180-degree rotations).
+    d0, d1, d2 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    tr = d0 + d1 + d2
+    case = np.argmax(np.stack([tr, d0, d1, d2], axis=1), axis=1)
+    q = np.empty((len(R), 4))
+    sw = np.sqrt(np.maximum(1.0 + tr, 1e-300)) * 2  # 4 w
+    sx = np.sqrt(np.maximum(1.0 + d0 - d1 - d2, 1e-300)) * 2  # 4 x
+    sy = np.sqrt(np.maximum(1.0 - d0 + d1 - d2, 1e-300)) * 2  # 4 y
+    sz = np.sqrt(np.maximum(1.0 - d0 - d1 + d2, 1e-300)) * 2  # 4 z
+    r21, r12, r02, r20, r10, r01 = (R[:, 2, 1], R[:, 1, 2], R[:, 0, 2], R[:, 2, 0], R[:, 1, 0],
+                                    R[:, 0, 1])
+    branches = [
+        np.stack([(r21 - r12) / sw, (r02 - r20) / sw, (r10 - r01) / sw, sw / 4], axis=1),
+        np.stack([sx / 4, (r01 + r10) / sx, (r02 + r20) / sx, (r21 - r12) / sx], axis=1),
+        np.stack([(r01 + r10) / sy, sy / 4, (r12 + r21) / sy, (r02 - r20) / sy], axis=1),
+        np.stack([(r02 + r20) / sz, (r12 + r21) / sz, sz / 4, (r10 - r01) / sz], axis=1),
+    ]
+    for k, b in enumerate(branches):
+        q[case == k] = b[case == k]
+    # Keep the sign continuous so that interpolation takes the short way.
+    flips = np.r_[False, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0]
+    return q * np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)[:, None]
 
 
 def _keep_mask(values: np.ndarray, tol: float) -> np.ndarray:
@@ -162,6 +177,8 @@ class Recorder:
 
     def _dense(self, samples: dict[int, object], n: int) -> list[object]:
         """Forward-fill (and back-fill before the first sample) to n frames."""
+        if len(samples) == n:  # sampled in every frame (the usual case)
+            return [samples[i] for i in range(n)]
         first = min(samples)
         out, last = [], samples[first]
         for i in range(n):
@@ -180,10 +197,7 @@ class Recorder:
             if kind == "transform":
                 mats = np.stack(series)
                 pos = mats[:, :3, 3]
-                quat = np.stack([_quat(T) for T in mats])
-                for k in range(1, len(quat)):  # keep the sign continuous for interpolation
-                    if np.dot(quat[k], quat[k - 1]) < 0:
-                        quat[k] = -quat[k]
+                quat = _quats(mats)
                 scale = np.linalg.norm(mats[:, :3, :3], axis=1)
                 parts = [("position", "vector3", pos, _LINEAR),
                          ("quaternion", "quaternion", quat, _LINEAR)]
