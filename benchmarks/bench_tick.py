@@ -1,9 +1,12 @@
 """Per-tick cost of the QP controller against the closed form and mink, in one run.
 
-Run with ``make bench`` (or ``python benchmarks/bench_tick.py [--ticks N] [--json PATH]``).
+Run with ``make bench`` (or ``python benchmarks/bench_tick.py [--ticks N] [--repeat R] [--json PATH]``).
 Every row times the same two-arm problem near the nominal grasp: both arms, redundancy mode
 (S3 rates +-0.1 rad/s) unless the row says otherwise, consecutive ticks along the resulting
 trajectory so that warm starts are what a real loop sees. Prints a table and writes JSON.
+With ``--repeat R`` the whole set of rows runs R times in turn and each row's median and p99 are
+taken over all R x N samples (robust against other jobs on a shared machine); pin the process
+to one core with ``taskset -c <core>`` for steadier numbers.
 """
 
 from __future__ import annotations
@@ -67,7 +70,42 @@ def _cycle(qs: np.ndarray):
     return nxt
 
 
-def bench(ticks: int) -> dict:
+def bench(ticks: int, repeat: int = 1) -> dict:
+    runs = [_bench_rows(ticks) for _ in range(max(repeat, 1))]
+    rows = {k: np.concatenate([r[k] for r in runs]) for k in runs[0]}
+    ref = "closed form, fast numpy, with kinematics"
+    default = "Controller.step, daqp (native-hierarchy), full tick"
+    mink = "mink 1.3 solve_ik, two frame tasks, daqp"
+    table = {k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99)),
+                 "n": int(len(v))} for k, v in rows.items()}
+    for k, v in table.items():
+        v["ratio_to_fast_closed_form"] = v["median_us"] / table[ref]["median_us"]
+        v["run_medians_us"] = [float(np.median(r[k])) for r in runs]
+    return {
+        "machine": {"python": platform.python_version(), "platform": platform.platform(),
+                    "processor": platform.processor(), "cpu_affinity": sorted(_affinity())},
+        "command": " ".join(["python", *sys.argv]) if sys.argv else "",
+        "repeat": len(runs),
+        "reference": ref,
+        "results": table,
+        "targets": {
+            "default_tick_over_fast_closed_form": table[default]["median_us"] / table[ref]["median_us"],
+            "default_tick_over_mink": table[default]["median_us"] / table[mink]["median_us"],
+            "default_tick_p99_us": table[default]["p99_us"],
+        },
+    }
+
+
+def _affinity() -> set[int]:
+    try:
+        import os
+
+        return os.sched_getaffinity(0)
+    except (AttributeError, OSError):  # pragma: no cover
+        return set()
+
+
+def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     robot = qpctrl.load_robot("dual_pa10")
     grasp = nominal_grasp(robot)
     qs = _trajectory(robot, 2000)
@@ -135,25 +173,7 @@ def bench(ticks: int) -> dict:
 
     rows.update(solve_only)
     rows["mink 1.3 solve_ik, two frame tasks, daqp"] = _bench_mink(robot, qs, ticks)
-
-    ref = "closed form, fast numpy, with kinematics"
-    default = "Controller.step, daqp (native-hierarchy), full tick"
-    mink = "mink 1.3 solve_ik, two frame tasks, daqp"
-    table = {k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99)),
-                 "n": int(len(v))} for k, v in rows.items()}
-    for v in table.values():
-        v["ratio_to_fast_closed_form"] = v["median_us"] / table[ref]["median_us"]
-    return {
-        "machine": {"python": platform.python_version(), "platform": platform.platform(),
-                    "processor": platform.processor()},
-        "reference": ref,
-        "results": table,
-        "targets": {
-            "default_tick_over_fast_closed_form": table[default]["median_us"] / table[ref]["median_us"],
-            "default_tick_over_mink": table[default]["median_us"] / table[mink]["median_us"],
-            "default_tick_p99_us": table[default]["p99_us"],
-        },
-    }
+    return rows
 
 
 def _bench_mink(robot, qs, ticks) -> np.ndarray:
@@ -187,10 +207,12 @@ def _bench_mink(robot, qs, ticks) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=5000, help="timed ticks per row")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="run all rows this many times; statistics over all samples")
     parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results.json")
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore")
-    res = bench(args.ticks)
+    res = bench(args.ticks, args.repeat)
     ref = res["results"][res["reference"]]["median_us"]
     width = max(len(k) for k in res["results"])
     print(f"| {'path'.ljust(width)} | median [us] | p99 [us] | / fast closed form |")
