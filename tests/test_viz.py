@@ -273,8 +273,10 @@ def test_live_page_in_chromium_shows_robot_and_ghost(robot, tmp_path):
     with Scene(robot, live=True) as scene:
         assert scene.url.startswith("http://127.0.0.1:")
         scene.update(0.0, "PREVIEW", Q0, q_slave=Q0, q_ghost=_ghost_q())
+        assert scene.flush()
         preview = _image(screenshot(scene.url, tmp_path / "live_preview.png"))
         scene.update(1.0, "COOPERATIVE", Q0, q_slave=Q0, q_ghost=_ghost_q())
+        assert scene.flush()
         coop = _image(screenshot(scene.url, tmp_path / "live_coop.png"))
     _assert_not_blank(preview)
     _assert_not_blank(coop)
@@ -292,7 +294,7 @@ def test_replay_in_chromium_offline_plays_the_animation(robot, tmp_path):
     qg = np.tile(_ghost_q(), (n, 1))
     path = write_replay(tmp_path / "replay.html", robot, t, phases, np.tile(Q0, (n, 1)),
                         q_ghost=qg)
-    img = _image(screenshot(path.as_uri(), tmp_path / "replay.png", budget_ms=2000,
+    img = _image(screenshot(path.as_uri(), tmp_path / "replay.png", settle=1.5,
                             offline=True))
     _assert_not_blank(img)
     assert _ghost_pixels(img) > 400, _ghost_pixels(img)

@@ -1,23 +1,31 @@
 """Screenshots of a Meshcat page in headless Chromium (for tests, docs and checks by eye).
 
-Chromium renders WebGL in software (SwiftShader) with ``--disable-gpu``. The page is given a
-virtual-time budget so that the screenshot is taken after the scene commands were applied; a
-run that does not finish in ``timeout`` seconds is killed (its own process group) and retried.
+Chromium renders WebGL in software (SwiftShader) with ``--disable-gpu``. It is driven through the
+DevTools protocol on a pipe, waiting in real time until the page reports that the scene is
+loaded. (``--screenshot`` with ``--virtual-time-budget`` hangs now and then on a page with an
+open web socket, which is what a live Meshcat page has.)
 """
 
 from __future__ import annotations
 
+import base64
+import contextlib
+import fcntl
+import json
 import logging
 import os
+import select
 import shutil
 import signal
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 from ..errors import QpctrlError
 
-__all__ = ["BrowserError", "find_chromium", "screenshot", "CHROMIUM_FLAGS", "OFFLINE_FLAGS"]
+__all__ = ["BrowserError", "find_chromium", "screenshot", "CHROMIUM_FLAGS", "OFFLINE_FLAGS",
+           "READY_MESHCAT"]
 
 _log = logging.getLogger("qpctrl")
 
@@ -45,22 +53,42 @@ def find_chromium() -> str | None:
     return None
 
 
+# A Meshcat page is ready when the viewer exists, every inline command has been applied
+# (qpctrl replays set window.qpctrl_ready) or, for a live page, the web socket is open and no new
+# message arrived for 0.5 s.
+READY_MESHCAT = """(() => {
+  if (typeof viewer === "undefined") return false;
+  if (window.qpctrl_ready === true) return true;
+  if (!viewer.connection || viewer.connection.readyState !== 1) return false;
+  const n = viewer.num_messages_received || 0, now = performance.now();
+  if (n === 0) return false;
+  if (window.__qpctrl_n !== n) { window.__qpctrl_n = n; window.__qpctrl_t = now; return false; }
+  return now - window.__qpctrl_t > 500;
+})()"""
+
+
 def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 768),
-               budget_ms: int = 2500, timeout: float = 12.0, attempts: int = 3,
+               ready: str = READY_MESHCAT, settle: float = 1.0, timeout: float = 30.0,
                offline: bool = False) -> Path:
     """Render ``url`` in headless Chromium and save a PNG.
+
+    Chromium is driven through the DevTools protocol on a pipe (no port is opened): the page is
+    loaded, ``ready`` (a JavaScript expression) is polled until true, ``settle`` seconds pass in
+    real time, and the screenshot is taken.
 
     Args:
         url: ``http://127.0.0.1:...`` or ``file://...``.
         png: output file.
-        size: window (width, height) [px].
-        budget_ms: virtual time the page runs before the screenshot [ms].
-        timeout: wall-clock limit of one attempt [s].
-        attempts: tries before giving up.
+        size: viewport (width, height) [px].
+        ready: JavaScript expression that is true once the page shows what should be captured;
+            the default waits until a Meshcat viewer has applied its commands and received
+            no new message for half a second.
+        settle: extra wait after ``ready`` [s] (lets an animation play, or the renderer catch up).
+        timeout: wall-clock limit [s].
         offline: block all network access (see :data:`OFFLINE_FLAGS`).
 
     Raises:
-        BrowserError: no Chromium, or no screenshot after ``attempts`` tries.
+        BrowserError: no Chromium, or no screenshot within ``timeout``.
     """
     exe = find_chromium()
     if exe is None:
@@ -68,25 +96,107 @@ def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 
                            "or set QPCTRL_CHROMIUM)")
     out = Path(png).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    last = ""
-    for attempt in range(attempts):
-        if out.exists():
-            out.unlink()
-        with tempfile.TemporaryDirectory(prefix="qpctrl-chromium-") as profile:
-            args = [exe, *CHROMIUM_FLAGS, *(OFFLINE_FLAGS if offline else ()),
-                    f"--user-data-dir={profile}", f"--screenshot={out}",
-                    f"--window-size={size[0]},{size[1]}", f"--virtual-time-budget={budget_ms}",
-                    url]
-            proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                    stdin=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + timeout
+    with tempfile.TemporaryDirectory(prefix="qpctrl-chromium-") as profile:
+        to_child_r, to_child_w = os.pipe()
+        from_child_r, from_child_w = os.pipe()
+
+        # The DevTools pipe is fd 3 (commands in) and fd 4 (replies out) of the browser: a shell
+        # moves our pipe ends there and execs chromium.
+        args = [exe, *CHROMIUM_FLAGS, *(OFFLINE_FLAGS if offline else ()),
+                f"--user-data-dir={profile}", "--remote-debugging-pipe",
+                f"--window-size={size[0]},{size[1]}", "about:blank"]
+        # Child ends first moved to fds >= 10, so that they cannot collide with 3 and 4.
+        a = fcntl.fcntl(to_child_r, fcntl.F_DUPFD_CLOEXEC, 10)
+        b = fcntl.fcntl(from_child_w, fcntl.F_DUPFD_CLOEXEC, 10)
+        os.close(to_child_r)
+        os.close(from_child_w)
+        # bash, not sh: dash cannot redirect fds above 9.
+        shell = f'exec "$@" 3<&{a} 4>&{b} {a}<&- {b}>&-'
+        bash = shutil.which("bash")
+        if bash is None:
+            raise BrowserError("bash is needed to hand chromium its DevTools pipe")
+        try:
+            proc = subprocess.Popen([bash, "-c", shell, "bash", *args],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                    stdin=subprocess.DEVNULL, pass_fds=(a, b),
+                                    start_new_session=True)
+        finally:
+            os.close(a)
+            os.close(b)
+        cdp = _Cdp(to_child_w, from_child_r, deadline)
+        try:
+            target = cdp.call("Target.createTarget", {"url": "about:blank"})["targetId"]
+            sid = cdp.call("Target.attachToTarget", {"targetId": target, "flatten": True})[
+                "sessionId"]
+            cdp.call("Emulation.setDeviceMetricsOverride", {
+                "width": size[0], "height": size[1], "deviceScaleFactor": 1, "mobile": False},
+                sid)
+            cdp.call("Page.navigate", {"url": url}, sid)
+            while True:
+                value = cdp.call("Runtime.evaluate", {"expression": ready, "returnByValue": True},
+                                 sid).get("result", {}).get("value")
+                if value is True:
+                    break
+                if time.monotonic() > deadline - settle:
+                    raise BrowserError(f"{url} was not ready ({ready!r}) within {timeout} s")
+                time.sleep(0.1)
+            time.sleep(settle)
+            data = cdp.call("Page.captureScreenshot", {"format": "png"}, sid)["data"]
+            out.write_bytes(base64.b64decode(data))
+            with contextlib.suppress(BrowserError, OSError):
+                cdp.send("Browser.close", {})
+        finally:
+            cdp.close()
             try:
-                _, err = proc.communicate(timeout=timeout)
-                last = err.decode("utf-8", "replace")[-1500:]
+                proc.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)  # the group of the chromium we started
-                proc.communicate()
-                last = f"timed out after {timeout} s"
-        if out.exists() and out.stat().st_size > 0:
-            return out
-        _log.warning("chromium attempt %d for %s failed: %s", attempt + 1, url, last)
-    raise BrowserError(f"chromium made no screenshot of {url}: {last}")
+                proc.wait()
+    return out
+
+
+class _Cdp:
+    """Minimal DevTools-protocol client on a pipe: NUL-terminated JSON messages."""
+
+    def __init__(self, write_fd: int, read_fd: int, deadline: float) -> None:
+        self._w, self._r, self._deadline = write_fd, read_fd, deadline
+        self._buf = b""
+        self._id = 0
+
+    def send(self, method: str, params: dict, session: str | None = None) -> int:
+        self._id += 1
+        msg = {"id": self._id, "method": method, "params": params}
+        if session:
+            msg["sessionId"] = session
+        os.write(self._w, json.dumps(msg).encode("utf-8") + b"\0")
+        return self._id
+
+    def call(self, method: str, params: dict, session: str | None = None) -> dict:
+        want = self.send(method, params, session)
+        while True:
+            msg = self._read()
+            if msg.get("id") == want:
+                if "error" in msg:
+                    raise BrowserError(f"DevTools {method}: {msg['error']}")
+                return msg.get("result", {})
+
+    def _read(self) -> dict:
+        while b"\0" not in self._buf:
+            left = self._deadline - time.monotonic()
+            if left <= 0:
+                raise BrowserError("chromium did not answer in time")
+            ready, _, _ = select.select([self._r], [], [], left)
+            if not ready:
+                continue
+            chunk = os.read(self._r, 1 << 20)
+            if not chunk:
+                raise BrowserError("chromium closed the DevTools pipe")
+            self._buf += chunk
+        raw, self._buf = self._buf.split(b"\0", 1)
+        return json.loads(raw)
+
+    def close(self) -> None:
+        for fd in (self._w, self._r):
+            with contextlib.suppress(OSError):
+                os.close(fd)

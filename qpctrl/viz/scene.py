@@ -28,6 +28,7 @@ import contextlib
 import enum
 import io
 import logging
+import threading
 from dataclasses import dataclass, field
 
 import meshcat.geometry as mg
@@ -235,12 +236,22 @@ class Scene:
         else:
             self._sink = _RecordSink()
         self._live = isinstance(self._sink, _LiveSink)
+        # In live mode a worker thread sends the frames, so update() never waits for the
+        # browser side; only the newest state of each node is kept while it is busy.
+        self._cond = threading.Condition()
+        self._pending: FrameState | None = None
+        self._busy = False
+        self._closing = False
+        self._worker: threading.Thread | None = None
         self._sent = FrameState()
         self._alpha: dict[str, float] = {}  # opacity kept by "color" (which also sets it)
         self._last_live_t: float | None = None
         self._last_phase: str | None = None
         self._load_kinematics()
         self._build()
+        if self._live:
+            self._worker = threading.Thread(target=self._run, name="qpctrl-viz", daemon=True)
+            self._worker.start()
 
     # ------------------------------------------------------------------------------------------
     # model
@@ -499,7 +510,44 @@ class Scene:
         return True
 
     def apply(self, st: FrameState) -> None:
-        """Send a :class:`FrameState`, skipping what equals the last state sent."""
+        """Send a :class:`FrameState`, skipping what equals the last state sent (in live mode
+        through the worker thread: this returns at once, see :meth:`flush`)."""
+        if self._worker is None:
+            self._apply_now(st)
+            return
+        with self._cond:
+            if self._pending is None:
+                self._pending = FrameState(dict(st.transforms), dict(st.visible),
+                                           dict(st.colors))
+            else:  # merge: the newest value of each node wins
+                self._pending.transforms.update(st.transforms)
+                self._pending.visible.update(st.visible)
+                self._pending.colors.update(st.colors)
+            self._cond.notify_all()
+
+    def flush(self, timeout: float = 10.0) -> bool:
+        """Wait until every state given so far has been sent; False on timeout."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._pending is None and not self._busy,
+                                       timeout)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None or self._closing)
+                if self._pending is None:
+                    return
+                st, self._pending, self._busy = self._pending, None, True
+            try:
+                self._apply_now(st)
+            except Exception:  # keep serving; a broken server must not kill the caller
+                _log.exception("qpctrl.viz: sending a frame failed")
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+
+    def _apply_now(self, st: FrameState) -> None:
         sent, s = self._sent, self._sink
         for path, T in st.transforms.items():
             old = sent.transforms.get(path)
@@ -519,8 +567,7 @@ class Scene:
         """Show or hide the slave overlay (it also stays hidden while no q_slave is given)."""
         self._slave_on = bool(on)
         if not on:
-            self._sink.prop(f"{ROOT}/slave", "visible", False)
-            self._sent.visible[f"{ROOT}/slave"] = False
+            self.apply(FrameState(visible={f"{ROOT}/slave": False}))
 
     @property
     def slave_shown(self) -> bool:
@@ -533,7 +580,13 @@ class Scene:
         return self._server
 
     def close(self) -> None:
-        """Disconnect and stop the server (idempotent)."""
+        """Send what is pending, disconnect and stop the server (idempotent)."""
+        if self._worker is not None:
+            with self._cond:
+                self._closing = True
+                self._cond.notify_all()
+            self._worker.join(timeout=10.0)
+            self._worker = None
         self._sink.close()
         if self._server is not None:
             self._server.close()
