@@ -59,12 +59,13 @@ class Visual:
     size: tuple[float, ...]
     carrier_T_visual: np.ndarray
 
-    def geometry(self, segments: int = 32) -> mg.Geometry:
+    def geometry(self, segments: int = 32, inflate: float = 1.0) -> mg.Geometry:
+        """The meshcat geometry; ``inflate`` scales its cross-section (radius, box sizes)."""
         if self.kind == "cylinder":
-            return Cylinder(self.size[1], self.size[0], segments)
+            return Cylinder(self.size[1], self.size[0] * inflate, segments)
         if self.kind == "box":
-            return mg.Box(list(self.size))
-        return mg.Sphere(self.size[0])
+            return mg.Box([v * inflate for v in self.size])
+        return mg.Sphere(self.size[0] * inflate)
 
 
 def _origin(el: ET.Element | None) -> np.ndarray:

@@ -127,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("out/viz_demo"), help="output folder")
     parser.add_argument("--fps", type=float, default=25.0, help="replay frame rate")
     parser.add_argument("--robot", default="dual_pa10", help="model name or URDF path")
+    parser.add_argument("--screenshot", type=Path, default=None, metavar="PNG",
+                        help="also save a headless-Chromium screenshot of the PREVIEW moment")
     parser.add_argument("--live", action="store_true",
                         help="also play it in a live scene (prints the URL, real time)")
     args = parser.parse_args(argv)
@@ -137,6 +139,16 @@ def main(argv: list[str] | None = None) -> int:
                         manipulability=log["manipulability"], fps=args.fps,
                         title="qpctrl: self-motion sweep")
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, {log['t'][-1]:.1f} s)")
+    if args.screenshot is not None:
+        from .browser import screenshot
+        from .scene import Scene
+
+        i = int(np.flatnonzero(log["phase"] == "PREVIEW")[-50])
+        with Scene(robot, live=True) as scene:
+            scene.update(log["t"][i], "PREVIEW", log["q_virtual"][i], log["q_slave"][i],
+                         log["q_ghost"][i], manipulability=log["manipulability"][i])
+            scene.flush()
+            print(f"wrote {screenshot(scene.url, args.screenshot)}")
     if args.live:
         from .scene import Scene
 

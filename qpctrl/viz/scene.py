@@ -318,7 +318,7 @@ class Scene:
                 s.object(path, self._mesh(layer, v, is_tool))
                 s.transform(path, v.carrier_T_visual)
                 if layer == "ghost":  # a faint fill behind the wires, so the ghost reads at a glance
-                    s.object(path + "_fill", mg.Mesh(v.geometry(segments=8), mg.MeshBasicMaterial(
+                    s.object(path + "_fill", mg.Mesh(v.geometry(8), mg.MeshBasicMaterial(
                         color=rgb_int(GHOST_COLOR), opacity=0.18, transparent=True,
                         depthWrite=False)))
                     s.transform(path + "_fill", v.carrier_T_visual)
@@ -346,6 +346,8 @@ class Scene:
 
     def _mesh(self, layer: str, v: Visual, is_tool: bool) -> mg.Mesh:
         if layer == "ghost":
+            # Same size as the solid arm: where the two coincide the ghost mostly hides inside it
+            # (an inflated ghost tinted the whole arm and hid its w colour).
             mat = mg.MeshBasicMaterial(color=rgb_int(GHOST_COLOR), wireframe=True)
             return mg.Mesh(v.geometry(segments=8), mat)
         if layer == "slave":
