@@ -102,13 +102,13 @@ def test_update_sends_only_changes_and_slave_toggle(robot):
     sent = []
 
     class Sink:
-        def object(self, path, obj):
+        def set_object(self, path, obj):
             pass
 
-        def transform(self, path, matrix):
+        def set_transform(self, path, matrix):
             sent.append(("T", path))
 
-        def prop(self, path, key, value):
+        def set_property(self, path, key, value):
             sent.append((key, path, value))
 
         def close(self):

@@ -99,9 +99,12 @@ def read_urdf_visuals(path: Path) -> tuple[list[Visual], dict[str, tuple[str, np
         raise ModelError(f"cannot read robot model file {str(path)!r}: {err}") from err
     parent: dict[str, tuple[str, str, np.ndarray]] = {}
     for joint in root.iter("joint"):
-        child = joint.find("child").get("link")  # type: ignore[union-attr]
-        par = joint.find("parent").get("link")  # type: ignore[union-attr]
-        parent[child] = (par, joint.get("type", "fixed"), _origin(joint.find("origin")))
+        child_el, parent_el = joint.find("child"), joint.find("parent")
+        if child_el is None or parent_el is None:
+            raise ModelError(f"robot model {str(path)!r}: joint {joint.get('name')!r} lacks "
+                             "a parent or child link")
+        parent[child_el.get("link", "")] = (parent_el.get("link", ""), joint.get("type", "fixed"),
+                                            _origin(joint.find("origin")))
 
     carrier_of: dict[str, tuple[str, np.ndarray]] = {}
 

@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             scene.update(log["t"][i], "PREVIEW", log["q_virtual"][i], log["q_slave"][i],
                          log["q_ghost"][i], manipulability=log["manipulability"][i])
             scene.flush()
-            print(f"wrote {screenshot(scene.url, args.screenshot)}")
+            print(f"wrote {screenshot(str(scene.url), args.screenshot)}")
     if args.live:
         from .scene import Scene
 

@@ -285,7 +285,7 @@ def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: obje
     n = len(tt)
     if n == 0:
         raise InvalidInput("t must hold at least one sample")
-    phases = list(phase) if not isinstance(phase, str) else [phase] * n
+    phases: list = [phase] * n if isinstance(phase, str) else list(phase)  # type: ignore[call-overload]
     if len(phases) != n:
         raise InvalidInput(f"phase must have length {n} (like t), got {len(phases)}")
     qv = as_finite_array(q_virtual, (n, 14), "q_virtual")

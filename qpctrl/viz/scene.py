@@ -30,6 +30,7 @@ import io
 import logging
 import threading
 from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import meshcat.geometry as mg
 import numpy as np
@@ -124,6 +125,18 @@ class FrameState:
     colors: dict[str, tuple[float, ...]] = field(default_factory=dict)
 
 
+class Sink(Protocol):
+    """Where scene commands go: a live Meshcat server, or a recording for a static page."""
+
+    def set_object(self, path: str, obj: Any) -> None: ...
+
+    def set_transform(self, path: str, matrix: np.ndarray) -> None: ...
+
+    def set_property(self, path: str, key: str, value: Any) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class _LiveSink:
     """Sends commands to a Meshcat server through meshcat's ZMQ client."""
 
@@ -133,13 +146,13 @@ class _LiveSink:
         with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints the URL
             self.window = ViewerWindow(zmq_url=zmq_url, start_server=False, server_args=[])
 
-    def object(self, path: str, obj: object) -> None:
+    def set_object(self, path: str, obj: Any) -> None:
         self.window.send(SetObject(obj, path=_mpath(path)))
 
-    def transform(self, path: str, matrix: np.ndarray) -> None:
+    def set_transform(self, path: str, matrix: np.ndarray) -> None:
         self.window.send(SetTransform(np.asarray(matrix, dtype=float), _mpath(path)))
 
-    def prop(self, path: str, key: str, value: object) -> None:
+    def set_property(self, path: str, key: str, value: Any) -> None:
         self.window.send(SetProperty(key, value, _mpath(path)))
 
     def close(self) -> None:
@@ -157,16 +170,16 @@ class _RecordSink:
     def _node(self, path: str) -> dict:
         return self.nodes.setdefault(path, {"object": None, "props": {}, "transform": None})
 
-    def object(self, path: str, obj: object) -> None:
+    def set_object(self, path: str, obj: Any) -> None:
         node = self._node(path)
         node["object"] = SetObject(obj, path=_mpath(path)).lower()
         node["props"] = {}
 
-    def transform(self, path: str, matrix: np.ndarray) -> None:
+    def set_transform(self, path: str, matrix: np.ndarray) -> None:
         self._node(path)["transform"] = SetTransform(np.asarray(matrix, dtype=float),
                                                      _mpath(path)).lower()
 
-    def prop(self, path: str, key: str, value: object) -> None:
+    def set_property(self, path: str, key: str, value: Any) -> None:
         self._node(path)["props"][key] = SetProperty(key, value, _mpath(path)).lower()
 
     def commands(self) -> list[dict]:
@@ -212,7 +225,7 @@ class Scene:
                  ghost_phases: tuple[str, ...] = ("PREVIEW",),
                  view_centre: tuple[float, float, float] = (0.30, 0.0, 0.55),
                  camera_offset: tuple[float, float, float] = (-1.30, -0.50, 0.80),
-                 max_rate: float = 30.0, _sink: object | None = None) -> None:
+                 max_rate: float = 30.0, _sink: Sink | None = None) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm, got {type(robot).__name__}")
         self.robot = robot
@@ -225,6 +238,7 @@ class Scene:
         self._slave_on = bool(show_slave)
         self._server = None
         self.url: str | None = None
+        self._sink: Sink
         if _sink is not None:
             self._sink = _sink
         elif live:
@@ -271,9 +285,9 @@ class Scene:
         self._hand_carrier: dict[str, tuple[str, np.ndarray]] = {}
         for p in ARM_PREFIXES:
             hand = p + "hand"
-            c, c_T_hand = carrier_of.get(hand, (None, None))
-            if c is None or c == "world":
+            if hand not in carrier_of or carrier_of[hand][0] == "world":
                 continue
+            c, c_T_hand = carrier_of[hand]
             pad, palm = TOOL.pad_size, TOOL.palm_size
             for name, size, z in (("palm", palm, -pad[2] - palm[2] / 2),
                                   ("pad", pad, -pad[2] / 2)):
@@ -294,15 +308,15 @@ class Scene:
     def _build(self) -> None:
         s = self._sink
         # Viewer chrome: background, no default grid and axes, camera.
-        s.prop("/Background", "top_color", list(BACKGROUND[0]))
-        s.prop("/Background", "bottom_color", list(BACKGROUND[1]))
-        s.prop("/Grid", "visible", False)
-        s.prop("/Axes", "visible", False)
+        s.set_property("/Background", "top_color", list(BACKGROUND[0]))
+        s.set_property("/Background", "bottom_color", list(BACKGROUND[1]))
+        s.set_property("/Grid", "visible", False)
+        s.set_property("/Axes", "visible", False)
         off = self.camera_offset  # world (x, y, z) -> the camera node's rotated frame (x, z, -y)
-        s.prop(CAMERA, "position", [float(off[0]), float(off[2]), float(-off[1])])
+        s.set_property(CAMERA, "position", [float(off[0]), float(off[2]), float(-off[1])])
         root_T = np.eye(4)
         root_T[:3, 3] = -self.view_centre
-        s.transform(ROOT, root_T)
+        s.set_transform(ROOT, root_T)
         self._build_floor()
         # Robot layers. Each visual sits under its carrier node, at a fixed offset.
         self._visual_carrier = {id(v): self._carrier_of[v.link][0] for v in self._visuals}
@@ -315,33 +329,33 @@ class Scene:
                 path = (f"{ROOT}/{layer}/{carrier}/{v.link}_{i}" if carrier != "world"
                         else f"{ROOT}/{layer}/static/{v.link}_{i}")
                 is_tool = v in self._tool or v.link.endswith("ft_sensor")
-                s.object(path, self._mesh(layer, v, is_tool))
-                s.transform(path, v.carrier_T_visual)
+                s.set_object(path, self._mesh(layer, v, is_tool))
+                s.set_transform(path, v.carrier_T_visual)
                 if layer == "ghost":  # a faint fill behind the wires, so the ghost reads at a glance
-                    s.object(path + "_fill", mg.Mesh(v.geometry(8), mg.MeshBasicMaterial(
+                    s.set_object(path + "_fill", mg.Mesh(v.geometry(8), mg.MeshBasicMaterial(
                         color=rgb_int(GHOST_COLOR), opacity=0.18, transparent=True,
                         depthWrite=False)))
-                    s.transform(path + "_fill", v.carrier_T_visual)
+                    s.set_transform(path + "_fill", v.carrier_T_visual)
                 if layer == "virtual" and not is_tool:
                     self._colored[v.link[:2]].append(path)
-        s.prop(f"{ROOT}/ghost", "visible", False)
-        s.prop(f"{ROOT}/slave", "visible", False)
+        s.set_property(f"{ROOT}/ghost", "visible", False)
+        s.set_property(f"{ROOT}/slave", "visible", False)
         # Object and frames.
         from ..description import OBJECT
 
         box = mg.Box([OBJECT.length, OBJECT.width, OBJECT.height])  # x_a along the long side
-        s.object(f"{ROOT}/object/box", mg.Mesh(box, mg.MeshPhongMaterial(
+        s.set_object(f"{ROOT}/object/box", mg.Mesh(box, mg.MeshPhongMaterial(
             color=rgb_int(OBJECT_COLOR), opacity=0.55, transparent=True, depthWrite=False)))
-        s.object(f"{ROOT}/object/frame", mg.triad(0.18))
+        s.set_object(f"{ROOT}/object/frame", mg.triad(0.18))
         for a, p in enumerate(ARM_PREFIXES):
             stick = self.grasp.sticks[a]
-            s.object(f"{ROOT}/tips/{p}hand/stick",
+            s.set_object(f"{ROOT}/tips/{p}hand/stick",
                      line_segments(np.array([[0, 0, 0], stick]), 0xffe27a))
             tip_T = np.eye(4)
             tip_T[:3, :3] = self.grasp.hand_R_object[a]
             tip_T[:3, 3] = stick
-            s.object(f"{ROOT}/tips/{p}hand/tip", mg.triad(0.10))
-            s.transform(f"{ROOT}/tips/{p}hand/tip", tip_T)
+            s.set_object(f"{ROOT}/tips/{p}hand/tip", mg.triad(0.10))
+            s.set_transform(f"{ROOT}/tips/{p}hand/tip", tip_T)
         self._build_hud()
 
     def _mesh(self, layer: str, v: Visual, is_tool: bool) -> mg.Mesh:
@@ -361,10 +375,10 @@ class Scene:
         xs, ys = np.arange(-0.6, 1.21, 0.2), np.arange(-1.0, 1.01, 0.2)
         pts = [p for x in xs for p in ([x, ys[0], 0.0], [x, ys[-1], 0.0])]
         pts += [p for y in ys for p in ([xs[0], y, 0.0], [xs[-1], y, 0.0])]
-        self._sink.object(f"{ROOT}/floor/grid", line_segments(np.array(pts), rgb_int(FLOOR_COLOR),
+        self._sink.set_object(f"{ROOT}/floor/grid", line_segments(np.array(pts), rgb_int(FLOOR_COLOR),
                                                               opacity=0.8))
         # World axes at the origin, small.
-        self._sink.object(f"{ROOT}/floor/axes", mg.triad(0.25))
+        self._sink.set_object(f"{ROOT}/floor/axes", mg.triad(0.25))
 
     def _build_hud(self) -> None:
         s = self._sink
@@ -373,50 +387,50 @@ class Scene:
             png = text_png([(name, 110), (PHASE_CAPTIONS[name], 44)],
                            PHASE_COLORS[name] + (0.88,))
             path = f"{HUD}/phase/{name}"
-            s.object(path, textured_plane(png, 0.80, 0.20, **hud))
-            s.prop(path, "visible", False)
+            s.set_object(path, textured_plane(png, 0.80, 0.20, **hud))
+            s.set_property(path, "visible", False)
         T = np.eye(4)
         T[:3, 3] = [0.0, 0.64, _HUD_Z]
-        s.transform(f"{HUD}/phase", T)
+        s.set_transform(f"{HUD}/phase", T)
         for a, p in enumerate(ARM_PREFIXES):
             x = _GAUGE_X[a]
             base = f"{HUD}/gauge/{p}"
             Tb = np.eye(4)
             Tb[:3, 3] = [x, 0.0, _HUD_Z]
-            s.transform(base, Tb)
-            s.object(f"{base}/frame", mg.Mesh(
+            s.set_transform(base, Tb)
+            s.set_object(f"{base}/frame", mg.Mesh(
                 mg.Box([_GAUGE_W + 0.012, _GAUGE_H + 0.012, 0.001]),
                 mg.MeshBasicMaterial(color=0x101218, opacity=0.55, transparent=True, **hud)))
             Tf = np.eye(4)
             Tf[1, 3] = _GAUGE_Y0 + _GAUGE_H / 2
             Tf[2, 3] = -0.01
-            s.transform(f"{base}/frame", Tf)
-            s.object(f"{base}/bar", mg.Mesh(mg.Box([_GAUGE_W, 1.0, 0.001]), mg.MeshBasicMaterial(
+            s.set_transform(f"{base}/frame", Tf)
+            s.set_object(f"{base}/bar", mg.Mesh(mg.Box([_GAUGE_W, 1.0, 0.001]), mg.MeshBasicMaterial(
                 color=rgb_int(ARM_OK), opacity=0.95, transparent=True, **hud)))
             self._alpha[f"{base}/bar"] = 0.95
-            s.object(f"{base}/threshold", mg.Mesh(
+            s.set_object(f"{base}/threshold", mg.Mesh(
                 mg.Box([_GAUGE_W + 0.03, 0.006, 0.001]),
                 mg.MeshBasicMaterial(color=0xff3b30, opacity=0.98, transparent=True, **hud)))
             Tt = np.eye(4)
             Tt[1, 3] = _GAUGE_Y0 + _GAUGE_H * self.threshold / _GAUGE_FULL
             Tt[2, 3] = 0.001
-            s.transform(f"{base}/threshold", Tt)
-            s.object(f"{base}/ghost", mg.Mesh(  # the ghost's w, while the ghost is shown
+            s.set_transform(f"{base}/threshold", Tt)
+            s.set_object(f"{base}/ghost", mg.Mesh(  # the ghost's w, while the ghost is shown
                 mg.Box([_GAUGE_W + 0.03, 0.008, 0.001]),
                 mg.MeshBasicMaterial(color=rgb_int(GHOST_COLOR), opacity=0.98, transparent=True,
                                      **hud)))
-            s.prop(f"{base}/ghost", "visible", False)
+            s.set_property(f"{base}/ghost", "visible", False)
             label = text_png([(f"arm {a + 1}", 150)], (0.1, 0.1, 0.12, 0.7), size=(512, 256))
-            s.object(f"{base}/label", textured_plane(label, 0.11, 0.055, **hud))
+            s.set_object(f"{base}/label", textured_plane(label, 0.11, 0.055, **hud))
             Tl = np.eye(4)
             Tl[1, 3] = _GAUGE_Y0 - 0.04
-            s.transform(f"{base}/label", Tl)
+            s.set_transform(f"{base}/label", Tl)
         legend = text_png([("manipulability w", 64), (f"red line: threshold {self.threshold:g}", 48)],
                           (0.1, 0.1, 0.12, 0.7), size=(768, 192))
-        s.object(f"{HUD}/gauge/legend", textured_plane(legend, 0.24, 0.06, **hud))
+        s.set_object(f"{HUD}/gauge/legend", textured_plane(legend, 0.24, 0.06, **hud))
         Tg = np.eye(4)
         Tg[:3, 3] = [(_GAUGE_X[0] + _GAUGE_X[1]) / 2, _GAUGE_Y0 + _GAUGE_H + 0.05, _HUD_Z]
-        s.transform(f"{HUD}/gauge/legend", Tg)
+        s.set_transform(f"{HUD}/gauge/legend", Tg)
 
     # ------------------------------------------------------------------------------------------
     # per-frame state
@@ -554,15 +568,15 @@ class Scene:
         for path, T in st.transforms.items():
             old = sent.transforms.get(path)
             if old is None or not np.array_equal(old, T):
-                s.transform(path, T)
+                s.set_transform(path, T)
                 sent.transforms[path] = T
         for path, vis in st.visible.items():
             if sent.visible.get(path) != vis:
-                s.prop(path, "visible", bool(vis))
+                s.set_property(path, "visible", bool(vis))
                 sent.visible[path] = vis
         for path, color in st.colors.items():
             if sent.colors.get(path) != color:
-                s.prop(path, "color", [*color, self._alpha.get(path, 1.0)])
+                s.set_property(path, "color", [*color, self._alpha.get(path, 1.0)])
                 sent.colors[path] = color
 
     def show_slave(self, on: bool = True) -> None:
