@@ -10,20 +10,15 @@ space selects the ghost's configuration; q quits.
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from qpctrl import DeviceNotAvailable
 from qpctrl.teleop.devices import KeyboardMaster
-from qpctrl.teleop.live import run_live
+from qpctrl.teleop.live import example_arguments, run_live
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--solver", default="daqp", help="QP back-end (default daqp)")
-    parser.add_argument("--steps", type=int, default=None, help="stop after this many ticks")
-    parser.add_argument("--no-viz", dest="viz", action="store_false", help="no Meshcat scene")
-    args = parser.parse_args()
+    args = example_arguments(__doc__)
     try:
         master = KeyboardMaster(linear_speed=0.03, angular_speed=0.1, force=15.0)  # [m/s] [rad/s] [N]
     except DeviceNotAvailable as err:

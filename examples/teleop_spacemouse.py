@@ -10,13 +10,12 @@ Needs `pip install 'qpctrl[devices]'` and Debian's libhidapi-hidraw0.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from types import SimpleNamespace
 
 from qpctrl import DeviceNotAvailable
 from qpctrl.teleop.devices import SpaceMouseMaster
-from qpctrl.teleop.live import run_live
+from qpctrl.teleop.live import example_arguments, run_live
 
 
 def _idle_state() -> SimpleNamespace:
@@ -24,11 +23,7 @@ def _idle_state() -> SimpleNamespace:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--solver", default="daqp", help="QP back-end (default daqp)")
-    parser.add_argument("--steps", type=int, default=None, help="stop after this many ticks")
-    parser.add_argument("--no-viz", dest="viz", action="store_false", help="no Meshcat scene")
-    args = parser.parse_args()
+    args = example_arguments(__doc__)
     try:
         master = SpaceMouseMaster(linear_speed=0.05, angular_speed=0.2, force=20.0)  # [m/s] [rad/s] [N]
     except DeviceNotAvailable as err:

@@ -47,3 +47,14 @@ def positive_float(value: object, name: str) -> float:
     if not np.isfinite(x) or x <= 0.0:
         raise InvalidInput(f"{name} must be a positive finite number, got {value!r}")
     return x
+
+
+def nonnegative_float(value: object, name: str, unit: str) -> float:
+    """Return ``value`` as a non-negative finite float, or raise :class:`InvalidInput` naming the unit."""
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as err:
+        raise InvalidInput(f"{name} must be a non-negative number [{unit}], got {value!r}") from err
+    if not np.isfinite(x) or x < 0.0:
+        raise InvalidInput(f"{name} must be a non-negative finite number [{unit}], got {value!r}")
+    return x

@@ -28,6 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from .._validate import nonnegative_float
 from ..errors import InvalidInput
 
 __all__ = ["Message", "Received", "Link", "DelayLine"]
@@ -103,8 +104,8 @@ class DelayLine:
     """
 
     def __init__(self, delay: float = 0.5, jitter: float = 0.0, loss: float = 0.0, seed: int = 0):
-        self.delay = self._nonnegative(delay, "delay")
-        self.jitter = self._nonnegative(jitter, "jitter")
+        self.delay = nonnegative_float(delay, "delay", "s")
+        self.jitter = nonnegative_float(jitter, "jitter", "s")
         try:
             p = float(loss)
         except (TypeError, ValueError) as err:
@@ -124,16 +125,6 @@ class DelayLine:
         self._last_receive = -math.inf
         self.lost = 0
         self.sent = 0
-
-    @staticmethod
-    def _nonnegative(value: object, name: str) -> float:
-        try:
-            x = float(value)  # type: ignore[arg-type]
-        except (TypeError, ValueError) as err:
-            raise InvalidInput(f"{name} must be a non-negative number [s], got {value!r}") from err
-        if not math.isfinite(x) or x < 0.0:
-            raise InvalidInput(f"{name} must be a non-negative finite number [s], got {value!r}")
-        return x
 
     def send(self, t: float, payload: Any) -> int:
         """Send ``payload`` at time ``t`` [s] (non-decreasing across calls); return its sequence number."""

@@ -7,6 +7,7 @@ operator works, and its URL is printed.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 from dataclasses import replace
@@ -19,13 +20,22 @@ from ..robot import load_robot
 from .master import MasterDevice
 from .session import TeleopConfig, TeleopSession
 
-__all__ = ["run_live", "HELP"]
+__all__ = ["run_live", "example_arguments", "HELP"]
 
 log = logging.getLogger("qpctrl")
 
 HELP = """Phases: COOPERATIVE (carry the object) -> HOLD when an arm's w < 0.1 -> lever up: PREVIEW
 (turn arm S3 on the wire-frame ghost) -> select: REHEARSAL (checked, then the virtual arm runs the
 path) -> EXECUTION (the slave follows, 0.5 s away) -> lever down: COOPERATIVE again."""
+
+
+def example_arguments(doc: str) -> argparse.Namespace:
+    """The command line every teleop example takes: ``--solver``, ``--steps``, ``--no-viz``."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--solver", default="daqp", help="QP back-end (default daqp)")
+    parser.add_argument("--steps", type=int, default=None, help="stop after this many ticks")
+    parser.add_argument("--no-viz", dest="viz", action="store_false", help="no Meshcat scene")
+    return parser.parse_args()
 
 
 def run_live(master: MasterDevice, steps: int | None = None, viz: bool = True, solver: str = "daqp",

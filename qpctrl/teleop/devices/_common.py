@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ...errors import InvalidInput
+from ..._validate import nonnegative_float
 
 EXTRA_HINT = "pip install 'qpctrl[devices]'"
 HIDAPI_HINT = "apt-get install libhidapi-hidraw0"
@@ -12,13 +12,7 @@ HIDAPI_HINT = "apt-get install libhidapi-hidraw0"
 
 def gain(value: object, name: str, unit: str) -> float:
     """``value`` as a non-negative finite float, or :class:`InvalidInput` naming ``name`` and ``unit``."""
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as err:
-        raise InvalidInput(f"{name} must be a non-negative number [{unit}], got {value!r}") from err
-    if not math.isfinite(x) or x < 0.0:
-        raise InvalidInput(f"{name} must be a non-negative finite number [{unit}], got {value!r}")
-    return x
+    return nonnegative_float(value, name, unit)
 
 
 def deadzone(value: float, width: float) -> float:
