@@ -22,6 +22,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -334,7 +335,7 @@ class Controller:
         if gamma > 1.0:
             raise InvalidInput(f"position_gamma must be in (0, 1], got {position_gamma}")
         if isinstance(redundant_joint, str):
-            joints = (redundant_joint, redundant_joint)
+            joints: tuple[Any, ...] = (redundant_joint, redundant_joint)
         else:
             joints = tuple(redundant_joint)  # type: ignore[arg-type]
             if len(joints) != 2:
@@ -417,8 +418,9 @@ class Controller:
 
     @kf.setter
     def kf(self, gain: object) -> None:
-        arr = np.broadcast_to(as_finite_array(gain, np.shape(gain), "kf"), (6,)) \
-            if np.ndim(gain) == 0 else as_finite_array(gain, (6,), "kf")
+        g = cast(Any, gain)
+        arr = np.broadcast_to(as_finite_array(g, np.shape(g), "kf"), (6,)) \
+            if np.ndim(g) == 0 else as_finite_array(g, (6,), "kf")
         if np.any(arr < 0):
             raise InvalidInput(f"kf must be non-negative, got {gain!r}")
         self._kf = np.array(arr, dtype=float)

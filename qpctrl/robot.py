@@ -285,7 +285,7 @@ class DualArm:
             out: a state to fill in place; by default the robot's own (overwritten next call).
             validate: check shape and finiteness (the controller validates once itself).
         """
-        qv = self.check_q(q) if validate else q
+        qv = self.check_q(q) if validate else cast(np.ndarray, q)
         s = self._state if out is None else out
         model, data = self._model, self._data
         s.q[:] = qv

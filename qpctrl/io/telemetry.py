@@ -42,7 +42,7 @@ GRAVITY = 9.81
 def write_log(log: dict[str, np.ndarray], path: Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **log)
+    np.savez_compressed(path, **log)  # type: ignore[arg-type]
     return path
 
 

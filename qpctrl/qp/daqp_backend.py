@@ -10,6 +10,8 @@ which meets them to ~1e-15. The model is kept alive and warm-started with the pr
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .problem import HierarchyProblem, SolveResult
@@ -33,9 +35,9 @@ class DaqpHierarchy:
         import daqp  # noqa: F401  (import check: a core dependency, but fail clearly)
 
         self._settings = {"rho_soft": RHO_SOFT, **settings}
-        self._models: dict[object, object] = {}
+        self._models: dict[object, Any] = {}  # daqp.Model per problem shape
 
-    def _setup(self, problem: HierarchyProblem) -> object:
+    def _setup(self, problem: HierarchyProblem) -> Any:
         import daqp
 
         n = problem.n
@@ -65,7 +67,7 @@ class DaqpHierarchy:
         self._models.clear()
 
     def solve(self, problem: HierarchyProblem) -> SolveResult:
-        model = self._models.get(problem.key)
+        model: Any = self._models.get(problem.key)
         fresh = model is None
         if fresh:
             model = self._setup(problem)

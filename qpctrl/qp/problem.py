@@ -121,7 +121,7 @@ def save_problem(path: str | Path, problem: HierarchyProblem, **extra: object) -
     p.parent.mkdir(parents=True, exist_ok=True)
     np.savez(p, lb=problem.lb, ub=problem.ub, A=problem.A, b=problem.b,
              level_ends=np.array(problem.level_ends), level_ids=np.array(problem.level_ids),
-             **{k: np.asarray(v) for k, v in extra.items()})
+             **{k: np.asarray(v) for k, v in extra.items()})  # type: ignore[arg-type]
     return p
 
 

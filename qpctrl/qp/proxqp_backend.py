@@ -11,6 +11,8 @@ first ``solve`` segfaults; we set it before ``init``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .lexicographic import hard_attempt_ok
@@ -32,7 +34,7 @@ class ProxqpWarm:
         self._px = proxsuite.proxqp
         self.eps_abs, self.eps_rel = eps_abs, eps_rel
         self.feas_tol = max(100 * eps_abs, 1e-7)
-        self._qps: dict[object, object] = {}
+        self._qps: dict[object, Any] = {}  # proxsuite dense QP per problem shape
         self._fallback = QpsolversBackend("proxqp")
 
     def reset(self) -> None:

@@ -7,6 +7,8 @@ guess only, so this path does not warm-start.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .lexicographic import hard_attempt_ok, lexicographic_solve
@@ -43,9 +45,9 @@ class QpsolversBackend:
 
         self.name = name
         self._solve_qp = qpsolvers.solve_qp
-        self._settings = {**SOLVER_SETTINGS.get(name, {}), **settings}
+        self._settings: dict[str, Any] = {**SOLVER_SETTINGS.get(name, {}), **settings}
         # The sequence's bands are tight; proxqp fails them at the tightened settings above.
-        self._lex_settings = {**LEX_SETTINGS.get(name, self._settings), **settings}
+        self._lex_settings: dict[str, Any] = {**LEX_SETTINGS.get(name, self._settings), **settings}
         self.feas_tol, self.tau, self.delta = TOLERANCES.get(name, DEFAULT_TOLERANCES)
         self._eye = np.eye(14)
         self._zero = np.zeros(14)
