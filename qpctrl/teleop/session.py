@@ -206,6 +206,9 @@ class TeleopSession:
         self._slave_follow: _PathFollower | None = None
         self._slave_follow_t0 = 0.0
         self._slave_done_seq = -1
+        self._slave_exec_seq = 0
+        self._slave_cmd_kind_prev = "grasp"
+        self._gap0: np.ndarray | None = None  # virtual/slave flange offset when monitoring starts
         self._execution_seq = 0
         self._slave_report: dict[str, Any] = {"done_seq": -1, "q": self.q_virtual.copy()}
         self._diverged = False
@@ -331,9 +334,10 @@ class TeleopSession:
 
     def _check_rehearsal(self, tau: float) -> None:
         follower = self._rehearsal
-        assert follower is not None
+        if follower is None or self._virtual_flange0 is None:  # no rehearsal running
+            return
         T = self.robot.flange_poses(self.q_virtual)
-        drift = max(float(np.linalg.norm(T[a, :3, 3] - self._virtual_flange0[a, :3, 3]))  # type: ignore[index]
+        drift = max(float(np.linalg.norm(T[a, :3, 3] - self._virtual_flange0[a, :3, 3]))
                     for a in range(2))
         if drift > self.cfg.safety.max_drift_position:
             self._rehearsal_outcome = RehearsalOutcome.REFUSED
@@ -385,9 +389,6 @@ class TeleopSession:
         self._log(t, q, wrenches, tick, s3_cmd)
         self.slave.step(dt)
 
-    _slave_cmd_kind_prev = "grasp"
-    _gap0: np.ndarray | None = None
-    _slave_exec_seq = 0
 
     def _log(self, t: float, q: np.ndarray, wrenches: np.ndarray, tick: Any, s3_cmd: np.ndarray) -> None:
         L, robot = self.log, self.robot
