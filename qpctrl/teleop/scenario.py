@@ -159,8 +159,13 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
     hold = [x for x in session.transitions if x.new is Phase.HOLD and x.old is Phase.COOPERATIVE]
     if hold:
         k = int(np.searchsorted(t, hold[0].t))
+        arm = int(np.argmin(L["w_virtual"][k]))
+        report = robot.singularity(L["q_virtual"][k])[arm]
         out["hold"] = {"t": hold[0].t, "w_virtual": L["w_virtual"][k].tolist(),
-                       "threshold": cfg.threshold, "reason": hold[0].reason}
+                       "threshold": cfg.threshold, "reason": hold[0].reason,
+                       "nearest_family": {"arm": arm + 1, "family": report.family.name,
+                                          "description": report.family.value,
+                                          "distance_rad": report.distance}}
 
     def mask(name: str) -> np.ndarray:
         return phase == name
@@ -326,6 +331,9 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         rows.append(("HOLD entered", f"t = {s['hold']['t']:.2f} s, w = "
                      f"{s['hold']['w_virtual'][0]:.4f} / {s['hold']['w_virtual'][1]:.4f} "
                      f"(threshold {s['hold']['threshold']:g})"))
+        fam = s["hold"]["nearest_family"]
+        rows.append(("nearest singular family", f"arm {fam['arm']}: {fam['family']} ({fam['description']}), "
+                     f"{fam['distance_rad']:.2f} rad away in joint space"))
     if "preview" in s:
         p = s["preview"]
         rows.append(("PREVIEW", f"virtual moved {p['virtual_joint_motion']:.1e} rad, slave flange "
