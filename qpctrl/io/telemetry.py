@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["summarize", "write_log", "write_summary", "summary_table", "phase_spans"]
+__all__ = ["summarize", "write_log", "write_summary", "summary_table", "phase_spans", "flange_drift"]
 
 GRAVITY = 9.81
 
@@ -64,7 +64,7 @@ def _interval(mask: np.ndarray) -> slice:
     return slice(int(idx[0]), int(idx[-1]) + 1)
 
 
-def _drift(flanges: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def flange_drift(flanges: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Max position [m] and orientation [rad] departure of each arm's flange from ``ref``."""
     dp = np.linalg.norm(flanges[:, :, :3, 3] - ref[None, :, :3, 3], axis=2).max(axis=0)
     dr = np.array([max(float(np.linalg.norm(pin.log3(ref[a, :3, :3].T @ F[a, :3, :3])))
@@ -110,7 +110,7 @@ def summarize(log: dict[str, np.ndarray], task: Any, wall_time: float | None = N
         checks["internal_force_band"] = {"value": fs["max_abs_error"], "limit": th.force_band,
                                          "unit": "N", "ok": fs["max_abs_error"] <= th.force_band}
         ref = log["flange_slave"][sl.start]
-        dp, dr = _drift(log["flange_slave"][sl], ref)
+        dp, dr = flange_drift(log["flange_slave"][sl], ref)
         out["flange_drift_during_motion"] = {"position": dp.tolist(), "orientation": dr.tolist()}
         checks["flange_position_drift"] = {"value": float(dp.max()), "limit": th.drift_position,
                                            "unit": "m", "ok": bool(dp.max() <= th.drift_position)}

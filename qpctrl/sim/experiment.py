@@ -62,7 +62,8 @@ class OperatorInput:
     release: bool
 
 
-def _raised_cosine(x: float) -> float:
+def raised_cosine(x: float) -> float:
+    """0 -> 1 smoothly over x in [0, 1] (clipped outside): 1/2 - cos(pi x)/2."""
     x = min(max(x, 0.0), 1.0)
     return 0.5 - 0.5 * math.cos(math.pi * x)
 
@@ -73,7 +74,7 @@ def operator_input(task: Task, t: float) -> OperatorInput:
     c = task.control
     target = np.array(c.internal_force)
     if t < task.grasp_duration:
-        s = _raised_cosine(t / g.squeeze_time)
+        s = raised_cosine(t / g.squeeze_time)
         return OperatorInput("grasp", (0.0, 0.0), (0.0,) * 6, tuple(s * target), c.relative_mode,
                              release=t >= g.squeeze_time + g.settle_time)
     tau = t - task.grasp_duration
@@ -83,7 +84,7 @@ def operator_input(task: Task, t: float) -> OperatorInput:
         if seg.internal_force is not None:
             new = np.array(seg.internal_force)
             if tau < seg.duration:
-                ramp = 1.0 if seg.force_ramp == 0.0 else _raised_cosine(tau / seg.force_ramp)
+                ramp = 1.0 if seg.force_ramp == 0.0 else raised_cosine(tau / seg.force_ramp)
                 force = force + ramp * (new - force)
             else:
                 force = new

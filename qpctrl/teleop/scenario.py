@@ -20,12 +20,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from ..description import DUAL_SCENE, JOINTS
 from ..errors import InvalidInput, TaskFileError
 from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task
-from ..io.telemetry import write_log
+from ..io.telemetry import flange_drift, write_log
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
 from .phases import Phase
@@ -135,10 +134,8 @@ def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
     """Largest position [m] and rotation [rad] drift of either flange from the first sample."""
     if len(flanges) == 0:
         return 0.0, 0.0
-    dp = np.linalg.norm(flanges[:, :, :3, 3] - flanges[0, :, :3, 3], axis=2).max()
-    dr = max(float(np.linalg.norm(pin.log3(flanges[0, a, :3, :3].T @ F[a, :3, :3])))
-             for F in flanges for a in range(2))
-    return float(dp), dr
+    dp, dr = flange_drift(flanges, flanges[0])
+    return float(dp.max()), float(dr.max())
 
 
 def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: TeleopTask,

@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 
 from ..controller import Command, Controller, Mode, Status
 from ..cooperative import (
@@ -40,6 +39,7 @@ from ..cooperative import (
     tip_wrenches_from_sensors,
 )
 from ..robot import DualArm
+from ..sim.experiment import raised_cosine
 from ..sim.slave import MujocoSlave
 from .link import DelayLine
 from .master import MasterDevice, MasterInput, redundant_rates_from_forces
@@ -450,9 +450,4 @@ class TeleopSession:
 
 def _ramp(t: float, cfg: TeleopConfig) -> float:
     """Raised-cosine squeeze from contact (0) to the setpoint (1) over ``squeeze_time``."""
-    x = min(max(t / cfg.squeeze_time, 0.0), 1.0)
-    return 0.5 - 0.5 * math.cos(math.pi * x)
-
-
-def rotation_distance(R0: np.ndarray, R1: np.ndarray) -> float:
-    return float(np.linalg.norm(pin.log3(R0.T @ R1)))
+    return raised_cosine(t / cfg.squeeze_time)
