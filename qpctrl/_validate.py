@@ -58,3 +58,14 @@ def nonnegative_float(value: object, name: str, unit: str) -> float:
     if not np.isfinite(x) or x < 0.0:
         raise InvalidInput(f"{name} must be a non-negative finite number [{unit}], got {value!r}")
     return x
+
+
+def finite_time(value: object, name: str) -> float:
+    """Return ``value`` as a finite float time [s], or raise :class:`InvalidInput` naming ``name``."""
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as err:
+        raise InvalidInput(f"{name} must be a finite time [s], got {value!r}") from err
+    if not np.isfinite(x):
+        raise InvalidInput(f"{name} must be a finite time [s], got {value!r}")
+    return x

@@ -28,7 +28,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .._validate import nonnegative_float
+from .._validate import finite_time, nonnegative_float
 from ..errors import InvalidInput
 
 __all__ = ["Message", "Received", "Link", "DelayLine"]
@@ -79,16 +79,6 @@ class Link(Protocol):
         ...
 
 
-def _time(value: object, name: str) -> float:
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as err:
-        raise InvalidInput(f"{name} must be a finite time [s], got {value!r}") from err
-    if not math.isfinite(x):
-        raise InvalidInput(f"{name} must be a finite time [s], got {value!r}")
-    return x
-
-
 class DelayLine:
     """A simulated link with one-way delay, jitter and loss (see the module docstring).
 
@@ -128,7 +118,7 @@ class DelayLine:
 
     def send(self, t: float, payload: Any) -> int:
         """Send ``payload`` at time ``t`` [s] (non-decreasing across calls); return its sequence number."""
-        t = _time(t, "send time t")
+        t = finite_time(t, "send time t")
         if t < self._last_send:
             raise InvalidInput(f"send time t={t} is before the previous send at t={self._last_send}")
         self._last_send = t
@@ -152,7 +142,7 @@ class DelayLine:
             a :class:`Received` list; its ``skipped`` names the sequence numbers missing before the
             delivered messages (lost on the way).
         """
-        t = _time(t, "receive time t")
+        t = finite_time(t, "receive time t")
         if t < self._last_receive:
             raise InvalidInput(f"receive time t={t} is before the previous receive at t={self._last_receive}")
         self._last_receive = t

@@ -11,7 +11,7 @@ import numpy as np
 
 from ...errors import DeviceNotAvailable, InvalidInput
 from ..master import MasterInput
-from ._common import EXTRA_HINT, deadzone, gain
+from ._common import EXTRA_HINT, deadzone, motion_gains
 
 __all__ = ["GamepadMaster", "AXES", "BUTTONS"]
 
@@ -80,12 +80,8 @@ class GamepadMaster:
                  deadzone: float = 0.1, index: int = 0, require_device: bool = True,
                  axes: Mapping[str, int] | None = None, buttons: Mapping[str, int] | None = None,
                  trigger_range: tuple[float, float] = (-1.0, 1.0)):
-        self.linear_speed = gain(linear_speed, "linear_speed", "m/s")
-        self.angular_speed = gain(angular_speed, "angular_speed", "rad/s")
-        self.force = gain(force, "force", "N")
-        self.deadzone = gain(deadzone, "deadzone", "fraction of full deflection")
-        if self.deadzone >= 1.0:
-            raise InvalidInput(f"deadzone must be in [0, 1), got {deadzone!r}")
+        self.linear_speed, self.angular_speed, self.force, self.deadzone = motion_gains(
+            linear_speed, angular_speed, force, deadzone)
         self.axes = self._merge(AXES, axes, "axes")
         self.buttons = self._merge(BUTTONS, buttons, "buttons")
         rest, full = (float(v) for v in trigger_range)

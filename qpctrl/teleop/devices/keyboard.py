@@ -14,7 +14,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from ...errors import DeviceNotAvailable, InvalidInput
+from ..._validate import finite_time
+from ...errors import DeviceNotAvailable
 from ..master import MasterInput
 from ._common import gain
 
@@ -209,12 +210,7 @@ class KeyboardMaster:
                 one-character strings. Empty means "no key this tick".
             t: the time [s]; non-decreasing across calls.
         """
-        try:
-            t = float(t)
-        except (TypeError, ValueError) as err:
-            raise InvalidInput(f"feed time t must be a number [s], got {t!r}") from err
-        if not math.isfinite(t):
-            raise InvalidInput(f"feed time t must be finite, got {t}")
+        t = finite_time(t, "feed time t")
         if isinstance(chars, bytes):
             text = chars.decode("utf-8", errors="ignore")
         elif isinstance(chars, str):

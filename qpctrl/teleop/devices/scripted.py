@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..._validate import finite_time
 from ...errors import InvalidInput
 from ..master import MasterInput
 
@@ -217,12 +218,7 @@ class ScriptedMaster:
 
     def read(self, t: float) -> MasterInput:
         """The scripted input at time ``t`` [s]."""
-        try:
-            t = float(t)
-        except (TypeError, ValueError) as err:
-            raise InvalidInput(f"read time t must be a number [s], got {t!r}") from err
-        if not math.isfinite(t):
-            raise InvalidInput(f"read time t must be finite, got {t}")
+        t = finite_time(t, "read time t")
         if t < self._last_t:
             raise InvalidInput(f"read time went backwards: t={t} after t={self._last_t}")
         self._last_t = t

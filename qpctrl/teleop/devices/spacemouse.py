@@ -13,7 +13,7 @@ import numpy as np
 
 from ...errors import DeviceNotAvailable, InvalidInput
 from ..master import MasterInput
-from ._common import EXTRA_HINT, HIDAPI_HINT, deadzone, gain
+from ._common import EXTRA_HINT, HIDAPI_HINT, deadzone, motion_gains
 
 __all__ = ["SpaceMouseMaster"]
 
@@ -95,12 +95,8 @@ class SpaceMouseMaster:
                  deadzone: float = 0.05, arm: int = 2, select_button: int | None = 0,
                  lever_button: int | None = 1, arm_button: int | None = None, quit_button: int | None = None,
                  device: str | None = None, state_source: Callable[[], Any] | Any | None = None):
-        self.linear_speed = gain(linear_speed, "linear_speed", "m/s")
-        self.angular_speed = gain(angular_speed, "angular_speed", "rad/s")
-        self.force = gain(force, "force", "N")
-        self.deadzone = gain(deadzone, "deadzone", "fraction of full deflection")
-        if self.deadzone >= 1.0:
-            raise InvalidInput(f"deadzone must be in [0, 1), got {deadzone!r}")
+        self.linear_speed, self.angular_speed, self.force, self.deadzone = motion_gains(
+            linear_speed, angular_speed, force, deadzone)
         if arm not in (1, 2) or isinstance(arm, bool):
             raise InvalidInput(f"arm must be 1 or 2, got {arm!r}")
         self.selected_arm = int(arm)
