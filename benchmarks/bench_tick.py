@@ -30,6 +30,8 @@ from qpctrl.closed_form import dual_arm_law, fast_dual_arm_law  # noqa: E402
 from qpctrl.cooperative import nominal_grasp, stick_tip_jacobians  # noqa: E402
 from qpctrl.description import DUAL_SCENE  # noqa: E402
 
+DEFAULT = "Controller.step, default (direct solve)"
+
 
 def _time(fn, ticks: int, warmup: int = 200) -> np.ndarray:
     for _ in range(warmup):
@@ -74,7 +76,7 @@ def bench(ticks: int, repeat: int = 1) -> dict:
     runs = [_bench_rows(ticks) for _ in range(max(repeat, 1))]
     rows = {k: np.concatenate([r[k] for r in runs]) for k in runs[0]}
     ref = "closed form, fast numpy, with kinematics"
-    default = "Controller.step, daqp (native-hierarchy), full tick"
+    default = f"{DEFAULT}, full tick"
     mink = "mink 1.3 solve_ik, two frame tasks, daqp"
     table = {k: {"median_us": float(np.median(v)), "p99_us": float(np.percentile(v, 99)),
                  "n": int(len(v))} for k, v in rows.items()}
@@ -143,33 +145,41 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     red = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1))
     coop = qpctrl.Command(qpctrl.Mode.COOPERATIVE, np.array([0.0, 0.0, 0.01, 0.0, 0.0, 0.0]))
     solve_only: dict[str, np.ndarray] = {}
+
+    def solve_times(ctrl, cmd, n):
+        nxt_s, out = _cycle(qs), []
+        _time(lambda: out.append(ctrl.step(nxt_s(), cmd).timings.solve), n)
+        return np.array(out[-n:]) * 1e6
+
+    # the default controller: the direct solve, DAQP's hierarchy when a bound binds
+    ctrl = qpctrl.Controller(robot)
+    for label, cmd, wr in (("full tick", red, None), ("cooperative mode", coop, None),
+                           ("with wrenches", red, np.zeros((2, 6)))):
+        nxt_d = _cycle(qs)
+        rows[f"{DEFAULT}, {label}"] = _time(
+            lambda ctrl=ctrl, nxt_d=nxt_d, cmd=cmd, wr=wr: ctrl.step(nxt_d(), cmd, wr), ticks)
+    solve_only["direct solve only (inside the default tick)"] = solve_times(
+        qpctrl.Controller(robot), red, ticks)
+    # a bound binds every tick: S3 asked for 5 rad/s (limit 2); the direct solve declines
+    sat = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (5.0, -5.0))
+    ctrl = qpctrl.Controller(robot)
+    nxt_b = _cycle(qs)
+    rows[f"{DEFAULT}, S3 rate saturated (falls to daqp)"] = _time(
+        lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), sat), ticks)
+
+    # every back-end and path on its own (direct_solve=False)
     cases = [(s, "fast") for s in qpctrl.available_solvers()]
     cases += [(s, "generic") for s in ("daqp", "proxqp", "osqp") if s in qpctrl.available_solvers()]
     for solver, path in cases:
-        ctrl = qpctrl.Controller(robot, solver=solver, qp_path=path)
+        ctrl = qpctrl.Controller(robot, solver=solver, qp_path=path, direct_solve=False)
         n = ticks if solver in ("daqp", "proxqp", "quadprog", "piqp") else max(ticks // 5, 200)
         nxt = _cycle(qs)
-        last = {}
-
-        def tick(ctrl=ctrl, nxt=nxt, last=last):
-            last["t"] = ctrl.step(nxt(), red)
         label = ctrl._backend.path if path == "fast" else "generic"
-        rows[f"Controller.step, {solver} ({label}), full tick"] = _time(tick, n)
+        rows[f"Controller.step, {solver} ({label}), full tick"] = _time(
+            lambda ctrl=ctrl, nxt=nxt: ctrl.step(nxt(), red), n)
         if solver == "daqp" and path == "fast":
-            nxt2 = _cycle(qs)
-            rows["Controller.step, daqp (native-hierarchy), cooperative mode"] = _time(
-                lambda ctrl=ctrl, nxt2=nxt2: ctrl.step(nxt2(), coop), n)
-            wr = np.zeros((2, 6))
-            rows["Controller.step, daqp (native-hierarchy), with wrenches"] = _time(
-                lambda ctrl=ctrl, nxt2=nxt2, wr=wr: ctrl.step(nxt2(), red, wr), n)
-            ctrl_s = qpctrl.Controller(robot)
-            nxt3 = _cycle(qs)
-            solve_t = []
-
-            def tick_s(solve_t=solve_t, ctrl_s=ctrl_s, nxt3=nxt3):
-                solve_t.append(ctrl_s.step(nxt3(), red).timings.solve)
-            _time(tick_s, n)
-            solve_only["daqp solve only (inside the tick)"] = np.array(solve_t[-n:]) * 1e6
+            solve_only["daqp solve only (inside the tick)"] = solve_times(
+                qpctrl.Controller(robot, direct_solve=False), red, n)
 
     rows.update(solve_only)
     rows["mink 1.3 solve_ik, two frame tasks, daqp"] = _bench_mink(robot, qs, ticks)

@@ -22,17 +22,18 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
-from ._validate import as_finite_array, check_choice, positive_float
-from .cooperative import GRAVITY, Grasp, _tip_wrenches, internal_wrench_in_object, nominal_grasp
+from ._validate import as_finite_array, check_choice, nonnegative_float, positive_float
+from .cooperative import GRAVITY, Grasp, nominal_grasp
 from .description import TOOL
 from .errors import InvalidInput
+from .qp import kernel
 from .qp.kinematics import TickKinematics
 from .qp.limits import VelocityBounds
-from .qp.problem import HierarchyProblem, save_problem
+from .qp.problem import HierarchyProblem, SolveResult, save_problem
 from .qp.solvers import make_backend
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import JOINTS, DualArm
@@ -103,13 +104,12 @@ class Command:
     redundant_rates: object = (0.0, 0.0)
 
 
-@dataclass(frozen=True, slots=True)
-class TickTimings:
-    """Wall-clock time of the parts of a tick [s]."""
+class TickTimings(NamedTuple):
+    """Wall-clock time of the parts of a tick [s] (a tuple: cheaper to build every tick)."""
 
-    kinematics: float
-    assembly: float
-    solve: float
+    kinematics: float  # validation and the kinematics pass
+    assembly: float  # every level's rows, the bounds, the targets
+    solve: float  # the direct solve or the back-end, and the residuals
     total: float
 
 
@@ -195,6 +195,12 @@ class Tick:
         return "; ".join(parts)
 
 
+# solve_direct: a row closer than this (relative to its norm) to the span of the rows above it
+# counts as dependent, and the tick goes to the back-end, which handles rank deficiency.
+_RANK_TOL = 1e-9
+# the outcome of a tick solved by solve_direct (no back-end call)
+_DIRECT = SolveResult(None, "ok", 0, "direct")
+
 _DEL_COLS = np.array([[c for c in range(7) if c != k] for k in range(7)])
 _COF_SIGN = np.array([(-1.0) ** k for k in range(7)])
 
@@ -255,12 +261,13 @@ def _pair(value: object, name: str) -> list[float]:
 class _ModeState:
     """Per-mode constants of a tick, looked up once per tick."""
 
-    __slots__ = ("mode", "sel", "prob", "rate_level", "drives")
+    __slots__ = ("mode", "sel", "prob", "rate_level", "S1", "ends")
 
     def __init__(self, mode: Mode, sel: ModeSelection, prob: HierarchyProblem) -> None:
         self.mode, self.sel, self.prob = mode, sel, prob
         self.rate_level = sel.redundancy_level
-        self.drives = sel.drives_object
+        self.S1 = np.ascontiguousarray(sel.S1, dtype=float)
+        self.ends = np.array(prob.level_ends, dtype=np.int64)
 
 
 def _joint_index(name: object, arm: int) -> int:
@@ -311,6 +318,9 @@ class Controller:
         authority_threshold: report an arm when ``|n_j| / |n|`` of its redundant joint is below.
         degraded_tol: a level residual above this makes the tick DEGRADED [m/s, rad/s].
         failure_dir: if set, a FAILED tick saves its problem there as ``.npz`` for replay.
+        direct_solve: first try the hierarchy's optimum without the QP back-end
+            (:func:`qpctrl.qp.kernel.solve_direct`: exact when no bound binds and the rows are
+            independent; the back-end solves every other tick). False: always the back-end.
     """
 
     def __init__(self, robot: DualArm, solver: str = "daqp", dt: float = 0.001,
@@ -321,7 +331,7 @@ class Controller:
                  max_pose_error: tuple[float, float] = (0.02, 0.1), sensor_sign: float = 1.0,
                  tool_mass: float = TOOL.mass, tool_com: float = TOOL.com,
                  authority_threshold: float = 0.02, degraded_tol: float = 1e-5,
-                 failure_dir: str | Path | None = None) -> None:
+                 failure_dir: str | Path | None = None, direct_solve: bool = True) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm (from qpctrl.load_robot), got "
                                f"{type(robot).__name__}")
@@ -352,22 +362,26 @@ class Controller:
             raise InvalidInput(f"grasp must be a qpctrl.cooperative.Grasp or None, got "
                                f"{type(grasp).__name__}")
         mp, mr = (positive_float(v, "max_pose_error") for v in max_pose_error)
+        bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limit, self.dt, gamma)
+        # what the compiled tick reads (qpctrl.qp.kernel.PARAMS), and kf / h_r,d / force axes
+        self._params = np.array([self.kp, self.dt, mp, mr, 0.0, 0.0, 1.0, *GRAVITY, bounds.scale])
+        self._axes = np.zeros((3, 6))
         self.kf = kf
         self.internal_force = internal_force
         self.relative_mode = relative_mode
-        self.sensor_sign = float(sensor_sign)
-        if self.sensor_sign not in (1.0, -1.0):
-            raise InvalidInput(f"sensor_sign must be +1 or -1, got {sensor_sign!r}")
-        self.tool_mass, self.tool_com = float(tool_mass), float(tool_com)
+        self.sensor_sign = sensor_sign
+        self.tool_mass, self.tool_com = tool_mass, tool_com
+        if not isinstance(direct_solve, bool):
+            raise InvalidInput(f"direct_solve must be True or False, got {direct_solve!r}")
+        self.direct_solve = direct_solve
         self.authority_threshold = positive_float(authority_threshold, "authority_threshold")
         self.degraded_tol = positive_float(degraded_tol, "degraded_tol")
         self.failure_dir = None if failure_dir is None else Path(failure_dir)
 
         self._coop = CooperativeTask(self.grasp, self.kp, (mp, mr))
         self._tk = TickKinematics(robot, self._coop.hand_T_tip)
-        self._T_ft = np.tile(np.eye(4), (2, 1, 1))
         self._rates_task = RedundantRateTask(self.joint_index)
-        self._bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limit, self.dt, gamma)
+        self._bounds = bounds
         self._problems: dict[Mode, HierarchyProblem] = {}
         self._modes: dict[Mode, _ModeState] = {}
         for mode, sel in MODE_SELECTIONS.items():
@@ -380,8 +394,25 @@ class Controller:
             self._modes[mode] = _ModeState(mode, sel, prob)
         self._m_red, self._m_coop = self._modes[Mode.REDUNDANCY], self._modes[Mode.COOPERATIVE]
         self._zero6 = np.zeros(6)
+        self._no_wrench = np.zeros((2, 6))
         self._stats: dict[tuple, SolverStats] = {}
         self._ticks = 0
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from Numba's cache) the tick's kernels now, not in the first tick.
+
+        Runs them once with this controller's own argument types on scratch copies.
+        """
+        tk, prob, m = self._tk, self._m_red.prob, self._m_red
+        tk.update(np.clip(np.zeros(14), self.robot.lower, self.robot.upper))
+        A, packed, state = prob.A.copy(), prob.packed.copy(), self._coop.state.copy()
+        kernel.assemble(tk.J_full, tk.cols, tk.tips, tk.ft, np.zeros(14), m.S1, self._zero6, 0.0,
+                        0.0, True, self._no_wrench, True, self._params, self._axes,
+                        self._bounds.limits, self._bounds.may_cross, state, A, packed)
+        x, res = np.zeros(14), np.zeros(2)
+        kernel.solve_direct(A, packed, m.ends, _RANK_TOL, x, res)
+        kernel.finish(A, packed, m.ends, x, np.empty(14), res)
 
     # -- settings ------------------------------------------------------------------------------
 
@@ -393,6 +424,7 @@ class Controller:
     @relative_mode.setter
     def relative_mode(self, mode: object) -> None:
         self._force_axes = _relative_mask(mode)
+        self._axes[2] = self._force_axes
 
     def set_relative_mode(self, mode: object) -> None:
         """Switch the relative axes at run time: ``"force"``, ``"position"`` or six of them."""
@@ -406,6 +438,7 @@ class Controller:
     @internal_force.setter
     def internal_force(self, h: object) -> None:
         self._h_d = as_finite_array(h, (6,), "internal_force").copy()
+        self._axes[1] = self._h_d
 
     def set_internal_force(self, h: object) -> None:
         """Change the internal-force setpoint (6,) in Sigma_a [N, N m] at run time."""
@@ -424,6 +457,37 @@ class Controller:
         if np.any(arr < 0):
             raise InvalidInput(f"kf must be non-negative, got {gain!r}")
         self._kf = np.array(arr, dtype=float)
+        self._axes[0] = self._kf
+
+    @property
+    def sensor_sign(self) -> float:
+        """+1: the F/T sensors read the arm's wrench on the tool; -1: the tool's on the arm."""
+        return float(self._params[kernel.SENSOR_SIGN])
+
+    @sensor_sign.setter
+    def sensor_sign(self, sign: object) -> None:
+        value = sign if sign in (1, -1) else None  # also 1.0, -1.0 and numpy scalars
+        if value is None or isinstance(value, bool):
+            raise InvalidInput(f"sensor_sign must be +1 or -1, got {sign!r}")
+        self._params[kernel.SENSOR_SIGN] = float(value)
+
+    @property
+    def tool_mass(self) -> float:
+        """Mass between each wrist sensor and the object [kg] (compensated in the readings)."""
+        return float(self._params[kernel.TOOL_MASS])
+
+    @tool_mass.setter
+    def tool_mass(self, mass: object) -> None:
+        self._params[kernel.TOOL_MASS] = nonnegative_float(mass, "tool_mass", "kg")
+
+    @property
+    def tool_com(self) -> float:
+        """The tool's centre of mass along each sensor's z axis [m]."""
+        return float(self._params[kernel.TOOL_COM])
+
+    @tool_com.setter
+    def tool_com(self, offset: object) -> None:
+        self._params[kernel.TOOL_COM] = as_finite_array(offset, (), "tool_com").item()
 
     @property
     def object_reference(self) -> np.ndarray | None:
@@ -479,65 +543,39 @@ class Controller:
         rates = _pair(command.redundant_rates, "redundant_rates")
         sensed = None if wrenches is None else as_finite_array(wrenches, (2, 6), "wrenches")
 
-        tk, coop = self._tk, self._coop
+        tk = self._tk
         tk.update(qv)
-        coop.update(tk.tips, tk.J)
         t1 = time.perf_counter()
-        if not coop.has_reference:
-            coop.capture_reference()
-        coop.compute_errors()
-        prob = ms.prob
-        self._bounds.compute(qv, prob.bounds)
-        coop.fill_jacobian(prob.A)
-        drives = ms.drives
-        v_abs = np.dot(ms.sel.S1, twist).tolist() if drives else None
-        u = coop.position_feedback()
-        h_r = None
-        if sensed is not None:
-            T_ft = self._T_ft
-            T_ft[:, :3] = tk.ft
-            tips = _tip_wrenches(sensed, T_ft, coop.p_tip, self.tool_mass, self.tool_com,
-                                 self.sensor_sign, GRAVITY)
-            h_r = internal_wrench_in_object(tips, coop.R_a)
-            hr, kf, hd = h_r.tolist(), self._kf.tolist(), self._h_d.tolist()
-            for k, force in enumerate(self._force_axes.tolist()):
-                if force:
-                    u[k] = kf[k] * (hd[k] - hr[k])
-        b = coop.targets(v_abs, u)
-        if ms.rate_level:
-            b += rates
-        prob.set_b(b)
+        prob, has_wrench = ms.prob, sensed is not None
+        kernel.assemble(tk.J_full, tk.cols, tk.tips, tk.ft, qv, ms.S1, twist, rates[0], rates[1],
+                        ms.rate_level, self._no_wrench if sensed is None else sensed, has_wrench,
+                        self._params, self._axes, self._bounds.limits, self._bounds.may_cross,
+                        self._coop.state, prob.A, prob.packed)
+        prob.synced = True  # assemble writes b into both rows of packed
         t2 = time.perf_counter()
-        result = self._backend.solve(prob)
+        qdot, res = np.empty(14), np.empty(len(ms.ends))
+        if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ms.ends, _RANK_TOL,
+                                                     qdot, res):
+            result, finite = _DIRECT, True
+        else:
+            result = self._backend.solve(prob)
+            finite = result.x is not None and kernel.finish(
+                prob.A, prob.packed, ms.ends, np.ascontiguousarray(result.x, dtype=float), qdot, res)
         t3 = time.perf_counter()
-        if drives:
-            coop.advance_reference(twist, self.dt)
-        tick = self._finish(prob, result, mode, ms.sel, h_r, t0, t1, t2, t3, qv)
+        h_r = self._coop.h_r.copy() if has_wrench else None
+        tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, ms.sel, h_r,
+                            t0, t1, t2, t3, qv)
         self._ticks += 1
         return tick
 
-    def _finish(self, prob, result, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
+    def _finish(self, prob, result, finite, qdot, res, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
         key = (result.path, result.status, result.iterations)
         stats = self._stats.get(key)
         if stats is None:  # frozen, so one instance per outcome is shared between ticks
             if len(self._stats) > 256:
                 self._stats.clear()
             stats = self._stats[key] = SolverStats(self.solver_name, *key)
-        x = result.x
-        if x is not None:
-            # The solver's tolerance never leaks past the bounds; NaN survives the clip.
-            qdot = np.asarray(x, dtype=float).clip(prob.lb, prob.ub)
-            r = np.subtract(prob.A.dot(qdot), prob.b).tolist()
-            ends = prob.level_ends
-            if len(ends) == 2:
-                res: tuple[float, ...] = (math.hypot(*r[:ends[0]]), math.hypot(*r[ends[0]:]))
-            else:
-                res = tuple(math.hypot(*r[s:e]) for s, e in zip((0, *ends[:-1]), ends,
-                                                                strict=True))
-            # A, b are finite and 0 * nan = nan: a non-finite qdot entry makes every residual
-            # non-finite, so this one test also checks qdot.
-            finite = math.isfinite(math.fsum(res))
-        if x is None or not finite:
+        if not finite:
             path = self._save_failure(prob, mode, q, result.status)
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
                         result.status)
@@ -560,7 +598,7 @@ class Controller:
             source = (prob.A[6:12].copy(), self.joint_index, self.robot.joint_names,
                       self.authority_threshold)
         t4 = time.perf_counter()
-        return Tick(qdot, status, mode, level, residual, res,
+        return Tick(qdot, status, mode, level, residual, tuple(res),
                     TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, h_r, message, None,
                     source)
 

@@ -31,6 +31,7 @@ import pinocchio as pin
 
 from ._validate import as_finite_array
 from .description import DUAL_SCENE, OBJECT, TOOL
+from .qp.kernel import tip_wrenches
 from .robot import DualArm, KinematicState
 
 __all__ = ["Grasp", "CooperativeKinematics", "cooperative_kinematics", "cooperative_jacobian",
@@ -191,33 +192,12 @@ def tip_wrenches_from_sensors(
         tool_mass: mass between sensor and object [kg]; tool_com: its offset along sensor z [m].
     """
     h = as_finite_array(sensor_wrenches, (2, 6), "wrenches")
-    return _tip_wrenches(h, world_T_ft, tip_points, tool_mass, tool_com, sensor_sign, gravity)
-
-
-def _tip_wrenches(h: np.ndarray, world_T_ft: np.ndarray, tip_points: np.ndarray,
-                  tool_mass: float, tool_com: float, sensor_sign: float,
-                  gravity: np.ndarray) -> np.ndarray:
-    """:func:`tip_wrenches_from_sensors` for validated readings: one product, then scalars."""
-    # [R f_s, R n_s] of both sensors in one product: (2, 3, 3) @ (2, 3, 2)
-    fn = np.matmul(world_T_ft[:, :3, :3], h.reshape(2, 2, 3).transpose(0, 2, 1)).tolist()
-    Rp = world_T_ft[:, :3, 2:].tolist()  # per row: [R[:, 2] (sensor z axis), p_s]
-    pts = np.asarray(tip_points).tolist()
-    wx, wy, wz = (tool_mass * g for g in np.asarray(gravity).tolist())
-    sgn = float(sensor_sign)
-    out = []
-    for a in range(2):
-        (f0, n0), (f1, n1), (f2, n2) = fn[a]
-        # the sign scales the measurement before rotation in the formula; R (s h) = s (R h)
-        f0, f1, f2, n0, n1, n2 = (sgn * v for v in (f0, f1, f2, n0, n1, n2))
-        (z0, s0), (z1, s1), (z2, s2) = Rp[a]
-        t0, t1, t2 = pts[a]
-        d0, d1, d2 = t0 - s0, t1 - s1, t2 - s2  # p_t - p_s
-        c0, c1, c2 = s0 + z0 * tool_com - t0, s1 + z1 * tool_com - t1, s2 + z2 * tool_com - t2
-        out.append((f0 + wx, f1 + wy, f2 + wz,
-                    n0 - (d1 * f2 - d2 * f1) + (c1 * wz - c2 * wy),
-                    n1 - (d2 * f0 - d0 * f2) + (c2 * wx - c0 * wz),
-                    n2 - (d0 * f1 - d1 * f0) + (c0 * wy - c1 * wx)))
-    return np.array(out)
+    out = np.empty((2, 6))
+    # the same compiled function as the controller's tick
+    tip_wrenches(h, np.asarray(world_T_ft, dtype=float), np.asarray(tip_points, dtype=float),
+                 float(tool_mass), float(tool_com), float(sensor_sign),
+                 np.asarray(gravity, dtype=float), out)
+    return out
 
 
 def internal_wrench_in_object(tip_wrenches: np.ndarray, world_R_object: np.ndarray) -> np.ndarray:

@@ -28,12 +28,13 @@ def test_public_names():
     assert qpctrl.available_solvers()[0] == "daqp"
 
 
-def test_first_tick_has_zero_pose_error_and_holds(robot):
-    ctrl = qpctrl.Controller(robot)
+@pytest.mark.parametrize(("direct", "path"), [(True, "direct"), (False, "native-hierarchy")])
+def test_first_tick_has_zero_pose_error_and_holds(robot, direct, path):
+    ctrl = qpctrl.Controller(robot, direct_solve=direct)
     t = ctrl.step(Q0, qpctrl.Command(COOP))
     assert t.status is qpctrl.Status.OK
     np.testing.assert_allclose(t.qdot, 0.0, atol=1e-12)
-    assert t.timings.total > 0 and t.solver.name == "daqp" and t.solver.path == "native-hierarchy"
+    assert t.timings.total > 0 and t.solver.name == "daqp" and t.solver.path == path
 
 
 def test_redundancy_binding_rate_saturates_like_the_hierarchy(robot):
@@ -162,7 +163,7 @@ class _NaN(_Broken):
 
 @pytest.mark.parametrize("backend", [_Broken(), _NaN()])
 def test_failure_holds_and_saves_problem(robot, tmp_path, backend):
-    ctrl = qpctrl.Controller(robot, failure_dir=tmp_path)
+    ctrl = qpctrl.Controller(robot, failure_dir=tmp_path, direct_solve=False)
     ctrl._backend = backend
     t = ctrl.step(Q0, qpctrl.Command(RED, None, (0.1, -0.1)))
     assert t.status is qpctrl.Status.FAILED

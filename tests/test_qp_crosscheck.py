@@ -2,6 +2,7 @@
 
 Tolerances reached here (max abs joint-rate error [rad/s] over 1000 configurations, both modes):
 
+    direct solve (the default first try)      1e-9 asserted   (measured ~1e-15)
     daqp (native hierarchy, rho_soft 1e-14)   1e-9 asserted   (measured ~1e-13)
     quadprog, clarabel (generic)              1e-9 asserted   (measured ~1e-14)
     piqp (generic, eps 1e-11)                 1e-9 asserted   (measured ~1e-10)
@@ -9,6 +10,8 @@ Tolerances reached here (max abs joint-rate error [rad/s] over 1000 configuratio
     proxqp (warm dense QP, eps_abs 1e-9)      1e-8 asserted   (measured ~4e-9)
 
 Every case asserts first that no bound is active, so the closed form is the right reference.
+The back-ends run with ``direct_solve=False`` (else the direct solve would answer these ticks);
+the ``direct`` case is the default controller, and asserts that it never called a back-end.
 """
 
 from __future__ import annotations
@@ -23,9 +26,9 @@ from qpctrl.description import DUAL_SCENE
 
 TOLERANCE = {"daqp": 1e-9, "quadprog": 1e-9, "clarabel": 1e-9, "piqp": 1e-9, "osqp": 1e-9,
              "proxqp": 1e-8}
-CASES = [(s, "fast") for s in qpctrl.available_solvers()]
+CASES = [("daqp", "direct")] + [(s, "fast") for s in qpctrl.available_solvers()]
 CASES += [(s, "generic") for s in ("daqp", "proxqp", "osqp") if s in qpctrl.available_solvers()]
-N_CONFIGS = {"fast": 1000, "generic": 200}
+N_CONFIGS = {"direct": 1000, "fast": 1000, "generic": 200}
 
 
 def _configs(robot, n, seed):
@@ -42,7 +45,9 @@ def _configs(robot, n, seed):
 
 @pytest.mark.parametrize(("solver", "path"), CASES, ids=[f"{s}-{p}" for s, p in CASES])
 def test_matches_closed_form(robot, solver, path):
-    ctrl = qpctrl.Controller(robot, solver=solver, qp_path=path)
+    direct = path == "direct"
+    ctrl = qpctrl.Controller(robot, solver=solver, qp_path="fast" if direct else path,
+                             direct_solve=direct)
     rng = np.random.default_rng(1)
     tol = TOLERANCE.get(solver, 1e-9)
     worst = {qpctrl.Mode.COOPERATIVE: 0.0, qpctrl.Mode.REDUNDANCY: 0.0}
@@ -61,6 +66,7 @@ def test_matches_closed_form(robot, solver, path):
         ub = np.minimum(robot.velocity_limit, (robot.upper - q) * 0.5 / ctrl.dt)
         assert np.all(ref > lb + 1e-3) and np.all(ref < ub - 1e-3), "a bound is active"
         assert tick.status is qpctrl.Status.OK, tick.message
+        assert (tick.solver.path == "direct") is direct, tick.solver
         worst[mode] = max(worst[mode], float(np.max(np.abs(tick.qdot - ref))))
     assert max(worst.values()) <= tol, worst
 
@@ -88,7 +94,8 @@ def test_cooperative_equals_pinv_and_redundancy_equals_literal_eq8(robot):
         np.testing.assert_allclose(t.qdot, lit, atol=1e-8)
 
 
-def test_exact_where_eq7_divides_by_zero(robot):
+@pytest.mark.parametrize("direct", [True, False], ids=["direct", "daqp"])
+def test_exact_where_eq7_divides_by_zero(robot, direct):
     """At the nominal grasp w is at its maximum along the self-motion: n.xi ~ 0."""
     q = np.array(DUAL_SCENE.nominal_q)
     n = robot.null_vectors(q)
@@ -96,8 +103,9 @@ def test_exact_where_eq7_divides_by_zero(robot):
     ratio = np.abs(np.einsum("ak,ak->a", n, xi)) / np.linalg.norm(xi, axis=1)
     assert np.all(ratio < 1e-6), ratio
     rates = np.array([0.1, -0.1])
-    ctrl = qpctrl.Controller(robot)
+    ctrl = qpctrl.Controller(robot, direct_solve=direct)
     t = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, rates))
+    assert (t.solver.path == "direct") is direct
     J_tip = cooperative_kinematics(robot.kinematics(q), ctrl.grasp).J_tip
     robust = dual_arm_law(J_tip, np.zeros(6), np.zeros(6), np.zeros((6, 6)), np.eye(14), rates,
                           robust=True)

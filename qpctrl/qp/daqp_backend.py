@@ -20,13 +20,20 @@ __all__ = ["DaqpHierarchy"]
 
 RHO_SOFT = 1e-14
 # When a level cannot be met, the stiff 1e-14 weight can stall DAQP (exit flag 3, zero step on
-# the soft level); such ticks are re-solved with DAQP's default weight, which meets the higher
+# the soft level); such ticks are solved with DAQP's default weight, which meets the higher
 # levels to ~1e-9 instead of ~1e-15 (a DEGRADED tick either way).
 RHO_SOFT_DEGRADED = 1e-6
+_OPTIMAL, _SOFT_OPTIMAL = 1, 2  # DAQP exit flags: every soft row met / some soft row violated
 
 
 class DaqpHierarchy:
-    """Strict-priority solve with DAQP's native hierarchy, warm across ticks."""
+    """Strict-priority solve with DAQP's native hierarchy, warm across ticks.
+
+    Two models per problem structure stay alive: the stiff one (``rho_soft`` 1e-14) and one at
+    the default weight for degraded ticks. While ticks keep degrading (an operator holding a
+    rate the limits do not allow), the degraded model is tried first; as soon as it meets every
+    level, the tick is solved again with the stiff model, so OK ticks are always exact.
+    """
 
     name = "daqp"
     path = "native-hierarchy"
@@ -35,20 +42,20 @@ class DaqpHierarchy:
         import daqp  # noqa: F401  (import check: a core dependency, but fail clearly)
 
         self._settings = {"rho_soft": RHO_SOFT, **settings}
-        self._models: dict[object, Any] = {}  # daqp.Model per problem shape
+        self._models: dict[object, Any] = {}  # daqp.Model per (problem shape, weight)
+        self._degrading: set[object] = set()  # problem shapes whose last tick degraded
 
-    def _setup(self, problem: HierarchyProblem) -> Any:
+    def _setup(self, problem: HierarchyProblem, stiff: bool) -> Any:
         import daqp
 
         n = problem.n
-        sense = self._sense(problem)
-        bp = self._break_points(problem)
         problem.sync_packed()
         model = daqp.Model()
         model.setup(np.eye(n), None, problem.A, problem.packed[1].copy(), problem.packed[0].copy(),
-                    sense, bp)
-        model.settings = self._settings
-        self._models[problem.key] = model
+                    self._sense(problem), self._break_points(problem))
+        model.settings = self._settings if stiff else {**self._settings,
+                                                        "rho_soft": RHO_SOFT_DEGRADED}
+        self._models[(problem.key, stiff)] = model
         return model
 
     @staticmethod
@@ -65,33 +72,40 @@ class DaqpHierarchy:
     def reset(self) -> None:
         """Forget every solver object (the next solve starts cold)."""
         self._models.clear()
+        self._degrading.clear()
 
-    def solve(self, problem: HierarchyProblem) -> SolveResult:
-        model: Any = self._models.get(problem.key)
+    def _run(self, problem: HierarchyProblem, stiff: bool) -> tuple[Any, int, int]:
+        """Solve with the kept model of this weight (warm), once more cold if that fails."""
+        model: Any = self._models.get((problem.key, stiff))
         fresh = model is None
         if fresh:
-            model = self._setup(problem)
+            model = self._setup(problem, stiff)
         else:
-            if not problem.synced:
-                problem.sync_packed()
             packed = problem.packed
             model.update(A=problem.A, bupper=packed[1], blower=packed[0])
-        problem.synced = False  # whoever writes b next must say so again (set_b) or be synced
         x, _, flag, info = model.solve()
-        if flag <= 0 and not fresh:
-            # A stale active set can fail; retry once from scratch.
-            model = self._setup(problem)
-            x, _, flag, info = model.solve()
-        if flag != 1:
-            import daqp
+        iters = int(info["iterations"])
+        if flag <= 0 and not fresh:  # a stale active set can fail; retry once from scratch
+            x, _, flag, info = self._setup(problem, stiff).solve()
+            iters += int(info["iterations"])
+        if flag <= 0 or flag > _SOFT_OPTIMAL:  # a stalled model: rebuilt at its next use
+            self._models.pop((problem.key, stiff), None)
+        return x, flag, iters
 
-            iters = int(info["iterations"])
-            # one-shot hierarchy (H = None, f = None) at the default weight; the kept model may
-            # hold a stalled active set, so it is rebuilt at the next tick
-            self._models.pop(problem.key, None)
-            x, _, flag, info = daqp.solve(None, None, problem.A, problem.packed[1].copy(),
-                                          problem.packed[0].copy(), self._sense(problem),
-                                          self._break_points(problem), rho_soft=RHO_SOFT_DEGRADED)
-            info["iterations"] += iters
-        return SolveResult(x if flag > 0 else None, f"exitflag {flag}", int(info["iterations"]),
-                           self.path)
+    def solve(self, problem: HierarchyProblem) -> SolveResult:
+        if not problem.synced:
+            problem.sync_packed()
+        problem.synced = False  # whoever writes b next must say so again (set_b) or be synced
+        key, iters = problem.key, 0
+        if key in self._degrading:
+            x, flag, iters = self._run(problem, stiff=False)
+            if flag == _SOFT_OPTIMAL:
+                return SolveResult(x, f"exitflag {flag}", iters, self.path)
+            self._degrading.discard(key)  # every level met again (or a failure): the stiff model
+        x, flag, n = self._run(problem, stiff=True)
+        iters += n
+        if flag != _OPTIMAL:
+            self._degrading.add(key)
+            x, flag, n = self._run(problem, stiff=False)
+            iters += n
+        return SolveResult(x if flag > 0 else None, f"exitflag {flag}", iters, self.path)

@@ -6,6 +6,7 @@ the stick tip (the grasp's object frame as carried by that hand). One
 no per-tick Python wrappers or copies:
 
     J      (2, 6, 7)  spatial Jacobian of each arm (joint twists at the world origin), arm 1 first
+    J_full (6, 14)    the same, as Pinocchio stores it: arm a's columns start at cols[a]
     tips   (2, 3, 4)  [R | p] of both stick tips, world
     ft     (2, 3, 4)  [R | p] of both wrist F/T sensor frames, world
 
@@ -42,7 +43,9 @@ class TickKinematics:
         self._model = model
         self._data = model.createData()
         self._pin_q = pin_q_writer(robot._arm_cols)
-        self.J = arm_jacobian_view(self._data.J, robot._arm_cols)
+        self.J_full = self._data.J
+        self.cols = np.array([c.start for c in robot._arm_cols], dtype=np.int64)
+        self.J = arm_jacobian_view(self.J_full, robot._arm_cols)
         self.tips = frame_pose_view(self._data, tip_ids)
         self.ft = frame_pose_view(self._data, [model.getFrameId(p + "ft_frame") for p in PREFIXES])
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernel
+
 __all__ = ["VelocityBounds"]
 
 
@@ -22,6 +24,12 @@ class VelocityBounds:
         velocity_limit: (n,) [rad/s].
         dt: control period [s].
         gamma: fraction of the distance to a position limit allowed in one tick, in (0, 1].
+
+    Attributes:
+        scale: gamma / dt [1/s].
+        limits: (4, n) ``[q_min scale; q_max scale; -qdot_max; qdot_max]``, the form
+            :func:`qpctrl.qp.kernel.write_bounds` reads.
+        may_cross: whether the limits are inconsistent enough for lb > ub (see below).
     """
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray, velocity_limit: np.ndarray,
@@ -29,20 +37,17 @@ class VelocityBounds:
         vmax = np.asarray(velocity_limit, dtype=float)
         scale = gamma / dt
         self.scale = scale
-        self._limits = np.stack([np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)]) * scale
-        self._vmax = np.stack([-vmax, vmax])
-        self._t = np.empty(vmax.shape)
+        self.limits = np.stack([np.asarray(lower, dtype=float) * scale,
+                                np.asarray(upper, dtype=float) * scale, -vmax, vmax])
         # With lower <= upper (and vmax >= 0) the clipped bounds cannot cross: (q_min - q) s and
         # (q_max - q) s keep their order under rounding and clipping, so the final
         # "keep lb <= ub" step is needed only for inconsistent limits.
-        self._may_cross = not (np.all(self._limits[0] <= self._limits[1]) and np.all(vmax >= 0))
+        self.may_cross = not (np.all(self.limits[0] <= self.limits[1]) and np.all(vmax >= 0))
 
     def compute(self, q: np.ndarray, out: np.ndarray) -> None:
-        """Write the bounds for configuration ``q`` into ``out`` (2, n): [lb; ub] [rad/s]."""
-        t = self._t
-        np.multiply(q, self.scale, out=t)
-        np.subtract(self._limits, t, out=out)
-        out.clip(self._vmax[0], self._vmax[1], out)  # max(., -vmax), then min(., vmax)
-        # Outside a limit the two can cross; keep lb <= ub (move back in, never further out).
-        if self._may_cross:
-            np.maximum(out[1], out[0], out=out[1])
+        """Write the bounds for configuration ``q`` (n,) into ``out`` (2, n): [lb; ub] [rad/s].
+
+        Outside a limit the two could cross; ``lb <= ub`` is kept (move back in, never out).
+        """
+        kernel.write_bounds(np.ascontiguousarray(q, dtype=float), self.limits, self.scale,
+                            self.may_cross, out)

@@ -1,0 +1,441 @@
+"""The compiled hot path of a tick (Numba): rows, bounds, targets, and the direct solve.
+
+One :func:`assemble` call turns one kinematics pass into the whole strict-priority problem of
+:mod:`qpctrl.qp.problem`, written in place (the math is in :mod:`qpctrl.qp.tasks` and
+:mod:`qpctrl.qp.limits`, which call the same functions). :func:`solve_direct` then tries the
+exact solution of the hierarchy without a QP:
+
+    x = argmin ||x||  s.t.  A x = b      (all levels stacked: 12 rows, or 14 in redundancy mode)
+
+computed from a Householder QR of ``A^T`` (``x = Q R^-T b``). When the stacked rows have full
+row rank, x meets every level exactly and is the minimum-norm such point, i.e. the optimum of
+the hierarchy *without* bounds; if it also lies within the bounds it is the optimum *with*
+them (a relaxation's optimum that is feasible is optimal), which is what an active-set solver
+finds with an empty working set. Otherwise (a bound would bind, or a row is dependent on the
+rows above it: a singular arm, a redundant joint without authority) the tick goes to the QP
+back-end. Exactness is unchanged: this is the same point, reached in ~1 us instead of ~20 us.
+
+All functions are ``@njit(cache=True)``: the first call compiles them (seconds, once per
+installation; :func:`warm_up` does it before the first tick), later processes load the cache.
+Buffers are float64 and C-contiguous unless the argument says otherwise; rotations inside
+the state buffer are row-major 3 x 3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["STATE_SIZE", "PARAMS", "assemble", "solve_direct", "finish", "log3", "exp3",
+           "tip_wrenches", "write_bounds"]
+
+_jit = njit(cache=True, error_model="numpy", nogil=True)
+
+# The cooperative task's state buffer (float64), see qpctrl.qp.tasks.CooperativeTask.
+P_REF, R_REF, D_REF, R21_REF, HAS_REF = 0, 3, 12, 15, 24  # references (HAS_REF: 1.0 when set)
+P_A, R_A, E_ERR, H_R, P_TIP = 25, 28, 37, 49, 55  # outputs of the last tick: p_a, R_a, e, h_r, tips
+STATE_SIZE = 61
+
+# The parameter vector (float64), in this order.
+#   kp [1/s], dt [s], pose-error caps [m, rad], tool mass [kg] and centre of mass [m], the F/T
+#   sign, gravity (3,) [m/s^2], and the bound scale gamma / dt [1/s] (see write_bounds).
+PARAMS = ("kp", "dt", "max_p", "max_r", "tool_mass", "tool_com", "sensor_sign", "gx", "gy", "gz",
+          "bound_scale")
+KP, DT, MAX_P, MAX_R, TOOL_MASS, TOOL_COM, SENSOR_SIGN, GX, GY, GZ, BOUND_SCALE = range(len(PARAMS))
+
+
+# -- SO(3) -----------------------------------------------------------------------------------------
+
+@_jit
+def log3(R, w):
+    """Rotation vector w (3,) of a rotation matrix R (3, 3) [rad], accurate near 0 and near pi."""
+    v0, v1, v2 = R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]  # 2 sin(t) axis
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    s = 0.5 * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    theta = math.atan2(s, c)
+    if c >= 0.0:  # theta <= pi / 2
+        # theta / (2 sin theta), with its series where sin(theta) ~ theta ~ 0
+        f = 0.5 * theta / s if s > 1e-6 else 0.5 + theta * theta / 12.0
+        w[0], w[1], w[2] = f * v0, f * v1, f * v2
+        return
+    # theta > pi / 2, where v loses precision as sin(theta) -> 0: the axis from the symmetric
+    # part, R + R^T = 2 c I + 2 (1 - c) a a^T, and its sign from v
+    k = 0
+    if R[1, 1] > R[k, k]:
+        k = 1
+    if R[2, 2] > R[k, k]:
+        k = 2
+    one_c = 1.0 - c
+    ak = math.sqrt(max((R[k, k] - c) / one_c, 0.0))
+    a = np.empty(3)
+    for i in range(3):
+        a[i] = ak if i == k else 0.5 * (R[i, k] + R[k, i]) / (one_c * ak)
+    if a[0] * v0 + a[1] * v1 + a[2] * v2 < 0.0:  # the sign of sin(theta) a
+        ak = -1.0
+    else:
+        ak = 1.0
+    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    for i in range(3):
+        w[i] = ak * theta * a[i] / n
+
+
+@_jit
+def exp3(w0, w1, w2, R):
+    """Rotation matrix R (3, 3) of the rotation vector (w0, w1, w2) [rad] (Rodrigues)."""
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    if t2 < 1e-8:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    R[0, 0] = 1.0 - b * (w1 * w1 + w2 * w2)
+    R[1, 1] = 1.0 - b * (w0 * w0 + w2 * w2)
+    R[2, 2] = 1.0 - b * (w0 * w0 + w1 * w1)
+    R[0, 1], R[1, 0] = b * w0 * w1 - a * w2, b * w0 * w1 + a * w2
+    R[0, 2], R[2, 0] = b * w0 * w2 + a * w1, b * w0 * w2 - a * w1
+    R[1, 2], R[2, 1] = b * w1 * w2 - a * w0, b * w1 * w2 + a * w0
+
+
+@_jit
+def _matmul3(A, B, out):
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@_jit
+def _matmul3_at(A, B, out):
+    """out = A^T B."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[0, i] * B[0, j] + A[1, i] * B[1, j] + A[2, i] * B[2, j]
+
+
+@_jit
+def _matmul3_bt(A, B, out):
+    """out = A B^T."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[j, 0] + A[i, 1] * B[j, 1] + A[i, 2] * B[j, 2]
+
+
+@_jit
+def _cap(e, start, limit):
+    """Scale e[start:start+3] to norm ``limit`` if longer; returns True if it was capped."""
+    n = math.sqrt(e[start] ** 2 + e[start + 1] ** 2 + e[start + 2] ** 2)
+    if n > limit:
+        s = limit / n
+        for i in range(start, start + 3):
+            e[i] *= s
+        return True
+    return False
+
+
+# -- wrenches --------------------------------------------------------------------------------------
+
+@_jit
+def tip_wrenches(h, ft, tips_p, tool_mass, tool_com, sensor_sign, g, out):
+    """Wrenches (2, 6) the arms apply to the object at the stick tips, world axes [N, N m].
+
+    h: (2, 6) raw readings in each sensor's frame; ft: (2, 3, 4) [R | p] of the sensors;
+    tips_p: (2, 3) tip points; g: (3,) gravity [m/s^2]. The tool (mass, centre of mass at
+    ``tool_com`` [m] along the sensor z axis) is compensated; ``sensor_sign`` +1 reads the
+    arm's wrench on the tool. See :func:`qpctrl.cooperative.tip_wrenches_from_sensors`.
+    """
+    wx, wy, wz = tool_mass * g[0], tool_mass * g[1], tool_mass * g[2]
+    for a in range(2):
+        f = np.empty(3)
+        n = np.empty(3)
+        for i in range(3):
+            f[i] = sensor_sign * (ft[a, i, 0] * h[a, 0] + ft[a, i, 1] * h[a, 1] + ft[a, i, 2] * h[a, 2])
+            n[i] = sensor_sign * (ft[a, i, 0] * h[a, 3] + ft[a, i, 1] * h[a, 4] + ft[a, i, 2] * h[a, 5])
+        d0, d1, d2 = tips_p[a, 0] - ft[a, 0, 3], tips_p[a, 1] - ft[a, 1, 3], tips_p[a, 2] - ft[a, 2, 3]
+        c0 = ft[a, 0, 3] + ft[a, 0, 2] * tool_com - tips_p[a, 0]  # tool centre of mass - tip
+        c1 = ft[a, 1, 3] + ft[a, 1, 2] * tool_com - tips_p[a, 1]
+        c2 = ft[a, 2, 3] + ft[a, 2, 2] * tool_com - tips_p[a, 2]
+        out[a, 0], out[a, 1], out[a, 2] = f[0] + wx, f[1] + wy, f[2] + wz
+        out[a, 3] = n[0] - (d1 * f[2] - d2 * f[1]) + (c1 * wz - c2 * wy)
+        out[a, 4] = n[1] - (d2 * f[0] - d0 * f[2]) + (c2 * wx - c0 * wz)
+        out[a, 5] = n[2] - (d0 * f[1] - d1 * f[0]) + (c0 * wy - c1 * wx)
+
+
+# -- bounds ----------------------------------------------------------------------------------------
+
+@_jit
+def write_bounds(q, limits, scale, may_cross, out):
+    """Level 0 into ``out`` (2, n) = [lb; ub] [rad/s]; see :mod:`qpctrl.qp.limits`.
+
+    limits: (4, n) = [q_min * scale; q_max * scale; -qdot_max; qdot_max], scale = gamma / dt.
+    """
+    for i in range(q.shape[0]):
+        t = q[i] * scale
+        lo = min(max(limits[0, i] - t, limits[2, i]), limits[3, i])
+        hi = min(max(limits[1, i] - t, limits[2, i]), limits[3, i])
+        out[0, i] = lo
+        out[1, i] = max(hi, lo) if may_cross else hi
+
+
+# -- the cooperative rows --------------------------------------------------------------------------
+
+@_jit
+def object_frame(tips, state, M, E):
+    """Sigma_a from the tips (2, 3, 4): p_a = midpoint, R_a = R_1 exp3(log3(R_1^T R_2) / 2).
+
+    Writes p_a, R_a and the tips' positions into ``state``; M = R_1^T R_2 and E = R_a^T R_2.
+    """
+    R1, R2 = tips[0, :, :3], tips[1, :, :3]
+    _matmul3_at(R1, R2, M)
+    h = np.empty(3)
+    log3(M, h)
+    exp3(0.5 * h[0], 0.5 * h[1], 0.5 * h[2], E)
+    Ra = state[R_A:R_A + 9].reshape(3, 3)
+    _matmul3(R1, E, Ra)
+    for i in range(3):
+        state[P_A + i] = 0.5 * (tips[0, i, 3] + tips[1, i, 3])
+        state[P_TIP + i] = tips[0, i, 3]
+        state[P_TIP + 3 + i] = tips[1, i, 3]
+
+
+@_jit
+def capture_reference(tips, state):
+    """The current object pose and grasp relative pose become the references."""
+    Ra = state[R_A:R_A + 9].reshape(3, 3)
+    for i in range(3):
+        state[P_REF + i] = state[P_A + i]
+        state[D_REF + i] = 0.0
+        for k in range(3):
+            state[D_REF + i] += Ra[k, i] * (tips[0, k, 3] - tips[1, k, 3])
+    state[R_REF:R_REF + 9] = state[R_A:R_A + 9]
+    _matmul3_at(tips[1, :, :3], tips[0, :, :3], state[R21_REF:R21_REF + 9].reshape(3, 3))
+    state[HAS_REF] = 1.0
+
+
+@_jit
+def pose_errors(tips, state, M, E, max_p, max_r):
+    """e = [e_abs (world axes); e_rel (Sigma_a axes)] (12,) into ``state``, capped.
+
+        e_abs = [p_ref - p_a; log3(R_ref R_a^T)]
+        e_rel = [d_ref - R_a^T (p_1 - p_2); (R_a^T R_2) log3(R21_ref R_1^T R_2)]
+
+    A capped absolute error drags the reference along, so it never runs further than the cap.
+    """
+    e = state[E_ERR:E_ERR + 12]
+    Ra = state[R_A:R_A + 9].reshape(3, 3)
+    Rref = state[R_REF:R_REF + 9].reshape(3, 3)
+    tmp = np.empty((3, 3))
+    w = np.empty(3)
+    for i in range(3):
+        e[i] = state[P_REF + i] - state[P_A + i]
+    _matmul3_bt(Rref, Ra, tmp)
+    log3(tmp, w)
+    e[3:6] = w
+    for i in range(3):
+        e[6 + i] = state[D_REF + i]
+        for k in range(3):
+            e[6 + i] -= Ra[k, i] * (tips[0, k, 3] - tips[1, k, 3])
+    _matmul3(state[R21_REF:R21_REF + 9].reshape(3, 3), M, tmp)
+    log3(tmp, w)
+    for i in range(3):
+        e[9 + i] = E[i, 0] * w[0] + E[i, 1] * w[1] + E[i, 2] * w[2]
+    if _cap(e, 0, max_p):
+        for i in range(3):
+            state[P_REF + i] = state[P_A + i] + e[i]
+    if _cap(e, 3, max_r):
+        exp3(e[3], e[4], e[5], tmp)
+        _matmul3(tmp, Ra, Rref)
+    _cap(e, 6, max_p)
+    _cap(e, 9, max_r)
+
+
+@_jit
+def cooperative_jacobian(J, cols, tips, A):
+    """``J_c`` (12, 14) into A[:12] from the spatial Jacobian J (6, nv) and the tip positions.
+
+    Arm a's columns are ``J[:, cols[a]:cols[a] + 7]`` (joint twists at the world origin); the tip
+    Jacobian is ``W(p_a) J_a`` with ``W(p) = [[I, -[p]x], [0, I]]``. Rows: absolute
+    ``[J_t1/2  J_t2/2]``, relative ``[J_t1  -J_t2]``.
+    """
+    for a in range(2):
+        p0, p1, p2 = tips[a, 0, 3], tips[a, 1, 3], tips[a, 2, 3]
+        sign = 1.0 if a == 0 else -1.0
+        for c in range(7):
+            col = J[:, cols[a] + c]
+            w0, w1, w2 = col[3], col[4], col[5]
+            t = np.empty(6)
+            t[0] = col[0] + w1 * p2 - w2 * p1  # v + w x p
+            t[1] = col[1] + w2 * p0 - w0 * p2
+            t[2] = col[2] + w0 * p1 - w1 * p0
+            t[3], t[4], t[5] = w0, w1, w2
+            k = 7 * a + c
+            for i in range(6):
+                A[i, k] = 0.5 * t[i]
+                A[6 + i, k] = sign * t[i]
+
+
+@_jit
+def internal_wrench(wrench, ft, state, params, out_tips):
+    """h_r = R_a^T (h_1 - h_2) / 2 per 3-block (6,) into ``state`` from raw sensor readings."""
+    g = params[GX:GZ + 1]
+    tips_p = state[P_TIP:P_TIP + 6].reshape(2, 3)
+    tip_wrenches(wrench, ft, tips_p, params[TOOL_MASS], params[TOOL_COM], params[SENSOR_SIGN], g,
+                 out_tips)
+    Ra = state[R_A:R_A + 9].reshape(3, 3)
+    for blk in range(2):
+        for i in range(3):
+            s = 0.0
+            for k in range(3):
+                s += Ra[k, i] * 0.5 * (out_tips[0, 3 * blk + k] - out_tips[1, 3 * blk + k])
+            state[H_R + 3 * blk + i] = s
+
+
+@_jit
+def assemble(J, cols, tips, ft, q, S1, twist, rate1, rate2, rate_level, wrench, has_wrench, params,
+             axes, limits, may_cross, state, A, packed):
+    """The whole problem of one tick, in place; advances the absolute reference by ``S1 twist``.
+
+    Args:
+        J: (6, nv) spatial Jacobian of the pass; cols: (2,) int, each arm's first column in J.
+        tips, ft: (2, 3, 4) [R | p] of the stick tips and the F/T sensor frames, world.
+        q: (14,) [rad]; S1: (6, 6); twist: (6,) master twist [m/s, rad/s];
+            rate1, rate2: redundant-axis rates [rad/s].
+        rate_level: redundancy mode (rows 12, 13 are the redundant-axis rows, already in A).
+        wrench: (2, 6) raw F/T readings, used when ``has_wrench``.
+        params: see :data:`PARAMS`; axes: (3, 6) rows kf, h_r,d, force-axis mask (1.0 / 0.0).
+        limits, may_cross: see :func:`write_bounds`.
+        state: the cooperative state buffer; A: (m, 14); packed: (2, 14 + m) = [lb, b; ub, b].
+    """
+    M = np.empty((3, 3))
+    E = np.empty((3, 3))
+    object_frame(tips, state, M, E)
+    if state[HAS_REF] == 0.0:
+        capture_reference(tips, state)
+    pose_errors(tips, state, M, E, params[MAX_P], params[MAX_R])
+    cooperative_jacobian(J, cols, tips, A)
+    n = q.shape[0]
+    write_bounds(q, limits, params[BOUND_SCALE], may_cross, packed[:, :n])
+    kp = params[KP]
+    e = state[E_ERR:E_ERR + 12]
+    u = np.empty(6)
+    for k in range(6):
+        u[k] = kp * e[6 + k]
+    if has_wrench:
+        internal_wrench(wrench, ft, state, params, np.empty((2, 6)))
+        for k in range(6):
+            if axes[2, k] != 0.0:
+                u[k] = axes[0, k] * (axes[1, k] - state[H_R + k])
+    Ra = state[R_A:R_A + 9].reshape(3, 3)
+    b = packed[1, n:]
+    v = np.empty(6)
+    drives = False
+    for i in range(6):
+        v[i] = 0.0
+        for k in range(6):
+            v[i] += S1[i, k] * twist[k]
+        drives = drives or v[i] != 0.0
+        b[i] = v[i] + kp * e[i]
+    for blk in range(2):
+        for i in range(3):
+            b[6 + 3 * blk + i] = Ra[i, 0] * u[3 * blk] + Ra[i, 1] * u[3 * blk + 1] + Ra[i, 2] * u[3 * blk + 2]
+    if rate_level:
+        b[12], b[13] = rate1, rate2
+    packed[0, n:] = b
+    if drives:  # integrate the commanded twist into the absolute reference
+        dt = params[DT]
+        for i in range(3):
+            state[P_REF + i] += dt * v[i]
+        dR = np.empty((3, 3))
+        exp3(dt * v[3], dt * v[4], dt * v[5], dR)
+        Rref = state[R_REF:R_REF + 9].reshape(3, 3)
+        _matmul3(dR, Rref.copy(), Rref)
+
+
+# -- the direct solve ------------------------------------------------------------------------------
+
+@_jit
+def solve_direct(A, packed, level_ends, rank_tol, x, res):
+    """The hierarchy's optimum if no bound binds and the rows are independent (see the module).
+
+    Returns True with x (n,) and the level residuals res (L,) written, or False (x undefined):
+    then the tick needs the QP back-end.
+    """
+    m, n = A.shape
+    # Householder QR of A^T, stored transposed so that every loop runs along a row: row k of
+    # Wt is column k of A^T; after step k, Wt[j, k] (j > k) is R[k, j] and Wt[k, k] is R[k, k].
+    Wt = A.copy()
+    Vt = np.empty((m, n))  # reflector k: I - 2 v v^T with v = Vt[k, k:] (unit)
+    for k in range(m):
+        row_norm = 0.0
+        for i in range(n):
+            row_norm += A[k, i] * A[k, i]
+        s = 0.0
+        for i in range(k, n):
+            s += Wt[k, i] * Wt[k, i]
+        alpha = -math.copysign(math.sqrt(s), Wt[k, k])
+        # |R_kk| = distance of row k from the span of the rows above it
+        if not abs(alpha) > rank_tol * math.sqrt(row_norm):
+            return False
+        vn = math.sqrt(2.0 * (s - alpha * Wt[k, k]))  # |Wt[k, k:] - alpha e_k|
+        for i in range(k, n):
+            Vt[k, i] = Wt[k, i] / vn
+        Vt[k, k] = (Wt[k, k] - alpha) / vn
+        Wt[k, k] = alpha
+        for j in range(k + 1, m):
+            d = 0.0
+            for i in range(k, n):
+                d += Vt[k, i] * Wt[j, i]
+            d *= 2.0
+            for i in range(k, n):
+                Wt[j, i] -= d * Vt[k, i]
+    # R^T y = b (forward substitution), then x = Q [y; 0] = H_0 ... H_{m-1} [y; 0]
+    b = packed[1, n:]
+    y = np.zeros(n)
+    for k in range(m):
+        s = b[k]
+        for i in range(k):
+            s -= Wt[k, i] * y[i]
+        y[k] = s / Wt[k, k]
+    for k in range(m - 1, -1, -1):
+        d = 0.0
+        for i in range(k, n):
+            d += Vt[k, i] * y[i]
+        d *= 2.0
+        for i in range(k, n):
+            y[i] -= d * Vt[k, i]
+    for i in range(n):
+        if not (packed[0, i] <= y[i] <= packed[1, i]):  # also False for NaN
+            return False
+        x[i] = y[i]
+    _residuals(A, b, level_ends, x, res)
+    return True
+
+
+@_jit
+def _residuals(A, b, level_ends, x, res):
+    start = 0
+    for lvl in range(level_ends.shape[0]):
+        s = 0.0
+        for r in range(start, level_ends[lvl]):
+            d = -b[r]
+            for i in range(x.shape[0]):
+                d += A[r, i] * x[i]
+            s += d * d
+        res[lvl] = math.sqrt(s)
+        start = level_ends[lvl]
+
+
+@_jit
+def finish(A, packed, level_ends, x, qdot, res):
+    """qdot = x clipped into the bounds and the residual of every level; False if non-finite."""
+    m, n = A.shape
+    for i in range(n):
+        qdot[i] = min(max(x[i], packed[0, i]), packed[1, i])  # NaN survives: max(nan, .) = nan
+        if not math.isfinite(x[i]):
+            qdot[i] = x[i]
+    _residuals(A, packed[1, n:], level_ends, qdot, res)
+    total = 0.0
+    for lvl in range(level_ends.shape[0]):
+        total += res[lvl]
+    return math.isfinite(total)
+
