@@ -136,6 +136,8 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         return dual_arm_law(Jt, zero6, zero6, S1, S2, rates, robust=True)
 
     rows["closed form, fast numpy, with kinematics"] = _time(cf_fast_kin, ticks)
+    rows["closed form, fast numpy, with the tick's kinematics pass"] = _time(
+        _lean_closed_form(robot, grasp, nxt, rates), ticks)
     rows["closed form, fast numpy, without kinematics"] = _time(
         lambda: fast_dual_arm_law(J_tip, zero6, zero6, rates, 2, True), ticks)
     rows["closed form, np.linalg.pinv, with kinematics"] = _time(cf_pinv_kin, ticks)
@@ -184,6 +186,33 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     rows.update(solve_only)
     rows["mink 1.3 solve_ik, two frame tasks, daqp"] = _bench_mink(robot, qs, ticks)
     return rows
+
+
+def _lean_closed_form(robot, grasp, nxt, rates):
+    """The fast closed form fed by the controller's own kinematics pass (TickKinematics): the
+    stick-tip Jacobians ``W(p_i) J_si`` from the spatial Jacobians with one skew product."""
+    tk = qpctrl.Controller(robot, grasp=grasp)._tk
+    zero6 = np.zeros(6)
+    skew = np.zeros((2, 3, 3))
+    J_tip = np.empty((2, 6, 7))
+
+    def at(q):
+        tk.update(q)
+        J, p = tk.J, tk.tips[:, :, 3]
+        # -[p]x, so that the linear rows become v + w x p
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = p[:, 2], -p[:, 1], p[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = -p[:, 2], p[:, 1], -p[:, 0]
+        np.matmul(skew, J[:, 3:], out=J_tip[:, :3])
+        J_tip[:, :3] += J[:, :3]
+        J_tip[:, 3:] = J[:, 3:]
+        return fast_dual_arm_law(J_tip, zero6, zero6, rates, 2, True)
+
+    q = np.array(DUAL_SCENE.nominal_q)
+    kin = robot.kinematics(q)
+    ref = fast_dual_arm_law(stick_tip_jacobians(kin.world_T_hand, kin.J_hand, grasp.sticks),
+                            zero6, zero6, rates, 2, True)
+    assert np.allclose(at(q), ref, atol=1e-12), "the lean closed form differs from the reference"
+    return lambda: at(nxt())
 
 
 def _bench_mink(robot, qs, ticks) -> np.ndarray:

@@ -234,11 +234,21 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
     return tuple(out)
 
 
+def _kernel_array(arr: np.ndarray) -> np.ndarray:
+    """``arr`` itself if C-contiguous and writeable, else a copy that is.
+
+    The compiled kernels are specialised on array layout and writeability: a strided view or a
+    read-only array would compile a new specialisation (seconds) inside a tick.
+    """
+    flags = arr.flags
+    return arr if flags.c_contiguous and flags.writeable else arr.copy()
+
+
 def _vector(value: object, n: int, name: str) -> np.ndarray:
-    """Validated (n,) float vector; a fast path for float64 arrays and float tuples."""
+    """Validated (n,) float vector for the kernels; a fast path for float64 arrays and tuples."""
     if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
         if math.isfinite(value.dot(value)):
-            return value
+            return _kernel_array(value)
     elif type(value) is tuple and len(value) == n:
         try:
             arr = np.array(value, dtype=np.float64)
@@ -246,7 +256,7 @@ def _vector(value: object, n: int, name: str) -> np.ndarray:
             arr = None
         if arr is not None and arr.shape == (n,) and math.isfinite(arr.dot(arr)):
             return arr
-    return as_finite_array(value, (n,), name)
+    return _kernel_array(as_finite_array(value, (n,), name))
 
 
 def _pair(value: object, name: str) -> list[float]:
@@ -541,7 +551,8 @@ class Controller:
         twist = self._zero6 if command.object_twist is None else \
             _vector(command.object_twist, 6, "object_twist")
         rates = _pair(command.redundant_rates, "redundant_rates")
-        sensed = None if wrenches is None else as_finite_array(wrenches, (2, 6), "wrenches")
+        sensed = None if wrenches is None else \
+            _kernel_array(as_finite_array(wrenches, (2, 6), "wrenches"))
 
         tk = self._tk
         tk.update(qv)
@@ -560,7 +571,7 @@ class Controller:
         else:
             result = self._backend.solve(prob)
             finite = result.x is not None and kernel.finish(
-                prob.A, prob.packed, ms.ends, np.ascontiguousarray(result.x, dtype=float), qdot, res)
+                prob.A, prob.packed, ms.ends, np.array(result.x, dtype=float), qdot, res)
         t3 = time.perf_counter()
         h_r = self._coop.h_r.copy() if has_wrench else None
         tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, ms.sel, h_r,

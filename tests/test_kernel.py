@@ -109,3 +109,25 @@ def test_direct_and_daqp_ticks_agree_along_a_trajectory(robot):
         np.testing.assert_allclose(fast.object_reference, ref.object_reference, atol=1e-12)
         q = q + fast.dt * a.qdot
     assert paths == {"direct", "native-hierarchy"}
+
+
+def test_odd_input_layouts_never_compile_inside_a_tick(robot):
+    """Strided, read-only and Fortran-ordered inputs are copied, not compiled for."""
+    ctrl = qpctrl.Controller(robot)
+    q = np.array(DUAL_SCENE.nominal_q)
+    ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1)), np.zeros((2, 6)))
+    before = {f: len(f.signatures) for f in (kernel.assemble, kernel.solve_direct, kernel.finish)}
+    strided = np.repeat(q, 2)[::2]
+    frozen = q.copy()
+    frozen.flags.writeable = False
+    wrench_f = np.asfortranarray(np.arange(12.0).reshape(2, 6) * 0.01)
+    twist = np.zeros(12)[::2]
+    for qi in (strided, frozen):
+        for cmd in (qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, np.array([0.1, -0.1])[::1]),
+                    qpctrl.Command(qpctrl.Mode.COOPERATIVE, twist)):
+            t = ctrl.step(qi, cmd, wrench_f)
+            assert np.all(np.isfinite(t.qdot))
+    ctrl2 = qpctrl.Controller(robot, direct_solve=False)
+    ctrl2.step(frozen, qpctrl.Command(qpctrl.Mode.COOPERATIVE, twist), wrench_f)
+    after = {f: len(f.signatures) for f in before}
+    assert after == before

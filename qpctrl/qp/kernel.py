@@ -1,9 +1,10 @@
 """The compiled hot path of a tick (Numba): rows, bounds, targets, and the direct solve.
 
 One :func:`assemble` call turns one kinematics pass into the whole strict-priority problem of
-:mod:`qpctrl.qp.problem`, written in place (the math is in :mod:`qpctrl.qp.tasks` and
-:mod:`qpctrl.qp.limits`, which call the same functions). :func:`solve_direct` then tries the
-exact solution of the hierarchy without a QP:
+:mod:`qpctrl.qp.problem`, written in place (the rows are documented in :mod:`qpctrl.qp.tasks`
+and the bounds in :mod:`qpctrl.qp.limits`; :class:`~qpctrl.qp.limits.VelocityBounds` and
+:func:`qpctrl.cooperative.tip_wrenches_from_sensors` call these same functions).
+:func:`solve_direct` then tries the exact solution of the hierarchy without a QP:
 
     x = argmin ||x||  s.t.  A x = b      (all levels stacked: 12 rows, or 14 in redundancy mode)
 
@@ -13,12 +14,14 @@ the hierarchy *without* bounds; if it also lies within the bounds it is the opti
 them (a relaxation's optimum that is feasible is optimal), which is what an active-set solver
 finds with an empty working set. Otherwise (a bound would bind, or a row is dependent on the
 rows above it: a singular arm, a redundant joint without authority) the tick goes to the QP
-back-end. Exactness is unchanged: this is the same point, reached in ~1 us instead of ~20 us.
+back-end. Exactness is unchanged: this is the same point, reached in ~6 us instead of DAQP's
+~25 us (``make bench``).
 
-All functions are ``@njit(cache=True)``: the first call compiles them (seconds, once per
-installation; :func:`warm_up` does it before the first tick), later processes load the cache.
-Buffers are float64 and C-contiguous unless the argument says otherwise; rotations inside
-the state buffer are row-major 3 x 3.
+All functions are ``@njit(cache=True)``: the first call compiles them (~15 s, once per
+installation; :class:`qpctrl.Controller` makes that call when it is built, never in a tick),
+later processes load Numba's cache (~0.5 s). Buffers are float64 and C-contiguous unless the
+argument says otherwise; rotations inside the state buffer are row-major 3 x 3. The functions
+never raise: a non-finite result is left for the caller's checks.
 """
 
 from __future__ import annotations
