@@ -148,10 +148,11 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     coop = qpctrl.Command(qpctrl.Mode.COOPERATIVE, np.array([0.0, 0.0, 0.01, 0.0, 0.0, 0.0]))
     solve_only: dict[str, np.ndarray] = {}
 
-    def solve_times(ctrl, cmd, n):
+    def parts(ctrl, cmd, n):
+        """Tick.timings along the trajectory (n,) x 4 [us]: kinematics, assembly, solve, total."""
         nxt_s, out = _cycle(qs), []
-        _time(lambda: out.append(ctrl.step(nxt_s(), cmd).timings.solve), n)
-        return np.array(out[-n:]) * 1e6
+        _time(lambda: out.append(tuple(ctrl.step(nxt_s(), cmd).timings)), n)
+        return np.array(out[-n:]).T * 1e6
 
     # the default controller: the direct solve, DAQP's hierarchy when a bound binds
     ctrl = qpctrl.Controller(robot)
@@ -160,8 +161,11 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         nxt_d = _cycle(qs)
         rows[f"{DEFAULT}, {label}"] = _time(
             lambda ctrl=ctrl, nxt_d=nxt_d, cmd=cmd, wr=wr: ctrl.step(nxt_d(), cmd, wr), ticks)
-    solve_only["direct solve only (inside the default tick)"] = solve_times(
-        qpctrl.Controller(robot), red, ticks)
+    kin_t, asm_t, sol_t, total_t = parts(qpctrl.Controller(robot), red, ticks)
+    solve_only["default tick, part: validation + kinematics pass"] = kin_t
+    solve_only["default tick, part: assembly (one kernel call)"] = asm_t
+    solve_only["default tick, part: direct solve"] = sol_t
+    solve_only["default tick, part: residual check and the Tick"] = total_t - kin_t - asm_t - sol_t
     # a bound binds every tick: S3 asked for 5 rad/s (limit 2); the direct solve declines
     sat = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (5.0, -5.0))
     ctrl = qpctrl.Controller(robot)
@@ -180,8 +184,8 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         rows[f"Controller.step, {solver} ({label}), full tick"] = _time(
             lambda ctrl=ctrl, nxt=nxt: ctrl.step(nxt(), red), n)
         if solver == "daqp" and path == "fast":
-            solve_only["daqp solve only (inside the tick)"] = solve_times(
-                qpctrl.Controller(robot, direct_solve=False), red, n)
+            solve_only["daqp solve only (inside the tick)"] = parts(
+                qpctrl.Controller(robot, direct_solve=False), red, n)[2]
 
     rows.update(solve_only)
     rows["mink 1.3 solve_ik, two frame tasks, daqp"] = _bench_mink(robot, qs, ticks)

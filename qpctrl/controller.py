@@ -8,7 +8,10 @@ Each tick solves, strictly by priority (DESIGN.md section 2), over qdot (14,) [r
     3  min ||qdot||^2                            (cooperative mode then equals J_c^+ v)
 
 ``v_r`` comes per axis of Sigma_a from internal-force control ``K_f (h_r,d - h_r)`` or from
-relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). A level that cannot be met
+relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). One compiled call
+(:func:`qpctrl.qp.kernel.assemble`) writes every level from one kinematics pass; the direct
+solve (:func:`qpctrl.qp.kernel.solve_direct`) answers every tick where no bound binds, exactly,
+and the QP back-end every other tick (``Tick.solver.path`` says which). A level that cannot be met
 within the bounds is met in the least-squares sense and the tick is DEGRADED; a solver failure
 returns zero velocity with status FAILED. The returned velocity is always finite and within the
 bounds.
@@ -115,7 +118,15 @@ class TickTimings(NamedTuple):
 
 @dataclass(frozen=True, slots=True)
 class SolverStats:
-    """Which back-end solved the tick and how."""
+    """Which back-end solved the tick and how.
+
+    Attributes:
+        name: the configured back-end (``daqp``, ...).
+        path: ``direct`` when the direct solve answered (the back-end was not called), else the
+            back-end's path: ``native-hierarchy``, ``warm``, ``generic`` (+``lexicographic``).
+        status: the solver's own status (``ok`` for the direct solve).
+        iterations: the back-end's iterations (0 for the direct solve).
+    """
 
     name: str
     path: str
@@ -414,6 +425,7 @@ class Controller:
 
         Runs them once with this controller's own argument types on scratch copies.
         """
+        t0 = time.perf_counter()
         tk, prob, m = self._tk, self._m_red.prob, self._m_red
         tk.update(np.clip(np.zeros(14), self.robot.lower, self.robot.upper))
         A, packed, state = prob.A.copy(), prob.packed.copy(), self._coop.state.copy()
@@ -423,6 +435,9 @@ class Controller:
         x, res = np.zeros(14), np.zeros(2)
         kernel.solve_direct(A, packed, m.ends, _RANK_TOL, x, res)
         kernel.finish(A, packed, m.ends, x, np.empty(14), res)
+        elapsed = time.perf_counter() - t0
+        if elapsed > 1.0:  # compiled, not loaded from the cache: say why the wait
+            log.info("qpctrl: compiled the tick kernels in %.1f s (cached for later runs)", elapsed)
 
     # -- settings ------------------------------------------------------------------------------
 
