@@ -193,10 +193,11 @@ def tip_wrenches_from_sensors(
     """
     h = as_finite_array(sensor_wrenches, (2, 6), "wrenches")
     out = np.empty((2, 6))
-    # the same compiled function as the controller's tick
-    tip_wrenches(h, np.asarray(world_T_ft, dtype=float), np.asarray(tip_points, dtype=float),
+    # the same compiled function as the controller's tick; copies keep one array layout (C,
+    # writeable), so that no new specialisation is compiled for a strided or read-only input
+    tip_wrenches(np.array(h), np.array(world_T_ft, dtype=float), np.array(tip_points, dtype=float),
                  float(tool_mass), float(tool_com), float(sensor_sign),
-                 np.asarray(gravity, dtype=float), out)
+                 np.array(gravity, dtype=float), out)
     return out
 
 
