@@ -56,12 +56,36 @@ def _packed(A, b, lb, ub):
     return packed
 
 
-@pytest.mark.parametrize("m", [12, 14])
-def test_solve_direct_is_the_minimum_norm_solution(m):
-    rng = np.random.default_rng(m)
-    ends = np.array([12, 14][: 1 + (m == 14)], dtype=np.int64)
-    for _ in range(200):
-        A, b = rng.normal(size=(m, 14)), rng.normal(size=m)
+def _cooperative_rows(rng, redundancy):
+    """A random problem with the structure assemble writes: J_c from two tip Jacobians, then
+    (redundancy mode) one selector row per arm."""
+    Jt1, Jt2 = rng.normal(size=(6, 7)), rng.normal(size=(6, 7))
+    rows = [np.hstack([0.5 * Jt1, 0.5 * Jt2]), np.hstack([Jt1, -Jt2])]
+    if redundancy:
+        sel = np.zeros((2, 14))
+        sel[0, 2], sel[1, 7 + 2] = 1.0, 1.0
+        rows.append(sel)
+    A = np.vstack(rows)
+    ends = np.array([12, 14] if redundancy else [12], dtype=np.int64)
+    return A, rng.normal(size=A.shape[0]), ends
+
+
+def test_min_norm_matches_lstsq():
+    rng = np.random.default_rng(5)
+    for m in range(1, 8):
+        rows, rhs = rng.normal(size=(m, 7)), rng.normal(size=m)
+        y = np.empty(7)
+        assert kernel.min_norm(rows, rhs, 1e-9, y)
+        np.testing.assert_allclose(y, np.linalg.lstsq(rows, rhs, rcond=None)[0], atol=1e-12)
+    rows[-1] = 2.0 * rows[0] - rows[1]  # dependent on the rows above it
+    assert not kernel.min_norm(rows, rhs, 1e-9, y)
+
+
+@pytest.mark.parametrize("redundancy", [False, True], ids=["cooperative", "redundancy"])
+def test_solve_direct_is_the_minimum_norm_solution(redundancy):
+    rng = np.random.default_rng(int(redundancy))
+    for _ in range(300):
+        A, b, ends = _cooperative_rows(rng, redundancy)
         ref = np.linalg.lstsq(A, b, rcond=None)[0]  # minimum norm for full row rank
         x, res = np.empty(14), np.empty(len(ends))
         big = np.full(14, 1e9)
@@ -72,20 +96,23 @@ def test_solve_direct_is_the_minimum_norm_solution(m):
 
 def test_solve_direct_declines_binding_bounds_dependent_rows_and_nan():
     rng = np.random.default_rng(0)
-    A, b = rng.normal(size=(12, 14)), rng.normal(size=12)
-    ends, x, res = np.array([12], dtype=np.int64), np.empty(14), np.empty(1)
+    A, b, ends = _cooperative_rows(rng, True)
+    x, res = np.empty(14), np.empty(2)
     ref = np.linalg.lstsq(A, b, rcond=None)[0]
-    k = int(np.argmax(np.abs(ref)))
-    ub = np.full(14, 1e9)
-    ub[k] = abs(ref[k]) * 0.5 if ref[k] > 0 else 1e9
-    lb = np.full(14, -1e9)
-    if ref[k] < 0:
-        lb[k] = ref[k] * 0.5
-    assert not kernel.solve_direct(A, _packed(A, b, lb, ub), ends, 1e-9, x, res)  # binds
     big = np.full(14, 1e9)
-    A_dep = A.copy()
-    A_dep[7] = 0.3 * A[2] - 2.0 * A[5]  # a row in the span of the rows above it
+    k = int(np.argmax(np.abs(ref)))
+    lb, ub = -big.copy(), big.copy()
+    (ub if ref[k] > 0 else lb)[k] = 0.5 * ref[k]
+    assert not kernel.solve_direct(A, _packed(A, b, lb, ub), ends, 1e-9, x, res)  # binds
+    A_dep = A.copy()  # arm 1's tip Jacobian loses rank: a singular arm
+    A_dep[[4, 10], :7] = 0.3 * A[[2, 8], :7] - 2.0 * A[[3, 9], :7]
     assert not kernel.solve_direct(A_dep, _packed(A_dep, b, -big, big), ends, 1e-9, x, res)
+    A_auth = A.copy()  # arm 2's selector row in the span of its tip Jacobian: no authority
+    A_auth[13, 7:] = A[6, 7:]
+    assert not kernel.solve_direct(A_auth, _packed(A_auth, b, -big, big), ends, 1e-9, x, res)
+    A_both = A.copy()  # a lower row on both arms: not the per-arm structure
+    A_both[12, 9] = 1.0
+    assert not kernel.solve_direct(A_both, _packed(A_both, b, -big, big), ends, 1e-9, x, res)
     b_nan = b.copy()
     b_nan[0] = np.nan
     assert not kernel.solve_direct(A, _packed(A, b_nan, -big, big), ends, 1e-9, x, res)

@@ -8,7 +8,8 @@ and the bounds in :mod:`qpctrl.qp.limits`; :class:`~qpctrl.qp.limits.VelocityBou
 
     x = argmin ||x||  s.t.  A x = b      (all levels stacked: 12 rows, or 14 in redundancy mode)
 
-computed from a Householder QR of ``A^T`` (``x = Q R^-T b``). When the stacked rows have full
+computed per arm (the cooperative rows decouple into each arm's tip-Jacobian rows) from a
+Householder QR of the rows' transpose (``x = Q R^-T b``). When the stacked rows have full
 row rank, x meets every level exactly and is the minimum-norm such point, i.e. the optimum of
 the hierarchy *without* bounds; if it also lies within the bounds it is the optimum *with*
 them (a relaxation's optimum that is feasible is optimal), which is what an active-set solver
@@ -31,7 +32,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["STATE_SIZE", "PARAMS", "assemble", "solve_direct", "finish", "log3", "exp3",
+__all__ = ["STATE_SIZE", "PARAMS", "assemble", "solve_direct", "min_norm", "finish", "log3", "exp3",
            "tip_wrenches", "write_bounds"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
@@ -357,21 +358,21 @@ def assemble(J, cols, tips, ft, q, S1, twist, rate1, rate2, rate_level, wrench, 
 # -- the direct solve ------------------------------------------------------------------------------
 
 @_jit
-def solve_direct(A, packed, level_ends, rank_tol, x, res):
-    """The hierarchy's optimum if no bound binds and the rows are independent (see the module).
+def min_norm(rows, rhs, rank_tol, y):
+    """The minimum-norm y (n,) with ``rows y = rhs``, rows (m, n) independent, m <= n.
 
-    Returns True with x (n,) and the level residuals res (L,) written, or False (x undefined):
-    then the tick needs the QP back-end.
+    Householder QR of ``rows^T`` then ``y = Q R^-T rhs``. Returns False (y undefined) if a row
+    lies within ``rank_tol`` (relative to its norm) of the span of the rows above it.
     """
-    m, n = A.shape
-    # Householder QR of A^T, stored transposed so that every loop runs along a row: row k of
-    # Wt is column k of A^T; after step k, Wt[j, k] (j > k) is R[k, j] and Wt[k, k] is R[k, k].
-    Wt = A.copy()
+    m, n = rows.shape
+    # stored transposed so that every loop runs along a row: row k of Wt is column k of rows^T;
+    # after step k, Wt[j, k] (j > k) is R[k, j] and Wt[k, k] is R[k, k]
+    Wt = rows.copy()
     Vt = np.empty((m, n))  # reflector k: I - 2 v v^T with v = Vt[k, k:] (unit)
     for k in range(m):
         row_norm = 0.0
         for i in range(n):
-            row_norm += A[k, i] * A[k, i]
+            row_norm += rows[k, i] * rows[k, i]
         s = 0.0
         for i in range(k, n):
             s += Wt[k, i] * Wt[k, i]
@@ -391,11 +392,11 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
             d *= 2.0
             for i in range(k, n):
                 Wt[j, i] -= d * Vt[k, i]
-    # R^T y = b (forward substitution), then x = Q [y; 0] = H_0 ... H_{m-1} [y; 0]
-    b = packed[1, n:]
-    y = np.zeros(n)
+    # R^T z = rhs (forward substitution), then y = Q [z; 0] = H_0 ... H_{m-1} [z; 0]
+    for i in range(n):
+        y[i] = 0.0
     for k in range(m):
-        s = b[k]
+        s = rhs[k]
         for i in range(k):
             s -= Wt[k, i] * y[i]
         y[k] = s / Wt[k, k]
@@ -406,11 +407,71 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
         d *= 2.0
         for i in range(k, n):
             y[i] -= d * Vt[k, i]
-    for i in range(n):
-        if not (packed[0, i] <= y[i] <= packed[1, i]):  # also False for NaN
+    return True
+
+
+@_jit
+def solve_direct(A, packed, level_ends, rank_tol, x, res):
+    """The hierarchy's optimum if no bound binds and the rows are independent (see the module).
+
+    ``A``, ``packed`` as :func:`assemble` writes them. The problem decouples per arm: with the tip
+    Jacobians ``J_t1 = A[6:12, :7]`` and ``J_t2 = -A[6:12, 7:]`` the 12 cooperative rows say
+    ``J_t1 x_1 = b_abs + b_rel / 2`` and ``J_t2 x_2 = b_abs - b_rel / 2``, each row below level 1
+    touches one arm, and ``||x||^2`` is a sum over the arms: x is two minimum-norm problems of 6
+    or 7 rows (:func:`min_norm`). The residuals on the full A confirm the solution.
+
+    Returns True with x (n,) and the level residuals res (L,) written, or False (x undefined):
+    then the tick needs the QP back-end.
+    """
+    m, n = A.shape
+    b = packed[1, n:]
+    y = np.empty(7)
+    for a in range(2):
+        lo, hi = 7 * a, 7 * a + 7
+        extra = 0  # rows below level 1 on this arm's columns
+        for r in range(12, m):
+            mine = False
+            other = False
+            for i in range(n):
+                if A[r, i] != 0.0:
+                    if lo <= i < hi:
+                        mine = True
+                    else:
+                        other = True
+            if mine and other:
+                return False  # not the per-arm structure
+            if mine:
+                extra += 1
+        rows = np.empty((6 + extra, 7))
+        rhs = np.empty(6 + extra)
+        sign = 1.0 if a == 0 else -1.0
+        for i in range(6):
+            for c in range(7):
+                rows[i, c] = sign * A[6 + i, lo + c]
+            rhs[i] = b[i] + sign * 0.5 * b[6 + i]
+        k = 6
+        for r in range(12, m):
+            nz = False
+            for c in range(7):
+                nz = nz or A[r, lo + c] != 0.0
+            if nz:
+                for c in range(7):
+                    rows[k, c] = A[r, lo + c]
+                rhs[k] = b[r]
+                k += 1
+        if rows.shape[0] > 7 or not min_norm(rows, rhs, rank_tol, y):
             return False
-        x[i] = y[i]
+        for c in range(7):
+            if not (packed[0, lo + c] <= y[c] <= packed[1, lo + c]):  # also False for NaN
+                return False
+            x[lo + c] = y[c]
     _residuals(A, b, level_ends, x, res)
+    scale = 1.0
+    for r in range(m):
+        scale = max(scale, abs(b[r]))
+    for lvl in range(level_ends.shape[0]):
+        if not res[lvl] <= 1e-10 * scale:
+            return False
     return True
 
 
