@@ -154,7 +154,7 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         _time(lambda: out.append(tuple(ctrl.step(nxt_s(), cmd).timings)), n)
         return np.array(out[-n:]).T * 1e6
 
-    # the default controller: the direct solve, DAQP's hierarchy when a bound binds
+    # the default controller: the direct solve, DAQP's hierarchy when level 1 is out of reach
     ctrl = qpctrl.Controller(robot)
     for label, cmd, wr in (("full tick", red, None), ("cooperative mode", coop, None),
                            ("with wrenches", red, np.zeros((2, 6)))):
@@ -166,11 +166,16 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     solve_only["default tick, part: assembly (one kernel call)"] = asm_t
     solve_only["default tick, part: direct solve"] = sol_t
     solve_only["default tick, part: residual check and the Tick"] = total_t - kin_t - asm_t - sol_t
-    # a bound binds every tick: S3 asked for 5 rad/s (limit 2); the direct solve declines
+    # a bound binds every tick: S3 asked for 5 rad/s (limit 2), saturated along the self-motion
     sat = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (5.0, -5.0))
-    ctrl = qpctrl.Controller(robot)
-    nxt_b = _cycle(qs)
-    rows[f"{DEFAULT}, S3 rate saturated (falls to daqp)"] = _time(
+    # level 1 cannot be met within the bounds (an object twist of 2 m/s): the back-end answers
+    rush = qpctrl.Command(qpctrl.Mode.COOPERATIVE, np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0]))
+    for label, cmd in (("S3 rate saturated", sat), ("level 1 out of reach (falls to daqp)", rush)):
+        ctrl, nxt_b = qpctrl.Controller(robot), _cycle(qs)
+        rows[f"{DEFAULT}, {label}"] = _time(
+            lambda ctrl=ctrl, nxt_b=nxt_b, cmd=cmd: ctrl.step(nxt_b(), cmd), ticks)
+    ctrl, nxt_b = qpctrl.Controller(robot, direct_solve=False), _cycle(qs)
+    rows["Controller.step, daqp (native-hierarchy), S3 rate saturated"] = _time(
         lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), sat), ticks)
 
     # every back-end and path on its own (direct_solve=False)

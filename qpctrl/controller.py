@@ -10,8 +10,9 @@ Each tick solves, strictly by priority (DESIGN.md section 2), over qdot (14,) [r
 ``v_r`` comes per axis of Sigma_a from internal-force control ``K_f (h_r,d - h_r)`` or from
 relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). One compiled call
 (:func:`qpctrl.qp.kernel.assemble`) writes every level from one kinematics pass; the direct
-solve (:func:`qpctrl.qp.kernel.solve_direct`) answers every tick where no bound binds, exactly,
-and the QP back-end every other tick (``Tick.solver.path`` says which). A level that cannot be met
+solve (:func:`qpctrl.qp.kernel.solve_direct`) answers, exactly, every tick where level 1 can be
+met within the bounds (a saturated redundant-axis rate included), and the QP back-end every
+other tick (``Tick.solver.path`` says which). A level that cannot be met
 within the bounds is met in the least-squares sense and the tick is DEGRADED; a solver failure
 returns zero velocity with status FAILED. The returned velocity is always finite and within the
 bounds.
@@ -340,8 +341,9 @@ class Controller:
         degraded_tol: a level residual above this makes the tick DEGRADED [m/s, rad/s].
         failure_dir: if set, a FAILED tick saves its problem there as ``.npz`` for replay.
         direct_solve: first try the hierarchy's optimum without the QP back-end
-            (:func:`qpctrl.qp.kernel.solve_direct`: exact when no bound binds and the rows are
-            independent; the back-end solves every other tick). False: always the back-end.
+            (:func:`qpctrl.qp.kernel.solve_direct`: exact whenever level 1 can be met within the
+            bounds and the arms are not singular; the back-end solves every other tick). False:
+            always the back-end.
     """
 
     def __init__(self, robot: DualArm, solver: str = "daqp", dt: float = 0.001,

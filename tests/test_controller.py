@@ -37,23 +37,27 @@ def test_first_tick_has_zero_pose_error_and_holds(robot, direct, path):
     assert t.timings.total > 0 and t.solver.name == "daqp" and t.solver.path == path
 
 
-def test_redundancy_binding_rate_saturates_like_the_hierarchy(robot):
+@pytest.mark.parametrize(("direct", "path", "tol"), [(True, "direct", 1e-12),
+                                                     (False, "native-hierarchy", 1e-7)])
+def test_redundancy_binding_rate_saturates_like_the_hierarchy(robot, direct, path, tol):
     """S3 asked for 5 rad/s (limit 2): level 1 stays exact, level 2 degrades, and the result is
-    the closed form at the rate actually reached (only the S3 bound binds)."""
-    ctrl = qpctrl.Controller(robot)
+    the closed form at the rate actually reached (only the S3 bound binds). The direct solve is
+    exact; DAQP's degraded model (rho_soft 1e-6) meets level 1 to ~1e-9."""
+    ctrl = qpctrl.Controller(robot, direct_solve=direct)
     q = Q0.copy()
     q[4] += 0.3  # move off the stationary point of w
     rates = np.array([5.0, -5.0])
     t = ctrl.step(q, qpctrl.Command(RED, None, rates))
+    assert t.solver.path == path
     lb, ub = _bounds(robot, q)
     assert np.all(t.qdot >= lb) and np.all(t.qdot <= ub)
     assert t.status is qpctrl.Status.DEGRADED and t.degraded_level == 2
-    assert t.level_residuals[0] < 1e-8 and t.residual > 1.0  # degraded DAQP: rho_soft 1e-6
+    assert t.level_residuals[0] < 1e-8 and t.residual > 1.0
     reached = t.qdot[[2, 9]]
     assert np.all(np.sign(reached) == np.sign(rates)) and np.all(np.abs(reached) <= 2.0 + 1e-12)
     J_tip = cooperative_kinematics(robot.kinematics(q), ctrl.grasp).J_tip
     ref = fast_dual_arm_law(J_tip, np.zeros(6), np.zeros(6), reached, 2, True)
-    np.testing.assert_allclose(t.qdot, ref, atol=1e-7)  # degraded DAQP meets level 1 to ~1e-9
+    np.testing.assert_allclose(t.qdot, ref, atol=tol)
     assert "level 2" in t.message
 
 

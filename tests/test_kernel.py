@@ -70,15 +70,16 @@ def _cooperative_rows(rng, redundancy):
     return A, rng.normal(size=A.shape[0]), ends
 
 
-def test_min_norm_matches_lstsq():
+def test_min_norm_matches_lstsq_and_its_null_vector_is_orthogonal():
     rng = np.random.default_rng(5)
-    for m in range(1, 8):
+    for m in range(1, 7):
         rows, rhs = rng.normal(size=(m, 7)), rng.normal(size=m)
-        y = np.empty(7)
-        assert kernel.min_norm(rows, rhs, 1e-9, y)
+        y, null = np.empty(7), np.empty(7)
+        assert kernel.min_norm(rows, rhs, 1e-9, y, null)
         np.testing.assert_allclose(y, np.linalg.lstsq(rows, rhs, rcond=None)[0], atol=1e-12)
+        assert abs(np.linalg.norm(null) - 1.0) < 1e-14 and np.all(np.abs(rows @ null) < 1e-13)
     rows[-1] = 2.0 * rows[0] - rows[1]  # dependent on the rows above it
-    assert not kernel.min_norm(rows, rhs, 1e-9, y)
+    assert not kernel.min_norm(rows, rhs, 1e-9, y, null)
 
 
 @pytest.mark.parametrize("redundancy", [False, True], ids=["cooperative", "redundancy"])
@@ -94,22 +95,69 @@ def test_solve_direct_is_the_minimum_norm_solution(redundancy):
         assert np.all(res < 1e-10)
 
 
-def test_solve_direct_declines_binding_bounds_dependent_rows_and_nan():
+def _lexicographic_reference(A, b, lb, ub):
+    """The per-arm hierarchy by brute force: level 1 exactly, then level 2, then the norm, over
+    a fine grid of the self-motion parameter and a polish (independent of the kernel's algebra)."""
+    x = np.empty(14)
+    for a in range(2):
+        sl = slice(7 * a, 7 * a + 7)
+        J = (1.0 if a == 0 else -1.0) * A[6:12, sl]
+        c = b[:6] + (0.5 if a == 0 else -0.5) * b[6:12]
+        x0 = np.linalg.pinv(J) @ c
+        nv = np.linalg.svd(J)[2][-1]
+        ts = np.linspace(-20.0, 20.0, 400001)
+        X = x0[None] + ts[:, None] * nv[None]
+        ok = np.all((X >= lb[sl] - 1e-12) & (X <= ub[sl] + 1e-12), axis=1)
+        assert ok.any()
+        ts, X = ts[ok], X[ok]
+        cost = (X @ A[12 + a, sl] - b[12 + a]) ** 2 + 1e-12 * np.sum(X * X, axis=1)
+        x[sl] = X[int(np.argmin(cost))]
+    return x
+
+
+def test_solve_direct_saturates_along_the_self_motion_like_the_hierarchy():
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(60):
+        A, b, ends = _cooperative_rows(rng, True)
+        b[12:] *= 20.0  # rates far beyond what the bounds allow
+        free = np.linalg.lstsq(A[:12], b[:12], rcond=None)[0]
+        lb, ub = free - rng.uniform(0.5, 3.0, 14), free + rng.uniform(0.5, 3.0, 14)
+        x, res = np.empty(14), np.empty(2)
+        assert kernel.solve_direct(A, _packed(A, b, lb, ub), ends, 1e-9, x, res)
+        assert np.all(x >= lb) and np.all(x <= ub) and res[0] < 1e-10
+        ref = _lexicographic_reference(A, b, lb, ub)
+        np.testing.assert_allclose(x, ref, atol=1e-3)  # the grid's resolution
+        assert res[1] <= np.linalg.norm(A[12:] @ ref - b[12:]) + 1e-9  # level 2 no worse
+        checked += 1
+    assert checked == 60
+
+
+def test_solve_direct_without_authority_takes_the_minimum_norm():
+    rng = np.random.default_rng(0)
+    A, b, ends = _cooperative_rows(rng, True)
+    A[13, 7:] = A[6, 7:]  # arm 2's level-2 row in the span of its tip Jacobian
+    x, res = np.empty(14), np.empty(2)
+    big = np.full(14, 1e9)
+    assert kernel.solve_direct(A, _packed(A, b, -big, big), ends, 1e-9, x, res)
+    J_t2, c2 = -A[6:12, 7:], b[:6] - 0.5 * b[6:12]
+    np.testing.assert_allclose(x[7:], np.linalg.pinv(J_t2) @ c2, atol=1e-10)  # level 3: min norm
+    assert res[1] > 1e-3  # level 2 is not met (the tick is DEGRADED, naming level 2)
+
+
+def test_solve_direct_declines_unreachable_level1_singular_arms_and_nan():
     rng = np.random.default_rng(0)
     A, b, ends = _cooperative_rows(rng, True)
     x, res = np.empty(14), np.empty(2)
-    ref = np.linalg.lstsq(A, b, rcond=None)[0]
     big = np.full(14, 1e9)
-    k = int(np.argmax(np.abs(ref)))
+    free = np.linalg.lstsq(A[:12], b[:12], rcond=None)[0]
     lb, ub = -big.copy(), big.copy()
-    (ub if ref[k] > 0 else lb)[k] = 0.5 * ref[k]
-    assert not kernel.solve_direct(A, _packed(A, b, lb, ub), ends, 1e-9, x, res)  # binds
+    lb[:7] = ub[:7] = 0.0  # arm 1 frozen: its level 1 cannot be met
+    if np.any(np.abs(free[:7]) > 1e-6):
+        assert not kernel.solve_direct(A, _packed(A, b, lb, ub), ends, 1e-9, x, res)
     A_dep = A.copy()  # arm 1's tip Jacobian loses rank: a singular arm
     A_dep[[4, 10], :7] = 0.3 * A[[2, 8], :7] - 2.0 * A[[3, 9], :7]
     assert not kernel.solve_direct(A_dep, _packed(A_dep, b, -big, big), ends, 1e-9, x, res)
-    A_auth = A.copy()  # arm 2's selector row in the span of its tip Jacobian: no authority
-    A_auth[13, 7:] = A[6, 7:]
-    assert not kernel.solve_direct(A_auth, _packed(A_auth, b, -big, big), ends, 1e-9, x, res)
     A_both = A.copy()  # a lower row on both arms: not the per-arm structure
     A_both[12, 9] = 1.0
     assert not kernel.solve_direct(A_both, _packed(A_both, b, -big, big), ends, 1e-9, x, res)
@@ -119,23 +167,27 @@ def test_solve_direct_declines_binding_bounds_dependent_rows_and_nan():
 
 
 def test_direct_and_daqp_ticks_agree_along_a_trajectory(robot):
-    """Same commands, same states: the direct tick and DAQP's hierarchy give the same qdot,
-    including ticks where a bound binds (the direct controller then calls DAQP itself)."""
+    """Same commands, same states: the direct tick and DAQP's hierarchy give the same qdot, in
+    free ticks, with S3 asked beyond its rate limit (the direct solve saturates it along the
+    self-motion) and with an oversized object twist (level 1 unreachable: both use DAQP)."""
     fast, ref = (qpctrl.Controller(robot, direct_solve=d) for d in (True, False))
     q = np.array(DUAL_SCENE.nominal_q)
-    paths = set()
-    for i in range(600):
+    paths = {}
+    for i in range(900):
         if i < 300:
-            cmd = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.3, -0.3))
-        else:  # oversized: the velocity bounds bind
+            cmd, tol = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.3, -0.3)), 1e-9
+        elif i < 600:  # S3 asked for 5 rad/s, limit 2: DAQP's degraded model meets it to ~1e-7
+            cmd, tol = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (5.0, -5.0)), 1e-6
+        else:  # oversized: the velocity bounds bind and level 1 cannot be met
             cmd = qpctrl.Command(qpctrl.Mode.COOPERATIVE, np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0]))
+            tol = 1e-9
         a, b = fast.step(q, cmd), ref.step(q, cmd)
-        paths.add(a.solver.path)
-        assert a.status is b.status
-        np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-9)
+        paths.setdefault(i // 300, set()).add(a.solver.path)
+        assert a.status is b.status and a.degraded_level == b.degraded_level
+        np.testing.assert_allclose(a.qdot, b.qdot, atol=tol)
         np.testing.assert_allclose(fast.object_reference, ref.object_reference, atol=1e-12)
         q = q + fast.dt * a.qdot
-    assert paths == {"direct", "native-hierarchy"}
+    assert paths == {0: {"direct"}, 1: {"direct"}, 2: {"native-hierarchy"}}
 
 
 def test_odd_input_layouts_never_compile_inside_a_tick(robot):

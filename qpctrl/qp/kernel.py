@@ -4,19 +4,18 @@ One :func:`assemble` call turns one kinematics pass into the whole strict-priori
 :mod:`qpctrl.qp.problem`, written in place (the rows are documented in :mod:`qpctrl.qp.tasks`
 and the bounds in :mod:`qpctrl.qp.limits`; :class:`~qpctrl.qp.limits.VelocityBounds` and
 :func:`qpctrl.cooperative.tip_wrenches_from_sensors` call these same functions).
-:func:`solve_direct` then tries the exact solution of the hierarchy without a QP:
+:func:`solve_direct` then tries the exact solution of the hierarchy without a QP. Everything
+decouples per arm (the cooperative rows into each arm's tip-Jacobian rows, the bounds, the
+redundant-axis row, the norm), and per arm level 1 is met exactly on the self-motion line
 
-    x = argmin ||x||  s.t.  A x = b      (all levels stacked: 12 rows, or 14 in redundancy mode)
+    x_i = J_ti^+ c_i + t n_i          (n_i: the unit null vector; the paper's eq. 8 form)
 
-computed per arm (the cooperative rows decouple into each arm's tip-Jacobian rows) from a
-Householder QR of the rows' transpose (``x = Q R^-T b``). When the stacked rows have full
-row rank, x meets every level exactly and is the minimum-norm such point, i.e. the optimum of
-the hierarchy *without* bounds; if it also lies within the bounds it is the optimum *with*
-them (a relaxation's optimum that is feasible is optimal), which is what an active-set solver
-finds with an empty working set. Otherwise (a bound would bind, or a row is dependent on the
-rows above it: a singular arm, a redundant joint without authority) the tick goes to the QP
-back-end. Exactness is unchanged: this is the same point, reached in ~6 us instead of DAQP's
-~25 us (``make bench``).
+computed from a Householder QR of ``J_ti^T``. The bounds cut the line to an interval of t; the
+redundant-axis rate picks t (a 1-D least squares problem, its optimum clipped to the interval)
+and, without one, the minimum norm does (t closest to 0). That is the hierarchy's optimum with
+the bounds, exactly, whenever level 1 can be met within them: a saturated S3 rate included.
+Otherwise (a singular arm, or level 1 not within the bounds) the tick goes to the QP back-end.
+Exactness is unchanged, and the direct solve takes ~6 us where DAQP takes ~25 us (``make bench``).
 
 All functions are ``@njit(cache=True)``: the first call compiles them (~15 s, once per
 installation; :class:`qpctrl.Controller` makes that call when it is built, never in a tick),
@@ -358,11 +357,13 @@ def assemble(J, cols, tips, ft, q, S1, twist, rate1, rate2, rate_level, wrench, 
 # -- the direct solve ------------------------------------------------------------------------------
 
 @_jit
-def min_norm(rows, rhs, rank_tol, y):
-    """The minimum-norm y (n,) with ``rows y = rhs``, rows (m, n) independent, m <= n.
+def min_norm(rows, rhs, rank_tol, y, null):
+    """The minimum-norm y (n,) with ``rows y = rhs``, rows (m, n) independent, m < n.
 
-    Householder QR of ``rows^T`` then ``y = Q R^-T rhs``. Returns False (y undefined) if a row
-    lies within ``rank_tol`` (relative to its norm) of the span of the rows above it.
+    Householder QR of ``rows^T`` then ``y = Q R^-T rhs``; ``null`` (n,) is set to the unit
+    vector ``Q e_m``, orthogonal to every row (the null space itself when m = n - 1). Returns
+    False (y, null undefined) if a row lies within ``rank_tol`` (relative to its norm) of the
+    span of the rows above it.
     """
     m, n = rows.shape
     # stored transposed so that every loop runs along a row: row k of Wt is column k of rows^T;
@@ -400,79 +401,97 @@ def min_norm(rows, rhs, rank_tol, y):
         for i in range(k):
             s -= Wt[k, i] * y[i]
         y[k] = s / Wt[k, k]
+    for i in range(n):
+        null[i] = 1.0 if i == m else 0.0
     for k in range(m - 1, -1, -1):
-        d = 0.0
+        d = e = 0.0
         for i in range(k, n):
             d += Vt[k, i] * y[i]
+            e += Vt[k, i] * null[i]
         d *= 2.0
+        e *= 2.0
         for i in range(k, n):
             y[i] -= d * Vt[k, i]
+            null[i] -= e * Vt[k, i]
     return True
 
 
 @_jit
 def solve_direct(A, packed, level_ends, rank_tol, x, res):
-    """The hierarchy's optimum if no bound binds and the rows are independent (see the module).
+    """The hierarchy's exact optimum whenever level 1 can be met within the bounds (see the module).
 
-    ``A``, ``packed`` as :func:`assemble` writes them. The problem decouples per arm: with the tip
+    ``A``, ``packed`` as :func:`assemble` writes them. Everything decouples per arm: with the tip
     Jacobians ``J_t1 = A[6:12, :7]`` and ``J_t2 = -A[6:12, 7:]`` the 12 cooperative rows say
-    ``J_t1 x_1 = b_abs + b_rel / 2`` and ``J_t2 x_2 = b_abs - b_rel / 2``, each row below level 1
-    touches one arm, and ``||x||^2`` is a sum over the arms: x is two minimum-norm problems of 6
-    or 7 rows (:func:`min_norm`). The residuals on the full A confirm the solution.
+    ``J_t1 x_1 = b_abs + b_rel / 2`` and ``J_t2 x_2 = b_abs - b_rel / 2``; bounds, the rows below
+    level 1 (one per arm at most) and ``||x||^2`` are per arm too. Per arm, level 1 is met
+    exactly on the self-motion line ``x_i = J_ti^+ c_i + t n_i`` (the paper's eq. 8 form), and
+    the bounds cut it to ``t in [t_lo, t_hi]``. Level 2, ``g . x_i = r_i``, is a 1-D least squares
+    problem in t, so its optimum is ``t* = (r_i - g . J_ti^+ c_i) / (g . n_i)`` clipped to the
+    interval. Without a level 2, or where ``g . n_i`` ~ 0 (no authority), level 3 takes the t
+    closest to 0 (J^+ c is orthogonal to n). The residuals on the full A confirm level 1.
 
     Returns True with x (n,) and the level residuals res (L,) written, or False (x undefined):
-    then the tick needs the QP back-end.
+    a singular arm, level 1 not within the bounds, or NaN; then the tick needs the QP back-end.
     """
     m, n = A.shape
     b = packed[1, n:]
-    y = np.empty(7)
+    lb, ub = packed[0, :n], packed[1, :n]
+    x0 = np.empty(7)
+    nv = np.empty(7)
+    rows = np.empty((6, 7))
+    rhs = np.empty(6)
     for a in range(2):
-        lo, hi = 7 * a, 7 * a + 7
-        extra = 0  # rows below level 1 on this arm's columns
-        for r in range(12, m):
-            mine = False
-            other = False
-            for i in range(n):
-                if A[r, i] != 0.0:
-                    if lo <= i < hi:
-                        mine = True
-                    else:
-                        other = True
-            if mine and other:
-                return False  # not the per-arm structure
-            if mine:
-                extra += 1
-        rows = np.empty((6 + extra, 7))
-        rhs = np.empty(6 + extra)
+        lo = 7 * a
         sign = 1.0 if a == 0 else -1.0
         for i in range(6):
             for c in range(7):
                 rows[i, c] = sign * A[6 + i, lo + c]
             rhs[i] = b[i] + sign * 0.5 * b[6 + i]
-        k = 6
-        for r in range(12, m):
-            nz = False
-            for c in range(7):
-                nz = nz or A[r, lo + c] != 0.0
-            if nz:
-                for c in range(7):
-                    rows[k, c] = A[r, lo + c]
-                rhs[k] = b[r]
-                k += 1
-        if rows.shape[0] > 7 or not min_norm(rows, rhs, rank_tol, y):
+        if not min_norm(rows, rhs, rank_tol, x0, nv):
             return False
+        # the bounds along the self-motion line
+        t_lo, t_hi = -np.inf, np.inf
         for c in range(7):
-            if not (packed[0, lo + c] <= y[c] <= packed[1, lo + c]):  # also False for NaN
+            lo_c, hi_c = lb[lo + c] - x0[c], ub[lo + c] - x0[c]
+            if nv[c] > 0.0:
+                t_lo, t_hi = max(t_lo, lo_c / nv[c]), min(t_hi, hi_c / nv[c])
+            elif nv[c] < 0.0:
+                t_lo, t_hi = max(t_lo, hi_c / nv[c]), min(t_hi, lo_c / nv[c])
+            elif not (lo_c <= 0.0 <= hi_c):
                 return False
-            x[lo + c] = y[c]
+        if not t_lo <= t_hi:  # also False for NaN
+            return False
+        # level 2 on this arm, if any: at most one row, on this arm's columns only
+        t = 0.0
+        found = False
+        for r in range(12, m):
+            gn = gx = gg = 0.0
+            mine = other = False
+            for i in range(n):
+                if A[r, i] != 0.0:
+                    if lo <= i < lo + 7:
+                        mine = True
+                        gn += A[r, i] * nv[i - lo]
+                        gx += A[r, i] * x0[i - lo]
+                        gg += A[r, i] * A[r, i]
+                    else:
+                        other = True
+            if mine and (other or found):
+                return False  # not the per-arm structure
+            if mine:
+                found = True
+                # |g . n| is the row's distance from level 1's rows: below the rank tolerance it
+                # has no authority (g . x is constant on the line) and level 3 decides
+                if abs(gn) > rank_tol * math.sqrt(gg):
+                    t = (b[r] - gx) / gn
+        t = min(max(t, t_lo), t_hi)
+        for c in range(7):  # the clip only removes rounding at an active bound
+            x[lo + c] = min(max(x0[c] + t * nv[c], lb[lo + c]), ub[lo + c])
     _residuals(A, b, level_ends, x, res)
     scale = 1.0
-    for r in range(m):
+    for r in range(level_ends[0]):
         scale = max(scale, abs(b[r]))
-    for lvl in range(level_ends.shape[0]):
-        if not res[lvl] <= 1e-10 * scale:
-            return False
-    return True
+    return res[0] <= 1e-10 * scale  # level 1 met (False for NaN)
 
 
 @_jit
