@@ -210,3 +210,36 @@ def test_odd_input_layouts_never_compile_inside_a_tick(robot):
     ctrl2.step(frozen, qpctrl.Command(qpctrl.Mode.COOPERATIVE, twist), wrench_f)
     after = {f: len(f.signatures) for f in before}
     assert after == before
+
+
+def test_assembled_rows_and_errors_match_the_cooperative_module(robot):
+    """assemble against qpctrl.cooperative (an independent numpy implementation) and Pinocchio's
+    log3: J_c, the object frame, and the pose errors after the arms moved off the reference."""
+    from qpctrl.cooperative import cooperative_kinematics
+
+    ctrl = qpctrl.Controller(robot, relative_mode="position")
+    q0 = np.array(DUAL_SCENE.nominal_q)
+    ctrl.step(q0, qpctrl.Command(qpctrl.Mode.COOPERATIVE))  # captures the references at q0
+    ref = cooperative_kinematics(robot.kinematics(q0), ctrl.grasp)
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q = q0 + rng.uniform(-0.004, 0.004, 14)
+        ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.0, 0.0)))
+        ck = cooperative_kinematics(robot.kinematics(q), ctrl.grasp)
+        np.testing.assert_allclose(ctrl._m_red.prob.A[:12], ck.J_c, atol=1e-13)
+        coop = ctrl._coop
+        T, T0 = ck.world_T_object, ref.world_T_object
+        np.testing.assert_allclose(coop.p_a, T[:3, 3], atol=1e-14)
+        np.testing.assert_allclose(coop.R_a, T[:3, :3], atol=1e-13)
+        e_abs = np.concatenate([T0[:3, 3] - T[:3, 3], pin.log3(T0[:3, :3] @ T[:3, :3].T)])
+        np.testing.assert_allclose(coop.e_abs, e_abs, atol=1e-13)
+        # relative: d_ref - R_a^T (p_1 - p_2) and R_a^T R_2 log3(R21_ref R_1^T R_2)
+        R1, R2 = ck.world_T_tip[0, :3, :3], ck.world_T_tip[1, :3, :3]
+        p12 = ck.world_T_tip[0, :3, 3] - ck.world_T_tip[1, :3, 3]
+        p12_0 = ref.world_T_tip[0, :3, 3] - ref.world_T_tip[1, :3, 3]
+        R21_0 = ref.world_T_tip[1, :3, :3].T @ ref.world_T_tip[0, :3, :3]
+        e_rel = np.concatenate([T0[:3, :3].T @ p12_0 - T[:3, :3].T @ p12,
+                                T[:3, :3].T @ R2 @ pin.log3(R21_0 @ R1.T @ R2)])
+        np.testing.assert_allclose(coop.e_rel, e_rel, atol=1e-13)
+        b_rel = np.concatenate([T[:3, :3] @ (10.0 * e_rel[:3]), T[:3, :3] @ (10.0 * e_rel[3:])])
+        np.testing.assert_allclose(ctrl._m_red.prob.b[6:12], b_rel, atol=1e-12)  # K_p = 10

@@ -21,7 +21,9 @@ All functions are ``@njit(cache=True)``: the first call compiles them (~15 s, on
 installation; :class:`qpctrl.Controller` makes that call when it is built, never in a tick),
 later processes load Numba's cache (~0.5 s). Buffers are float64 and C-contiguous unless the
 argument says otherwise; rotations inside the state buffer are row-major 3 x 3. The functions
-never raise: a non-finite result is left for the caller's checks.
+never raise: a non-finite result is left for the caller's checks. They live in one module on
+purpose: Numba's cache of a function is invalidated only by changes to its own source file, so
+a kernel calling into another module could run stale code after an edit there.
 """
 
 from __future__ import annotations
