@@ -32,18 +32,23 @@ def _near_limits(robot, rng):
 
 
 def test_seeded_sweep_near_limits(robot):
+    """Half the ticks on the default controller, half with DAQP alone (direct_solve=False)."""
     rng = np.random.default_rng(0)
-    ctrl = qpctrl.Controller(robot)
+    ctrls = (qpctrl.Controller(robot), qpctrl.Controller(robot, direct_solve=False))
     statuses = {s: 0 for s in qpctrl.Status}
+    paths: dict[str, int] = {}
     for k in range(8000):
         q = _near_limits(robot, rng)
+        ctrl = ctrls[(k // 2) % 2]
         if k % 50 == 0:
             ctrl.reset(keep_warm_start=True)
         cmd = qpctrl.Command(MODES[k % 2], rng.normal(0, 3.0, 6), rng.normal(0, 10.0, 2))
         tick = ctrl.step(q, cmd)
         _check(robot, ctrl, q, tick)
         statuses[tick.status] += 1
+        paths[tick.solver.path] = paths.get(tick.solver.path, 0) + 1
     assert statuses[qpctrl.Status.DEGRADED] > 1000  # the commands really are oversized
+    assert paths.get("direct", 0) > 100 and paths["native-hierarchy"] > 4000, paths  # both
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
