@@ -103,11 +103,13 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
                               "[{elapsed}<{remaining}]")
     try:
         result = run_task(task, solver=task.control.solver,
-                          progress=(lambda dt: bar.update(dt)) if bar is not None else None,
+                          # never past the total (the ticks' dt add up to a hair over it)
+                          progress=(lambda dt: bar.update(min(dt, max(bar.total - bar.n, 0.0))))
+                          if bar is not None else None,
                           on_tick=on_tick)
     finally:
         if bar is not None:
-            bar.update(bar.total - bar.n)
+            bar.update(max(bar.total - bar.n, 0.0))
             bar.close()
         if scene is not None:
             scene.close()

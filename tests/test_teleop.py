@@ -165,3 +165,17 @@ def test_cli_routes_teleop_task_files(tmp_path: Path, capsys) -> None:
     assert code == 1  # a 1 s run never reaches HOLD: the summary's checks say so
     summary = __import__("json").loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["delay"] == 0.2 and not summary["checks"]["hold_at_threshold"]
+
+
+def test_shoulder_singularity_task_escapes_with_a_short_s3_turn(tmp_path: Path) -> None:
+    """tasks/singularity_avoidance_shoulder.toml, whole: arm 2 stops near the shoulder family B-
+    (the paper's most likely case, the reason it chose S3), and about 30 deg of S3 lift w well
+    clear of the threshold without disturbing the object."""
+    task = load_teleop_task(Path("tasks/singularity_avoidance_shoulder.toml"))
+    s = run_teleop_task(task, tmp_path / "out", progress=False)
+    assert s["passed"], s["checks"]
+    assert s["hold"]["nearest_family"]["family"] == "B_MINUS" and s["hold"]["nearest_family"]["arm"] == 2
+    travel = s["preview"]["ghost_redundant_travel"]
+    assert travel[0] == 0.0 and 0.4 < travel[1] < 0.6  # arm 2's S3 only, ~30 deg
+    assert s["execution"]["w_slave_end"][1] > 0.18  # from 0.0998 at HOLD
+    assert s["execution"]["slave_flange_drift_mm"] < 1.0

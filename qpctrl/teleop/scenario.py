@@ -309,7 +309,9 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
     t0 = time.perf_counter()
     with tqdm(total=round(total, 2), unit="sim s", disable=not progress,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
-        L = session.run(task.duration, progress=bar.update)
+        # the ticks' dt add up to a hair over the total (rounding): never step past it
+        L = session.run(task.duration,
+                        progress=lambda dt: bar.update(min(dt, max(bar.total - bar.n, 0.0))))
     wall = time.perf_counter() - t0
     out_dir.mkdir(parents=True, exist_ok=True)
     write_log(L, out_dir / "log.npz")
