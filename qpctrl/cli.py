@@ -58,6 +58,11 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
         print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
               file=sys.stderr)
         return 2
+    from .qp.kernel import is_cached
+
+    if not is_cached():
+        print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",
+              file=sys.stderr)
     if is_teleop_task(taskfile):
         return _run_teleop(taskfile, out, solver, viz, delay, progress)
     task = load_task(taskfile)
@@ -65,6 +70,11 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
         print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
               file=sys.stderr)
         return 2
+    from .qp.kernel import is_cached
+
+    if not is_cached():
+        print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",
+              file=sys.stderr)
     if delay is not None:
         if delay < 0:
             print(f"qpctrl: --delay must be >= 0 [s], got {delay}", file=sys.stderr)

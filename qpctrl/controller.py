@@ -428,6 +428,8 @@ class Controller:
         Runs them once with this controller's own argument types on scratch copies.
         """
         t0 = time.perf_counter()
+        if not kernel.is_cached():
+            log.info("qpctrl: compiling the tick kernels (first use after an install, ~15 s)")
         tk, prob, m = self._tk, self._m_red.prob, self._m_red
         tk.update(np.clip(np.zeros(14), self.robot.lower, self.robot.upper))
         A, packed, state = prob.A.copy(), prob.packed.copy(), self._coop.state.copy()

@@ -243,3 +243,8 @@ def test_assembled_rows_and_errors_match_the_cooperative_module(robot):
         np.testing.assert_allclose(coop.e_rel, e_rel, atol=1e-13)
         b_rel = np.concatenate([T[:3, :3] @ (10.0 * e_rel[:3]), T[:3, :3] @ (10.0 * e_rel[3:])])
         np.testing.assert_allclose(ctrl._m_red.prob.b[6:12], b_rel, atol=1e-12)  # K_p = 10
+
+
+def test_the_cache_is_found_once_a_controller_compiled_the_kernels(robot):
+    qpctrl.Controller(robot)
+    assert kernel.is_cached()

@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["STATE_SIZE", "PARAMS", "assemble", "solve_direct", "min_norm", "finish", "log3", "exp3",
-           "tip_wrenches", "write_bounds"]
+           "tip_wrenches", "write_bounds", "is_cached"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 
@@ -49,6 +49,20 @@ STATE_SIZE = 61
 PARAMS = ("kp", "dt", "max_p", "max_r", "tool_mass", "tool_com", "sensor_sign", "gx", "gy", "gz",
           "bound_scale")
 KP, DT, MAX_P, MAX_R, TOOL_MASS, TOOL_COM, SENSOR_SIGN, GX, GY, GZ, BOUND_SCALE = range(len(PARAMS))
+
+
+def is_cached() -> bool:
+    """Best effort: whether Numba's cache already holds the tick's kernels (no compile ahead).
+
+    True when unknown (Numba's cache internals moved): it only decides whether to say that the
+    first :class:`qpctrl.Controller` will take ~15 s to compile them.
+    """
+    try:
+        import os
+
+        return os.path.exists(assemble._cache._cache_file._index_path)  # type: ignore[attr-defined]
+    except AttributeError:  # pragma: no cover (another Numba)
+        return True
 
 
 # -- SO(3) -----------------------------------------------------------------------------------------
