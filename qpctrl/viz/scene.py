@@ -56,7 +56,7 @@ PHASE_COLORS = {  # label backgrounds, RGB in [0, 1]
     "HOLD": (0.80, 0.22, 0.16),
     "REDUNDANCY": (0.20, 0.42, 0.80),
     "PREVIEW": (0.78, 0.16, 0.62),
-    "REHEARSAL": (0.85, 0.55, 0.10),
+    "REHEARSAL": (0.05, 0.55, 0.60),  # teal: apart from the amber of a low-w arm
     "EXECUTION": (0.45, 0.25, 0.75),
 }
 PHASE_CAPTIONS = {
