@@ -88,6 +88,18 @@ class SingularFamily(enum.Enum):
     C_MINUS = "W1 = 0 and E2 = -90 deg (wrist)"
     D = "S2 = 0 and W1 = 0"
 
+    @property
+    def s3_escape(self) -> str:
+        """Whether the S3 self-motion (the hand held still) leads away from this family."""
+        return _S3_ESCAPE[self.name]
+
+
+# REFERENCE.md section 1: A keeps the shoulder-wrist distance, which the hand pose fixes; B is
+# left after ~21 deg of S3 one way (74 the other), C after ~58-64 deg, D after ~98-136 deg.
+_S3_ESCAPE = {"A": "no (the hand pose fixes the elbow angle)", "B_PLUS": "yes, fastest",
+              "B_MINUS": "yes, fastest", "C_PLUS": "yes, slowly", "C_MINUS": "yes, slowly",
+              "D": "only very slowly"}
+
 
 @dataclass(frozen=True)
 class SingularityReport:

@@ -174,7 +174,8 @@ def test_shoulder_singularity_task_escapes_with_a_short_s3_turn(tmp_path: Path) 
     task = load_teleop_task(Path("tasks/singularity_avoidance_shoulder.toml"))
     s = run_teleop_task(task, tmp_path / "out", progress=False)
     assert s["passed"], s["checks"]
-    assert s["hold"]["nearest_family"]["family"] == "B_MINUS" and s["hold"]["nearest_family"]["arm"] == 2
+    fam = s["hold"]["nearest_family"]
+    assert fam["family"] == "B_MINUS" and fam["arm"] == 2 and fam["s3_escape"] == "yes, fastest"
     travel = s["preview"]["ghost_redundant_travel"]
     assert travel[0] == 0.0 and 0.4 < travel[1] < 0.6  # arm 2's S3 only, ~30 deg
     assert s["execution"]["w_slave_end"][1] > 0.18  # from 0.0998 at HOLD

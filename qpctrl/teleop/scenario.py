@@ -163,6 +163,8 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
                        "nearest_family": {"arm": arm + 1, "family": report.family.name,
                                           "description": report.family.value,
                                           "distance_rad": report.distance}}
+        if cfg.redundant_joint in ("S3", "r_S3", "l_S3"):
+            out["hold"]["nearest_family"]["s3_escape"] = report.family.s3_escape
 
     def mask(name: str) -> np.ndarray:
         return phase == name
@@ -333,6 +335,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         fam = s["hold"]["nearest_family"]
         rows.append(("nearest singular family", f"arm {fam['arm']}: {fam['family']} ({fam['description']}), "
                      f"{fam['distance_rad']:.2f} rad away in joint space"))
+        if "s3_escape" in fam:
+            rows.append(("S3 self-motion escapes it", fam["s3_escape"]))
     if "preview" in s:
         p = s["preview"]
         rows.append(("PREVIEW", f"virtual moved {p['virtual_joint_motion']:.1e} rad, slave flange "
