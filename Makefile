@@ -24,7 +24,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tick.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check qpctrl tests benchmarks examples
+	$(BIN)/ruff check qpctrl tests benchmarks examples docs
 	$(BIN)/mypy
 
 models: $(STAMP)
