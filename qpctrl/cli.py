@@ -49,6 +49,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: float | None,
          progress: bool = True) -> int:
     from .io.figures import write_figures
+    from .io.progress import sim_time_stepper
     from .io.taskfile import KNOWN_SOLVERS, load_task
     from .io.telemetry import summarize, summary_table, write_log, write_summary
     from .sim.experiment import run_task
@@ -66,15 +67,6 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     if is_teleop_task(taskfile):
         return _run_teleop(taskfile, out, solver, viz, delay, progress)
     task = load_task(taskfile)
-    if solver is not None and solver not in KNOWN_SOLVERS:
-        print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
-              file=sys.stderr)
-        return 2
-    from .qp.kernel import is_cached
-
-    if not is_cached():
-        print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",
-              file=sys.stderr)
     if delay is not None:
         if delay < 0:
             print(f"qpctrl: --delay must be >= 0 [s], got {delay}", file=sys.stderr)
@@ -113,9 +105,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
                               "[{elapsed}<{remaining}]")
     try:
         result = run_task(task, solver=task.control.solver,
-                          # never past the total (the ticks' dt add up to a hair over it)
-                          progress=(lambda dt: bar.update(min(dt, max(bar.total - bar.n, 0.0))))
-                          if bar is not None else None,
+                          progress=sim_time_stepper(bar) if bar is not None else None,
                           on_tick=on_tick)
     finally:
         if bar is not None:

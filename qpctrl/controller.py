@@ -334,7 +334,9 @@ class Controller:
         internal_force: the setpoint h_r,d (6,) in Sigma_a [N, N m]; squeezing is +x.
         relative_mode: ``force`` or ``position`` for all six relative axes, or a sequence of six.
         position_gamma: fraction of the distance to a position limit allowed per tick, (0, 1].
-        max_pose_error: (position [m], rotation [rad]) cap of the fed-back pose errors.
+        max_pose_error: (position [m], rotation [rad]) cap of the fed-back pose errors; the
+            object reference is dragged along so that it never runs further than this from
+            the object.
         sensor_sign, tool_mass, tool_com: wrist F/T conversion, see
             :func:`qpctrl.cooperative.tip_wrenches_from_sensors` (+1: the arm's wrench on the tool).
         authority_threshold: report an arm when ``|n_j| / |n|`` of its redundant joint is below.
@@ -401,7 +403,7 @@ class Controller:
         self.degraded_tol = positive_float(degraded_tol, "degraded_tol")
         self.failure_dir = None if failure_dir is None else Path(failure_dir)
 
-        self._coop = CooperativeTask(self.grasp, self.kp, (mp, mr))
+        self._coop = CooperativeTask(self.grasp)
         self._tk = TickKinematics(robot, self._coop.hand_T_tip)
         self._rates_task = RedundantRateTask(self.joint_index)
         self._bounds = bounds

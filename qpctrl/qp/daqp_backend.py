@@ -95,7 +95,7 @@ class DaqpHierarchy:
     def solve(self, problem: HierarchyProblem) -> SolveResult:
         if not problem.synced:
             problem.sync_packed()
-        problem.synced = False  # whoever writes b next must say so again (set_b) or be synced
+        problem.synced = False  # whoever writes b next must say so again, or it is synced
         key, iters = problem.key, 0
         if key in self._degrading:
             x, flag, iters = self._run(problem, stiff=False)

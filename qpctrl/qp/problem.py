@@ -38,7 +38,7 @@ class HierarchyProblem:
     """
 
     __slots__ = ("n", "lb", "ub", "A", "b", "level_ends", "level_ids", "key", "packed", "bounds",
-                 "synced", "_targets")
+                 "synced")
 
     def __init__(self, level_sizes: tuple[int, ...], level_ids: tuple[int, ...] | None = None,
                  n: int = 14) -> None:
@@ -55,17 +55,11 @@ class HierarchyProblem:
         self.b = self.packed[1, n:]
         self.A = np.zeros((m, n))
         self.key = (n, ends)
-        self.synced = False  # packed[0, n:] == b, known without copying (see set_b)
-        self._targets = self.packed[:, n:]
+        self.synced = False  # packed[0, n:] == b is known (kernel.assemble writes both rows)
 
     def sync_packed(self) -> None:
         """Copy ``b`` into the lower row of ``packed`` (call after writing ``b``)."""
         self.packed[0, self.n:] = self.b
-        self.synced = True
-
-    def set_b(self, values: list[float] | np.ndarray) -> None:
-        """Write ``b`` (m values) into both rows of ``packed`` in one call (``synced`` after)."""
-        self._targets[:] = values
         self.synced = True
 
     @property

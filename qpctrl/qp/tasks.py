@@ -36,11 +36,10 @@ class CooperativeTask:
     Everything lives in one float64 buffer, :attr:`state`, that :func:`qpctrl.qp.kernel.assemble`
     updates in place each tick; the attributes below are views of it (or copies, where noted).
 
+    The gains and the pose-error caps are the controller's (see :data:`qpctrl.qp.kernel.PARAMS`).
+
     Args:
         grasp: the sticks and the object orientation in each hand.
-        kp: pose-feedback gain [1/s].
-        max_error: (position [m], rotation [rad]) cap on the pose errors fed back; the absolute
-            reference is dragged along so that it never runs further than this from the object.
 
     Attributes:
         hand_T_tip: (2, 4, 4) each stick tip's pose in its hand frame (constant).
@@ -54,12 +53,10 @@ class CooperativeTask:
     level = 1
     size = 12
 
-    def __init__(self, grasp: Grasp, kp: float, max_error: tuple[float, float]) -> None:
+    def __init__(self, grasp: Grasp) -> None:
         self.hand_T_tip = np.tile(np.eye(4), (2, 1, 1))
         self.hand_T_tip[:, :3, :3] = grasp.hand_R_object
         self.hand_T_tip[:, :3, 3] = np.asarray(grasp.sticks, dtype=float)
-        self.kp = kp
-        self.max_p, self.max_r = max_error
         st = self.state = np.zeros(K.STATE_SIZE)
         self.p_ref, self.d_ref = st[K.P_REF:K.P_REF + 3], st[K.D_REF:K.D_REF + 3]
         self.R_ref = st[K.R_REF:K.R_REF + 9].reshape(3, 3)

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..description import DUAL_SCENE, JOINTS
 from ..errors import InvalidInput, TaskFileError
+from ..io.progress import sim_time_stepper
 from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task
 from ..io.telemetry import flange_drift, write_log
 from ..robot import load_robot
@@ -311,9 +312,7 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
     t0 = time.perf_counter()
     with tqdm(total=round(total, 2), unit="sim s", disable=not progress,
               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
-        # the ticks' dt add up to a hair over the total (rounding): never step past it
-        L = session.run(task.duration,
-                        progress=lambda dt: bar.update(min(dt, max(bar.total - bar.n, 0.0))))
+        L = session.run(task.duration, progress=sim_time_stepper(bar))
     wall = time.perf_counter() - t0
     out_dir.mkdir(parents=True, exist_ok=True)
     write_log(L, out_dir / "log.npz")
