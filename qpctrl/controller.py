@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, NamedTuple, cast
 
 import numpy as np
+import pinocchio as pin
 
 from ._validate import as_finite_array, check_choice, nonnegative_float, positive_float
 from .cooperative import GRAVITY, Grasp, nominal_grasp
@@ -38,7 +39,7 @@ from .qp import kernel
 from .qp.kinematics import TickKinematics
 from .qp.limits import VelocityBounds
 from .qp.problem import HierarchyProblem, SolveResult, save_problem
-from .qp.solvers import make_backend
+from .qp.solvers import available_solvers, make_backend
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import JOINTS, DualArm
 
@@ -212,6 +213,9 @@ class Tick:
 _RANK_TOL = 1e-9
 # the outcome of a tick solved by solve_direct (no back-end call)
 _DIRECT = SolveResult(None, "ok", 0, "direct")
+# no external solver is given a problem with an entry beyond this (the compiled paths take any
+# finite value; OSQP raises above 1e30, and scaling that far loses every digit of the answer)
+_MAX_ENTRY = 1e12
 
 _DEL_COLS = np.array([[c for c in range(7) if c != k] for k in range(7)])
 _COF_SIGN = np.array([(-1.0) ** k for k in range(7)])
@@ -244,6 +248,30 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
             names = tuple(joint_names[7 * a + k] for k in range(7) if share[k] >= threshold)
             out.append(RedundantAuthority(a, joint_names[7 * a + j], float(share[j]), names))
     return tuple(out)
+
+
+def _level_residual(A: np.ndarray, b: np.ndarray, m: int, x: np.ndarray) -> float:
+    """``||A[:m] x - b[:m]||``."""
+    r = A[:m] @ x - b[:m]
+    return math.sqrt(float(r @ r))
+
+
+def _onto_level1(A1: np.ndarray, t1: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                 x: np.ndarray) -> np.ndarray | None:
+    """``x`` moved by the least change of its free variables (those not at a bound) onto
+    ``A1 x = t1``, or None if that change leaves the bounds. A back-end meets the reachable
+    second stage to its own tolerance only; this makes level 1 exact again and leaves the lower
+    levels' optimum almost untouched (the change is of the order of that tolerance)."""
+    free = (x > lb) & (x < ub)
+    if not free.any():
+        return None
+    step = np.linalg.lstsq(A1[:, free], t1 - A1 @ x, rcond=1e-12)[0]
+    out = x.copy()
+    out[free] += step
+    slack = 1e-12 * (1.0 + np.abs(x))
+    if np.any(out < lb - slack) or np.any(out > ub + slack):
+        return None
+    return np.clip(out, lb, ub)
 
 
 def _kernel_array(arr: np.ndarray) -> np.ndarray:
@@ -293,22 +321,38 @@ class _ModeState:
 
 
 def _joint_index(name: object, arm: int) -> int:
+    """The index (0..6) within arm ``arm`` of a redundant joint given by name or index."""
     prefix = ("r_", "l_")[arm]
-    if isinstance(name, str) and name.startswith(prefix):
+    accepted = (f"accepted values: {', '.join(_REDUNDANT_CHOICES)} (optionally with the arm prefix "
+                f"{prefix!r}), or a joint index 0..6 other than 3")
+    if isinstance(name, int | np.integer) and not isinstance(name, bool | np.bool_):
+        if not 0 <= int(name) < len(JOINTS):
+            raise InvalidInput(f"redundant_joint of arm {arm + 1}: index {name} is out of range; "
+                               f"{accepted}")
+        name = JOINTS[int(name)]
+    elif not isinstance(name, str):
+        raise InvalidInput(f"redundant_joint of arm {arm + 1} must be a joint name or index, got "
+                           f"{name!r}; {accepted}")
+    if name.startswith(prefix):
         name = name[len(prefix):]
     if name == "E1":
         raise InvalidInput(
             f"redundant_joint {prefix}E1 is not allowed: the elbow E1 never takes part in the "
             "PA10's self-motion (its null-vector component is 0), so it cannot move through the "
-            f"null space; accepted values: {', '.join(_REDUNDANT_CHOICES)} (optionally with the "
-            f"arm prefix {prefix!r})")
+            f"null space; {accepted}")
     short = check_choice(name, _REDUNDANT_CHOICES, f"redundant_joint of arm {arm + 1}")
     return JOINTS.index(short)
 
 
 def _relative_mask(mode: object) -> np.ndarray:
-    modes = (mode,) * 6 if isinstance(mode, str) else tuple(mode)  # type: ignore[arg-type]
-    if len(modes) != 6:
+    """Per-axis force (True) / position (False) from one mode name or a sequence of six."""
+    if isinstance(mode, str):
+        modes: tuple[object, ...] = (mode,) * 6
+    elif isinstance(mode, list | tuple):
+        modes = tuple(mode)
+    else:
+        modes = ()
+    if len(modes) != 6 or not all(isinstance(m, str) for m in modes):
         raise InvalidInput(f"relative_mode must be one of {RELATIVE_MODES} or a sequence of 6 of "
                            f"them (axes x, y, z, rx, ry, rz of Sigma_a), got {mode!r}")
     for m in modes:
@@ -316,15 +360,44 @@ def _relative_mask(mode: object) -> np.ndarray:
     return np.array([m == "force" for m in modes])
 
 
+def _pose_error_caps(value: object) -> tuple[float, float]:
+    if not isinstance(value, list | tuple | np.ndarray) or len(value) != 2:
+        raise InvalidInput(f"max_pose_error must be a pair (position [m], rotation [rad]), got "
+                           f"{value!r}")
+    mp, mr = (positive_float(v, "max_pose_error") for v in value)
+    return mp, mr
+
+
+def _command_limits(robot: DualArm, tips: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """The largest object twist (linear [m/s], angular [rad/s]) and redundant rates [rad/s] a
+    Command may ask for: 100 times what the arms could reach with every joint at its velocity
+    limit (joint speeds times an upper bound of the distance from each joint to the tip)."""
+    model = robot._model
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    linear, angular = 0.0, 0.0
+    for a in range(2):
+        vmax = robot.velocity_limit[7 * a:7 * a + 7]
+        ids = [model.getJointId(n) for n in robot.joint_names[7 * a:7 * a + 7]]
+        points = [data.oMi[i].translation for i in ids] + [tips[a]]
+        lengths = [float(np.linalg.norm(points[k + 1] - points[k])) for k in range(7)]
+        reach = np.cumsum(lengths[::-1])[::-1]  # joint k to the tip along the chain, at most
+        linear = max(linear, float(vmax @ reach))
+        angular = max(angular, float(vmax.sum()))
+    return 100.0 * linear, 100.0 * angular, 100.0 * np.asarray(robot.velocity_limit)
+
+
 class Controller:
     """The per-tick QP controller of both modes.
 
     Args:
         robot: the dual arm.
-        solver: a name from :func:`qpctrl.available_solvers` (``daqp``: native hierarchy).
+        solver: a name from :func:`qpctrl.available_solvers` (``daqp``: native hierarchy), or
+            a back-end object with ``solve(problem) -> SolveResult`` and ``reset()`` (a custom
+            solver, or a fault injector wrapping one).
         dt: control period [s].
-        redundant_joint: the redundant joint of both arms (``"S3"``), or one per arm
-            (``("S3", "S2")`` or ``("r_S3", "l_S2")``). Any joint but E1.
+        redundant_joint: the redundant joint of both arms (``"S3"``, or its index ``2``), or one
+            per arm (``("S3", "S2")``, ``("r_S3", "l_S2")``, ``(2, 1)``). Any joint but E1.
         grasp: the grasp; default :func:`qpctrl.cooperative.nominal_grasp`.
         qp_path: ``fast`` (native hierarchy / warm solver object) or ``generic`` (qpsolvers).
         kp: pose-feedback gain [1/s] on the object pose and the grasp's relative pose;
@@ -346,9 +419,12 @@ class Controller:
             (:func:`qpctrl.qp.kernel.solve_direct`: exact whenever level 1 can be met within the
             bounds and the arms are not singular; the back-end solves every other tick). False:
             always the back-end.
+        solver_budget: time budget of a back-end's solve in one tick [s] (default 10 dt):
+            iteration and time limits of the external solvers. A back-end that runs out of it,
+            raises or answers non-finite is a failed solve, and DAQP's hierarchy answers instead.
     """
 
-    def __init__(self, robot: DualArm, solver: str = "daqp", dt: float = 0.001,
+    def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float = 0.001,
                  redundant_joint: object = "S3", grasp: Grasp | None = None, *,
                  qp_path: str = "fast", kp: float = 10.0, kf: object = 0.001,
                  internal_force: object = (50.0, 0.0, 0.0, 0.0, 0.0, 0.0),
@@ -356,7 +432,8 @@ class Controller:
                  max_pose_error: tuple[float, float] = (0.02, 0.1), sensor_sign: float = 1.0,
                  tool_mass: float = TOOL.mass, tool_com: float = TOOL.com,
                  authority_threshold: float = 0.02, degraded_tol: float = 1e-5,
-                 failure_dir: str | Path | None = None, direct_solve: bool = True) -> None:
+                 failure_dir: str | Path | None = None, direct_solve: bool = True,
+                 solver_budget: float | None = None) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm (from qpctrl.load_robot), got "
                                f"{type(robot).__name__}")
@@ -369,24 +446,33 @@ class Controller:
         gamma = positive_float(position_gamma, "position_gamma")
         if gamma > 1.0:
             raise InvalidInput(f"position_gamma must be in (0, 1], got {position_gamma}")
-        if isinstance(redundant_joint, str):
+        if isinstance(redundant_joint, str | int | np.integer):
             joints: tuple[Any, ...] = (redundant_joint, redundant_joint)
         else:
-            joints = tuple(redundant_joint)  # type: ignore[arg-type]
+            joints = tuple(redundant_joint) if isinstance(redundant_joint, list | tuple) else ()
             if len(joints) != 2:
                 raise InvalidInput("redundant_joint must be one joint name or one per arm "
                                    f"(a pair), got {redundant_joint!r}")
         self.joint_index = (_joint_index(joints[0], 0), _joint_index(joints[1], 1))
         self.redundant_joints = tuple(robot.joint_names[7 * a + j]
                                       for a, j in enumerate(self.joint_index))
-        self.solver_name = solver
         self.qp_path = qp_path
-        self._backend = make_backend(solver, qp_path)
+        self.solver_budget = 10.0 * self.dt if solver_budget is None else \
+            positive_float(solver_budget, "solver_budget")
+        if isinstance(solver, str):
+            self._backend = make_backend(solver, qp_path, self.solver_budget)
+        elif callable(getattr(solver, "solve", None)) and callable(getattr(solver, "reset", None)):
+            self._backend = solver  # a back-end object: solve(problem) -> SolveResult, reset()
+        else:
+            raise InvalidInput(f"solver must be a name ({', '.join(available_solvers())}) or a "
+                               f"back-end object with solve(problem) and reset(), got {solver!r}")
+        self.solver_name = str(getattr(self._backend, "name", type(self._backend).__name__))
+        self._fallback: Any = None  # DAQP, built when another back-end first fails
         self.grasp = nominal_grasp(robot) if grasp is None else grasp
         if not isinstance(self.grasp, Grasp):
             raise InvalidInput(f"grasp must be a qpctrl.cooperative.Grasp or None, got "
                                f"{type(grasp).__name__}")
-        mp, mr = (positive_float(v, "max_pose_error") for v in max_pose_error)
+        mp, mr = _pose_error_caps(max_pose_error)
         bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limit, self.dt, gamma)
         # what the compiled tick reads (qpctrl.qp.kernel.PARAMS), and kf / h_r,d / force axes
         self._params = np.array([self.kp, self.dt, mp, mr, 0.0, 0.0, 1.0, *GRAVITY, bounds.scale])
@@ -401,6 +487,9 @@ class Controller:
         self.direct_solve = direct_solve
         self.authority_threshold = positive_float(authority_threshold, "authority_threshold")
         self.degraded_tol = positive_float(degraded_tol, "degraded_tol")
+        if failure_dir is not None and not isinstance(failure_dir, str | Path):
+            raise InvalidInput(f"failure_dir must be a folder path (str or pathlib.Path) or None, "
+                               f"got {failure_dir!r}")
         self.failure_dir = None if failure_dir is None else Path(failure_dir)
 
         self._coop = CooperativeTask(self.grasp)
@@ -423,6 +512,10 @@ class Controller:
         self._stats: dict[tuple, SolverStats] = {}
         self._ticks = 0
         self._warm_up()
+        self._max_linear, self._max_angular, vmax100 = _command_limits(
+            robot, self._tk.tips[:, :, 3].copy())
+        self._max_rates = (float(vmax100[self.joint_index[0]]),
+                           float(vmax100[7 + self.joint_index[1]]))
 
     def _warm_up(self) -> None:
         """Compile (or load from Numba's cache) the tick's kernels now, not in the first tick.
@@ -530,6 +623,26 @@ class Controller:
         T[:3, :3], T[:3, 3] = c.R_ref, c.p_ref
         return T
 
+    @property
+    def cooperative_task(self) -> CooperativeTask:
+        """Level 1's task: references, the last tick's object frame, pose errors and h_r."""
+        return self._coop
+
+    @property
+    def backend(self) -> Any:
+        """The QP back-end object (``solve(problem) -> SolveResult``, ``reset()``)."""
+        return self._backend
+
+    def problem(self, mode: Mode) -> HierarchyProblem:
+        """The strict-priority problem of ``mode`` as the last tick of that mode wrote it.
+
+        Its buffers are rewritten by the next tick of that mode: ``copy()`` it to keep it.
+        """
+        if not isinstance(mode, Mode):
+            raise InvalidInput(f"mode must be a qpctrl.Mode ({', '.join(m.name for m in Mode)}), "
+                               f"got {mode!r}")
+        return self._modes[mode].prob
+
     def reset(self, keep_warm_start: bool = False) -> None:
         """Forget the references (the next tick captures them) and the solvers' warm starts.
 
@@ -572,12 +685,19 @@ class Controller:
         twist = self._zero6 if command.object_twist is None else \
             _vector(command.object_twist, 6, "object_twist")
         rates = _pair(command.redundant_rates, "redundant_rates")
+        if twist is not self._zero6:
+            self._check_twist(twist)
+        if abs(rates[0]) > self._max_rates[0] or abs(rates[1]) > self._max_rates[1]:
+            raise InvalidInput(f"redundant_rates {rates} [rad/s] are beyond physical sense: at most "
+                               f"{self._max_rates[0]:.3g} and {self._max_rates[1]:.3g} (100 times "
+                               "each redundant joint's velocity limit)")
         sensed = None if wrenches is None else \
             _kernel_array(as_finite_array(wrenches, (2, 6), "wrenches"))
 
         tk = self._tk
         tk.update(qv)
         t1 = time.perf_counter()
+        state_before = self._coop.state.copy()  # a failed tick must not move the references
         prob, has_wrench = ms.prob, sensed is not None
         kernel.assemble(tk.J_full, tk.cols, tk.tips, tk.ft, qv, ms.S1, twist, rates[0], rates[1],
                         ms.rate_level, self._no_wrench if sensed is None else sensed, has_wrench,
@@ -590,15 +710,130 @@ class Controller:
                                                      qdot, res):
             result, finite = _DIRECT, True
         else:
-            result = self._backend.solve(prob)
-            finite = result.x is not None and kernel.finish(
-                prob.A, prob.packed, ms.ends, np.array(result.x, dtype=float), qdot, res)
+            result, finite = self._solve_declined(prob, ms.ends, qdot, res)
         t3 = time.perf_counter()
         h_r = self._coop.h_r.copy() if has_wrench else None
         tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, ms.sel, h_r,
                             t0, t1, t2, t3, qv)
+        if not finite:
+            self._coop.state[:] = state_before
         self._ticks += 1
         return tick
+
+    def _check_twist(self, twist: np.ndarray) -> None:
+        v0, v1, v2, w0, w1, w2 = twist.tolist()
+        lin, ang = math.hypot(v0, v1, v2), math.hypot(w0, w1, w2)
+        if lin > self._max_linear or ang > self._max_angular:
+            raise InvalidInput(
+                f"object_twist of {lin:.3g} m/s and {ang:.3g} rad/s is beyond physical sense: at "
+                f"most {self._max_linear:.3g} m/s and {self._max_angular:.3g} rad/s (100 times "
+                "what the arms reach with every joint at its velocity limit)")
+
+    def _solve_declined(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
+                        res: np.ndarray) -> tuple[SolveResult, bool]:
+        """A tick the direct solve declined (or that it was not asked to solve).
+
+        Level 1 out of reach within the bounds is solved in two stages, so that the priorities
+        stay strict: first its own optimum, ``min ||A_1 x - b_1||`` within the bounds
+        (:func:`qpctrl.qp.kernel.bounded_lsq`, exact), then the whole hierarchy with level 1's
+        targets replaced by ``A_1 x*``, which is reachable, so that the lower levels are optimised
+        only inside level 1's optimal set. Every other tick (a singular arm, or
+        ``direct_solve=False``) goes to the back-end, which gets the same second stage if its
+        answer leaves level 1 unmet. The residuals reported are those of the original targets.
+        """
+        A, packed, n = prob.A, prob.packed, prob.n
+        m1 = ends[0]
+        direct = self.direct_solve
+        staged = self._level1_optimum(prob, m1) if direct else None
+        if staged is None:  # level 1 reachable (a singular arm), or the back-end goes first
+            result = self._solve_backend(prob)
+            if result.x is None or not kernel.finish(A, packed, ends, result.x, qdot, res):
+                # no back-end answered: the compiled path does
+                if kernel.solve_direct(A, packed, ends, _RANK_TOL, qdot, res):
+                    return SolveResult(None, result.status, 0, "fallback-direct"), True
+                staged, direct = self._level1_optimum(prob, m1), True
+                if staged is None:
+                    return result, False
+            elif res[0] <= self.degraded_tol:
+                return result, True
+            else:
+                staged = self._level1_optimum(prob, m1)
+                if staged is None:
+                    return result, True
+        x1, steps = staged
+        targets = packed[:, n:n + m1].copy()
+        packed[:, n:n + m1] = A[:m1] @ x1  # both rows: DAQP's lower and upper bounds
+        x: np.ndarray | None
+        try:
+            if direct and kernel.solve_direct(A, packed, ends, _RANK_TOL, qdot, res):
+                result, x = SolveResult(None, "ok", steps, "direct+bounded-lsq"), qdot.copy()
+            else:
+                result = self._solve_backend(prob)
+                x = None if result.x is None else np.clip(result.x, prob.lb, prob.ub)
+                if x is not None:
+                    x = _onto_level1(A[:m1], A[:m1] @ x1, prob.lb, prob.ub, x)
+                if x is not None and _level_residual(A, targets[1], m1, x) > \
+                        (1.0 + 1e-10) * _level_residual(A, targets[1], m1, x1) + 1e-14:
+                    x = None  # the back-end's tolerance lost level 1's optimum: keep x1
+                if x is None:  # level 1's optimum alone: still strictly prioritised, bounds exact
+                    result, x = SolveResult(None, result.status, steps, "bounded-lsq"), x1
+                else:
+                    result = SolveResult(x, result.status, result.iterations,
+                                         result.path + "+bounded-lsq")
+        finally:
+            packed[:, n:n + m1] = targets
+        return result, kernel.finish(A, packed, ends, np.asarray(x, dtype=float), qdot, res)
+
+    def _level1_optimum(self, prob: HierarchyProblem, m1: int) -> tuple[np.ndarray, int] | None:
+        """Level 1's optimum within the bounds, or None if level 1 is reachable (or no answer)."""
+        A1, b1 = prob.A[:m1], prob.b[:m1]
+        x1, side = np.empty(prob.n), np.empty(prob.n, dtype=np.int8)
+        steps = kernel.bounded_lsq(A1, np.ascontiguousarray(b1), prob.lb, prob.ub, x1, side)
+        if steps < 0:
+            log.warning("qpctrl: the bounded least-squares stage did not converge")
+            return None
+        r = A1 @ x1 - b1
+        if math.sqrt(r @ r) <= 1e-12 * (1.0 + float(np.max(np.abs(b1)))):
+            return None
+        return x1, steps
+
+    def _call_backend(self, prob: HierarchyProblem, backend: Any = None) -> SolveResult:
+        """The back-end's answer; never raises (an exception is a failed solve, logged).
+
+        A problem whose entries exceed what the external solvers handle (``_MAX_ENTRY``) is not
+        passed to them; the caller's fall-back answers it.
+        """
+        backend = self._backend if backend is None else backend
+        path = getattr(backend, "path", "back-end")
+        biggest = max(float(np.max(np.abs(prob.A))), float(np.max(np.abs(prob.packed))))
+        if not biggest <= _MAX_ENTRY:
+            return SolveResult(None, f"not passed to {backend.name}: an entry of {biggest:.3g} "
+                               f"exceeds {_MAX_ENTRY:.0e}", 0, path)
+        try:
+            result = backend.solve(prob)
+        except Exception as err:  # noqa: BLE001 - a third-party solver's failure, reported
+            log.warning("qpctrl: back-end %s raised %s: %s", backend.name, type(err).__name__, err)
+            backend.reset()
+            return SolveResult(None, f"raised {type(err).__name__}", 0, path)
+        if result.x is not None and not np.all(np.isfinite(result.x)):
+            backend.reset()
+            return SolveResult(None, f"{result.status}, non-finite answer", result.iterations,
+                               result.path)
+        return result
+
+    def _solve_backend(self, prob: HierarchyProblem) -> SolveResult:
+        """The configured back-end, or DAQP's hierarchy when it gives no finite answer."""
+        result = self._call_backend(prob)
+        if result.x is not None or self._backend.name == "daqp":
+            return result
+        fb = self._call_backend(prob, self._fallback_backend())
+        return SolveResult(fb.x, f"{self.solver_name}: {result.status}", result.iterations +
+                           fb.iterations, "fallback-" + fb.path)
+
+    def _fallback_backend(self) -> Any:
+        if self._fallback is None:
+            self._fallback = make_backend("daqp", "fast", self.solver_budget)
+        return self._fallback
 
     def _finish(self, prob, result, finite, qdot, res, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
         key = (result.path, result.status, result.iterations)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ._validate import as_finite_array
+from ._validate import as_finite_array, positive_float
 from .description import DUAL_SCENE, OBJECT, TOOL
 from .qp.kernel import tip_wrenches
 from .robot import DualArm, KinematicState
@@ -66,6 +66,7 @@ class Grasp:
 
     def __post_init__(self) -> None:
         as_finite_array(self.sticks, (2, 3), "sticks")
+        positive_float(self.object_mass, "object_mass")
         R = as_finite_array(self.hand_R_object, (2, 3, 3), "hand_R_object")
         for a in range(2):
             if not np.allclose(R[a] @ R[a].T, np.eye(3), atol=1e-9) or np.linalg.det(R[a]) < 0:

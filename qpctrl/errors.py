@@ -25,7 +25,7 @@ class InvalidInput(QpctrlError, ValueError):
     """An argument has the wrong shape, a non-finite value, or an unknown name."""
 
 
-class ModelError(QpctrlError):
+class ModelError(QpctrlError, ValueError):
     """A robot model is unknown, unreadable, or does not describe a dual 7-DOF arm."""
 
 

@@ -55,6 +55,9 @@ def load_robot(name_or_path: str | Path) -> DualArm:
         ModelError: unknown name (the message lists the known ones), unreadable or malformed file,
             or a model without the 14 joints ``r_S1``..``r_W2``, ``l_S1``..``l_W2``.
     """
+    if not isinstance(name_or_path, str | Path) or not str(name_or_path):
+        raise ModelError(f"load_robot takes a model name ({', '.join(known_models())}) or a path "
+                         f"to a .urdf file, got {name_or_path!r}")
     candidate = Path(name_or_path)
     if candidate.suffix.lower() == ".urdf" or candidate.exists():
         return DualArm(candidate)
@@ -243,6 +246,14 @@ class DualArm:
         self.lower = model.lowerPositionLimit[self._to_pin].copy()
         self.upper = model.upperPositionLimit[self._to_pin].copy()
         self.velocity_limit = model.velocityLimit[self._to_pin].copy()
+        bad = [(n, lo, hi, v) for n, lo, hi, v in zip(self.joint_names, self.lower, self.upper,
+                                                         self.velocity_limit, strict=True)
+               if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi and np.isfinite(v) and v > 0)]
+        if bad:
+            n, lo, hi, v = bad[0]
+            raise ModelError(f"robot model {str(path)!r}: joint {n} has limits lower={lo}, "
+                             f"upper={hi} [rad], velocity={v} [rad/s]; each joint needs finite "
+                             "lower < upper and a positive velocity limit")
         for arr in (self.lower, self.upper, self.velocity_limit):
             arr.flags.writeable = False
         # Arm base poses (the fixed base links) and the constant hand -> flange / sensor offsets.

@@ -165,10 +165,31 @@ class _NaN(_Broken):
         return SolveResult(np.full(14, np.nan), "solved", 1, self.path)
 
 
-@pytest.mark.parametrize("backend", [_Broken(), _NaN()])
-def test_failure_holds_and_saves_problem(robot, tmp_path, backend):
-    ctrl = qpctrl.Controller(robot, failure_dir=tmp_path, direct_solve=False)
-    ctrl._backend = backend
+class _Raises(_Broken):
+    def solve(self, problem):
+        raise RuntimeError("solver crashed")
+
+
+@pytest.mark.parametrize("backend", [_Broken(), _NaN(), _Raises()])
+def test_a_failing_backend_falls_back_to_daqp(robot, backend):
+    ctrl = qpctrl.Controller(robot, solver=backend, direct_solve=False)
+    t = ctrl.step(Q0, qpctrl.Command(RED, None, (0.1, -0.1)))
+    assert t.status is qpctrl.Status.OK, t.message
+    assert t.solver.path == "fallback-native-hierarchy" and t.solver.name == "broken"
+    assert t.qdot[2] == pytest.approx(0.1, abs=1e-12) and t.qdot[9] == pytest.approx(-0.1, abs=1e-12)
+
+
+@pytest.mark.parametrize("backend", [_Broken(), _NaN(), _Raises()])
+def test_failure_holds_and_saves_problem(robot, tmp_path, backend, monkeypatch):
+    """Only when nothing can answer (the back-end and the DAQP fall-back) is a tick FAILED."""
+    from qpctrl.qp import kernel
+
+    monkeypatch.setattr(qpctrl.controller, "make_backend", lambda *a, **k: _Broken())
+    ctrl = qpctrl.Controller(robot, solver=backend, failure_dir=tmp_path, direct_solve=False)
+    monkeypatch.setattr(kernel, "solve_direct", lambda *a: False)  # and the compiled paths fail
+    monkeypatch.setattr(kernel, "bounded_lsq", lambda *a: -1)
+    before = ctrl.step(Q0, qpctrl.Command(COOP))  # captures the references... then fails
+    assert before.status is qpctrl.Status.FAILED and ctrl.object_reference is None
     t = ctrl.step(Q0, qpctrl.Command(RED, None, (0.1, -0.1)))
     assert t.status is qpctrl.Status.FAILED
     np.testing.assert_array_equal(t.qdot, np.zeros(14))

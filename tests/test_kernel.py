@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -117,7 +119,7 @@ def _lexicographic_reference(A, b, lb, ub):
 
 def test_solve_direct_saturates_along_the_self_motion_like_the_hierarchy():
     rng = np.random.default_rng(7)
-    checked = 0
+    saturated = 0
     for _ in range(60):
         A, b, ends = _cooperative_rows(rng, True)
         b[12:] *= 20.0  # rates far beyond what the bounds allow
@@ -129,8 +131,8 @@ def test_solve_direct_saturates_along_the_self_motion_like_the_hierarchy():
         ref = _lexicographic_reference(A, b, lb, ub)
         np.testing.assert_allclose(x, ref, atol=1e-3)  # the grid's resolution
         assert res[1] <= np.linalg.norm(A[12:] @ ref - b[12:]) + 1e-9  # level 2 no worse
-        checked += 1
-    assert checked == 60
+        saturated += bool(res[1] > 1e-6)
+    assert saturated >= 30  # most problems really saturate level 2 (else the test shows little)
 
 
 def test_solve_direct_without_authority_takes_the_minimum_norm():
@@ -153,8 +155,8 @@ def test_solve_direct_declines_unreachable_level1_singular_arms_and_nan():
     free = np.linalg.lstsq(A[:12], b[:12], rcond=None)[0]
     lb, ub = -big.copy(), big.copy()
     lb[:7] = ub[:7] = 0.0  # arm 1 frozen: its level 1 cannot be met
-    if np.any(np.abs(free[:7]) > 1e-6):
-        assert not kernel.solve_direct(A, _packed(A, b, lb, ub), ends, 1e-9, x, res)
+    assert np.any(np.abs(free[:7]) > 1e-6)  # (the random problem does need arm 1 to move)
+    assert not kernel.solve_direct(A, _packed(A, b, lb, ub), ends, 1e-9, x, res)
     A_dep = A.copy()  # arm 1's tip Jacobian loses rank: a singular arm
     A_dep[[4, 10], :7] = 0.3 * A[[2, 8], :7] - 2.0 * A[[3, 9], :7]
     assert not kernel.solve_direct(A_dep, _packed(A_dep, b, -big, big), ends, 1e-9, x, res)
@@ -169,7 +171,8 @@ def test_solve_direct_declines_unreachable_level1_singular_arms_and_nan():
 def test_direct_and_daqp_ticks_agree_along_a_trajectory(robot):
     """Same commands, same states: the direct tick and DAQP's hierarchy give the same qdot, in
     free ticks, with S3 asked beyond its rate limit (the direct solve saturates it along the
-    self-motion) and with an oversized object twist (level 1 unreachable: both use DAQP)."""
+    self-motion) and with an oversized object twist (level 1 unreachable: both take level 1's
+    bounded least-squares optimum first, then the direct solve or DAQP inside it)."""
     fast, ref = (qpctrl.Controller(robot, direct_solve=d) for d in (True, False))
     q = np.array(DUAL_SCENE.nominal_q)
     paths = {}
@@ -180,14 +183,19 @@ def test_direct_and_daqp_ticks_agree_along_a_trajectory(robot):
             cmd, tol = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (5.0, -5.0)), 1e-6
         else:  # oversized: the velocity bounds bind and level 1 cannot be met
             cmd = qpctrl.Command(qpctrl.Mode.COOPERATIVE, np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0]))
-            tol = 1e-9
+            # level 1 exact on both; DAQP's soft model (kept while ticks degrade) meets the
+            # minimum norm inside level 1's optimum only to ~1e-5 (the direct one is exact)
+            tol = 1e-4
         a, b = fast.step(q, cmd), ref.step(q, cmd)
         paths.setdefault(i // 300, set()).add(a.solver.path)
         assert a.status is b.status and a.degraded_level == b.degraded_level
         np.testing.assert_allclose(a.qdot, b.qdot, atol=tol)
+        if i >= 600:
+            assert a.level_residuals[0] == pytest.approx(b.level_residuals[0], rel=1e-12)
         np.testing.assert_allclose(fast.object_reference, ref.object_reference, atol=1e-12)
         q = q + fast.dt * a.qdot
-    assert paths == {0: {"direct"}, 1: {"direct"}, 2: {"native-hierarchy"}}
+    assert paths[0] == paths[1] == {"direct"} and paths[2] <= {"direct+bounded-lsq",
+                                                                 "native-hierarchy+bounded-lsq"}
 
 
 def test_odd_input_layouts_never_compile_inside_a_tick(robot):
@@ -226,8 +234,8 @@ def test_assembled_rows_and_errors_match_the_cooperative_module(robot):
         q = q0 + rng.uniform(-0.004, 0.004, 14)
         ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.0, 0.0)))
         ck = cooperative_kinematics(robot.kinematics(q), ctrl.grasp)
-        np.testing.assert_allclose(ctrl._m_red.prob.A[:12], ck.J_c, atol=1e-13)
-        coop = ctrl._coop
+        np.testing.assert_allclose(ctrl.problem(qpctrl.Mode.REDUNDANCY).A[:12], ck.J_c, atol=1e-13)
+        coop = ctrl.cooperative_task
         T, T0 = ck.world_T_object, ref.world_T_object
         np.testing.assert_allclose(coop.p_a, T[:3, 3], atol=1e-14)
         np.testing.assert_allclose(coop.R_a, T[:3, :3], atol=1e-13)
@@ -242,9 +250,14 @@ def test_assembled_rows_and_errors_match_the_cooperative_module(robot):
                                 T[:3, :3].T @ R2 @ pin.log3(R21_0 @ R1.T @ R2)])
         np.testing.assert_allclose(coop.e_rel, e_rel, atol=1e-13)
         b_rel = np.concatenate([T[:3, :3] @ (10.0 * e_rel[:3]), T[:3, :3] @ (10.0 * e_rel[3:])])
-        np.testing.assert_allclose(ctrl._m_red.prob.b[6:12], b_rel, atol=1e-12)  # K_p = 10
+        np.testing.assert_allclose(ctrl.problem(qpctrl.Mode.REDUNDANCY).b[6:12], b_rel,
+                                   atol=1e-12)  # K_p = 10
 
 
-def test_the_cache_is_found_once_a_controller_compiled_the_kernels(robot):
+def test_the_cache_is_found_once_a_controller_compiled_the_kernels(robot, tmp_path, monkeypatch):
     qpctrl.Controller(robot)
     assert kernel.is_cached()
+    # and it can say no: the index file it looks for, moved away, is not found
+    index = Path(kernel.assemble._cache._cache_file._index_path)
+    monkeypatch.setattr(kernel.assemble._cache._cache_file, "_index_path", str(tmp_path / index.name))
+    assert not kernel.is_cached()

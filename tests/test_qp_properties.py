@@ -42,13 +42,16 @@ def test_seeded_sweep_near_limits(robot):
         ctrl = ctrls[(k // 2) % 2]
         if k % 50 == 0:
             ctrl.reset(keep_warm_start=True)
-        cmd = qpctrl.Command(MODES[k % 2], rng.normal(0, 3.0, 6), rng.normal(0, 10.0, 2))
+        cmd = qpctrl.Command(MODES[k % 2], rng.normal(0, 3.0, 6),
+                             np.clip(rng.normal(0, 10.0, 2), -150.0, 150.0))
         tick = ctrl.step(q, cmd)
         _check(robot, ctrl, q, tick)
         statuses[tick.status] += 1
         paths[tick.solver.path] = paths.get(tick.solver.path, 0) + 1
     assert statuses[qpctrl.Status.DEGRADED] > 1000  # the commands really are oversized
-    assert paths.get("direct", 0) > 100 and paths["native-hierarchy"] > 4000, paths  # both
+    # every path occurs: the direct solve, DAQP, and the degraded two stages on both
+    for path in ("direct", "native-hierarchy", "direct+bounded-lsq", "native-hierarchy+bounded-lsq"):
+        assert paths.get(path, 0) > 100, paths
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -59,14 +62,15 @@ def test_hypothesis_ticks(robot, seed, mode, scale, wrench):
     ctrl = _CTRL.setdefault("c", qpctrl.Controller(robot))
     q = _near_limits(robot, rng)
     w = rng.normal(0, 200.0, (2, 6)) if wrench else None
-    tick = ctrl.step(q, qpctrl.Command(mode, rng.normal(0, scale, 6), rng.normal(0, scale, 2)), w)
+    rates = np.clip(rng.normal(0, scale, 2), -199.0, 199.0)  # beyond 200 rad/s is refused
+    tick = ctrl.step(q, qpctrl.Command(mode, rng.normal(0, scale, 6), rates), w)
     _check(robot, ctrl, q, tick)
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(q=st.lists(st.floats(-1.0, 1.0), min_size=14, max_size=14),
        twist=st.lists(st.floats(-1e3, 1e3), min_size=6, max_size=6),
-       rates=st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=2),
+       rates=st.lists(st.floats(-199.0, 199.0), min_size=2, max_size=2),
        mode=st.sampled_from(MODES))
 def test_hypothesis_arbitrary_inputs(robot, q, twist, rates, mode):
     """Positions anywhere in the limits (scaled from [-1, 1]) and huge commands."""

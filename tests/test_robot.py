@@ -162,7 +162,9 @@ def test_unreadable_and_malformed_model_files(tmp_path) -> None:
     (np.zeros(13), r"shape \(14,\)"),
     (np.zeros((2, 7)), r"shape \(14,\)"),
     (np.full(14, np.nan), "finite"),
-    ("abc", "numeric"),
+    ("abc", "real numbers"),
+    (np.zeros(14, dtype=bool), "real numbers"),
+    (np.zeros(14, dtype=complex), "real numbers"),
 ])
 def test_bad_configuration(robot, q, match) -> None:
     with pytest.raises(qpctrl.InvalidInput, match=match) as info:

@@ -33,8 +33,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["STATE_SIZE", "PARAMS", "assemble", "solve_direct", "min_norm", "finish", "log3", "exp3",
-           "tip_wrenches", "write_bounds", "is_cached"]
+__all__ = ["STATE_SIZE", "PARAMS", "assemble", "solve_direct", "min_norm", "bounded_lsq", "finish", "log3",
+           "exp3", "tip_wrenches", "write_bounds", "is_cached"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 
@@ -183,15 +183,29 @@ def tip_wrenches(h, ft, tips_p, tool_mass, tool_com, sensor_sign, g, out):
 # -- bounds ----------------------------------------------------------------------------------------
 
 @_jit
-def write_bounds(q, limits, scale, may_cross, out):
+def write_bounds(q, limits, scale, dt, may_cross, out):
     """Level 0 into ``out`` (2, n) = [lb; ub] [rad/s]; see :mod:`qpctrl.qp.limits`.
 
-    limits: (4, n) = [q_min * scale; q_max * scale; -qdot_max; qdot_max], scale = gamma / dt.
+    limits: (4, n) = [q_min; q_max; -qdot_max; qdot_max] [rad, rad/s], scale = gamma / dt.
+    Within the limits, one Euler step ``q + dt qdot`` of any qdot in the bounds stays within
+    them in floating point too: a bound whose step would round past a limit is pulled back.
     """
     for i in range(q.shape[0]):
-        t = q[i] * scale
-        lo = min(max(limits[0, i] - t, limits[2, i]), limits[3, i])
-        hi = min(max(limits[1, i] - t, limits[2, i]), limits[3, i])
+        qmin, qmax = limits[0, i], limits[1, i]
+        lo = min(max((qmin - q[i]) * scale, limits[2, i]), limits[3, i])
+        hi = min(max((qmax - q[i]) * scale, limits[2, i]), limits[3, i])
+        if q[i] <= qmax:
+            for _ in range(8):
+                over = (q[i] + dt * hi) - qmax
+                if not over > 0.0:
+                    break
+                hi -= 2.0 * over / dt
+        if q[i] >= qmin:
+            for _ in range(8):
+                under = qmin - (q[i] + dt * lo)
+                if not under > 0.0:
+                    break
+                lo += 2.0 * under / dt
         out[0, i] = lo
         out[1, i] = max(hi, lo) if may_cross else hi
 
@@ -333,7 +347,7 @@ def assemble(J, cols, tips, ft, q, S1, twist, rate1, rate2, rate_level, wrench, 
     pose_errors(tips, state, M, E, params[MAX_P], params[MAX_R])
     cooperative_jacobian(J, cols, tips, A)
     n = q.shape[0]
-    write_bounds(q, limits, params[BOUND_SCALE], may_cross, packed[:, :n])
+    write_bounds(q, limits, params[BOUND_SCALE], params[DT], may_cross, packed[:, :n])
     kp = params[KP]
     e = state[E_ERR:E_ERR + 12]
     u = np.empty(6)
@@ -469,14 +483,21 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
         t_lo, t_hi = -np.inf, np.inf
         for c in range(7):
             lo_c, hi_c = lb[lo + c] - x0[c], ub[lo + c] - x0[c]
-            if nv[c] > 0.0:
+            # a joint with no part in the self-motion (the PA10's E1: |n_c| ~ 1e-17) does not
+            # move along the line; dividing its rounding-level bound gap by n_c would cut the
+            # interval anywhere
+            if nv[c] > 1e-12:
                 t_lo, t_hi = max(t_lo, lo_c / nv[c]), min(t_hi, hi_c / nv[c])
-            elif nv[c] < 0.0:
+            elif nv[c] < -1e-12:
                 t_lo, t_hi = max(t_lo, hi_c / nv[c]), min(t_hi, lo_c / nv[c])
-            elif not (lo_c <= 0.0 <= hi_c):
+            elif not (lo_c <= 1e-12 and hi_c >= -1e-12):
                 return False
         if not t_lo <= t_hi:  # also False for NaN
-            return False
+            # a level 1 that is only just reachable (a degraded tick's targets, see
+            # bounded_lsq) can leave an interval of one point, crossed by rounding
+            if not t_lo - t_hi <= 1e-12 * (1.0 + abs(t_lo)):
+                return False
+            t_lo = t_hi = 0.5 * (t_lo + t_hi)
         # level 2 on this arm, if any: at most one row, on this arm's columns only
         t = 0.0
         found = False
@@ -538,3 +559,164 @@ def finish(A, packed, level_ends, x, qdot, res):
         total += res[lvl]
     return math.isfinite(total)
 
+
+
+# -- degraded ticks: the bounded least-squares optimum of level 1 ----------------------------------
+
+@_jit
+def _cholesky_solve(H, rhs, idx, k, L, z):
+    """z[:k] = (H[idx, idx])^-1 rhs[:k] by Cholesky; False if not positive definite."""
+    for i in range(k):
+        for j in range(i + 1):
+            s = H[idx[i], idx[j]]
+            for p in range(j):
+                s -= L[i, p] * L[j, p]
+            if i == j:
+                if not s > 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    for i in range(k):  # L y = rhs
+        s = rhs[i]
+        for p in range(i):
+            s -= L[i, p] * z[p]
+        z[i] = s / L[i, i]
+    for i in range(k - 1, -1, -1):  # L^T z = y
+        s = z[i]
+        for p in range(i + 1, k):
+            s -= L[p, i] * z[p]
+        z[i] = s / L[i, i]
+    return True
+
+
+@_jit
+def bounded_lsq(A, b, lb, ub, x, side):
+    """The minimiser of ``||A x - b||`` subject to ``lb <= x <= ub``, exactly: level 1 of a tick
+    that cannot meet it within the bounds. Returns the number of active-set steps, -1 on failure.
+
+    A primal active-set method (Lawson and Hanson's, with two-sided bounds) on the slightly
+    regularised objective ``||A x - b||^2 + reg ||x||^2`` (strictly convex, so the method cannot
+    cycle; ``reg`` is 1e-10 of the mean squared column norm), then a *polish* on its active set
+    without the regulariser: the least-squares step on the free variables (minimum norm, SVD),
+    kept when it stays within the bounds. That is the exact optimum whenever the regulariser did
+    not change which bounds bind, which the multipliers then confirm (``side`` (n,) int8 ends as
+    -1 at the lower bound, +1 at the upper, 0 free). ``A x`` at the optimum is unique even where
+    x is not (A has more columns than rows).
+    """
+    m, n = A.shape
+    H = A.T @ A
+    c = A.T @ b
+    trace = 0.0
+    for i in range(n):
+        trace += H[i, i]
+    reg = 1e-10 * trace / n if trace > 0.0 else 1e-10
+    for i in range(n):
+        H[i, i] += reg
+        if lb[i] == ub[i] or lb[i] > 0.0:
+            x[i], side[i] = lb[i], -1
+        elif ub[i] < 0.0:
+            x[i], side[i] = ub[i], 1
+        else:
+            x[i], side[i] = 0.0, 0
+    idx = np.empty(n, dtype=np.int64)
+    L = np.empty((n, n))
+    z = np.empty(n)
+    rhs = np.empty(n)
+    g = np.empty(n)
+    steps = 0
+    for _ in range(20 * n + 20):
+        k = 0
+        for i in range(n):
+            if side[i] == 0:
+                idx[k] = i
+                k += 1
+        for p in range(k):  # the free variables' optimum with the others at their bounds
+            i = idx[p]
+            s = c[i]
+            for j in range(n):
+                if side[j] != 0:
+                    s -= H[i, j] * x[j]
+            rhs[p] = s
+        if k > 0 and not _cholesky_solve(H, rhs, idx, k, L, z):
+            return -1
+        alpha, block = 1.0, -1
+        for p in range(k):
+            i = idx[p]
+            d = z[p] - x[i]
+            if z[p] < lb[i] and d < 0.0:
+                a = (lb[i] - x[i]) / d
+                if a < alpha:
+                    alpha, block = a, p
+            elif z[p] > ub[i] and d > 0.0:
+                a = (ub[i] - x[i]) / d
+                if a < alpha:
+                    alpha, block = a, p
+        steps += 1
+        if block >= 0:  # move to the first bound on the way and hold that variable there
+            alpha = max(alpha, 0.0)
+            for p in range(k):
+                i = idx[p]
+                x[i] += alpha * (z[p] - x[i])
+            i = idx[block]
+            if z[block] < lb[i]:
+                x[i], side[i] = lb[i], -1
+            else:
+                x[i], side[i] = ub[i], 1
+            continue
+        for p in range(k):
+            x[idx[p]] = z[p]
+        # optimal on this face: release the bound whose multiplier has the wrong sign
+        worst, release = 0.0, -1
+        for i in range(n):
+            s = -c[i]
+            for j in range(n):
+                s += H[i, j] * x[j]
+            g[i] = s
+            if side[i] == -1 and lb[i] < ub[i] and -s > worst:
+                worst, release = -s, i
+            elif side[i] == 1 and lb[i] < ub[i] and s > worst:
+                worst, release = s, i
+        if release < 0 or worst <= 1e-13 * (1.0 + trace):
+            return steps + _polish(A, b, lb, ub, x, side)
+        side[release] = 0
+    return -1
+
+
+@_jit
+def _polish(A, b, lb, ub, x, side):
+    """The unregularised least-squares step on the free variables, kept if within the bounds.
+
+    Returns 1 if kept, 0 if not (x is then the regularised optimum, within the bounds).
+    """
+    m, n = A.shape
+    k = 0
+    for i in range(n):
+        if side[i] == 0:
+            k += 1
+    if k == 0:
+        return 0
+    AF = np.empty((m, k))
+    r = b.copy()
+    for row in range(m):
+        p = 0
+        for i in range(n):
+            r[row] -= A[row, i] * x[i]
+            if side[i] == 0:
+                AF[row, p] = A[row, i]
+                p += 1
+    step = np.linalg.lstsq(AF, r, rcond=1e-12)[0]
+    p = 0
+    for i in range(n):
+        if side[i] == 0:
+            v = x[i] + step[p]
+            span = 1e-12 * (1.0 + abs(x[i]))
+            if v < lb[i] - span or v > ub[i] + span:
+                return 0
+            p += 1
+    p = 0
+    for i in range(n):
+        if side[i] == 0:
+            x[i] = min(max(x[i] + step[p], lb[i]), ub[i])
+            p += 1
+    return 1

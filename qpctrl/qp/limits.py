@@ -2,7 +2,8 @@
 
     lb = max(-qdot_max, (q_min - q) gamma / dt)      ub = min(qdot_max, (q_max - q) gamma / dt)
 
-With ``0 < gamma <= 1`` one Euler step ``q + dt qdot`` stays inside the position limits. Outside the
+With ``0 < gamma <= 1`` one Euler step ``q + dt qdot`` stays inside the position limits, in floating
+point too (a bound whose step would round past a limit by an ulp is pulled back). Outside the
 limits (a configuration that arrived from elsewhere) the bounds still satisfy ``lb <= ub``: the
 joint may move back in at up to its velocity limit, never further out.
 """
@@ -26,8 +27,8 @@ class VelocityBounds:
         gamma: fraction of the distance to a position limit allowed in one tick, in (0, 1].
 
     Attributes:
-        scale: gamma / dt [1/s].
-        limits: (4, n) ``[q_min scale; q_max scale; -qdot_max; qdot_max]``, the form
+        scale: gamma / dt [1/s]; dt: the control period [s].
+        limits: (4, n) ``[q_min; q_max; -qdot_max; qdot_max]``, the form
             :func:`qpctrl.qp.kernel.write_bounds` reads.
         may_cross: whether the limits are inconsistent enough for lb > ub (see below).
     """
@@ -35,19 +36,18 @@ class VelocityBounds:
     def __init__(self, lower: np.ndarray, upper: np.ndarray, velocity_limit: np.ndarray,
                  dt: float, gamma: float) -> None:
         vmax = np.asarray(velocity_limit, dtype=float)
-        scale = gamma / dt
-        self.scale = scale
-        self.limits = np.stack([np.asarray(lower, dtype=float) * scale,
-                                np.asarray(upper, dtype=float) * scale, -vmax, vmax])
-        # With lower <= upper (and vmax >= 0) the clipped bounds cannot cross: (q_min - q) s and
-        # (q_max - q) s keep their order under rounding and clipping, so the final
-        # "keep lb <= ub" step is needed only for inconsistent limits.
-        self.may_cross = not (np.all(self.limits[0] <= self.limits[1]) and np.all(vmax >= 0))
+        self.scale = gamma / dt
+        self.dt = dt
+        self.limits = np.stack([np.asarray(lower, dtype=float), np.asarray(upper, dtype=float),
+                                -vmax, vmax])
+        # With lower <= upper (and vmax >= 0) the bounds cross only where the Euler-step
+        # correction meets a gap narrower than an ulp; keeping lb <= ub is then the last step.
+        self.may_cross = True
 
     def compute(self, q: np.ndarray, out: np.ndarray) -> None:
         """Write the bounds for configuration ``q`` (n,) into ``out`` (2, n): [lb; ub] [rad/s].
 
         Outside a limit the two could cross; ``lb <= ub`` is kept (move back in, never out).
         """
-        kernel.write_bounds(np.ascontiguousarray(q, dtype=float), self.limits, self.scale,
+        kernel.write_bounds(np.ascontiguousarray(q, dtype=float), self.limits, self.scale, self.dt,
                             self.may_cross, out)

@@ -13,7 +13,7 @@ import numpy as np
 
 from .lexicographic import hard_attempt_ok
 from .problem import HierarchyProblem, SolveResult
-from .qpsolvers_backend import QpsolversBackend
+from .qpsolvers_backend import QpsolversBackend, budget_settings
 
 __all__ = ["OsqpWarm"]
 
@@ -24,14 +24,15 @@ class OsqpWarm:
     name = "osqp"
     path = "warm"
 
-    def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 1e-9) -> None:
+    def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 1e-9, time_limit: float = 0.01) -> None:
         import osqp  # noqa: F401
 
         self._settings = {"eps_abs": eps_abs, "eps_rel": eps_rel, "polishing": True,
-                          "verbose": False, "warm_starting": True, "max_iter": 20000}
+                          "verbose": False, "warm_starting": True,
+                          **budget_settings("osqp", time_limit)}
         self.feas_tol = 1e-6
         self._solvers: dict[object, tuple] = {}
-        self._fallback = QpsolversBackend("osqp")
+        self._fallback = QpsolversBackend("osqp", time_limit)
 
     def reset(self) -> None:
         self._solvers.clear()

@@ -17,7 +17,7 @@ import numpy as np
 
 from .lexicographic import hard_attempt_ok
 from .problem import HierarchyProblem, SolveResult
-from .qpsolvers_backend import QpsolversBackend
+from .qpsolvers_backend import QpsolversBackend, budget_settings
 
 __all__ = ["ProxqpWarm"]
 
@@ -28,14 +28,15 @@ class ProxqpWarm:
     name = "proxqp"
     path = "warm"
 
-    def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 0.0) -> None:
+    def __init__(self, eps_abs: float = 1e-9, eps_rel: float = 0.0, time_limit: float = 0.01) -> None:
         import proxsuite
 
         self._px = proxsuite.proxqp
         self.eps_abs, self.eps_rel = eps_abs, eps_rel
         self.feas_tol = max(100 * eps_abs, 1e-7)
+        self._limits = budget_settings("proxqp", time_limit)
         self._qps: dict[object, Any] = {}  # proxsuite dense QP per problem shape
-        self._fallback = QpsolversBackend("proxqp")
+        self._fallback = QpsolversBackend("proxqp", time_limit)
 
     def reset(self) -> None:
         self._qps.clear()
@@ -47,6 +48,8 @@ class ProxqpWarm:
         qp.settings.eps_abs = self.eps_abs
         qp.settings.eps_rel = self.eps_rel
         qp.settings.verbose = False
+        qp.settings.max_iter = self._limits["max_iter"]
+        qp.settings.max_iter_in = self._limits["max_iter_in"]
         qp.settings.initial_guess = px.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         qp.init(np.eye(n), np.zeros(n), problem.A, problem.b, None, None, None,
                 problem.lb, problem.ub)

@@ -34,13 +34,16 @@ def available_solvers() -> list[str]:
     return sorted(names, key=lambda n: (n != "daqp", n))
 
 
-def make_backend(name: str, path: str = "fast"):
+def make_backend(name: str, path: str = "fast", time_limit: float = 0.01):
     """A back-end object with ``solve(problem) -> SolveResult`` and ``reset()``.
 
     Args:
         name: a solver name from :func:`available_solvers`.
         path: ``fast`` (native hierarchy / warm solver object where one exists, else generic) or
             ``generic`` (qpsolvers' ``solve_qp`` and the lexicographic sequence).
+        time_limit: budget of one tick's solve [s]: iteration and time limits of the external
+            solvers (see :func:`qpctrl.qp.qpsolvers_backend.budget_settings`); DAQP's own
+            iteration limit already bounds it.
 
     Raises:
         SolverNotAvailable: unknown or uninstalled solver, or unknown path (names the choices).
@@ -60,11 +63,11 @@ def make_backend(name: str, path: str = "fast"):
         if name == "proxqp":
             from .proxqp_backend import ProxqpWarm
 
-            return ProxqpWarm()
+            return ProxqpWarm(time_limit=time_limit)
         if name == "osqp":
             from .osqp_backend import OsqpWarm
 
-            return OsqpWarm()
+            return OsqpWarm(time_limit=time_limit)
     from .qpsolvers_backend import QpsolversBackend
 
-    return QpsolversBackend(name)
+    return QpsolversBackend(name, time_limit)
