@@ -29,8 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["ArmParameters", "ToolParameters", "SceneParameters", "SimParameters", "PA10", "TOOL",
-           "DUAL_SCENE", "SIM", "dh_transform", "write_models", "mjcf_dual_scene"]
+from ._validate import check_choice
+
+__all__ = ["ArmParameters", "ToolParameters", "SceneParameters", "SimParameters", "PA10", "PA10_MHI",
+           "ARM_VARIANTS", "arm_parameters", "TOOL", "DUAL_SCENE", "SIM", "dh_transform",
+           "dh_flange_pose", "write_models", "mjcf_dual_scene"]
 
 JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
 PREFIXES = ("r_", "l_")  # arm 1 (right), arm 2 (left)
@@ -38,13 +41,17 @@ PREFIXES = ("r_", "l_")  # arm 1 (right), arm 2 (left)
 
 @dataclass(frozen=True)
 class ArmParameters:
-    """Kinematic and inertial parameters of one 7-DOF arm (REFERENCE.md section 1).
+    """Kinematic and inertial parameters of one 7-DOF arm (docs/theory.md, "The PA10-7C").
+
+    The defaults are the PA10-7C geometry 0.317 / 0.450 / 0.480 / 0.070 m; :data:`PA10_MHI` is the
+    older 0.315 / 0.450 / 0.500 / 0.080 m geometry (see :data:`ARM_VARIANTS`).
 
     Attributes:
         d: DH offsets d_1..d_7 [m].
         alpha: DH twists alpha_1..alpha_7 [rad].
         lower, upper: joint position limits [rad].
-        velocity_limit: joint speed limits [rad/s] (catalogue values, unverified).
+        velocity_limit: joint speed limits S1..W2 [rad/s]: 1, 1, 2, 2, 2, 2 pi, 2 pi, as the one
+            public source that states them gives them (otherwise unverified).
         effort_limit: joint torque limits used by the simulator's servos [N m] (unverified).
         link_mass: mass moved by each joint, S1..W2 [kg]; base_mass [kg].
         link_radius: radius of each link's primitive cylinder [m] (visual/collision, unverified).
@@ -55,7 +62,7 @@ class ArmParameters:
                                 -math.pi / 2, math.pi / 2, 0.0)
     lower: tuple[float, ...] = tuple(math.radians(-v) for v in (177, 94, 174, 137, 255, 165, 255))
     upper: tuple[float, ...] = tuple(math.radians(v) for v in (177, 94, 174, 137, 255, 165, 255))
-    velocity_limit: tuple[float, ...] = (1.0, 1.0, 2.0, 2.0, 2 * math.pi, 2 * math.pi, 2 * math.pi)
+    velocity_limit: tuple[float, ...] = (1.0, 1.0, 2.0, 2.0, 2.0, 2 * math.pi, 2 * math.pi)
     effort_limit: tuple[float, ...] = (232.0, 232.0, 100.0, 100.0, 14.5, 14.5, 14.5)
     link_mass: tuple[float, ...] = (9.78, 8.41, 3.52, 4.31, 3.45, 1.46, 0.24)
     base_mass: float = 3.04
@@ -136,9 +143,31 @@ class SceneParameters:
 
 
 PA10 = ArmParameters()
+"""The PA10-7C as generated into models/: 0.317 / 0.450 / 0.480 / 0.070 m (the default)."""
+
+PA10_MHI = ArmParameters(d=(0.315, 0.0, 0.450, 0.0, 0.500, 0.0, 0.080))
+"""The older PA-10 geometry of the models built from MHI data: 0.315 / 0.450 / 0.500 / 0.080 m.
+
+Every other parameter (limits, masses, radii) is the default's. The flange sits 1.345 m above the
+base at q = 0; over random configurations its flange lies 9-32 mm from :data:`PA10`'s. The scene's
+nominal grasp (:data:`DUAL_SCENE`) is computed for :data:`PA10` only: a scene on this variant needs
+its own.
+"""
+
+ARM_VARIANTS: dict[str, ArmParameters] = {"pa10-7c": PA10, "pa10-mhi": PA10_MHI}
+"""The named geometry variants: ``"pa10-7c"`` (default) and ``"pa10-mhi"``."""
 TOOL = ToolParameters()
 OBJECT = ObjectParameters()
 DUAL_SCENE = SceneParameters()
+
+
+def arm_parameters(name: str) -> ArmParameters:
+    """The named arm parameter set of :data:`ARM_VARIANTS`.
+
+    Raises:
+        InvalidInput: ``name`` is not one of the variants (the message lists them).
+    """
+    return ARM_VARIANTS[check_choice(name, ARM_VARIANTS, "arm variant")]
 
 
 def dh_transform(theta: float, d: float, alpha: float) -> np.ndarray:

@@ -56,7 +56,7 @@
     <parent link="r_link4"/><child link="r_link5"/>
     <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-4.4505895925855405" upper="4.4505895925855405" velocity="6.283185307179586" effort="14.5"/>
+    <limit lower="-4.4505895925855405" upper="4.4505895925855405" velocity="2.0" effort="14.5"/>
   </joint>
   <link name="r_link5">
     <inertial><origin xyz="0 0 0.24" rpy="0 0 0"/><mass value="3.45"/><inertia ixx="0.06839625" ixy="0" ixz="0" iyy="0.06839625" iyz="0" izz="0.0043125"/></inertial>
@@ -153,7 +153,7 @@
     <parent link="l_link4"/><child link="l_link5"/>
     <origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-4.4505895925855405" upper="4.4505895925855405" velocity="6.283185307179586" effort="14.5"/>
+    <limit lower="-4.4505895925855405" upper="4.4505895925855405" velocity="2.0" effort="14.5"/>
   </joint>
   <link name="l_link5">
     <inertial><origin xyz="0 0 0.24" rpy="0 0 0"/><mass value="3.45"/><inertia ixx="0.06839625" ixy="0" ixz="0" iyy="0.06839625" iyz="0" izz="0.0043125"/></inertial>
