@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test demo bench lint models clean
+.PHONY: test demo bench lint models docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ lint: $(STAMP)
 
 models: $(STAMP)
 	$(BIN)/python -m qpctrl.description models
+
+# The API reference from the docstrings (pdoc), written to out/docs/ (open out/docs/index.html).
+docs: $(STAMP)
+	$(BIN)/python docs/api.py out/docs
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache

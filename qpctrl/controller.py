@@ -1,6 +1,6 @@
 """One control tick of either mode: ``Controller.step(q, Command, wrenches) -> Tick``.
 
-Each tick solves, strictly by priority (DESIGN.md section 2), over qdot (14,) [rad/s]:
+Each tick solves, strictly by priority (docs/theory.md section 7), over qdot (14,) [rad/s]:
 
     0  lb <= qdot <= ub                          velocity limits, position limits as velocity bounds
     1  J_c qdot = [S1 v + K_p e_a ; v_r]          12 cooperative rows (absolute, relative)
@@ -330,7 +330,7 @@ class Controller:
         kp: pose-feedback gain [1/s] on the object pose and the grasp's relative pose;
             ``kp * dt`` must be below 1.
         kf: internal-force gain (6,) or scalar [(m/s)/N on forces, (rad/s)/(N m) on torques];
-            0.001 worked at a 10 ms tick, 0.002 limit-cycled (REFERENCE.md section 5).
+            0.001 worked at a 10 ms tick, 0.002 limit-cycled (docs/theory.md section 7).
         internal_force: the setpoint h_r,d (6,) in Sigma_a [N, N m]; squeezing is +x.
         relative_mode: ``force`` or ``position`` for all six relative axes, or a sequence of six.
         position_gamma: fraction of the distance to a position limit allowed per tick, (0, 1].

@@ -1,4 +1,4 @@
-"""Uchiyama-Dauchez symmetric formulation of two arms holding one object (REFERENCE.md section 3).
+"""Uchiyama-Dauchez symmetric formulation of two arms holding one object (docs/theory.md section 5).
 
 Virtual sticks: each arm i carries a stick r_i, fixed in its hand frame Sigma_hi, from the hand
 origin to the object's representative point (the origin of Sigma_a). The stick tip's twist is

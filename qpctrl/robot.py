@@ -79,7 +79,7 @@ def point_transform(r: np.ndarray) -> np.ndarray:
 
 
 class SingularFamily(enum.Enum):
-    """The PA10's singular families within its joint limits (REFERENCE.md section 1)."""
+    """The PA10's singular families within its joint limits (docs/theory.md section 4)."""
 
     A = "E1 = 0 (elbow stretched)"
     B_PLUS = "S2 = 0 and S3 = +90 deg (shoulder)"
@@ -94,7 +94,7 @@ class SingularFamily(enum.Enum):
         return _S3_ESCAPE[self.name]
 
 
-# REFERENCE.md section 1: A keeps the shoulder-wrist distance, which the hand pose fixes; B is
+# docs/theory.md section 4: A keeps the shoulder-wrist distance, which the hand pose fixes; B is
 # left after ~21 deg of S3 one way (74 the other), C after ~58-64 deg, D after ~98-136 deg.
 _S3_ESCAPE = {"A": "no (the hand pose fixes the elbow angle)", "B_PLUS": "yes, fastest",
               "B_MINUS": "yes, fastest", "C_PLUS": "yes, slowly", "C_MINUS": "yes, slowly",
@@ -383,7 +383,7 @@ class DualArm:
         return np.stack([cofactor_null_vector(s.J_spatial[a]) for a in range(2)])
 
     def singularity(self, q: object) -> tuple[SingularityReport, SingularityReport]:
-        """Classify each arm against the singular families A, B+-, C+-, D (REFERENCE.md 1)."""
+        """Classify each arm against the singular families A, B+-, C+-, D (docs/theory.md 4)."""
         qv = self.check_q(q)
         w = self.manipulability(qv)
         reports = []

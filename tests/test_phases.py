@@ -42,7 +42,7 @@ def _signals(phase: Phase, event: str) -> Signals:
 EVENTS = ("none", "w_low", "w_band", "lever_up", "lever_up_no_ghost", "lever_down",
           "lever_down_w_low", "select", "accepted", "refused", "done_lever_down", "done")
 
-# (phase, event) -> expected next phase. Written from DESIGN.md section 3, not from the code.
+# (phase, event) -> expected next phase. Written from docs/theory.md section 8, not from the code.
 TABLE = {
     C: dict(none=C, w_low=H, w_band=C, lever_up=P, lever_up_no_ghost=R, lever_down=C,
             lever_down_w_low=H, select=C, accepted=C, refused=C, done_lever_down=C,
@@ -89,7 +89,7 @@ def test_hysteresis_latch() -> None:
 
 
 def test_phase_data() -> None:
-    """S1/S2 and what moves, per DESIGN.md section 3."""
+    """S1/S2 and what moves, per docs/theory.md section 8."""
     assert PHASES[C].S1 == (1.0,) * 6 and not PHASES[C].S2
     assert PHASES[H].moves == frozenset()
     for ph in (R, P, RH, E):

@@ -29,7 +29,7 @@ class HierarchyProblem:
 
     Args:
         level_sizes: number of equality rows of each level below the bounds, e.g. (12,) or (12, 2).
-        level_ids: the DESIGN.md level number of each entry (default 1, 2, ...).
+        level_ids: the level number (docs/theory.md section 7) of each entry (default 1, 2, ...).
         n: number of variables (14).
 
     Attributes:

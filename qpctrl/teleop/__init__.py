@@ -1,7 +1,7 @@
 """Model-based teleoperation: phases, master devices, the master-slave link, the rehearsal check.
 
 The master station drives a kinematic twin (the virtual environment) at once and a ghost during
-PREVIEW; the slave receives the same commands through a delayed link (DESIGN.md section 3).
+PREVIEW; the slave receives the same commands through a delayed link (docs/theory.md section 8).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The teleoperation state machine (DESIGN.md section 3) as data and one pure transition function.
+"""The teleoperation state machine (docs/theory.md section 8) as data and one pure transition function.
 
 Each :class:`Phase` maps to a :class:`PhaseSpec` (the paper's S1 and S2, what moves, where the
 master input goes, which controller mode runs); :func:`next_phase` takes the phase and this tick's

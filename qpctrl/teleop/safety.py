@@ -1,4 +1,4 @@
-"""The rehearsal's safety check over a whole joint path (DESIGN.md section 3).
+"""The rehearsal's safety check over a whole joint path (docs/theory.md section 8).
 
 Before the slave moves, the path chosen on the ghost is checked end to end: joint limits with a
 margin, arm-arm and arm-object collisions (capsule distances), manipulability above the threshold
