@@ -3,7 +3,9 @@
 Run with ``make bench`` (or ``python benchmarks/bench_tick.py [--ticks N] [--repeat R] [--json PATH]``).
 Every row times the same two-arm problem near the nominal grasp: both arms, redundancy mode
 (S3 rates +-0.1 rad/s) unless the row says otherwise, consecutive ticks along the resulting
-trajectory so that warm starts are what a real loop sees. Prints a table and writes JSON.
+trajectory so that warm starts are what a real loop sees. Prints a table and writes JSON to
+``out/bench/results.json`` (untracked; ``--json`` to change). The mink row needs the ``bench``
+extra (``pip install -e '.[bench]'``); without it the row is NaN.
 With ``--repeat R`` the whole set of rows runs R times in turn and each row's median and p99 are
 taken over all R x N samples (robust against other jobs on a shared machine); pin the process
 to one core with ``taskset -c <core>`` for steadier numbers.
@@ -230,6 +232,7 @@ def _bench_mink(robot, qs, ticks) -> np.ndarray:
         import mink
         import mujoco
     except ImportError:  # pragma: no cover
+        print("mink is not installed: its row is NaN (pip install -e '.[bench]')", file=sys.stderr)
         return np.array([np.nan])
     model = mujoco.MjModel.from_xml_path(str(ROOT / "models" / "dual_pa10" / "dual_pa10.xml"))
     cfg = mink.Configuration(model)
@@ -257,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ticks", type=int, default=5000, help="timed ticks per row")
     parser.add_argument("--repeat", type=int, default=1,
                         help="run all rows this many times; statistics over all samples")
-    parser.add_argument("--json", type=Path, default=ROOT / "benchmarks" / "results.json")
+    parser.add_argument("--json", type=Path, default=ROOT / "out" / "bench" / "results.json",
+                        help="where to write the results (default out/bench/results.json)")
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore")
     res = bench(args.ticks, args.repeat)

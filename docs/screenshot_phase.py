@@ -28,7 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("png", type=Path, help="the screenshot to write")
     parser.add_argument("--threshold", type=float, default=0.1, help="w threshold of the colours")
     args = parser.parse_args(argv)
-    d = np.load(args.log, allow_pickle=True)
+    # The log holds only numeric and fixed-width string arrays: loading needs no pickle (a log
+    # that would need it is refused by numpy with a clear error rather than run).
+    d = np.load(args.log)
     t = d["t"]
     m = np.where((d["phase"] == args.phase) & (np.abs(t - args.time) <= 0.3))[0]
     if len(m) == 0:

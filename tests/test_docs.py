@@ -101,3 +101,10 @@ def test_api_reference_builds(tmp_path: Path) -> None:
     page = (tmp_path / "docs/qpctrl/controller.html").read_text()
     assert 'id="Controller.step"' in page  # a documented method
     assert "strictly by priority" in page  # the module docstring
+
+
+def test_logs_are_loaded_without_pickle() -> None:
+    """A log is numbers and fixed-width strings: nothing in the project may unpickle one."""
+    flag = "allow_pickle=" + "True"
+    hits = [str(p.relative_to(ROOT)) for p in _text_files() if p.suffix == ".py" and flag in p.read_text()]
+    assert not hits, hits

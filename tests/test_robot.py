@@ -173,3 +173,19 @@ def test_bad_configuration(robot, q, match) -> None:
 def test_unknown_frame(robot) -> None:
     with pytest.raises(qpctrl.InvalidInput, match="accepted values: flange, ft_frame, hand"):
         robot.jacobians(np.zeros(14), "tcp")
+
+
+def test_arm_index_is_zero_based_across_the_api(robot) -> None:
+    """One numbering: index 0 is arm 1 (r_), index 1 is arm 2 (l_), in every public object."""
+    q = np.array(DUAL_SCENE.nominal_q)
+    q[7 + 5] = 0.0  # arm 2's W1 = 0: its S3 takes no part in the self-motion
+    reports = robot.singularity(q)
+    assert [r.arm for r in reports] == [0, 1]
+    assert robot.arm_slice(1) == slice(7, 14)
+    assert robot.joint_names[robot.arm_slice(1)][0] == "l_S1"
+    ctrl = qpctrl.Controller(robot)
+    tick = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.05, 0.05)))
+    weak = tick.weak_authority
+    assert [w.arm for w in weak] == [1]
+    assert weak[0].joint == "l_S3"
+    assert "arm 2" in tick.describe()
