@@ -106,7 +106,8 @@ class SingularityReport:
     """Which singular family one arm is nearest, and how near.
 
     Attributes:
-        arm: 0 for arm 1 (right), 1 for arm 2 (left).
+        arm: 0 for arm 1 (right), 1 for arm 2 (left): the API's arm index, the same as
+            ``RedundantAuthority.arm`` and :meth:`DualArm.arm_slice` (docs/theory.md section 1).
         family: the nearest family.
         distance: joint-space distance to that family's singular set [rad].
         distances: the distance to every family [rad].
