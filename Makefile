@@ -4,14 +4,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test demo bench lint models clean
+.PHONY: test demo bench lint models docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices,sim,viz,solvers,bench]'
 	touch $(STAMP)
 
 test: $(STAMP)
@@ -29,6 +29,10 @@ lint: $(STAMP)
 
 models: $(STAMP)
 	$(BIN)/python -m qpctrl.description models
+
+# The API reference from the docstrings (pdoc), written to out/docs/ (open out/docs/index.html).
+docs: $(STAMP)
+	$(BIN)/python docs/api.py out/docs
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache
