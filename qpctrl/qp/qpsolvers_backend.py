@@ -8,6 +8,7 @@ guess only, so this path does not warm-start.
 from __future__ import annotations
 
 import time
+import warnings
 from typing import Any
 
 import numpy as np
@@ -72,6 +73,10 @@ class QpsolversBackend:
         self._lex_settings: dict[str, Any] = {**LEX_SETTINGS.get(name, self._settings), **budget,
                                               **settings}
         self._deadline = float("inf")
+        self._sparse = name in qpsolvers.sparse_solvers and name not in qpsolvers.dense_solvers
+        from scipy import sparse
+
+        self._csc = sparse.csc_matrix
         self.feas_tol, self.tau, self.delta = TOLERANCES.get(name, DEFAULT_TOLERANCES)
         self._eye = np.eye(14)
         self._zero = np.zeros(14)
@@ -83,8 +88,12 @@ class QpsolversBackend:
         settings = self._lex_settings if lex else self._settings
         if time.perf_counter() > self._deadline:  # the tick's budget is spent: a failed solve
             return None, 0
+        if self._sparse:  # what these solvers take, built here rather than converted with a warning
+            P, G, A = (None if M is None else self._csc(M) for M in (P, G, A))
         try:
-            x = self._solve_qp(P, q, G, h, A, b, lb, ub, solver=self.name, **settings)
+            with warnings.catch_warnings():  # a solver's exit status is reported by the tick
+                warnings.simplefilter("ignore", UserWarning)
+                x = self._solve_qp(P, q, G, h, A, b, lb, ub, solver=self.name, **settings)
         except Exception:  # noqa: BLE001 - a back-end error is a failed solve, reported upstream
             return None, 0
         if x is None or not np.all(np.isfinite(x)):

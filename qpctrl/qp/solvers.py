@@ -11,7 +11,8 @@ __all__ = ["available_solvers", "make_backend", "FAST_PATHS", "QP_PATHS"]
 # Solvers with a fast path (a solver object kept alive across ticks) and its module.
 FAST_PATHS = {"daqp": "daqp", "proxqp": "proxsuite", "osqp": "osqp"}
 QP_PATHS = ("fast", "generic")
-_EXTRAS = {"quadprog": "pip install 'qpctrl[quadprog]' (GPL)"}
+_EXTRAS = {"quadprog": "pip install 'qpctrl[quadprog]' (GPL)",
+           **{n: "pip install 'qpctrl[solvers]'" for n in ("proxqp", "osqp", "clarabel", "piqp")}}
 
 
 def _has(module: str) -> bool:
