@@ -81,11 +81,9 @@ class ModeSelection:
     S1: np.ndarray
     S2: np.ndarray
     redundancy_level: bool = field(init=False)  # level 2 present (S2 != 0)
-    drives_object: bool = field(init=False)  # the master twist reaches level 1 (S1 != 0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "redundancy_level", bool(np.any(self.S2)))
-        object.__setattr__(self, "drives_object", bool(np.any(self.S1)))
 
 
 MODE_SELECTIONS = {
@@ -468,6 +466,9 @@ class Controller:
                                f"back-end object with solve(problem) and reset(), got {solver!r}")
         self.solver_name = str(getattr(self._backend, "name", type(self._backend).__name__))
         self._fallback: Any = None  # DAQP, built when another back-end first fails
+        # the bounds binding at the last degraded tick's level-1 optimum (warm start)
+        self._active_set = np.zeros(14, dtype=np.int8)
+        self._warm_active_set = False
         self.grasp = nominal_grasp(robot) if grasp is None else grasp
         if not isinstance(self.grasp, Grasp):
             raise InvalidInput(f"grasp must be a qpctrl.cooperative.Grasp or None, got "
@@ -496,7 +497,6 @@ class Controller:
         self._tk = TickKinematics(robot, self._coop.hand_T_tip)
         self._rates_task = RedundantRateTask(self.joint_index)
         self._bounds = bounds
-        self._problems: dict[Mode, HierarchyProblem] = {}
         self._modes: dict[Mode, _ModeState] = {}
         for mode, sel in MODE_SELECTIONS.items():
             if sel.redundancy_level:
@@ -504,7 +504,6 @@ class Controller:
                 self._rates_task.fill_jacobian(prob.A[12:14])
             else:
                 prob = HierarchyProblem((12,), (1,))
-            self._problems[mode] = prob
             self._modes[mode] = _ModeState(mode, sel, prob)
         self._m_red, self._m_coop = self._modes[Mode.REDUNDANCY], self._modes[Mode.COOPERATIVE]
         self._zero6 = np.zeros(6)
@@ -787,8 +786,10 @@ class Controller:
     def _level1_optimum(self, prob: HierarchyProblem, m1: int) -> tuple[np.ndarray, int] | None:
         """Level 1's optimum within the bounds, or None if level 1 is reachable (or no answer)."""
         A1, b1 = prob.A[:m1], prob.b[:m1]
-        x1, side = np.empty(prob.n), np.empty(prob.n, dtype=np.int8)
-        steps = kernel.bounded_lsq(A1, np.ascontiguousarray(b1), prob.lb, prob.ub, x1, side)
+        x1, side = np.empty(prob.n), self._active_set
+        steps = kernel.bounded_lsq(A1, np.ascontiguousarray(b1), prob.lb, prob.ub, x1, side,
+                                   self._warm_active_set)
+        self._warm_active_set = steps >= 0
         if steps < 0:
             log.warning("qpctrl: the bounded least-squares stage did not converge")
             return None
@@ -847,10 +848,10 @@ class Controller:
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
                         result.status)
             t4 = time.perf_counter()
-            return Tick(np.zeros(14), Status.FAILED, mode, None, float("inf"), (),
-                        TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, h_r,
-                        f"solver {self.solver_name} failed ({result.status}); zero velocity",
-                        path)
+            return Tick(qdot=np.zeros(14), status=Status.FAILED, mode=mode, residual=float("inf"),
+                        timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), solver=stats,
+                        h_r=h_r, failure_path=path,
+                        message=f"solver {self.solver_name} failed ({result.status}); zero velocity")
         status, level, residual, message = Status.OK, None, 0.0, ""
         tol = self.degraded_tol
         for k, rk in enumerate(res):
@@ -865,9 +866,9 @@ class Controller:
             source = (prob.A[6:12].copy(), self.joint_index, self.robot.joint_names,
                       self.authority_threshold)
         t4 = time.perf_counter()
-        return Tick(qdot, status, mode, level, residual, tuple(res),
-                    TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), stats, h_r, message, None,
-                    source)
+        return Tick(qdot=qdot, status=status, mode=mode, degraded_level=level, residual=residual,
+                    level_residuals=tuple(res), timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0),
+                    solver=stats, h_r=h_r, message=message, _authority_source=source)
 
     def _save_failure(self, prob, mode, q, status) -> Path | None:
         if self.failure_dir is None:

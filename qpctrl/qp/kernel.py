@@ -591,7 +591,7 @@ def _cholesky_solve(H, rhs, idx, k, L, z):
 
 
 @_jit
-def bounded_lsq(A, b, lb, ub, x, side):
+def bounded_lsq(A, b, lb, ub, x, side, warm=False):
     """The minimiser of ``||A x - b||`` subject to ``lb <= x <= ub``, exactly: level 1 of a tick
     that cannot meet it within the bounds. Returns the number of active-set steps, -1 on failure.
 
@@ -602,7 +602,9 @@ def bounded_lsq(A, b, lb, ub, x, side):
     kept when it stays within the bounds. That is the exact optimum whenever the regulariser did
     not change which bounds bind, which the multipliers then confirm (``side`` (n,) int8 ends as
     -1 at the lower bound, +1 at the upper, 0 free). ``A x`` at the optimum is unique even where
-    x is not (A has more columns than rows).
+    x is not (A has more columns than rows). ``warm``: start from the bounds held in ``side``
+    (the last degraded tick's active set; degraded ticks come in runs), which usually needs one
+    step instead of several.
     """
     m, n = A.shape
     H = A.T @ A
@@ -617,6 +619,10 @@ def bounded_lsq(A, b, lb, ub, x, side):
             x[i], side[i] = lb[i], -1
         elif ub[i] < 0.0:
             x[i], side[i] = ub[i], 1
+        elif warm and side[i] == -1:
+            x[i] = lb[i]
+        elif warm and side[i] == 1:
+            x[i] = ub[i]
         else:
             x[i], side[i] = 0.0, 0
     idx = np.empty(n, dtype=np.int64)
@@ -705,7 +711,22 @@ def _polish(A, b, lb, ub, x, side):
             if side[i] == 0:
                 AF[row, p] = A[row, i]
                 p += 1
-    step = np.linalg.lstsq(AF, r, rcond=1e-12)[0]
+    # A_F has full column rank at a degraded optimum unless an arm is singular: then the
+    # normal equations (Cholesky) are exact and cheap; else the minimum-norm step (SVD)
+    G = AF.T @ AF
+    g = AF.T @ r
+    idx = np.arange(k)
+    L = np.empty((k, k))
+    step = np.empty(k)
+    scale = 0.0
+    for i in range(k):
+        scale = max(scale, G[i, i])
+    ok = _cholesky_solve(G, g, idx, k, L, step)
+    if ok:  # well conditioned enough for the squared system (else the SVD decides)
+        for i in range(k):
+            ok = ok and L[i, i] * L[i, i] > 1e-10 * scale
+    if not ok:
+        step = np.linalg.lstsq(AF, r, rcond=1e-12)[0]
     p = 0
     for i in range(n):
         if side[i] == 0:

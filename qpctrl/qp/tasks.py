@@ -105,9 +105,3 @@ class RedundantRateTask:
         A[:] = 0.0
         A[0, self.joint_index[0]] = 1.0
         A[1, 7 + self.joint_index[1]] = 1.0
-
-    def compute_rows(self, rates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(A (2, 14), b (2,))`` for redundant-joint rates (2,) [rad/s]."""
-        A = np.zeros((2, 14))
-        self.fill_jacobian(A)
-        return A, np.asarray(rates, dtype=float).copy()
