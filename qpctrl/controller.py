@@ -211,6 +211,7 @@ class Tick:
 _RANK_TOL = 1e-9
 # the outcome of a tick solved by solve_direct (no back-end call)
 _DIRECT = SolveResult(None, "ok", 0, "direct")
+_DEGRADED_DIRECT = SolveResult(None, "ok", 0, "direct+bounded-lsq")
 # no external solver is given a problem with an entry beyond this (the compiled paths take any
 # finite value; OSQP raises above 1e30, and scaling that far loses every digit of the answer)
 _MAX_ENTRY = 1e12
@@ -743,7 +744,17 @@ class Controller:
         A, packed, n = prob.A, prob.packed, prob.n
         m1 = ends[0]
         direct = self.direct_solve
-        staged = self._level1_optimum(prob, m1) if direct else None
+        staged = None
+        if direct:  # both stages in one compiled call when the direct solve takes the second
+            x1 = np.empty(n)
+            done = kernel.solve_degraded(A, packed, ends, _RANK_TOL, x1, self._active_set,
+                                         self._warm_active_set, qdot, res)
+            self._warm_active_set = done != 0
+            if done == 1:
+                return _DEGRADED_DIRECT, True
+            if done == -1:  # level 1's optimum found; the back-end takes the second stage
+                packed[:, n:n + m1] = qdot[:m1]  # the original targets back, then staged again
+                staged, direct = (x1, 0), False
         if staged is None:  # level 1 reachable (a singular arm), or the back-end goes first
             result = self._solve_backend(prob)
             if result.x is None or not kernel.finish(A, packed, ends, result.x, qdot, res):

@@ -741,3 +741,48 @@ def _polish(A, b, lb, ub, x, side):
             x[i] = min(max(x[i] + step[p], lb[i]), ub[i])
             p += 1
     return 1
+
+
+@_jit
+def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res):
+    """A tick whose level 1 is out of reach, in two stages, in one call.
+
+    Level 1's optimum ``x1`` within the bounds (:func:`bounded_lsq`), then the whole hierarchy
+    by :func:`solve_direct` with level 1's targets replaced by ``A_1 x1`` (reachable), so that
+    the lower levels are optimised only inside level 1's optimal set; the targets are put back
+    and ``res`` is against them. Returns 1 when ``qdot`` holds that answer; 0 when level 1 is
+    reachable after all (the direct solve declined a singular arm) or the bounded solve failed;
+    -1 when ``x1`` holds level 1's optimum but the second stage needs the back-end: ``packed``
+    then holds the staged targets and ``qdot[:level_ends[0]]`` the original ones.
+    """
+    m, n = A.shape
+    m1 = level_ends[0]
+    b = packed[1, n:]
+    steps = bounded_lsq(A[:m1], b[:m1].copy(), packed[0, :n], packed[1, :n], x1, side, warm)
+    if steps < 0:
+        return 0
+    r2 = 0.0
+    big = 1.0
+    t = np.empty(m1)
+    for i in range(m1):
+        s = 0.0
+        for j in range(n):
+            s += A[i, j] * x1[j]
+        t[i] = s
+        r2 += (s - b[i]) * (s - b[i])
+        big = max(big, abs(b[i]))
+    if math.sqrt(r2) <= 1e-12 * big:
+        return 0
+    saved = b[:m1].copy()
+    for i in range(m1):
+        packed[0, n + i] = t[i]
+        packed[1, n + i] = t[i]
+    if solve_direct(A, packed, level_ends, rank_tol, qdot, res):
+        for i in range(m1):
+            packed[0, n + i] = saved[i]
+            packed[1, n + i] = saved[i]
+        _residuals(A, packed[1, n:], level_ends, qdot, res)
+        return 1
+    for i in range(m1):
+        qdot[i] = saved[i]
+    return -1
