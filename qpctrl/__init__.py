@@ -26,6 +26,7 @@ from .robot import (
     known_models,
     load_robot,
 )
+from .selfmotion import SelfMotionMap, auto_redundant_joint, self_motion_map, suggest_target
 
 __version__ = "0.1.0"
 
@@ -44,8 +45,12 @@ __all__ = [
     "QpctrlError",
     "SingularFamily",
     "SingularityReport",
+    "SelfMotionMap",
     "SolverNotAvailable",
     "TaskFileError",
+    "auto_redundant_joint",
     "known_models",
     "load_robot",
+    "self_motion_map",
+    "suggest_target",
 ]

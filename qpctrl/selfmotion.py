@@ -1,0 +1,860 @@
+"""The self-motion map of a stopped arm: where its redundant joint can go with the hand held still.
+
+A 7-DOF arm holding its hand pose fixed has a one-dimensional set of configurations, its
+*self-motion manifold*. :func:`self_motion_map` samples it for one arm, ordered along the manifold,
+and for every sample gives the redundant joint's value, the manipulability w, the distance to the
+joint limits and the clearance to the other arm and the object (the capsule geometry of the
+rehearsal check, :mod:`qpctrl.teleop.safety`). The samples that can be reached from the current
+configuration without crossing a joint limit or a collision are marked; :meth:`SelfMotionMap.best`
+picks the nearest of them with a required w.
+
+Two independent methods compute the map:
+
+* ``closed_form`` (the fast path, used for the PA10 geometry): with a spherical shoulder and a
+  spherical wrist the hand pose fixes the shoulder-wrist distance, hence the elbow angle E1, and the
+  elbow swivels on a circle about the shoulder-wrist line. Every sample is solved exactly from its
+  swivel angle psi (sign branches of S2, E1 and W1 kept from the current configuration), the whole
+  manifold at once with numpy; the samples are spaced evenly in joint-space arc length.
+* ``continuation`` (any 7-DOF arm; the cross-check): predictor-corrector continuation along the
+  null vector of the 6 x 7 hand Jacobian, with a Gauss-Newton corrector (minimum-norm steps) back onto
+  the hand pose, parametrised by arc length in joint space, so it passes through the turning points
+  where the redundant joint reverses. It stops at the first blocked sample each way, or when the
+  loop closes.
+
+Arc length is the Euclidean norm of joint increments over the arm's seven joints [rad]. The elbow
+E1 never moves in a self-motion of this arm (it is fixed by the hand pose), so it cannot be the
+redundant joint.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import pinocchio as pin
+
+from ._validate import as_finite_array, check_choice, positive_float
+from .cooperative import cooperative_kinematics, nominal_grasp
+from .description import OBJECT
+from .errors import InvalidInput
+from .robot import JOINTS, DualArm, SingularFamily
+from .teleop.safety import _CAPSULE_RADII, _SKELETON, SafetyLimits, check_path, point_box_distance
+
+__all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target",
+           "auto_redundant_joint", "REDUNDANT_CANDIDATES", "METHODS"]
+
+_log = logging.getLogger("qpctrl")
+
+REDUNDANT_CANDIDATES = ("S1", "S2", "S3", "E2", "W1", "W2")  # E1 never moves in a self-motion
+METHODS = ("auto", "closed_form", "continuation")
+_TWO_PI = 2.0 * math.pi
+
+
+# ----------------------------------------------------------------------------------------------
+# The result
+
+
+@dataclass
+class SelfMotionMap:
+    """One arm's self-motion, sampled along the manifold (one entry per sample).
+
+    Attributes:
+        arm: 0 for arm 1 (right), 1 for arm 2 (left).
+        joint: the redundant joint's name without prefix (``"S3"``).
+        angle: (N,) the redundant joint's value [rad] (continuous along the samples).
+        q: (N, 7) the arm's joints [rad].
+        w: (N,) manipulability of the arm [m, rad].
+        limit_margin: (N,) smallest distance of the arm's joints to a position limit [rad];
+            negative outside the limits.
+        clearance: (N,) smallest capsule gap of the whole robot to itself and the object, as the
+            rehearsal check measures it [m] (only this arm moves along the map).
+        reachable: (N,) connected to the current sample without crossing a sample whose limit
+            margin or clearance is below ``limits`` (the current sample itself always is).
+        s: (N,) joint-space arc length from the first sample [rad].
+        index: the current configuration's sample (``q[index]`` is the given configuration).
+        closed: True when the samples form a closed loop (the last joins the first).
+        q_full: (14,) the configuration the map was made at [rad].
+        family: the singular family the arm is nearest at ``q_full`` (:meth:`DualArm.singularity`).
+        limits: the thresholds that define ``reachable`` (the rehearsal's).
+        method: ``"closed_form"`` or ``"continuation"``.
+        elapsed: time spent making the map [s].
+    """
+
+    arm: int
+    joint: str
+    angle: np.ndarray
+    q: np.ndarray
+    w: np.ndarray
+    limit_margin: np.ndarray
+    clearance: np.ndarray
+    reachable: np.ndarray
+    s: np.ndarray
+    index: int
+    closed: bool
+    q_full: np.ndarray
+    family: SingularFamily
+    limits: SafetyLimits = field(default_factory=SafetyLimits)
+    method: str = "closed_form"
+    elapsed: float = 0.0
+
+    def __len__(self) -> int:
+        return len(self.angle)
+
+    @property
+    def length(self) -> float:
+        """Total arc length of the samples [rad] (for a closed loop, including the closing step)."""
+        if self.closed and len(self.s) > 1:
+            return float(self.s[-1] + np.linalg.norm(self.q[0] - self.q[-1]))
+        return float(self.s[-1]) if len(self.s) else 0.0
+
+    @property
+    def blocked_by_limits(self) -> np.ndarray:
+        """(N,) bool: samples closer to a joint limit than ``limits.joint_margin``."""
+        return self.limit_margin < self.limits.joint_margin
+
+    @property
+    def blocked_by_collision(self) -> np.ndarray:
+        """(N,) bool: samples with a clearance below ``limits.clearance``."""
+        return self.clearance < self.limits.clearance
+
+    def path_length(self) -> np.ndarray:
+        """(N,) arc length from the current sample to every sample, along the manifold [rad].
+
+        On a closed, entirely reachable loop the shorter way round counts.
+        """
+        d = np.abs(self.s - self.s[self.index])
+        if self.closed and bool(np.all(self.reachable)):
+            d = np.minimum(d, self.length - d)
+        return d
+
+    def turning_points(self) -> np.ndarray:
+        """Indices where the redundant joint's value reverses along the samples."""
+        da = np.diff(self.angle)
+        nz = np.flatnonzero(np.abs(da) > 1e-12)
+        flips = nz[1:][np.sign(da[nz[1:]]) != np.sign(da[nz[:-1]])]
+        return flips
+
+    def best(self, w_goal: float) -> int | None:
+        """The reachable sample nearest the current one (in path length) with ``w >= w_goal``.
+
+        Among samples equally near (within half a sample spacing, e.g. one each way), the one
+        with the most limit margin wins. None when no reachable sample reaches ``w_goal``.
+
+        Args:
+            w_goal: the required manipulability [m, rad], > 0.
+        """
+        goal = positive_float(w_goal, "w_goal")
+        ok = np.flatnonzero(self.reachable & (self.w >= goal))
+        if len(ok) == 0:
+            return None
+        d = self.path_length()[ok]
+        spacing = self.length / max(len(self) - 1, 1)
+        near = ok[d <= d.min() + 0.5 * spacing]
+        return int(near[np.argmax(self.limit_margin[near])])
+
+    def configuration(self, i: int) -> np.ndarray:
+        """The full (14,) configuration of sample ``i`` (the other arm as at ``q_full``) [rad]."""
+        if not -len(self) <= i < len(self):
+            raise InvalidInput(f"sample index must be in [0, {len(self)}), got {i}")
+        out = self.q_full.copy()
+        out[7 * self.arm: 7 * self.arm + 7] = self.q[i]
+        return out
+
+    def reachable_range(self) -> tuple[float, float]:
+        """(lowest, highest) value of the redundant joint over the reachable samples [rad]."""
+        a = self.angle[self.reachable]
+        return float(a.min()), float(a.max())
+
+
+# ----------------------------------------------------------------------------------------------
+# Geometry shared by both methods
+
+
+def _object_half_sizes() -> np.ndarray:
+    # the rehearsal check's box (qpctrl.teleop.safety.check_path): the object, 1 mm smaller
+    return np.array([OBJECT.length, OBJECT.width, OBJECT.height]) / 2 - 1e-3
+
+
+def _segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Shortest distances between segments [p0, p1] and [q0, q1], batched over the first axis.
+
+    All arguments broadcast to (N, 3); returns (N,) [m]. Closest points by clamping the
+    unconstrained line-line solution to the segments and re-projecting (exact for segments).
+    """
+    p0, p1, q0, q1 = np.broadcast_arrays(p0, p1, q0, q1)
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    b = np.einsum("ij,ij->i", d1, d2)
+    c = np.einsum("ij,ij->i", d1, r)
+    f = np.einsum("ij,ij->i", d2, r)
+    eps = 1e-12
+    safe_a, safe_e = np.where(a > eps, a, 1.0), np.where(e > eps, e, 1.0)
+    denom = a * e - b * b
+    s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0, 1), 0.0)
+    t = (b * s + f) / safe_e
+    low, high = t < 0.0, t > 1.0
+    s = np.where(low, np.clip(-c / safe_a, 0, 1), np.where(high, np.clip((b - c) / safe_a, 0, 1), s))
+    t = np.clip(t, 0.0, 1.0)
+    # degenerate segments (points)
+    s = np.where(a <= eps, 0.0, s)
+    t = np.where(a <= eps, np.clip(f / safe_e, 0, 1), t)
+    t = np.where(e <= eps, 0.0, t)
+    s = np.where((e <= eps) & (a > eps), np.clip(-c / safe_a, 0, 1), s)
+    gap = p0 + d1 * s[:, None] - (q0 + d2 * t[:, None])
+    return np.sqrt(np.einsum("ij,ij->i", gap, gap))
+
+
+def _clearances(points: np.ndarray, world_T_object: np.ndarray | None,
+                moving_arm: int | None = None) -> np.ndarray:
+    """The rehearsal check's smallest capsule gap for a batch of skeletons.
+
+    Same capsules, radii, excluded pairs and object box as :func:`qpctrl.teleop.safety.check_path`
+    (the radii and skeleton are imported from it; the tests compare the two sample by sample).
+
+    Args:
+        points: (N, 2, 6, 3) skeleton points of both arms (:meth:`DualArm.skeleton_points`) [m].
+        world_T_object: (4, 4) the object's pose, or None to skip the arm-object gaps.
+        moving_arm: if given, only that arm's elbow (skeleton point 2) differs between the
+            samples (a self-motion): the gaps that do not involve it are computed once.
+
+    Returns:
+        (N,) gap [m].
+    """
+    n = points.shape[0]
+
+    def moves(arm: int, capsule: int) -> bool:
+        return moving_arm is None or (arm == moving_arm and capsule in (1, 2))
+
+    # capsule pairs: those that change along the samples (N rows each), and the others (1 row)
+    groups: dict[bool, list[tuple[np.ndarray, ...]]] = {True: [], False: []}
+    for i, (a0, a1) in enumerate(_SKELETON):
+        for j, (b0, b1) in enumerate(_SKELETON):
+            if i == 3 and j == 3:  # both grippers hold the same object apart
+                continue
+            m = moves(0, i) or moves(1, j)
+            pts = points if m else points[:1]
+            groups[m].append((pts[:, 0, a0], pts[:, 0, a1], pts[:, 1, b0], pts[:, 1, b1],
+                              np.full(len(pts), _CAPSULE_RADII[i] + _CAPSULE_RADII[j])))
+    best = np.full(n, np.inf)
+    for pairs in groups.values():
+        if pairs:
+            p0, p1, q0, q1, rad = (np.concatenate(x) for x in zip(*pairs, strict=True))
+            gap = (_segment_distances(p0, p1, q0, q1) - rad).reshape(len(pairs), -1).min(axis=0)
+            np.minimum(best, gap, out=best)
+    if world_T_object is not None:
+        half = _object_half_sizes()
+        s = np.linspace(0.0, 1.0, 12)[None, :, None]
+        for m in (True, False):
+            caps = [(arm, i) for arm in range(2) for i in range(3) if moves(arm, i) == m]
+            if not caps:  # the hand segment (3) holds the object and is not tested
+                continue
+            pts = points if m else points[:1]
+            segs = [pts[:, arm, _SKELETON[i][0]][:, None] + s * (pts[:, arm, _SKELETON[i][1]]
+                                                                 - pts[:, arm, _SKELETON[i][0]])[:, None]
+                    for arm, i in caps]
+            d = point_box_distance(np.concatenate(segs).reshape(-1, 3), world_T_object, half)
+            d = d.reshape(len(caps), len(pts), 12).min(axis=2)
+            d -= np.array([_CAPSULE_RADII[i] for _, i in caps])[:, None]
+            np.minimum(best, d.min(axis=0), out=best)
+    return best
+
+
+def _limit_margins(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    return np.min(np.minimum(qa - lower, upper - qa), axis=-1)
+
+
+def _reachable(blocked: np.ndarray, index: int) -> np.ndarray:
+    """The run of unblocked samples around ``index`` (which always counts as reachable)."""
+    n = len(blocked)
+    out = np.zeros(n, dtype=bool)
+    out[index] = True
+    i = index + 1
+    while i < n and not blocked[i]:
+        out[i] = True
+        i += 1
+    i = index - 1
+    while i >= 0 and not blocked[i]:
+        out[i] = True
+        i -= 1
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The closed form for an offset-free S-R-S arm (the PA10's DH table)
+
+
+@dataclass(frozen=True)
+class _SRSArm:
+    """One arm as an offset-free S-R-S chain in its base frame.
+
+    Orientation chain ``Rz(S1) Ry(S2) Rz(S3) Ry(E1) Rz(E2) Ry(W1) Rz(W2)``; the shoulder centre at
+    ``(0, 0, d_shoulder)``, the elbow ``upper`` further along the upper arm, the wrist centre
+    ``fore`` along the forearm; ``wrist_T_hand`` the fixed hand frame in the W2 frame.
+    """
+
+    world_T_base: np.ndarray
+    d_shoulder: float
+    upper: float
+    fore: float
+    wrist_T_hand: np.ndarray
+    wrist_T_flange: np.ndarray
+    lower: np.ndarray
+    upper_limit: np.ndarray
+
+
+@lru_cache(maxsize=8)
+def _srs_arms(urdf: str) -> tuple[_SRSArm, _SRSArm] | None:
+    """Read both arms' S-R-S parameters from the model, or None if it is not such a chain."""
+    model = pin.buildModelFromUrdf(urdf)
+    rx = {s: pin.utils.rotate("x", s * math.pi / 2) for s in (-1, 1)}
+    arms = []
+    for p in ("r_", "l_"):
+        ids = [model.getJointId(p + j) for j in JOINTS]
+        if any(model.joints[i].shortname() != "JointModelRZ" for i in ids):
+            return None
+        if any(model.parents[ids[k]] != ids[k - 1] for k in range(1, 7)):
+            return None
+        lengths = []
+        for k in range(1, 7):
+            M = model.jointPlacements[ids[k]]
+            if not np.allclose(M.rotation, rx[-1 if k % 2 == 1 else 1], atol=1e-12):
+                return None
+            if not np.allclose(M.translation[:2], 0.0, atol=1e-12):
+                return None
+            lengths.append(float(M.translation[2]))
+        if not (abs(lengths[1]) < 1e-12 and abs(lengths[3]) < 1e-12 and abs(lengths[5]) < 1e-12):
+            return None
+        data = model.createData()
+        pin.forwardKinematics(model, data, pin.neutral(model))
+        pin.updateFramePlacements(model, data)
+        world_T_base = (data.oMi[model.parents[ids[0]]] * model.jointPlacements[ids[0]]).homogeneous
+        wrist = data.oMi[ids[6]]
+        wrist_T_hand = wrist.actInv(data.oMf[model.getFrameId(p + "hand")]).homogeneous
+        wrist_T_flange = wrist.actInv(data.oMf[model.getFrameId(p + "flange")]).homogeneous
+        lo = np.array([model.lowerPositionLimit[model.idx_qs[i]] for i in ids])
+        hi = np.array([model.upperPositionLimit[model.idx_qs[i]] for i in ids])
+        arms.append(_SRSArm(world_T_base, lengths[0], lengths[2], lengths[4], wrist_T_hand,
+                            wrist_T_flange, lo, hi))
+    return arms[0], arms[1]
+
+
+def _rz(c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    n = c.shape[0]
+    R = np.zeros((n, 3, 3))
+    R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def _ry(c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    n = c.shape[0]
+    R = np.zeros((n, 3, 3))
+    R[:, 0, 0], R[:, 0, 2], R[:, 2, 0], R[:, 2, 2], R[:, 1, 1] = c, s, -s, c, 1.0
+    return R
+
+
+def _srs_fk(arm: _SRSArm, qa: np.ndarray):
+    """Batched FK in the base frame: rotations of frames 1..7, elbow and wrist centre."""
+    c, s = np.cos(qa), np.sin(qa)
+    R = np.empty((qa.shape[0], 7, 3, 3))
+    cur = _rz(c[:, 0], s[:, 0])
+    R[:, 0] = cur
+    for k in range(1, 7):
+        step = _ry(c[:, k], s[:, k]) if k % 2 == 1 else _rz(c[:, k], s[:, k])
+        cur = cur @ step
+        R[:, k] = cur
+    sh = np.array([0.0, 0.0, arm.d_shoulder])
+    elbow = sh + arm.upper * R[:, 1, :, 2]
+    wrist = elbow + arm.fore * R[:, 3, :, 2]
+    return R, sh, elbow, wrist
+
+
+def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
+    """w of a batch of arm configurations (N, 7) from the block-triangular Jacobian at the wrist."""
+    R, sh, elbow, wrist = _srs_fk(arm, qa)
+    n = qa.shape[0]
+    z, y = R[..., :, 2], R[..., :, 1]
+    axes = np.empty((n, 7, 3))
+    axes[:, 0] = np.array([0.0, 0.0, 1.0])
+    axes[:, 1] = y[:, 0]
+    axes[:, 2] = z[:, 1]
+    axes[:, 3] = y[:, 2]
+    axes[:, 4] = z[:, 3]
+    axes[:, 5] = y[:, 4]
+    axes[:, 6] = z[:, 5]
+    J = np.zeros((n, 6, 7))
+    J[:, 3:] = axes.transpose(0, 2, 1)
+    J[:, :3, :3] = np.cross(axes[:, :3], (wrist - sh)[:, None]).transpose(0, 2, 1)
+    J[:, :3, 3] = np.cross(axes[:, 3], wrist - elbow)
+    det = np.linalg.det(J @ J.transpose(0, 2, 1))
+    return np.sqrt(np.maximum(det, 0.0))
+
+
+# ----------------------------------------------------------------------------------------------
+# Continuation (any 7-DOF arm)
+
+
+def _null_vector(J: np.ndarray) -> np.ndarray:
+    return np.linalg.svd(J)[2][-1]
+
+
+def _continuation_side(robot: DualArm, q_full: np.ndarray, arm: int, direction: float, step: float,
+                       max_length: float, blocked_at, tol: float = 1e-12):
+    """Trace one way from q_full; returns the arm samples (excluding the start) and whether the
+    loop closed. Stops after the first blocked sample, at a closed loop, or at ``max_length``."""
+    sl = robot.arm_slice(arm)
+    kin = robot.kinematics(q_full)
+    target = kin.world_T_hand[arm].copy()
+    q = q_full.copy()
+    tangent = _null_vector(kin.J_hand[arm]) * direction
+    out: list[np.ndarray] = []
+    travelled, h = 0.0, step
+    closed = False
+    while travelled < max_length:
+        pred = q.copy()
+        pred[sl] += h * tangent
+        ok = False
+        for _ in range(30):
+            k = robot.kinematics(pred)
+            T = k.world_T_hand[arm]
+            err = np.concatenate([T[:3, 3] - target[:3, 3], pin.log3(T[:3, :3] @ target[:3, :3].T)])
+            if np.linalg.norm(err) < tol:
+                ok = True
+                break
+            J = k.J_hand[arm]
+            pred[sl] -= J.T @ np.linalg.solve(J @ J.T, err)  # Gauss-Newton, minimum norm
+        if not ok or np.linalg.norm(pred[sl] - q[sl]) > 1.5 * h:
+            h *= 0.5
+            if h < 1e-6 * step:
+                _log.warning("self-motion continuation stalled after %.3f rad", travelled)
+                break
+            continue
+        travelled += float(np.linalg.norm(pred[sl] - q[sl]))
+        new_t = _null_vector(robot.kinematics(pred).J_hand[arm])
+        tangent = new_t if new_t @ tangent >= 0 else -new_t
+        q = pred
+        out.append(q[sl].copy())
+        h = step
+        if blocked_at(q):
+            break
+        if travelled > 4 * step and np.linalg.norm(q[sl] - q_full[sl]) < 1.01 * step:
+            closed = True  # the next step would pass the start again
+            break
+    return out, closed
+
+
+# ----------------------------------------------------------------------------------------------
+# Public API
+
+
+def _check_arm(arm: object) -> int:
+    if arm not in (0, 1) or isinstance(arm, bool):
+        raise InvalidInput(f"arm must be 0 (arm 1, right) or 1 (arm 2, left), got {arm!r}")
+    return int(arm)  # type: ignore[call-overload]
+
+
+def _check_joint(joint: object) -> str:
+    if joint == "E1":
+        raise InvalidInput("joint 'E1' cannot be the redundant joint: the elbow does not move in a "
+                           f"self-motion; accepted values: {', '.join(REDUNDANT_CANDIDATES)}")
+    return check_choice(joint, REDUNDANT_CANDIDATES, "joint")
+
+
+def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
+                    step: float = math.radians(1.0), *, world_T_object: object | None = None,
+                    check_object: bool = True, limits: SafetyLimits | None = None,
+                    method: str = "auto", max_length: float = 40.0) -> SelfMotionMap:
+    """The self-motion of arm ``arm`` at ``q`` with its hand pose held fixed.
+
+    Args:
+        robot: the dual-arm model.
+        q: (14,) configuration [rad].
+        arm: 0 (arm 1, right) or 1 (arm 2, left).
+        joint: the redundant joint (S1, S2, S3, E2, W1 or W2; E1 never moves in a self-motion).
+        step: largest joint-space arc length between samples [rad] (default 1 deg).
+        world_T_object: (4, 4) the held object's pose [m]; by default the object of the nominal
+            grasp as carried at ``q`` (what the rehearsal check uses).
+        check_object: include the arm-object gaps in ``clearance``.
+        limits: thresholds that block a sample (default: the rehearsal's
+            :class:`~qpctrl.teleop.safety.SafetyLimits`: 2 deg of joint margin, 10 mm clearance).
+        method: ``"auto"`` (closed form where the arm is an offset-free S-R-S chain, such as the
+            PA10, else continuation), ``"closed_form"`` or ``"continuation"``.
+        max_length: continuation only: longest arc traced each way [rad].
+
+    Returns:
+        The :class:`SelfMotionMap`.
+
+    Raises:
+        InvalidInput: bad ``q``, ``arm``, ``joint``, ``step`` or ``method``; ``closed_form`` asked
+            for an arm that is not an S-R-S chain; the arm exactly at family A (E1 = 0).
+    """
+    t0 = time.perf_counter()
+    qv = robot.check_q(q)
+    a = _check_arm(arm)
+    j = JOINTS.index(_check_joint(joint))
+    h = positive_float(step, "step")
+    if h > 0.2:
+        raise InvalidInput(f"step must be at most 0.2 rad (about 11 deg), got {h}")
+    method = check_choice(method, METHODS, "method")
+    lim = limits or SafetyLimits()
+    if world_T_object is None and check_object:
+        grasp = nominal_grasp(robot)  # before robot.kinematics(qv): both use the robot's state
+        T_obj: np.ndarray | None = cooperative_kinematics(robot.kinematics(qv),
+                                                          grasp).world_T_object.copy()
+    elif check_object:
+        T_obj = as_finite_array(world_T_object, (4, 4), "world_T_object")
+    else:
+        T_obj = None
+    family = robot.singularity(qv)[a].family
+
+    srs = _srs_arms(str(robot.path)) if method != "continuation" else None
+    result = None
+    if srs is not None:
+        result = _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs[a], family)
+    if result is None:
+        if method == "closed_form":
+            raise InvalidInput("method 'closed_form' needs an offset-free S-R-S arm (spherical "
+                               "shoulder and wrist, the PA10's DH table); accepted values: "
+                               f"{', '.join(METHODS)}")
+        result = _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length)
+    result.elapsed = time.perf_counter() - t0
+    _log.debug("self-motion map of arm %d (%s): %d samples, %s, %.2f ms", a + 1, joint,
+               len(result), result.method, 1e3 * result.elapsed)
+    return result
+
+
+def _skeletons(robot: DualArm, q_full: np.ndarray, arm: int, elbows: np.ndarray) -> np.ndarray:
+    """(N, 2, 6, 3) skeleton points: only the moving arm's elbow changes in a self-motion."""
+    pts = robot.skeleton_points(q_full)
+    out = np.broadcast_to(pts, (len(elbows),) + pts.shape).copy()
+    out[:, arm, 2] = elbows
+    return out
+
+
+class _SwivelSolver:
+    """Closed-form self-motion of an S-R-S arm at one hand pose: q as a function of the swivel psi.
+
+    The wrist centre ``wc`` and the shoulder centre ``sh`` are fixed by the hand pose, so the
+    elbow lies on a circle about the line ``sh -> wc``; psi is its angle from the current elbow.
+    S2, S1 follow from the upper arm's direction, S3 from the forearm's direction in the frame
+    after S2, E1 is constant, and E2, W1, W2 are the ZYZ angles of the rest of the hand rotation.
+    """
+
+    def __init__(self, arm: _SRSArm, qa: np.ndarray) -> None:
+        self.arm = arm
+        R, sh, elbow, wrist = _srs_fk(arm, qa[None])
+        self.R_wrist = R[0, 6]
+        self.sh, self.wc = sh, wrist[0]
+        D = self.wc - sh
+        dist = float(np.linalg.norm(D))
+        self.u = D / dist
+        L1, L2 = arm.upper, arm.fore
+        a = (L1 * L1 - L2 * L2 + dist * dist) / (2 * dist)
+        self.centre = sh + a * self.u
+        self.radius = math.sqrt(max(L1 * L1 - a * a, 0.0))
+        if self.radius < 1e-9 or abs(math.sin(qa[3])) < 1e-9:
+            raise InvalidInput("the arm is exactly at family A (E1 = 0, elbow stretched): its "
+                               "self-motion is not one-dimensional there; move E1 off 0 first")
+        v1 = elbow[0] - self.centre
+        v1 -= (v1 @ self.u) * self.u
+        self.v1 = v1 / np.linalg.norm(v1)
+        self.v2 = np.cross(self.u, self.v1)
+        self.e1 = float(qa[3])
+        self.sgn_s2 = 1.0 if qa[1] >= 0 else -1.0
+        self.sgn_e1 = 1.0 if math.sin(qa[3]) >= 0 else -1.0
+        self.sgn_w1 = 1.0 if qa[5] >= 0 else -1.0
+        self.q0 = qa.copy()
+        q_psi0, _ = self.wrapped(np.zeros(1))
+        self.offset = self.q0 - q_psi0[0]  # 2 pi k per joint when the closed form reproduces q
+
+    def wrapped(self, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Joint values (N, 7) in (-pi, pi] and elbow positions (N, 3) at swivel angles psi [rad]."""
+        arm = self.arm
+        cp, sp = np.cos(psi)[:, None], np.sin(psi)[:, None]
+        e = self.centre + self.radius * (cp * self.v1 + sp * self.v2)
+        d = (e - self.sh) * (1.0 / arm.upper)
+        f = (self.wc - e) * (1.0 / arm.fore)
+        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+        g2 = self.sgn_s2
+        rho = np.hypot(dx, dy)
+        s2 = np.arctan2(g2 * rho, dz)
+        s1 = np.arctan2(g2 * dy, g2 * dx)
+        c1, n1, c2, n2 = np.cos(s1), np.sin(s1), np.cos(s2), np.sin(s2)
+        # columns of Rz(S1) Ry(S2): a = (c1 c2, n1 c2, -n2), b = (-n1, c1, 0), d
+        flx = c1 * c2 * fx + n1 * c2 * fy - n2 * fz
+        fly = -n1 * fx + c1 * fy
+        g = self.sgn_e1
+        s3 = np.arctan2(g * fly, g * flx)
+        c3, n3 = np.cos(s3), np.sin(s3)
+        ce, se = math.cos(self.e1), math.sin(self.e1)
+        xw, yw, zw = self.R_wrist[:, 0], self.R_wrist[:, 1], self.R_wrist[:, 2]
+        a_z = c1 * c2 * zw[0] + n1 * c2 * zw[1] - n2 * zw[2]  # a . z_w
+        b_z = -n1 * zw[0] + c1 * zw[1]
+        d_z = d @ zw
+        # R_04 = Rz(S1) Ry(S2) Rz(S3) Ry(E1): x4 = ce (c3 a + n3 b) - se d, y4 = -n3 a + c3 b, z4 = f
+        r02 = ce * (c3 * a_z + n3 * b_z) - se * d_z
+        r12 = -n3 * a_z + c3 * b_z
+        r20, r21, r22 = f @ xw, f @ yw, f @ zw
+        h = self.sgn_w1
+        w1 = np.arctan2(h * np.hypot(r02, r12), r22)
+        e2 = np.arctan2(h * r12, h * r02)
+        w2 = np.arctan2(h * r21, -h * r20)
+        q = np.stack([s1, s2, s3, np.full_like(psi, self.e1), e2, w1, w2], axis=1)
+        return q, e
+
+    def turn(self, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """One full turn of psi from the current configuration, unwrapped (continuous from q),
+        spaced evenly by at most ``step`` of joint-space arc length [rad].
+
+        Returns:
+            (q (n + 1, 7), elbow (n + 1, 3)); the last sample is psi = 2 pi (the first again, up
+            to the joints' winding by multiples of 2 pi).
+        """
+        t = np.linspace(0.0, _TWO_PI, 257)
+        qw, _ = self.wrapped(t)
+        fine = 0.5 * step
+        for _ in range(8):  # subdivide the intervals that are coarse in joint space
+            dq = np.remainder(np.diff(qw, axis=0) + math.pi, _TWO_PI) - math.pi
+            seg = np.sqrt(np.einsum("ij,ij->i", dq, dq))
+            coarse = np.flatnonzero(seg > fine)
+            if len(coarse) == 0:
+                break
+            k = np.minimum(np.ceil(seg[coarse] / fine).astype(int), 64)
+            rep = np.repeat(coarse, k - 1)
+            first = np.repeat(np.cumsum(k - 1) - (k - 1), k - 1)  # start of each run in rep
+            frac = (np.arange(len(rep)) - first + 1) / np.repeat(k, k - 1)
+            new_t = t[rep] + frac * (t[rep + 1] - t[rep])
+            new_q, _ = self.wrapped(new_t)
+            t = np.concatenate([t, new_t])
+            order = np.argsort(t, kind="stable")
+            t, qw = t[order], np.concatenate([qw, new_q])[order]
+        dq = np.remainder(np.diff(qw, axis=0) + math.pi, _TWO_PI) - math.pi
+        q_fine = np.empty_like(qw)
+        q_fine[0] = self.q0
+        q_fine[1:] = self.q0 + np.cumsum(dq, axis=0)
+        s = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", dq, dq)))])
+        n = max(int(math.ceil(s[-1] / step)), 4)
+        t_s = np.interp(np.linspace(0.0, s[-1], n + 1), s, t)
+        t_s[0], t_s[-1] = 0.0, _TWO_PI
+        q_s, elbow = self.wrapped(t_s)
+        left = np.clip(np.searchsorted(t, t_s, side="right") - 1, 0, len(t) - 1)
+        jump = np.remainder(q_s - qw[left] + math.pi, _TWO_PI) - math.pi
+        q_s = q_fine[left] + jump
+        q_s[0] = self.q0
+        return q_s, elbow
+
+
+def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMotionMap | None:
+    qa = qv[7 * a: 7 * a + 7].copy()
+    solver = _SwivelSolver(srs_arm, qa)
+    if np.max(np.abs(solver.offset - np.round(solver.offset / _TWO_PI) * _TWO_PI)) > 1e-7:
+        _log.info("self-motion map: the closed form does not reproduce arm %d's configuration; "
+                  "using continuation", a + 1)
+        return None
+    q_turn, elbows = solver.turn(h)
+    n = len(q_turn) - 1
+    winding = q_turn[-1] - q_turn[0]
+    loop = q_turn[:n]
+    # Everything but the joint values is periodic in psi: one turn of clearance and w serves all.
+    world_elbows = elbows[:n] @ srs_arm.world_T_base[:3, :3].T + srs_arm.world_T_base[:3, 3]
+    clear_loop = _clearances(_skeletons(robot, qv, a, world_elbows), T_obj, moving_arm=a)
+    w_loop = _srs_manipulability(srs_arm, loop)
+    lower, upper = robot.lower[7 * a: 7 * a + 7], robot.upper[7 * a: 7 * a + 7]
+    closed = bool(np.max(np.abs(winding)) < 1e-6)
+    if closed:
+        qs, w, clearance, index = loop, w_loop, clear_loop, 0
+        margin = _limit_margins(qs, lower, upper)
+        blocked = (margin < lim.joint_margin) | (clearance < lim.clearance)
+        others = blocked.copy()
+        others[0] = False  # the current sample (index 0) always counts as reachable
+        if np.any(others):
+            # cut the loop in the middle of the part beyond the first blocked sample each way
+            fwd = int(np.argmax(others))
+            back = n - 1 - int(np.argmax(others[::-1]))
+            start = ((fwd + back) // 2 + 1) % n
+            closed = False  # the samples now run from one blocked part to the other
+        else:
+            start = n - n // 2  # the current sample in the middle
+        order = np.roll(np.arange(n), -start)
+        qs, w, clearance, margin, blocked = (x[order] for x in (qs, w, clearance, margin, blocked))
+        index = int(np.flatnonzero(order == 0)[0])
+    else:
+        # A helix: some joints gain 2 pi per turn (typically S3 and E2), so the manifold in joint
+        # space goes on; the joint limits end it. Tile five turns, find the reachable run, keep
+        # one turn around it (or the run, if longer).
+        tiles = range(-2, 3)
+        allq = np.concatenate([loop + k * winding for k in tiles])
+        allw, allc = np.tile(w_loop, 5), np.tile(clear_loop, 5)
+        allm = _limit_margins(allq, lower, upper)
+        allb = (allm < lim.joint_margin) | (allc < lim.clearance)
+        i0 = 2 * n
+        run = np.flatnonzero(_reachable(allb, i0))
+        lo, hi = int(run[0]), int(run[-1])
+        if hi - lo + 1 < n:
+            start = min(max((lo + hi + 1) // 2 - n // 2, 0), 4 * n)
+            stop = start + n
+        else:
+            start, stop = max(lo - 1, 0), min(hi + 2, 5 * n)
+        sel = slice(start, stop)
+        qs, w, clearance, margin, blocked = allq[sel], allw[sel], allc[sel], allm[sel], allb[sel]
+        index = i0 - start
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
+    return SelfMotionMap(arm=a, joint=JOINTS[j], angle=qs[:, j].copy(), q=qs, w=w,
+                         limit_margin=margin, clearance=clearance,
+                         reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
+                         q_full=qv.copy(), family=family, limits=lim, method="closed_form")
+
+
+def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> SelfMotionMap:
+    sl = robot.arm_slice(a)
+    lower, upper = robot.lower[sl], robot.upper[sl]
+
+    def clearance_of(q: np.ndarray) -> float:
+        return check_path(robot, q[None], T_obj, limits=lim).min_clearance
+
+    def blocked_at(q: np.ndarray) -> bool:
+        return bool(_limit_margins(q[sl], lower, upper) < lim.joint_margin
+                    or clearance_of(q) < lim.clearance)
+
+    fwd, closed = _continuation_side(robot, qv, a, +1.0, h, max_length, blocked_at)
+    back: list[np.ndarray] = []
+    if not closed:
+        back, _ = _continuation_side(robot, qv, a, -1.0, h, max_length, blocked_at)
+    qs = np.array(back[::-1] + [qv[sl].copy()] + fwd)
+    index = len(back)
+    full = np.tile(qv, (len(qs), 1))
+    full[:, sl] = qs
+    w = np.array([robot.manipulability(x)[a] for x in full])
+    clearance = np.array([clearance_of(x) for x in full])
+    margin = _limit_margins(qs, lower, upper)
+    blocked = (margin < lim.joint_margin) | (clearance < lim.clearance)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
+    return SelfMotionMap(arm=a, joint=JOINTS[j], angle=qs[:, j].copy(), q=qs, w=w,
+                         limit_margin=margin, clearance=clearance,
+                         reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
+                         q_full=qv.copy(), family=family, limits=lim, method="continuation")
+
+
+def suggest_target(smap: SelfMotionMap, w_goal: float) -> tuple[np.ndarray | None, str]:
+    """The configuration the ghost should move to, or None and why not.
+
+    Args:
+        smap: a map from :func:`self_motion_map`.
+        w_goal: the manipulability to reach, usually the threshold plus a margin [m, rad].
+
+    Returns:
+        ``(q, message)``: q (14,) [rad] of :meth:`SelfMotionMap.best`, or None when no reachable
+        sample reaches ``w_goal``; the message says where the target is, or (when None) the best
+        w the arm can reach, the nearest singular family and what to try instead.
+    """
+    i = smap.best(w_goal)
+    name = f"arm {smap.arm + 1} {smap.joint}"
+    if i is not None:
+        a0, a1 = smap.angle[smap.index], smap.angle[i]
+        return smap.configuration(i), (
+            f"{name}: move from {a0:+.3f} to {a1:+.3f} rad ({math.degrees(a1 - a0):+.1f} deg, "
+            f"{smap.path_length()[i]:.2f} rad of self-motion) for w = {smap.w[i]:.3f} "
+            f">= {w_goal:.3f}")
+    reach = np.flatnonzero(smap.reachable)
+    k = reach[np.argmax(smap.w[reach])]
+    fam = smap.family
+    blocked = []
+    if np.any(smap.blocked_by_limits & ~smap.reachable):
+        blocked.append("joint limits")
+    if np.any(smap.blocked_by_collision & ~smap.reachable):
+        blocked.append("collisions")
+    why = f"; the self-motion is cut by {' and '.join(blocked)}" if blocked else ""
+    return None, (
+        f"{name}: no reachable self-motion reaches w = {w_goal:.3f} (best {smap.w[k]:.3f} at "
+        f"{smap.joint} = {smap.angle[k]:+.3f} rad){why}. Nearest singular family {fam.name} "
+        f"({fam.value}); S3 self-motion escapes it: {fam.s3_escape}. Try the other arm's "
+        "redundant joint, or lower the object.")
+
+
+@dataclass(frozen=True)
+class JointChoice:
+    """Outcome of :func:`auto_redundant_joint`.
+
+    Attributes:
+        joint: the chosen redundant joint (``"S3"``...).
+        reason: one sentence saying why.
+        best_w: per candidate, the highest w reachable by driving that joint [m, rad].
+        reaches_goal: per candidate, whether that w is at least ``w_goal``.
+    """
+
+    joint: str
+    reason: str
+    best_w: dict[str, float]
+    reaches_goal: dict[str, bool]
+
+
+def _driven_run(smap: SelfMotionMap) -> np.ndarray:
+    """Reachable samples that driving the map's joint can pass: between its turning points."""
+    run = smap.reachable.copy()
+    turns = smap.turning_points()
+    i0 = smap.index
+    for t in turns:
+        if t > i0:
+            run[t + 1:] = False
+        elif t < i0:
+            run[:t] = False
+    return run
+
+
+def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
+                         candidates: tuple[str, ...] = REDUNDANT_CANDIDATES,
+                         step: float = math.radians(1.0), **kwargs) -> JointChoice:
+    """Pick the redundant joint for arm ``arm`` at ``q`` that leads to the best w.
+
+    The self-motion itself is the same whichever joint drives it; what differs is how far a rate
+    command on joint j can drive it: only until j reverses (a turning point, where the null
+    vector's j-th component vanishes and the other joints' rates grow without bound). So for each
+    candidate the highest w over the reachable samples between its turning points counts; ties
+    go to the candidate that reaches ``w_goal`` with the shortest self-motion, then to S3.
+
+    Args:
+        robot, q, arm: as for :func:`self_motion_map`.
+        w_goal: the manipulability wanted [m, rad].
+        candidates: joints to consider (E1 is refused).
+        step, kwargs: passed to :func:`self_motion_map`.
+
+    Returns:
+        A :class:`JointChoice`.
+    """
+    goal = positive_float(w_goal, "w_goal")
+    if not candidates:
+        raise InvalidInput(f"candidates must name at least one of {', '.join(REDUNDANT_CANDIDATES)}")
+    names = [_check_joint(c) for c in candidates]
+    base = self_motion_map(robot, q, arm, names[0], step, **kwargs)
+    best_w: dict[str, float] = {}
+    reach: dict[str, bool] = {}
+    dist: dict[str, float] = {}
+    for name in names:
+        jj = JOINTS.index(name)
+        m = SelfMotionMap(**{**base.__dict__, "joint": name, "angle": base.q[:, jj].copy()})
+        run = _driven_run(m)
+        w = np.where(run, m.w, -np.inf)
+        best_w[name] = float(w.max())
+        ok = run & (m.w >= goal)
+        reach[name] = bool(ok.any())
+        dist[name] = float(m.path_length()[ok].min()) if ok.any() else math.inf
+
+    def key(n: str) -> tuple:
+        return (-best_w[n] if not reach[n] else 0.0, dist[n], n != "S3")
+
+    choice = min(names, key=key) if any(reach.values()) else max(names, key=lambda n: best_w[n])
+    if reach[choice]:
+        reason = (f"arm {arm + 1}: {choice} reaches w >= {goal:.3f} after {dist[choice]:.2f} rad of "
+                  f"self-motion (best w {best_w[choice]:.3f} before it turns back)")
+    else:
+        reason = (f"arm {arm + 1}: no joint reaches w = {goal:.3f}; {choice} gets highest, "
+                  f"w = {best_w[choice]:.3f} (nearest singular family {base.family.name})")
+    others = ", ".join(f"{n} {best_w[n]:.3f}" for n in names if n != choice)
+    if others:
+        reason += f"; others: {others}"
+    return JointChoice(choice, reason, best_w, reach)
