@@ -844,13 +844,13 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
         reach[name] = bool(ok.any())
         dist[name] = float(m.path_length()[ok].min()) if ok.any() else math.inf
 
-    def key(n: str) -> tuple:
-        return (-best_w[n] if not reach[n] else 0.0, dist[n], n != "S3")
+    def key(n: str) -> tuple:  # reaching the goal first, then the shorter way (or higher w), S3
+        return (not reach[n], dist[n] if reach[n] else -best_w[n], n != "S3")
 
-    choice = min(names, key=key) if any(reach.values()) else max(names, key=lambda n: best_w[n])
+    choice = min(names, key=key)
     if reach[choice]:
         reason = (f"arm {arm + 1}: {choice} reaches w >= {goal:.3f} after {dist[choice]:.2f} rad of "
-                  f"self-motion (best w {best_w[choice]:.3f} before it turns back)")
+                  f"self-motion (highest w {best_w[choice]:.3f} before {choice} turns back or is blocked)")
     else:
         reason = (f"arm {arm + 1}: no joint reaches w = {goal:.3f}; {choice} gets highest, "
                   f"w = {best_w[choice]:.3f} (nearest singular family {base.family.name})")
