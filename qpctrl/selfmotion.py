@@ -45,7 +45,7 @@ from .robot import JOINTS, DualArm, SingularFamily
 from .teleop.safety import _CAPSULE_RADII, _SKELETON, SafetyLimits, check_path, point_box_distance
 
 __all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target",
-           "auto_redundant_joint", "REDUNDANT_CANDIDATES", "METHODS"]
+           "auto_redundant_joint", "plot_self_motion", "REDUNDANT_CANDIDATES", "METHODS"]
 
 _log = logging.getLogger("qpctrl")
 
@@ -82,6 +82,7 @@ class SelfMotionMap:
         limits: the thresholds that define ``reachable`` (the rehearsal's).
         method: ``"closed_form"`` or ``"continuation"``.
         elapsed: time spent making the map [s].
+        joint_limits: the redundant joint's position limits (lower, upper) [rad].
     """
 
     arm: int
@@ -100,6 +101,7 @@ class SelfMotionMap:
     limits: SafetyLimits = field(default_factory=SafetyLimits)
     method: str = "closed_form"
     elapsed: float = 0.0
+    joint_limits: tuple[float, float] = (-math.pi, math.pi)
 
     def __len__(self) -> int:
         return len(self.angle)
@@ -521,6 +523,8 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
                                "shoulder and wrist, the PA10's DH table); accepted values: "
                                f"{', '.join(METHODS)}")
         result = _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length)
+    k = 7 * a + j
+    result.joint_limits = (float(robot.lower[k]), float(robot.upper[k]))
     result.elapsed = time.perf_counter() - t0
     _log.debug("self-motion map of arm %d (%s): %d samples, %s, %.2f ms", a + 1, joint,
                len(result), result.method, 1e3 * result.elapsed)
@@ -836,7 +840,9 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
     dist: dict[str, float] = {}
     for name in names:
         jj = JOINTS.index(name)
-        m = SelfMotionMap(**{**base.__dict__, "joint": name, "angle": base.q[:, jj].copy()})
+        k = robot.arm_slice(base.arm).start + jj
+        m = SelfMotionMap(**{**base.__dict__, "joint": name, "angle": base.q[:, jj].copy(),
+                             "joint_limits": (float(robot.lower[k]), float(robot.upper[k]))})
         run = _driven_run(m)
         w = np.where(run, m.w, -np.inf)
         best_w[name] = float(w.max())
@@ -858,3 +864,99 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
     if others:
         reason += f"; others: {others}"
     return JointChoice(choice, reason, best_w, reach)
+
+
+# ----------------------------------------------------------------------------------------------
+# Figure
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of every run of True in ``mask``."""
+    if not mask.any():
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def plot_self_motion(smap: SelfMotionMap, threshold: float, path, w_goal: float | None = None,
+                     title: str | None = None):
+    """Write a figure of w along the self-motion, against the redundant joint and the arc length.
+
+    Top: w against the redundant joint's value [deg] (the curve folds back at turning points):
+    reachable samples solid, the rest dashed grey; the joint values where the self-motion is
+    blocked by a joint limit (red) or a collision (orange) shaded; the redundant joint's own limits
+    as vertical lines. Bottom: the same w against the signed arc length from the current sample
+    [rad] (single-valued, so the blocked intervals are exact), with the redundant joint's value on
+    the right axis. Both: the threshold, the current sample (black dot) and the best target for
+    ``w_goal`` (magenta star; default goal: the threshold).
+
+    Args:
+        smap: the map.
+        threshold: the HOLD threshold on w [m, rad].
+        path: the PNG to write.
+        w_goal: the w the target must reach (default ``threshold``).
+        title: the figure title (default: arm, joint, family, outcome).
+
+    Returns:
+        The path written, as a :class:`pathlib.Path`.
+    """
+    from pathlib import Path
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    thr = positive_float(threshold, "threshold")
+    goal = thr if w_goal is None else positive_float(w_goal, "w_goal")
+    best = smap.best(goal)
+    deg = np.degrees(smap.angle)
+    s = smap.s - smap.s[smap.index]
+    fig = Figure(figsize=(9.0, 6.6), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    top, bottom = fig.subplots(2, 1)
+    lim_runs = _runs(smap.blocked_by_limits)
+    col_runs = _runs(smap.blocked_by_collision & ~smap.blocked_by_limits)
+    shade = {"limits": ((0.85, 0.15, 0.12), lim_runs), "collision": ((1.0, 0.55, 0.0), col_runs)}
+    for label, (color, runs) in shade.items():
+        for k, (a, b) in enumerate(runs):
+            lo, hi = deg[a: b + 1].min(), deg[a: b + 1].max()
+            kw = {"label": f"blocked by {label}" if k == 0 else None}
+            top.axvspan(lo - 0.25, hi + 0.25, color=color, alpha=0.16, lw=0, **kw)
+            bottom.axvspan(s[a], s[b], color=color, alpha=0.16, lw=0, **kw)
+    for ax, x in ((top, deg), (bottom, s)):
+        reach = np.where(smap.reachable, smap.w, np.nan)
+        other = np.where(~smap.reachable, smap.w, np.nan)
+        ax.plot(x, other, color="0.55", lw=1.2, ls="--", label="not reachable")
+        ax.plot(x, reach, color=(0.10, 0.30, 0.65), lw=2.0, label="reachable")
+        ax.axhline(thr, color=(0.85, 0.1, 0.1), lw=1.0, ls=":", label=f"threshold {thr:g}")
+        if goal != thr:
+            ax.axhline(goal, color=(0.78, 0.16, 0.62), lw=0.8, ls=":", label=f"goal {goal:g}")
+        ax.plot(x[smap.index], smap.w[smap.index], "o", color="black", ms=7, label="current", zorder=5)
+        if best is not None:
+            ax.plot(x[best], smap.w[best], "*", color=(1.0, 0.25, 0.85), mec="black", ms=15,
+                    label="best target", zorder=6)
+        ax.set_ylabel("manipulability w [m, rad]")
+        ax.grid(alpha=0.3)
+        ax.set_ylim(0.0, max(0.3, float(np.nanmax(smap.w)) * 1.3))
+    # the redundant joint's own limits (the model's, not shrunk by the margin)
+    for v in smap.joint_limits:
+        top.axvline(np.degrees(v), color=(0.85, 0.15, 0.12), lw=1.2)
+    top.set_xlabel(f"{smap.joint} [deg]")
+    bottom.set_xlabel("arc length along the self-motion from the current configuration [rad]")
+    twin = bottom.twinx()
+    twin.plot(s, deg, color="0.35", lw=0.8, alpha=0.7)
+    twin.set_ylabel(f"{smap.joint} [deg] (thin line)")
+    for t in smap.turning_points():
+        twin.plot(s[t], deg[t], "v", color="0.35", ms=5)
+    top.legend(loc="upper left", fontsize=8, ncol=4)
+    if title is None:
+        fam = smap.family
+        outcome = (f"best target {smap.joint} = {deg[best]:+.1f} deg, w = {smap.w[best]:.3f}"
+                   if best is not None else
+                   f"no reachable sample reaches w = {goal:g} (best {smap.w[smap.reachable].max():.3f})")
+        title = (f"arm {smap.arm + 1}, {smap.joint} self-motion with the hand held; nearest singular "
+                 f"family {fam.name}\n{outcome}")
+    fig.suptitle(title, fontsize=9.5)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    return out

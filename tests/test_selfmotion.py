@@ -204,3 +204,19 @@ def test_limits_change_reachable(robot):
     loose = qpctrl.self_motion_map(robot, SHOULDER_STOP, 1, limits=SafetyLimits(clearance=-1.0))
     assert strict.reachable.sum() < loose.reachable.sum()
     assert np.all(loose.clearance[loose.reachable] >= -1.0)
+
+
+def test_plot_self_motion_writes_a_figure_with_the_blocked_intervals(tmp_path, stop_maps):
+    from PIL import Image
+
+    m = stop_maps["shoulder"]
+    path = qpctrl.selfmotion.plot_self_motion(m, 0.1, tmp_path / "f" / "map.png", w_goal=0.15)
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    assert img.shape[0] > 400 and img.shape[1] > 600
+    # the limit (pale red) and collision (pale orange) shadings are drawn, and the magenta star
+    pale_red = np.all(np.abs(img - [246, 216, 215]) <= 6, axis=2).sum()
+    pale_orange = np.all(np.abs(img - [255, 236, 214]) <= 6, axis=2).sum()
+    magenta = np.all(np.abs(img - [255, 64, 217]) <= 30, axis=2).sum()
+    assert pale_red > 1000 and pale_orange > 1000 and magenta > 20
+    with pytest.raises(InvalidInput, match="threshold"):
+        qpctrl.selfmotion.plot_self_motion(m, -1.0, tmp_path / "x.png")
