@@ -296,17 +296,13 @@ class _SRSArm:
 
     Orientation chain ``Rz(S1) Ry(S2) Rz(S3) Ry(E1) Rz(E2) Ry(W1) Rz(W2)``; the shoulder centre at
     ``(0, 0, d_shoulder)``, the elbow ``upper`` further along the upper arm, the wrist centre
-    ``fore`` along the forearm; ``wrist_T_hand`` the fixed hand frame in the W2 frame.
+    ``fore`` along the forearm (the hand is fixed to W2, so a fixed hand fixes the W2 frame).
     """
 
     world_T_base: np.ndarray
     d_shoulder: float
     upper: float
     fore: float
-    wrist_T_hand: np.ndarray
-    wrist_T_flange: np.ndarray
-    lower: np.ndarray
-    upper_limit: np.ndarray
 
 
 @lru_cache(maxsize=8)
@@ -333,15 +329,8 @@ def _srs_arms(urdf: str) -> tuple[_SRSArm, _SRSArm] | None:
             return None
         data = model.createData()
         pin.forwardKinematics(model, data, pin.neutral(model))
-        pin.updateFramePlacements(model, data)
         world_T_base = (data.oMi[model.parents[ids[0]]] * model.jointPlacements[ids[0]]).homogeneous
-        wrist = data.oMi[ids[6]]
-        wrist_T_hand = wrist.actInv(data.oMf[model.getFrameId(p + "hand")]).homogeneous
-        wrist_T_flange = wrist.actInv(data.oMf[model.getFrameId(p + "flange")]).homogeneous
-        lo = np.array([model.lowerPositionLimit[model.idx_qs[i]] for i in ids])
-        hi = np.array([model.upperPositionLimit[model.idx_qs[i]] for i in ids])
-        arms.append(_SRSArm(world_T_base, lengths[0], lengths[2], lengths[4], wrist_T_hand,
-                            wrist_T_flange, lo, hi))
+        arms.append(_SRSArm(world_T_base, lengths[0], lengths[2], lengths[4]))
     return arms[0], arms[1]
 
 

@@ -176,6 +176,25 @@ def test_auto_redundant_joint(robot):
         # a joint's drivable w never exceeds what the self-motion itself reaches
         m = qpctrl.self_motion_map(robot, q, 1)
         assert max(choice.best_w.values()) <= m.w[m.reachable].max() + 1e-12
+    # "reaches the goal" means: driving that joint alone (monotone in it) gets to w >= goal
+    for q, arm in ((SHOULDER_STOP, 0), (SHOULDER_STOP, 1), (DEMO_STOP, 0)):
+        choice = qpctrl.auto_redundant_joint(robot, q, arm, 0.15)
+        for name in REDUNDANT_CANDIDATES:
+            m = qpctrl.self_motion_map(robot, q, arm, joint=name)
+            found = False
+            for direction in (1, -1):
+                i, prev_step = m.index, 0.0
+                while 0 <= i + direction < len(m) and m.reachable[i + direction]:
+                    d = m.angle[i + direction] - m.angle[i]
+                    if prev_step and d * prev_step < 0:
+                        break  # the joint turns back here
+                    prev_step = d if d else prev_step
+                    i += direction
+                    if m.w[i] >= 0.15:
+                        found = True
+                        break
+            found = found or m.w[m.index] >= 0.15
+            assert found == choice.reaches_goal[name], (arm, name)
     demo = qpctrl.auto_redundant_joint(robot, DEMO_STOP, 1, 0.15)
     assert not any(demo.reaches_goal.values()) and "family A" in demo.reason
     with pytest.raises(InvalidInput, match="E1"):
@@ -192,6 +211,7 @@ def test_other_redundant_joint_same_manifold(robot, stop_maps):
     ({"joint": "E1"}, "E1"), ({"joint": "S9"}, "accepted values"), ({"arm": 2}, "arm must be"),
     ({"step": -1.0}, "step"), ({"step": 0.5}, "step"), ({"method": "magic"}, "method"),
     ({"q": np.zeros(7)}, "shape"), ({"world_T_object": np.eye(3)}, "world_T_object"),
+    ({"q": np.concatenate([SHOULDER_STOP[:10], [0.0], SHOULDER_STOP[11:]])}, "family A"),
 ])
 def test_bad_input_names_the_field(robot, kwargs, match):
     args = {"q": SHOULDER_STOP, "arm": 1, **kwargs}
