@@ -166,6 +166,24 @@ class SelfMotionMap:
         out[7 * self.arm: 7 * self.arm + 7] = self.q[i]
         return out
 
+    def path_to(self, i: int) -> np.ndarray:
+        """Full configurations (k, 14) [rad] along the self-motion from the current sample to
+        sample ``i``, both included: the joint path a rehearsal should check and follow (on a
+        closed, entirely reachable loop, the shorter way round)."""
+        n = len(self)
+        if not -n <= i < n:
+            raise InvalidInput(f"sample index must be in [0, {n}), got {i}")
+        i %= n
+        j0 = self.index
+        if self.closed and bool(np.all(self.reachable)) and abs(i - j0) > n / 2:
+            step = 1 if i < j0 else -1  # across the seam
+            idx = np.arange(j0, j0 + step * (n - abs(i - j0)) + step, step) % n
+        else:
+            idx = np.arange(j0, i + (1 if i >= j0 else -1), 1 if i >= j0 else -1)
+        out = np.tile(self.q_full, (len(idx), 1))
+        out[:, 7 * self.arm: 7 * self.arm + 7] = self.q[idx]
+        return out
+
     def reachable_range(self) -> tuple[float, float]:
         """(lowest, highest) value of the redundant joint over the reachable samples [rad]."""
         a = self.angle[self.reachable]
@@ -364,25 +382,36 @@ def _srs_fk(arm: _SRSArm, qa: np.ndarray):
     return R, sh, elbow, wrist
 
 
+def _det3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """det([a b c]) of batched 3-vectors (N, 3) -> (N,)."""
+    return np.einsum("ij,ij->i", a, np.cross(b, c))
+
+
 def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
-    """w of a batch of arm configurations (N, 7) from the block-triangular Jacobian at the wrist."""
+    """w of a batch of arm configurations (N, 7) [m, rad], from the Jacobian's block structure.
+
+    At the wrist centre the Jacobian is ``[[A, 0], [B, C]]``: A (3 x 4) the linear velocities of
+    S1..E1, B (3 x 4) their axes, C (3 x 3) the wrist axes. The Schur complement of ``A A^T`` in
+    ``J J^T`` is ``C C^T + (B n)(B n)^T`` with n the unit null vector of A, so with A's cofactor
+    vector c (``|c|^2 = det(A A^T)``, Cauchy-Binet):
+    ``w^2 = |c|^2 det(C)^2 + |adj(C) B c|^2``.
+    """
     R, sh, elbow, wrist = _srs_fk(arm, qa)
     n = qa.shape[0]
-    z, y = R[..., :, 2], R[..., :, 1]
-    axes = np.empty((n, 7, 3))
-    axes[:, 0] = np.array([0.0, 0.0, 1.0])
-    axes[:, 1] = y[:, 0]
-    axes[:, 2] = z[:, 1]
-    axes[:, 3] = y[:, 2]
-    axes[:, 4] = z[:, 3]
-    axes[:, 5] = y[:, 4]
-    axes[:, 6] = z[:, 5]
-    J = np.zeros((n, 6, 7))
-    J[:, 3:] = axes.transpose(0, 2, 1)
-    J[:, :3, :3] = np.cross(axes[:, :3], (wrist - sh)[:, None]).transpose(0, 2, 1)
-    J[:, :3, 3] = np.cross(axes[:, 3], wrist - elbow)
-    det = np.linalg.det(J @ J.transpose(0, 2, 1))
-    return np.sqrt(np.maximum(det, 0.0))
+    ez = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (n, 3))
+    axes = [ez, R[:, 0, :, 1], R[:, 1, :, 2], R[:, 2, :, 1], R[:, 3, :, 2], R[:, 4, :, 1],
+            R[:, 5, :, 2]]
+    r_sh, r_el = wrist - sh, wrist - elbow
+    A = [np.cross(axes[0], r_sh), np.cross(axes[1], r_sh), np.cross(axes[2], r_sh),
+         np.cross(axes[3], r_el)]
+    c = np.stack([_det3(A[1], A[2], A[3]), -_det3(A[0], A[2], A[3]), _det3(A[0], A[1], A[3]),
+                  -_det3(A[0], A[1], A[2])], axis=1)
+    u = sum(axes[k] * c[:, k: k + 1] for k in range(4))  # B c
+    c0, c1, c2 = axes[4], axes[5], axes[6]
+    det_c = _det3(c0, c1, c2)
+    adj_u = np.stack([_det3(u, c1, c2), _det3(c0, u, c2), _det3(c0, c1, u)], axis=1)
+    w2 = np.einsum("ij,ij->i", c, c) * det_c ** 2 + np.einsum("ij,ij->i", adj_u, adj_u)
+    return np.sqrt(np.maximum(w2, 0.0))
 
 
 # ----------------------------------------------------------------------------------------------

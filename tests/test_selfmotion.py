@@ -240,3 +240,23 @@ def test_plot_self_motion_writes_a_figure_with_the_blocked_intervals(tmp_path, s
     assert pale_red > 1000 and pale_orange > 1000 and magenta > 20
     with pytest.raises(InvalidInput, match="threshold"):
         qpctrl.selfmotion.plot_self_motion(m, -1.0, tmp_path / "x.png")
+
+
+def test_path_to_the_target_passes_the_rehearsal_check(robot, stop_maps):
+    m = stop_maps["shoulder"]
+    i = m.best(0.15)
+    path = m.path_to(i)
+    assert len(path) == abs(i - m.index) + 1
+    np.testing.assert_array_equal(path[0], SHOULDER_STOP)
+    np.testing.assert_array_equal(path[-1], m.configuration(i))
+    assert np.max(np.linalg.norm(np.diff(path, axis=0), axis=1)) <= ONE_DEG * 1.001
+    g = nominal_grasp(robot)
+    T = cooperative_kinematics(robot.kinematics(SHOULDER_STOP), g).world_T_object.copy()
+    report = check_path(robot, path, T)
+    assert report.ok, report.summary()
+    # and a path into a blocked part is refused by the same check
+    blocked = np.flatnonzero(m.blocked_by_collision)
+    far = int(blocked[np.argmin(np.abs(blocked - m.index))])
+    assert not check_path(robot, m.path_to(far), T).ok
+    with pytest.raises(InvalidInput, match="sample index"):
+        m.path_to(len(m))
