@@ -33,6 +33,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -42,7 +43,9 @@ from .cooperative import cooperative_kinematics, nominal_grasp
 from .description import OBJECT
 from .errors import InvalidInput
 from .robot import JOINTS, DualArm, SingularFamily
-from .teleop.safety import _CAPSULE_RADII, _SKELETON, SafetyLimits, check_path, point_box_distance
+
+if TYPE_CHECKING:
+    from .teleop.safety import SafetyLimits
 
 __all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target",
            "auto_redundant_joint", "plot_self_motion", "REDUNDANT_CANDIDATES", "METHODS"]
@@ -52,6 +55,18 @@ _log = logging.getLogger("qpctrl")
 REDUNDANT_CANDIDATES = ("S1", "S2", "S3", "E2", "W1", "W2")  # E1 never moves in a self-motion
 METHODS = ("auto", "closed_form", "continuation")
 _TWO_PI = 2.0 * math.pi
+
+
+def _safety():
+    """The rehearsal check's module, :mod:`qpctrl.teleop.safety`, imported on first use so that
+    the teleoperation package may import this module without an import cycle."""
+    from .teleop import safety
+
+    return safety
+
+
+def _default_limits() -> SafetyLimits:
+    return _safety().SafetyLimits()
 
 
 # ----------------------------------------------------------------------------------------------
@@ -98,7 +113,7 @@ class SelfMotionMap:
     closed: bool
     q_full: np.ndarray
     family: SingularFamily
-    limits: SafetyLimits = field(default_factory=SafetyLimits)
+    limits: SafetyLimits = field(default_factory=_default_limits)
     method: str = "closed_form"
     elapsed: float = 0.0
     joint_limits: tuple[float, float] = (-math.pi, math.pi)
@@ -245,6 +260,9 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None,
     Returns:
         (N,) gap [m].
     """
+    safety = _safety()
+    _SKELETON, _CAPSULE_RADII = safety._SKELETON, safety._CAPSULE_RADII
+    point_box_distance = safety.point_box_distance
     n = points.shape[0]
 
     def moves(arm: int, capsule: int) -> bool:
@@ -520,7 +538,7 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
     if h > 0.2:
         raise InvalidInput(f"step must be at most 0.2 rad (about 11 deg), got {h}")
     method = check_choice(method, METHODS, "method")
-    lim = limits or SafetyLimits()
+    lim = limits or _default_limits()
     if world_T_object is None and check_object:
         grasp = nominal_grasp(robot)  # before robot.kinematics(qv): both use the robot's state
         T_obj: np.ndarray | None = cooperative_kinematics(robot.kinematics(qv),
@@ -737,7 +755,7 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
     lower, upper = robot.lower[sl], robot.upper[sl]
 
     def clearance_of(q: np.ndarray) -> float:
-        return check_path(robot, q[None], T_obj, limits=lim).min_clearance
+        return _safety().check_path(robot, q[None], T_obj, limits=lim).min_clearance
 
     def blocked_at(q: np.ndarray) -> bool:
         return bool(_limit_margins(q[sl], lower, upper) < lim.joint_margin
