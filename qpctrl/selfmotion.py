@@ -809,6 +809,11 @@ def suggest_target(smap: SelfMotionMap, w_goal: float) -> tuple[np.ndarray | Non
     if np.any(smap.blocked_by_collision & ~smap.reachable):
         blocked.append("collisions")
     why = f"; the self-motion is cut by {' and '.join(blocked)}" if blocked else ""
+    i0 = smap.index
+    if smap.blocked_by_limits[i0] or smap.blocked_by_collision[i0]:
+        why += (f"; the current configuration itself is within the margins (joint margin "
+                f"{math.degrees(smap.limit_margin[i0]):.1f} deg, clearance "
+                f"{1e3 * smap.clearance[i0]:.0f} mm), so the rehearsal check refuses any path from it")
     return None, (
         f"{name}: no reachable self-motion reaches w = {w_goal:.3f} (best {smap.w[k]:.3f} at "
         f"{smap.joint} = {smap.angle[k]:+.3f} rad){why}. Nearest singular family {fam.name} "

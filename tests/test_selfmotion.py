@@ -260,3 +260,12 @@ def test_path_to_the_target_passes_the_rehearsal_check(robot, stop_maps):
     assert not check_path(robot, m.path_to(far), T).ok
     with pytest.raises(InvalidInput, match="sample index"):
         m.path_to(len(m))
+
+
+def test_a_blocked_stop_is_reported(robot):
+    # arm 2 at the shoulder stop with a clearance demand no sample meets: nothing reachable
+    m = qpctrl.self_motion_map(robot, SHOULDER_STOP, 1, limits=SafetyLimits(clearance=0.5))
+    assert m.reachable.sum() == 1 and m.reachable[m.index]
+    assert m.best(0.05) is None or m.best(0.05) == m.index
+    q, msg = qpctrl.suggest_target(m, 0.15)
+    assert q is None and "current configuration itself" in msg and "refuses" in msg
