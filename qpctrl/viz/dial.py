@@ -165,7 +165,7 @@ class Dial:
             smap: the map (its ``q_full`` gives the frame the ring is fixed in).
             threshold: the HOLD threshold on w [m, rad] (the colour scale's amber).
             w_goal: the target's required w (default ``threshold``).
-            message: the legend's second line (default: the target, or why there is none).
+            message: the legend's last line (default: the target, or why there is none).
         """
         from ..selfmotion import suggest_target
 
