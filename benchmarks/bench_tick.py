@@ -187,7 +187,7 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         ctrl = qpctrl.Controller(robot, solver=solver, qp_path=path, direct_solve=False)
         n = ticks if solver in ("daqp", "proxqp", "quadprog", "piqp") else max(ticks // 5, 200)
         nxt = _cycle(qs)
-        label = ctrl._backend.path if path == "fast" else "generic"
+        label = ctrl.backend.path if path == "fast" else "generic"
         rows[f"Controller.step, {solver} ({label}), full tick"] = _time(
             lambda ctrl=ctrl, nxt=nxt: ctrl.step(nxt(), red), n)
         if solver == "daqp" and path == "fast":
@@ -200,9 +200,9 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
 
 
 def _lean_closed_form(robot, grasp, nxt, rates):
-    """The fast closed form fed by the controller's own kinematics pass (TickKinematics): the
+    """The fast closed form fed by the controller's own kinematics pass (TickState): the
     stick-tip Jacobians ``W(p_i) J_si`` from the spatial Jacobians with one skew product."""
-    tk = qpctrl.Controller(robot, grasp=grasp)._tk
+    tk = qpctrl.Controller(robot, grasp=grasp).state
     zero6 = np.zeros(6)
     skew = np.zeros((2, 3, 3))
     J_tip = np.empty((2, 6, 7))

@@ -17,6 +17,7 @@ from .errors import (
     SolverNotAvailable,
     TaskFileError,
 )
+from .params import ControllerParams
 from .qp import available_solvers
 from .robot import (
     DualArm,
@@ -33,6 +34,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Command",
     "Controller",
+    "ControllerParams",
     "Mode",
     "Status",
     "Tick",

@@ -8,14 +8,13 @@ Each tick solves, strictly by priority (docs/theory.md section 7), over qdot (14
     3  min ||qdot||^2                            (cooperative mode then equals J_c^+ v)
 
 ``v_r`` comes per axis of Sigma_a from internal-force control ``K_f (h_r,d - h_r)`` or from
-relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). One compiled call
-(:func:`qpctrl.qp.kernel.assemble`) writes every level from one kinematics pass; the direct
-solve (:func:`qpctrl.qp.kernel.solve_direct`) answers, exactly, every tick where level 1 can be
-met within the bounds (a saturated redundant-axis rate included), and the QP back-end every
-other tick (``Tick.solver.path`` says which). A level that cannot be met
-within the bounds is met in the least-squares sense and the tick is DEGRADED; a solver failure
-returns zero velocity with status FAILED. The returned velocity is always finite and within the
-bounds.
+relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). A tick updates one
+:class:`~qpctrl.qp.state.TickState`, lets the mode's tasks and limits write the problem
+(:func:`qpctrl.qp.build.build_problem`) and solves it (:mod:`qpctrl.qp.solving`: the direct solve,
+the two-stage degraded solve, the back-end, the fall-backs; ``Tick.solver.path`` says which
+answered). A level that cannot be met within the bounds is met in the least-squares sense, the
+levels above it stay exact, and the tick is DEGRADED; only when nothing answers is it FAILED,
+with zero velocity. The returned velocity is always finite and within the bounds.
 """
 
 from __future__ import annotations
@@ -26,30 +25,31 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
-from ._validate import as_finite_array, check_choice, nonnegative_float, positive_float
-from .cooperative import GRAVITY, Grasp, nominal_grasp
-from .description import TOOL
+from ._validate import as_finite_array, check_choice
+from .cooperative import Grasp, nominal_grasp
 from .errors import InvalidInput
+from .params import RELATIVE_MODES, ControllerParams
 from .qp import kernel
-from .qp.kinematics import TickKinematics
-from .qp.limits import VelocityBounds
-from .qp.problem import HierarchyProblem, SolveResult, save_problem
+from .qp.build import build_problem, problem_for
+from .qp.limits import JointLimits
+from .qp.problem import HierarchyProblem, save_problem
+from .qp.solving import RANK_TOL, TickSolver
 from .qp.solvers import available_solvers, make_backend
+from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import JOINTS, DualArm
 
-__all__ = ["Controller", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS", "Tick", "Status",
-           "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
+__all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
+           "Tick", "Status", "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
            "redundant_authority"]
 
 log = logging.getLogger("qpctrl")
 
-RELATIVE_MODES = ("force", "position")
 # Joints that may be the redundant axis. E1 never takes part in the PA10's self-motion.
 _REDUNDANT_CHOICES = tuple(j for j in JOINTS if j != "E1")
 
@@ -206,15 +206,6 @@ class Tick:
         return "; ".join(parts)
 
 
-# solve_direct: a row closer than this (relative to its norm) to the span of the rows above it
-# counts as dependent, and the tick goes to the back-end, which handles rank deficiency.
-_RANK_TOL = 1e-9
-# the outcome of a tick solved by solve_direct (no back-end call)
-_DIRECT = SolveResult(None, "ok", 0, "direct")
-_DEGRADED_DIRECT = SolveResult(None, "ok", 0, "direct+bounded-lsq")
-# no external solver is given a problem with an entry beyond this (the compiled paths take any
-# finite value; OSQP raises above 1e30, and scaling that far loses every digit of the answer)
-_MAX_ENTRY = 1e12
 
 _DEL_COLS = np.array([[c for c in range(7) if c != k] for k in range(7)])
 _COF_SIGN = np.array([(-1.0) ** k for k in range(7)])
@@ -247,30 +238,6 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
             names = tuple(joint_names[7 * a + k] for k in range(7) if share[k] >= threshold)
             out.append(RedundantAuthority(a, joint_names[7 * a + j], float(share[j]), names))
     return tuple(out)
-
-
-def _level_residual(A: np.ndarray, b: np.ndarray, m: int, x: np.ndarray) -> float:
-    """``||A[:m] x - b[:m]||``."""
-    r = A[:m] @ x - b[:m]
-    return math.sqrt(float(r @ r))
-
-
-def _onto_level1(A1: np.ndarray, t1: np.ndarray, lb: np.ndarray, ub: np.ndarray,
-                 x: np.ndarray) -> np.ndarray | None:
-    """``x`` moved by the least change of its free variables (those not at a bound) onto
-    ``A1 x = t1``, or None if that change leaves the bounds. A back-end meets the reachable
-    second stage to its own tolerance only; this makes level 1 exact again and leaves the lower
-    levels' optimum almost untouched (the change is of the order of that tolerance)."""
-    free = (x > lb) & (x < ub)
-    if not free.any():
-        return None
-    step = np.linalg.lstsq(A1[:, free], t1 - A1 @ x, rcond=1e-12)[0]
-    out = x.copy()
-    out[free] += step
-    slack = 1e-12 * (1.0 + np.abs(x))
-    if np.any(out < lb - slack) or np.any(out > ub + slack):
-        return None
-    return np.clip(out, lb, ub)
 
 
 def _kernel_array(arr: np.ndarray) -> np.ndarray:
@@ -307,18 +274,6 @@ def _pair(value: object, name: str) -> list[float]:
     return _vector(value, 2, name).tolist()
 
 
-class _ModeState:
-    """Per-mode constants of a tick, looked up once per tick."""
-
-    __slots__ = ("mode", "sel", "prob", "rate_level", "S1", "ends")
-
-    def __init__(self, mode: Mode, sel: ModeSelection, prob: HierarchyProblem) -> None:
-        self.mode, self.sel, self.prob = mode, sel, prob
-        self.rate_level = sel.redundancy_level
-        self.S1 = np.ascontiguousarray(sel.S1, dtype=float)
-        self.ends = np.array(prob.level_ends, dtype=np.int64)
-
-
 def _joint_index(name: object, arm: int) -> int:
     """The index (0..6) within arm ``arm`` of a redundant joint given by name or index."""
     prefix = ("r_", "l_")[arm]
@@ -343,30 +298,6 @@ def _joint_index(name: object, arm: int) -> int:
     return JOINTS.index(short)
 
 
-def _relative_mask(mode: object) -> np.ndarray:
-    """Per-axis force (True) / position (False) from one mode name or a sequence of six."""
-    if isinstance(mode, str):
-        modes: tuple[object, ...] = (mode,) * 6
-    elif isinstance(mode, list | tuple):
-        modes = tuple(mode)
-    else:
-        modes = ()
-    if len(modes) != 6 or not all(isinstance(m, str) for m in modes):
-        raise InvalidInput(f"relative_mode must be one of {RELATIVE_MODES} or a sequence of 6 of "
-                           f"them (axes x, y, z, rx, ry, rz of Sigma_a), got {mode!r}")
-    for m in modes:
-        check_choice(m, RELATIVE_MODES, "relative_mode")
-    return np.array([m == "force" for m in modes])
-
-
-def _pose_error_caps(value: object) -> tuple[float, float]:
-    if not isinstance(value, list | tuple | np.ndarray) or len(value) != 2:
-        raise InvalidInput(f"max_pose_error must be a pair (position [m], rotation [rad]), got "
-                           f"{value!r}")
-    mp, mr = (positive_float(v, "max_pose_error") for v in value)
-    return mp, mr
-
-
 def _command_limits(robot: DualArm, tips: np.ndarray) -> tuple[float, float, np.ndarray]:
     """The largest object twist (linear [m/s], angular [rad/s]) and redundant rates [rad/s] a
     Command may ask for: 100 times what the arms could reach with every joint at its velocity
@@ -389,6 +320,12 @@ def _command_limits(robot: DualArm, tips: np.ndarray) -> tuple[float, float, np.
 class Controller:
     """The per-tick QP controller of both modes.
 
+    A tick (:meth:`step`) is built the way mink and Pink build theirs: one
+    :class:`~qpctrl.qp.state.TickState` updated from q, the mode's tasks
+    (:class:`~qpctrl.qp.tasks.CooperativeTask`, :class:`~qpctrl.qp.tasks.RedundantRateTask`) and
+    limits (:class:`~qpctrl.qp.limits.JointLimits`) writing the problem
+    (:func:`~qpctrl.qp.build.build_problem`), and one solve (:class:`~qpctrl.qp.solving.TickSolver`).
+
     Args:
         robot: the dual arm.
         solver: a name from :func:`qpctrl.available_solvers` (``daqp``: native hierarchy), or
@@ -398,53 +335,34 @@ class Controller:
         redundant_joint: the redundant joint of both arms (``"S3"``, or its index ``2``), or one
             per arm (``("S3", "S2")``, ``("r_S3", "l_S2")``, ``(2, 1)``). Any joint but E1.
         grasp: the grasp; default :func:`qpctrl.cooperative.nominal_grasp`.
+        params: every gain and setting as one :class:`~qpctrl.params.ControllerParams`; the
+            keyword arguments below override its fields (``kp``, ``kf``, ``internal_force``,
+            ``relative_mode``, ``position_gamma``, ``max_pose_error``, ``sensor_sign``,
+            ``tool_mass``, ``tool_com``, ``authority_threshold``, ``degraded_tol``,
+            ``solver_budget``: see there for units and ranges).
         qp_path: ``fast`` (native hierarchy / warm solver object) or ``generic`` (qpsolvers).
-        kp: pose-feedback gain [1/s] on the object pose and the grasp's relative pose;
-            ``kp * dt`` must be below 1.
-        kf: internal-force gain (6,) or scalar [(m/s)/N on forces, (rad/s)/(N m) on torques];
-            0.001 worked at a 10 ms tick, 0.002 limit-cycled (docs/theory.md section 7).
-        internal_force: the setpoint h_r,d (6,) in Sigma_a [N, N m]; squeezing is +x.
-        relative_mode: ``force`` or ``position`` for all six relative axes, or a sequence of six.
-        position_gamma: fraction of the distance to a position limit allowed per tick, (0, 1].
-        max_pose_error: (position [m], rotation [rad]) cap of the fed-back pose errors; the
-            object reference is dragged along so that it never runs further than this from
-            the object.
-        sensor_sign, tool_mass, tool_com: wrist F/T conversion, see
-            :func:`qpctrl.cooperative.tip_wrenches_from_sensors` (+1: the arm's wrench on the tool).
-        authority_threshold: report an arm when ``|n_j| / |n|`` of its redundant joint is below.
-        degraded_tol: a level residual above this makes the tick DEGRADED [m/s, rad/s].
         failure_dir: if set, a FAILED tick saves its problem there as ``.npz`` for replay.
         direct_solve: first try the hierarchy's optimum without the QP back-end
             (:func:`qpctrl.qp.kernel.solve_direct`: exact whenever level 1 can be met within the
             bounds and the arms are not singular; the back-end solves every other tick). False:
             always the back-end.
-        solver_budget: time budget of a back-end's solve in one tick [s] (default 10 dt):
-            iteration and time limits of the external solvers. A back-end that runs out of it,
-            raises or answers non-finite is a failed solve, and DAQP's hierarchy answers instead.
     """
 
     def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float = 0.001,
                  redundant_joint: object = "S3", grasp: Grasp | None = None, *,
-                 qp_path: str = "fast", kp: float = 10.0, kf: object = 0.001,
-                 internal_force: object = (50.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-                 relative_mode: object = "force", position_gamma: float = 0.5,
-                 max_pose_error: tuple[float, float] = (0.02, 0.1), sensor_sign: float = 1.0,
-                 tool_mass: float = TOOL.mass, tool_com: float = TOOL.com,
-                 authority_threshold: float = 0.02, degraded_tol: float = 1e-5,
+                 params: ControllerParams | None = None, qp_path: str = "fast",
                  failure_dir: str | Path | None = None, direct_solve: bool = True,
-                 solver_budget: float | None = None) -> None:
+                 **settings: Any) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm (from qpctrl.load_robot), got "
                                f"{type(robot).__name__}")
+        if params is not None and not isinstance(params, ControllerParams):
+            raise InvalidInput(f"params must be a qpctrl.ControllerParams or None, got "
+                               f"{type(params).__name__}")
         self.robot = robot
-        self.dt = positive_float(dt, "dt")
-        self.kp = positive_float(kp, "kp")
-        if self.kp * self.dt >= 1.0:
-            raise InvalidInput(f"kp * dt must be below 1 for a stable pose loop, got kp={kp} "
-                               f"1/s with dt={dt} s")
-        gamma = positive_float(position_gamma, "position_gamma")
-        if gamma > 1.0:
-            raise InvalidInput(f"position_gamma must be in (0, 1], got {position_gamma}")
+        base = ControllerParams(dt=dt) if params is None else params.replace(dt=dt) \
+            if dt != params.dt and "dt" not in settings else params
+        self._params = base.replace(**settings) if settings else base
         if isinstance(redundant_joint, str | int | np.integer):
             joints: tuple[Any, ...] = (redundant_joint, redundant_joint)
         else:
@@ -456,84 +374,81 @@ class Controller:
         self.redundant_joints = tuple(robot.joint_names[7 * a + j]
                                       for a, j in enumerate(self.joint_index))
         self.qp_path = qp_path
-        self.solver_budget = 10.0 * self.dt if solver_budget is None else \
-            positive_float(solver_budget, "solver_budget")
+        budget = self.solver_budget
         if isinstance(solver, str):
-            self._backend = make_backend(solver, qp_path, self.solver_budget)
+            backend = make_backend(solver, qp_path, budget)
         elif callable(getattr(solver, "solve", None)) and callable(getattr(solver, "reset", None)):
-            self._backend = solver  # a back-end object: solve(problem) -> SolveResult, reset()
+            backend = solver  # a back-end object: solve(problem) -> SolveResult, reset()
         else:
             raise InvalidInput(f"solver must be a name ({', '.join(available_solvers())}) or a "
                                f"back-end object with solve(problem) and reset(), got {solver!r}")
-        self.solver_name = str(getattr(self._backend, "name", type(self._backend).__name__))
-        self._fallback: Any = None  # DAQP, built when another back-end first fails
-        # the bounds binding at the last degraded tick's level-1 optimum (warm start)
-        self._active_set = np.zeros(14, dtype=np.int8)
-        self._warm_active_set = False
         self.grasp = nominal_grasp(robot) if grasp is None else grasp
         if not isinstance(self.grasp, Grasp):
             raise InvalidInput(f"grasp must be a qpctrl.cooperative.Grasp or None, got "
                                f"{type(grasp).__name__}")
-        mp, mr = _pose_error_caps(max_pose_error)
-        bounds = VelocityBounds(robot.lower, robot.upper, robot.velocity_limit, self.dt, gamma)
-        # what the compiled tick reads (qpctrl.qp.kernel.PARAMS), and kf / h_r,d / force axes
-        self._params = np.array([self.kp, self.dt, mp, mr, 0.0, 0.0, 1.0, *GRAVITY, bounds.scale])
-        self._axes = np.zeros((3, 6))
-        self.kf = kf
-        self.internal_force = internal_force
-        self.relative_mode = relative_mode
-        self.sensor_sign = sensor_sign
-        self.tool_mass, self.tool_com = tool_mass, tool_com
         if not isinstance(direct_solve, bool):
             raise InvalidInput(f"direct_solve must be True or False, got {direct_solve!r}")
-        self.direct_solve = direct_solve
-        self.authority_threshold = positive_float(authority_threshold, "authority_threshold")
-        self.degraded_tol = positive_float(degraded_tol, "degraded_tol")
         if failure_dir is not None and not isinstance(failure_dir, str | Path):
             raise InvalidInput(f"failure_dir must be a folder path (str or pathlib.Path) or None, "
                                f"got {failure_dir!r}")
         self.failure_dir = None if failure_dir is None else Path(failure_dir)
+        self._solver = TickSolver(backend, direct_solve, self._params.degraded_tol, budget)
+        self.solver_name = self._solver.name
 
+        # the tick's parts: one state, the tasks and limits of each mode, one problem per mode
         self._coop = CooperativeTask(self.grasp)
-        self._tk = TickKinematics(robot, self._coop.hand_T_tip)
         self._rates_task = RedundantRateTask(self.joint_index)
-        self._bounds = bounds
-        self._modes: dict[Mode, _ModeState] = {}
+        self._state = TickState(robot, self._coop.hand_T_tip)
+        self._limits = (JointLimits(robot.lower, robot.upper, robot.velocity_limit,
+                                    self._params.dt, self._params.position_gamma),)
+        self._apply_params()
+        self._modes: dict[Mode, tuple] = {}
         for mode, sel in MODE_SELECTIONS.items():
-            if sel.redundancy_level:
-                prob = HierarchyProblem((12, 2), (1, 2))
-                self._rates_task.fill_jacobian(prob.A[12:14])
-            else:
-                prob = HierarchyProblem((12,), (1,))
-            self._modes[mode] = _ModeState(mode, sel, prob)
-        self._m_red, self._m_coop = self._modes[Mode.REDUNDANCY], self._modes[Mode.COOPERATIVE]
+            tasks = (self._coop, self._rates_task) if sel.redundancy_level else (self._coop,)
+            prob = problem_for(tasks)
+            S1 = np.ascontiguousarray(sel.S1, dtype=float)
+            self._modes[mode] = (sel, tasks, prob, np.array(prob.level_ends, dtype=np.int64), S1)
         self._zero6 = np.zeros(6)
-        self._no_wrench = np.zeros((2, 6))
         self._stats: dict[tuple, SolverStats] = {}
         self._ticks = 0
         self._warm_up()
         self._max_linear, self._max_angular, vmax100 = _command_limits(
-            robot, self._tk.tips[:, :, 3].copy())
+            robot, self._state.tips[:, :, 3].copy())
         self._max_rates = (float(vmax100[self.joint_index[0]]),
                            float(vmax100[7 + self.joint_index[1]]))
+        self._state.updated = False
+
+    def _apply_params(self) -> None:
+        P = self._params
+        self._coop.set_gains(kp=P.kp, dt=P.dt, max_pose_error=P.max_pose_error,
+                             kf=np.array(P.kf), internal_force=np.array(P.internal_force),
+                             force_axes=P.force_axes.astype(float), tool_mass=P.tool_mass,
+                             tool_com=P.tool_com, sensor_sign=P.sensor_sign)
+        self._solver.degraded_tol = P.degraded_tol
 
     def _warm_up(self) -> None:
         """Compile (or load from Numba's cache) the tick's kernels now, not in the first tick.
 
-        Runs them once with this controller's own argument types on scratch copies.
+        Runs one tick of each kind on scratch copies with this controller's argument types.
         """
         t0 = time.perf_counter()
         if not kernel.is_cached():
             log.info("qpctrl: compiling the tick kernels (first use after an install, ~15 s)")
-        tk, prob, m = self._tk, self._m_red.prob, self._m_red
-        tk.update(np.clip(np.zeros(14), self.robot.lower, self.robot.upper))
-        A, packed, state = prob.A.copy(), prob.packed.copy(), self._coop.state.copy()
-        kernel.assemble(tk.J_full, tk.cols, tk.tips, tk.ft, np.zeros(14), m.S1, self._zero6, 0.0,
-                        0.0, True, self._no_wrench, True, self._params, self._axes,
-                        self._bounds.limits, self._bounds.may_cross, state, A, packed)
+        state = self._state
+        state.update(np.clip(np.zeros(14), self.robot.lower, self.robot.upper))
+        saved = self._coop.state.copy()
+        sel, tasks, prob, ends, S1 = self._modes[Mode.REDUNDANCY]
+        scratch = prob.copy()
+        for wrench in (None, np.zeros((2, 6))):
+            self._coop.set_command(S1, self._zero6, wrench)
+            self._rates_task.set_rates((0.0, 0.0))
+            build_problem(state, tasks, self._limits, scratch)
         x, res = np.zeros(14), np.zeros(2)
-        kernel.solve_direct(A, packed, m.ends, _RANK_TOL, x, res)
-        kernel.finish(A, packed, m.ends, x, np.empty(14), res)
+        kernel.solve_direct(scratch.A, scratch.packed, ends, RANK_TOL, x, res)
+        kernel.solve_degraded(scratch.A, scratch.packed, ends, RANK_TOL, np.empty(14),
+                              np.zeros(14, dtype=np.int8), False, x, res)
+        kernel.finish(scratch.A, scratch.packed, ends, x, np.empty(14), res)
+        self._coop.state[:] = saved
         elapsed = time.perf_counter() - t0
         if elapsed > 1.0:  # compiled, not loaded from the cache: say why the wait
             log.info("qpctrl: compiled the tick kernels in %.1f s (cached for later runs)", elapsed)
@@ -541,77 +456,103 @@ class Controller:
     # -- settings ------------------------------------------------------------------------------
 
     @property
-    def relative_mode(self) -> tuple[str, ...]:
-        """Per-axis relative control of Sigma_a (x, y, z, rx, ry, rz): ``force`` or ``position``."""
-        return tuple("force" if f else "position" for f in self._force_axes)
+    def params(self) -> ControllerParams:
+        """Every gain and setting (frozen): change them with :meth:`update_params`."""
+        return self._params
 
-    @relative_mode.setter
-    def relative_mode(self, mode: object) -> None:
-        self._force_axes = _relative_mask(mode)
-        self._axes[2] = self._force_axes
+    def update_params(self, **changes: Any) -> ControllerParams:
+        """Change settings at run time (validated; on an error nothing changes).
+
+        ``dt``, ``position_gamma`` and ``solver_budget`` shape the problem and the back-end: they
+        need a new Controller.
+        """
+        fixed = sorted({"dt", "position_gamma", "solver_budget"} & set(changes))
+        if fixed:
+            raise InvalidInput(f"{', '.join(fixed)} cannot change at run time: build a new "
+                               "Controller")
+        self._params = self._params.replace(**changes)
+        self._apply_params()
+        return self._params
 
     def set_relative_mode(self, mode: object) -> None:
         """Switch the relative axes at run time: ``"force"``, ``"position"`` or six of them."""
-        self.relative_mode = mode
+        self.update_params(relative_mode=mode)
+
+    def set_internal_force(self, h: object) -> None:
+        """Change the internal-force setpoint (6,) in Sigma_a [N, N m] at run time."""
+        self.update_params(internal_force=h)
+
+    @property
+    def dt(self) -> float:
+        """Control period [s]."""
+        return self._params.dt
+
+    @property
+    def kp(self) -> float:
+        """Pose-feedback gain [1/s]."""
+        return self._params.kp
+
+    @property
+    def relative_mode(self) -> tuple[str, ...]:
+        """Per-axis relative control of Sigma_a (x, y, z, rx, ry, rz): ``force`` or ``position``."""
+        return self._params.relative_mode
 
     @property
     def internal_force(self) -> np.ndarray:
         """The internal-force setpoint h_r,d (6,) in Sigma_a [N, N m] (a copy)."""
-        return self._h_d.copy()
-
-    @internal_force.setter
-    def internal_force(self, h: object) -> None:
-        self._h_d = as_finite_array(h, (6,), "internal_force").copy()
-        self._axes[1] = self._h_d
-
-    def set_internal_force(self, h: object) -> None:
-        """Change the internal-force setpoint (6,) in Sigma_a [N, N m] at run time."""
-        self.internal_force = h
+        return np.array(self._params.internal_force)
 
     @property
     def kf(self) -> np.ndarray:
         """Internal-force gain (6,) [(m/s)/N, (rad/s)/(N m)] (a copy)."""
-        return self._kf.copy()
-
-    @kf.setter
-    def kf(self, gain: object) -> None:
-        g = cast(Any, gain)
-        arr = np.broadcast_to(as_finite_array(g, np.shape(g), "kf"), (6,)) \
-            if np.ndim(g) == 0 else as_finite_array(g, (6,), "kf")
-        if np.any(arr < 0):
-            raise InvalidInput(f"kf must be non-negative, got {gain!r}")
-        self._kf = np.array(arr, dtype=float)
-        self._axes[0] = self._kf
+        return np.array(self._params.kf)
 
     @property
-    def sensor_sign(self) -> float:
-        """+1: the F/T sensors read the arm's wrench on the tool; -1: the tool's on the arm."""
-        return float(self._params[kernel.SENSOR_SIGN])
-
-    @sensor_sign.setter
-    def sensor_sign(self, sign: object) -> None:
-        value = sign if sign in (1, -1) else None  # also 1.0, -1.0 and numpy scalars
-        if value is None or isinstance(value, bool):
-            raise InvalidInput(f"sensor_sign must be +1 or -1, got {sign!r}")
-        self._params[kernel.SENSOR_SIGN] = float(value)
+    def direct_solve(self) -> bool:
+        """Whether the direct solve is tried first."""
+        return self._solver.direct_solve
 
     @property
-    def tool_mass(self) -> float:
-        """Mass between each wrist sensor and the object [kg] (compensated in the readings)."""
-        return float(self._params[kernel.TOOL_MASS])
-
-    @tool_mass.setter
-    def tool_mass(self, mass: object) -> None:
-        self._params[kernel.TOOL_MASS] = nonnegative_float(mass, "tool_mass", "kg")
+    def degraded_tol(self) -> float:
+        return self._params.degraded_tol
 
     @property
-    def tool_com(self) -> float:
-        """The tool's centre of mass along each sensor's z axis [m]."""
-        return float(self._params[kernel.TOOL_COM])
+    def authority_threshold(self) -> float:
+        return self._params.authority_threshold
 
-    @tool_com.setter
-    def tool_com(self, offset: object) -> None:
-        self._params[kernel.TOOL_COM] = as_finite_array(offset, (), "tool_com").item()
+    @property
+    def solver_budget(self) -> float:
+        return float(self._params.solver_budget)  # type: ignore[arg-type]
+
+    @property
+    def state(self) -> TickState:
+        """The last tick's kinematics (views that the next tick overwrites: copy to keep)."""
+        return self._state
+
+    @property
+    def cooperative_task(self) -> CooperativeTask:
+        """Level 1's task: references, the last tick's object frame, pose errors and h_r."""
+        return self._coop
+
+    @property
+    def backend(self) -> Any:
+        """The QP back-end object (``solve(problem) -> SolveResult``, ``reset()``)."""
+        return self._solver.backend
+
+    @property
+    def solver(self) -> TickSolver:
+        """The tick's solve (direct, two-stage degraded, back-end and fall-backs)."""
+        return self._solver
+
+    def problem(self, mode: Mode) -> HierarchyProblem:
+        """The strict-priority problem of ``mode`` as the last tick of that mode wrote it.
+
+        Its buffers are rewritten by the next tick of that mode: ``copy()`` it to keep it.
+        """
+        if not isinstance(mode, Mode):
+            raise InvalidInput(f"mode must be a qpctrl.Mode ({', '.join(m.name for m in Mode)}), "
+                               f"got {mode!r}")
+        return self._modes[mode][2]
 
     @property
     def object_reference(self) -> np.ndarray | None:
@@ -623,26 +564,6 @@ class Controller:
         T[:3, :3], T[:3, 3] = c.R_ref, c.p_ref
         return T
 
-    @property
-    def cooperative_task(self) -> CooperativeTask:
-        """Level 1's task: references, the last tick's object frame, pose errors and h_r."""
-        return self._coop
-
-    @property
-    def backend(self) -> Any:
-        """The QP back-end object (``solve(problem) -> SolveResult``, ``reset()``)."""
-        return self._backend
-
-    def problem(self, mode: Mode) -> HierarchyProblem:
-        """The strict-priority problem of ``mode`` as the last tick of that mode wrote it.
-
-        Its buffers are rewritten by the next tick of that mode: ``copy()`` it to keep it.
-        """
-        if not isinstance(mode, Mode):
-            raise InvalidInput(f"mode must be a qpctrl.Mode ({', '.join(m.name for m in Mode)}), "
-                               f"got {mode!r}")
-        return self._modes[mode].prob
-
     def reset(self, keep_warm_start: bool = False) -> None:
         """Forget the references (the next tick captures them) and the solvers' warm starts.
 
@@ -652,12 +573,12 @@ class Controller:
         """
         self._coop.has_reference = False
         if not keep_warm_start:
-            self._backend.reset()
+            self._solver.reset()
 
     # -- the tick ------------------------------------------------------------------------------
 
     def step(self, q: object, command: Command, wrenches: object = None) -> Tick:
-        """One tick: validate, one kinematics pass, assemble the levels, solve, check.
+        """One tick: validate, update the state, build the mode's problem, solve, check.
 
         Args:
             q: (14,) measured configuration [rad], arm 1 first.
@@ -666,22 +587,19 @@ class Controller:
                 or None (no force feedback: the relative twist only holds the grasp's pose).
 
         Raises:
-            InvalidInput: wrong shape or non-finite q, twist, rates or wrenches; not a Command.
+            InvalidInput: wrong shape, type or non-finite q, twist, rates or wrenches; a twist
+                or rate beyond physical sense; not a Command.
         """
         t0 = time.perf_counter()
         qv = _vector(q, 14, "q")
         if not isinstance(command, Command):
             raise InvalidInput(f"command must be a qpctrl.Command, got {type(command).__name__}")
         mode = command.mode
-        if mode is Mode.REDUNDANCY:
-            ms = self._m_red
-        elif mode is Mode.COOPERATIVE:
-            ms = self._m_coop
-        elif not isinstance(mode, Mode):
+        entry = self._modes.get(mode) if isinstance(mode, Mode) else None
+        if entry is None:
             raise InvalidInput(f"command.mode must be a qpctrl.Mode "
                                f"({', '.join(m.name for m in Mode)}), got {mode!r}")
-        else:  # pragma: no cover (only two modes today)
-            ms = self._modes[mode]
+        sel, tasks, prob, ends, S1 = entry
         twist = self._zero6 if command.object_twist is None else \
             _vector(command.object_twist, 6, "object_twist")
         rates = _pair(command.redundant_rates, "redundant_rates")
@@ -694,26 +612,18 @@ class Controller:
         sensed = None if wrenches is None else \
             _kernel_array(as_finite_array(wrenches, (2, 6), "wrenches"))
 
-        tk = self._tk
-        tk.update(qv)
+        self._state.update(qv)
         t1 = time.perf_counter()
         state_before = self._coop.state.copy()  # a failed tick must not move the references
-        prob, has_wrench = ms.prob, sensed is not None
-        kernel.assemble(tk.J_full, tk.cols, tk.tips, tk.ft, qv, ms.S1, twist, rates[0], rates[1],
-                        ms.rate_level, self._no_wrench if sensed is None else sensed, has_wrench,
-                        self._params, self._axes, self._bounds.limits, self._bounds.may_cross,
-                        self._coop.state, prob.A, prob.packed)
-        prob.synced = True  # assemble writes b into both rows of packed
+        self._coop.set_command(S1, twist, sensed)
+        if sel.redundancy_level:
+            self._rates_task.set_rates(rates)
+        build_problem(self._state, tasks, self._limits, prob)
         t2 = time.perf_counter()
-        qdot, res = np.empty(14), np.empty(len(ms.ends))
-        if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ms.ends, _RANK_TOL,
-                                                     qdot, res):
-            result, finite = _DIRECT, True
-        else:
-            result, finite = self._solve_declined(prob, ms.ends, qdot, res)
+        qdot, res, result, finite = self._solver.solve(prob, ends)
         t3 = time.perf_counter()
-        h_r = self._coop.h_r.copy() if has_wrench else None
-        tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, ms.sel, h_r,
+        h_r = self._coop.h_r.copy() if sensed is not None else None
+        tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, sel, h_r,
                             t0, t1, t2, t3, qv)
         if not finite:
             self._coop.state[:] = state_before
@@ -728,124 +638,6 @@ class Controller:
                 f"object_twist of {lin:.3g} m/s and {ang:.3g} rad/s is beyond physical sense: at "
                 f"most {self._max_linear:.3g} m/s and {self._max_angular:.3g} rad/s (100 times "
                 "what the arms reach with every joint at its velocity limit)")
-
-    def _solve_declined(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
-                        res: np.ndarray) -> tuple[SolveResult, bool]:
-        """A tick the direct solve declined (or that it was not asked to solve).
-
-        Level 1 out of reach within the bounds is solved in two stages, so that the priorities
-        stay strict: first its own optimum, ``min ||A_1 x - b_1||`` within the bounds
-        (:func:`qpctrl.qp.kernel.bounded_lsq`, exact), then the whole hierarchy with level 1's
-        targets replaced by ``A_1 x*``, which is reachable, so that the lower levels are optimised
-        only inside level 1's optimal set. Every other tick (a singular arm, or
-        ``direct_solve=False``) goes to the back-end, which gets the same second stage if its
-        answer leaves level 1 unmet. The residuals reported are those of the original targets.
-        """
-        A, packed, n = prob.A, prob.packed, prob.n
-        m1 = ends[0]
-        direct = self.direct_solve
-        staged = None
-        if direct:  # both stages in one compiled call when the direct solve takes the second
-            x1 = np.empty(n)
-            done = kernel.solve_degraded(A, packed, ends, _RANK_TOL, x1, self._active_set,
-                                         self._warm_active_set, qdot, res)
-            self._warm_active_set = done != 0
-            if done == 1:
-                return _DEGRADED_DIRECT, True
-            if done == -1:  # level 1's optimum found; the back-end takes the second stage
-                packed[:, n:n + m1] = qdot[:m1]  # the original targets back, then staged again
-                staged, direct = (x1, 0), False
-        if staged is None:  # level 1 reachable (a singular arm), or the back-end goes first
-            result = self._solve_backend(prob)
-            if result.x is None or not kernel.finish(A, packed, ends, result.x, qdot, res):
-                # no back-end answered: the compiled path does
-                if kernel.solve_direct(A, packed, ends, _RANK_TOL, qdot, res):
-                    return SolveResult(None, result.status, 0, "fallback-direct"), True
-                staged, direct = self._level1_optimum(prob, m1), True
-                if staged is None:
-                    return result, False
-            elif res[0] <= self.degraded_tol:
-                return result, True
-            else:
-                staged = self._level1_optimum(prob, m1)
-                if staged is None:
-                    return result, True
-        x1, steps = staged
-        targets = packed[:, n:n + m1].copy()
-        packed[:, n:n + m1] = A[:m1] @ x1  # both rows: DAQP's lower and upper bounds
-        x: np.ndarray | None
-        try:
-            if direct and kernel.solve_direct(A, packed, ends, _RANK_TOL, qdot, res):
-                result, x = SolveResult(None, "ok", steps, "direct+bounded-lsq"), qdot.copy()
-            else:
-                result = self._solve_backend(prob)
-                x = None if result.x is None else np.clip(result.x, prob.lb, prob.ub)
-                if x is not None:
-                    x = _onto_level1(A[:m1], A[:m1] @ x1, prob.lb, prob.ub, x)
-                if x is not None and _level_residual(A, targets[1], m1, x) > \
-                        (1.0 + 1e-10) * _level_residual(A, targets[1], m1, x1) + 1e-14:
-                    x = None  # the back-end's tolerance lost level 1's optimum: keep x1
-                if x is None:  # level 1's optimum alone: still strictly prioritised, bounds exact
-                    result, x = SolveResult(None, result.status, steps, "bounded-lsq"), x1
-                else:
-                    result = SolveResult(x, result.status, result.iterations,
-                                         result.path + "+bounded-lsq")
-        finally:
-            packed[:, n:n + m1] = targets
-        return result, kernel.finish(A, packed, ends, np.asarray(x, dtype=float), qdot, res)
-
-    def _level1_optimum(self, prob: HierarchyProblem, m1: int) -> tuple[np.ndarray, int] | None:
-        """Level 1's optimum within the bounds, or None if level 1 is reachable (or no answer)."""
-        A1, b1 = prob.A[:m1], prob.b[:m1]
-        x1, side = np.empty(prob.n), self._active_set
-        steps = kernel.bounded_lsq(A1, np.ascontiguousarray(b1), prob.lb, prob.ub, x1, side,
-                                   self._warm_active_set)
-        self._warm_active_set = steps >= 0
-        if steps < 0:
-            log.warning("qpctrl: the bounded least-squares stage did not converge")
-            return None
-        r = A1 @ x1 - b1
-        if math.sqrt(r @ r) <= 1e-12 * (1.0 + float(np.max(np.abs(b1)))):
-            return None
-        return x1, steps
-
-    def _call_backend(self, prob: HierarchyProblem, backend: Any = None) -> SolveResult:
-        """The back-end's answer; never raises (an exception is a failed solve, logged).
-
-        A problem whose entries exceed what the external solvers handle (``_MAX_ENTRY``) is not
-        passed to them; the caller's fall-back answers it.
-        """
-        backend = self._backend if backend is None else backend
-        path = getattr(backend, "path", "back-end")
-        biggest = max(float(np.max(np.abs(prob.A))), float(np.max(np.abs(prob.packed))))
-        if not biggest <= _MAX_ENTRY:
-            return SolveResult(None, f"not passed to {backend.name}: an entry of {biggest:.3g} "
-                               f"exceeds {_MAX_ENTRY:.0e}", 0, path)
-        try:
-            result = backend.solve(prob)
-        except Exception as err:  # noqa: BLE001 - a third-party solver's failure, reported
-            log.warning("qpctrl: back-end %s raised %s: %s", backend.name, type(err).__name__, err)
-            backend.reset()
-            return SolveResult(None, f"raised {type(err).__name__}", 0, path)
-        if result.x is not None and not np.all(np.isfinite(result.x)):
-            backend.reset()
-            return SolveResult(None, f"{result.status}, non-finite answer", result.iterations,
-                               result.path)
-        return result
-
-    def _solve_backend(self, prob: HierarchyProblem) -> SolveResult:
-        """The configured back-end, or DAQP's hierarchy when it gives no finite answer."""
-        result = self._call_backend(prob)
-        if result.x is not None or self._backend.name == "daqp":
-            return result
-        fb = self._call_backend(prob, self._fallback_backend())
-        return SolveResult(fb.x, f"{self.solver_name}: {result.status}", result.iterations +
-                           fb.iterations, "fallback-" + fb.path)
-
-    def _fallback_backend(self) -> Any:
-        if self._fallback is None:
-            self._fallback = make_backend("daqp", "fast", self.solver_budget)
-        return self._fallback
 
     def _finish(self, prob, result, finite, qdot, res, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
         key = (result.path, result.status, result.iterations)

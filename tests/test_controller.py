@@ -184,10 +184,11 @@ def test_failure_holds_and_saves_problem(robot, tmp_path, backend, monkeypatch):
     """Only when nothing can answer (the back-end and the DAQP fall-back) is a tick FAILED."""
     from qpctrl.qp import kernel
 
-    monkeypatch.setattr(qpctrl.controller, "make_backend", lambda *a, **k: _Broken())
+    monkeypatch.setattr(qpctrl.qp.solving, "make_backend", lambda *a, **k: _Broken())
     ctrl = qpctrl.Controller(robot, solver=backend, failure_dir=tmp_path, direct_solve=False)
     monkeypatch.setattr(kernel, "solve_direct", lambda *a: False)  # and the compiled paths fail
     monkeypatch.setattr(kernel, "bounded_lsq", lambda *a: -1)
+    monkeypatch.setattr(kernel, "solve_degraded", lambda *a: 0)
     before = ctrl.step(Q0, qpctrl.Command(COOP))  # captures the references... then fails
     assert before.status is qpctrl.Status.FAILED and ctrl.object_reference is None
     t = ctrl.step(Q0, qpctrl.Command(RED, None, (0.1, -0.1)))

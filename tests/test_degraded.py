@@ -158,10 +158,11 @@ def _break_everything(monkeypatch, ctrl):
 
     from qpctrl.qp import kernel
 
-    monkeypatch.setattr(ctrl, "_backend", Broken())
-    monkeypatch.setattr(qpctrl.controller, "make_backend", lambda *a, **k: Broken())
+    monkeypatch.setattr(ctrl.solver, "backend", Broken())
+    monkeypatch.setattr(qpctrl.qp.solving, "make_backend", lambda *a, **k: Broken())
     monkeypatch.setattr(kernel, "solve_direct", lambda *a: False)
     monkeypatch.setattr(kernel, "bounded_lsq", lambda *a: -1)
+    monkeypatch.setattr(kernel, "solve_degraded", lambda *a: 0)
 
 
 def test_a_failed_tick_leaves_the_references_as_they_were(robot, monkeypatch):

@@ -10,7 +10,7 @@ import pytest
 
 import qpctrl
 from qpctrl.description import DUAL_SCENE
-from qpctrl.qp import VelocityBounds, kernel
+from qpctrl.qp import JointLimits, kernel
 
 
 def _unit(rng):
@@ -40,7 +40,7 @@ def test_exp3_and_log3_match_pinocchio(theta):
 
 def test_write_bounds_is_the_clipped_formula(robot):
     rng = np.random.default_rng(3)
-    vb = VelocityBounds(robot.lower, robot.upper, robot.velocity_limit, 0.001, 0.5)
+    vb = JointLimits(robot.lower, robot.upper, robot.velocity_limit, 0.001, 0.5)
     out = np.empty((2, 14))
     for _ in range(200):
         q = rng.uniform(robot.lower - 0.1, robot.upper + 0.1)  # some outside the limits
@@ -203,7 +203,8 @@ def test_odd_input_layouts_never_compile_inside_a_tick(robot):
     ctrl = qpctrl.Controller(robot)
     q = np.array(DUAL_SCENE.nominal_q)
     ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1)), np.zeros((2, 6)))
-    before = {f: len(f.signatures) for f in (kernel.assemble, kernel.solve_direct, kernel.finish)}
+    before = {f: len(f.signatures) for f in (kernel.cooperative_rows, kernel.write_bounds, kernel.solve_direct,
+                                             kernel.finish)}
     strided = np.repeat(q, 2)[::2]
     frozen = q.copy()
     frozen.flags.writeable = False
@@ -258,6 +259,6 @@ def test_the_cache_is_found_once_a_controller_compiled_the_kernels(robot, tmp_pa
     qpctrl.Controller(robot)
     assert kernel.is_cached()
     # and it can say no: the index file it looks for, moved away, is not found
-    index = Path(kernel.assemble._cache._cache_file._index_path)
-    monkeypatch.setattr(kernel.assemble._cache._cache_file, "_index_path", str(tmp_path / index.name))
+    index = Path(kernel.cooperative_rows._cache._cache_file._index_path)
+    monkeypatch.setattr(kernel.cooperative_rows._cache._cache_file, "_index_path", str(tmp_path / index.name))
     assert not kernel.is_cached()

@@ -1,14 +1,23 @@
-"""Task rows, limits, the strict-priority solve and its back-ends (one file each).
+"""The tick as parts (one file each): state, tasks, limits, the problem, its solve, back-ends.
 
-See :mod:`qpctrl.qp.problem` for the problem every back-end solves.
+:class:`TickState` (kinematics, once per tick) -> tasks (:class:`CooperativeTask`,
+:class:`RedundantRateTask`) and limits (:class:`JointLimits`) -> :func:`build_problem` ->
+:func:`solve` (or a kept :class:`TickSolver`). See :mod:`qpctrl.qp.problem` for the problem every
+back-end solves and :mod:`qpctrl.qp.kernel` for the compiled functions behind the parts.
 """
 
 from __future__ import annotations
 
+from .build import build_problem, problem_for
 from .lexicographic import lexicographic_solve
-from .limits import VelocityBounds
+from .limits import JointLimits
 from .problem import HierarchyProblem, SolveResult, level_residuals, load_problem, save_problem
+from .solving import Solution, TickSolver, solve
 from .solvers import QP_PATHS, available_solvers, make_backend
+from .state import TickState
+from .tasks import CooperativeTask, RedundantRateTask
 
-__all__ = ["HierarchyProblem", "QP_PATHS", "SolveResult", "VelocityBounds", "available_solvers",
-           "level_residuals", "lexicographic_solve", "load_problem", "make_backend", "save_problem"]
+__all__ = ["CooperativeTask", "HierarchyProblem", "JointLimits", "QP_PATHS", "RedundantRateTask",
+           "Solution", "SolveResult", "TickSolver", "TickState", "available_solvers",
+           "build_problem", "level_residuals", "lexicographic_solve", "load_problem",
+           "make_backend", "problem_for", "save_problem", "solve"]

@@ -1,9 +1,9 @@
-"""The compiled hot path of a tick (Numba): rows, bounds, targets, and the direct solve.
+"""The compiled hot path of a tick (Numba): each task's rows, the bounds, and the solves.
 
-One :func:`assemble` call turns one kinematics pass into the whole strict-priority problem of
-:mod:`qpctrl.qp.problem`, written in place (the rows are documented in :mod:`qpctrl.qp.tasks`
-and the bounds in :mod:`qpctrl.qp.limits`; :class:`~qpctrl.qp.limits.VelocityBounds` and
-:func:`qpctrl.cooperative.tip_wrenches_from_sensors` call these same functions).
+Each task and limit of :mod:`qpctrl.qp` writes its part of the strict-priority problem of
+:mod:`qpctrl.qp.problem` through its own function here: :func:`cooperative_rows` (level 1, see
+:mod:`qpctrl.qp.tasks`) and :func:`write_bounds` (level 0, see :mod:`qpctrl.qp.limits`);
+:func:`qpctrl.cooperative.tip_wrenches_from_sensors` calls :func:`tip_wrenches` too.
 :func:`solve_direct` then tries the exact solution of the hierarchy without a QP. Everything
 decouples per arm (the cooperative rows into each arm's tip-Jacobian rows, the bounds, the
 redundant-axis row, the norm), and per arm level 1 is met exactly on the self-motion line
@@ -14,8 +14,9 @@ computed from a Householder QR of ``J_ti^T``. The bounds cut the line to an inte
 redundant-axis rate picks t (a 1-D least squares problem, its optimum clipped to the interval)
 and, without one, the minimum norm does (t closest to 0). That is the hierarchy's optimum with
 the bounds, exactly, whenever level 1 can be met within them: a saturated S3 rate included.
-Otherwise (a singular arm, or level 1 not within the bounds) the tick goes to the QP back-end.
-Exactness is unchanged, and the direct solve takes ~6 us where DAQP takes ~25 us (``make bench``).
+When level 1 is out of reach, :func:`solve_degraded` first finds its own optimum within the
+bounds (:func:`bounded_lsq`) and then runs the direct solve inside it. A singular arm goes to
+the QP back-end (see :mod:`qpctrl.qp.solving`).
 
 All functions are ``@njit(cache=True)``: the first call compiles them (~15 s, once per
 installation; :class:`qpctrl.Controller` makes that call when it is built, never in a tick),
@@ -33,8 +34,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["STATE_SIZE", "PARAMS", "assemble", "solve_direct", "min_norm", "bounded_lsq", "finish", "log3",
-           "exp3", "tip_wrenches", "write_bounds", "is_cached"]
+__all__ = ["STATE_SIZE", "PARAMS", "cooperative_rows", "write_bounds", "solve_direct", "solve_degraded",
+           "min_norm", "bounded_lsq", "finish", "log3", "exp3", "tip_wrenches", "is_cached"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 
@@ -60,7 +61,7 @@ def is_cached() -> bool:
     try:
         import os
 
-        return os.path.exists(assemble._cache._cache_file._index_path)  # type: ignore[attr-defined]
+        return os.path.exists(cooperative_rows._cache._cache_file._index_path)  # type: ignore[attr-defined]
     except AttributeError:  # pragma: no cover (another Numba)
         return True
 
@@ -324,20 +325,19 @@ def internal_wrench(wrench, ft, state, params, out_tips):
 
 
 @_jit
-def assemble(J, cols, tips, ft, q, S1, twist, rate1, rate2, rate_level, wrench, has_wrench, params,
-             axes, limits, may_cross, state, A, packed):
-    """The whole problem of one tick, in place; advances the absolute reference by ``S1 twist``.
+def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, axes, state, A,
+                     packed):
+    """Level 1's 12 rows and targets, in place; advances the absolute reference by ``S1 twist``.
 
     Args:
         J: (6, nv) spatial Jacobian of the pass; cols: (2,) int, each arm's first column in J.
         tips, ft: (2, 3, 4) [R | p] of the stick tips and the F/T sensor frames, world.
-        q: (14,) [rad]; S1: (6, 6); twist: (6,) master twist [m/s, rad/s];
-            rate1, rate2: redundant-axis rates [rad/s].
-        rate_level: redundancy mode (rows 12, 13 are the redundant-axis rows, already in A).
+        S1: (6, 6); twist: (6,) master twist [m/s, rad/s].
         wrench: (2, 6) raw F/T readings, used when ``has_wrench``.
         params: see :data:`PARAMS`; axes: (3, 6) rows kf, h_r,d, force-axis mask (1.0 / 0.0).
-        limits, may_cross: see :func:`write_bounds`.
-        state: the cooperative state buffer; A: (m, 14); packed: (2, 14 + m) = [lb, b; ub, b].
+        state: the cooperative task's state buffer (references, the last tick's geometry).
+        A: (m, n) rows 0..11 written; packed: (2, n + m) = [lb, b; ub, b], b[0:12] written in
+            both rows.
     """
     M = np.empty((3, 3))
     E = np.empty((3, 3))
@@ -346,8 +346,7 @@ def assemble(J, cols, tips, ft, q, S1, twist, rate1, rate2, rate_level, wrench, 
         capture_reference(tips, state)
     pose_errors(tips, state, M, E, params[MAX_P], params[MAX_R])
     cooperative_jacobian(J, cols, tips, A)
-    n = q.shape[0]
-    write_bounds(q, limits, params[BOUND_SCALE], params[DT], may_cross, packed[:, :n])
+    n = A.shape[1]
     kp = params[KP]
     e = state[E_ERR:E_ERR + 12]
     u = np.empty(6)
@@ -371,9 +370,8 @@ def assemble(J, cols, tips, ft, q, S1, twist, rate1, rate2, rate_level, wrench, 
     for blk in range(2):
         for i in range(3):
             b[6 + 3 * blk + i] = Ra[i, 0] * u[3 * blk] + Ra[i, 1] * u[3 * blk + 1] + Ra[i, 2] * u[3 * blk + 2]
-    if rate_level:
-        b[12], b[13] = rate1, rate2
-    packed[0, n:] = b
+    for i in range(12):
+        packed[0, n + i] = b[i]
     if drives:  # integrate the commanded twist into the absolute reference
         dt = params[DT]
         for i in range(3):

@@ -6,18 +6,28 @@ With ``0 < gamma <= 1`` one Euler step ``q + dt qdot`` stays inside the position
 point too (a bound whose step would round past a limit by an ulp is pulled back). Outside the
 limits (a configuration that arrived from elsewhere) the bounds still satisfy ``lb <= ub``: the
 joint may move back in at up to its velocity limit, never further out.
+
+A limit writes box bounds with ``write(state, problem)``; several limits intersect
+(:func:`qpctrl.qp.build.build_problem`). Inequality rows (collision avoidance) are not part of
+the problem yet.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from . import kernel
+from .problem import HierarchyProblem
 
-__all__ = ["VelocityBounds"]
+if TYPE_CHECKING:  # (the state imports qpctrl.robot)
+    from .state import TickState
+
+__all__ = ["JointLimits"]
 
 
-class VelocityBounds:
+class JointLimits:
     """Joint velocity bounds from position and velocity limits, computed in place.
 
     Args:
@@ -30,7 +40,6 @@ class VelocityBounds:
         scale: gamma / dt [1/s]; dt: the control period [s].
         limits: (4, n) ``[q_min; q_max; -qdot_max; qdot_max]``, the form
             :func:`qpctrl.qp.kernel.write_bounds` reads.
-        may_cross: whether the limits are inconsistent enough for lb > ub (see below).
     """
 
     def __init__(self, lower: np.ndarray, upper: np.ndarray, velocity_limit: np.ndarray,
@@ -44,10 +53,12 @@ class VelocityBounds:
         # correction meets a gap narrower than an ulp; keeping lb <= ub is then the last step.
         self.may_cross = True
 
-    def compute(self, q: np.ndarray, out: np.ndarray) -> None:
-        """Write the bounds for configuration ``q`` (n,) into ``out`` (2, n): [lb; ub] [rad/s].
+    def write(self, state: TickState, problem: HierarchyProblem) -> None:
+        """The bounds at the state's configuration into ``problem.bounds`` (2, n) [rad/s]."""
+        kernel.write_bounds(state.q, self.limits, self.scale, self.dt, self.may_cross,
+                            problem.bounds)
 
-        Outside a limit the two could cross; ``lb <= ub`` is kept (move back in, never out).
-        """
+    def compute(self, q: np.ndarray, out: np.ndarray) -> None:
+        """The bounds for configuration ``q`` (n,) into ``out`` (2, n): [lb; ub] [rad/s]."""
         kernel.write_bounds(np.ascontiguousarray(q, dtype=float), self.limits, self.scale, self.dt,
                             self.may_cross, out)

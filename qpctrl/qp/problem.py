@@ -38,7 +38,7 @@ class HierarchyProblem:
     """
 
     __slots__ = ("n", "lb", "ub", "A", "b", "level_ends", "level_ids", "key", "packed", "bounds",
-                 "synced")
+                 "synced", "task_rows_set")
 
     def __init__(self, level_sizes: tuple[int, ...], level_ids: tuple[int, ...] | None = None,
                  n: int = 14) -> None:
@@ -55,7 +55,8 @@ class HierarchyProblem:
         self.b = self.packed[1, n:]
         self.A = np.zeros((m, n))
         self.key = (n, ends)
-        self.synced = False  # packed[0, n:] == b is known (kernel.assemble writes both rows)
+        self.synced = False  # packed[0, n:] == b is known (the tasks write both rows)
+        self.task_rows_set: dict[int, bool] = {}  # constant task rows already written, by row
 
     def sync_packed(self) -> None:
         """Copy ``b`` into the lower row of ``packed`` (call after writing ``b``)."""
@@ -76,6 +77,8 @@ class HierarchyProblem:
         sizes = np.diff((0, *self.level_ends))
         out = HierarchyProblem(tuple(int(s) for s in sizes), self.level_ids, self.n)
         out.lb[:], out.ub[:], out.A[:], out.b[:] = self.lb, self.ub, self.A, self.b
+        out.sync_packed()
+        out.task_rows_set = dict(self.task_rows_set)
         return out
 
 

@@ -10,11 +10,16 @@ Level 1, :class:`CooperativeTask` (12 rows), with stick-tip Jacobians ``J_ti = W
     u_k = K_p (e_r)_k                  on position axes, or on every axis without wrenches
     e_r = [d_ref - R_a^T (p_1 - p_2) ; R_a^T R_2 log(R_21,ref R_21^T)],   R_21 = R_2^T R_1
 
-Implementation: the rows are written by the compiled :func:`qpctrl.qp.kernel.assemble` from the
-*spatial* Jacobians J_si (joint twists at the world origin): ``W(p_i) J_si`` at the tip's world
-position p_i is the same product as ``W(r_i) J_i`` with the hand Jacobian.
+Implementation: the rows are written by the compiled :func:`qpctrl.qp.kernel.cooperative_rows`
+from the *spatial* Jacobians J_si of the tick's :class:`~qpctrl.qp.state.TickState` (joint twists
+at the world origin): ``W(p_i) J_si`` at the tip's world position p_i is the same product as
+``W(r_i) J_i`` with the hand Jacobian.
 
 Level 2, :class:`RedundantRateTask` (2 rows): ``[qdot_i]_j = omega_i`` for each arm i.
+
+Every task has a ``level``, a ``size`` (rows), per-tick inputs set with ``set_*`` methods (as
+mink's ``set_target``), and ``write(state, problem, row)``, which writes its rows and targets
+into ``problem`` from ``row`` on (:func:`qpctrl.qp.build.build_problem` calls it).
 
 The object frame Sigma_a is the tips' midpoint with the orientation midway between the tips
 (as in :func:`qpctrl.cooperative.cooperative_kinematics`).
@@ -22,21 +27,29 @@ The object frame Sigma_a is the tips' midpoint with the orientation midway betwe
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from ..cooperative import Grasp
 from . import kernel as K
+from .problem import HierarchyProblem
+
+if TYPE_CHECKING:  # (qpctrl.cooperative imports the kernels of this package)
+    from ..cooperative import Grasp
+    from .state import TickState
 
 __all__ = ["CooperativeTask", "RedundantRateTask"]
 
+_NO_WRENCH = np.zeros((2, 6))
+
 
 class CooperativeTask:
-    """The 12 cooperative rows: constants, references and the last tick's geometry.
+    """The 12 cooperative rows: gains, references, the command and the last tick's geometry.
 
-    Everything lives in one float64 buffer, :attr:`state`, that :func:`qpctrl.qp.kernel.assemble`
-    updates in place each tick; the attributes below are views of it (or copies, where noted).
-
-    The gains and the pose-error caps are the controller's (see :data:`qpctrl.qp.kernel.PARAMS`).
+    The references and the last tick's geometry live in one float64 buffer, :attr:`state`, that
+    :func:`qpctrl.qp.kernel.cooperative_rows` updates in place each tick; the attributes below
+    are views of it (or copies, where noted). The gains are set with :meth:`set_gains` (the
+    controller does, from its :class:`~qpctrl.params.ControllerParams`).
 
     Args:
         grasp: the sticks and the object orientation in each hand.
@@ -66,6 +79,38 @@ class CooperativeTask:
         self.h_r = st[K.H_R:K.H_R + 6]
         self._e = st[K.E_ERR:K.E_ERR + 12]
         self.R_ref[:] = self.R21_ref[:] = self.R_a[:] = np.eye(3)
+        self.params = np.zeros(len(K.PARAMS))  # what the kernel reads (qpctrl.qp.kernel.PARAMS)
+        from ..cooperative import GRAVITY
+
+        self.params[K.GX:K.GZ + 1] = GRAVITY
+        self.axes = np.zeros((3, 6))  # rows: kf, h_r,d, force-axis mask
+        self._S1 = np.eye(6)
+        self._twist = np.zeros(6)
+        self._wrench = _NO_WRENCH
+        self._has_wrench = False
+
+    def set_gains(self, *, kp: float, dt: float, max_pose_error: tuple[float, float], kf: np.ndarray,
+                  internal_force: np.ndarray, force_axes: np.ndarray, tool_mass: float,
+                  tool_com: float, sensor_sign: float) -> None:
+        """The task's constants (validated by the caller); see :class:`~qpctrl.params.ControllerParams`."""
+        P = self.params
+        P[K.KP], P[K.DT] = kp, dt
+        P[K.MAX_P], P[K.MAX_R] = max_pose_error
+        P[K.TOOL_MASS], P[K.TOOL_COM], P[K.SENSOR_SIGN] = tool_mass, tool_com, sensor_sign
+        self.axes[0], self.axes[1], self.axes[2] = kf, internal_force, force_axes
+
+    def set_command(self, S1: np.ndarray, twist: np.ndarray, wrench: np.ndarray | None) -> None:
+        """This tick's inputs: S1 (6, 6), the master twist (6,) [m/s, rad/s], and the raw wrist
+        F/T readings (2, 6) [N, N m] or None (no force feedback)."""
+        self._S1, self._twist = S1, twist
+        self._has_wrench = wrench is not None
+        self._wrench = _NO_WRENCH if wrench is None else wrench
+
+    def write(self, state: TickState, problem: HierarchyProblem, row: int = 0) -> None:
+        """Rows 0..11 of ``problem`` (this task is level 1, always first) and their targets."""
+        K.cooperative_rows(state.J_full, state.cols, state.tips, state.ft, self._S1, self._twist,
+                           self._wrench, self._has_wrench, self.params, self.axes, self.state,
+                           problem.A, problem.packed)
 
     @property
     def has_reference(self) -> bool:
@@ -99,9 +144,25 @@ class RedundantRateTask:
 
     def __init__(self, joint_index: tuple[int, int]) -> None:
         self.joint_index = tuple(int(j) for j in joint_index)
+        self._rates: tuple[float, float] | list[float] = (0.0, 0.0)
 
     def fill_jacobian(self, A: np.ndarray) -> None:
         """Write the two selector rows into ``A`` (2, 14)."""
         A[:] = 0.0
         A[0, self.joint_index[0]] = 1.0
         A[1, 7 + self.joint_index[1]] = 1.0
+
+    def set_rates(self, rates: tuple[float, float] | list[float]) -> None:
+        """This tick's redundant-joint rates of arm 1 and arm 2 [rad/s] (validated by the caller)."""
+        self._rates = rates
+
+    def write(self, state: TickState, problem: HierarchyProblem, row: int) -> None:
+        """Rows ``row``, ``row + 1``: the selector rows (written once) and the rates."""
+        if not problem.task_rows_set.get(row, False):
+            self.fill_jacobian(problem.A[row:row + 2])
+            problem.task_rows_set[row] = True
+        col = problem.n + row
+        r0, r1 = self._rates
+        packed = problem.packed
+        packed[0, col] = packed[1, col] = r0
+        packed[0, col + 1] = packed[1, col + 1] = r1

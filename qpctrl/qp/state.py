@@ -1,16 +1,18 @@
-"""The controller's one kinematics pass per tick, read through live views of Pinocchio's data.
+"""The tick's one owner of the kinematics: ``TickState.update(q)`` once, everyone reads it.
 
-The controller keeps its own copy of the robot's Pinocchio model with one extra frame per arm:
-the stick tip (the grasp's object frame as carried by that hand). One
-``computeJointJacobians`` + ``updateFramePlacements`` then gives everything a tick reads, with
-no per-tick Python wrappers or copies:
+Like mink's ``Configuration``: the controller keeps its own copy of the robot's Pinocchio model,
+with one extra frame per arm, the stick tip (the grasp's object frame as carried by that hand),
+and its data. One ``computeJointJacobians`` + ``updateFramePlacements`` per tick gives everything
+the tick's tasks and limits read, with no per-tick wrappers or copies:
 
+    q      (14,)      the configuration of the pass [rad], arm 1 first
     J      (2, 6, 7)  spatial Jacobian of each arm (joint twists at the world origin), arm 1 first
     J_full (6, 14)    the same, as Pinocchio stores it: arm a's columns start at cols[a]
     tips   (2, 3, 4)  [R | p] of both stick tips, world
     ft     (2, 3, 4)  [R | p] of both wrist F/T sensor frames, world
+    flanges (2, 3, 4) [R | p] of both flanges, world
 
-All three are views that change at the next :meth:`TickKinematics.update`.
+The arrays are views that change at the next :meth:`TickState.update`; copy what you keep.
 """
 
 from __future__ import annotations
@@ -20,11 +22,11 @@ import pinocchio as pin
 
 from ..robot import PREFIXES, DualArm, arm_jacobian_view, frame_pose_view, pin_q_writer
 
-__all__ = ["TickKinematics"]
+__all__ = ["TickState"]
 
 
-class TickKinematics:
-    """Per-controller Pinocchio model (with stick-tip frames) and its live views.
+class TickState:
+    """Per-controller Pinocchio model (with stick-tip frames), its data and their live views.
 
     Args:
         robot: the dual arm (its model is copied, never modified).
@@ -43,14 +45,30 @@ class TickKinematics:
         self._model = model
         self._data = model.createData()
         self._pin_q = pin_q_writer(robot._arm_cols)
+        self.q = np.zeros(robot.nq)
         self.J_full = self._data.J
         self.cols = np.array([c.start for c in robot._arm_cols], dtype=np.int64)
         self.J = arm_jacobian_view(self.J_full, robot._arm_cols)
         self.tips = frame_pose_view(self._data, tip_ids)
         self.ft = frame_pose_view(self._data, [model.getFrameId(p + "ft_frame") for p in PREFIXES])
+        self.flanges = frame_pose_view(self._data, [model.getFrameId(p + "flange") for p in PREFIXES])
+        self.updated = False  # whether update() ran since the state was built
 
     def update(self, q: np.ndarray) -> None:
         """One pass at ``q`` (14,) [rad], arm 1 first (validated by the caller)."""
+        self.q[:] = q
         model, data = self._model, self._data
         pin.computeJointJacobians(model, data, self._pin_q(q))
         pin.updateFramePlacements(model, data)
+        self.updated = True
+
+    def manipulability(self) -> np.ndarray:
+        """(2,) w = sqrt(det(J J^T)) of each arm at the last pass (any reference point) [m, rad]."""
+        JJt = np.einsum("aik,ajk->aij", self.J, self.J)
+        return np.sqrt(np.maximum(np.linalg.det(JJt), 0.0))
+
+    def world_T(self, frames: np.ndarray) -> np.ndarray:
+        """(2, 4, 4) homogeneous copies of a (2, 3, 4) view such as :attr:`flanges`."""
+        out = np.tile(np.eye(4), (2, 1, 1))
+        out[:, :3, :] = frames
+        return out

@@ -1,0 +1,84 @@
+"""``build_problem(state, tasks, limits)``: one tick's strict-priority problem from its parts.
+
+As in Pink's ``build_ik``: the tasks write their rows at their levels and the limits their bounds,
+all from one :class:`~qpctrl.qp.state.TickState`; :func:`qpctrl.qp.solving.solve` solves the result.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+from ..errors import InvalidInput
+from .problem import HierarchyProblem
+
+if TYPE_CHECKING:  # (the state imports qpctrl.robot)
+    from .state import TickState
+
+__all__ = ["Task", "Limit", "build_problem", "problem_for"]
+
+
+class Task(Protocol):
+    """Rows ``A x = b`` at one priority level (1 = just below the bounds)."""
+
+    level: int
+    size: int
+
+    def write(self, state: TickState, problem: HierarchyProblem, row: int) -> None: ...
+
+
+class Limit(Protocol):
+    """Box bounds on x (level 0, hard)."""
+
+    def write(self, state: TickState, problem: HierarchyProblem) -> None: ...
+
+
+def problem_for(tasks: Sequence[Task], n: int = 14) -> HierarchyProblem:
+    """An empty problem with one level per distinct task level, in order."""
+    levels: dict[int, int] = {}
+    last = 0
+    for task in tasks:
+        if task.level < last:
+            raise InvalidInput(f"tasks must be given in priority order (level 1 first), got "
+                               f"levels {[t.level for t in tasks]}")
+        last = task.level
+        levels[task.level] = levels.get(task.level, 0) + task.size
+    return HierarchyProblem(tuple(levels.values()), tuple(levels), n)
+
+
+def build_problem(state: TickState, tasks: Sequence[Task], limits: Sequence[Limit],
+                  problem: HierarchyProblem | None = None) -> HierarchyProblem:
+    """The problem of this tick: every task's rows at its level, the limits' bounds intersected.
+
+    Args:
+        state: the tick's kinematics, updated at this tick's q.
+        tasks: in priority order (their ``level``), e.g. ``(cooperative, rates)``.
+        limits: box-bound limits, e.g. ``(joint_limits,)``; several are intersected.
+        problem: a problem of this structure to write into (no allocation), e.g. the previous
+            tick's; by default a new one (:func:`problem_for`).
+
+    Returns:
+        ``problem``, with ``A``, ``b`` (both rows of ``packed``), ``lb`` and ``ub`` written.
+    """
+    if problem is None:
+        problem = problem_for(tasks, state.q.shape[0])
+    row = 0
+    for task in tasks:
+        task.write(state, problem, row)
+        row += task.size
+    if row != problem.m:
+        raise InvalidInput(f"the tasks have {row} rows; the problem has {problem.m}")
+    if not limits:
+        problem.lb[:], problem.ub[:] = -np.inf, np.inf
+    for k, limit in enumerate(limits):
+        if k == 0:
+            limit.write(state, problem)
+            continue
+        lb, ub = problem.lb.copy(), problem.ub.copy()
+        limit.write(state, problem)
+        np.maximum(problem.lb, lb, out=problem.lb)
+        np.minimum(problem.ub, ub, out=problem.ub)
+    problem.synced = True
+    return problem

@@ -1,0 +1,255 @@
+"""``solve(problem, backend)``: the strict-priority problem of a tick, solved exactly and safely.
+
+The order of attempts (each one exact where it answers):
+
+1. the direct solve (:func:`qpctrl.qp.kernel.solve_direct`): the hierarchy's optimum whenever
+   level 1 can be met within the bounds and no arm is singular;
+2. level 1 out of reach: two stages (:func:`qpctrl.qp.kernel.solve_degraded`), level 1's own
+   optimum within the bounds (:func:`~qpctrl.qp.kernel.bounded_lsq`), then the hierarchy inside
+   it with level 1's targets replaced by ``A_1 x*``, by the direct solve or else the back-end;
+3. the back-end (a singular arm, or ``direct=False``), within its time budget; an exception, a
+   time-out or a non-finite answer is a failed solve, and DAQP's hierarchy and then the compiled
+   path answer instead. No external solver is given an entry beyond ``MAX_ENTRY``.
+
+The answer is finite and within the bounds, or ``finite`` is False (nothing answered).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from . import kernel
+from .problem import HierarchyProblem, SolveResult
+from .solvers import make_backend
+
+__all__ = ["TickSolver", "Solution", "solve", "MAX_ENTRY", "RANK_TOL"]
+
+log = logging.getLogger("qpctrl")
+
+# the direct solve: a row closer than this (relative to its norm) to the span of the rows above it
+# counts as dependent, and the tick goes to the back-end, which handles rank deficiency
+RANK_TOL = 1e-9
+# no external solver is given a problem with an entry beyond this (the compiled paths take any
+# finite value; OSQP raises above 1e30, and scaling that far loses every digit of the answer)
+MAX_ENTRY = 1e12
+_DIRECT = SolveResult(None, "ok", 0, "direct")
+_DEGRADED_DIRECT = SolveResult(None, "ok", 0, "direct+bounded-lsq")
+
+
+class Solution(NamedTuple):
+    """A solved problem: ``qdot`` (n,) clipped into the bounds, each level's residual, the
+    back-end's outcome (:class:`SolveResult`, ``path`` says which attempt answered) and whether
+    the answer is finite (False: nothing answered, ``qdot`` is undefined)."""
+
+    qdot: np.ndarray
+    residuals: np.ndarray
+    result: SolveResult
+    finite: bool
+
+
+def _level_residual(A: np.ndarray, b: np.ndarray, m: int, x: np.ndarray) -> float:
+    """``||A[:m] x - b[:m]||``."""
+    r = A[:m] @ x - b[:m]
+    return math.sqrt(float(r @ r))
+
+
+def _onto_level1(A1: np.ndarray, t1: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                 x: np.ndarray) -> np.ndarray | None:
+    """``x`` moved by the least change of its free variables (those not at a bound) onto
+    ``A1 x = t1``, or None if that change leaves the bounds. A back-end meets the reachable
+    second stage to its own tolerance only; this makes level 1 exact again and leaves the lower
+    levels' optimum almost untouched (the change is of the order of that tolerance)."""
+    free = (x > lb) & (x < ub)
+    if not free.any():
+        return None
+    step = np.linalg.lstsq(A1[:, free], t1 - A1 @ x, rcond=1e-12)[0]
+    out = x.copy()
+    out[free] += step
+    slack = 1e-12 * (1.0 + np.abs(x))
+    if np.any(out < lb - slack) or np.any(out > ub + slack):
+        return None
+    return np.clip(out, lb, ub)
+
+
+class TickSolver:
+    """The attempts above, with what they keep between ticks (warm back-ends, the last degraded
+    tick's active set).
+
+    Args:
+        backend: a back-end object (``solve(problem) -> SolveResult``, ``reset()``), see
+            :func:`qpctrl.qp.solvers.make_backend`.
+        direct: try the direct solve first (False: the back-end answers every tick).
+        degraded_tol: a level-1 residual above this counts as not met [m/s, rad/s].
+        time_limit: the budget of the DAQP fall-back's solve [s].
+    """
+
+    def __init__(self, backend: Any, direct: bool = True, degraded_tol: float = 1e-5,
+                 time_limit: float = 0.01) -> None:
+        self.backend = backend
+        self.direct_solve = direct
+        self.degraded_tol = degraded_tol
+        self.time_limit = time_limit
+        self.name = str(getattr(backend, "name", type(backend).__name__))
+        self._fallback: Any = None  # DAQP, built when the back-end first fails
+        # the bounds binding at the last degraded tick's level-1 optimum (warm start)
+        self._active_set = np.zeros(14, dtype=np.int8)
+        self._warm_active_set = False
+
+    def reset(self) -> None:
+        """Forget the warm starts (the back-ends' and the active set)."""
+        self.backend.reset()
+        if self._fallback is not None:
+            self._fallback.reset()
+        self._warm_active_set = False
+
+    def solve(self, prob: HierarchyProblem, ends: np.ndarray | None = None) -> Solution:
+        """Solve ``prob`` (its ``packed`` rows in sync, as :func:`build_problem` leaves them)."""
+        if ends is None:
+            ends = np.array(prob.level_ends, dtype=np.int64)
+        if self._active_set.shape[0] != prob.n:
+            self._active_set = np.zeros(prob.n, dtype=np.int8)
+        qdot, res = np.empty(prob.n), np.empty(len(ends))
+        if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot, res):
+            return Solution(qdot, res, _DIRECT, True)
+        result, finite = self._solve_declined(prob, ends, qdot, res)
+        return Solution(qdot, res, result, finite)
+
+    def _solve_declined(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
+                        res: np.ndarray) -> tuple[SolveResult, bool]:
+        """A tick the direct solve declined (or that it was not asked to solve).
+
+        Level 1 out of reach within the bounds is solved in two stages, so that the priorities
+        stay strict: first its own optimum, ``min ||A_1 x - b_1||`` within the bounds
+        (:func:`qpctrl.qp.kernel.bounded_lsq`, exact), then the whole hierarchy with level 1's
+        targets replaced by ``A_1 x*``, which is reachable, so that the lower levels are optimised
+        only inside level 1's optimal set. Every other tick (a singular arm, or
+        ``direct_solve=False``) goes to the back-end, which gets the same second stage if its
+        answer leaves level 1 unmet. The residuals reported are those of the original targets.
+        """
+        A, packed, n = prob.A, prob.packed, prob.n
+        m1 = ends[0]
+        direct = self.direct_solve
+        staged = None
+        if direct:  # both stages in one compiled call when the direct solve takes the second
+            x1 = np.empty(n)
+            done = kernel.solve_degraded(A, packed, ends, RANK_TOL, x1, self._active_set,
+                                         self._warm_active_set, qdot, res)
+            self._warm_active_set = done != 0
+            if done == 1:
+                return _DEGRADED_DIRECT, True
+            if done == -1:  # level 1's optimum found; the back-end takes the second stage
+                packed[:, n:n + m1] = qdot[:m1]  # the original targets back, then staged again
+                staged, direct = (x1, 0), False
+        if staged is None:  # level 1 reachable (a singular arm), or the back-end goes first
+            result = self._solve_backend(prob)
+            if result.x is None or not kernel.finish(A, packed, ends, result.x, qdot, res):
+                # no back-end answered: the compiled path does
+                if kernel.solve_direct(A, packed, ends, RANK_TOL, qdot, res):
+                    return SolveResult(None, result.status, 0, "fallback-direct"), True
+                staged, direct = self._level1_optimum(prob, m1), True
+                if staged is None:
+                    return result, False
+            elif res[0] <= self.degraded_tol:
+                return result, True
+            else:
+                staged = self._level1_optimum(prob, m1)
+                if staged is None:
+                    return result, True
+        x1, steps = staged
+        targets = packed[:, n:n + m1].copy()
+        packed[:, n:n + m1] = A[:m1] @ x1  # both rows: DAQP's lower and upper bounds
+        x: np.ndarray | None
+        try:
+            if direct and kernel.solve_direct(A, packed, ends, RANK_TOL, qdot, res):
+                result, x = SolveResult(None, "ok", steps, "direct+bounded-lsq"), qdot.copy()
+            else:
+                result = self._solve_backend(prob)
+                x = None if result.x is None else np.clip(result.x, prob.lb, prob.ub)
+                if x is not None:
+                    x = _onto_level1(A[:m1], A[:m1] @ x1, prob.lb, prob.ub, x)
+                if x is not None and _level_residual(A, targets[1], m1, x) > \
+                        (1.0 + 1e-10) * _level_residual(A, targets[1], m1, x1) + 1e-14:
+                    x = None  # the back-end's tolerance lost level 1's optimum: keep x1
+                if x is None:  # level 1's optimum alone: still strictly prioritised, bounds exact
+                    result, x = SolveResult(None, result.status, steps, "bounded-lsq"), x1
+                else:
+                    result = SolveResult(x, result.status, result.iterations,
+                                         result.path + "+bounded-lsq")
+        finally:
+            packed[:, n:n + m1] = targets
+        return result, kernel.finish(A, packed, ends, np.asarray(x, dtype=float), qdot, res)
+
+    def _level1_optimum(self, prob: HierarchyProblem, m1: int) -> tuple[np.ndarray, int] | None:
+        """Level 1's optimum within the bounds, or None if level 1 is reachable (or no answer)."""
+        A1, b1 = prob.A[:m1], prob.b[:m1]
+        x1, side = np.empty(prob.n), self._active_set
+        steps = kernel.bounded_lsq(A1, np.ascontiguousarray(b1), prob.lb, prob.ub, x1, side,
+                                   self._warm_active_set)
+        self._warm_active_set = steps >= 0
+        if steps < 0:
+            log.warning("qpctrl: the bounded least-squares stage did not converge")
+            return None
+        r = A1 @ x1 - b1
+        if math.sqrt(r @ r) <= 1e-12 * (1.0 + float(np.max(np.abs(b1)))):
+            return None
+        return x1, steps
+
+    def _call_backend(self, prob: HierarchyProblem, backend: Any = None) -> SolveResult:
+        """The back-end's answer; never raises (an exception is a failed solve, logged).
+
+        A problem whose entries exceed what the external solvers handle (``MAX_ENTRY``) is not
+        passed to them; the caller's fall-back answers it.
+        """
+        backend = self.backend if backend is None else backend
+        path = getattr(backend, "path", "back-end")
+        biggest = max(float(np.max(np.abs(prob.A))), float(np.max(np.abs(prob.packed))))
+        if not biggest <= MAX_ENTRY:
+            return SolveResult(None, f"not passed to {backend.name}: an entry of {biggest:.3g} "
+                               f"exceeds {MAX_ENTRY:.0e}", 0, path)
+        try:
+            result = backend.solve(prob)
+        except Exception as err:  # noqa: BLE001 - a third-party solver's failure, reported
+            log.warning("qpctrl: back-end %s raised %s: %s", backend.name, type(err).__name__, err)
+            backend.reset()
+            return SolveResult(None, f"raised {type(err).__name__}", 0, path)
+        if result.x is not None and not np.all(np.isfinite(result.x)):
+            backend.reset()
+            return SolveResult(None, f"{result.status}, non-finite answer", result.iterations,
+                               result.path)
+        return result
+
+    def _solve_backend(self, prob: HierarchyProblem) -> SolveResult:
+        """The configured back-end, or DAQP's hierarchy when it gives no finite answer."""
+        result = self._call_backend(prob)
+        if result.x is not None or getattr(self.backend, "name", "") == "daqp":
+            return result
+        fb = self._call_backend(prob, self._fallback_backend())
+        return SolveResult(fb.x, f"{self.name}: {result.status}", result.iterations +
+                           fb.iterations, "fallback-" + fb.path)
+
+    def _fallback_backend(self) -> Any:
+        if self._fallback is None:
+            self._fallback = make_backend("daqp", "fast", self.time_limit)
+        return self._fallback
+
+
+
+def solve(problem: HierarchyProblem, backend: Any = "daqp", direct: bool = True,
+          degraded_tol: float = 1e-5) -> Solution:
+    """Solve one problem (a replay, a test) the way a :class:`~qpctrl.Controller` tick does.
+
+    Args:
+        problem: e.g. :func:`qpctrl.qp.build.build_problem`'s or :func:`load_problem`'s.
+        backend: a solver name (:func:`qpctrl.available_solvers`) or a back-end object.
+        direct: try the direct solve first.
+        degraded_tol: see :class:`TickSolver`.
+    """
+    if isinstance(backend, str):
+        backend = make_backend(backend)
+    if not problem.synced:
+        problem.sync_packed()
+    return TickSolver(backend, direct, degraded_tol).solve(problem)
