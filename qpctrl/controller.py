@@ -38,8 +38,8 @@ from .qp import kernel
 from .qp.build import build_problem, problem_for
 from .qp.limits import JointLimits
 from .qp.problem import HierarchyProblem, save_problem
-from .qp.solving import RANK_TOL, TickSolver
 from .qp.solvers import available_solvers, make_backend
+from .qp.solving import RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import JOINTS, DualArm

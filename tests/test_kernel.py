@@ -203,8 +203,8 @@ def test_odd_input_layouts_never_compile_inside_a_tick(robot):
     ctrl = qpctrl.Controller(robot)
     q = np.array(DUAL_SCENE.nominal_q)
     ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1)), np.zeros((2, 6)))
-    before = {f: len(f.signatures) for f in (kernel.cooperative_rows, kernel.write_bounds, kernel.solve_direct,
-                                             kernel.finish)}
+    kernels = (kernel.cooperative_rows, kernel.write_bounds, kernel.solve_direct, kernel.finish)
+    before = {f: len(f.signatures) for f in kernels}
     strided = np.repeat(q, 2)[::2]
     frozen = q.copy()
     frozen.flags.writeable = False

@@ -12,8 +12,8 @@ from .build import build_problem, problem_for
 from .lexicographic import lexicographic_solve
 from .limits import JointLimits
 from .problem import HierarchyProblem, SolveResult, level_residuals, load_problem, save_problem
-from .solving import Solution, TickSolver, solve
 from .solvers import QP_PATHS, available_solvers, make_backend
+from .solving import Solution, TickSolver, solve
 from .state import TickState
 from .tasks import CooperativeTask, RedundantRateTask
 
