@@ -416,7 +416,6 @@ class Controller:
             robot, self._state.tips[:, :, 3].copy())
         self._max_rates = (float(vmax100[self.joint_index[0]]),
                            float(vmax100[7 + self.joint_index[1]]))
-        self._state.updated = False
 
     def _apply_params(self) -> None:
         P = self._params
@@ -424,7 +423,8 @@ class Controller:
                              kf=np.array(P.kf), internal_force=np.array(P.internal_force),
                              force_axes=P.force_axes.astype(float), tool_mass=P.tool_mass,
                              tool_com=P.tool_com, sensor_sign=P.sensor_sign)
-        self._solver.degraded_tol = P.degraded_tol
+        self._solver.degraded_tol = self._tol = P.degraded_tol
+        self._authority = P.authority_threshold
 
     def _warm_up(self) -> None:
         """Compile (or load from Numba's cache) the tick's kernels now, not in the first tick.
@@ -656,7 +656,7 @@ class Controller:
                         h_r=h_r, failure_path=path,
                         message=f"solver {self.solver_name} failed ({result.status}); zero velocity")
         status, level, residual, message = Status.OK, None, 0.0, ""
-        tol = self.degraded_tol
+        tol = self._tol
         for k, rk in enumerate(res):
             if rk > tol:
                 status, level, residual = Status.DEGRADED, prob.level_ids[k], rk
@@ -667,7 +667,7 @@ class Controller:
         source = None
         if sel.redundancy_level:
             source = (prob.A[6:12].copy(), self.joint_index, self.robot.joint_names,
-                      self.authority_threshold)
+                      self._authority)
         t4 = time.perf_counter()
         return Tick(qdot=qdot, status=status, mode=mode, degraded_level=level, residual=residual,
                     level_residuals=tuple(res), timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0),

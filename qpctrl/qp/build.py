@@ -36,7 +36,7 @@ class Limit(Protocol):
 
 
 def problem_for(tasks: Sequence[Task], n: int = 14) -> HierarchyProblem:
-    """An empty problem with one level per distinct task level, in order."""
+    """A problem with one level per distinct task level, in order, and the tasks' constant rows."""
     levels: dict[int, int] = {}
     last = 0
     for task in tasks:
@@ -45,7 +45,14 @@ def problem_for(tasks: Sequence[Task], n: int = 14) -> HierarchyProblem:
                                f"levels {[t.level for t in tasks]}")
         last = task.level
         levels[task.level] = levels.get(task.level, 0) + task.size
-    return HierarchyProblem(tuple(levels.values()), tuple(levels), n)
+    problem = HierarchyProblem(tuple(levels.values()), tuple(levels), n)
+    row = 0
+    for task in tasks:  # rows that never change, written once
+        init = getattr(task, "init_rows", None)
+        if init is not None:
+            init(problem, row)
+        row += task.size
+    return problem
 
 
 def build_problem(state: TickState, tasks: Sequence[Task], limits: Sequence[Limit],
@@ -70,15 +77,16 @@ def build_problem(state: TickState, tasks: Sequence[Task], limits: Sequence[Limi
         row += task.size
     if row != problem.m:
         raise InvalidInput(f"the tasks have {row} rows; the problem has {problem.m}")
-    if not limits:
+    if len(limits) == 1:
+        limits[0].write(state, problem)
+    elif not limits:
         problem.lb[:], problem.ub[:] = -np.inf, np.inf
-    for k, limit in enumerate(limits):
-        if k == 0:
+    else:
+        limits[0].write(state, problem)
+        for limit in limits[1:]:
+            lb, ub = problem.lb.copy(), problem.ub.copy()
             limit.write(state, problem)
-            continue
-        lb, ub = problem.lb.copy(), problem.ub.copy()
-        limit.write(state, problem)
-        np.maximum(problem.lb, lb, out=problem.lb)
-        np.minimum(problem.ub, ub, out=problem.ub)
+            np.maximum(problem.lb, lb, out=problem.lb)
+            np.minimum(problem.ub, ub, out=problem.ub)
     problem.synced = True
     return problem

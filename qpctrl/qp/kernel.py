@@ -214,14 +214,13 @@ def write_bounds(q, limits, scale, dt, may_cross, out):
 # -- the cooperative rows --------------------------------------------------------------------------
 
 @_jit
-def object_frame(tips, state, M, E):
+def object_frame(tips, state, M, E, h):
     """Sigma_a from the tips (2, 3, 4): p_a = midpoint, R_a = R_1 exp3(log3(R_1^T R_2) / 2).
 
     Writes p_a, R_a and the tips' positions into ``state``; M = R_1^T R_2 and E = R_a^T R_2.
     """
     R1, R2 = tips[0, :, :3], tips[1, :, :3]
     _matmul3_at(R1, R2, M)
-    h = np.empty(3)
     log3(M, h)
     exp3(0.5 * h[0], 0.5 * h[1], 0.5 * h[2], E)
     Ra = state[R_A:R_A + 9].reshape(3, 3)
@@ -247,7 +246,7 @@ def capture_reference(tips, state):
 
 
 @_jit
-def pose_errors(tips, state, M, E, max_p, max_r):
+def pose_errors(tips, state, M, E, max_p, max_r, tmp, w):
     """e = [e_abs (world axes); e_rel (Sigma_a axes)] (12,) into ``state``, capped.
 
         e_abs = [p_ref - p_a; log3(R_ref R_a^T)]
@@ -258,8 +257,6 @@ def pose_errors(tips, state, M, E, max_p, max_r):
     e = state[E_ERR:E_ERR + 12]
     Ra = state[R_A:R_A + 9].reshape(3, 3)
     Rref = state[R_REF:R_REF + 9].reshape(3, 3)
-    tmp = np.empty((3, 3))
-    w = np.empty(3)
     for i in range(3):
         e[i] = state[P_REF + i] - state[P_A + i]
     _matmul3_bt(Rref, Ra, tmp)
@@ -295,17 +292,16 @@ def cooperative_jacobian(J, cols, tips, A):
         p0, p1, p2 = tips[a, 0, 3], tips[a, 1, 3], tips[a, 2, 3]
         sign = 1.0 if a == 0 else -1.0
         for c in range(7):
-            col = J[:, cols[a] + c]
-            w0, w1, w2 = col[3], col[4], col[5]
-            t = np.empty(6)
-            t[0] = col[0] + w1 * p2 - w2 * p1  # v + w x p
-            t[1] = col[1] + w2 * p0 - w0 * p2
-            t[2] = col[2] + w0 * p1 - w1 * p0
-            t[3], t[4], t[5] = w0, w1, w2
+            j = cols[a] + c
+            w0, w1, w2 = J[3, j], J[4, j], J[5, j]
+            t0 = J[0, j] + w1 * p2 - w2 * p1  # v + w x p (scalars: no allocation per column)
+            t1 = J[1, j] + w2 * p0 - w0 * p2
+            t2 = J[2, j] + w0 * p1 - w1 * p0
             k = 7 * a + c
-            for i in range(6):
-                A[i, k] = 0.5 * t[i]
-                A[6 + i, k] = sign * t[i]
+            A[0, k], A[1, k], A[2, k] = 0.5 * t0, 0.5 * t1, 0.5 * t2
+            A[3, k], A[4, k], A[5, k] = 0.5 * w0, 0.5 * w1, 0.5 * w2
+            A[6, k], A[7, k], A[8, k] = sign * t0, sign * t1, sign * t2
+            A[9, k], A[10, k], A[11, k] = sign * w0, sign * w1, sign * w2
 
 
 @_jit
@@ -339,17 +335,18 @@ def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, a
         A: (m, n) rows 0..11 written; packed: (2, n + m) = [lb, b; ub, b], b[0:12] written in
             both rows.
     """
-    M = np.empty((3, 3))
-    E = np.empty((3, 3))
-    object_frame(tips, state, M, E)
+    mats = np.empty((4, 3, 3))  # one allocation for every scratch buffer of the tick
+    vecs = np.empty((4, 6))
+    M, E, tmp, dR = mats[0], mats[1], mats[2], mats[3]
+    u, v, h = vecs[0], vecs[1], vecs[2, :3]
+    object_frame(tips, state, M, E, h)
     if state[HAS_REF] == 0.0:
         capture_reference(tips, state)
-    pose_errors(tips, state, M, E, params[MAX_P], params[MAX_R])
+    pose_errors(tips, state, M, E, params[MAX_P], params[MAX_R], tmp, vecs[3, :3])
     cooperative_jacobian(J, cols, tips, A)
     n = A.shape[1]
     kp = params[KP]
     e = state[E_ERR:E_ERR + 12]
-    u = np.empty(6)
     for k in range(6):
         u[k] = kp * e[6 + k]
     if has_wrench:
@@ -359,7 +356,6 @@ def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, a
                 u[k] = axes[0, k] * (axes[1, k] - state[H_R + k])
     Ra = state[R_A:R_A + 9].reshape(3, 3)
     b = packed[1, n:]
-    v = np.empty(6)
     drives = False
     for i in range(6):
         v[i] = 0.0
@@ -376,7 +372,6 @@ def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, a
         dt = params[DT]
         for i in range(3):
             state[P_REF + i] += dt * v[i]
-        dR = np.empty((3, 3))
         exp3(dt * v[3], dt * v[4], dt * v[5], dR)
         Rref = state[R_REF:R_REF + 9].reshape(3, 3)
         _matmul3(dR, Rref.copy(), Rref)

@@ -37,8 +37,8 @@ class HierarchyProblem:
         key: a hashable structure key; back-ends cache solver objects per key.
     """
 
-    __slots__ = ("n", "lb", "ub", "A", "b", "level_ends", "level_ids", "key", "packed", "bounds",
-                 "synced", "task_rows_set")
+    __slots__ = ("n", "m", "lb", "ub", "A", "b", "level_ends", "level_ids", "key", "packed",
+                 "bounds", "synced")
 
     def __init__(self, level_sizes: tuple[int, ...], level_ids: tuple[int, ...] | None = None,
                  n: int = 14) -> None:
@@ -47,6 +47,7 @@ class HierarchyProblem:
         self.level_ends = ends
         self.level_ids = tuple(level_ids) if level_ids is not None else tuple(range(1, len(ends) + 1))
         m = ends[-1] if ends else 0
+        self.m = m  # rows of all levels
         # packed[0] = [lb; b], packed[1] = [ub; b]: DAQP's blower / bupper without copies
         self.packed = np.zeros((2, n + m))
         self.bounds = self.packed[:, :n]
@@ -56,16 +57,12 @@ class HierarchyProblem:
         self.A = np.zeros((m, n))
         self.key = (n, ends)
         self.synced = False  # packed[0, n:] == b is known (the tasks write both rows)
-        self.task_rows_set: dict[int, bool] = {}  # constant task rows already written, by row
 
     def sync_packed(self) -> None:
         """Copy ``b`` into the lower row of ``packed`` (call after writing ``b``)."""
         self.packed[0, self.n:] = self.b
         self.synced = True
 
-    @property
-    def m(self) -> int:
-        return self.A.shape[0]
 
     def level(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Rows ``(A_k, b_k)`` of the k-th level below the bounds (0-based), views."""
@@ -78,7 +75,6 @@ class HierarchyProblem:
         out = HierarchyProblem(tuple(int(s) for s in sizes), self.level_ids, self.n)
         out.lb[:], out.ub[:], out.A[:], out.b[:] = self.lb, self.ub, self.A, self.b
         out.sync_packed()
-        out.task_rows_set = dict(self.task_rows_set)
         return out
 
 

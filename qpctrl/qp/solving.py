@@ -106,17 +106,21 @@ class TickSolver:
             self._fallback.reset()
         self._warm_active_set = False
 
-    def solve(self, prob: HierarchyProblem, ends: np.ndarray | None = None) -> Solution:
-        """Solve ``prob`` (its ``packed`` rows in sync, as :func:`build_problem` leaves them)."""
+    def solve(self, prob: HierarchyProblem, ends: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, SolveResult, bool]:
+        """Solve ``prob`` (its ``packed`` rows in sync, as :func:`build_problem` leaves them).
+
+        Returns the fields of a :class:`Solution` as a plain tuple (cheaper, every tick).
+        """
         if ends is None:
             ends = np.array(prob.level_ends, dtype=np.int64)
-        if self._active_set.shape[0] != prob.n:
-            self._active_set = np.zeros(prob.n, dtype=np.int8)
         qdot, res = np.empty(prob.n), np.empty(len(ends))
         if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot, res):
-            return Solution(qdot, res, _DIRECT, True)
+            return qdot, res, _DIRECT, True
+        if self._active_set.shape[0] != prob.n:
+            self._active_set = np.zeros(prob.n, dtype=np.int8)
         result, finite = self._solve_declined(prob, ends, qdot, res)
-        return Solution(qdot, res, result, finite)
+        return qdot, res, result, finite
 
     def _solve_declined(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
                         res: np.ndarray) -> tuple[SolveResult, bool]:
@@ -252,4 +256,4 @@ def solve(problem: HierarchyProblem, backend: Any = "daqp", direct: bool = True,
         backend = make_backend(backend)
     if not problem.synced:
         problem.sync_packed()
-    return TickSolver(backend, direct, degraded_tol).solve(problem)
+    return Solution(*TickSolver(backend, direct, degraded_tol).solve(problem))

@@ -52,7 +52,6 @@ class TickState:
         self.tips = frame_pose_view(self._data, tip_ids)
         self.ft = frame_pose_view(self._data, [model.getFrameId(p + "ft_frame") for p in PREFIXES])
         self.flanges = frame_pose_view(self._data, [model.getFrameId(p + "flange") for p in PREFIXES])
-        self.updated = False  # whether update() ran since the state was built
 
     def update(self, q: np.ndarray) -> None:
         """One pass at ``q`` (14,) [rad], arm 1 first (validated by the caller)."""
@@ -60,7 +59,6 @@ class TickState:
         model, data = self._model, self._data
         pin.computeJointJacobians(model, data, self._pin_q(q))
         pin.updateFramePlacements(model, data)
-        self.updated = True
 
     def manipulability(self) -> np.ndarray:
         """(2,) w = sqrt(det(J J^T)) of each arm at the last pass (any reference point) [m, rad]."""

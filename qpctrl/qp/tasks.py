@@ -19,7 +19,8 @@ Level 2, :class:`RedundantRateTask` (2 rows): ``[qdot_i]_j = omega_i`` for each 
 
 Every task has a ``level``, a ``size`` (rows), per-tick inputs set with ``set_*`` methods (as
 mink's ``set_target``), and ``write(state, problem, row)``, which writes its rows and targets
-into ``problem`` from ``row`` on (:func:`qpctrl.qp.build.build_problem` calls it).
+into ``problem`` from ``row`` on (:func:`qpctrl.qp.build.build_problem` calls it); a task with
+constant rows writes them once in ``init_rows(problem, row)``.
 
 The object frame Sigma_a is the tips' midpoint with the orientation midway between the tips
 (as in :func:`qpctrl.cooperative.cooperative_kinematics`).
@@ -88,6 +89,8 @@ class CooperativeTask:
         self._twist = np.zeros(6)
         self._wrench = _NO_WRENCH
         self._has_wrench = False
+        self._views_of: TickState | None = None
+        self._views: tuple = ()
 
     def set_gains(self, *, kp: float, dt: float, max_pose_error: tuple[float, float], kf: np.ndarray,
                   internal_force: np.ndarray, force_axes: np.ndarray, tool_mass: float,
@@ -108,9 +111,13 @@ class CooperativeTask:
 
     def write(self, state: TickState, problem: HierarchyProblem, row: int = 0) -> None:
         """Rows 0..11 of ``problem`` (this task is level 1, always first) and their targets."""
-        K.cooperative_rows(state.J_full, state.cols, state.tips, state.ft, self._S1, self._twist,
-                           self._wrench, self._has_wrench, self.params, self.axes, self.state,
-                           problem.A, problem.packed)
+        if state is not self._views_of:  # the state's views, looked up once per state
+            self._views = (state.J_full, state.cols, state.tips, state.ft)
+            self._views_of = state
+        J, cols, tips, ft = self._views
+        K.cooperative_rows(J, cols, tips, ft, self._S1, self._twist, self._wrench,
+                           self._has_wrench, self.params, self.axes, self.state, problem.A,
+                           problem.packed)
 
     @property
     def has_reference(self) -> bool:
@@ -156,11 +163,12 @@ class RedundantRateTask:
         """This tick's redundant-joint rates of arm 1 and arm 2 [rad/s] (validated by the caller)."""
         self._rates = rates
 
+    def init_rows(self, problem: HierarchyProblem, row: int) -> None:
+        """The constant selector rows, once per problem (:func:`~qpctrl.qp.build.problem_for`)."""
+        self.fill_jacobian(problem.A[row:row + 2])
+
     def write(self, state: TickState, problem: HierarchyProblem, row: int) -> None:
-        """Rows ``row``, ``row + 1``: the selector rows (written once) and the rates."""
-        if not problem.task_rows_set.get(row, False):
-            self.fill_jacobian(problem.A[row:row + 2])
-            problem.task_rows_set[row] = True
+        """The targets of rows ``row``, ``row + 1`` (the rows themselves are constant)."""
         col = problem.n + row
         r0, r1 = self._rates
         packed = problem.packed
