@@ -39,7 +39,7 @@ from .qp.build import build_problem, problem_for
 from .qp.limits import JointLimits
 from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import available_solvers, make_backend
-from .qp.solving import RANK_TOL, TickSolver
+from .qp.solving import _DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import JOINTS, DualArm
@@ -410,6 +410,7 @@ class Controller:
             self._modes[mode] = (sel, tasks, prob, np.array(prob.level_ends, dtype=np.int64), S1)
         self._zero6 = np.zeros(6)
         self._stats: dict[tuple, SolverStats] = {}
+        self._direct_stats = SolverStats(self.solver_name, _DIRECT.path, _DIRECT.status, 0)
         self._ticks = 0
         self._warm_up()
         self._max_linear, self._max_angular, vmax100 = _command_limits(
@@ -640,12 +641,15 @@ class Controller:
                 "what the arms reach with every joint at its velocity limit)")
 
     def _finish(self, prob, result, finite, qdot, res, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
-        key = (result.path, result.status, result.iterations)
-        stats = self._stats.get(key)
-        if stats is None:  # frozen, so one instance per outcome is shared between ticks
-            if len(self._stats) > 256:
-                self._stats.clear()
-            stats = self._stats[key] = SolverStats(self.solver_name, *key)
+        if result is _DIRECT:  # the common tick: one shared instance
+            stats = self._direct_stats
+        else:
+            key = (result.path, result.status, result.iterations)
+            stats = self._stats.get(key)
+            if stats is None:  # frozen, so one instance per outcome is shared between ticks
+                if len(self._stats) > 256:
+                    self._stats.clear()
+                stats = self._stats[key] = SolverStats(self.solver_name, *key)
         if not finite:
             path = self._save_failure(prob, mode, q, result.status)
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
@@ -655,23 +659,25 @@ class Controller:
                         timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), solver=stats,
                         h_r=h_r, failure_path=path,
                         message=f"solver {self.solver_name} failed ({result.status}); zero velocity")
-        status, level, residual, message = Status.OK, None, 0.0, ""
-        tol = self._tol
-        for k, rk in enumerate(res):
-            if rk > tol:
-                status, level, residual = Status.DEGRADED, prob.level_ids[k], rk
-                what = "cooperative rows" if level == 1 else "redundant-axis rates"
-                message = (f"level {level} ({what}) met in the least-squares sense only, "
-                           f"residual {rk:.3g}")
-                break
         source = None
         if sel.redundancy_level:
             source = (prob.A[6:12].copy(), self.joint_index, self.robot.joint_names,
                       self._authority)
+        tol = self._tol
+        for k, rk in enumerate(res):
+            if rk > tol:
+                level = prob.level_ids[k]
+                what = "cooperative rows" if level == 1 else "redundant-axis rates"
+                t4 = time.perf_counter()
+                return Tick(qdot=qdot, status=Status.DEGRADED, mode=mode, degraded_level=level,
+                            residual=rk, level_residuals=tuple(res), solver=stats, h_r=h_r,
+                            timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0),
+                            message=f"level {level} ({what}) met in the least-squares sense only, "
+                                    f"residual {rk:.3g}", _authority_source=source)
         t4 = time.perf_counter()
-        return Tick(qdot=qdot, status=status, mode=mode, degraded_level=level, residual=residual,
-                    level_residuals=tuple(res), timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0),
-                    solver=stats, h_r=h_r, message=message, _authority_source=source)
+        return Tick(qdot=qdot, status=Status.OK, mode=mode, level_residuals=tuple(res),
+                    timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), solver=stats,
+                    h_r=h_r, _authority_source=source)
 
     def _save_failure(self, prob, mode, q, status) -> Path | None:
         if self.failure_dir is None:
