@@ -69,7 +69,7 @@ def test_hypothesis_ticks(robot, seed, mode, scale, wrench):
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(q=st.lists(st.floats(-1.0, 1.0), min_size=14, max_size=14),
-       twist=st.lists(st.floats(-1e3, 1e3), min_size=6, max_size=6),
+       twist=st.lists(st.floats(-500.0, 500.0), min_size=6, max_size=6),  # within 100x reach
        rates=st.lists(st.floats(-199.0, 199.0), min_size=2, max_size=2),
        mode=st.sampled_from(MODES))
 def test_hypothesis_arbitrary_inputs(robot, q, twist, rates, mode):
