@@ -36,6 +36,7 @@ from .errors import InvalidInput
 from .params import RELATIVE_MODES, ControllerParams
 from .qp import kernel
 from .qp.build import build_problem, problem_for
+from .qp.collision_limit import CollisionAvoidance
 from .qp.limits import JointLimits
 from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import available_solvers, make_backend
@@ -346,13 +347,16 @@ class Controller:
             (:func:`qpctrl.qp.kernel.solve_direct`: exact whenever level 1 can be met within the
             bounds and the arms are not singular; the back-end solves every other tick). False:
             always the back-end.
+        collision: arm–arm collision avoidance rows at level 0 (velocity dampers between the
+            arms' capsules): True for :class:`~qpctrl.qp.collision_limit.CollisionAvoidance`'s
+            defaults (2 cm minimum gap, rows within 10 cm), or one configured; False: none.
     """
 
     def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float = 0.001,
                  redundant_joint: object = "S3", grasp: Grasp | None = None, *,
                  params: ControllerParams | None = None, qp_path: str = "fast",
                  failure_dir: str | Path | None = None, direct_solve: bool = True,
-                 **settings: Any) -> None:
+                 collision: bool | CollisionAvoidance = False, **settings: Any) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm (from qpctrl.load_robot), got "
                                f"{type(robot).__name__}")
@@ -398,9 +402,18 @@ class Controller:
         # the tick's parts: one state, the tasks and limits of each mode, one problem per mode
         self._coop = CooperativeTask(self.grasp)
         self._rates_task = RedundantRateTask(self.joint_index)
-        self._state = TickState(robot, self._coop.hand_T_tip)
-        self._limits = (JointLimits(robot.lower, robot.upper, robot.velocity_limit,
-                                    self._params.dt, self._params.position_gamma),)
+        if collision is True:
+            collision = CollisionAvoidance(self._params.dt)
+        elif collision is not False and not isinstance(collision, CollisionAvoidance):
+            raise InvalidInput(f"collision must be True, False or a qpctrl.qp.CollisionAvoidance, "
+                               f"got {collision!r}")
+        self.collision = collision or None
+        points = () if self.collision is None else self.collision.point_names
+        self._state = TickState(robot, self._coop.hand_T_tip, points)
+        joint_limits = JointLimits(robot.lower, robot.upper, robot.velocity_limit,
+                                   self._params.dt, self._params.position_gamma)
+        self._limits: tuple = (joint_limits,) if self.collision is None else \
+            (joint_limits, self.collision)
         self._apply_params()
         self._modes: dict[Mode, tuple] = {}
         for mode, sel in MODE_SELECTIONS.items():
@@ -645,11 +658,12 @@ class Controller:
             stats = self._direct_stats
         else:
             key = (result.path, result.status, result.iterations)
-            stats = self._stats.get(key)
-            if stats is None:  # frozen, so one instance per outcome is shared between ticks
+            cached = self._stats.get(key)
+            if cached is None:  # frozen, so one instance per outcome is shared between ticks
                 if len(self._stats) > 256:
                     self._stats.clear()
-                stats = self._stats[key] = SolverStats(self.solver_name, *key)
+                cached = self._stats[key] = SolverStats(self.solver_name, *key)
+            stats = cached
         if not finite:
             path = self._save_failure(prob, mode, q, result.status)
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,

@@ -9,6 +9,7 @@ back-end solves and :mod:`qpctrl.qp.kernel` for the compiled functions behind th
 from __future__ import annotations
 
 from .build import build_problem, problem_for
+from .collision_limit import Capsule, CollisionAvoidance
 from .lexicographic import lexicographic_solve
 from .limits import JointLimits
 from .problem import HierarchyProblem, SolveResult, level_residuals, load_problem, save_problem
@@ -17,7 +18,7 @@ from .solving import Solution, TickSolver, solve
 from .state import TickState
 from .tasks import CooperativeTask, RedundantRateTask
 
-__all__ = ["CooperativeTask", "HierarchyProblem", "JointLimits", "QP_PATHS", "RedundantRateTask",
-           "Solution", "SolveResult", "TickSolver", "TickState", "available_solvers",
-           "build_problem", "level_residuals", "lexicographic_solve", "load_problem",
-           "make_backend", "problem_for", "save_problem", "solve"]
+__all__ = ["Capsule", "CollisionAvoidance", "CooperativeTask", "HierarchyProblem", "JointLimits",
+           "QP_PATHS", "RedundantRateTask", "Solution", "SolveResult", "TickSolver", "TickState",
+           "available_solvers", "build_problem", "level_residuals", "lexicographic_solve",
+           "load_problem", "make_backend", "problem_for", "save_problem", "solve"]

@@ -779,3 +779,87 @@ def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res):
     for i in range(m1):
         qdot[i] = saved[i]
     return -1
+
+
+# -- collision avoidance rows (level 0 inequalities) -------------------------------------------------
+
+@_jit
+def _segment_closest(p0, p1, q0, q1, c1, c2):
+    """The closest points c1 on [p0, p1] and c2 on [q0, q1] (3-D)."""
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    s = t = 0.0
+    if a > 1e-12 or e > 1e-12:
+        if a <= 1e-12:
+            t = min(max(f / e, 0.0), 1.0)
+        else:
+            c = d1 @ r
+            if e <= 1e-12:
+                s = min(max(-c / a, 0.0), 1.0)
+            else:
+                b = d1 @ d2
+                denom = a * e - b * b
+                s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 else 0.0
+                t = (b * s + f) / e
+                if t < 0.0:
+                    s, t = min(max(-c / a, 0.0), 1.0), 0.0
+                elif t > 1.0:
+                    s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
+    for i in range(3):
+        c1[i] = p0[i] + s * d1[i]
+        c2[i] = q0[i] + t * d2[i]
+
+
+@_jit
+def collision_rows(points, J, capsules, radii, params, G, h, closest):
+    """Velocity-damper rows ``G qdot <= h`` for the arm–arm capsule pairs within detection.
+
+    Args:
+        points: (P, 2, 3, 4) [R | p] of the capsules' end points, per arm (a live view).
+        J: (2, 6, 7) spatial Jacobians; capsules: (C, 4) int rows (start point, end point,
+            joints that move it, 1 if it is a gripper); radii: (C,) [m].
+        params: (minimum [m], detection [m], gain, dt [s]).
+        G: (C * C, 14) and h: (C * C,) written from row 0; closest: (2,) the smallest surface
+            gap [m] and the index of its pair (i * C + j).
+
+    Returns the number of rows written.
+    """
+    minimum, detection, gain, dt = params[0], params[1], params[2], params[3]
+    C = capsules.shape[0]
+    p0, p1, q0, q1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    c1, c2 = np.empty(3), np.empty(3)
+    k = 0
+    closest[0], closest[1] = np.inf, -1.0
+    for i in range(C):
+        for j in range(C):
+            if capsules[i, 3] == 1 and capsules[j, 3] == 1:
+                continue  # both grippers hold the same object apart
+            for x in range(3):
+                p0[x], p1[x] = points[capsules[i, 0], 0, x, 3], points[capsules[i, 1], 0, x, 3]
+                q0[x], q1[x] = points[capsules[j, 0], 1, x, 3], points[capsules[j, 1], 1, x, 3]
+            _segment_closest(p0, p1, q0, q1, c1, c2)
+            n0, n1, n2 = c1[0] - c2[0], c1[1] - c2[1], c1[2] - c2[2]
+            gap = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+            d = gap - radii[i] - radii[j]
+            if d < closest[0]:
+                closest[0], closest[1] = d, i * C + j
+            if d >= detection or gap < 1e-9:
+                continue
+            n0, n1, n2 = n0 / gap, n1 / gap, n2 / gap
+            for c in range(14):
+                G[k, c] = 0.0
+            for arm in range(2):
+                cap = capsules[i] if arm == 0 else capsules[j]
+                pt = c1 if arm == 0 else c2
+                sign = -1.0 if arm == 0 else 1.0  # G = -n^T [J_c1, -J_c2]
+                for col in range(cap[2]):
+                    w0, w1, w2 = J[arm, 3, col], J[arm, 4, col], J[arm, 5, col]
+                    v0 = J[arm, 0, col] + w1 * pt[2] - w2 * pt[1]  # v + w x p
+                    v1 = J[arm, 1, col] + w2 * pt[0] - w0 * pt[2]
+                    v2 = J[arm, 2, col] + w0 * pt[1] - w1 * pt[0]
+                    G[k, 7 * arm + col] = sign * (n0 * v0 + n1 * v1 + n2 * v2)
+            h[k] = gain * (d - minimum) / dt
+            k += 1
+    return k

@@ -2,7 +2,7 @@
 
 One tick solves, lexicographically over the decision variable ``x = qdot`` (14,) [rad/s]:
 
-    level 0 (hard)   lb <= x <= ub
+    level 0 (hard)   lb <= x <= ub,  G x <= h (inequality rows, usually none)
     level k = 1..L   minimise ||A_k x - b_k||^2 over the optimal set of the levels above
     last             minimise ||x||^2 over the optimal set of every level
 
@@ -38,7 +38,7 @@ class HierarchyProblem:
     """
 
     __slots__ = ("n", "m", "lb", "ub", "A", "b", "level_ends", "level_ids", "key", "packed",
-                 "bounds", "synced")
+                 "bounds", "synced", "G", "h")
 
     def __init__(self, level_sizes: tuple[int, ...], level_ids: tuple[int, ...] | None = None,
                  n: int = 14) -> None:
@@ -57,6 +57,8 @@ class HierarchyProblem:
         self.A = np.zeros((m, n))
         self.key = (n, ends)
         self.synced = False  # packed[0, n:] == b is known (the tasks write both rows)
+        # level 0's inequality rows G x <= h (collision avoidance); usually none
+        self.G, self.h = np.zeros((0, n)), np.zeros(0)
 
     def sync_packed(self) -> None:
         """Copy ``b`` into the lower row of ``packed`` (call after writing ``b``)."""
@@ -75,6 +77,7 @@ class HierarchyProblem:
         out = HierarchyProblem(tuple(int(s) for s in sizes), self.level_ids, self.n)
         out.lb[:], out.ub[:], out.A[:], out.b[:] = self.lb, self.ub, self.A, self.b
         out.sync_packed()
+        out.G, out.h = self.G.copy(), self.h.copy()
         return out
 
 

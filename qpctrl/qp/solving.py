@@ -116,11 +116,40 @@ class TickSolver:
             ends = np.array(prob.level_ends, dtype=np.int64)
         qdot, res = np.empty(prob.n), np.empty(len(ends))
         if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot, res):
-            return qdot, res, _DIRECT, True
-        if self._active_set.shape[0] != prob.n:
-            self._active_set = np.zeros(prob.n, dtype=np.int8)
-        result, finite = self._solve_declined(prob, ends, qdot, res)
+            result, finite = _DIRECT, True
+        else:
+            if self._active_set.shape[0] != prob.n:
+                self._active_set = np.zeros(prob.n, dtype=np.int8)
+            result, finite = self._solve_declined(prob, ends, qdot, res)
+        if prob.G.shape[0] and (not finite or np.any(prob.G @ qdot > prob.h + 1e-12)):
+            # an inequality row binds: the answer without it is not the optimum with it
+            result, finite = self._solve_with_rows(prob, ends, qdot, res)
         return qdot, res, result, finite
+
+    def _solve_with_rows(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
+                         res: np.ndarray) -> tuple[SolveResult, bool]:
+        """DAQP's hierarchy with the inequality rows hard beside the bounds (level 0)."""
+        import daqp
+
+        n, k = prob.n, prob.G.shape[0]
+        A = np.vstack([prob.G, prob.A])
+        upper = np.concatenate([prob.ub, prob.h, prob.b])
+        lower = np.concatenate([prob.lb, np.full(k, -1e30), prob.b])
+        sense = np.zeros(n + k + prob.m, dtype=np.int32)
+        sense[n + k:] = 8  # the levels below are soft, in order
+        breaks = np.array([n + k, *(n + k + e for e in prob.level_ends)], dtype=np.int32)
+        model = daqp.Model()
+        model.setup(np.eye(n), None, A, upper, lower, sense, breaks)
+        model.settings = {"rho_soft": 1e-14}
+        x, _, flag, info = model.solve()
+        if flag <= 0:
+            log.warning("qpctrl: the collision rows' solve failed (DAQP exit flag %d)", flag)
+            return SolveResult(None, f"exitflag {flag}", int(info["iterations"]),
+                               "inequality-rows"), False
+        x = np.asarray(x, dtype=float)
+        # the inequality rows are hard: keep the answer inside them to rounding
+        finite = kernel.finish(prob.A, prob.packed, ends, x, qdot, res)
+        return SolveResult(x, f"exitflag {flag}", int(info["iterations"]), "inequality-rows"), finite
 
     def _solve_declined(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
                         res: np.ndarray) -> tuple[SolveResult, bool]:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from ..errors import ModelError
 from ..robot import PREFIXES, DualArm, arm_jacobian_view, frame_pose_view, pin_q_writer
 
 __all__ = ["TickState"]
@@ -33,7 +34,8 @@ class TickState:
         hand_T_tip: (2, 4, 4) each stick tip's pose in its hand frame.
     """
 
-    def __init__(self, robot: DualArm, hand_T_tip: np.ndarray) -> None:
+    def __init__(self, robot: DualArm, hand_T_tip: np.ndarray,
+                 points: tuple[str, ...] = ()) -> None:
         model = pin.Model(robot._model)
         tip_ids = []
         for a, p in enumerate(PREFIXES):
@@ -42,8 +44,15 @@ class TickState:
             placement = hand.placement * pin.SE3(np.asarray(hand_T_tip[a], dtype=float))
             tip_ids.append(model.addFrame(pin.Frame(f"{p}qpctrl_stick_tip", hand.parentJoint,
                                                     hand_id, placement, pin.FrameType.OP_FRAME)))
+        # one frame per (point, arm), in that order, so that all sit evenly in data.oMf
+        point_ids = []
+        for name in points:
+            for p in PREFIXES:
+                point_ids.append(model.addFrame(_point_frame(model, p + name)))
         self._model = model
         self._data = model.createData()
+        self.point_names = tuple(points)
+        self.points_view = _even_frames_view(self._data, point_ids, len(points))
         self._pin_q = pin_q_writer(robot._arm_cols)
         self.q = np.zeros(robot.nq)
         self.J_full = self._data.J
@@ -70,3 +79,34 @@ class TickState:
         out = np.tile(np.eye(4), (2, 1, 1))
         out[:, :3, :] = frames
         return out
+
+
+def _point_frame(model: pin.Model, name: str) -> pin.Frame:
+    """A frame at joint ``name``'s origin, or a copy of the frame ``name``."""
+    if model.existJointName(name):
+        jid = model.getJointId(name)
+        return pin.Frame(f"{name}_qpctrl_point", jid, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME)
+    if not model.existFrame(name):
+        raise ModelError(f"no joint or frame {name!r} in the robot model")
+    f = model.frames[model.getFrameId(name)]
+    return pin.Frame(f"{name}_qpctrl_point", f.parentJoint, f.parentFrame, f.placement,
+                     pin.FrameType.OP_FRAME)
+
+
+def _even_frames_view(data: pin.Data, ids: list[int], k: int) -> np.ndarray:
+    """(k, 2, 3, 4) live view [R | p] of frames added in (point, arm) order (see
+    :func:`qpctrl.robot.frame_pose_view` for the layout); a copy if the layout differs."""
+    if k == 0:
+        return np.zeros((0, 2, 3, 4))
+    R = [data.oMf[f].rotation for f in ids]
+    addr = [r.ctypes.data for r in R]
+    step = addr[1] - addr[0]
+    even = all(addr[i] - addr[0] == i * step for i in range(len(addr))) and step % 8 == 0
+    if even and all(r.strides == (8, 24) for r in R):
+        view = np.lib.stride_tricks.as_strided(R[0], shape=(k, 2, 3, 4),
+                                               strides=(2 * step, step, 8, 24))
+        view.flags.writeable = False
+        if all(np.array_equal(view[i // 2, i % 2], data.oMf[f].homogeneous[:3])
+               for i, f in enumerate(ids)):
+            return view
+    raise ModelError("Pinocchio's frame layout is not the one qpctrl reads")  # pragma: no cover
