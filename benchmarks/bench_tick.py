@@ -96,6 +96,9 @@ def bench(ticks: int, repeat: int = 1) -> dict:
             "default_tick_over_fast_closed_form": table[default]["median_us"] / table[ref]["median_us"],
             "default_tick_over_mink": table[default]["median_us"] / table[mink]["median_us"],
             "default_tick_p99_us": table[default]["p99_us"],
+            "degraded_tick_over_free_tick": table[
+                f"{DEFAULT}, level 1 out of reach (two stages, bounded least squares)"]["median_us"]
+            / table[default]["median_us"],
         },
     }
 
@@ -172,10 +175,17 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     sat = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (5.0, -5.0))
     # level 1 cannot be met within the bounds (an object twist of 2 m/s): the back-end answers
     rush = qpctrl.Command(qpctrl.Mode.COOPERATIVE, np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0]))
-    for label, cmd in (("S3 rate saturated", sat), ("level 1 out of reach (falls to daqp)", rush)):
+    for label, cmd in (("S3 rate saturated", sat),
+                       ("level 1 out of reach (two stages, bounded least squares)", rush)):
         ctrl, nxt_b = qpctrl.Controller(robot), _cycle(qs)
         rows[f"{DEFAULT}, {label}"] = _time(
             lambda ctrl=ctrl, nxt_b=nxt_b, cmd=cmd: ctrl.step(nxt_b(), cmd), ticks)
+    # collision rows on: far from contact (no rows), and with rows binding (the upper arms held
+    # 0.16 m apart while S3 swings them together; DAQP's hierarchy with the rows)
+    ctrl, nxt_b = qpctrl.Controller(robot, collision=True), _cycle(qs)
+    rows[f"{DEFAULT}, collision rows on, far from contact"] = _time(
+        lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), red), ticks)
+    rows[f"{DEFAULT}, collision rows binding"] = _time(_binding_collision(robot), ticks)
     ctrl, nxt_b = qpctrl.Controller(robot, direct_solve=False), _cycle(qs)
     rows["Controller.step, daqp (native-hierarchy), S3 rate saturated"] = _time(
         lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), sat), ticks)
@@ -197,6 +207,18 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     rows.update(solve_only)
     rows["mink 1.3 solve_ik, two frame tasks, daqp"] = _bench_mink(robot, qs, ticks)
     return rows
+
+
+def _binding_collision(robot):
+    """A tick whose collision rows bind: S3 of both arms swinging the upper arms together,
+    stopped 0.16 m apart (the configuration where they stop, replayed)."""
+    limit = qpctrl.qp.CollisionAvoidance(0.001, minimum=0.16, detection=0.25)
+    ctrl = qpctrl.Controller(robot, collision=limit)
+    q, cmd = np.array(DUAL_SCENE.nominal_q), qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (-1.0, 1.0))
+    for _ in range(3000):  # drive there
+        q = q + ctrl.dt * ctrl.step(q, cmd).qdot
+    assert ctrl.step(q, cmd).solver.path == "inequality-rows", "the rows do not bind"
+    return lambda: ctrl.step(q, cmd)
 
 
 def _lean_closed_form(robot, grasp, nxt, rates):
@@ -277,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{t['default_tick_over_fast_closed_form']:.2f} (target <= 1)")
     print(f"default tick / mink solve_ik: {t['default_tick_over_mink']:.2f} (target <= 0.33)")
     print(f"default tick p99: {t['default_tick_p99_us']:.1f} us (target < 100)")
+    print(f"degraded tick / free tick: {t['degraded_tick_over_free_tick']:.2f} (target <= 2)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(res, indent=2))
     print(f"wrote {args.json}")

@@ -43,7 +43,7 @@ from .qp.solvers import available_solvers, make_backend
 from .qp.solving import _DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
-from .robot import JOINTS, DualArm
+from .robot import JOINTS, DualArm, cofactor_null_vector
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
            "Tick", "Status", "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
@@ -208,8 +208,6 @@ class Tick:
 
 
 
-_DEL_COLS = np.array([[c for c in range(7) if c != k] for k in range(7)])
-_COF_SIGN = np.array([(-1.0) ** k for k in range(7)])
 
 
 def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
@@ -228,8 +226,7 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
     """
     if J_tip.shape == (6, 14):
         J_tip = np.stack([J_tip[:, :7], J_tip[:, 7:]])
-    minors = J_tip[:, :, _DEL_COLS].transpose(0, 2, 1, 3)  # (2, 7, 6, 6)
-    c = np.linalg.det(minors) * _COF_SIGN
+    c = np.stack([cofactor_null_vector(J_tip[a]) for a in range(2)])
     norm = np.sqrt(np.einsum("ak,ak->a", c, c))
     out = []
     for a in range(2):
