@@ -30,7 +30,8 @@ class Task(Protocol):
 
 
 class Limit(Protocol):
-    """Box bounds on x (level 0, hard)."""
+    """Level 0 (hard): box bounds on x (``kind = "box"``, the default) or inequality rows
+    ``G x <= h`` (``kind = "rows"``: the limit sets ``problem.G``, ``problem.h``)."""
 
     def write(self, state: TickState, problem: HierarchyProblem) -> None: ...
 
@@ -62,7 +63,8 @@ def build_problem(state: TickState, tasks: Sequence[Task], limits: Sequence[Limi
     Args:
         state: the tick's kinematics, updated at this tick's q.
         tasks: in priority order (their ``level``), e.g. ``(cooperative, rates)``.
-        limits: box-bound limits, e.g. ``(joint_limits,)``; several are intersected.
+        limits: e.g. ``(joint_limits,)`` or ``(joint_limits, collision)``; several box limits
+            are intersected, inequality-row limits set ``G``, ``h``.
         problem: a problem of this structure to write into (no allocation), e.g. the previous
             tick's; by default a new one (:func:`problem_for`).
 
@@ -77,16 +79,23 @@ def build_problem(state: TickState, tasks: Sequence[Task], limits: Sequence[Limi
         row += task.size
     if row != problem.m:
         raise InvalidInput(f"the tasks have {row} rows; the problem has {problem.m}")
-    if len(limits) == 1:
-        limits[0].write(state, problem)
-    elif not limits:
-        problem.lb[:], problem.ub[:] = -np.inf, np.inf
+    if len(limits) == 1 and getattr(limits[0], "kind", "box") == "box":
+        limits[0].write(state, problem)  # the common tick: one box limit
     else:
-        limits[0].write(state, problem)
-        for limit in limits[1:]:
-            lb, ub = problem.lb.copy(), problem.ub.copy()
-            limit.write(state, problem)
-            np.maximum(problem.lb, lb, out=problem.lb)
-            np.minimum(problem.ub, ub, out=problem.ub)
+        boxes = 0
+        for limit in limits:
+            if getattr(limit, "kind", "box") == "rows":  # inequality rows: G, h
+                limit.write(state, problem)
+                continue
+            if boxes == 0:
+                limit.write(state, problem)
+            else:  # several box limits: their intersection
+                lb, ub = problem.lb.copy(), problem.ub.copy()
+                limit.write(state, problem)
+                np.maximum(problem.lb, lb, out=problem.lb)
+                np.minimum(problem.ub, ub, out=problem.ub)
+            boxes += 1
+        if boxes == 0:
+            problem.lb[:], problem.ub[:] = -np.inf, np.inf
     problem.synced = True
     return problem

@@ -90,10 +90,11 @@ class CollisionAvoidance:
         gain: fraction of the gap above ``minimum`` that may close per tick, (0, 1].
         capsules: the capsules of each arm (the same for both), default the PA10 skeleton.
 
-    Attributes:
-        last_distance: the smallest arm–arm surface gap of the last tick [m].
-        last_pair: which capsules that was (e.g. ``arm 1 forearm / arm 2 forearm``).
+    A limit with inequality rows (``kind = "rows"``): :func:`~qpctrl.qp.build.build_problem`
+    sets ``problem.G``, ``problem.h`` from it and leaves the box bounds to the box limits.
     """
+
+    kind = "rows"
 
     def __init__(self, dt: float, minimum: float = 0.02, detection: float = 0.10,
                  gain: float = 0.5, capsules: tuple[Capsule, ...] | None = None) -> None:
@@ -113,9 +114,7 @@ class CollisionAvoidance:
         self._params = np.array([minimum, detection, gain, dt])
         k = len(self.capsules) ** 2
         self._G, self._h = np.zeros((k, 14)), np.zeros(k)
-        self._closest = np.zeros(2)
-        self.last_distance = np.inf
-        self.last_pair = ""
+        self._closest = np.array([np.inf, -1.0])
 
     def inequalities(self, state: TickState) -> tuple[np.ndarray, np.ndarray]:
         """``(G (k, 14), h (k,))`` for every capsule pair within ``detection``; k may be 0."""
@@ -124,15 +123,22 @@ class CollisionAvoidance:
                                f"limit needs {self.point_names} (TickState(..., points=...))")
         k = kernel.collision_rows(state.points_view, state.J, self._spec, self._radii,
                                   self._params, self._G, self._h, self._closest)
-        self.last_distance = float(self._closest[0])
-        pair = int(self._closest[1])
-        if pair >= 0:
-            C = len(self.capsules)
-            self.last_pair = (f"arm 1 {self.capsules[pair // C].name} / arm 2 "
-                              f"{self.capsules[pair % C].name}")
         if k == 0:
             return _EMPTY
-        return self._G[:k].copy(), self._h[:k].copy()
+        return self._G[:k], self._h[:k]  # views, rewritten by the next tick
+
+    @property
+    def last_distance(self) -> float:
+        """The smallest arm–arm surface gap of the last tick [m] (inf before the first)."""
+        return float(self._closest[0])
+
+    @property
+    def last_pair(self) -> str:
+        """Which capsules that was, e.g. ``arm 1 forearm / arm 2 forearm``."""
+        pair, C = int(self._closest[1]), len(self.capsules)
+        if pair < 0:
+            return ""
+        return f"arm 1 {self.capsules[pair // C].name} / arm 2 {self.capsules[pair % C].name}"
 
     def write(self, state: TickState, problem: HierarchyProblem) -> None:
         """Set ``problem.G``, ``problem.h`` (the box bounds are another limit's)."""

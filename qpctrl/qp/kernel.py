@@ -381,6 +381,13 @@ def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, a
 
 @_jit
 def min_norm(rows, rhs, rank_tol, y, null):
+    """See :func:`min_norm_into` (this one allocates its scratch)."""
+    m, n = rows.shape
+    return min_norm_into(rows, rhs, rank_tol, y, null, np.empty((m, n)), np.empty((m, n)))
+
+
+@_jit
+def min_norm_into(rows, rhs, rank_tol, y, null, Wt, Vt):
     """The minimum-norm y (n,) with ``rows y = rhs``, rows (m, n) independent, m < n.
 
     Householder QR of ``rows^T`` then ``y = Q R^-T rhs``; ``null`` (n,) is set to the unit
@@ -390,9 +397,9 @@ def min_norm(rows, rhs, rank_tol, y, null):
     """
     m, n = rows.shape
     # stored transposed so that every loop runs along a row: row k of Wt is column k of rows^T;
-    # after step k, Wt[j, k] (j > k) is R[k, j] and Wt[k, k] is R[k, k]
-    Wt = rows.copy()
-    Vt = np.empty((m, n))  # reflector k: I - 2 v v^T with v = Vt[k, k:] (unit)
+    # after step k, Wt[j, k] (j > k) is R[k, j] and Wt[k, k] is R[k, k]. Wt and Vt (m, n) are
+    # scratch; reflector k is I - 2 v v^T with v = Vt[k, k:] (unit)
+    Wt[:, :] = rows
     for k in range(m):
         row_norm = 0.0
         for i in range(n):
@@ -459,10 +466,9 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
     m, n = A.shape
     b = packed[1, n:]
     lb, ub = packed[0, :n], packed[1, :n]
-    x0 = np.empty(7)
-    nv = np.empty(7)
-    rows = np.empty((6, 7))
-    rhs = np.empty(6)
+    work = np.empty((4, 6, 7))  # one allocation for the scratch of both arms
+    rows, Wt, Vt = work[0], work[1], work[2]
+    x0, nv, rhs = work[3, 0], work[3, 1], work[3, 2, :6]
     for a in range(2):
         lo = 7 * a
         sign = 1.0 if a == 0 else -1.0
@@ -470,7 +476,7 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
             for c in range(7):
                 rows[i, c] = sign * A[6 + i, lo + c]
             rhs[i] = b[i] + sign * 0.5 * b[6 + i]
-        if not min_norm(rows, rhs, rank_tol, x0, nv):
+        if not min_norm_into(rows, rhs, rank_tol, x0, nv, Wt, Vt):
             return False
         # the bounds along the self-motion line
         t_lo, t_hi = -np.inf, np.inf
@@ -785,21 +791,23 @@ def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res):
 
 @_jit
 def _segment_closest(p0, p1, q0, q1, c1, c2):
-    """The closest points c1 on [p0, p1] and c2 on [q0, q1] (3-D)."""
-    d1 = p1 - p0
-    d2 = q1 - q0
-    r = p0 - q0
-    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    """The closest points c1 on [p0, p1] and c2 on [q0, q1] (3-D), in scalars (no allocation)."""
+    d10, d11, d12 = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+    d20, d21, d22 = q1[0] - q0[0], q1[1] - q0[1], q1[2] - q0[2]
+    r0, r1, r2 = p0[0] - q0[0], p0[1] - q0[1], p0[2] - q0[2]
+    a = d10 * d10 + d11 * d11 + d12 * d12
+    e = d20 * d20 + d21 * d21 + d22 * d22
+    f = d20 * r0 + d21 * r1 + d22 * r2
     s = t = 0.0
     if a > 1e-12 or e > 1e-12:
         if a <= 1e-12:
             t = min(max(f / e, 0.0), 1.0)
         else:
-            c = d1 @ r
+            c = d10 * r0 + d11 * r1 + d12 * r2
             if e <= 1e-12:
                 s = min(max(-c / a, 0.0), 1.0)
             else:
-                b = d1 @ d2
+                b = d10 * d20 + d11 * d21 + d12 * d22
                 denom = a * e - b * b
                 s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > 1e-12 else 0.0
                 t = (b * s + f) / e
@@ -807,9 +815,8 @@ def _segment_closest(p0, p1, q0, q1, c1, c2):
                     s, t = min(max(-c / a, 0.0), 1.0), 0.0
                 elif t > 1.0:
                     s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
-    for i in range(3):
-        c1[i] = p0[i] + s * d1[i]
-        c2[i] = q0[i] + t * d2[i]
+    c1[0], c1[1], c1[2] = p0[0] + s * d10, p0[1] + s * d11, p0[2] + s * d12
+    c2[0], c2[1], c2[2] = q0[0] + t * d20, q0[1] + t * d21, q0[2] + t * d22
 
 
 @_jit
@@ -828,8 +835,8 @@ def collision_rows(points, J, capsules, radii, params, G, h, closest):
     """
     minimum, detection, gain, dt = params[0], params[1], params[2], params[3]
     C = capsules.shape[0]
-    p0, p1, q0, q1 = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    c1, c2 = np.empty(3), np.empty(3)
+    work = np.empty((6, 3))  # p0, p1, q0, q1, c1, c2
+    p0, p1, q0, q1, c1, c2 = work[0], work[1], work[2], work[3], work[4], work[5]
     k = 0
     closest[0], closest[1] = np.inf, -1.0
     for i in range(C):
