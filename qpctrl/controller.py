@@ -329,7 +329,7 @@ class Controller:
         solver: a name from :func:`qpctrl.available_solvers` (``daqp``: native hierarchy), or
             a back-end object with ``solve(problem) -> SolveResult`` and ``reset()`` (a custom
             solver, or a fault injector wrapping one).
-        dt: control period [s].
+        dt: control period [s]; default ``params.dt`` (0.001 without params).
         redundant_joint: the redundant joint of both arms (``"S3"``, or its index ``2``), or one
             per arm (``("S3", "S2")``, ``("r_S3", "l_S2")``, ``(2, 1)``). Any joint but E1.
         grasp: the grasp; default :func:`qpctrl.cooperative.nominal_grasp`.
@@ -349,7 +349,7 @@ class Controller:
             defaults (2 cm minimum gap, rows within 10 cm), or one configured; False: none.
     """
 
-    def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float = 0.001,
+    def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float | None = None,
                  redundant_joint: object = "S3", grasp: Grasp | None = None, *,
                  params: ControllerParams | None = None, qp_path: str = "fast",
                  failure_dir: str | Path | None = None, direct_solve: bool = True,
@@ -361,9 +361,11 @@ class Controller:
             raise InvalidInput(f"params must be a qpctrl.ControllerParams or None, got "
                                f"{type(params).__name__}")
         self.robot = robot
-        base = ControllerParams(dt=dt) if params is None else params.replace(dt=dt) \
-            if dt != params.dt and "dt" not in settings else params
-        self._params = base.replace(**settings) if settings else base
+        if params is None:
+            params = ControllerParams() if dt is None else ControllerParams(dt=dt)
+        elif dt is not None:
+            params = params.replace(dt=dt)
+        self._params = params.replace(**settings) if settings else params
         if isinstance(redundant_joint, str | int | np.integer):
             joints: tuple[Any, ...] = (redundant_joint, redundant_joint)
         else:

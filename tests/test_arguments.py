@@ -121,3 +121,20 @@ def test_a_redundant_joint_by_index_is_the_same_as_by_name(robot):
     by_index = qpctrl.Controller(robot, redundant_joint=(2, 1))
     assert by_name.redundant_joints == by_index.redundant_joints == ("r_S3", "l_S2")
     assert isinstance(Path(qpctrl.__file__), Path)
+
+
+def test_params_and_keyword_settings_combine(robot):
+    p = qpctrl.ControllerParams(dt=0.01, kp=20.0, relative_mode="position")
+    ctrl = qpctrl.Controller(robot, params=p)
+    assert ctrl.dt == 0.01 and ctrl.kp == 20.0 and ctrl.relative_mode == ("position",) * 6
+    ctrl = qpctrl.Controller(robot, params=p, dt=0.002, kp=30.0)
+    assert ctrl.dt == 0.002 and ctrl.kp == 30.0 and p.dt == 0.01  # params is frozen
+    ctrl.update_params(internal_force=[30.0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(ctrl.internal_force, [30.0, 0, 0, 0, 0, 0])
+    for bad, match in (({"dt": 0.01}, "cannot change at run time"),
+                       ({"gain": 1.0}, "unknown controller parameter"),
+                       ({"kf": -1.0}, "kf must be non-negative")):
+        before = ctrl.params
+        _raises(lambda bad=bad: ctrl.update_params(**bad), match)
+        assert ctrl.params is before  # nothing changed
+    _raises(lambda: qpctrl.Controller(robot, params={"kp": 1.0}), "params must be a qpctrl.ControllerParams")
