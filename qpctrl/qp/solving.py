@@ -14,7 +14,6 @@ The order of attempts (each one exact where it answers):
 The answer is finite and within the bounds, or ``finite`` is False (nothing answered).
 """
 
-from __future__ import annotations
 
 import logging
 import math
