@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from qpctrl.errors import InvalidInput
-from qpctrl.teleop.link import DelayLine, Link, Message, Received
+from qpctrl.teleop.link import Channel, DelayLine, Message, Received
 
 DT = 0.01  # [s] control tick
 
@@ -22,8 +22,8 @@ def run(line: DelayLine, n_send: int, t_end: float) -> list[Message]:
     return got
 
 
-def test_is_a_link():
-    assert isinstance(DelayLine(), Link)
+def test_is_a_channel():
+    assert isinstance(DelayLine(), Channel)
 
 
 def test_delay_exact_without_jitter():

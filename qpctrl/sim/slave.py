@@ -119,6 +119,8 @@ class MujocoSlave:
         self._fixture = m.equality("fixture").id
         self._obj_free = m.jnt_qposadr[m.joint("object_free").id]
         self.object_mass = float(m.body_subtreemass[obj])
+        self._pads = tuple(m.geom(p + "pad").id for p in PREFIXES)
+        self._plates = tuple(m.geom("object_plate_" + p.rstrip("_")).id for p in PREFIXES)
         self.reset(q0)
 
     # ------------------------------------------------------------------------------------------
@@ -206,6 +208,36 @@ class MujocoSlave:
         T[:3, :3] = mat.reshape(3, 3)
         T[:3, 3] = d.sensordata[self._obj_pos:self._obj_pos + 3]
         return T
+
+    def contact_wrenches(self, points: np.ndarray) -> np.ndarray:
+        """The wrench each hand's pad applies to the object, from the simulator's contacts, (2, 6).
+
+        The ground truth behind the wrist sensors: every active contact between arm a's pad and
+        its plate, summed in world axes, forces [N] and moments about ``points[a]`` [N m]; the
+        same convention as :func:`qpctrl.cooperative.tip_wrenches_from_sensors`.
+
+        Args:
+            points: (2, 3) the point of each hand about which moments are taken (the stick
+                tips), world [m].
+        """
+        m, d = self.model, self.data
+        out = np.zeros((2, 6))
+        f6 = np.empty(6)
+        for k in range(d.ncon):
+            c = d.contact[k]
+            for a in range(2):
+                if {int(c.geom1), int(c.geom2)} != {self._pads[a], self._plates[a]}:
+                    continue
+                mujoco.mj_contactForce(m, d, k, f6)
+                frame = c.frame.reshape(3, 3)  # rows: normal, tangent 1, tangent 2
+                f = frame.T @ f6[:3]
+                n = frame.T @ f6[3:]
+                # mj_contactForce is the force of geom1 on geom2; turn it into the pad's on the plate
+                sign = 1.0 if int(c.geom1) == self._pads[a] else -1.0
+                f, n = sign * f, sign * n
+                out[a, :3] += f
+                out[a, 3:] += n + np.cross(c.pos - points[a], f)
+        return out
 
     def servo_target(self) -> np.ndarray:
         """The servos' integrated target angles q_d (14,) [rad]."""

@@ -1,9 +1,19 @@
-"""The master -> slave link: a one-way channel with delay, jitter and loss.
+"""The link between the stations: typed messages over an in-process or a Zenoh transport.
 
-The paper's model-based teleoperation drives the virtual environment at once and the slave through a
-link with a configurable one-way delay (0.5 s in the Sec. VI task). :class:`DelayLine` simulates such
-a link in-process and deterministically (seeded); anything with the same ``send``/``receive`` pair
-(:class:`Link`) can replace it, e.g. a UDP transport.
+Three layers:
+
+- a **channel** carries opaque payloads one way (:class:`Channel`: ``send``/``receive``).
+  :class:`DelayLine` simulates one in-process and deterministically (seeded delay, jitter, loss);
+  the paper's model-based teleoperation drives the virtual environment at once and the slave
+  through such a link (0.5 s one way in the Sec. VI task);
+- a **transport** is a pair of channels, one per direction, carrying bytes:
+  :func:`in_process_pair` (two DelayLines) or :class:`ZenohTransport` (two key expressions on a
+  Zenoh session in peer mode, multicast scouting off, endpoints explicit);
+- a :class:`Link` is one station's end: it stamps ``seq`` and ``t_sent`` on every message, encodes
+  it (:mod:`qpctrl.teleop.messages`), and decodes what arrives, dropping and counting what is
+  malformed or stale (a sequence number not newer than the last one accepted), never raising into
+  the station. Must-arrive messages are re-sent until acknowledged (:meth:`Link.send_reliable`,
+  :meth:`Link.acknowledge`).
 
 Semantics of :class:`DelayLine`:
 
@@ -21,6 +31,7 @@ Semantics of :class:`DelayLine`:
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -31,7 +42,10 @@ import numpy as np
 from .._validate import finite_time, nonnegative_float
 from ..errors import InvalidInput
 
-__all__ = ["Message", "Received", "Link", "DelayLine"]
+__all__ = ["Message", "Received", "Channel", "DelayLine", "Link", "LinkStats", "in_process_pair",
+           "ZenohTransport", "zenoh_config"]
+
+log = logging.getLogger("qpctrl")
 
 _TIME_TOL = 1e-9  # [s] a message due at t_delivered is delivered to receive(t) if t >= t_delivered - tol
 
@@ -67,8 +81,8 @@ class Received(list):
 
 
 @runtime_checkable
-class Link(Protocol):
-    """A one-way master -> slave channel (in-process simulation or a network transport)."""
+class Channel(Protocol):
+    """A one-way channel (in-process simulation or one direction of a network transport)."""
 
     def send(self, t: float, payload: Any) -> int:
         """Send ``payload`` at time ``t`` [s]; return its sequence number."""
@@ -168,3 +182,269 @@ class DelayLine:
     def __repr__(self) -> str:
         return (f"DelayLine(delay={self.delay}, jitter={self.jitter}, loss={self.loss}, seed={self.seed}; "
                 f"sent={self.sent}, lost={self.lost}, in_flight={self.in_flight})")
+
+
+# ----------------------------------------------------------------------------------------------
+# transports: one station's pair of byte channels
+
+
+class Transport(Protocol):
+    """One station's end of a two-way byte transport."""
+
+    def send(self, t: float, data: bytes) -> None:
+        """Send ``data`` at time ``t`` [s, this station's clock]."""
+        ...
+
+    def receive(self, t: float) -> list[bytes]:
+        """Everything that arrived by time ``t`` [s] and was not yet received, in order."""
+        ...
+
+    def close(self) -> None:
+        """Release the transport."""
+        ...
+
+
+class _InProcessEnd:
+    """One end of an in-process transport: sends on one DelayLine, receives from the other."""
+
+    def __init__(self, out: DelayLine, inc: DelayLine) -> None:
+        self.out, self.inc = out, inc
+
+    def send(self, t: float, data: bytes) -> None:
+        self.out.send(t, data)
+
+    def receive(self, t: float) -> list[bytes]:
+        return [m.payload for m in self.inc.receive(t)]
+
+    def close(self) -> None:
+        pass
+
+
+def in_process_pair(delay: float = 0.0, jitter: float = 0.0, loss: float = 0.0,
+                    seed: int = 1) -> tuple[_InProcessEnd, _InProcessEnd]:
+    """(master end, slave end) of a deterministic in-process transport.
+
+    Args:
+        delay, jitter: one-way latency and its jitter, each direction [s] (see :class:`DelayLine`).
+        loss: probability that a message is dropped, each direction.
+        seed: master -> slave uses ``seed``, slave -> master ``seed + 1``.
+    """
+    to_slave = DelayLine(delay, jitter, loss, seed=seed)
+    to_master = DelayLine(delay, jitter, loss, seed=seed + 1)
+    return _InProcessEnd(to_slave, to_master), _InProcessEnd(to_master, to_slave)
+
+
+def zenoh_config(listen: str | None = None, connect: str | None = None) -> Any:
+    """A Zenoh configuration: peer mode, multicast and gossip scouting off, explicit endpoints.
+
+    Args:
+        listen: an endpoint to listen on, e.g. ``tcp/127.0.0.1:7447`` (the slave).
+        connect: an endpoint to connect to (the master).
+    """
+    import json
+
+    try:
+        import zenoh
+    except ImportError as err:  # pragma: no cover - the net extra is part of the test install
+        from ..errors import DeviceNotAvailable
+
+        raise DeviceNotAvailable("the Zenoh transport needs eclipse-zenoh: "
+                                 "pip install 'qpctrl[net]'") from err
+    for name, ep in (("listen", listen), ("connect", connect)):
+        if ep is not None and (not isinstance(ep, str) or "/" not in ep):
+            raise InvalidInput(f"{name} endpoint must look like tcp/HOST:PORT, got {ep!r}")
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("peer"))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("scouting/gossip/enabled", "false")
+    cfg.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
+    cfg.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    return cfg
+
+
+class ZenohTransport:
+    """Bytes over Zenoh: publish on ``KEY/m2s`` or ``KEY/s2m``, subscribe to the other.
+
+    Args:
+        role: ``"slave"`` (publishes on ``KEY/s2m``) or ``"master"`` (on ``KEY/m2s``).
+        listen, connect: Zenoh endpoints (``tcp/127.0.0.1:PORT``); the slave usually listens and
+            the master connects.
+        key: the key-expression prefix shared by both stations.
+        capacity: messages buffered on reception; the oldest are dropped beyond it (a slow
+            station never blocks the network thread).
+    """
+
+    def __init__(self, role: str, listen: str | None = None, connect: str | None = None,
+                 key: str = "qpctrl", capacity: int = 4096) -> None:
+        import zenoh
+
+        if role not in ("slave", "master"):
+            raise InvalidInput(f"role must be 'slave' or 'master', got {role!r}")
+        self.role, self.key = role, key
+        out_key, in_key = (f"{key}/s2m", f"{key}/m2s") if role == "slave" else \
+            (f"{key}/m2s", f"{key}/s2m")
+        self.out_key, self.in_key = out_key, in_key
+        self.session = zenoh.open(zenoh_config(listen, connect))
+        self._pub = self.session.declare_publisher(out_key, express=True,
+                                                   congestion_control=zenoh.CongestionControl.DROP)
+        self._sub = self.session.declare_subscriber(in_key, zenoh.handlers.RingChannel(capacity))
+
+    def send(self, t: float, data: bytes) -> None:
+        self._pub.put(data)
+
+    def receive(self, t: float) -> list[bytes]:
+        out = []
+        while (sample := self._sub.try_recv()) is not None:
+            out.append(sample.payload.to_bytes())
+        return out
+
+    def close(self) -> None:
+        try:
+            self._sub.undeclare()
+            self._pub.undeclare()
+        finally:
+            self.session.close()
+
+
+# ----------------------------------------------------------------------------------------------
+# the typed link
+
+
+@dataclass
+class LinkStats:
+    """What one end of a link saw.
+
+    Attributes:
+        sent: messages sent (re-sends included); resent: re-sends of must-arrive messages.
+        received: messages accepted; malformed: dropped by the decoder; stale: dropped because
+            their sequence number was not newer than the last accepted one; duplicates:
+            must-arrive messages received again (acknowledged, not acted on twice);
+        lost: sequence numbers skipped (the receiver's view of loss); blocked: messages dropped
+            by an injected link fault (either direction).
+    """
+
+    sent: int = 0
+    resent: int = 0
+    received: int = 0
+    malformed: int = 0
+    stale: int = 0
+    duplicates: int = 0
+    lost: int = 0
+    blocked: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+class Link:
+    """One station's end of the link: typed messages, sequence numbers, must-arrive delivery.
+
+    Args:
+        transport: this station's :class:`Transport` end.
+        resend_after: re-send an unacknowledged must-arrive message after this long [s].
+        blocked: optional ``f(t) -> bool``; while true, nothing is sent or received (an injected
+            link fault: the bytes are dropped on the floor).
+
+    Attributes:
+        stats: :class:`LinkStats`.
+        last_valid: the time [s] of the last valid message received (None: none yet).
+    """
+
+    def __init__(self, transport: Transport, resend_after: float = 0.1,
+                 blocked: Any = None) -> None:
+        from . import messages as m
+
+        self._m = m
+        self.transport = transport
+        self.resend_after = nonnegative_float(resend_after, "resend_after", "s")
+        self.blocked = blocked
+        self.stats = LinkStats()
+        self.last_valid: float | None = None
+        self.last_received: Any = None  # the newest message accepted
+        self.last_received_t = math.nan
+        self._seq = 0
+        self._last_seq = -1
+        self._next_id = 0
+        self._pending: dict[int, tuple[Any, float]] = {}
+        self._seen_ids: set[int] = set()
+
+    def _blocked(self, t: float) -> bool:
+        return self.blocked is not None and bool(self.blocked(t))
+
+    def send(self, t: float, msg: Any) -> Any:
+        """Stamp ``seq`` and ``t_sent`` on ``msg``, encode it and send it; return the stamped message."""
+        from dataclasses import replace
+
+        stamped = replace(msg, seq=self._seq, t_sent=float(t))
+        self._seq += 1
+        self.stats.sent += 1
+        if self._blocked(t):
+            self.stats.blocked += 1
+            return stamped
+        self.transport.send(t, self._m.encode(stamped))
+        return stamped
+
+    def send_reliable(self, t: float, msg: Any) -> int:
+        """Send a must-arrive message with a new ``msg_id``; re-sent by :meth:`service` until acked."""
+        from dataclasses import replace
+
+        msg_id = self._next_id
+        self._next_id += 1
+        msg = replace(msg, msg_id=msg_id)
+        self._pending[msg_id] = (msg, t)
+        self.send(t, msg)
+        return msg_id
+
+    @property
+    def unacknowledged(self) -> tuple[int, ...]:
+        """The msg_ids sent and not yet acknowledged."""
+        return tuple(self._pending)
+
+    def service(self, t: float) -> None:
+        """Re-send every must-arrive message unacknowledged for ``resend_after``."""
+        for msg_id, (msg, t_last) in list(self._pending.items()):
+            if t - t_last >= self.resend_after - _TIME_TOL:
+                self._pending[msg_id] = (msg, t)
+                self.stats.resent += 1
+                self.send(t, msg)
+
+    def receive(self, t: float) -> list[Any]:
+        """The valid new messages that arrived by ``t`` [s], in order. Never raises.
+
+        Acks are consumed here (they clear :attr:`unacknowledged`); must-arrive messages are
+        acknowledged here and returned once per ``msg_id``.
+        """
+        m = self._m
+        raw = self.transport.receive(t)
+        if self._blocked(t):
+            self.stats.blocked += len(raw)
+            return []
+        out = []
+        for data in raw:
+            msg, why = m.decode(data)
+            if msg is None:
+                self.stats.malformed += 1
+                log.debug("link: dropped a message: %s", why)
+                continue
+            if msg.seq <= self._last_seq:
+                self.stats.stale += 1
+                continue
+            self.stats.lost += msg.seq - self._last_seq - 1
+            self._last_seq = msg.seq
+            self.stats.received += 1
+            self.last_valid = t
+            self.last_received, self.last_received_t = msg, t
+            if isinstance(msg, m.Ack):
+                self._pending.pop(msg.msg_id, None)
+                continue
+            if isinstance(msg, m.MUST_ARRIVE):
+                self.send(t, m.Ack(msg_id=msg.msg_id))
+                if msg.msg_id in self._seen_ids:
+                    self.stats.duplicates += 1
+                    continue
+                self._seen_ids.add(msg.msg_id)
+            out.append(msg)
+        return out
+
+    def close(self) -> None:
+        self.transport.close()

@@ -39,6 +39,7 @@ class MasterInput:
         lever_up: the jog-dial lever: up = redundancy control, down = cooperative control.
         select: the grip button, pressed this tick (selects the ghost's configuration).
         quit: the operator asked to end the session (keyboard ``q``, gamepad start button).
+        resume: the operator's explicit action that ends a link SAFE_HOLD, pressed this tick.
     """
 
     object_twist: np.ndarray = field(default_factory=_zeros6)
@@ -46,6 +47,7 @@ class MasterInput:
     lever_up: bool = False
     select: bool = False
     quit: bool = False
+    resume: bool = False
 
     def __post_init__(self) -> None:
         self.object_twist = as_finite_array(self.object_twist, (6,), "object_twist")

@@ -9,6 +9,8 @@ master input goes, which controller mode runs); :func:`next_phase` takes the pha
          |                          +--(no ghost)--> REDUNDANCY              v refused -> PREVIEW
          +------------------ lever down (w >= threshold + hysteresis) --- EXECUTION (done)
 
+    any phase --slave in SAFE_HOLD or silent--> SAFE_HOLD --slave resumed--> HOLD
+
 Hysteresis: an arm whose w fell below ``threshold`` must climb to ``threshold + hysteresis``
 before cooperation may resume, so noise around the threshold cannot chatter the phase.
 """
@@ -34,6 +36,7 @@ class Phase(enum.Enum):
     PREVIEW = "preview"
     REHEARSAL = "rehearsal"
     EXECUTION = "execution"
+    SAFE_HOLD = "safe_hold"
 
 
 class RehearsalOutcome(enum.Enum):
@@ -77,6 +80,7 @@ PHASES: dict[Phase, PhaseSpec] = {
     Phase.PREVIEW: PhaseSpec(_O6, True, frozenset({"ghost"}), "ghost"),
     Phase.REHEARSAL: PhaseSpec(_O6, True, frozenset({"virtual"}), None),
     Phase.EXECUTION: PhaseSpec(_O6, True, frozenset({"slave"}), None),
+    Phase.SAFE_HOLD: PhaseSpec(_I6, False, frozenset(), None),
 }
 
 
@@ -93,6 +97,7 @@ class Signals:
         execution_done: the slave has reached the rehearsed configuration.
         held: an arm is below the threshold and has not yet climbed above the hysteresis band
             (kept by the caller from the previous ticks; see :func:`update_held`).
+        safe_hold: the slave reports SAFE_HOLD, or has not reported for the link timeout.
     """
 
     manipulability: tuple[float, float] = (1.0, 1.0)
@@ -102,6 +107,7 @@ class Signals:
     rehearsal: RehearsalOutcome = RehearsalOutcome.RUNNING
     execution_done: bool = False
     held: bool = False
+    safe_hold: bool = False
 
 
 def update_held(held: bool, manipulability: tuple[float, float],
@@ -131,6 +137,12 @@ def _leave_redundancy(signals: Signals, threshold: float, hysteresis: float) -> 
 def next_phase(phase: Phase, signals: Signals, threshold: float = DEFAULT_THRESHOLD,
                hysteresis: float = DEFAULT_HYSTERESIS) -> tuple[Phase, str]:
     """The next phase and the reason for it ("" when the phase does not change). Pure."""
+    if phase is Phase.SAFE_HOLD:
+        if signals.safe_hold:
+            return phase, ""
+        return Phase.HOLD, "the slave resumed: the twin restarts at the slave's configuration"
+    if signals.safe_hold:
+        return Phase.SAFE_HOLD, "the slave is in SAFE_HOLD"
     w_min = min(signals.manipulability)
     lever_target = Phase.PREVIEW if signals.ghost else Phase.REDUNDANCY
     if phase is Phase.COOPERATIVE:

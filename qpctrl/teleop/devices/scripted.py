@@ -17,7 +17,8 @@ __all__ = ["Segment", "TimelineError", "ScriptedMaster", "SEGMENT_KEYS"]
 
 _TIME_TOL = 1e-9  # [s] an event at t fires on a read at t - tol or later (tick arithmetic)
 
-SEGMENT_KEYS = ("t", "until", "duration", "object_twist", "force_z", "lever", "select", "quit", "label")
+SEGMENT_KEYS = ("t", "until", "duration", "object_twist", "force_z", "lever", "select", "resume", "quit",
+                "label")
 
 
 class TimelineError(InvalidInput):
@@ -49,6 +50,7 @@ class Segment:
     force_z: tuple[float, float] | None = None
     lever: str | None = None
     select: bool = False
+    resume: bool = False
     quit: bool = False
     label: str | None = None
 
@@ -132,6 +134,7 @@ def parse_segment(index: int, seg: object) -> Segment:
         if lever not in ("up", "down"):
             raise TimelineError(index, "lever", f"must be 'up' or 'down', got {lever!r}")
     select = _flag(index, "select", raw["select"]) if "select" in raw else False
+    resume = _flag(index, "resume", raw["resume"]) if "resume" in raw else False
     quit_ = _flag(index, "quit", raw["quit"]) if "quit" in raw else False
     label = raw.get("label")
     if label is not None and not isinstance(label, str):
@@ -141,7 +144,7 @@ def parse_segment(index: int, seg: object) -> Segment:
         raise TimelineError(index, "until" if "until" in raw else "duration",
                             "an end time applies only to object_twist or force_z; this segment has neither")
     return Segment(t=t, end=end, object_twist=twist, force_z=force,  # type: ignore[arg-type]
-                   lever=lever, select=select, quit=quit_, label=label)
+                   lever=lever, select=select, resume=resume, quit=quit_, label=label)
 
 
 class ScriptedMaster:
@@ -155,6 +158,7 @@ class ScriptedMaster:
     - ``force_z``: ``[f1, f2]``, the z-force on Master Arm 1 and 2 [N] (eq. 6 turns it into S3 rates).
     - ``lever``: ``"up"`` or ``"down"``, latched from ``t`` until a later segment changes it (starts down).
     - ``select``: ``true``: a one-tick press, reported by the first ``read`` at or after ``t``.
+    - ``resume``: ``true``: a one-tick press of the resume button (ends a link SAFE_HOLD).
     - ``quit``: ``true``: the operator ends the session; ``quit`` stays set from ``t`` on.
     - ``label``: a free-text note for logs.
 
@@ -198,6 +202,8 @@ class ScriptedMaster:
         self.segments: tuple[Segment, ...] = tuple(segments)
         self._selects = [s.t for s in self.segments if s.select]
         self._next_select = 0
+        self._resumes = [s.t for s in self.segments if s.resume]
+        self._next_resume = 0
         self._last_t = -math.inf
 
     @property
@@ -239,8 +245,12 @@ class ScriptedMaster:
         while self._next_select < len(self._selects) and self._selects[self._next_select] <= t + _TIME_TOL:
             select = True
             self._next_select += 1
+        resume = False
+        while self._next_resume < len(self._resumes) and self._resumes[self._next_resume] <= t + _TIME_TOL:
+            resume = True
+            self._next_resume += 1
         return MasterInput(object_twist=np.zeros(6) if twist is None else np.array(twist), forces=forces,
-                           lever_up=lever_up, select=select, quit=quit_)
+                           lever_up=lever_up, select=select, quit=quit_, resume=resume)
 
     def close(self) -> None:
         """Nothing to release."""

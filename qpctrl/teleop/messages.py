@@ -1,0 +1,311 @@
+"""The typed messages between the master and the slave station, and their binary codec.
+
+Every message is a frozen dataclass with a sequence number ``seq`` (stamped by the sending
+:class:`~qpctrl.teleop.link.Link`, 0, 1, 2, ... per direction) and a send time ``t_sent`` [s] on the
+sender's clock. One compact little-endian codec (``struct``) writes them:
+
+    header  "QP" | version (u8) | kind (u8) | seq (u32) | t_sent (f64)     16 bytes
+    body    the message's fields, fixed layout per kind (ExecutePath: a count, then its samples)
+
+:func:`decode` never raises: it returns the message, or ``None`` with the reason for a malformed
+one (wrong magic, unknown version or kind, wrong length, a non-finite number, an out-of-range
+enum value). The link counts what it drops.
+
+Master -> slave:
+
+- :class:`StreamCommand`, once per master tick: what the slave should do this tick (grasp ramp,
+  hold, cooperative twist, redundant-axis rates, or follow the path it was given). Loss-tolerant:
+  the next one replaces it.
+- :class:`ExecutePath`, :class:`PhaseChange`, :class:`Resume`, :class:`EndSession`: must arrive.
+  Each carries an ``msg_id``; the slave acknowledges it (:class:`Ack`) and the master re-sends it
+  until acknowledged; the slave acts on an ``msg_id`` once.
+
+Slave -> master:
+
+- :class:`SlaveState`, once per slave tick: what the master logs and monitors (joints, forces,
+  the true internal force of the simulator, the object pose, SAFE_HOLD and its reason, the
+  execution progress, the echo that measures the round trip).
+- :class:`Ack`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from dataclasses import dataclass, fields
+from typing import ClassVar
+
+import numpy as np
+
+__all__ = ["VERSION", "CommandKind", "HoldReason", "Message", "StreamCommand", "ExecutePath",
+           "PhaseChange", "Resume", "EndSession", "Ack", "SlaveState", "encode", "decode",
+           "MUST_ARRIVE", "MAX_PATH_SAMPLES"]
+
+VERSION = 1
+_MAGIC = b"QP"
+_HEADER = struct.Struct("<2sBBId")
+MAX_PATH_SAMPLES = 100_000  # an ExecutePath longer than this is malformed (1000 s at 10 ms)
+
+
+class CommandKind(enum.IntEnum):
+    """What a :class:`StreamCommand` asks of the slave this tick."""
+
+    GRASP = 0        # squeeze along the ramp (``scale`` of the setpoint), ``release`` the fixture
+    HOLD = 1         # object twist zero, internal-force control on
+    COOPERATIVE = 2  # carry the object with ``twist``
+    RATES = 3        # redundancy control with ``rates``
+    FOLLOW = 4       # follow the last ExecutePath
+
+
+class HoldReason(enum.IntEnum):
+    """Why the slave is in SAFE_HOLD (0: it is not)."""
+
+    NONE = 0
+    SENSOR = 1      # a wrist reading failed validation
+    LINK = 2        # no valid master message for [link].timeout
+    CONTROLLER = 3  # the controller raised or returned a failed / non-finite tick
+
+
+@dataclass(frozen=True)
+class Message:
+    """Base of every message: ``seq`` (stamped by the link) and ``t_sent`` [s, sender's clock]."""
+
+    KIND: ClassVar[int] = -1
+    seq: int = 0
+    t_sent: float = 0.0
+
+
+@dataclass(frozen=True)
+class StreamCommand(Message):
+    """The master's command for one tick.
+
+    Attributes:
+        kind: :class:`CommandKind`.
+        tick: the master's tick index (the slave plays commands out one per tick, in order).
+        twist: (6,) object twist, world axes [m/s, rad/s] (COOPERATIVE).
+        rates: (2,) redundant-axis rates of arm 1, arm 2 [rad/s] (RATES).
+        scale: fraction of the internal-force setpoint to apply (GRASP ramp; 1 otherwise).
+        release: the fixture lets the object go from this tick on.
+    """
+
+    KIND: ClassVar[int] = 1
+    kind: CommandKind = CommandKind.HOLD
+    tick: int = 0
+    twist: tuple[float, ...] = (0.0,) * 6
+    rates: tuple[float, float] = (0.0, 0.0)
+    scale: float = 1.0
+    release: bool = False
+
+
+@dataclass(frozen=True)
+class ExecutePath(Message):
+    """Must arrive: the rehearsed path for the slave to follow (redundant joints only).
+
+    Attributes:
+        msg_id: the must-arrive id (acknowledged by :class:`Ack`).
+        times: (N,) times from the path's start [s], increasing.
+        joints: (N, 2) redundant-joint angles of arm 1, arm 2 [rad].
+    """
+
+    KIND: ClassVar[int] = 2
+    msg_id: int = 0
+    times: tuple[float, ...] = ()
+    joints: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class PhaseChange(Message):
+    """Must arrive: the master's phase changed (``phase`` is a :class:`~qpctrl.teleop.Phase` name)."""
+
+    KIND: ClassVar[int] = 3
+    msg_id: int = 0
+    phase: str = ""
+
+
+@dataclass(frozen=True)
+class Resume(Message):
+    """Must arrive: the operator's explicit action that lets the slave leave a link SAFE_HOLD."""
+
+    KIND: ClassVar[int] = 4
+    msg_id: int = 0
+
+
+@dataclass(frozen=True)
+class EndSession(Message):
+    """Must arrive: the master has finished its script; the slave writes its outputs and stops."""
+
+    KIND: ClassVar[int] = 5
+    msg_id: int = 0
+
+
+@dataclass(frozen=True)
+class Ack(Message):
+    """The slave received must-arrive message ``msg_id``."""
+
+    KIND: ClassVar[int] = 6
+    msg_id: int = 0
+
+
+@dataclass(frozen=True)
+class SlaveState(Message):
+    """The slave's state after one of its ticks.
+
+    Attributes:
+        t_slave: the slave's clock [s].
+        q: (14,) measured joints [rad]; qdot: (14,) measured rates [rad/s].
+        h_r: (6,) internal wrench from the wrist sensors, Sigma_a axes [N, N m] (NaN if invalid).
+        h_r_true: (6,) internal wrench from the simulator's contact forces [N, N m] (NaN on a
+            real robot, which has no such thing).
+        h_r_des: (6,) the setpoint applied this tick [N, N m].
+        object_pose: (7,) object position [m] and unit quaternion (w, x, y, z) (NaN if unknown).
+        safe_hold: :class:`HoldReason` (NONE: not in SAFE_HOLD).
+        status: the controller's tick status (0 OK, 1 DEGRADED, 2 FAILED, 3 a station fault).
+        done_id: the msg_id of the last ExecutePath the slave has completed (-1: none).
+        echo_seq, echo_t: seq and t_sent of the newest master message received (-1, NaN: none).
+        echo_age: time between receiving that message and sending this one [s].
+        tick_time: the controller's tick time [s] (NaN when no tick ran).
+    """
+
+    KIND: ClassVar[int] = 7
+    t_slave: float = 0.0
+    q: tuple[float, ...] = (0.0,) * 14
+    qdot: tuple[float, ...] = (0.0,) * 14
+    h_r: tuple[float, ...] = (0.0,) * 6
+    h_r_true: tuple[float, ...] = (math.nan,) * 6
+    h_r_des: tuple[float, ...] = (0.0,) * 6
+    object_pose: tuple[float, ...] = (math.nan,) * 7
+    safe_hold: HoldReason = HoldReason.NONE
+    status: int = 0
+    done_id: int = -1
+    echo_seq: int = -1
+    echo_t: float = math.nan
+    echo_age: float = 0.0
+    tick_time: float = math.nan
+
+
+MUST_ARRIVE = (ExecutePath, PhaseChange, Resume, EndSession)
+
+_PHASE_CODE = 16  # PhaseChange.phase: up to 16 ASCII bytes
+
+# body layouts (after the header); the variable part of ExecutePath follows its fixed part
+_BODY: dict[type[Message], struct.Struct] = {
+    StreamCommand: struct.Struct("<BI6d2ddB"),
+    ExecutePath: struct.Struct("<iI"),
+    PhaseChange: struct.Struct(f"<i{_PHASE_CODE}s"),
+    Resume: struct.Struct("<i"),
+    EndSession: struct.Struct("<i"),
+    Ack: struct.Struct("<i"),
+    SlaveState: struct.Struct("<d14d14d6d6d6d7dBBiidd d".replace(" ", "")),
+}
+_BY_KIND: dict[int, type[Message]] = {cls.KIND: cls for cls in _BODY}
+_PATH_SAMPLE = struct.Struct("<3d")
+
+
+def encode(msg: Message) -> bytes:
+    """The message as bytes (header + body)."""
+    cls = type(msg)
+    if cls not in _BODY:
+        raise TypeError(f"not a qpctrl message: {cls.__name__}")
+    head = _HEADER.pack(_MAGIC, VERSION, cls.KIND, msg.seq & 0xFFFFFFFF, float(msg.t_sent))
+    body = _BODY[cls]
+    if isinstance(msg, StreamCommand):
+        return head + body.pack(int(msg.kind), msg.tick & 0xFFFFFFFF, *msg.twist, *msg.rates,
+                                msg.scale, int(msg.release))
+    if isinstance(msg, ExecutePath):
+        n = len(msg.times)
+        parts = [head, body.pack(msg.msg_id, n)]
+        arr = np.empty((n, 3))
+        if n:
+            arr[:, 0] = msg.times
+            arr[:, 1:] = np.asarray(msg.joints, dtype=float).reshape(n, 2)
+        parts.append(arr.astype("<f8").tobytes())
+        return b"".join(parts)
+    if isinstance(msg, PhaseChange):
+        return head + body.pack(msg.msg_id, msg.phase.encode("ascii")[:_PHASE_CODE])
+    if isinstance(msg, Resume | EndSession | Ack):
+        return head + body.pack(msg.msg_id)
+    assert isinstance(msg, SlaveState)
+    return head + body.pack(msg.t_slave, *msg.q, *msg.qdot, *msg.h_r, *msg.h_r_true, *msg.h_r_des,
+                            *msg.object_pose, int(msg.safe_hold), int(msg.status), msg.done_id,
+                            msg.echo_seq, msg.echo_t, msg.echo_age, msg.tick_time)
+
+
+def _finite(values: tuple[float, ...]) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def decode(data: bytes) -> tuple[Message | None, str]:
+    """Parse one message; never raises.
+
+    Returns:
+        ``(message, "")``, or ``(None, reason)`` when ``data`` is malformed.
+    """
+    try:
+        return _decode(bytes(data))
+    except (struct.error, ValueError, TypeError, UnicodeDecodeError) as err:
+        return None, f"malformed: {err}"
+
+
+def _decode(data: bytes) -> tuple[Message | None, str]:
+    if len(data) < _HEADER.size:
+        return None, f"too short ({len(data)} bytes)"
+    magic, version, kind, seq, t_sent = _HEADER.unpack_from(data)
+    if magic != _MAGIC:
+        return None, "not a qpctrl message (bad magic)"
+    if version != VERSION:
+        return None, f"version {version}, this station speaks {VERSION}"
+    cls = _BY_KIND.get(kind)
+    if cls is None:
+        return None, f"unknown message kind {kind}"
+    if not math.isfinite(t_sent):
+        return None, "non-finite send time"
+    body = _BODY[cls]
+    rest = data[_HEADER.size:]
+    if cls is ExecutePath:
+        if len(rest) < body.size:
+            return None, "ExecutePath: truncated"
+        msg_id, n = body.unpack_from(rest)
+        if n > MAX_PATH_SAMPLES or len(rest) != body.size + n * _PATH_SAMPLE.size:
+            return None, f"ExecutePath: {n} samples do not match {len(rest)} bytes"
+        arr = np.frombuffer(rest, dtype="<f8", count=3 * n, offset=body.size).reshape(n, 3)
+        if n == 0 or not np.all(np.isfinite(arr)) or np.any(np.diff(arr[:, 0]) < 0):
+            return None, "ExecutePath: empty, non-finite or non-increasing times"
+        return ExecutePath(seq, t_sent, msg_id, tuple(arr[:, 0].tolist()),
+                           tuple(map(tuple, arr[:, 1:].tolist()))), ""
+    if len(rest) != body.size:
+        return None, f"{cls.__name__}: {len(rest)} body bytes, expected {body.size}"
+    v = body.unpack(rest)
+    if cls is StreamCommand:
+        kind_c, tick, *nums, release = v
+        if kind_c not in CommandKind._value2member_map_ or release not in (0, 1):
+            return None, f"StreamCommand: bad kind {kind_c} or release {release}"
+        if not _finite(tuple(nums)):
+            return None, "StreamCommand: non-finite value"
+        return StreamCommand(seq, t_sent, CommandKind(kind_c), tick, tuple(nums[:6]),
+                             (nums[6], nums[7]), nums[8], bool(release)), ""
+    if cls is PhaseChange:
+        name = v[1].rstrip(b"\0").decode("ascii")
+        from .phases import Phase
+
+        if name not in Phase.__members__:
+            return None, f"PhaseChange: unknown phase {name!r}"
+        return PhaseChange(seq, t_sent, v[0], name), ""
+    if cls in (Resume, EndSession, Ack):
+        return cls(seq, t_sent, v[0]), ""  # type: ignore[call-arg]
+    t_slave, *rest_v = v
+    q, qdot = rest_v[0:14], rest_v[14:28]
+    h_r, h_true, h_des, pose = rest_v[28:34], rest_v[34:40], rest_v[40:46], rest_v[46:53]
+    hold, status, done_id, echo_seq, echo_t, echo_age, tick_time = rest_v[53:60]
+    if not (_finite((t_slave, *q, *qdot, *h_des, echo_age)) and math.isfinite(t_slave)):
+        return None, "SlaveState: non-finite joints, rates or setpoint"
+    if hold not in HoldReason._value2member_map_ or status > 3:
+        return None, f"SlaveState: bad SAFE_HOLD reason {hold} or status {status}"
+    return SlaveState(seq, t_sent, t_slave, tuple(q), tuple(qdot), tuple(h_r), tuple(h_true),
+                      tuple(h_des), tuple(pose), HoldReason(hold), status, done_id, echo_seq,
+                      echo_t, echo_age, tick_time), ""
+
+
+def field_names(cls: type[Message]) -> tuple[str, ...]:
+    """The fields of a message class, in codec order (for tests and docs)."""
+    return tuple(f.name for f in fields(cls))

@@ -1,0 +1,798 @@
+"""The two stations of model-based teleoperation, joined by a :class:`~qpctrl.teleop.link.Link`.
+
+:class:`MasterStation` (the operator's side) holds the master device, the phase machine, the
+virtual twin (a kinematic copy of the robot driven at once by its own Controller), the ghost and
+the rehearsal. Each master tick it sends one :class:`~qpctrl.teleop.messages.StreamCommand` and,
+when they happen, must-arrive messages (the rehearsed path, phase changes, the operator's resume,
+the end of the session); it logs its own state with the slave's state as last reported back.
+
+:class:`SlaveStation` (the robot's side) holds the robot (:class:`~qpctrl.sim.MujocoSlave`, or a
+real driver behind the :class:`~qpctrl.sim.Slave` interface), its own Controller and a safety
+monitor. It plays the master's stream commands out one per tick, in order, validates every wrist
+reading (:class:`SensorMonitor`) and runs a link watchdog. Any of
+
+- a bad reading (non-finite, outside the sensor's range, changing faster than physics allows,
+  or disagreeing with the expected internal and external wrench),
+- no valid master message for ``timeout`` seconds,
+- a controller tick that raises, fails or is not finite,
+
+puts it in SAFE_HOLD: the object twist is zero and the pose held; with good sensors the internal
+force stays under control, with a bad reading the grasp is held by position (the controller's
+relative reference is re-captured at the last good squeeze, and no reading reaches the force
+loop); a failed tick commands zero velocity (the servos hold). SAFE_HOLD for a sensor or a
+controller fault ends by itself once the readings or ticks have been good for ``recover_time``;
+SAFE_HOLD for a lost link ends only when the operator's :class:`~qpctrl.teleop.messages.Resume`
+arrives. The master mirrors the slave: while the slave reports SAFE_HOLD (or stops reporting), the
+master is in ``Phase.SAFE_HOLD`` with its twin still; when the slave resumes, the twin is set to
+the slave's reported configuration and the master continues in HOLD.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..controller import Command, Controller, Mode, Status
+from ..cooperative import (
+    cooperative_kinematics,
+    internal_wrench_in_object,
+    nominal_grasp,
+    tip_wrenches_from_sensors,
+)
+from ..robot import DualArm
+from .faults import SENSOR_KINDS, Fault, FaultyController, active, corrupt_reading
+from .link import Link
+from .master import MasterDevice, MasterInput, redundant_rates_from_forces
+from .messages import (
+    Ack,
+    CommandKind,
+    EndSession,
+    ExecutePath,
+    HoldReason,
+    PhaseChange,
+    Resume,
+    SlaveState,
+    StreamCommand,
+)
+from .phases import PHASES, Phase, RehearsalOutcome, Signals, next_phase, update_held
+from .safety import SafetyReport, check_path
+
+__all__ = ["MasterStation", "SlaveStation", "SensorMonitor", "SensorLimits", "Transition",
+           "PathFollower", "safe_tick", "make_controller", "raised_cosine"]
+
+log = logging.getLogger("qpctrl")
+
+STATUS_NAMES = ("OK", "DEGRADED", "FAILED", "FAULT")  # SlaveState.status codes
+_HOLD_NAMES = {HoldReason.SENSOR: "sensor", HoldReason.LINK: "link", HoldReason.CONTROLLER: "controller"}
+
+
+def raised_cosine(x: float) -> float:
+    """0 -> 1 smoothly over x in [0, 1] (clipped outside): 1/2 - cos(pi x)/2."""
+    x = min(max(x, 0.0), 1.0)
+    return 0.5 - 0.5 * math.cos(math.pi * x)
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One logged phase change at master time ``t`` [s]."""
+
+    t: float
+    old: Phase
+    new: Phase
+    reason: str
+
+
+class PathFollower:
+    """Tracks a recorded path's redundant-joint trajectory through the null space.
+
+    rate_i(tau) = (j_i(tau + dt) - j_i(tau)) / dt + k (j_i(tau) - measured_i): feed-forward of the
+    recorded motion plus feedback [1/s], so the follower arrives where the path ends.
+
+    Args:
+        times: (N,) sample times [s]; joint_values: (N, 2) redundant joints [rad];
+        speed: how many times faster than recorded; gain: k [1/s].
+    """
+
+    def __init__(self, times: np.ndarray, joint_values: np.ndarray, speed: float, gain: float):
+        times = np.asarray(times, dtype=float)
+        self.times = (times - times[0]) / speed
+        self.values = np.asarray(joint_values, dtype=float)  # (N, 2)
+        self.gain = gain
+
+    def target(self, tau: float) -> np.ndarray:
+        return np.array([np.interp(tau, self.times, self.values[:, a]) for a in range(2)])
+
+    def rates(self, tau: float, measured: np.ndarray, dt: float) -> np.ndarray:
+        ff = (self.target(tau + dt) - self.target(tau)) / dt
+        return ff + self.gain * (self.target(tau) - measured)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1])
+
+
+def make_controller(robot: DualArm, cfg: Any, grasp: Any) -> Controller:
+    """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.session.TeleopConfig`)."""
+    kf = (cfg.force_gain,) * 3 + (cfg.moment_gain,) * 3
+    return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=cfg.redundant_joint,
+                      grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force)
+
+
+def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
+    """Run one controller tick; a raise, a FAILED status or a non-finite velocity is a fault.
+
+    Returns:
+        ``(tick, "")`` for a good tick, or ``(None, reason)``: the caller commands zero velocity.
+    """
+    try:
+        tick = call(*args)
+    except Exception as err:  # noqa: BLE001 - any back-end failure is a fault, never a crash
+        return None, f"controller raised {type(err).__name__}: {err}"
+    if tick.status is Status.FAILED:
+        return None, f"controller tick FAILED: {tick.message}"
+    if not np.all(np.isfinite(tick.qdot)):
+        return None, "controller tick returned a non-finite velocity"
+    return tick, ""
+
+
+# ----------------------------------------------------------------------------------------------
+# the slave station
+
+
+@dataclass(frozen=True)
+class SensorLimits:
+    """What a valid wrist reading looks like.
+
+    Attributes:
+        force_range: |each force component| below this [N]; torque_range: [N m].
+        max_force_rate: change of any force component per second [N/s]; max_torque_rate [N m/s].
+        agreement: |[h_r]_x - [h_r,d]_x| and |f_a - m g| (the arms carry the object's weight)
+            below this [N], once the grasp is under way.
+        freeze_ticks: this many bit-identical readings in a row is a frozen sensor.
+        recover_time: readings good for this long end a sensor SAFE_HOLD [s].
+    """
+
+    force_range: float = 300.0
+    torque_range: float = 30.0
+    max_force_rate: float = 1500.0
+    max_torque_rate: float = 150.0
+    agreement: float = 20.0
+    freeze_ticks: int = 5
+    recover_time: float = 0.1
+
+
+class SensorMonitor:
+    """Validates the wrist readings tick by tick (see :class:`SensorLimits`)."""
+
+    def __init__(self, limits: SensorLimits, dt: float) -> None:
+        self.limits, self.dt = limits, dt
+        self._prev: np.ndarray | None = None
+        self._same = 0
+
+    def check(self, w: np.ndarray, h_r: np.ndarray | None, h_r_des: np.ndarray,
+              f_a: np.ndarray | None, weight: float | None) -> str:
+        """The reason the reading ``w`` (2, 6) is bad, or "" when it is good.
+
+        Args:
+            h_r: internal wrench computed from it, Sigma_a [N, N m] (None: not computed).
+            h_r_des: the setpoint [N, N m] (its x is compared when >= 1 N).
+            f_a: (3,) total force of both hands on the object [N], world axes (None: skip).
+            weight: the object's weight m g [N] when the hands alone carry it (None: skip).
+        """
+        L = self.limits
+        prev, self._prev = self._prev, np.array(w, dtype=float)
+        if not np.all(np.isfinite(w)):
+            self._same = 0
+            return "wrist reading not finite"
+        if prev is not None and np.array_equal(w, prev):
+            self._same += 1
+        else:
+            self._same = 0
+        if self._same + 1 >= L.freeze_ticks:
+            return f"wrist reading frozen ({self._same + 1} identical readings)"
+        if np.abs(w[:, :3]).max() > L.force_range or np.abs(w[:, 3:]).max() > L.torque_range:
+            return (f"wrist reading out of range (|f| {np.abs(w[:, :3]).max():.0f} N, "
+                    f"|n| {np.abs(w[:, 3:]).max():.1f} N m)")
+        if prev is not None and np.all(np.isfinite(prev)):
+            df = np.abs(w[:, :3] - prev[:, :3]).max() / self.dt
+            dn = np.abs(w[:, 3:] - prev[:, 3:]).max() / self.dt
+            if df > L.max_force_rate or dn > L.max_torque_rate:
+                return f"wrist reading changes too fast ({df:.0f} N/s, {dn:.0f} N m/s)"
+        if h_r is not None and h_r_des[0] >= 1.0 and abs(h_r[0] - h_r_des[0]) > L.agreement:
+            return f"internal force {h_r[0]:.1f} N disagrees with the setpoint {h_r_des[0]:.1f} N"
+        if f_a is not None and weight is not None:
+            err = float(np.linalg.norm(f_a - np.array([0.0, 0.0, weight])))
+            if err > L.agreement:
+                return f"the hands' total force is {err:.1f} N off the object's weight"
+        return ""
+
+
+class SlaveStation:
+    """The robot's side: its Controller, its safety monitor, one tick per ``step``.
+
+    Args:
+        robot: the dual-arm model (for kinematics).
+        slave: the robot (a :class:`~qpctrl.sim.MujocoSlave`, or a driver with ``read``,
+            ``command``, ``step``; ``release``, ``contact_wrenches``, ``object_pose``, ``qdot``
+            and ``fixture_active`` are used when present).
+        config: the session's :class:`~qpctrl.teleop.session.TeleopConfig`.
+        link: this station's end of the link.
+        faults: injected faults (sensor and solver kinds act here).
+        sensor_limits: :class:`SensorLimits`.
+    """
+
+    def __init__(self, robot: DualArm, slave: Any, config: Any, link: Link,
+                 faults: tuple[Fault, ...] = (), sensor_limits: SensorLimits | None = None) -> None:
+        self.robot, self.slave, self.cfg, self.link = robot, slave, config, link
+        self.grasp = nominal_grasp(robot)
+        self.ctrl = make_controller(robot, config, self.grasp)
+        self.faults = tuple(faults)
+        self._call = FaultyController(self.ctrl, self.faults)
+        self.monitor = SensorMonitor(sensor_limits or SensorLimits(), config.dt)
+        j = self.ctrl.joint_index
+        self._jidx = np.array([j[0], 7 + j[1]])
+        self.queue: deque[StreamCommand] = deque()
+        self.command = StreamCommand(kind=CommandKind.GRASP, scale=0.0)
+        self.follow: PathFollower | None = None
+        self.follow_id = -1
+        self._follow_tau = 0.0
+        self.done_id = -1
+        self.hold = HoldReason.NONE
+        self.hold_reason = ""
+        self._good_since: float | None = None
+        self._sensor_bad = False
+        self._prev_kind = CommandKind.GRASP
+        self._frozen: np.ndarray | None = None
+        self._grasp_start: float | None = None  # slave time of the first master message
+        self.started = False
+        self.ended = False
+        self.t = 0.0
+        self.events: list[tuple[float, str]] = []
+        self._echo: tuple[int, float, float] = (-1, math.nan, 0.0)
+        self.log: dict[str, list[Any]] = {k: [] for k in (
+            "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
+            "flange_slave", "status_slave", "safe_hold", "tick_time", "command")}
+
+    # -- safety state ---------------------------------------------------------------------------
+
+    def _enter_hold(self, t: float, reason: HoldReason, why: str) -> None:
+        if self.hold is HoldReason.LINK and reason is not HoldReason.LINK:
+            return  # a link SAFE_HOLD is left only by the operator
+        if self.hold is reason:
+            return
+        self.hold, self.hold_reason = reason, why
+        self._good_since = None
+        self.ctrl.reset()  # hold the pose reached, and the grasp's relative pose as it is now
+        self.queue.clear()
+        self.follow = None
+        msg = f"SAFE_HOLD ({_HOLD_NAMES[reason]}): {why}"
+        self.events.append((t, msg))
+        log.warning("slave t = %.2f s: %s", t, msg)
+
+    def _leave_hold(self, t: float, why: str) -> None:
+        self.events.append((t, f"SAFE_HOLD ends: {why}"))
+        log.info("slave t = %.2f s: SAFE_HOLD ends: %s", t, why)
+        self.hold, self.hold_reason = HoldReason.NONE, ""
+        self.ctrl.reset()
+        self.queue.clear()
+        self.command = StreamCommand(kind=CommandKind.HOLD)
+
+    # -- one tick -------------------------------------------------------------------------------
+
+    def _tau(self, t: float) -> float:
+        """Time from the end of the grasp [s] on the slave's clock (for the fault table)."""
+        if self._grasp_start is None:
+            return -math.inf
+        return t - self._grasp_start - self.cfg.grasp_duration
+
+    def step(self, t: float) -> SlaveState:
+        """One slave tick at slave time ``t`` [s]: messages, safety, controller, robot, report."""
+        cfg, dt = self.cfg, self.cfg.dt
+        self.t = t
+        for msg in self.link.receive(t):
+            self._echo = (msg.seq, msg.t_sent, t)
+            if self._grasp_start is None:
+                self._grasp_start = t - cfg.delay  # the master started one link delay ago
+            self.started = True
+            if isinstance(msg, StreamCommand):
+                if self.hold is HoldReason.NONE:
+                    self.queue.append(msg)
+            elif isinstance(msg, ExecutePath):
+                self.follow = PathFollower(np.array(msg.times), np.array(msg.joints), 1.0, cfg.track_gain)
+                self.follow_id, self._follow_tau = msg.msg_id, 0.0
+            elif isinstance(msg, Resume):
+                if self.hold is HoldReason.LINK:
+                    self._leave_hold(t, "the operator resumed")
+            elif isinstance(msg, EndSession):
+                self.ended = True
+            elif isinstance(msg, PhaseChange):
+                self.events.append((t, f"master phase {msg.phase}"))
+        self.link.service(t)
+        tau = self._tau(t)
+        if self.started and self.link.last_valid is not None and \
+                t - self.link.last_valid > cfg.timeout + 1e-9:
+            self._enter_hold(t, HoldReason.LINK,
+                             f"no valid master message for {t - self.link.last_valid:.2f} s "
+                             f"(timeout {cfg.timeout:g} s)")
+
+        # the command of this tick: one stream command per tick, in order
+        if self.hold is HoldReason.NONE and self.queue:
+            while len(self.queue) > 3:  # a backlog: merge so that the total motion is kept
+                a = self.queue.popleft()
+                b = self.queue[0]
+                if a.kind is b.kind and a.kind in (CommandKind.COOPERATIVE, CommandKind.RATES):
+                    from dataclasses import replace
+
+                    self.queue[0] = replace(b, twist=tuple(np.add(a.twist, b.twist)),
+                                            rates=tuple(np.add(a.rates, b.rates)))
+            self.command = self.queue.popleft()
+            fresh = True
+        else:
+            fresh = False
+        cmd = self.command
+        slave = self.slave
+        if cmd.release and getattr(slave, "fixture_active", False):
+            slave.release()
+        q, raw = slave.read()
+        sensor_faults = active(self.faults, SENSOR_KINDS, tau)
+        if sensor_faults:
+            if self._frozen is None:
+                self._frozen = raw.copy()
+            w = corrupt_reading(sensor_faults, raw, self._frozen)
+        else:
+            self._frozen = raw.copy()
+            w = raw
+        scale = cmd.scale if cmd.kind is CommandKind.GRASP else 1.0
+        h_des = scale * np.asarray(cfg.internal_force, dtype=float)
+        self.ctrl.set_internal_force(h_des)
+        kin = self.robot.kinematics(q)
+        ck = cooperative_kinematics(kin, self.grasp)
+        tip_points = ck.world_T_tip[:, :3, 3]
+        R_obj = ck.world_T_object[:3, :3]
+        if np.all(np.isfinite(w)):
+            tips = tip_wrenches_from_sensors(w, kin.world_T_ft, tip_points)
+            h_r = internal_wrench_in_object(tips, R_obj)
+            f_a = tips[0, :3] + tips[1, :3]
+        else:
+            h_r, f_a = np.full(6, np.nan), None
+        released = not getattr(slave, "fixture_active", False)
+        weight = getattr(slave, "object_mass", None)
+        bad = self.monitor.check(w, h_r, h_des, f_a if released and scale >= 1.0 else None,
+                                 None if weight is None else weight * 9.81)
+        if bad:
+            self._sensor_bad = True
+            self._enter_hold(t, HoldReason.SENSOR, bad)
+            self._good_since = None
+        elif self._sensor_bad:
+            self._sensor_bad = False
+            self._good_since = t
+        # the controller command
+        wrenches: np.ndarray | None = None if bad or self.hold is HoldReason.SENSOR else w
+        if self.hold is not HoldReason.NONE:
+            command = Command(Mode.COOPERATIVE)
+        elif cmd.kind is CommandKind.COOPERATIVE:
+            command = Command(Mode.COOPERATIVE, np.array(cmd.twist) if fresh else None)
+        elif cmd.kind is CommandKind.RATES:
+            command = Command(Mode.REDUNDANCY, redundant_rates=cmd.rates if fresh else (0.0, 0.0))
+        elif cmd.kind is CommandKind.FOLLOW and self.follow is not None:
+            f = self.follow
+            tau_f = self._follow_tau
+            command = Command(Mode.REDUNDANCY, redundant_rates=f.rates(tau_f, q[self._jidx], dt))
+            self._follow_tau += dt
+            err = np.abs(f.target(f.duration) - q[self._jidx]).max()
+            if tau_f >= f.duration and err < cfg.arrive_tolerance:
+                self.done_id = self.follow_id
+        else:
+            command = Command(Mode.COOPERATIVE)
+        if cmd.kind is CommandKind.COOPERATIVE and self._prev_kind in (CommandKind.FOLLOW, CommandKind.RATES):
+            self.ctrl.reset()  # cooperation resumes from the configuration reached
+        self._prev_kind = cmd.kind
+        tick, why = safe_tick(self._call.step, tau, q, command, wrenches)
+        if tick is None:
+            self._enter_hold(t, HoldReason.CONTROLLER, why)
+            self._good_since = None
+            qdot = np.zeros(14)
+            status = 3
+        else:
+            qdot = tick.qdot
+            status = {Status.OK: 0, Status.DEGRADED: 1, Status.FAILED: 2}[tick.status]
+            if self.hold is HoldReason.CONTROLLER and self._good_since is None:
+                self._good_since = t
+        if self.hold in (HoldReason.SENSOR, HoldReason.CONTROLLER) and self._good_since is not None \
+                and not self._sensor_bad and t - self._good_since >= self.monitor.limits.recover_time - 1e-9:
+            self._leave_hold(t, f"readings and ticks good for {self.monitor.limits.recover_time:g} s")
+            self._good_since = None
+        slave.command(qdot)
+
+        # ground truth and the report
+        h_true = np.full(6, np.nan)
+        if hasattr(slave, "contact_wrenches"):
+            h_true = internal_wrench_in_object(slave.contact_wrenches(tip_points), R_obj)
+        pose7 = np.full(7, np.nan)
+        T_obj = np.full((4, 4), np.nan)
+        if hasattr(slave, "object_pose"):
+            T_obj = slave.object_pose()
+            pose7 = _pose7(T_obj)
+        qd = slave.qdot() if hasattr(slave, "qdot") else np.zeros(14)
+        echo_seq, echo_t, echo_rx = self._echo
+        tick_time = tick.timings.total if tick is not None and tick.timings else math.nan
+        L = self.log
+        L["t"].append(t)
+        L["q_slave"].append(q.copy())
+        L["qdot_slave"].append(qd)
+        L["w_slave"].append(kin.manipulability.copy())
+        L["h_r"].append(h_r)
+        L["h_r_true"].append(h_true)
+        L["h_r_des"].append(h_des)
+        L["object_slave"].append(T_obj)
+        L["flange_slave"].append(kin.world_T_flange.copy())
+        L["status_slave"].append(status)
+        L["safe_hold"].append(self.hold.name)
+        L["tick_time"].append(tick_time)
+        L["command"].append(cmd.kind.name)
+        state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
+                           h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
+                           safe_hold=self.hold, status=status, done_id=self.done_id,
+                           echo_seq=echo_seq, echo_t=echo_t, echo_age=t - echo_rx if echo_seq >= 0 else 0.0,
+                           tick_time=tick_time)
+        self.link.send(t, state)
+        slave.step(dt)
+        return state
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.asarray(v) for k, v in self.log.items()}
+        out["joint_names"] = np.array(self.robot.joint_names)
+        return out
+
+
+def _pose7(T: np.ndarray) -> np.ndarray:
+    import pinocchio as pin
+
+    quat = pin.Quaternion(T[:3, :3])  # x, y, z, w
+    return np.r_[T[:3, 3], quat.w, quat.x, quat.y, quat.z]
+
+
+def pose_from7(p: np.ndarray) -> np.ndarray:
+    """world_T_object (4, 4) from a position and a (w, x, y, z) quaternion; NaN in, NaN out."""
+    if not np.all(np.isfinite(p)):
+        return np.full((4, 4), np.nan)
+    import pinocchio as pin
+
+    T = np.eye(4)
+    T[:3, :3] = pin.Quaternion(p[3], p[4], p[5], p[6]).normalized().toRotationMatrix()
+    T[:3, 3] = p[:3]
+    return T
+
+
+# ----------------------------------------------------------------------------------------------
+# the master station
+
+
+@dataclass
+class _Path:
+    """A recorded joint path: times [s] from its start and configurations (N, 14) [rad]."""
+
+    t: list[float] = field(default_factory=list)
+    q: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, t: float, q: np.ndarray) -> None:
+        self.t.append(t)
+        self.q.append(q.copy())
+
+    def array(self) -> np.ndarray:
+        return np.array(self.q)
+
+
+class MasterStation:
+    """The operator's side: device, phase machine, virtual twin, ghost, rehearsal, log.
+
+    Args:
+        robot: the dual-arm model.
+        master: the operator's device.
+        config: :class:`~qpctrl.teleop.session.TeleopConfig`.
+        q0: (14,) the configuration the robot starts in [rad].
+        link: this station's end of the link.
+        faults: injected faults (the master's virtual twin is wrapped for solver faults too).
+    """
+
+    def __init__(self, robot: DualArm, master: MasterDevice, config: Any, q0: np.ndarray,
+                 link: Link, faults: tuple[Fault, ...] = ()) -> None:
+        self.robot, self.master, self.cfg, self.link = robot, master, config, link
+        self.grasp = nominal_grasp(robot)
+        self.ctrl_virtual = make_controller(robot, config, self.grasp)
+        self.ctrl_ghost = make_controller(robot, config, self.grasp)
+        self.j = self.ctrl_virtual.joint_index
+        self._jidx = np.array([self.j[0], 7 + self.j[1]])
+        self.faults = tuple(faults)
+        self.t = 0.0
+        self.k = 0
+        self.last_input: MasterInput | None = None
+        self.inputs: list[tuple[float, MasterInput]] = []
+        self.phase = Phase.HOLD  # during the grasp; COOPERATIVE once the grasp has settled
+        self.q0 = np.array(q0, dtype=float)
+        self.q_virtual = self.q0.copy()
+        self.q_ghost: np.ndarray | None = None
+        self.q_stop: np.ndarray | None = None
+        self.held = False
+        self.transitions: list[Transition] = []
+        self.events: list[tuple[float, str]] = []
+        self.rehearsal_report: SafetyReport | None = None
+        self._ghost_path = _Path()
+        self._virtual_path = _Path()
+        self._rehearsal: PathFollower | None = None
+        self._rehearsal_t0 = 0.0
+        self._rehearsal_outcome = RehearsalOutcome.RUNNING
+        self._virtual_flange0: np.ndarray | None = None
+        self._execution_id = -1
+        self.report: SlaveState | None = None
+        self.rtt: list[float] = []
+        self._safe_reason = ""
+        self._resume_sent = False
+        self._gap0: np.ndarray | None = None
+        self._diverged = False
+        self.ended = False
+        self.log: dict[str, list[Any]] = {k: [] for k in (
+            "t", "phase", "q_virtual", "q_slave", "q_ghost", "qdot_slave", "w_virtual", "w_slave",
+            "w_ghost", "h_r", "h_r_true", "h_r_des", "s3_rate_cmd", "flange_virtual",
+            "flange_slave", "object_slave", "status_slave", "safe_hold", "lever", "tick_time",
+            "divergence", "rtt")}
+
+    # ------------------------------------------------------------------------------------------
+
+    def _transition(self, new: Phase, reason: str) -> None:
+        old = self.phase
+        self.transitions.append(Transition(self.t, old, new, reason))
+        log.info("t = %.2f s: %s -> %s: %s", self.t, old.name, new.name, reason)
+        self.phase = new
+        if new is not Phase.EXECUTION:
+            self.link.send_reliable(self.t, PhaseChange(phase=new.name))
+        if new is Phase.HOLD and old is Phase.COOPERATIVE:
+            self.q_stop = self.q_virtual.copy()
+        if new is Phase.PREVIEW and old is not Phase.REHEARSAL:
+            self.q_ghost = self.q_virtual.copy()
+            self.ctrl_ghost.reset()
+            self._ghost_path = _Path()
+            self._ghost_path.add(self.t, self.q_ghost)
+        if new is Phase.REHEARSAL:
+            self._start_rehearsal()
+        if new is Phase.EXECUTION:
+            path = self._virtual_path
+            self._execution_id = self.link.send_reliable(self.t, ExecutePath(
+                times=tuple(path.t), joints=tuple(map(tuple, path.array()[:, self._jidx].tolist()))))
+            self.link.send_reliable(self.t, PhaseChange(phase=new.name))
+        if old is Phase.SAFE_HOLD:
+            if self.report is not None:  # the robot is the truth: the twin restarts where it is
+                self.q_virtual = np.array(self.report.q)
+            self._gap0 = None
+            self._resume_sent = False
+        if new is Phase.SAFE_HOLD:
+            self.q_ghost = None
+            self._rehearsal = None
+        if new in (Phase.COOPERATIVE, Phase.HOLD, Phase.SAFE_HOLD) and \
+                old not in (Phase.COOPERATIVE, Phase.HOLD):
+            self.q_ghost = None
+            self.ctrl_virtual.reset()  # new references at the configuration reached
+
+    def _start_rehearsal(self) -> None:
+        path = self._ghost_path.array()
+        report = check_path(self.robot, path, self._object_pose(self.q_virtual), self.cfg.safety,
+                            stride=max(1, len(path) // 200))
+        self.rehearsal_report = report
+        self.events.append((self.t, report.summary()))
+        log.info("rehearsal check: %s", report.summary())
+        if not report.ok:
+            self._rehearsal_outcome = RehearsalOutcome.REFUSED
+            return
+        self._rehearsal_outcome = RehearsalOutcome.RUNNING
+        # Rehearsal follows the chosen configuration along the self-motion at the rehearsal
+        # speed: the path is the ghost's distinct configurations (the time spent still in
+        # PREVIEW is dropped), timed at the ghost's recorded rate.
+        times, qs = _moving_part(np.array(self._ghost_path.t), path, self._jidx, self.cfg.dt)
+        self._rehearsal = PathFollower(times, qs[:, self._jidx], self.cfg.rehearsal_speed,
+                                       self.cfg.track_gain)
+        self._rehearsal_t0 = self.t
+        self._virtual_path = _Path()
+        self._virtual_path.add(0.0, self.q_virtual)
+        self._virtual_flange0 = self.robot.flange_poses(self.q_virtual)
+        self.ctrl_virtual.reset()
+
+    def _object_pose(self, q: np.ndarray) -> np.ndarray:
+        return cooperative_kinematics(self.robot.kinematics(q), self.grasp).world_T_object
+
+    def _tick(self, ctrl: Controller, q: np.ndarray, command: Command) -> np.ndarray:
+        """The twin's controller tick; a fault is logged and holds the twin still."""
+        tick, why = safe_tick(ctrl.step, q, command)
+        if tick is None:
+            self.events.append((self.t, f"master twin fault: {why}"))
+            log.warning("master t = %.2f s: twin tick fault: %s", self.t, why)
+            return np.zeros(14)
+        return tick.qdot
+
+    # ------------------------------------------------------------------------------------------
+
+    def step(self, t: float) -> None:
+        """One master tick at master time ``t`` [s] (grasp included)."""
+        cfg, dt = self.cfg, self.cfg.dt
+        self.t = t
+        tau = max(0.0, t - cfg.grasp_duration)
+        inp = self.master.read(tau)
+        self.last_input = inp
+        self.inputs.append((tau, inp))
+        in_grasp = t < cfg.grasp_duration
+        for msg in self.link.receive(t):
+            if isinstance(msg, SlaveState):
+                self.report = msg
+                if msg.echo_seq >= 0 and math.isfinite(msg.echo_t):
+                    self.rtt.append(t - msg.echo_t - msg.echo_age)
+            elif isinstance(msg, Ack):  # pragma: no cover - consumed by the link
+                pass
+        self.link.service(t)
+        w_v = tuple(float(x) for x in self.robot.manipulability(self.q_virtual))
+        self.held = update_held(self.held, w_v, cfg.threshold, cfg.hysteresis)  # type: ignore[arg-type]
+
+        # the slave's safety, mirrored
+        silent = self.link.last_valid is None or t - self.link.last_valid > cfg.timeout + 1e-9
+        slave_hold = self.report is not None and self.report.safe_hold is not HoldReason.NONE
+        started = self.link.last_valid is not None or t > cfg.grasp_duration
+        safe = started and (slave_hold or (silent and self.report is not None))
+        if safe:
+            why = (f"slave in SAFE_HOLD ({_HOLD_NAMES[self.report.safe_hold]})" if slave_hold and self.report
+                   else f"no slave report for {cfg.timeout:g} s")
+            self._safe_reason = why
+        if inp.resume and self.phase is Phase.SAFE_HOLD and not self._resume_sent:
+            self.link.send_reliable(t, Resume())
+            self._resume_sent = True
+            self.events.append((t, "operator: resume"))
+
+        if in_grasp and not safe:
+            if t + dt >= cfg.grasp_duration - 1e-9:
+                self._transition(Phase.COOPERATIVE, "grasp settled at the internal-force setpoint")
+        else:
+            done = self.report is not None and self._execution_id >= 0 and \
+                self.report.done_id == self._execution_id
+            signals = Signals(manipulability=w_v, lever_up=inp.lever_up, select=inp.select,  # type: ignore[arg-type]
+                              ghost=cfg.ghost, rehearsal=self._rehearsal_outcome,
+                              execution_done=done and self.phase is Phase.EXECUTION, held=self.held,
+                              safe_hold=safe)
+            new, reason = next_phase(self.phase, signals, cfg.threshold, cfg.hysteresis)
+            if new is Phase.SAFE_HOLD:
+                reason = f"{reason}: {self._safe_reason}"
+            if new is not self.phase:
+                self._transition(new, reason)
+                if self.phase is Phase.PREVIEW and self._rehearsal_outcome is RehearsalOutcome.REFUSED:
+                    self._rehearsal_outcome = RehearsalOutcome.RUNNING
+
+        spec = PHASES[self.phase]
+        s3_cmd = np.zeros(2)
+        kind, twist, rates = CommandKind.HOLD, (0.0,) * 6, (0.0, 0.0)
+        scale, release = 1.0, False
+        if in_grasp and self.phase is not Phase.SAFE_HOLD:
+            kind = CommandKind.GRASP
+            scale = raised_cosine(t / cfg.squeeze_time)
+            release = t >= cfg.squeeze_time + cfg.settle_time
+        elif self.phase is Phase.COOPERATIVE:
+            qdot = self._tick(self.ctrl_virtual, self.q_virtual, Command(Mode.COOPERATIVE, inp.object_twist))
+            self.q_virtual = self.q_virtual + dt * qdot
+            kind, twist = CommandKind.COOPERATIVE, tuple(float(x) for x in inp.object_twist)
+        elif self.phase is Phase.REDUNDANCY:
+            s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, spec.S1_matrix())
+            qdot = self._tick(self.ctrl_virtual, self.q_virtual,
+                              Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
+            self.q_virtual = self.q_virtual + dt * qdot
+            kind, rates = CommandKind.RATES, (float(s3_cmd[0]), float(s3_cmd[1]))
+        elif self.phase is Phase.PREVIEW and self.q_ghost is not None:
+            s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, spec.S1_matrix())
+            qdot = self._tick(self.ctrl_ghost, self.q_ghost, Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
+            self.q_ghost = self.q_ghost + dt * qdot
+            self._ghost_path.add(t + dt, self.q_ghost)
+        elif self.phase is Phase.REHEARSAL and self._rehearsal is not None and \
+                self._rehearsal_outcome is RehearsalOutcome.RUNNING:
+            tau_r = t - self._rehearsal_t0
+            r = self._rehearsal.rates(tau_r, self.q_virtual[self._jidx], dt)
+            qdot = self._tick(self.ctrl_virtual, self.q_virtual, Command(Mode.REDUNDANCY, redundant_rates=r))
+            self.q_virtual = self.q_virtual + dt * qdot
+            self._virtual_path.add(tau_r + dt, self.q_virtual)
+            self._check_rehearsal(tau_r + dt)
+        elif self.phase is Phase.EXECUTION:
+            kind = CommandKind.FOLLOW
+        self.link.send(t, StreamCommand(kind=kind, tick=self.k, twist=twist, rates=rates,
+                                        scale=scale, release=release))
+        self._log(t, s3_cmd)
+        self.k += 1
+        self.t = t + dt
+
+    def finish(self, t: float) -> None:
+        """Tell the slave the session is over (must arrive)."""
+        self.link.send_reliable(t, EndSession())
+        self.ended = True
+
+    def _check_rehearsal(self, tau: float) -> None:
+        follower = self._rehearsal
+        if follower is None or self._virtual_flange0 is None:
+            return
+        T = self.robot.flange_poses(self.q_virtual)
+        drift = max(float(np.linalg.norm(T[a, :3, 3] - self._virtual_flange0[a, :3, 3])) for a in range(2))
+        if drift > self.cfg.safety.max_drift_position:
+            self._rehearsal_outcome = RehearsalOutcome.REFUSED
+            self.q_virtual = self._virtual_path.q[0].copy()
+            self.events.append((self.t, f"rehearsal refused: virtual flange drifted {drift * 1e3:.2f} mm"))
+            return
+        err = np.abs(follower.target(follower.duration) - self.q_virtual[self._jidx]).max()
+        if tau >= follower.duration and err < self.cfg.arrive_tolerance:
+            self._rehearsal_outcome = RehearsalOutcome.ACCEPTED
+
+    def _log(self, t: float, s3_cmd: np.ndarray) -> None:
+        L, robot, r = self.log, self.robot, self.report
+        L["t"].append(t)
+        L["phase"].append(self.phase.name)
+        L["q_virtual"].append(self.q_virtual.copy())
+        L["q_ghost"].append(np.full(14, np.nan) if self.q_ghost is None else self.q_ghost.copy())
+        q_s = self.q0 if r is None else np.array(r.q)
+        kin = robot.kinematics(q_s)
+        L["q_slave"].append(q_s.copy())
+        L["qdot_slave"].append(np.zeros(14) if r is None else np.array(r.qdot))
+        L["w_slave"].append(kin.manipulability.copy())
+        L["flange_slave"].append(kin.world_T_flange.copy())
+        L["h_r"].append(np.full(6, np.nan) if r is None else np.array(r.h_r))
+        L["h_r_true"].append(np.full(6, np.nan) if r is None else np.array(r.h_r_true))
+        L["h_r_des"].append(np.zeros(6) if r is None else np.array(r.h_r_des))
+        L["object_slave"].append(np.full((4, 4), np.nan) if r is None
+                                 else pose_from7(np.array(r.object_pose)))
+        L["status_slave"].append("NONE" if r is None else STATUS_NAMES[r.status])
+        L["safe_hold"].append("NONE" if r is None else r.safe_hold.name)
+        L["tick_time"].append(math.nan if r is None else r.tick_time)
+        kv = robot.kinematics(self.q_virtual)
+        L["w_virtual"].append(kv.manipulability.copy())
+        L["flange_virtual"].append(kv.world_T_flange.copy())
+        L["w_ghost"].append(np.full(2, np.nan) if self.q_ghost is None
+                            else robot.manipulability(self.q_ghost))
+        L["s3_rate_cmd"].append(s3_cmd.copy())
+        L["lever"].append(self.phase in (Phase.REDUNDANCY, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION))
+        L["rtt"].append(self.rtt[-1] if self.rtt else math.nan)
+        # Divergence monitor: the slave's hands (as reported) against the virtual's one round
+        # trip earlier, relative to their offset when monitoring (re)starts.
+        rtt = self.rtt[-1] if self.rtt else 2 * self.cfg.delay
+        lag = int(round(rtt / self.cfg.dt))
+        gap = 0.0
+        n = len(L["flange_virtual"])
+        monitored = self.phase not in (Phase.SAFE_HOLD,) and r is not None and \
+            t >= self.cfg.grasp_duration + rtt
+        if monitored and n > lag:
+            gap_vec = L["flange_virtual"][-1 - lag][:, :3, 3] - L["flange_slave"][-1][:, :3, 3]
+            if self._gap0 is None:
+                self._gap0 = gap_vec
+            gap = float(np.max(np.linalg.norm(gap_vec - self._gap0, axis=1)))
+            if (gap > self.cfg.divergence_tolerance) != self._diverged:
+                self._diverged = not self._diverged
+                self.events.append((t, f"virtual/slave {'diverge' if self._diverged else 'agree again'}: "
+                                       f"flange gap {gap * 1e3:.1f} mm"))
+        L["divergence"].append(gap)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.asarray(v) for k, v in self.log.items()}
+        out["joint_names"] = np.array(self.robot.joint_names)
+        return out
+
+
+def _moving_part(times: np.ndarray, path: np.ndarray, jidx: np.ndarray,
+                 dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of a recorded path at which the redundant joints moved, retimed without pauses.
+
+    A pause (consecutive samples with the same redundant joints, to 1e-12 rad) takes no time on
+    the retimed path; every moving sample keeps its recorded spacing.
+    """
+    keep = [0]
+    for k in range(1, len(path)):
+        if np.abs(path[k, jidx] - path[keep[-1], jidx]).max() > 1e-12:
+            keep.append(k)
+    if len(keep) == 1:
+        keep.append(len(path) - 1)
+    idx = np.array(keep)
+    steps = np.diff(times)[np.maximum(idx[1:] - 1, 0)] if len(idx) > 1 else np.array([])
+    new_t = np.r_[0.0, np.cumsum(np.where(steps > 0, steps, dt))]
+    return new_t, path[idx]
