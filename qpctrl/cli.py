@@ -1,8 +1,15 @@
 """The ``qpctrl`` command: run task files against the simulated slave.
 
     qpctrl run TASKFILE [--out DIR] [--solver NAME] [--viz | --no-viz] [--delay S]
+    qpctrl slave TASKFILE --listen tcp/127.0.0.1:PORT [--out DIR]
+    qpctrl master TASKFILE --connect tcp/127.0.0.1:PORT [--out DIR] [--device keyboard|gamepad|spacemouse]
     qpctrl demo [--out DIR]
     qpctrl tasks
+    qpctrl --version
+
+``run`` runs both stations in one process over the simulated link; ``slave`` and ``master`` run
+them as two real-time processes over Zenoh (start the slave first). Every command accepts
+``--no-progress``; ``--out`` must be a folder (checked before anything runs).
 
 ``run`` shows a progress bar, prints a summary table and writes ``log.npz``, ``summary.json``, the
 PNG figures and ``replay.html`` to ``DIR`` (default ``out/<task name>/``). Exit status: 0 when every
@@ -22,17 +29,105 @@ __all__ = ["main"]
 
 
 def _parser() -> argparse.ArgumentParser:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        ver = version("qpctrl")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree
+        ver = "unknown"
     p = argparse.ArgumentParser(prog="qpctrl", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=f"qpctrl {ver}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     run = sub.add_parser("run", help="run a task file against the simulated slave")
     run.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
     _common(run)
+    slave = sub.add_parser("slave", help="run the slave station (the robot) in real time over Zenoh")
+    slave.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
+    slave.add_argument("--listen", default="tcp/127.0.0.1:7447", help="Zenoh endpoint to listen on")
+    slave.add_argument("--key", default="qpctrl", help="key-expression prefix shared with the master")
+    slave.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>-slave/)")
+    slave.add_argument("--max-time", type=float, default=None, help="stop after this long [s]")
+    slave.add_argument("--no-progress", action="store_true", help="no progress output")
+    master = sub.add_parser("master", help="run the master station (the operator) in real time over Zenoh")
+    master.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
+    master.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the slave's Zenoh endpoint")
+    master.add_argument("--key", default="qpctrl", help="key-expression prefix shared with the slave")
+    master.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>/)")
+    master.add_argument("--device", default=None, choices=("keyboard", "gamepad", "spacemouse"),
+                        help="a live device instead of the task's [[master]] script")
+    master.add_argument("--wait", type=float, default=30.0, help="wait this long for the slave [s]")
+    master.add_argument("--no-progress", action="store_true", help="no progress bar")
     demo = sub.add_parser("demo", help="run the paper's Sec. VI scenario headless "
                                        "(tasks/singularity_avoidance.toml)")
     demo.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>/)")
     demo.add_argument("--solver", default=None, help="QP solver")
-    sub.add_parser("tasks", help="list the shipped task files")
+    demo.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tasks = sub.add_parser("tasks", help="list the shipped task files")
+    tasks.add_argument("--no-progress", action="store_true", help="accepted (nothing to show)")
     return p
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse an output folder that cannot be one, before anything runs."""
+    from .errors import InvalidInput
+
+    if out.exists() and not out.is_dir():
+        raise InvalidInput(f"--out {out} is a file, not a folder; give a folder for the outputs")
+    parent = next((p for p in [out, *out.parents] if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise InvalidInput(f"--out {out}: {parent} is a file, not a folder")
+
+
+def _slave(args: argparse.Namespace) -> int:
+    from .teleop.runtime import run_slave
+    from .teleop.scenario import load_teleop_task
+
+    task = load_teleop_task(args.taskfile)
+    out = args.out if args.out is not None else Path("out") / f"{task.name}-slave"
+    check_out_dir(out)
+    if not args.no_progress:
+        print(f"qpctrl slave: {task.name}, listening on {args.listen}; Ctrl-C to stop", file=sys.stderr)
+    s = run_slave(task, args.listen, out, key=args.key, max_time=args.max_time)
+    print(f"slave stopped ({s['stopped']}) after {s['ticks']} ticks; SAFE_HOLD spans: "
+          f"{len(s['safe_hold'])}; outputs in {out}/: log.npz, summary.json")
+    return 0
+
+
+def _master(args: argparse.Namespace) -> int:
+    from .teleop.runtime import run_master
+    from .teleop.scenario import load_teleop_task, summary_lines
+
+    task = load_teleop_task(args.taskfile)
+    out = args.out if args.out is not None else Path("out") / task.name
+    check_out_dir(out)
+    device = None
+    if args.device is not None:
+        from .teleop.devices import open_device
+
+        device = open_device(args.device)
+    bar, stepper = None, None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        from .io.progress import sim_time_stepper
+
+        bar = tqdm(total=round(task.config.grasp_duration + task.duration, 2), unit="s",
+                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
+        stepper = sim_time_stepper(bar)
+    try:
+        s = run_master(task, args.connect, out, device=device, key=args.key, wait=args.wait,
+                       progress=stepper)
+    finally:
+        if bar is not None:
+            bar.close()
+        if device is not None:
+            device.close()
+    s.pop("_log")
+    s.pop("_session")
+    _replay_teleop(s, task, out)
+    print("\n".join(summary_lines(s)))
+    print(f"outputs in {out}/")
+    return 0 if s["passed"] else 1
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -75,6 +170,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     if solver is not None:
         task = dataclasses.replace(task, control=dataclasses.replace(task.control, solver=solver))
     out_dir = Path(out) if out is not None else Path("out") / task.name
+    check_out_dir(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     scene = None
@@ -139,6 +235,7 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
             return 2
         task = dataclasses.replace(task, config=dataclasses.replace(task.config, delay=delay))
     out_dir = Path(out) if out is not None else Path("out") / task.name
+    check_out_dir(out_dir)
     robot = load_robot(task.model)
     scene, on_tick = None, None
     if viz:
@@ -151,8 +248,8 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
             print(f"viewer: {scene.url}")
 
             def on_tick(s) -> None:  # noqa: ANN001
-                scene.update(s.t, s.phase.name, s.q_virtual, s.log["q_slave"][-1], s.q_ghost,
-                             s.log["object_slave"][-1], s.log["w_virtual"][-1])
+                scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
+                             s.slave.object_pose(), s.log["w_virtual"][-1])
     try:
         summary = run_teleop_task(task, out_dir, solver=solver, progress=progress, on_tick=on_tick)
     finally:
@@ -161,24 +258,42 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
     log = summary.pop("_log")
     summary.pop("_session")
     files = [out_dir / "log.npz", out_dir / "summary.json"] + [Path(f) for f in summary["figures"]]
-    try:
-        from .viz import write_replay
-    except ImportError as err:
-        print(f"qpctrl: replay.html skipped: qpctrl.viz cannot be imported ({err})", file=sys.stderr)
-    else:
-        ghost = log["q_ghost"]
-        files.append(write_replay(out_dir / "replay.html", robot, log["t"], list(log["phase"]),
-                                  log["q_virtual"], q_slave=log["q_slave"], q_ghost=ghost,
-                                  object_pose=log["object_slave"], manipulability=log["w_virtual"],
-                                  title=f"qpctrl replay: {task.name}", threshold=task.config.threshold))
+    summary["_log"] = log
+    replay = _replay_teleop(summary, task, out_dir)
+    if replay is not None:
+        files.append(replay)
     print("\n".join(summary_lines(summary)))
     print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files))
     return 0 if summary["passed"] else 1
 
 
 def _viz_phase(phase: str) -> str:
-    """The viewer's phase for a runner phase (the grasp shows as HOLD: nothing moves)."""
-    return "HOLD" if phase == "grasp" else phase.upper()
+    """The viewer's phase for a runner phase (the grasp and SAFE_HOLD show as HOLD: nothing moves)."""
+    return "HOLD" if phase in ("grasp", "SAFE_HOLD", "safe_hold") else phase.upper()
+
+
+def _replay_teleop(summary: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
+    """replay.html of a teleoperation log (``summary["_log"]``, popped here)."""
+    import numpy as np
+
+    log = summary.pop("_log", None)
+    if log is None:
+        with np.load(out_dir / "log.npz") as z:
+            log = {k: z[k] for k in z.files}
+    try:
+        from .viz import write_replay
+    except ImportError as err:
+        print(f"qpctrl: replay.html skipped: qpctrl.viz cannot be imported ({err})", file=sys.stderr)
+        return None
+    from .robot import load_robot
+
+    obj = log["object_slave"]
+    return write_replay(out_dir / "replay.html", load_robot(task.model), log["t"],
+                        [_viz_phase(str(p)) for p in log["phase"]], log["q_virtual"],
+                        q_slave=log["q_slave"], q_ghost=log["q_ghost"],
+                        object_pose=obj if np.all(np.isfinite(obj)) else None,
+                        manipulability=log["w_virtual"], title=f"qpctrl replay: {task.name}",
+                        threshold=task.config.threshold)
 
 
 def _replay(log: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
@@ -200,13 +315,26 @@ def _replay(log: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
+        return _main(args)
+    except KeyboardInterrupt:
+        print("qpctrl: interrupted (the ticks run so far are in log.npz)", file=sys.stderr)
+        return 130
+
+
+def _main(args: argparse.Namespace) -> int:
+    try:
+        if args.command == "slave":
+            return _slave(args)
+        if args.command == "master":
+            return _master(args)
         if args.command == "run":
             return _run(args.taskfile, args.out, args.solver, args.viz, args.delay,
                         progress=not args.no_progress)
         if args.command == "demo":
             print("qpctrl demo: the paper's Sec. VI singularity avoidance "
                   "(tasks/singularity_avoidance.toml), headless")
-            return _run("singularity_avoidance", args.out, args.solver, False, None)
+            return _run("singularity_avoidance", args.out, args.solver, False, None,
+                        progress=not args.no_progress)
         if args.command == "tasks":
             from ._paths import tasks_dir
 

@@ -94,14 +94,15 @@ def test_link_stamps_sequence_and_time_and_counts_garbage():
 
 def test_stale_and_reordered_messages_are_dropped():
     master, slave = pair()
+    first = m.encode(m.StreamCommand(seq=2, tick=2))
     new = m.encode(m.StreamCommand(seq=5, tick=5))
     old = m.encode(m.StreamCommand(seq=4, tick=4))
-    master.transport.send(0.0, new)
-    master.transport.send(0.0, old)
-    master.transport.send(0.0, new)  # a duplicate
+    for data in (first, new, old, new):  # old arrives after new; new twice
+        master.transport.send(0.0, data)
     got = slave.receive(0.0)
-    assert [x.tick for x in got] == [5]
-    assert slave.stats.stale == 2 and slave.stats.lost == 5  # seq 0..4 never seen before 5
+    assert [x.tick for x in got] == [2, 5]
+    # 3 and 4 skipped (before the first message nothing counts: the sender may have started first)
+    assert slave.stats.stale == 2 and slave.stats.lost == 2
 
 
 def test_must_arrive_is_resent_until_acknowledged_and_acted_on_once():

@@ -164,7 +164,7 @@ def test_cli_routes_teleop_task_files(tmp_path: Path, capsys) -> None:
     assert (tmp_path / "out" / "replay.html").is_file()
     assert code == 1  # a 1 s run never reaches HOLD: the summary's checks say so
     summary = __import__("json").loads((tmp_path / "out" / "summary.json").read_text())
-    assert summary["delay"] == 0.2 and not summary["checks"]["hold_at_threshold"]
+    assert summary["delay"] == 0.2 and not {c["name"]: c["passed"] for c in summary["checks"]}["hold_at_threshold"]
 
 
 def test_shoulder_singularity_task_escapes_with_a_short_s3_turn(tmp_path: Path) -> None:
@@ -173,7 +173,7 @@ def test_shoulder_singularity_task_escapes_with_a_short_s3_turn(tmp_path: Path) 
     clear of the threshold without disturbing the object."""
     task = load_teleop_task(Path("tasks/singularity_avoidance_shoulder.toml"))
     s = run_teleop_task(task, tmp_path / "out", progress=False)
-    assert s["passed"], s["checks"]
+    assert s["passed"] and s["result"] == "PASSED", s["checks"]
     fam = s["hold"]["nearest_family"]
     assert fam["family"] == "B_MINUS" and fam["arm"] == 2 and fam["s3_escape"] == "yes, fastest"
     travel = s["preview"]["ghost_redundant_travel"]

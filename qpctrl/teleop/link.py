@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -284,18 +285,37 @@ class ZenohTransport:
         out_key, in_key = (f"{key}/s2m", f"{key}/m2s") if role == "slave" else \
             (f"{key}/m2s", f"{key}/s2m")
         self.out_key, self.in_key = out_key, in_key
+        self.capacity = int(capacity)
+        self._inbox: deque[tuple[float, bytes]] = deque()
+        self.overflow = 0
+        self.last_arrivals: list[float] = []
         self.session = zenoh.open(zenoh_config(listen, connect))
         self._pub = self.session.declare_publisher(out_key, express=True,
                                                    congestion_control=zenoh.CongestionControl.DROP)
-        self._sub = self.session.declare_subscriber(in_key, zenoh.handlers.RingChannel(capacity))
+        self._sub = self.session.declare_subscriber(in_key, self._on_sample)
+
+    def _on_sample(self, sample: Any) -> None:
+        # Zenoh's thread: stamp the arrival on the monotonic clock, keep the bytes
+        if len(self._inbox) >= self.capacity:
+            self._inbox.popleft()
+            self.overflow += 1
+        self._inbox.append((time.monotonic(), sample.payload.to_bytes()))
+
+    @staticmethod
+    def clock() -> float:
+        """The clock of :attr:`last_arrivals` (``time.monotonic``) [s]."""
+        return time.monotonic()
 
     def send(self, t: float, data: bytes) -> None:
         self._pub.put(data)
 
     def receive(self, t: float) -> list[bytes]:
-        out = []
-        while (sample := self._sub.try_recv()) is not None:
-            out.append(sample.payload.to_bytes())
+        out, arrivals = [], []
+        while self._inbox:
+            when, data = self._inbox.popleft()
+            arrivals.append(when)
+            out.append(data)
+        self.last_arrivals = arrivals
         return out
 
     def close(self) -> None:
@@ -344,6 +364,8 @@ class Link:
         resend_after: re-send an unacknowledged must-arrive message after this long [s].
         blocked: optional ``f(t) -> bool``; while true, nothing is sent or received (an injected
             link fault: the bytes are dropped on the floor).
+        clock: optional ``f() -> float`` [s] that stamps ``t_sent`` and arrivals (a network
+            transport's wall clock, for round-trip times); default: the station time passed in.
 
     Attributes:
         stats: :class:`LinkStats`.
@@ -351,13 +373,14 @@ class Link:
     """
 
     def __init__(self, transport: Transport, resend_after: float = 0.1,
-                 blocked: Any = None) -> None:
+                 blocked: Any = None, clock: Any = None) -> None:
         from . import messages as m
 
         self._m = m
         self.transport = transport
         self.resend_after = nonnegative_float(resend_after, "resend_after", "s")
         self.blocked = blocked
+        self.clock = clock
         self.stats = LinkStats()
         self.last_valid: float | None = None
         self.last_received: Any = None  # the newest message accepted
@@ -368,6 +391,10 @@ class Link:
         self._pending: dict[int, tuple[Any, float]] = {}
         self._seen_ids: set[int] = set()
 
+    def now(self, t: float) -> float:
+        """The link's clock: ``clock()`` if one was given, else the station time ``t`` [s]."""
+        return float(self.clock()) if self.clock is not None else t
+
     def _blocked(self, t: float) -> bool:
         return self.blocked is not None and bool(self.blocked(t))
 
@@ -375,7 +402,7 @@ class Link:
         """Stamp ``seq`` and ``t_sent`` on ``msg``, encode it and send it; return the stamped message."""
         from dataclasses import replace
 
-        stamped = replace(msg, seq=self._seq, t_sent=float(t))
+        stamped = replace(msg, seq=self._seq, t_sent=self.now(t))
         self._seq += 1
         self.stats.sent += 1
         if self._blocked(t):
@@ -419,8 +446,11 @@ class Link:
         if self._blocked(t):
             self.stats.blocked += len(raw)
             return []
+        arrivals = getattr(self.transport, "last_arrivals", None)
+        if self.clock is None or arrivals is None or len(arrivals) != len(raw):
+            arrivals = [self.now(t)] * len(raw)
         out = []
-        for data in raw:
+        for data, arrived in zip(raw, arrivals, strict=True):
             msg, why = m.decode(data)
             if msg is None:
                 self.stats.malformed += 1
@@ -429,11 +459,12 @@ class Link:
             if msg.seq <= self._last_seq:
                 self.stats.stale += 1
                 continue
-            self.stats.lost += msg.seq - self._last_seq - 1
+            if self._last_seq >= 0:  # what was sent before this end listened is not lost
+                self.stats.lost += msg.seq - self._last_seq - 1
             self._last_seq = msg.seq
             self.stats.received += 1
             self.last_valid = t
-            self.last_received, self.last_received_t = msg, t
+            self.last_received, self.last_received_t = msg, arrived
             if isinstance(msg, m.Ack):
                 self._pending.pop(msg.msg_id, None)
                 continue

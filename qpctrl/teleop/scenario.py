@@ -28,6 +28,7 @@ from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task
 from ..io.telemetry import flange_drift, write_log
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
+from .faults import Fault, parse_fault
 from .phases import Phase
 from .session import TeleopConfig, TeleopSession
 
@@ -46,6 +47,14 @@ class TeleopTask:
     duration: float
     master: tuple[dict[str, Any], ...]
     force_band: float
+    faults: tuple[Fault, ...] = ()
+
+
+def _probability(r: _Reader, lk: dict[str, Any]) -> float:
+    p = r.number(lk, "link", "loss", default=0.0, nonneg=True)
+    if p >= 1.0:
+        raise r.fail("link.loss", f"must be a probability in [0, 1), got {p}")
+    return p
 
 
 def is_teleop_task(path: str | Path) -> bool:
@@ -66,7 +75,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         raise TaskFileError(f"{path}: not valid TOML: {err}") from err
     r = _Reader(path, text, doc)
     r.check_keys(doc, "", ("task", "robot", "control", "grasp", "link", "thresholds", "teleop",
-                           "master"))
+                           "master", "faults"))
     t = r.table("task", required=True)
     r.check_keys(t, "task", ("name", "description"))
     rb = r.table("robot")
@@ -82,7 +91,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
     g = r.table("grasp")
     r.check_keys(g, "grasp", ("squeeze_time", "settle_time", "after_release"))
     lk = r.table("link")
-    r.check_keys(lk, "link", ("delay", "jitter"))
+    r.check_keys(lk, "link", ("delay", "jitter", "timeout", "loss"))
     th = r.table("thresholds")
     r.check_keys(th, "thresholds", ("manipulability", "hysteresis", "force_band"))
     tp = r.table("teleop", required=True)
@@ -99,6 +108,8 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
                                  choices=tuple(j for j in JOINTS if j != "E1")),
         delay=r.number(lk, "link", "delay", default=0.5, nonneg=True),
         jitter=r.number(lk, "link", "jitter", default=0.0, nonneg=True),
+        timeout=r.number(lk, "link", "timeout", default=0.2, positive=True),
+        loss=_probability(r, lk),
         threshold=r.number(th, "thresholds", "manipulability", default=0.1, positive=True),
         hysteresis=r.number(th, "thresholds", "hysteresis", default=0.005, nonneg=True),
         K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
@@ -115,6 +126,16 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         divergence_tolerance=r.number(tp, "teleop", "divergence_tolerance", default=0.01,
                                       positive=True),
     )
+    raw_faults = doc.get("faults", [])
+    if not isinstance(raw_faults, list):
+        raise r.fail("faults", "must be [[faults]] tables")
+    faults = []
+    for i, raw in enumerate(raw_faults):
+        try:
+            faults.append(parse_fault(i, raw))
+        except InvalidInput as err:
+            key = str(err).split(":")[0]
+            raise r.fail(key, str(err).split(": ", 1)[1]) from err
     master = doc.get("master")
     if not isinstance(master, list) or not master:
         raise r.fail("master", "missing: the operator's script, as [[master]] entries")
@@ -127,7 +148,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
                       description=r.string(t, "task", "description", default=""),
                       model=r.string(rb, "robot", "model", default="dual_pa10"), initial_q=initial_q,
                       config=config, duration=r.number(tp, "teleop", "duration", positive=True),
-                      master=tuple(master),
+                      master=tuple(master), faults=tuple(faults),
                       force_band=r.number(th, "thresholds", "force_band", default=5.0, positive=True))
 
 
@@ -209,22 +230,82 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
     tt = L["tick_time"][np.isfinite(L["tick_time"])] * 1e6
     out["solver_tick_us"] = {"median": float(np.median(tt)), "p99": float(np.percentile(tt, 99))}
     out["wall_time_s"] = wall_time
-    checks = {
-        "hold_at_threshold": bool(hold) and min(out["hold"]["w_virtual"]) < cfg.threshold,
-        "still_during_preview": "preview" in out and out["preview"]["virtual_joint_motion"] == 0.0
-        and out["preview"]["slave_flange_motion_mm"] < 0.5,
-        "rehearsal_within_0.5mm": "rehearsal" in out and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
-        "execution_within_1mm": "execution" in out and out["execution"]["slave_flange_drift_mm"] <= 1.0,
-        "slave_at_rehearsed_configuration": "execution" in out
-        and out["execution"]["slave_end_redundant_error_rad"] < 5e-3
-        and out["execution"]["slave_end_error_rad"] < 0.02
-        and min(out["execution"]["w_slave_end"]) >= cfg.threshold,
-        "internal_force_in_band": out["internal_force"]["within_band"],
-        "joint_limits_ok": out["joint_limits_ok"],
-    }
-    out["checks"] = checks
+    out.update(_safety_figures(L, cfg, session))
+    if task.faults:
+        # a fault run is judged on surviving it (tasks/README.md): the grip holds, the object
+        # stays in the hands, no arm is driven into the singularity, the session ends normally
+        checks = {
+            "true_internal_force_within_10N": out["true_internal_force"]["within_10N"],
+            "slip_below_2mm": out["slip_mm"] < 2.0,
+            "no_arm_below_0.095": min(out["min_manipulability"]["slave"]) >= 0.095,
+            "not_stuck": out["final_phase"] in ("COOPERATIVE", "HOLD")
+            and not out["ends_in_safe_hold"],
+            "joint_limits_ok": out["joint_limits_ok"],
+        }
+        out["faults"] = [dict(f.__dict__) for f in task.faults]
+    else:
+        checks = {
+            "hold_at_threshold": bool(hold) and min(out["hold"]["w_virtual"]) < cfg.threshold,
+            "still_during_preview": "preview" in out and out["preview"]["virtual_joint_motion"] == 0.0
+            and out["preview"]["slave_flange_motion_mm"] < 0.5,
+            "rehearsal_within_0.5mm": "rehearsal" in out and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
+            "execution_within_1mm": "execution" in out and out["execution"]["slave_flange_drift_mm"] <= 1.0,
+            "slave_at_rehearsed_configuration": "execution" in out
+            and out["execution"]["slave_end_redundant_error_rad"] < 5e-3
+            and out["execution"]["slave_end_error_rad"] < 0.02
+            and min(out["execution"]["w_slave_end"]) >= cfg.threshold,
+            "internal_force_in_band": out["internal_force"]["within_band"],
+            "joint_limits_ok": out["joint_limits_ok"],
+        }
     out["passed"] = all(checks.values())
+    out["checks"] = [{"name": k, "passed": bool(v)} for k, v in checks.items()]
+    out = {"result": "PASSED" if out["passed"] else "FAILED", **out}
     return out
+
+
+def _safety_figures(L: dict[str, np.ndarray], cfg: Any, session: Any) -> dict[str, Any]:
+    """True internal force, slip in the hands, SAFE_HOLD spans, final phase, link figures."""
+    t = L["t"]
+    settled = t >= cfg.grasp_duration
+    out: dict[str, Any] = {}
+    hx = L["h_r_true"][settled, 0]
+    hx = hx[np.isfinite(hx)]
+    sp = float(cfg.internal_force[0])
+    out["true_internal_force"] = {
+        "min": float(hx.min()) if hx.size else None, "max": float(hx.max()) if hx.size else None,
+        "setpoint": sp, "within_10N": bool(hx.size) and bool(np.all(np.abs(hx - sp) <= 10.0))}
+    slip = 0.0
+    obj, fl = L["object_slave"], L["flange_slave"]
+    ok = settled & np.all(np.isfinite(obj.reshape(len(t), -1)), axis=1)
+    if ok.any():
+        k0 = int(np.flatnonzero(ok)[0])
+        for a in range(2):
+            rel = np.einsum("nji,nj->ni", fl[ok][:, a, :3, :3], obj[ok][:, :3, 3] - fl[ok][:, a, :3, 3])
+            ref = np.linalg.inv(fl[k0, a]) @ obj[k0]
+            slip = max(slip, float(np.linalg.norm(rel - ref[:3, 3], axis=1).max()))
+    out["slip_mm"] = slip * 1e3
+    spans = []
+    sh = L["safe_hold"]
+    for k in range(len(t)):
+        if sh[k] != "NONE" and (k == 0 or sh[k] != sh[k - 1]):
+            spans.append({"reason": str(sh[k]), "start": float(t[k]), "end": float(t[k])})
+        if sh[k] != "NONE" and spans:
+            spans[-1]["end"] = float(t[k] + cfg.dt)
+    out["safe_hold"] = spans
+    out["final_phase"] = str(L["phase"][-1]) if len(t) else None
+    out["ends_in_safe_hold"] = bool(len(t)) and str(sh[-1]) != "NONE"
+    rtt = L["rtt"][np.isfinite(L["rtt"])] if "rtt" in L else np.array([])
+    out["link"] = {"round_trip_ms": {"median": float(np.median(rtt)) * 1e3 if rtt.size else None,
+                                     "p99": float(np.percentile(rtt, 99)) * 1e3 if rtt.size else None},
+                   "master": _link_of(session).stats.as_dict() if _link_of(session) else None}
+    st = out["link"]["master"]
+    if st:
+        out["link"]["loss"] = st["lost"] / max(1, st["lost"] + st["received"])
+    return out
+
+
+def _link_of(session: Any) -> Any:
+    return getattr(session, "master_link", None) or getattr(session, "link", None)
 
 
 def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask, out: Path) -> list[Path]:
@@ -292,7 +373,11 @@ def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask,
 
 def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
                     progress: bool = True, on_tick: Any = None) -> dict[str, Any]:
-    """Run a teleoperation task headless; write log.npz, summary.json, timeline.png; return summary."""
+    """Run a teleoperation task headless, both stations in one process; write the outputs.
+
+    ``log.npz`` is written even when the run stops on an exception or Ctrl-C (the ticks run so
+    far), and the exception is raised again after it.
+    """
     import time
 
     from tqdm import tqdm
@@ -307,21 +392,46 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
         task = replace(task, config=cfg)
     robot = load_robot(task.model)
     session = TeleopSession(robot, ScriptedMaster(list(task.master)), cfg, task.initial_q,
-                            on_tick=on_tick)
+                            on_tick=on_tick, faults=task.faults)
     total = cfg.grasp_duration + task.duration
     t0 = time.perf_counter()
-    with tqdm(total=round(total, 2), unit="sim s", disable=not progress,
-              bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
-        L = session.run(task.duration, progress=sim_time_stepper(bar))
-    wall = time.perf_counter() - t0
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with tqdm(total=round(total, 2), unit="sim s", disable=not progress,
+                  bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
+            L = session.run(task.duration, progress=sim_time_stepper(bar))
+    except BaseException:
+        write_log(session.arrays(), out_dir / "log.npz")
+        raise
+    return write_teleop_outputs(session, L, task, out_dir, time.perf_counter() - t0)
+
+
+def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTask, out_dir: Path,
+                         wall: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write log.npz, summary.json and the figures of a session; return the summary.
+
+    Args:
+        session: a :class:`TeleopSession` or a :class:`~qpctrl.teleop.stations.MasterStation`.
+        extra: more entries for summary.json (e.g. the transport's endpoints).
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     write_log(L, out_dir / "log.npz")
     summary = summarize_teleop(session, L, task, wall)
+    if extra:
+        summary.update(extra)
     summary["figures"] = [str(p) for p in _figures(L, session, task, out_dir)]
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     summary["_log"] = L
     summary["_session"] = session
     return summary
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def summary_lines(s: dict[str, Any]) -> list[str]:
@@ -357,8 +467,18 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
     rows.append(("joint limits", "never exceeded" if s["joint_limits_ok"] else "EXCEEDED"))
     rows.append(("slave tick", f"median {s['solver_tick_us']['median']:.0f} us, "
                  f"p99 {s['solver_tick_us']['p99']:.0f} us"))
-    for name, ok in s["checks"].items():
-        rows.append((f"check {name}", "pass" if ok else "FAIL"))
-    rows.append(("result", "PASSED" if s["passed"] else "FAILED"))
+    tf = s["true_internal_force"]
+    if tf["min"] is not None:
+        rows.append(("true internal force", f"{tf['min']:.2f} .. {tf['max']:.2f} N (simulator contacts)"))
+    rows.append(("slip in the hands", f"{s['slip_mm']:.3f} mm"))
+    for span in s["safe_hold"]:
+        rows.append(("SAFE_HOLD", f"{span['reason'].lower()} {span['start']:.2f} .. {span['end']:.2f} s"))
+    rt = s["link"]["round_trip_ms"]
+    if rt["median"] is not None:
+        rows.append(("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms, "
+                     f"loss {100 * s['link'].get('loss', 0.0):.1f} %"))
+    for c in s["checks"]:
+        rows.append((f"check {c['name']}", "pass" if c["passed"] else "FAIL"))
+    rows.append(("result", s["result"]))
     width = max(len(k) for k, _ in rows)
     return [f"{k:<{width}}  {v}" for k, v in rows]

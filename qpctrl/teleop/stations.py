@@ -295,7 +295,7 @@ class SlaveStation:
         cfg, dt = self.cfg, self.cfg.dt
         self.t = t
         for msg in self.link.receive(t):
-            self._echo = (msg.seq, msg.t_sent, t)
+            self._echo = (msg.seq, msg.t_sent, self.link.last_received_t)
             if self._grasp_start is None:
                 self._grasp_start = t - cfg.delay  # the master started one link delay ago
             self.started = True
@@ -314,7 +314,7 @@ class SlaveStation:
                 self.events.append((t, f"master phase {msg.phase}"))
         self.link.service(t)
         tau = self._tau(t)
-        if self.started and self.link.last_valid is not None and \
+        if self.started and not self.ended and self.link.last_valid is not None and \
                 t - self.link.last_valid > cfg.timeout + 1e-9:
             self._enter_hold(t, HoldReason.LINK,
                              f"no valid master message for {t - self.link.last_valid:.2f} s "
@@ -438,7 +438,8 @@ class SlaveStation:
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
                            safe_hold=self.hold, status=status, done_id=self.done_id,
-                           echo_seq=echo_seq, echo_t=echo_t, echo_age=t - echo_rx if echo_seq >= 0 else 0.0,
+                           echo_seq=echo_seq, echo_t=echo_t,
+                           echo_age=self.link.now(t) - echo_rx if echo_seq >= 0 else 0.0,
                            tick_time=tick_time)
         self.link.send(t, state)
         slave.step(dt)
@@ -628,7 +629,7 @@ class MasterStation:
             if isinstance(msg, SlaveState):
                 self.report = msg
                 if msg.echo_seq >= 0 and math.isfinite(msg.echo_t):
-                    self.rtt.append(t - msg.echo_t - msg.echo_age)
+                    self.rtt.append(self.link.last_received_t - msg.echo_t - msg.echo_age)
             elif isinstance(msg, Ack):  # pragma: no cover - consumed by the link
                 pass
         self.link.service(t)

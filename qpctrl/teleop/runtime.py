@@ -1,0 +1,234 @@
+"""The stations as two real-time processes over Zenoh (``qpctrl slave`` / ``qpctrl master``).
+
+:func:`run_slave` runs the :class:`~qpctrl.teleop.stations.SlaveStation` at the control rate on its
+own clock, listening on a Zenoh endpoint; it holds safely until a master appears, enters
+SAFE_HOLD when the master falls silent, and stops when the master ends the session or on SIGTERM /
+SIGINT, writing its outputs in every case. :func:`run_master` connects, waits for the slave's
+first report, runs the :class:`~qpctrl.teleop.stations.MasterStation` with the task's script (or
+a live device), tells the slave when the script is over, and writes the same outputs as
+``qpctrl run`` plus the link's round trip and loss.
+
+Over a network the link's delay is the network's own: ``[link].delay`` and ``jitter`` simulate a
+link in one process only and are set to zero here.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..io.telemetry import write_log
+from ..robot import load_robot
+from ..sim.slave import MujocoSlave
+from .link import Link, ZenohTransport
+from .stations import MasterStation, SlaveStation
+
+__all__ = ["run_slave", "run_master", "StopFlag", "slave_summary"]
+
+log = logging.getLogger("qpctrl")
+
+
+class StopFlag:
+    """Set by SIGTERM or SIGINT while installed (``with StopFlag() as stop: ... if stop: ...``)."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __bool__(self) -> bool:
+        return self.signal is not None
+
+    def _set(self, signum: int, frame: Any) -> None:
+        self.signal = signum
+
+    def __enter__(self) -> StopFlag:
+        for s in (signal.SIGTERM, signal.SIGINT):
+            self._old[s] = signal.signal(s, self._set)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def _network_config(cfg: Any) -> Any:
+    return replace(cfg, delay=0.0, jitter=0.0, loss=0.0)
+
+
+def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, reason: str) -> dict[str, Any]:
+    """The slave's summary: SAFE_HOLD spans with their reasons, true internal force, link counts."""
+    t = L["t"]
+    sh = L["safe_hold"]
+    spans: list[dict[str, Any]] = []
+    for k in range(len(t)):
+        if sh[k] != "NONE" and (k == 0 or sh[k] != sh[k - 1]):
+            spans.append({"reason": str(sh[k]), "start": float(t[k]), "end": float(t[k])})
+        if sh[k] != "NONE" and spans:
+            spans[-1]["end"] = float(t[k])
+    hx = L["h_r_true"][:, 0] if len(t) else np.array([])
+    hx = hx[np.isfinite(hx)]
+    checks = {"outputs_written": True, "ended_by_master": reason == "master ended the session"}
+    out = {"result": "PASSED" if all(checks.values()) else "FAILED", "station": "slave",
+           "task": task.name, "stopped": reason, "ticks": int(len(t)),
+           "safe_hold": spans, "events": [{"t": round(a, 3), "event": b} for a, b in station.events],
+           "true_internal_force": {"min": float(hx.min()) if hx.size else None,
+                                   "max": float(hx.max()) if hx.size else None,
+                                   "last": float(hx[-1]) if hx.size else None},
+           "link": station.link.stats.as_dict(),
+           "checks": [{"name": k, "passed": v} for k, v in checks.items()]}
+    if len(t) > 2:
+        period = np.diff(L["wall"]) if "wall" in L else np.diff(t)
+        out["loop_period_ms"] = {"median": float(np.median(period)) * 1e3,
+                                 "p99": float(np.percentile(period, 99)) * 1e3,
+                                 "max": float(period.max()) * 1e3}
+    return out
+
+
+def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
+              max_time: float | None = None) -> dict[str, Any]:
+    """Run the slave station in real time until the master ends the session, or SIGTERM/SIGINT.
+
+    Args:
+        task: a :class:`~qpctrl.teleop.scenario.TeleopTask`.
+        listen: the Zenoh endpoint to listen on, ``tcp/127.0.0.1:PORT``.
+        out_dir: where log.npz and summary.json go.
+        max_time: stop after this long on the slave's clock [s] (None: no limit).
+    """
+    from loop_rate_limiters import RateLimiter
+
+    cfg = _network_config(task.config)
+    robot = load_robot(task.model)
+    slave = MujocoSlave(task.initial_q, timestep=cfg.physics_dt)
+    link = Link(ZenohTransport("slave", listen=listen, key=key), cfg.resend_after,
+                clock=ZenohTransport.clock)
+    station = SlaveStation(robot, slave, cfg, link, task.faults, cfg.sensors)
+    rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
+    reason = "stopped"
+    walls: list[float] = []
+    log.info("slave listening on %s (key %s)", listen, key)
+    t0 = time.monotonic()
+    ended_at: float | None = None
+    try:
+        with StopFlag() as stop:
+            while True:
+                t = time.monotonic() - t0
+                walls.append(t)
+                station.step(t)
+                if station.ended and ended_at is None:
+                    ended_at = t
+                if ended_at is not None and t - ended_at > 0.3:  # let the acks get out
+                    reason = "master ended the session"
+                    break
+                if stop:
+                    reason = f"signal {signal.Signals(stop.signal).name}"
+                    break
+                if max_time is not None and t >= max_time:
+                    reason = "time limit"
+                    break
+                rate.sleep()
+    finally:
+        L = station.arrays()
+        L["wall"] = np.array(walls[:len(L["t"])])
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_log(L, out_dir / "log.npz")
+        summary = slave_summary(station, L, task, reason)
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        link.close()
+    return summary
+
+
+def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: str = "qpctrl",
+               wait: float = 30.0, progress: Any = None) -> dict[str, Any]:
+    """Run the master station in real time against a slave over Zenoh; write the outputs.
+
+    Args:
+        task: a :class:`~qpctrl.teleop.scenario.TeleopTask`.
+        connect: the slave's Zenoh endpoint, ``tcp/127.0.0.1:PORT``.
+        out_dir: output folder (the same outputs as ``qpctrl run``).
+        device: a master device (default: the task's ``[[master]]`` script).
+        wait: give up when no slave has reported after this long [s].
+        progress: optional ``f(dt)`` called every tick.
+
+    Raises:
+        QpctrlError: no slave answered within ``wait``.
+    """
+    from loop_rate_limiters import RateLimiter
+
+    from ..errors import QpctrlError
+    from .devices.scripted import ScriptedMaster
+    from .scenario import write_teleop_outputs
+
+    cfg = _network_config(task.config)
+    robot = load_robot(task.model)
+    master = device if device is not None else ScriptedMaster(list(task.master))
+    grasp_end = cfg.grasp_duration
+    losses = tuple(f for f in task.faults if f.kind == "link_loss")
+
+    def blocked(t: float) -> bool:
+        return any(f.active(t - grasp_end) for f in losses)
+
+    link = Link(ZenohTransport("master", connect=connect, key=key), cfg.resend_after,
+                blocked=blocked if losses else None, clock=ZenohTransport.clock)
+    station = MasterStation(robot, master, cfg, task.initial_q, link, task.faults)
+    rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
+    reason = "script finished"
+    t_start = time.perf_counter()
+    try:
+        with StopFlag() as stop:
+            t_wait = time.monotonic()
+            while station.link.last_valid is None:  # wait for the slave's first report
+                station.link.receive(time.monotonic() - t_wait)
+                if time.monotonic() - t_wait > wait:
+                    raise QpctrlError(f"no slave answered on {connect} within {wait:g} s "
+                                      "(start `qpctrl slave TASK --listen ...` first)")
+                if stop:
+                    raise KeyboardInterrupt
+                time.sleep(0.01)
+            station.link.last_valid = None
+            t0 = time.monotonic()
+            n = int(round((grasp_end + task.duration) / cfg.dt))
+            k = 0
+            while k < n:
+                t = k * cfg.dt
+                station.step(t)
+                k += 1
+                if progress is not None:
+                    progress(cfg.dt)
+                if station.last_input is not None and station.last_input.quit:
+                    reason = "operator quit"
+                    break
+                if stop:
+                    reason = f"signal {signal.Signals(stop.signal).name}"
+                    break
+                # real time: the station's tick k runs at t0 + k dt on the wall clock
+                rate.sleep()
+                lag = time.monotonic() - t0 - k * cfg.dt
+                if lag > 5 * cfg.dt:
+                    log.debug("master %.3f s behind real time", lag)
+            # tell the slave; wait (bounded) for the acknowledgement
+            t_end = k * cfg.dt
+            station.finish(t_end)
+            deadline = time.monotonic() + 2.0
+            while station.link.unacknowledged and time.monotonic() < deadline:
+                now = t_end + (time.monotonic() - t0 - t_end)
+                station.link.receive(now)
+                station.link.service(now)
+                time.sleep(cfg.dt)
+    except BaseException:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_log(station.arrays(), out_dir / "log.npz")
+        link.close()
+        raise
+    L = station.arrays()
+    extra = {"transport": {"kind": "zenoh", "connect": connect, "key": key}, "stopped": reason}
+    try:
+        return write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
+    finally:
+        link.close()
