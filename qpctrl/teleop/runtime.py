@@ -176,7 +176,7 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
 
     link = Link(ZenohTransport("master", connect=connect, key=key), cfg.resend_after,
                 blocked=blocked if losses else None, clock=ZenohTransport.clock)
-    station = MasterStation(robot, master, cfg, task.initial_q, link, task.faults)
+    station = MasterStation(robot, master, cfg, task.initial_q, link, task.faults, background=True)
     rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     reason = "script finished"
     t_start = time.perf_counter()
@@ -224,8 +224,10 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
     except BaseException:
         out_dir.mkdir(parents=True, exist_ok=True)
         write_log(station.arrays(), out_dir / "log.npz")
+        station.close()
         link.close()
         raise
+    station.close()
     L = station.arrays()
     extra = {"transport": {"kind": "zenoh", "connect": connect, "key": key}, "stopped": reason}
     try:

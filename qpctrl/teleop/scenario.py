@@ -248,7 +248,8 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "hold_at_threshold": bool(hold) and min(out["hold"]["w_virtual"]) < cfg.threshold,
             "still_during_preview": "preview" in out and out["preview"]["virtual_joint_motion"] == 0.0
             and out["preview"]["slave_flange_motion_mm"] < 0.5,
-            "rehearsal_within_0.5mm": "rehearsal" in out and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
+            "rehearsal_within_0.5mm": "rehearsal" in out
+            and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
             "execution_within_1mm": "execution" in out and out["execution"]["slave_flange_drift_mm"] <= 1.0,
             "slave_at_rehearsed_configuration": "execution" in out
             and out["execution"]["slave_end_redundant_error_rad"] < 5e-3

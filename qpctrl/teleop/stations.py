@@ -172,7 +172,7 @@ class SensorMonitor:
     def __init__(self, limits: SensorLimits, dt: float) -> None:
         self.limits, self.dt = limits, dt
         self._prev: np.ndarray | None = None
-        self._same = 0
+        self._same = np.zeros(2, dtype=int)
 
     def check(self, w: np.ndarray, h_r: np.ndarray | None, h_r_des: np.ndarray,
               f_a: np.ndarray | None, weight: float | None) -> str:
@@ -187,14 +187,13 @@ class SensorMonitor:
         L = self.limits
         prev, self._prev = self._prev, np.array(w, dtype=float)
         if not np.all(np.isfinite(w)):
-            self._same = 0
+            self._same[:] = 0
             return "wrist reading not finite"
-        if prev is not None and np.array_equal(w, prev):
-            self._same += 1
-        else:
-            self._same = 0
-        if self._same + 1 >= L.freeze_ticks:
-            return f"wrist reading frozen ({self._same + 1} identical readings)"
+        for a in range(2):  # per sensor: bit-identical readings in a row
+            self._same[a] = self._same[a] + 1 if prev is not None and np.array_equal(w[a], prev[a]) else 0
+        if self._same.max() + 1 >= L.freeze_ticks:
+            a = int(np.argmax(self._same))
+            return f"arm {a + 1}'s wrist reading frozen ({self._same[a] + 1} identical readings)"
         if np.abs(w[:, :3]).max() > L.force_range or np.abs(w[:, 3:]).max() > L.torque_range:
             return (f"wrist reading out of range (|f| {np.abs(w[:, :3]).max():.0f} N, "
                     f"|n| {np.abs(w[:, 3:]).max():.1f} N m)")
@@ -247,6 +246,11 @@ class SlaveStation:
         self._good_since: float | None = None
         self._sensor_bad = False
         self._prev_kind = CommandKind.GRASP
+        # After a SAFE_HOLD the slave follows the master again only from the master's first phase
+        # change after its own SAFE_HOLD (when it has set its twin to the slave's configuration):
+        # 1 = waiting for the master's SAFE_HOLD notice, 2 = for the phase after it, 0 = following.
+        self._resync = 0
+        self._saw_master_safe = False
         self._frozen: np.ndarray | None = None
         self._grasp_start: float | None = None  # slave time of the first master message
         self.started = False
@@ -256,7 +260,7 @@ class SlaveStation:
         self._echo: tuple[int, float, float] = (-1, math.nan, 0.0)
         self.log: dict[str, list[Any]] = {k: [] for k in (
             "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
-            "flange_slave", "status_slave", "safe_hold", "tick_time", "command")}
+            "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age")}
 
     # -- safety state ---------------------------------------------------------------------------
 
@@ -265,6 +269,8 @@ class SlaveStation:
             return  # a link SAFE_HOLD is left only by the operator
         if self.hold is reason:
             return
+        if self.hold is HoldReason.NONE:
+            self._saw_master_safe = False
         self.hold, self.hold_reason = reason, why
         self._good_since = None
         self.ctrl.reset()  # hold the pose reached, and the grasp's relative pose as it is now
@@ -278,6 +284,7 @@ class SlaveStation:
         self.events.append((t, f"SAFE_HOLD ends: {why}"))
         log.info("slave t = %.2f s: SAFE_HOLD ends: %s", t, why)
         self.hold, self.hold_reason = HoldReason.NONE, ""
+        self._resync = 2 if self._saw_master_safe else 1
         self.ctrl.reset()
         self.queue.clear()
         self.command = StreamCommand(kind=CommandKind.HOLD)
@@ -300,7 +307,7 @@ class SlaveStation:
                 self._grasp_start = t - cfg.delay  # the master started one link delay ago
             self.started = True
             if isinstance(msg, StreamCommand):
-                if self.hold is HoldReason.NONE:
+                if self.hold is HoldReason.NONE and self._resync == 0:
                     self.queue.append(msg)
             elif isinstance(msg, ExecutePath):
                 self.follow = PathFollower(np.array(msg.times), np.array(msg.joints), 1.0, cfg.track_gain)
@@ -311,7 +318,12 @@ class SlaveStation:
             elif isinstance(msg, EndSession):
                 self.ended = True
             elif isinstance(msg, PhaseChange):
-                self.events.append((t, f"master phase {msg.phase}"))
+                if msg.phase == Phase.SAFE_HOLD.name:
+                    self._saw_master_safe = True
+                    if self._resync == 1:
+                        self._resync = 2
+                elif self._resync == 2:
+                    self._resync = 0  # the master has restarted its twin here: follow it again
         self.link.service(t)
         tau = self._tau(t)
         if self.started and not self.ended and self.link.last_valid is not None and \
@@ -321,7 +333,9 @@ class SlaveStation:
                              f"(timeout {cfg.timeout:g} s)")
 
         # the command of this tick: one stream command per tick, in order
-        if self.hold is HoldReason.NONE and self.queue:
+        if self._resync:
+            self.command = StreamCommand(kind=CommandKind.HOLD)
+        if self.hold is HoldReason.NONE and self._resync == 0 and self.queue:
             while len(self.queue) > 3:  # a backlog: merge so that the total motion is kept
                 a = self.queue.popleft()
                 b = self.queue[0]
@@ -435,6 +449,7 @@ class SlaveStation:
         L["safe_hold"].append(self.hold.name)
         L["tick_time"].append(tick_time)
         L["command"].append(cmd.kind.name)
+        L["master_age"].append(math.nan if self.link.last_valid is None else t - self.link.last_valid)
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
                            safe_hold=self.hold, status=status, done_id=self.done_id,
@@ -498,11 +513,17 @@ class MasterStation:
         config: :class:`~qpctrl.teleop.session.TeleopConfig`.
         q0: (14,) the configuration the robot starts in [rad].
         link: this station's end of the link.
-        faults: injected faults (the master's virtual twin is wrapped for solver faults too).
+        faults: injected faults (recorded in the summary; they act in the slave and the link).
+        background: check the rehearsal path in a worker thread (a real-time master keeps its
+            tick rate meanwhile; the virtual arm starts once the check is done). False: in the
+            tick, deterministically (one process).
     """
 
     def __init__(self, robot: DualArm, master: MasterDevice, config: Any, q0: np.ndarray,
-                 link: Link, faults: tuple[Fault, ...] = ()) -> None:
+                 link: Link, faults: tuple[Fault, ...] = (), background: bool = False) -> None:
+        self.background = background
+        self._pool: Any = None
+        self._pending_check: Any = None
         self.robot, self.master, self.cfg, self.link = robot, master, config, link
         self.grasp = nominal_grasp(robot)
         self.ctrl_virtual = make_controller(robot, config, self.grasp)
@@ -534,6 +555,7 @@ class MasterStation:
         self.rtt: list[float] = []
         self._safe_reason = ""
         self._resume_sent = False
+        self._clear_since: float | None = None
         self._gap0: np.ndarray | None = None
         self._diverged = False
         self.ended = False
@@ -581,8 +603,25 @@ class MasterStation:
 
     def _start_rehearsal(self) -> None:
         path = self._ghost_path.array()
-        report = check_path(self.robot, path, self._object_pose(self.q_virtual), self.cfg.safety,
-                            stride=max(1, len(path) // 200))
+        pose = self._object_pose(self.q_virtual)
+        self._rehearsal = None
+        self._rehearsal_outcome = RehearsalOutcome.RUNNING
+
+        def check() -> SafetyReport:
+            return check_path(self.robot, path, pose, self.cfg.safety, stride=max(1, len(path) // 200))
+
+        if self.background:
+            # a real-time master must keep talking to the slave while the path is checked
+            from concurrent.futures import ThreadPoolExecutor
+
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="qpctrl-check")
+            self._pending_check = self._pool.submit(check)
+        else:
+            self._apply_check(check())
+
+    def _apply_check(self, report: SafetyReport) -> None:
+        path = self._ghost_path.array()
         self.rehearsal_report = report
         self.events.append((self.t, report.summary()))
         log.info("rehearsal check: %s", report.summary())
@@ -601,6 +640,12 @@ class MasterStation:
         self._virtual_path.add(0.0, self.q_virtual)
         self._virtual_flange0 = self.robot.flange_poses(self.q_virtual)
         self.ctrl_virtual.reset()
+
+    def close(self) -> None:
+        """Stop the background checker, if one was started."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
 
     def _object_pose(self, q: np.ndarray) -> np.ndarray:
         return cooperative_kinematics(self.robot.kinematics(q), self.grasp).world_T_object
@@ -641,7 +686,15 @@ class MasterStation:
         slave_hold = self.report is not None and self.report.safe_hold is not HoldReason.NONE
         started = self.link.last_valid is not None or t > cfg.grasp_duration
         safe = started and (slave_hold or (silent and self.report is not None))
-        if safe:
+        if self.phase is Phase.SAFE_HOLD and not safe:
+            # leave only on reports that have been clear for a round trip and the timeout
+            if self._clear_since is None:
+                self._clear_since = t
+            wait = cfg.timeout + (self.rtt[-1] if self.rtt else 2 * cfg.delay)
+            safe = t - self._clear_since < wait - 1e-9
+        else:
+            self._clear_since = None
+        if safe and self.phase is not Phase.SAFE_HOLD:
             why = (f"slave in SAFE_HOLD ({_HOLD_NAMES[self.report.safe_hold]})" if slave_hold and self.report
                    else f"no slave report for {cfg.timeout:g} s")
             self._safe_reason = why
@@ -668,6 +721,11 @@ class MasterStation:
                 if self.phase is Phase.PREVIEW and self._rehearsal_outcome is RehearsalOutcome.REFUSED:
                     self._rehearsal_outcome = RehearsalOutcome.RUNNING
 
+        if self._pending_check is not None and self._pending_check.done():
+            report = self._pending_check.result()
+            self._pending_check = None
+            if self.phase is Phase.REHEARSAL:
+                self._apply_check(report)
         spec = PHASES[self.phase]
         s3_cmd = np.zeros(2)
         kind, twist, rates = CommandKind.HOLD, (0.0,) * 6, (0.0, 0.0)
