@@ -42,7 +42,8 @@ def _signals(phase: Phase, event: str) -> Signals:
 
 
 EVENTS = ("none", "w_low", "w_band", "lever_up", "lever_up_no_ghost", "lever_down",
-          "lever_down_w_low", "select", "accepted", "refused", "done_lever_down", "done", "safe", "safe_lever_down")
+          "lever_down_w_low", "select", "accepted", "refused", "done_lever_down", "done",
+          "safe", "safe_lever_down")
 
 # (phase, event) -> expected next phase. Written from DESIGN.md section 3, not from the code.
 TABLE = {

@@ -164,7 +164,8 @@ def test_cli_routes_teleop_task_files(tmp_path: Path, capsys) -> None:
     assert (tmp_path / "out" / "replay.html").is_file()
     assert code == 1  # a 1 s run never reaches HOLD: the summary's checks say so
     summary = __import__("json").loads((tmp_path / "out" / "summary.json").read_text())
-    assert summary["delay"] == 0.2 and not {c["name"]: c["passed"] for c in summary["checks"]}["hold_at_threshold"]
+    checks = {c["name"]: c["passed"] for c in summary["checks"]}
+    assert summary["delay"] == 0.2 and not checks["hold_at_threshold"]
 
 
 def test_shoulder_singularity_task_escapes_with_a_short_s3_turn(tmp_path: Path) -> None:
