@@ -57,6 +57,16 @@ def _parser() -> argparse.ArgumentParser:
                         help="a live device instead of the task's [[master]] script")
     master.add_argument("--wait", type=float, default=30.0, help="wait this long for the slave [s]")
     master.add_argument("--no-progress", action="store_true", help="no progress bar")
+    teleop = sub.add_parser("teleop", help="a live session with a device, both stations in one process; "
+                                           "records the input as a [[master]] script")
+    teleop.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
+    teleop.add_argument("--device", default="keyboard", choices=("keyboard", "gamepad", "spacemouse"))
+    teleop.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>-live/)")
+    teleop.add_argument("--viz", action=argparse.BooleanOptionalAction, default=True,
+                        help="show the session in a Meshcat viewer (127.0.0.1 only)")
+    teleop.add_argument("--max-time", type=float, default=None,
+                        help="stop after this long after the grasp [s] (default: until the operator quits)")
+    teleop.add_argument("--no-progress", action="store_true", help="no status line")
     demo = sub.add_parser("demo", help="run the paper's Sec. VI scenario headless "
                                        "(tasks/singularity_avoidance.toml)")
     demo.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>/)")
@@ -90,6 +100,57 @@ def _slave(args: argparse.Namespace) -> int:
     s = run_slave(task, args.listen, out, key=args.key, max_time=args.max_time)
     print(f"slave stopped ({s['stopped']}) after {s['ticks']} ticks; SAFE_HOLD spans: "
           f"{len(s['safe_hold'])}; outputs in {out}/: log.npz, summary.json")
+    return 0
+
+
+def _teleop(args: argparse.Namespace) -> int:
+    from .teleop.devices import open_device
+    from .teleop.runtime import run_teleop_live
+    from .teleop.scenario import load_teleop_task, summary_lines
+
+    task = load_teleop_task(args.taskfile)
+    out = args.out if args.out is not None else Path("out") / f"{task.name}-live"
+    check_out_dir(out)
+    device = open_device(args.device)
+    if args.device == "keyboard":
+        from .teleop.devices.keyboard import KeyboardMaster
+
+        print("keys:\n" + KeyboardMaster.__doc__.split("=========  ", 1)[1].split("\n\n")[0]
+              .split("\n", 1)[1].rsplit("\n", 1)[0], flush=True)
+    scene, on_tick = None, None
+    if args.viz:
+        try:
+            from .viz import Scene
+        except ImportError as err:
+            print(f"qpctrl: no viewer ({err}); running without it", file=sys.stderr)
+        else:
+            from .robot import load_robot
+
+            scene = Scene(load_robot(task.model), live=True, threshold=task.config.threshold)
+            print(f"viewer: {scene.url}", flush=True)
+
+            def on_tick(s) -> None:  # noqa: ANN001
+                scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
+                             s.slave.object_pose(), s.log["w_virtual"][-1])
+
+    def status(s) -> None:  # noqa: ANN001
+        if not args.no_progress:
+            w = s.log["w_virtual"][-1]
+            print(f"\rt = {s.t:6.1f} s  {s.phase.name:<12} w = {w[0]:.3f} / {w[1]:.3f}", end="",
+                  file=sys.stderr, flush=True)
+
+    try:
+        summary = run_teleop_live(task, device, out, max_time=args.max_time, on_tick=on_tick,
+                                  status=status)
+    finally:
+        device.close()
+        if scene is not None:
+            scene.close()
+    print(file=sys.stderr)
+    summary.pop("_session")
+    _replay_teleop(summary, task, out)
+    print("\n".join(summary_lines(summary)))
+    print(f"outputs in {out}/ (replay the session: qpctrl run {summary['recorded_script']})")
     return 0
 
 
@@ -327,6 +388,8 @@ def _main(args: argparse.Namespace) -> int:
             return _slave(args)
         if args.command == "master":
             return _master(args)
+        if args.command == "teleop":
+            return _teleop(args)
         if args.command == "run":
             return _run(args.taskfile, args.out, args.solver, args.viz, args.delay,
                         progress=not args.no_progress)

@@ -81,3 +81,57 @@ def test_unknown_solver_flag(tmp_path, capsys):
     assert main(["run", "redundancy_experiment", "--solver", "gurobi", "--no-progress",
                  "--out", str(tmp_path)]) == 2
     assert "accepted: daqp" in capsys.readouterr().err
+
+
+def test_out_that_is_a_file_fails_before_running(tmp_path, capsys):
+    existing = tmp_path / "README.md"
+    existing.write_text("keep me")
+    for argv in (["run", "singularity_avoidance", "--out", str(existing), "--no-progress"],
+                 ["slave", "singularity_avoidance", "--out", str(existing), "--no-progress"],
+                 ["master", "singularity_avoidance", "--out", str(existing), "--no-progress"],
+                 ["run", "singularity_avoidance", "--out", str(existing / "sub"), "--no-progress"]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert "is a file, not a folder" in err and str(existing) in err
+    assert existing.read_text() == "keep me"
+
+
+def test_version_and_no_progress_everywhere(capsys):
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.startswith("qpctrl ")
+    assert main(["tasks", "--no-progress"]) == 0
+    assert "singularity_avoidance.toml" in capsys.readouterr().out
+    from qpctrl.cli import _parser
+
+    for cmd in (["run", "x"], ["slave", "x"], ["master", "x"], ["demo"], ["tasks"], ["teleop", "x"]):
+        assert _parser().parse_args([*cmd, "--no-progress"]).no_progress
+
+
+def test_ctrl_c_leaves_a_log_and_no_traceback(tmp_path):
+    import os
+    import signal
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "qpctrl.cli", "run", "singularity_avoidance", "--out",
+                          str(out), "--no-progress"], env=dict(os.environ, PYTHONPATH=str(root)),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not out.exists():  # the run has started once out/ exists
+            time.sleep(0.2)
+        time.sleep(2.0)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert "Traceback" not in err and "interrupted" in err
+    assert p.returncode == 130
+    log = np.load(out / "log.npz")
+    assert log["t"].size > 10

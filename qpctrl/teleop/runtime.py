@@ -234,3 +234,63 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
         return write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
     finally:
         link.close()
+
+
+def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True,
+                    max_time: float | None = None, on_tick: Any = None,
+                    status: Any = None) -> dict[str, Any]:
+    """A live-device session, both stations in one process; records the operator's input.
+
+    Runs until the operator quits (``MasterInput.quit``), ``max_time`` [s] of master time after
+    the grasp, or SIGTERM/SIGINT; then writes the outputs of ``qpctrl run`` and
+    ``recorded.toml``: the task file with the operator's input as its ``[[master]]`` script.
+
+    Args:
+        task: a :class:`~qpctrl.teleop.scenario.TeleopTask` (its script is not used).
+        device: the master device.
+        realtime: pace the loop at the control rate (False: as fast as possible, for tests).
+        on_tick: called with the session after every tick (the live viewer).
+        status: called with the session about once a second (a status line).
+    """
+    from loop_rate_limiters import RateLimiter
+
+    from .recording import script_from_inputs, write_recorded_task
+    from .scenario import write_teleop_outputs
+    from .session import TeleopSession
+
+    cfg = task.config
+    robot = load_robot(task.model)
+    session = TeleopSession(robot, device, cfg, task.initial_q, on_tick=on_tick, faults=task.faults)
+    rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
+    t_start = time.perf_counter()
+    reason = "time limit"
+    next_status = 0.0
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with StopFlag() as stop:
+            while True:
+                session.step()
+                tau = session.t - cfg.grasp_duration
+                if session.last_input is not None and session.last_input.quit:
+                    reason = "operator quit"
+                    break
+                if stop:
+                    reason = f"signal {signal.Signals(stop.signal).name}"
+                    break
+                if max_time is not None and tau >= max_time - 1e-9:
+                    break
+                if status is not None and session.t >= next_status:
+                    status(session)
+                    next_status += 1.0
+                if realtime:
+                    rate.sleep()
+    except BaseException:
+        write_log(session.arrays(), out_dir / "log.npz")
+        raise
+    L = session.arrays()
+    duration = max(0.0, session.t - cfg.grasp_duration)
+    script = script_from_inputs(session.master_station.inputs, cfg.dt)
+    recorded = write_recorded_task(out_dir / "recorded.toml", task.path, script, duration,
+                                   name=f"{task.name}_recorded")
+    extra = {"stopped": reason, "recorded_script": str(recorded)}
+    return write_teleop_outputs(session, L, task, out_dir, time.perf_counter() - t_start, extra)

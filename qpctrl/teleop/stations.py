@@ -160,7 +160,7 @@ class SensorLimits:
     force_range: float = 300.0
     torque_range: float = 30.0
     max_force_rate: float = 1500.0
-    max_torque_rate: float = 150.0
+    max_torque_rate: float = 300.0
     agreement: float = 20.0
     freeze_ticks: int = 5
     recover_time: float = 0.1
@@ -236,6 +236,9 @@ class SlaveStation:
         j = self.ctrl.joint_index
         self._jidx = np.array([j[0], 7 + j[1]])
         self.queue: deque[StreamCommand] = deque()
+        # A slave that fell behind (a stalled loop) plays the backlog out one command per tick
+        # while it catches up; beyond this many it merges commands (a jerk, so only then).
+        self.max_backlog = max(3, int(round(0.5 / config.dt)))
         self.command = StreamCommand(kind=CommandKind.GRASP, scale=0.0)
         self.follow: PathFollower | None = None
         self.follow_id = -1
@@ -336,7 +339,7 @@ class SlaveStation:
         if self._resync:
             self.command = StreamCommand(kind=CommandKind.HOLD)
         if self.hold is HoldReason.NONE and self._resync == 0 and self.queue:
-            while len(self.queue) > 3:  # a backlog: merge so that the total motion is kept
+            while len(self.queue) > self.max_backlog:  # far behind: merge, keeping the total motion
                 a = self.queue.popleft()
                 b = self.queue[0]
                 if a.kind is b.kind and a.kind in (CommandKind.COOPERATIVE, CommandKind.RATES):

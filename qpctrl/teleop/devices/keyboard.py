@@ -37,6 +37,7 @@ KEYMAP: dict[str, tuple[str, int, float]] = {
 }
 SELECT_KEY = " "
 LEVER_KEY = "v"
+RESUME_KEY = "g"  # "go on": leave a link SAFE_HOLD
 QUIT_KEYS = ("q", "\x03")  # q, or Ctrl-C if it reaches us as a character
 STOP_KEY = "x"
 
@@ -60,6 +61,7 @@ class KeyboardMaster:
     3 / 4      +/- ``force`` [N] z-force on Master Arm 2 (arm 2's redundant axis)
     space      select (a one-tick press)
     v          toggle the lever (down = cooperative, up = redundancy / preview); starts down
+    g          resume: the explicit action that ends a link SAFE_HOLD (a one-tick press)
     x          stop: release every held motion key at once
     q          quit (stays set)
     =========  ===========================================================
@@ -100,6 +102,7 @@ class KeyboardMaster:
         self._held: dict[tuple[str, int], list[float]] = {}
         self._lever_up = False
         self._select = False
+        self._resume = False
         self._quit = False
         self._esc: str | None = None
         self._esc_t = -math.inf
@@ -230,6 +233,8 @@ class KeyboardMaster:
                 self._select = True
             elif key == LEVER_KEY:
                 self._lever_up = not self._lever_up
+            elif key == RESUME_KEY:
+                self._resume = True
             elif key in QUIT_KEYS:
                 self._quit = True
             elif key == STOP_KEY:
@@ -247,7 +252,7 @@ class KeyboardMaster:
                 twist[idx] = sign * (self.linear_speed if idx < 3 else self.angular_speed)
             else:
                 forces[idx, 2] = sign * self.force
-        select_ = self._select
-        self._select = False
+        select_, resume = self._select, self._resume
+        self._select = self._resume = False
         return MasterInput(object_twist=twist, forces=forces, lever_up=self._lever_up, select=select_,
-                           quit=self._quit)
+                           quit=self._quit, resume=resume)

@@ -1,0 +1,153 @@
+"""Two real processes on loopback over Zenoh: `qpctrl slave` and `qpctrl master`.
+
+Ports are chosen free at test time on 127.0.0.1; every process a test starts is stopped by it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("zenoh")
+
+ROOT = Path(__file__).resolve().parents[1]
+SEC6 = ROOT / "tasks" / "singularity_avoidance.toml"
+ENV = dict(os.environ, PYTHONPATH=str(ROOT))
+
+CARRY = """
+[task]
+name = "carry"
+[control]
+dt = 0.01
+[grasp]
+squeeze_time = 1.0
+settle_time = 0.5
+after_release = 0.5
+[teleop]
+duration = 30.0
+[[master]]
+t = 0.0
+until = 30.0
+object_twist = [0.0, 0.01, 0.0, 0.0, 0.0, 0.0]
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def qpctrl(*args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "qpctrl.cli", *args], env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kw)
+
+
+def stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.kill()
+        p.wait(10)
+
+
+def log_of(path: Path) -> dict:
+    return dict(np.load(path / "log.npz"))
+
+
+def phase_sequence(phases) -> list[str]:
+    p = [str(x) for x in phases]
+    return [p[0]] + [p[k] for k in range(1, len(p)) if p[k] != p[k - 1]]
+
+
+def test_sec6_over_zenoh_matches_in_process(tmp_path):
+    # the in-process reference first: the two real-time processes get the machine to themselves
+    ref = subprocess.run([sys.executable, "-m", "qpctrl.cli", "run", str(SEC6), "--out",
+                          str(tmp_path / "inproc"), "--no-progress"], env=ENV,
+                         capture_output=True, text=True, timeout=600)
+    assert ref.returncode == 0, ref.stdout[-2000:]
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    slave = qpctrl("slave", str(SEC6), "--listen", ep, "--out", str(tmp_path / "slave"), "--no-progress")
+    try:
+        time.sleep(1.0)
+        master = qpctrl("master", str(SEC6), "--connect", ep, "--out", str(tmp_path / "master"),
+                        "--no-progress")
+        try:
+            out, _ = master.communicate(timeout=240)
+            assert master.returncode == 0, out[-3000:]
+        finally:
+            stop(master)
+        s_out, _ = slave.communicate(timeout=30)
+        assert slave.returncode == 0, s_out[-2000:]
+    finally:
+        stop(slave)
+    s = json.loads((tmp_path / "master" / "summary.json").read_text())
+    assert s["result"] == "PASSED" and all(c["passed"] for c in s["checks"]), s["checks"]
+    for name in ("log.npz", "summary.json", "timeline.png", "replay.html"):
+        assert (tmp_path / "master" / name).is_file()
+    rt = s["link"]["round_trip_ms"]
+    assert rt["median"] is not None and 0.0 < rt["median"] < 50.0 and s["link"]["loss"] < 0.01
+    ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
+    assert ss["stopped"] == "master ended the session" and ss["safe_hold"] == []
+    a, b, c = log_of(tmp_path / "inproc"), log_of(tmp_path / "master"), log_of(tmp_path / "slave")
+    assert phase_sequence(a["phase"]) == phase_sequence(b["phase"])
+    assert np.abs(a["q_slave"][-1] - c["q_slave"][-1]).max() < 1e-3
+    assert np.abs(a["q_slave"][-1] - b["q_slave"][-1]).max() < 1e-3
+
+
+def test_killed_master_leaves_the_slave_holding(tmp_path):
+    import zenoh
+
+    from qpctrl.teleop.link import zenoh_config
+
+    task = tmp_path / "carry.toml"
+    task.write_text(CARRY)
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    slave = qpctrl("slave", str(task), "--listen", ep, "--out", str(tmp_path / "slave"), "--no-progress")
+    master = None
+    try:
+        time.sleep(1.0)
+        master = qpctrl("master", str(task), "--connect", ep, "--out", str(tmp_path / "master"),
+                        "--no-progress")
+        # garbage on the slave's key, from a third peer, while the master carries
+        session = zenoh.open(zenoh_config(connect=ep))
+        try:
+            time.sleep(4.0)  # grasp (2 s) then carrying
+            for k in range(20):
+                session.put("qpctrl/m2s", bytes([k]) * (k + 3))
+            time.sleep(1.0)
+        finally:
+            session.close()
+        master.kill()  # mid-carry, no goodbye
+        master.wait(10)
+        time.sleep(1.5)
+        slave.send_signal(signal.SIGTERM)
+        out, _ = slave.communicate(timeout=30)
+        assert slave.returncode == 0, out[-2000:]
+    finally:
+        if master is not None:
+            stop(master)
+        stop(slave)
+    ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
+    assert ss["stopped"] == "signal SIGTERM"
+    assert ss["link"]["malformed"] >= 20
+    L = log_of(tmp_path / "slave")
+    hold = L["safe_hold"] == "LINK"
+    assert hold.any() and hold[-1]
+    k0 = int(np.flatnonzero(hold)[0])
+    # the carry was under way, and the watchdog tripped within the timeout (plus one tick)
+    assert str(L["command"][k0 - 1]) == "COOPERATIVE"
+    assert 0.2 <= L["master_age"][k0] <= 0.2 + 0.03
+    # the object stays put and held from then on
+    p = L["object_slave"][hold][:, :3, 3]
+    assert np.linalg.norm(p - p[0], axis=1).max() < 1e-3
+    assert np.all(np.abs(L["h_r_true"][hold, 0] - 50.0) <= 10.0)
