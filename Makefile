@@ -22,6 +22,7 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tick.py
+	$(BIN)/python benchmarks/bench_link.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check qpctrl tests benchmarks examples docs
