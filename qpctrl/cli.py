@@ -261,7 +261,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
                    bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} sim s "
                               "[{elapsed}<{remaining}]")
     try:
-        result = run_task(task, solver=task.control.solver,
+        result = run_task(task, solver=task.control.solver, faults=task.faults,
                           progress=sim_time_stepper(bar) if bar is not None else None,
                           on_tick=on_tick)
     finally:

@@ -14,7 +14,8 @@ from qpctrl.teleop.link import Link, in_process_pair
 SAMPLES = [
     m.StreamCommand(seq=3, t_sent=1.25, kind=m.CommandKind.COOPERATIVE, tick=125,
                     twist=(0.0, 0.05, 0.0, 0.0, 0.0, 0.01), rates=(0.0, 0.0), scale=1.0),
-    m.StreamCommand(seq=4, t_sent=1.5, kind=m.CommandKind.GRASP, tick=150, scale=0.25, release=True),
+    m.StreamCommand(seq=4, t_sent=1.5, kind=m.CommandKind.GRASP, tick=150, scale=0.25, release=True,
+                    internal_force=(30.0, 0, 0, 0, 0, 0), position_mask=0b111110),
     m.ExecutePath(seq=5, t_sent=2.0, msg_id=7, times=(0.0, 0.01, 0.02),
                   joints=((0.1, -0.2), (0.11, -0.21), (0.12, -0.22))),
     m.PhaseChange(seq=6, t_sent=2.5, msg_id=8, phase="SAFE_HOLD"),
@@ -33,13 +34,15 @@ SAMPLES = [
 def test_round_trip(msg):
     data = m.encode(msg)
     back, why = m.decode(data)
-    assert why == "" and back == msg
+    assert why == "" and m.encode(back) == data
+    if not isinstance(msg, m.SlaveState | m.StreamCommand):  # those carry NaN defaults
+        assert back == msg
     assert data[:2] == b"QP" and data[2] == m.VERSION
 
 
 def test_stream_command_is_compact():
-    # header 16 bytes + kind, tick, 6 + 2 + 1 doubles, release flag
-    assert len(m.encode(SAMPLES[0])) == 16 + 1 + 4 + 9 * 8 + 1
+    # header 16 bytes + kind, tick, 6 + 2 + 1 + 6 doubles, release flag, mode mask
+    assert len(m.encode(SAMPLES[0])) == 16 + 1 + 4 + 15 * 8 + 1 + 1
 
 
 def test_nan_in_slave_state_optional_fields_survives():

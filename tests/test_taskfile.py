@@ -62,7 +62,8 @@ def test_good_file(tmp_path):
 
 
 @pytest.mark.parametrize("old,new,key,line,words", [
-    ('dt = 0.01\n', '', "control.dt", 4, "missing"),                                  # missing key
+    ('internal_force = [50.0, 0, 0, 0, 0, 0]', 'internal_force = [50.0, 0]', "control.internal_force",
+     7, "list of 6 numbers"),                                                              # wrong length
     ('dt = 0.01', 'dt = "fast"', "control.dt", 6, "must be a number"),                # wrong type
     ('solver = "daqp"', 'solver = "gurobi"', "control.solver", 5, "accepted: daqp"),  # unknown solver
     ('phase = "hold"', 'phase = "dance"', "timeline[1].phase", 10, "accepted: hold"),  # bad timeline
@@ -92,3 +93,35 @@ def test_no_timeline_and_syntax_error(tmp_path):
         load_task(_write(tmp_path, "[task]\nname = \n"))
     with pytest.raises(TaskFileError, match="no such task file"):
         load_task(tmp_path / "absent.toml")
+
+
+def test_one_set_of_defaults_for_both_formats(tmp_path):
+    """A Sec. V file and a teleoperation file that leave the same keys out get the same values."""
+    from qpctrl.io.taskfile import DEFAULTS
+    from qpctrl.teleop.scenario import load_teleop_task
+
+    sec5 = load_task(_write(tmp_path, '[task]\nname = "a"\n[control]\n[[timeline]]\nphase = "hold"\n'
+                                      "duration = 1.0\n", "a.toml"))
+    sec6 = load_teleop_task(_write(tmp_path, '[task]\nname = "b"\n[control]\n[teleop]\nduration = 1.0\n'
+                                             "[[master]]\nt = 0.0\n", "b.toml"))
+    c = sec6.config
+    pairs = {"control.dt": (sec5.control.dt, c.dt),
+             "control.physics_dt": (sec5.control.physics_dt, c.physics_dt),
+             "link.delay": (sec5.delay, c.delay), "thresholds.force_band": (sec5.thresholds.force_band,
+                                                                           sec6.force_band),
+             "thresholds.manipulability": (sec5.thresholds.manipulability, c.threshold),
+             "control.internal_force": (tuple(sec5.control.internal_force), tuple(c.internal_force)),
+             "grasp.squeeze_time": (sec5.grasp.squeeze_time, c.squeeze_time),
+             "object.mass": (sec5.object_mass, c.object_mass)}
+    for key, (a, b) in pairs.items():
+        assert a == b == DEFAULTS[key], key
+    # the documented values
+    assert (c.dt, c.delay, sec6.force_band, c.timeout) == (0.01, 0.5, 5.0, 0.2)
+
+
+def test_sec5_file_accepts_faults(tmp_path):
+    text = GOOD + '\n[[faults]]\nkind = "sensor_nan"\nt = 0.5\nduration = 0.2\narm = 2\n'
+    task = load_task(_write(tmp_path, text))
+    assert task.faults[0].kind == "sensor_nan" and task.faults[0].arm == 2
+    with pytest.raises(TaskFileError, match="faults"):
+        load_task(_write(tmp_path, text.replace("arm = 2", "arm = 7"), "bad.toml"))

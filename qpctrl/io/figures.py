@@ -19,14 +19,14 @@ import pinocchio as pin
 
 __all__ = ["write_figures"]
 
-_PHASE_COLOURS = {"grasp": "#f4d7a1", "hold": "#dddddd", "redundancy": "#b9dcf2",
-                  "cooperative": "#c8e6c0"}
+_PHASE_COLOURS = {"HOLD": "#dddddd", "REDUNDANCY": "#b9dcf2", "COOPERATIVE": "#c8e6c0",
+                  "SAFE_HOLD": "#f6c6c6"}
 _ARM = ("arm 1 (right)", "arm 2 (left)")
 _ARM_COLOURS = ("#1f5fa8", "#c0392b")
 
 
 def _interval(log: dict[str, np.ndarray]) -> tuple[float, float] | None:
-    idx = np.flatnonzero(log["phase_slave"] == "redundancy")
+    idx = np.flatnonzero(log["phase_slave"] == "REDUNDANCY")
     if idx.size == 0:
         return None
     dt = float(log["dt"])
@@ -73,7 +73,8 @@ def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, 
 
     # Fig. 9 --------------------------------------------------------------------------------
     hr, hd = log["h_r"][:, 0], log["h_r_des"][:, 0]
-    band = float(summary.get("checks", {}).get("internal_force_band", {}).get("limit", 3.0))
+    checks = {c["name"]: c for c in summary.get("checks", [])}
+    band = float(checks.get("internal_force_band", {}).get("limit", 3.0))
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True,
                                    gridspec_kw={"width_ratios": [1.2, 1]})
     _shade(ax0, span)
@@ -109,8 +110,8 @@ def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, 
     dr = np.array([[pin.log3(F[i0, a, :3, :3].T @ F[k, a, :3, :3]) for a in range(2)]
                    for k in range(len(t))]) * 1e3
     dr = np.einsum("aij,kaj->kai", F[i0, :, :3, :3], dr)  # world axes
-    lim_p = float(summary.get("checks", {}).get("flange_position_drift", {}).get("limit", 1e-3)) * 1e3
-    lim_r = float(summary.get("checks", {}).get("flange_orientation_drift", {}).get("limit", 1e-3)) * 1e3
+    lim_p = float(checks.get("flange_position_drift", {}).get("limit", 1e-3)) * 1e3
+    lim_r = float(checks.get("flange_orientation_drift", {}).get("limit", 1e-3)) * 1e3
     fig, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex=True, constrained_layout=True)
     comp = ("x", "y", "z")
     cc = ("#1b9e77", "#d95f02", "#7570b3")

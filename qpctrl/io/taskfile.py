@@ -28,6 +28,33 @@ PROFILES = ("constant", "sine", "trapezoid")
 RELATIVE_MODES = ("force", "position")
 KNOWN_SOLVERS = ("daqp", "proxqp", "osqp", "quadprog", "clarabel", "piqp")
 
+#: The one set of defaults of every task file (Sec. V ``[[timeline]]`` files and teleoperation
+#: ``[teleop]`` files alike), by dotted key. Units: s, N, N m, m, rad, kg.
+DEFAULTS: dict[str, Any] = {
+    "robot.model": "dual_pa10",
+    "object.mass": 1.23,
+    "control.solver": "daqp",
+    "control.dt": 0.01,
+    "control.physics_dt": 0.001,
+    "control.redundant_joint": "S3",
+    "control.internal_force": (50.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    "control.force_gain": 0.001,
+    "control.moment_gain": 0.01,
+    "control.pose_gain": 5.0,
+    "grasp.squeeze_time": 1.5,
+    "grasp.settle_time": 1.0,
+    "grasp.after_release": 1.0,
+    "link.delay": 0.5,
+    "link.jitter": 0.0,
+    "link.loss": 0.0,
+    "link.timeout": 0.2,
+    "thresholds.manipulability": 0.1,
+    "thresholds.hysteresis": 0.005,
+    "thresholds.force_band": 5.0,
+    "thresholds.drift_position": 1e-3,
+    "thresholds.drift_orientation": 1e-3,
+}
+
 
 @dataclass(frozen=True)
 class ControlSettings:
@@ -58,7 +85,7 @@ class Thresholds:
     """The ``[thresholds]`` table: the switch to HOLD and the pass bands of the summary."""
 
     manipulability: float = 0.1         # [m, rad]
-    force_band: float = 3.0             # |h_r,x - h_r,d,x| allowed during the timeline [N]
+    force_band: float = 5.0             # |h_r,x - h_r,d,x| allowed during the timeline [N]
     drift_position: float = 1e-3        # flange drift allowed [m]
     drift_orientation: float = 1e-3     # [rad]
 
@@ -124,6 +151,7 @@ class Task:
     delay: float
     timeline: tuple[Segment, ...]
     raw: dict[str, Any] = field(repr=False, default_factory=dict)
+    faults: tuple[Any, ...] = ()
 
     @property
     def grasp_duration(self) -> float:
@@ -283,6 +311,7 @@ def load_task(path: str | Path) -> Task:
             unknown solver / phase / profile, or an inconsistent timeline; the message names the
             file, the key and the line.
     """
+    D = DEFAULTS
     path = find_task(path)
     try:
         text = path.read_text()
@@ -297,7 +326,7 @@ def load_task(path: str | Path) -> Task:
         raise r.fail("teleop", "this is a teleoperation task file (it has a [teleop] table); load it "
                                "with qpctrl.teleop.scenario.load_teleop_task")
     r.check_keys(doc, "", ("task", "robot", "object", "control", "grasp", "link", "thresholds",
-                           "timeline"))
+                           "timeline", "faults"))
 
     t = r.table("task", required=True)
     r.check_keys(t, "task", ("name", "description"))
@@ -306,7 +335,7 @@ def load_task(path: str | Path) -> Task:
 
     rb = r.table("robot")
     r.check_keys(rb, "robot", ("model", "initial_q"))
-    model = r.string(rb, "robot", "model", default="dual_pa10")
+    model = r.string(rb, "robot", "model", default=D["robot.model"])
     if "initial_q" in rb and rb["initial_q"] != "nominal":
         initial_q = np.array(r.vector(rb, "robot", "initial_q", 14))
     else:
@@ -314,25 +343,27 @@ def load_task(path: str | Path) -> Task:
 
     ob = r.table("object")
     r.check_keys(ob, "object", ("mass",))
-    object_mass = r.number(ob, "object", "mass", default=1.23, positive=True)
+    object_mass = r.number(ob, "object", "mass", default=D["object.mass"], positive=True)
 
     c = r.table("control", required=True)
     fields = ControlSettings.__dataclass_fields__
     r.check_keys(c, "control", tuple(fields))
-    solver = r.string(c, "control", "solver", default="daqp")
+    solver = r.string(c, "control", "solver", default=D["control.solver"])
     if solver not in KNOWN_SOLVERS:
         raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
     control = ControlSettings(
         solver=solver,
-        dt=r.number(c, "control", "dt", positive=True),
-        physics_dt=r.number(c, "control", "physics_dt", default=0.001, positive=True),
-        redundant_joint=r.string(c, "control", "redundant_joint", default="S3",
+        dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
+        physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"],
+                              positive=True),
+        redundant_joint=r.string(c, "control", "redundant_joint", default=D["control.redundant_joint"],
                                  choices=tuple(j for j in JOINTS if j != "E1")),
         relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
-        force_gain=r.number(c, "control", "force_gain", default=0.001, positive=True),
-        moment_gain=r.number(c, "control", "moment_gain", default=0.01, positive=True),
-        pose_gain=r.number(c, "control", "pose_gain", default=5.0, nonneg=True),
-        internal_force=r.vector(c, "control", "internal_force", 6),
+        force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
+        moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"],
+                                positive=True),
+        pose_gain=r.number(c, "control", "pose_gain", default=D["control.pose_gain"], nonneg=True),
+        internal_force=r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]),
     )
     ratio = control.dt / control.physics_dt
     if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
@@ -342,28 +373,51 @@ def load_task(path: str | Path) -> Task:
     g = r.table("grasp")
     r.check_keys(g, "grasp", tuple(GraspSettings.__dataclass_fields__))
     grasp = GraspSettings(
-        squeeze_time=r.number(g, "grasp", "squeeze_time", default=1.5, positive=True),
-        settle_time=r.number(g, "grasp", "settle_time", default=1.0, nonneg=True),
-        after_release=r.number(g, "grasp", "after_release", default=1.0, nonneg=True),
+        squeeze_time=r.number(g, "grasp", "squeeze_time", default=D["grasp.squeeze_time"], positive=True),
+        settle_time=r.number(g, "grasp", "settle_time", default=D["grasp.settle_time"], nonneg=True),
+        after_release=r.number(g, "grasp", "after_release", default=D["grasp.after_release"],
+                                  nonneg=True),
     )
 
     lk = r.table("link")
     r.check_keys(lk, "link", ("delay",))
-    delay = r.number(lk, "link", "delay", default=0.0, nonneg=True)
+    delay = r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True)
 
     th = r.table("thresholds")
     r.check_keys(th, "thresholds", tuple(Thresholds.__dataclass_fields__))
     thresholds = Thresholds(
-        manipulability=r.number(th, "thresholds", "manipulability", default=0.1, positive=True),
-        force_band=r.number(th, "thresholds", "force_band", default=3.0, positive=True),
-        drift_position=r.number(th, "thresholds", "drift_position", default=1e-3, positive=True),
-        drift_orientation=r.number(th, "thresholds", "drift_orientation", default=1e-3, positive=True),
+        manipulability=r.number(th, "thresholds", "manipulability", default=D["thresholds.manipulability"],
+                                positive=True),
+        force_band=r.number(th, "thresholds", "force_band", default=D["thresholds.force_band"],
+                            positive=True),
+        drift_position=r.number(th, "thresholds", "drift_position", default=D["thresholds.drift_position"],
+                                positive=True),
+        drift_orientation=r.number(th, "thresholds", "drift_orientation",
+                                   default=D["thresholds.drift_orientation"], positive=True),
     )
 
     timeline = _timeline(r, doc)
     return Task(path=path, name=name, description=description, model=model, initial_q=initial_q,
                 object_mass=object_mass, control=control, grasp=grasp, thresholds=thresholds,
-                delay=delay, timeline=timeline, raw=doc)
+                delay=delay, timeline=timeline, raw=doc, faults=read_faults(r, doc))
+
+
+def read_faults(r: _Reader, doc: dict[str, Any]) -> tuple[Any, ...]:
+    """The ``[[faults]]`` tables of a task file (see :mod:`qpctrl.teleop.faults`)."""
+    from ..errors import InvalidInput
+    from ..teleop.faults import parse_fault
+
+    raw_faults = doc.get("faults", [])
+    if not isinstance(raw_faults, list):
+        raise r.fail("faults", "must be [[faults]] tables")
+    faults = []
+    for i, raw in enumerate(raw_faults):
+        try:
+            faults.append(parse_fault(i, raw))
+        except InvalidInput as err:
+            key, _, detail = str(err).partition(": ")
+            raise r.fail(key, detail) from err
+    return tuple(faults)
 
 
 _SEGMENT_KEYS = ("phase", "duration", "redundant_rate", "object_twist", "profile", "internal_force",

@@ -87,13 +87,15 @@ def summarize(log: dict[str, np.ndarray], task: Any, wall_time: float | None = N
     """The figures that matter, with pass/fail against the task's thresholds.
 
     Interval (i) (the paper's Figs. 9-10) is the slave's redundancy motion: from its first to its
-    last ``redundancy`` tick. Drift is measured from the flange poses at the start of (i).
+    last ``REDUNDANCY`` tick. Drift is measured from the flange poses at the start of (i).
+    The summary has a top-level ``"result": "PASSED" | "FAILED"`` and ``checks``, a list of
+    ``{name, passed, value, limit, unit}``.
     """
     t, dt = log["t"], float(log["dt"])
     ph = log["phase_slave"]
     th = task.thresholds
-    motion = _interval(ph == "redundancy")
-    held = _interval(ph != "grasp")
+    motion = _interval(ph == "REDUNDANCY")
+    held = _interval(t >= float(log["grasp_duration"]) + float(log["delay"]))
     out: dict[str, Any] = {"task": task.name, "task_file": str(task.path),
                            "simulated_time": float(t[-1] + dt), "ticks": int(t.size),
                            "control_dt": dt, "link_delay": float(log["delay"])}
@@ -124,7 +126,8 @@ def summarize(log: dict[str, np.ndarray], task: Any, wall_time: float | None = N
     if held.stop > held.start:
         sl = held
         out["internal_force_after_grasp"] = _force_stats(log["h_r"][sl], log["h_r_des"][sl])
-        still = (ph[sl] == "hold") & (np.abs(log["s3_rate_cmd"][sl]).sum(axis=1) == 0)
+        still = (ph[sl] != "REDUNDANCY") & (np.abs(log["s3_rate_cmd"][sl]).sum(axis=1) == 0) & \
+            (np.abs(log["twist_cmd"][sl]).sum(axis=1) == 0)
         if still.any():
             hz = log["h_a"][sl][still, 2]
             mg = float(log["object_mass"]) * GRAVITY
@@ -147,9 +150,15 @@ def summarize(log: dict[str, np.ndarray], task: Any, wall_time: float | None = N
     st = log["status"]
     out["status_counts"] = {str(s): int((st == s).sum()) for s in np.unique(st)}
     out["setpoint_x"] = setpoint_x
-    out["checks"] = checks
+    if "h_r_true" in log and held.stop > held.start:
+        hx = log["h_r_true"][held, 0]
+        out["true_internal_force"] = {"min": float(np.nanmin(hx)), "max": float(np.nanmax(hx))}
+    if "safe_hold" in log:
+        out["safe_hold_ticks"] = int((log["safe_hold"] != "NONE").sum())
+    out["checks"] = [{"name": k, "passed": bool(c["ok"]), "value": c["value"], "limit": c["limit"],
+                      "unit": c["unit"]} for k, c in checks.items()]
     out["passed"] = all(c["ok"] for c in checks.values())
-    return out
+    return {"result": "PASSED" if out["passed"] else "FAILED", **out}
 
 
 def write_summary(summary: dict[str, Any], path: Path) -> Path:
@@ -190,7 +199,8 @@ def summary_table(s: dict[str, Any]) -> str:
     rows.append((f"tick time ({sv['name']}) [us]", f"{sv['tick_us_median']:.0f}",
                  f"p99 {sv['tick_us_p99']:.0f}, max {sv['tick_us_max']:.0f}"))
     rows.append(("status", ", ".join(f"{k} {v}" for k, v in s["status_counts"].items()), ""))
-    for name, c in s["checks"].items():
+    for c in s["checks"]:
+        name, c = c["name"], dict(c, ok=c["passed"])
         rows.append((f"check {name}", "PASS" if c["ok"] else "FAIL",
                      f"{c['value']:.4g} vs limit {c['limit']:.4g} {c['unit']}"))
     w0 = max(len(a) for a, _, _ in rows)

@@ -40,6 +40,10 @@ class MasterInput:
         select: the grip button, pressed this tick (selects the ghost's configuration).
         quit: the operator asked to end the session (keyboard ``q``, gamepad start button).
         resume: the operator's explicit action that ends a link SAFE_HOLD, pressed this tick.
+        internal_force: (6,) a new internal-force setpoint h_r,d in Sigma_a [N, N m], or None
+            for the task's.
+        relative_mode: six "force" | "position", the per-axis relative control, or None for
+            the task's.
     """
 
     object_twist: np.ndarray = field(default_factory=_zeros6)
@@ -48,10 +52,14 @@ class MasterInput:
     select: bool = False
     quit: bool = False
     resume: bool = False
+    internal_force: np.ndarray | None = None
+    relative_mode: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         self.object_twist = as_finite_array(self.object_twist, (6,), "object_twist")
         self.forces = as_finite_array(self.forces, (2, 6), "forces")
+        if self.internal_force is not None:
+            self.internal_force = as_finite_array(self.internal_force, (6,), "internal_force")
 
 
 def redundant_rates_from_forces(forces: np.ndarray, K_a: float, S1: np.ndarray) -> np.ndarray:

@@ -87,6 +87,10 @@ class StreamCommand(Message):
         rates: (2,) redundant-axis rates of arm 1, arm 2 [rad/s] (RATES).
         scale: fraction of the internal-force setpoint to apply (GRASP ramp; 1 otherwise).
         release: the fixture lets the object go from this tick on.
+        internal_force: (6,) the operator's setpoint h_r,d in Sigma_a [N, N m]; all NaN: the
+            task's.
+        position_mask: bit i set = relative axis i under position control, clear = force
+            control; 255: the task's modes.
     """
 
     KIND: ClassVar[int] = 1
@@ -96,6 +100,8 @@ class StreamCommand(Message):
     rates: tuple[float, float] = (0.0, 0.0)
     scale: float = 1.0
     release: bool = False
+    internal_force: tuple[float, ...] = (math.nan,) * 6
+    position_mask: int = 255
 
 
 @dataclass(frozen=True)
@@ -190,7 +196,7 @@ _PHASE_CODE = 16  # PhaseChange.phase: up to 16 ASCII bytes
 
 # body layouts (after the header); the variable part of ExecutePath follows its fixed part
 _BODY: dict[type[Message], struct.Struct] = {
-    StreamCommand: struct.Struct("<BI6d2ddB"),
+    StreamCommand: struct.Struct("<BI6d2dd6dBB"),
     ExecutePath: struct.Struct("<iI"),
     PhaseChange: struct.Struct(f"<i{_PHASE_CODE}s"),
     Resume: struct.Struct("<i"),
@@ -211,7 +217,7 @@ def encode(msg: Message) -> bytes:
     body = _BODY[cls]
     if isinstance(msg, StreamCommand):
         return head + body.pack(int(msg.kind), msg.tick & 0xFFFFFFFF, *msg.twist, *msg.rates,
-                                msg.scale, int(msg.release))
+                                msg.scale, *msg.internal_force, int(msg.release), msg.position_mask)
     if isinstance(msg, ExecutePath):
         n = len(msg.times)
         parts = [head, body.pack(msg.msg_id, n)]
@@ -277,13 +283,16 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
         return None, f"{cls.__name__}: {len(rest)} body bytes, expected {body.size}"
     v = body.unpack(rest)
     if cls is StreamCommand:
-        kind_c, tick, *nums, release = v
+        kind_c, tick, *nums, release, mask = v
         if kind_c not in CommandKind._value2member_map_ or release not in (0, 1):
             return None, f"StreamCommand: bad kind {kind_c} or release {release}"
-        if not _finite(tuple(nums)):
+        force = tuple(nums[9:15])
+        if not _finite(tuple(nums[:9])) or not (_finite(force) or all(map(math.isnan, force))):
             return None, "StreamCommand: non-finite value"
+        if mask != 255 and mask > 0b111111:
+            return None, f"StreamCommand: bad relative-mode mask {mask}"
         return StreamCommand(seq, t_sent, CommandKind(kind_c), tick, tuple(nums[:6]),
-                             (nums[6], nums[7]), nums[8], bool(release)), ""
+                             (nums[6], nums[7]), nums[8], bool(release), force, mask), ""
     if cls is PhaseChange:
         name = v[1].rstrip(b"\0").decode("ascii")
         from .phases import Phase

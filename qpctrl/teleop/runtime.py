@@ -105,7 +105,8 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
 
     cfg = _network_config(task.config)
     robot = load_robot(task.model)
-    slave = MujocoSlave(task.initial_q, timestep=cfg.physics_dt)
+    slave = MujocoSlave(task.initial_q, model=task.model, timestep=cfg.physics_dt,
+                        object_mass=cfg.object_mass)
     link = Link(ZenohTransport("slave", listen=listen, key=key), cfg.resend_after,
                 clock=ZenohTransport.clock)
     station = SlaveStation(robot, slave, cfg, link, task.faults, cfg.sensors)

@@ -24,11 +24,12 @@ import numpy as np
 from ..description import DUAL_SCENE, JOINTS
 from ..errors import InvalidInput, TaskFileError
 from ..io.progress import sim_time_stepper
-from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task
+from ..io.taskfile import DEFAULTS as D
+from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task, read_faults
 from ..io.telemetry import flange_drift, write_log
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
-from .faults import Fault, parse_fault
+from .faults import Fault
 from .phases import Phase
 from .session import TeleopConfig, TeleopSession
 
@@ -51,7 +52,7 @@ class TeleopTask:
 
 
 def _probability(r: _Reader, lk: dict[str, Any]) -> float:
-    p = r.number(lk, "link", "loss", default=0.0, nonneg=True)
+    p = r.number(lk, "link", "loss", default=D["link.loss"], nonneg=True)
     if p >= 1.0:
         raise r.fail("link.loss", f"must be a probability in [0, 1), got {p}")
     return p
@@ -74,8 +75,10 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
     except tomllib.TOMLDecodeError as err:
         raise TaskFileError(f"{path}: not valid TOML: {err}") from err
     r = _Reader(path, text, doc)
-    r.check_keys(doc, "", ("task", "robot", "control", "grasp", "link", "thresholds", "teleop",
-                           "master", "faults"))
+    r.check_keys(doc, "", ("task", "robot", "object", "control", "grasp", "link", "thresholds",
+                           "teleop", "master", "faults"))
+    ob = r.table("object")
+    r.check_keys(ob, "object", ("mass",))
     t = r.table("task", required=True)
     r.check_keys(t, "task", ("name", "description"))
     rb = r.table("robot")
@@ -85,7 +88,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
     c = r.table("control", required=True)
     r.check_keys(c, "control", ("solver", "dt", "physics_dt", "redundant_joint", "internal_force",
                                 "force_gain", "moment_gain", "pose_gain"))
-    solver = r.string(c, "control", "solver", default="daqp")
+    solver = r.string(c, "control", "solver", default=D["control.solver"])
     if solver not in KNOWN_SOLVERS:
         raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
     g = r.table("grasp")
@@ -101,41 +104,35 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
     if not isinstance(ghost, bool):
         raise r.fail("teleop.ghost", f"must be true or false, got {ghost!r}")
     config = TeleopConfig(
-        dt=r.number(c, "control", "dt", default=0.01, positive=True),
-        physics_dt=r.number(c, "control", "physics_dt", default=0.001, positive=True),
+        dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
+        physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"], positive=True),
         solver=solver,
-        redundant_joint=r.string(c, "control", "redundant_joint", default="S3",
+        redundant_joint=r.string(c, "control", "redundant_joint", default=D["control.redundant_joint"],
                                  choices=tuple(j for j in JOINTS if j != "E1")),
-        delay=r.number(lk, "link", "delay", default=0.5, nonneg=True),
-        jitter=r.number(lk, "link", "jitter", default=0.0, nonneg=True),
-        timeout=r.number(lk, "link", "timeout", default=0.2, positive=True),
+        delay=r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True),
+        jitter=r.number(lk, "link", "jitter", default=D["link.jitter"], nonneg=True),
+        timeout=r.number(lk, "link", "timeout", default=D["link.timeout"], positive=True),
         loss=_probability(r, lk),
-        threshold=r.number(th, "thresholds", "manipulability", default=0.1, positive=True),
-        hysteresis=r.number(th, "thresholds", "hysteresis", default=0.005, nonneg=True),
+        object_mass=r.number(ob, "object", "mass", default=D["object.mass"], positive=True),
+        model=r.string(rb, "robot", "model", default=D["robot.model"]),
+        threshold=r.number(th, "thresholds", "manipulability", default=D["thresholds.manipulability"],
+                           positive=True),
+        hysteresis=r.number(th, "thresholds", "hysteresis", default=D["thresholds.hysteresis"], nonneg=True),
         K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
-        internal_force=r.vector(c, "control", "internal_force", 6, default=(50.0, 0, 0, 0, 0, 0)),
-        force_gain=r.number(c, "control", "force_gain", default=0.001, positive=True),
-        moment_gain=r.number(c, "control", "moment_gain", default=0.01, positive=True),
-        pose_gain=r.number(c, "control", "pose_gain", default=5.0, positive=True),
-        squeeze_time=r.number(g, "grasp", "squeeze_time", default=1.5, positive=True),
-        settle_time=r.number(g, "grasp", "settle_time", default=1.0, nonneg=True),
-        after_release=r.number(g, "grasp", "after_release", default=1.0, nonneg=True),
+        internal_force=r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]),
+        force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
+        moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"], positive=True),
+        pose_gain=r.number(c, "control", "pose_gain", default=D["control.pose_gain"], positive=True),
+        squeeze_time=r.number(g, "grasp", "squeeze_time", default=D["grasp.squeeze_time"], positive=True),
+        settle_time=r.number(g, "grasp", "settle_time", default=D["grasp.settle_time"], nonneg=True),
+        after_release=r.number(g, "grasp", "after_release", default=D["grasp.after_release"], nonneg=True),
         ghost=ghost,
         rehearsal_speed=r.number(tp, "teleop", "rehearsal_speed", default=1.0, positive=True),
         track_gain=r.number(tp, "teleop", "track_gain", default=2.0, positive=True),
         divergence_tolerance=r.number(tp, "teleop", "divergence_tolerance", default=0.01,
                                       positive=True),
     )
-    raw_faults = doc.get("faults", [])
-    if not isinstance(raw_faults, list):
-        raise r.fail("faults", "must be [[faults]] tables")
-    faults = []
-    for i, raw in enumerate(raw_faults):
-        try:
-            faults.append(parse_fault(i, raw))
-        except InvalidInput as err:
-            key = str(err).split(":")[0]
-            raise r.fail(key, str(err).split(": ", 1)[1]) from err
+    faults = read_faults(r, doc)
     master = doc.get("master")
     if not isinstance(master, list) or not master:
         raise r.fail("master", "missing: the operator's script, as [[master]] entries")
@@ -146,10 +143,11 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         raise r.fail(key, err.detail) from err
     return TeleopTask(path=path, name=r.string(t, "task", "name"),
                       description=r.string(t, "task", "description", default=""),
-                      model=r.string(rb, "robot", "model", default="dual_pa10"), initial_q=initial_q,
+                      model=r.string(rb, "robot", "model", default=D["robot.model"]), initial_q=initial_q,
                       config=config, duration=r.number(tp, "teleop", "duration", positive=True),
                       master=tuple(master), faults=tuple(faults),
-                      force_band=r.number(th, "thresholds", "force_band", default=5.0, positive=True))
+                      force_band=r.number(th, "thresholds", "force_band", default=D["thresholds.force_band"],
+                                          positive=True))
 
 
 def _max_drift(flanges: np.ndarray) -> tuple[float, float]:

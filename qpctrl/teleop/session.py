@@ -55,6 +55,9 @@ class TeleopConfig:
         loss: in-process link: probability that a message is dropped, each direction.
         resend_after: a must-arrive message unacknowledged this long is sent again [s].
         sensors: the slave's wrist-reading validation (:class:`~qpctrl.teleop.stations.SensorLimits`).
+        relative_mode: the per-axis relative control, six "force" | "position".
+        object_mass: the simulated object's mass [kg] (None: the scene's).
+        model: the robot model (a folder under models/).
     """
 
     dt: float = 0.01
@@ -83,6 +86,9 @@ class TeleopConfig:
     loss: float = 0.0
     resend_after: float = 0.25
     sensors: SensorLimits = field(default_factory=SensorLimits)
+    relative_mode: tuple[str, ...] = ("force",) * 6
+    object_mass: float | None = None
+    model: str = "dual_pa10"
 
     @property
     def grasp_duration(self) -> float:
@@ -110,7 +116,8 @@ class TeleopSession:
                  on_tick: Callable[[TeleopSession], None] | None = None,
                  faults: tuple[Fault, ...] = ()) -> None:
         self.robot, self.cfg = robot, config
-        self.slave = slave or MujocoSlave(q0, timestep=config.physics_dt)
+        self.slave = slave or MujocoSlave(q0, model=config.model, timestep=config.physics_dt,
+                                          object_mass=config.object_mass)
         end_m, end_s = in_process_pair(config.delay, config.jitter, config.loss, seed=1)
         grasp_end = config.grasp_duration
         losses = tuple(f for f in faults if f.kind == "link_loss")

@@ -45,6 +45,7 @@ from ..cooperative import (
     tip_wrenches_from_sensors,
 )
 from ..robot import DualArm
+from ..sim.experiment import raised_cosine
 from .faults import SENSOR_KINDS, Fault, FaultyController, active, corrupt_reading
 from .link import Link
 from .master import MasterDevice, MasterInput, redundant_rates_from_forces
@@ -69,12 +70,6 @@ log = logging.getLogger("qpctrl")
 
 STATUS_NAMES = ("OK", "DEGRADED", "FAILED", "FAULT")  # SlaveState.status codes
 _HOLD_NAMES = {HoldReason.SENSOR: "sensor", HoldReason.LINK: "link", HoldReason.CONTROLLER: "controller"}
-
-
-def raised_cosine(x: float) -> float:
-    """0 -> 1 smoothly over x in [0, 1] (clipped outside): 1/2 - cos(pi x)/2."""
-    x = min(max(x, 0.0), 1.0)
-    return 0.5 - 0.5 * math.cos(math.pi * x)
 
 
 @dataclass(frozen=True)
@@ -120,7 +115,8 @@ def make_controller(robot: DualArm, cfg: Any, grasp: Any) -> Controller:
     """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.session.TeleopConfig`)."""
     kf = (cfg.force_gain,) * 3 + (cfg.moment_gain,) * 3
     return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=cfg.redundant_joint,
-                      grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force)
+                      grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force,
+                      relative_mode=tuple(getattr(cfg, "relative_mode", ("force",) * 6)))
 
 
 def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
@@ -154,6 +150,8 @@ class SensorLimits:
         agreement: |[h_r]_x - [h_r,d]_x| and |f_a - m g| (the arms carry the object's weight)
             below this [N], once the grasp is under way.
         freeze_ticks: this many bit-identical readings in a row is a frozen sensor.
+        settle_time: after a step of the setpoint, the internal force is not compared for this
+            long [s].
         recover_time: readings good for this long end a sensor SAFE_HOLD [s].
     """
 
@@ -164,6 +162,7 @@ class SensorLimits:
     agreement: float = 20.0
     freeze_ticks: int = 5
     recover_time: float = 0.1
+    settle_time: float = 1.0
 
 
 class SensorMonitor:
@@ -173,9 +172,12 @@ class SensorMonitor:
         self.limits, self.dt = limits, dt
         self._prev: np.ndarray | None = None
         self._same = np.zeros(2, dtype=int)
+        self._setpoint: float | None = None
+        self._setpoint_t = -np.inf
 
     def check(self, w: np.ndarray, h_r: np.ndarray | None, h_r_des: np.ndarray,
-              f_a: np.ndarray | None, weight: float | None) -> str:
+              f_a: np.ndarray | None, weight: float | None, force_controlled: bool = True,
+              t: float | None = None) -> str:
         """The reason the reading ``w`` (2, 6) is bad, or "" when it is good.
 
         Args:
@@ -183,8 +185,20 @@ class SensorMonitor:
             h_r_des: the setpoint [N, N m] (its x is compared when >= 1 N).
             f_a: (3,) total force of both hands on the object [N], world axes (None: skip).
             weight: the object's weight m g [N] when the hands alone carry it (None: skip).
+            force_controlled: x_a is under force control (else its force is not compared).
+            t: the time [s]; the internal force is compared only once the setpoint has been
+                steady for ``settle_time`` (a new setpoint takes the loop a moment to reach).
         """
         L = self.limits
+        if t is not None:
+            if self._setpoint is None or abs(h_r_des[0] - self._setpoint) > 1e-9:
+                jump = 0.5 * L.agreement * self.dt
+                if self._setpoint is not None and abs(h_r_des[0] - self._setpoint) > jump:
+                    self._setpoint_t = t  # a step or a fast ramp, not the grasp's smooth squeeze
+                self._setpoint = float(h_r_des[0])
+            steady = t - self._setpoint_t >= L.settle_time
+        else:
+            steady = True
         prev, self._prev = self._prev, np.array(w, dtype=float)
         if not np.all(np.isfinite(w)):
             self._same[:] = 0
@@ -202,7 +216,8 @@ class SensorMonitor:
             dn = np.abs(w[:, 3:] - prev[:, 3:]).max() / self.dt
             if df > L.max_force_rate or dn > L.max_torque_rate:
                 return f"wrist reading changes too fast ({df:.0f} N/s, {dn:.0f} N m/s)"
-        if h_r is not None and h_r_des[0] >= 1.0 and abs(h_r[0] - h_r_des[0]) > L.agreement:
+        if h_r is not None and force_controlled and steady and h_r_des[0] >= 1.0 and \
+                abs(h_r[0] - h_r_des[0]) > L.agreement:
             return f"internal force {h_r[0]:.1f} N disagrees with the setpoint {h_r_des[0]:.1f} N"
         if f_a is not None and weight is not None:
             err = float(np.linalg.norm(f_a - np.array([0.0, 0.0, weight])))
@@ -249,6 +264,8 @@ class SlaveStation:
         self._good_since: float | None = None
         self._sensor_bad = False
         self._prev_kind = CommandKind.GRASP
+        self._default_modes = tuple(getattr(config, "relative_mode", ("force",) * 6))
+        self._modes = self._default_modes
         # After a SAFE_HOLD the slave follows the master again only from the master's first phase
         # change after its own SAFE_HOLD (when it has set its twin to the slave's configuration):
         # 1 = waiting for the master's SAFE_HOLD notice, 2 = for the phase after it, 0 = following.
@@ -263,7 +280,8 @@ class SlaveStation:
         self._echo: tuple[int, float, float] = (-1, math.nan, 0.0)
         self.log: dict[str, list[Any]] = {k: [] for k in (
             "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
-            "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age")}
+            "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
+            "qdot_cmd", "h_a")}
 
     # -- safety state ---------------------------------------------------------------------------
 
@@ -365,8 +383,16 @@ class SlaveStation:
             self._frozen = raw.copy()
             w = raw
         scale = cmd.scale if cmd.kind is CommandKind.GRASP else 1.0
-        h_des = scale * np.asarray(cfg.internal_force, dtype=float)
+        base = np.asarray(cmd.internal_force, dtype=float)
+        if not np.all(np.isfinite(base)):
+            base = np.asarray(cfg.internal_force, dtype=float)
+        h_des = scale * base
         self.ctrl.set_internal_force(h_des)
+        modes = self._default_modes if cmd.position_mask == 255 else \
+            tuple("position" if cmd.position_mask >> i & 1 else "force" for i in range(6))
+        if modes != self._modes:
+            self.ctrl.set_relative_mode(modes)
+            self._modes = modes
         kin = self.robot.kinematics(q)
         ck = cooperative_kinematics(kin, self.grasp)
         tip_points = ck.world_T_tip[:, :3, 3]
@@ -375,12 +401,14 @@ class SlaveStation:
             tips = tip_wrenches_from_sensors(w, kin.world_T_ft, tip_points)
             h_r = internal_wrench_in_object(tips, R_obj)
             f_a = tips[0, :3] + tips[1, :3]
+            h_a = tips[0] + tips[1]
         else:
-            h_r, f_a = np.full(6, np.nan), None
+            h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
         released = not getattr(slave, "fixture_active", False)
         weight = getattr(slave, "object_mass", None)
         bad = self.monitor.check(w, h_r, h_des, f_a if released and scale >= 1.0 else None,
-                                 None if weight is None else weight * 9.81)
+                                 None if weight is None else weight * 9.81,
+                                 force_controlled=self._modes[0] == "force", t=t)
         if bad:
             self._sensor_bad = True
             self._enter_hold(t, HoldReason.SENSOR, bad)
@@ -452,6 +480,8 @@ class SlaveStation:
         L["safe_hold"].append(self.hold.name)
         L["tick_time"].append(tick_time)
         L["command"].append(cmd.kind.name)
+        L["qdot_cmd"].append(np.array(qdot, dtype=float))
+        L["h_a"].append(h_a)
         L["master_age"].append(math.nan if self.link.last_valid is None else t - self.link.last_valid)
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
@@ -566,7 +596,7 @@ class MasterStation:
             "t", "phase", "q_virtual", "q_slave", "q_ghost", "qdot_slave", "w_virtual", "w_slave",
             "w_ghost", "h_r", "h_r_true", "h_r_des", "s3_rate_cmd", "flange_virtual",
             "flange_slave", "object_slave", "status_slave", "safe_hold", "lever", "tick_time",
-            "divergence", "rtt")}
+            "divergence", "rtt", "twist_cmd")}
 
     # ------------------------------------------------------------------------------------------
 
@@ -762,8 +792,14 @@ class MasterStation:
             self._check_rehearsal(tau_r + dt)
         elif self.phase is Phase.EXECUTION:
             kind = CommandKind.FOLLOW
+        force = (math.nan,) * 6 if inp.internal_force is None else \
+            tuple(float(x) for x in inp.internal_force)
+        mask = 255 if inp.relative_mode is None else \
+            sum(1 << i for i, mode in enumerate(inp.relative_mode) if mode == "position")
         self.link.send(t, StreamCommand(kind=kind, tick=self.k, twist=twist, rates=rates,
-                                        scale=scale, release=release))
+                                        scale=scale, release=release, internal_force=force,
+                                        position_mask=mask))
+        self.log["twist_cmd"].append(np.array(twist))
         self._log(t, s3_cmd)
         self.k += 1
         self.t = t + dt
