@@ -262,8 +262,8 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
                               "[{elapsed}<{remaining}]")
     try:
         result = run_task(task, solver=task.control.solver, faults=task.faults,
-                          progress=sim_time_stepper(bar) if bar is not None else None,
-                          on_tick=on_tick)
+                          crash_log=out_dir / "log.npz",
+                          progress=sim_time_stepper(bar) if bar is not None else None, on_tick=on_tick)
     finally:
         if bar is not None:
             bar.update(max(bar.total - bar.n, 0.0))
@@ -335,29 +335,25 @@ def _viz_phase(phase: str) -> str:
 
 def _replay_teleop(summary: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
     """replay.html of a teleoperation log (``summary["_log"]``, popped here)."""
-    import numpy as np
-
     log = summary.pop("_log", None)
     if log is None:
+        import numpy as np
+
         with np.load(out_dir / "log.npz") as z:
             log = {k: z[k] for k in z.files}
-    try:
-        from .viz import write_replay
-    except ImportError as err:
-        print(f"qpctrl: replay.html skipped: qpctrl.viz cannot be imported ({err})", file=sys.stderr)
-        return None
-    from .robot import load_robot
-
-    obj = log["object_slave"]
-    return write_replay(out_dir / "replay.html", load_robot(task.model), log["t"],
-                        [_viz_phase(str(p)) for p in log["phase"]], log["q_virtual"],
-                        q_slave=log["q_slave"], q_ghost=log["q_ghost"],
-                        object_pose=obj if np.all(np.isfinite(obj)) else None,
-                        manipulability=log["w_virtual"], title=f"qpctrl replay: {task.name}",
-                        threshold=task.config.threshold)
+    return _write_replay(log, task.model, task.config.threshold, f"qpctrl replay: {task.name}", out_dir)
 
 
 def _replay(log: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
+    """replay.html of a Sec. V run."""
+    return _write_replay(log, task.model, task.thresholds.manipulability, f"qpctrl replay: {task.name}",
+                         out_dir)
+
+
+def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: Path) -> Path | None:
+    """The one replay writer: a self-contained replay.html of any run's log."""
+    import numpy as np
+
     try:
         from .viz import write_replay
     except ImportError as err:
@@ -366,11 +362,12 @@ def _replay(log: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
         return None
     from .robot import load_robot
 
-    return write_replay(out_dir / "replay.html", load_robot(task.model), log["t"],
+    obj = log["object_slave"]
+    return write_replay(out_dir / "replay.html", load_robot(model), log["t"],
                         [_viz_phase(str(p)) for p in log["phase"]], log["q_virtual"],
-                        q_slave=log["q_slave"], object_pose=log["object_slave"],
-                        manipulability=log["w_slave"], title=f"qpctrl replay: {task.name}",
-                        threshold=task.thresholds.manipulability)
+                        q_slave=log["q_slave"], q_ghost=log.get("q_ghost"),
+                        object_pose=obj if np.all(np.isfinite(obj)) else None,
+                        manipulability=log["w_virtual"], title=title, threshold=threshold)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -219,3 +219,43 @@ def test_safe_tick_turns_raises_and_nan_into_faults(robot):
 def test_fault_table_errors_name_the_key(raw, key):
     with pytest.raises(ValueError, match=key):
         parse_fault(0, raw)
+
+
+def test_rehearsal_duration_depends_on_the_path_not_on_the_preview_time(robot):
+    """The same ghost path, chosen after 1 s or after 4 s of idling in PREVIEW, rehearses in the
+    same time."""
+    def script(idle):
+        return [dict(t=0.0, until=3.3, object_twist=[0.0, 0.06, 0.0, 0.0, 0.0, 0.0]),
+                dict(t=3.6, lever="up"), dict(t=3.8, duration=1.0, force_z=[0.0, -20.0]),
+                dict(t=4.8 + idle, select=True)]
+
+    spans = []
+    for idle in (1.0, 4.0):
+        s = TeleopSession(robot, ScriptedMaster(script(idle)), config(delay=0.0),
+                          np.array(DUAL_SCENE.nominal_q))
+        s.run(6.0 + idle + 3.0)
+        t_reh = next(tr.t for tr in s.transitions if tr.new is Phase.REHEARSAL)
+        t_exe = next(tr.t for tr in s.transitions if tr.new is Phase.EXECUTION)
+        spans.append(t_exe - t_reh)
+    # 1 s of force at 0.2 rad/s: a ~1 s path (+ arriving within tolerance)
+    assert spans[0] == pytest.approx(spans[1], abs=0.015) and spans[0] < 1.6, spans
+
+
+def test_a_crash_still_leaves_the_log(robot, tmp_path):
+    from qpctrl.io.taskfile import load_task
+    from qpctrl.sim.experiment import run_task
+
+    path = tmp_path / "t.toml"
+    path.write_text('[task]\nname = "t"\n[control]\n[link]\ndelay = 0.0\n[[timeline]]\nphase = "hold"\n'
+                    "duration = 2.0\n")
+    calls = []
+
+    def boom(*args):
+        calls.append(1)
+        if len(calls) == 50:
+            raise RuntimeError("viewer died")
+
+    with pytest.raises(RuntimeError, match="viewer died"):
+        run_task(load_task(path), on_tick=boom, crash_log=tmp_path / "log.npz")
+    log = np.load(tmp_path / "log.npz")
+    assert log["t"].size == 50 and log["q_slave"].shape == (50, 14)

@@ -120,7 +120,8 @@ _SLAVE_PHASE = {"GRASP": "HOLD", "HOLD": "HOLD", "COOPERATIVE": "COOPERATIVE", "
 
 
 def run_task(task: Task, solver: str | None = None, progress: Callable[[float], None] | None = None,
-             on_tick: Callable[..., None] | None = None, faults: tuple = ()) -> RunResult:
+             on_tick: Callable[..., None] | None = None, faults: tuple = (),
+             crash_log: Any = None) -> RunResult:
     """Run a Sec. V task file through the two stations (one process) and return its telemetry.
 
     The timeline is played by :class:`~qpctrl.teleop.devices.timeline.TimelineMaster` on the
@@ -133,6 +134,8 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
         on_tick: called each tick as ``on_tick(t, phase, q_virtual, q_slave, object_pose, w)``
             (a live viewer).
         faults: injected faults (:class:`qpctrl.teleop.faults.Fault`).
+        crash_log: a path: if the run stops on an exception (or Ctrl-C), the ticks run so far
+            are written there as ``log.npz`` before the exception goes on.
 
     Returns:
         a :class:`RunResult`; its log has the master's ``phase`` and the slave's ``phase_slave``
@@ -147,14 +150,21 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
                             faults=tuple(faults))
     n = int(round(task.duration / cfg.dt))
     t0 = time.perf_counter()
-    for _ in range(n):
-        session.step()
-        if on_tick is not None:
-            L = session.slave_station.log
-            on_tick(session.master_station.t - cfg.dt, session.phase.name, session.q_virtual,
-                    L["q_slave"][-1], L["object_slave"][-1], L["w_slave"][-1])
-        if progress is not None:
-            progress(cfg.dt)
+    try:
+        for _ in range(n):
+            session.step()
+            if on_tick is not None:
+                L = session.slave_station.log
+                on_tick(session.master_station.t - cfg.dt, session.phase.name, session.q_virtual,
+                        L["q_slave"][-1], L["object_slave"][-1], L["w_slave"][-1])
+            if progress is not None:
+                progress(cfg.dt)
+    except BaseException:
+        if crash_log is not None:
+            from ..io.telemetry import write_log
+
+            write_log(session.arrays(), crash_log)
+        raise
     wall = time.perf_counter() - t0
     return RunResult(task=task, log=experiment_log(session, task), wall_time=wall, session=session)
 

@@ -255,7 +255,6 @@ def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True
     """
     from loop_rate_limiters import RateLimiter
 
-    from .recording import script_from_inputs, write_recorded_task
     from .scenario import write_teleop_outputs
     from .session import TeleopSession
 
@@ -289,9 +288,5 @@ def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True
         write_log(session.arrays(), out_dir / "log.npz")
         raise
     L = session.arrays()
-    duration = max(0.0, session.t - cfg.grasp_duration)
-    script = script_from_inputs(session.master_station.inputs, cfg.dt)
-    recorded = write_recorded_task(out_dir / "recorded.toml", task.path, script, duration,
-                                   name=f"{task.name}_recorded")
-    extra = {"stopped": reason, "recorded_script": str(recorded)}
+    extra = {"stopped": reason}
     return write_teleop_outputs(session, L, task, out_dir, time.perf_counter() - t_start, extra)

@@ -413,11 +413,20 @@ def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTas
         session: a :class:`TeleopSession` or a :class:`~qpctrl.teleop.stations.MasterStation`.
         extra: more entries for summary.json (e.g. the transport's endpoints).
     """
+    from .recording import script_from_inputs, write_recorded_task
+
     out_dir.mkdir(parents=True, exist_ok=True)
     write_log(L, out_dir / "log.npz")
     summary = summarize_teleop(session, L, task, wall)
     if extra:
         summary.update(extra)
+    # every session records the operator's input as a [[master]] script that `qpctrl run` replays
+    station = getattr(session, "master_station", session)
+    if "recorded_script" not in summary and getattr(station, "inputs", None):
+        script = script_from_inputs(station.inputs, task.config.dt)
+        duration = max(0.0, len(L["t"]) * task.config.dt - task.config.grasp_duration)
+        summary["recorded_script"] = str(write_recorded_task(out_dir / "recorded.toml", task.path, script,
+                                                             duration, name=f"{task.name}_recorded"))
     summary["figures"] = [str(p) for p in _figures(L, session, task, out_dir)]
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     summary["_log"] = L
