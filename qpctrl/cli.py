@@ -115,7 +115,7 @@ def _teleop(args: argparse.Namespace) -> int:
     if args.device == "keyboard":
         from .teleop.devices.keyboard import KeyboardMaster
 
-        print("keys:\n" + KeyboardMaster.__doc__.split("=========  ", 1)[1].split("\n\n")[0]
+        print("keys:\n" + (KeyboardMaster.__doc__ or "").split("=========  ", 1)[1].split("\n\n")[0]
               .split("\n", 1)[1].rsplit("\n", 1)[0], flush=True)
     scene, on_tick = None, None
     if args.viz:

@@ -45,6 +45,11 @@ class StopFlag:
     def __bool__(self) -> bool:
         return self.signal is not None
 
+    @property
+    def name(self) -> str:
+        """The signal's name (``SIGTERM``), or "" when none arrived."""
+        return signal.Signals(self.signal).name if self.signal is not None else ""
+
     def _set(self, signum: int, frame: Any) -> None:
         self.signal = signum
 
@@ -128,7 +133,7 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
                     reason = "master ended the session"
                     break
                 if stop:
-                    reason = f"signal {signal.Signals(stop.signal).name}"
+                    reason = f"signal {stop.name}"
                     break
                 if max_time is not None and t >= max_time:
                     reason = "time limit"
@@ -206,7 +211,7 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
                     reason = "operator quit"
                     break
                 if stop:
-                    reason = f"signal {signal.Signals(stop.signal).name}"
+                    reason = f"signal {stop.name}"
                     break
                 # real time: the station's tick k runs at t0 + k dt on the wall clock
                 rate.sleep()
@@ -275,7 +280,7 @@ def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True
                     reason = "operator quit"
                     break
                 if stop:
-                    reason = f"signal {signal.Signals(stop.signal).name}"
+                    reason = f"signal {stop.name}"
                     break
                 if max_time is not None and tau >= max_time - 1e-9:
                     break

@@ -761,7 +761,9 @@ class MasterStation:
                 self._apply_check(report)
         spec = PHASES[self.phase]
         s3_cmd = np.zeros(2)
-        kind, twist, rates = CommandKind.HOLD, (0.0,) * 6, (0.0, 0.0)
+        kind = CommandKind.HOLD
+        twist: tuple[float, ...] = (0.0,) * 6
+        rates: tuple[float, float] = (0.0, 0.0)
         scale, release = 1.0, False
         if in_grasp and self.phase is not Phase.SAFE_HOLD:
             kind = CommandKind.GRASP
