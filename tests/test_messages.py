@@ -41,8 +41,8 @@ def test_round_trip(msg):
 
 
 def test_stream_command_is_compact():
-    # header 16 bytes + kind, tick, 6 + 2 + 1 + 6 doubles, release flag, mode mask
-    assert len(m.encode(SAMPLES[0])) == 16 + 1 + 4 + 15 * 8 + 1 + 1
+    # header 20 bytes + kind, tick, 6 + 2 + 1 + 6 doubles, release flag, mode mask
+    assert len(m.encode(SAMPLES[0])) == 20 + 1 + 4 + 15 * 8 + 1 + 1
 
 
 def test_nan_in_slave_state_optional_fields_survives():
@@ -54,8 +54,8 @@ def test_nan_in_slave_state_optional_fields_survives():
 @pytest.mark.parametrize("data, reason", [
     (b"", "too short"),
     (b"XX" + bytes(30), "bad magic"),
-    (struct.pack("<2sBBId", b"QP", 99, 1, 0, 0.0) + bytes(80), "version 99"),
-    (struct.pack("<2sBBId", b"QP", 1, 42, 0, 0.0), "unknown message kind 42"),
+    (struct.pack("<2sBBIId", b"QP", 99, 1, 7, 0, 0.0) + bytes(80), "version 99"),
+    (struct.pack("<2sBBIId", b"QP", 1, 42, 7, 0, 0.0), "unknown message kind 42"),
     (m.encode(SAMPLES[0])[:-3], "body bytes"),
     (m.encode(SAMPLES[0]) + b"\0", "body bytes"),
     (m.encode(m.StreamCommand(twist=(math.nan,) + (0.0,) * 5)), "non-finite"),
@@ -138,3 +138,21 @@ def test_lossy_link_still_delivers_every_must_arrive_message():
         master.receive(t)
     assert sorted(seen) == ids and master.unacknowledged == ()
     assert master.stats.resent > 0 and slave.stats.lost > 0
+
+
+def test_a_restarted_peer_is_a_new_session_not_a_stale_stream():
+    master, slave = pair()
+    for k in range(5):
+        master.send(k * 0.01, m.StreamCommand(tick=k))
+    assert len(slave.receive(0.05)) == 5
+    mid = master.send_reliable(0.05, m.Resume())
+    assert [x.msg_id for x in slave.receive(0.06)] == [mid]
+    # the master process restarts: a new link, seq and msg_id from 0 again
+    restarted = Link(master.transport, resend_after=0.1)
+    assert restarted.session != master.session
+    restarted.send(0.1, m.StreamCommand(tick=0))
+    restarted.send_reliable(0.1, m.Resume())
+    got = slave.receive(0.1)
+    assert [type(x) for x in got] == [m.StreamCommand, m.Resume]
+    assert slave.stats.sessions == 1 and slave.stats.stale == 0 and slave.stats.duplicates == 0
+    assert got[0].session == restarted.session

@@ -151,3 +151,64 @@ def test_killed_master_leaves_the_slave_holding(tmp_path):
     p = L["object_slave"][hold][:, :3, 3]
     assert np.linalg.norm(p - p[0], axis=1).max() < 1e-3
     assert np.all(np.abs(L["h_r_true"][hold, 0] - 50.0) <= 10.0)
+
+
+RESUME = """
+[task]
+name = "again"
+[control]
+dt = 0.01
+[grasp]
+squeeze_time = 1.0
+settle_time = 0.5
+after_release = 0.5
+[teleop]
+duration = 3.0
+[[master]]
+t = 0.5
+resume = true
+[[master]]
+t = 1.5
+until = 2.5
+object_twist = [0.0, -0.01, 0.0, 0.0, 0.0, 0.0]
+"""
+
+
+def test_a_new_master_takes_over_a_holding_slave(tmp_path):
+    """After a master died, a restarted one (a new link session) resumes the slave without
+    loosening the grip, carries, and ends the session."""
+    (tmp_path / "carry.toml").write_text(CARRY)
+    (tmp_path / "again.toml").write_text(RESUME)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    slave = qpctrl("slave", str(tmp_path / "carry.toml"), "--listen", ep, "--out", str(tmp_path / "slave"),
+                   "--no-progress")
+    first = second = None
+    try:
+        time.sleep(1.0)
+        first = qpctrl("master", str(tmp_path / "carry.toml"), "--connect", ep, "--out",
+                       str(tmp_path / "m1"), "--no-progress")
+        time.sleep(5.0)
+        first.kill()
+        first.wait(10)
+        time.sleep(1.0)
+        second = qpctrl("master", str(tmp_path / "again.toml"), "--connect", ep, "--out",
+                        str(tmp_path / "m2"), "--no-progress")
+        out2, _ = second.communicate(timeout=120)
+        s_out, _ = slave.communicate(timeout=30)
+        assert slave.returncode == 0, s_out[-2000:]
+    finally:
+        for p in (first, second, slave):
+            if p is not None:
+                stop(p)
+    ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
+    assert ss["stopped"] == "master ended the session" and ss["link"]["sessions"] == 1
+    L = log_of(tmp_path / "slave")
+    link = L["safe_hold"] == "LINK"
+    assert link.any() and not link[-1]
+    # the grip never loosened: not while the new master ran its grasp ramp, nor after
+    after = L["t"] >= L["t"][np.flatnonzero(link)[0]]
+    assert np.all(np.abs(L["h_r_true"][after, 0] - 50.0) <= 10.0)
+    # and the new master's carry moved the object again after the resume
+    resumed = np.flatnonzero(link)[-1] + 1
+    p = L["object_slave"][resumed:, :3, 3]
+    assert np.linalg.norm(p[-1] - p[0]) > 5e-3

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -340,7 +341,8 @@ class LinkStats:
             their sequence number was not newer than the last accepted one; duplicates:
             must-arrive messages received again (acknowledged, not acted on twice);
         lost: sequence numbers skipped (the receiver's view of loss); blocked: messages dropped
-            by an injected link fault (either direction).
+            by an injected link fault (either direction); sessions: how many times the other
+            end restarted (a new session id).
     """
 
     sent: int = 0
@@ -351,6 +353,7 @@ class LinkStats:
     duplicates: int = 0
     lost: int = 0
     blocked: int = 0
+    sessions: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -385,6 +388,8 @@ class Link:
         self.last_valid: float | None = None
         self.last_received: Any = None  # the newest message accepted
         self.last_received_t = math.nan
+        self.session = int.from_bytes(os.urandom(4), "little") or 1  # this end's session id
+        self.peer_session: int | None = None
         self._seq = 0
         self._last_seq = -1
         self._next_id = 0
@@ -402,7 +407,7 @@ class Link:
         """Stamp ``seq`` and ``t_sent`` on ``msg``, encode it and send it; return the stamped message."""
         from dataclasses import replace
 
-        stamped = replace(msg, seq=self._seq, t_sent=self.now(t))
+        stamped = replace(msg, seq=self._seq, t_sent=self.now(t), session=self.session)
         self._seq += 1
         self.stats.sent += 1
         if self._blocked(t):
@@ -456,6 +461,14 @@ class Link:
                 self.stats.malformed += 1
                 log.debug("link: dropped a message: %s", why)
                 continue
+            if msg.session != self.peer_session:
+                if self.peer_session is not None:  # the other station restarted
+                    log.info("link: a new peer session (%08x); its sequence numbers start again",
+                             msg.session)
+                    self.stats.sessions += 1
+                self.peer_session = msg.session
+                self._last_seq = -1
+                self._seen_ids.clear()
             if msg.seq <= self._last_seq:
                 self.stats.stale += 1
                 continue

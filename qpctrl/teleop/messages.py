@@ -4,7 +4,7 @@ Every message is a frozen dataclass with a sequence number ``seq`` (stamped by t
 :class:`~qpctrl.teleop.link.Link`, 0, 1, 2, ... per direction) and a send time ``t_sent`` [s] on the
 sender's clock. One compact little-endian codec (``struct``) writes them:
 
-    header  "QP" | version (u8) | kind (u8) | seq (u32) | t_sent (f64)     16 bytes
+    header  "QP" | version (u8) | kind (u8) | session (u32) | seq (u32) | t_sent (f64)   20 bytes
     body    the message's fields, fixed layout per kind (ExecutePath: a count, then its samples)
 
 :func:`decode` never raises: it returns the message, or ``None`` with the reason for a malformed
@@ -33,7 +33,7 @@ from __future__ import annotations
 import enum
 import math
 import struct
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import ClassVar
 
 import numpy as np
@@ -44,7 +44,7 @@ __all__ = ["VERSION", "CommandKind", "HoldReason", "Message", "StreamCommand", "
 
 VERSION = 1
 _MAGIC = b"QP"
-_HEADER = struct.Struct("<2sBBId")
+_HEADER = struct.Struct("<2sBBIId")
 MAX_PATH_SAMPLES = 100_000  # an ExecutePath longer than this is malformed (1000 s at 10 ms)
 
 
@@ -69,11 +69,16 @@ class HoldReason(enum.IntEnum):
 
 @dataclass(frozen=True)
 class Message:
-    """Base of every message: ``seq`` (stamped by the link) and ``t_sent`` [s, sender's clock]."""
+    """Base of every message: ``seq`` (stamped by the link) and ``t_sent`` [s, sender's clock].
+
+    ``session`` (keyword only) is the sending link's random id: a restarted station starts a new
+    session, whose sequence numbers start again at 0.
+    """
 
     KIND: ClassVar[int] = -1
     seq: int = 0
     t_sent: float = 0.0
+    session: int = field(default=0, kw_only=True)
 
 
 @dataclass(frozen=True)
@@ -213,7 +218,8 @@ def encode(msg: Message) -> bytes:
     cls = type(msg)
     if cls not in _BODY:
         raise TypeError(f"not a qpctrl message: {cls.__name__}")
-    head = _HEADER.pack(_MAGIC, VERSION, cls.KIND, msg.seq & 0xFFFFFFFF, float(msg.t_sent))
+    head = _HEADER.pack(_MAGIC, VERSION, cls.KIND, msg.session & 0xFFFFFFFF, msg.seq & 0xFFFFFFFF,
+                        float(msg.t_sent))
     body = _BODY[cls]
     if isinstance(msg, StreamCommand):
         return head + body.pack(int(msg.kind), msg.tick & 0xFFFFFFFF, *msg.twist, *msg.rates,
@@ -248,7 +254,10 @@ def decode(data: bytes) -> tuple[Message | None, str]:
         ``(message, "")``, or ``(None, reason)`` when ``data`` is malformed.
     """
     try:
-        return _decode(bytes(data))
+        msg, why = _decode(bytes(data))
+        if msg is not None:
+            msg = replace(msg, session=_HEADER.unpack_from(data)[3])
+        return msg, why
     except (struct.error, ValueError, TypeError, UnicodeDecodeError) as err:
         return None, f"malformed: {err}"
 
@@ -256,7 +265,7 @@ def decode(data: bytes) -> tuple[Message | None, str]:
 def _decode(data: bytes) -> tuple[Message | None, str]:
     if len(data) < _HEADER.size:
         return None, f"too short ({len(data)} bytes)"
-    magic, version, kind, seq, t_sent = _HEADER.unpack_from(data)
+    magic, version, kind, _session, seq, t_sent = _HEADER.unpack_from(data)
     if magic != _MAGIC:
         return None, "not a qpctrl message (bad magic)"
     if version != VERSION:

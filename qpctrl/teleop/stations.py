@@ -382,7 +382,10 @@ class SlaveStation:
         else:
             self._frozen = raw.copy()
             w = raw
-        scale = cmd.scale if cmd.kind is CommandKind.GRASP else 1.0
+        released = not getattr(slave, "fixture_active", False)
+        # once the hands alone carry the object, no command may loosen the grip (a master that
+        # restarts begins with its grasp ramp: the slave keeps the full squeeze)
+        scale = cmd.scale if cmd.kind is CommandKind.GRASP and not released else 1.0
         base = np.asarray(cmd.internal_force, dtype=float)
         if not np.all(np.isfinite(base)):
             base = np.asarray(cfg.internal_force, dtype=float)
@@ -404,7 +407,6 @@ class SlaveStation:
             h_a = tips[0] + tips[1]
         else:
             h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
-        released = not getattr(slave, "fixture_active", False)
         weight = getattr(slave, "object_mass", None)
         bad = self.monitor.check(w, h_r, h_des, f_a if released and scale >= 1.0 else None,
                                  None if weight is None else weight * 9.81,
