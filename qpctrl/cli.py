@@ -88,11 +88,21 @@ def check_out_dir(out: Path) -> None:
         raise InvalidInput(f"--out {out}: {parent} is a file, not a folder")
 
 
+def _two_process_task(taskfile: str):  # noqa: ANN202
+    from .errors import InvalidInput
+    from .teleop.scenario import is_teleop_task, load_teleop_task
+
+    if not is_teleop_task(taskfile):
+        raise InvalidInput(f"{taskfile}: a [[timeline]] (Sec. V) file runs in one process only "
+                           "(qpctrl run); qpctrl slave / master / teleop take teleoperation files "
+                           "([teleop] and [[master]])")
+    return load_teleop_task(taskfile)
+
+
 def _slave(args: argparse.Namespace) -> int:
     from .teleop.runtime import run_slave
-    from .teleop.scenario import load_teleop_task
 
-    task = load_teleop_task(args.taskfile)
+    task = _two_process_task(args.taskfile)
     out = args.out if args.out is not None else Path("out") / f"{task.name}-slave"
     check_out_dir(out)
     if not args.no_progress:
@@ -106,9 +116,9 @@ def _slave(args: argparse.Namespace) -> int:
 def _teleop(args: argparse.Namespace) -> int:
     from .teleop.devices import open_device
     from .teleop.runtime import run_teleop_live
-    from .teleop.scenario import load_teleop_task, summary_lines
+    from .teleop.scenario import summary_lines
 
-    task = load_teleop_task(args.taskfile)
+    task = _two_process_task(args.taskfile)
     out = args.out if args.out is not None else Path("out") / f"{task.name}-live"
     check_out_dir(out)
     device = open_device(args.device)
@@ -156,9 +166,9 @@ def _teleop(args: argparse.Namespace) -> int:
 
 def _master(args: argparse.Namespace) -> int:
     from .teleop.runtime import run_master
-    from .teleop.scenario import load_teleop_task, summary_lines
+    from .teleop.scenario import summary_lines
 
-    task = load_teleop_task(args.taskfile)
+    task = _two_process_task(args.taskfile)
     out = args.out if args.out is not None else Path("out") / task.name
     check_out_dir(out)
     device = None

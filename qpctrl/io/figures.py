@@ -1,4 +1,5 @@
-"""PNG figures of a run, mirroring the seed paper's Figs. 8-10, and the phase timeline.
+"""The one figure writer: PNG figures of a Sec. V run (the seed paper's Figs. 8-10, the phase
+timeline) and of a teleoperation run (``timeline.png``, :func:`write_teleop_figures`).
 
 * ``fig8_redundant_rate.png``: the redundant-axis (S3) rate the operator commanded to each arm,
   with the measured rate;
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["write_figures"]
+__all__ = ["write_teleop_figures", "write_figures"]
 
 _PHASE_COLOURS = {"HOLD": "#dddddd", "REDUNDANCY": "#b9dcf2", "COOPERATIVE": "#c8e6c0",
                   "SAFE_HOLD": "#f6c6c6"}
@@ -172,3 +173,74 @@ def _spans(t: np.ndarray, phase: np.ndarray, dt: float) -> list[tuple[str, float
         else:
             out.append([str(p), float(t[i]), float(t[i] + dt)])
     return [(a, b, c) for a, b, c in out]
+
+
+def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config: Any) -> list[Path]:
+    """The teleoperation figure: ``timeline.png`` (phases, w, the redundant joint, internal force).
+
+    Args:
+        L: the run's log; out: the output folder; name: the task's name;
+        config: the session's settings (threshold, delay, setpoint, grasp length, joint).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"COOPERATIVE": "#cfe8cf", "HOLD": "#f6c6c6", "REDUNDANCY": "#d9d2f0",
+               "PREVIEW": "#fde3b0", "REHEARSAL": "#c9e0f5", "EXECUTION": "#b9ebe6",
+               "SAFE_HOLD": "#ff9c9c"}
+    t, phase = L["t"], L["phase"]
+    paths = []
+
+    colours["GRASP"] = "#e4e4e4"
+    grasp_end = config.grasp_duration
+    labels = np.where(t < grasp_end, "GRASP", phase)  # the grasp runs in HOLD: show it apart
+
+    def shade(ax: Any) -> None:
+        start = 0
+        for k in range(1, len(t) + 1):
+            if k == len(t) or labels[k] != labels[start]:
+                ax.axvspan(t[start], t[min(k, len(t) - 1)], color=colours.get(str(labels[start]), "w"),
+                           lw=0, zorder=0)
+                start = k
+
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8.5), sharex=True)
+    ax = axes[0]
+    shade(ax)
+    ax.plot(t, L["w_virtual"][:, 0], color="tab:blue", label="arm 1 (virtual)")
+    ax.plot(t, L["w_virtual"][:, 1], color="tab:red", label="arm 2 (virtual)")
+    ax.plot(t, L["w_slave"][:, 1], color="tab:red", ls=":", label="arm 2 (slave)")
+    ax.plot(t, L["w_ghost"][:, 1], color="tab:orange", lw=2, label="arm 2 (ghost)")
+    ax.axhline(config.threshold, color="k", ls="--", lw=1, label="threshold")
+    ax.set_ylabel("manipulability w")
+    ax.legend(loc="upper right", ncol=5, fontsize=8, framealpha=0.9)
+    ax.set_ylim(0.09, 1.15 * np.nanmax(L["w_virtual"]))
+    ax.set_title(f"{name}: phases and manipulability (link delay {config.delay} s)")
+    shown = [n for n in ("GRASP", *colours) if (labels == n).any()]
+    shown = list(dict.fromkeys(shown))
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[n]) for n in shown]
+    ax.figure.legend(handles, shown, loc="upper center", ncol=len(shown), fontsize=9, frameon=False)
+    ax = axes[1]
+    shade(ax)
+    names = [str(n) for n in L["joint_names"]]
+    j = [names.index("r_" + config.redundant_joint), names.index("l_" + config.redundant_joint)]
+    ax.plot(t, np.degrees(L["q_virtual"][:, j[1]]), color="tab:red", label="arm 2 S3 (virtual)")
+    ax.plot(t, np.degrees(L["q_slave"][:, j[1]]), color="tab:red", ls=":", label="arm 2 S3 (slave)")
+    ax.plot(t, np.degrees(L["q_ghost"][:, j[1]]), color="tab:orange", lw=2, label="arm 2 S3 (ghost)")
+    ax.set_ylabel("S3 [deg]")
+    ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
+    ax = axes[2]
+    shade(ax)
+    ax.plot(t, L["h_r"][:, 0], color="k", label="internal force along x_a (slave)")
+    ax.plot(t, L["h_r_des"][:, 0], color="tab:green", ls="--", label="setpoint")
+    ax.set_ylabel("[h_r]_x [N]")
+    ax.set_xlabel("time [s]")
+    ax.set_ylim(0, 1.3 * config.internal_force[0])
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.965))
+    p = out / "timeline.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    return paths

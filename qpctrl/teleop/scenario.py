@@ -23,6 +23,7 @@ import numpy as np
 
 from ..description import DUAL_SCENE, JOINTS
 from ..errors import InvalidInput, TaskFileError
+from ..io.figures import write_teleop_figures
 from ..io.progress import sim_time_stepper
 from ..io.taskfile import DEFAULTS as D
 from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task, read_faults
@@ -307,69 +308,6 @@ def _link_of(session: Any) -> Any:
     return getattr(session, "master_link", None) or getattr(session, "link", None)
 
 
-def _figures(L: dict[str, np.ndarray], session: TeleopSession, task: TeleopTask, out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    colours = {"COOPERATIVE": "#cfe8cf", "HOLD": "#f6c6c6", "REDUNDANCY": "#d9d2f0",
-               "PREVIEW": "#fde3b0", "REHEARSAL": "#c9e0f5", "EXECUTION": "#b9ebe6"}
-    t, phase = L["t"], L["phase"]
-    paths = []
-
-    colours["GRASP"] = "#e4e4e4"
-    grasp_end = task.config.grasp_duration
-    labels = np.where(t < grasp_end, "GRASP", phase)  # the grasp runs in HOLD: show it apart
-
-    def shade(ax: Any) -> None:
-        start = 0
-        for k in range(1, len(t) + 1):
-            if k == len(t) or labels[k] != labels[start]:
-                ax.axvspan(t[start], t[min(k, len(t) - 1)], color=colours.get(str(labels[start]), "w"),
-                           lw=0, zorder=0)
-                start = k
-
-    fig, axes = plt.subplots(3, 1, figsize=(11, 8.5), sharex=True)
-    ax = axes[0]
-    shade(ax)
-    ax.plot(t, L["w_virtual"][:, 0], color="tab:blue", label="arm 1 (virtual)")
-    ax.plot(t, L["w_virtual"][:, 1], color="tab:red", label="arm 2 (virtual)")
-    ax.plot(t, L["w_slave"][:, 1], color="tab:red", ls=":", label="arm 2 (slave)")
-    ax.plot(t, L["w_ghost"][:, 1], color="tab:orange", lw=2, label="arm 2 (ghost)")
-    ax.axhline(task.config.threshold, color="k", ls="--", lw=1, label="threshold")
-    ax.set_ylabel("manipulability w")
-    ax.legend(loc="upper right", ncol=5, fontsize=8, framealpha=0.9)
-    ax.set_ylim(0.09, 1.15 * np.nanmax(L["w_virtual"]))
-    ax.set_title(f"{task.name}: phases and manipulability (link delay {task.config.delay} s)")
-    shown = [n for n in ("GRASP", *colours) if (labels == n).any()]
-    shown = list(dict.fromkeys(shown))
-    handles = [plt.Rectangle((0, 0), 1, 1, color=colours[n]) for n in shown]
-    ax.figure.legend(handles, shown, loc="upper center", ncol=len(shown), fontsize=9, frameon=False)
-    ax = axes[1]
-    shade(ax)
-    j = session._jidx
-    ax.plot(t, np.degrees(L["q_virtual"][:, j[1]]), color="tab:red", label="arm 2 S3 (virtual)")
-    ax.plot(t, np.degrees(L["q_slave"][:, j[1]]), color="tab:red", ls=":", label="arm 2 S3 (slave)")
-    ax.plot(t, np.degrees(L["q_ghost"][:, j[1]]), color="tab:orange", lw=2, label="arm 2 S3 (ghost)")
-    ax.set_ylabel("S3 [deg]")
-    ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
-    ax = axes[2]
-    shade(ax)
-    ax.plot(t, L["h_r"][:, 0], color="k", label="internal force along x_a (slave)")
-    ax.plot(t, L["h_r_des"][:, 0], color="tab:green", ls="--", label="setpoint")
-    ax.set_ylabel("[h_r]_x [N]")
-    ax.set_xlabel("time [s]")
-    ax.set_ylim(0, 1.3 * task.config.internal_force[0])
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout(rect=(0, 0, 1, 0.965))
-    p = out / "timeline.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    return paths
-
-
 def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
                     progress: bool = True, on_tick: Any = None) -> dict[str, Any]:
     """Run a teleoperation task headless, both stations in one process; write the outputs.
@@ -427,7 +365,7 @@ def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTas
         duration = max(0.0, len(L["t"]) * task.config.dt - task.config.grasp_duration)
         summary["recorded_script"] = str(write_recorded_task(out_dir / "recorded.toml", task.path, script,
                                                              duration, name=f"{task.name}_recorded"))
-    summary["figures"] = [str(p) for p in _figures(L, session, task, out_dir)]
+    summary["figures"] = [str(p) for p in write_teleop_figures(L, out_dir, task.name, task.config)]
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     summary["_log"] = L
     summary["_session"] = session
