@@ -259,3 +259,29 @@ def test_a_crash_still_leaves_the_log(robot, tmp_path):
         run_task(load_task(path), on_tick=boom, crash_log=tmp_path / "log.npz")
     log = np.load(tmp_path / "log.npz")
     assert log["t"].size == 50 and log["q_slave"].shape == (50, 14)
+
+
+def test_a_failing_twin_tick_is_a_logged_fault_not_a_crash(robot):
+    class Raising:
+        def __init__(self, ctrl):
+            self.ctrl, self.calls = ctrl, 0
+
+        def step(self, q, command, wrenches=None):
+            self.calls += 1
+            if 50 <= self.calls < 60:
+                raise RuntimeError("back-end blew up")
+            return self.ctrl.step(q, command, wrenches)
+
+        def reset(self):
+            self.ctrl.reset()
+
+    s = TeleopSession(robot, ScriptedMaster(CARRY), config(), np.array(DUAL_SCENE.nominal_q))
+    s.master_station.ctrl_virtual = Raising(s.master_station.ctrl_virtual)
+    L = s.run(2.0)
+    faults = [e for _, e in s.events if "twin fault" in e]
+    assert len(faults) == 10 and "back-end blew up" in faults[0]
+    # the twin held still during the faulty ticks, then carried on
+    k = np.flatnonzero(L["phase"] == "COOPERATIVE")[0]
+    qv = L["q_virtual"][k + 50:k + 60]
+    assert np.abs(qv - qv[0]).max() == 0.0
+    assert np.abs(L["q_virtual"][-1] - L["q_virtual"][k + 60]).max() > 1e-3
