@@ -198,6 +198,8 @@ def _master(args: argparse.Namespace) -> int:
     _replay_teleop(s, task, out)
     print("\n".join(summary_lines(s)))
     print(f"outputs in {out}/")
+    if str(s.get("stopped", "")).startswith("signal"):
+        return 0  # stopped on purpose, outputs written
     return 0 if s["passed"] else 1
 
 
@@ -380,8 +382,16 @@ def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: 
                         manipulability=log["w_virtual"], title=title, threshold=threshold)
 
 
+def _sigterm_as_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     args = _parser().parse_args(argv)
+    if args.command in ("run", "demo"):  # SIGTERM ends a one-process run like Ctrl-C
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         return _main(args)
     except KeyboardInterrupt:

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from qpctrl.cli import main
 
@@ -97,8 +98,6 @@ def test_out_that_is_a_file_fails_before_running(tmp_path, capsys):
 
 
 def test_version_and_no_progress_everywhere(capsys):
-    import pytest
-
     with pytest.raises(SystemExit) as exc:
         main(["--version"])
     assert exc.value.code == 0 and capsys.readouterr().out.startswith("qpctrl ")
@@ -110,7 +109,8 @@ def test_version_and_no_progress_everywhere(capsys):
         assert _parser().parse_args([*cmd, "--no-progress"]).no_progress
 
 
-def test_ctrl_c_leaves_a_log_and_no_traceback(tmp_path):
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_leaves_a_log_and_no_traceback(tmp_path, sig):
     import os
     import signal
     import time
@@ -126,7 +126,7 @@ def test_ctrl_c_leaves_a_log_and_no_traceback(tmp_path):
         while time.time() < deadline and not out.exists():  # the run has started once out/ exists
             time.sleep(0.2)
         time.sleep(2.0)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(getattr(signal, sig))
         _, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:

@@ -212,3 +212,31 @@ def test_a_new_master_takes_over_a_holding_slave(tmp_path):
     resumed = np.flatnonzero(link)[-1] + 1
     p = L["object_slave"][resumed:, :3, 3]
     assert np.linalg.norm(p[-1] - p[0]) > 5e-3
+
+
+def test_sigterm_on_the_master_writes_its_outputs_and_ends_the_slave(tmp_path):
+    (tmp_path / "carry.toml").write_text(CARRY)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    slave = qpctrl("slave", str(tmp_path / "carry.toml"), "--listen", ep, "--out", str(tmp_path / "slave"),
+                   "--no-progress")
+    master = None
+    try:
+        time.sleep(1.0)
+        master = qpctrl("master", str(tmp_path / "carry.toml"), "--connect", ep, "--out",
+                        str(tmp_path / "master"), "--no-progress")
+        time.sleep(5.0)
+        master.send_signal(signal.SIGTERM)
+        out, _ = master.communicate(timeout=60)
+        assert master.returncode == 0, out[-2000:]
+        s_out, _ = slave.communicate(timeout=30)
+        assert slave.returncode == 0, s_out[-2000:]
+    finally:
+        for p in (master, slave):
+            if p is not None:
+                stop(p)
+    s = json.loads((tmp_path / "master" / "summary.json").read_text())
+    assert s["stopped"] == "signal SIGTERM"
+    for name in ("log.npz", "summary.json", "timeline.png", "replay.html", "recorded.toml"):
+        assert (tmp_path / "master" / name).is_file(), name
+    ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
+    assert ss["stopped"] == "master ended the session" and ss["safe_hold"] == []
