@@ -88,15 +88,18 @@ def check_out_dir(out: Path) -> None:
         raise InvalidInput(f"--out {out}: {parent} is a file, not a folder")
 
 
-def _two_process_task(taskfile: str):  # noqa: ANN202
+def _two_process_task(taskfile: str, live: bool = False):  # noqa: ANN202
+    """Any task file as the stations' task (a Sec. V file: its timeline plays the operator)."""
     from .errors import InvalidInput
-    from .teleop.scenario import is_teleop_task, load_teleop_task
+    from .io.taskfile import load_task
+    from .teleop.scenario import from_timeline_task, is_teleop_task, load_teleop_task
 
-    if not is_teleop_task(taskfile):
-        raise InvalidInput(f"{taskfile}: a [[timeline]] (Sec. V) file runs in one process only "
-                           "(qpctrl run); qpctrl slave / master / teleop take teleoperation files "
-                           "([teleop] and [[master]])")
-    return load_teleop_task(taskfile)
+    if is_teleop_task(taskfile):
+        return load_teleop_task(taskfile)
+    if live:
+        raise InvalidInput(f"{taskfile}: a [[timeline]] (Sec. V) file has no operator to replace; "
+                           "qpctrl teleop takes teleoperation files ([teleop] and [[master]])")
+    return from_timeline_task(load_task(taskfile))
 
 
 def _slave(args: argparse.Namespace) -> int:
@@ -118,7 +121,7 @@ def _teleop(args: argparse.Namespace) -> int:
     from .teleop.runtime import run_teleop_live
     from .teleop.scenario import summary_lines
 
-    task = _two_process_task(args.taskfile)
+    task = _two_process_task(args.taskfile, live=True)
     out = args.out if args.out is not None else Path("out") / f"{task.name}-live"
     check_out_dir(out)
     device = open_device(args.device)
@@ -193,10 +196,14 @@ def _master(args: argparse.Namespace) -> int:
             bar.close()
         if device is not None:
             device.close()
-    s.pop("_log")
     s.pop("_session")
     _replay_teleop(s, task, out)
-    print("\n".join(summary_lines(s)))
+    if task.source is not None:  # a Sec. V file: its own summary
+        from .io.telemetry import summary_table
+
+        print(summary_table(s))
+    else:
+        print("\n".join(summary_lines(s)))
     print(f"outputs in {out}/")
     if str(s.get("stopped", "")).startswith("signal"):
         return 0  # stopped on purpose, outputs written

@@ -240,3 +240,35 @@ def test_sigterm_on_the_master_writes_its_outputs_and_ends_the_slave(tmp_path):
         assert (tmp_path / "master" / name).is_file(), name
     ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
     assert ss["stopped"] == "master ended the session" and ss["safe_hold"] == []
+
+
+def test_sec5_timeline_file_over_zenoh(tmp_path):
+    """The same runtime for the Sec. V file: its timeline plays the operator on the master."""
+    sec5 = ROOT / "tasks" / "redundancy_experiment.toml"
+    ref = subprocess.run([sys.executable, "-m", "qpctrl.cli", "run", str(sec5), "--out",
+                          str(tmp_path / "inproc"), "--no-progress"], env=ENV, capture_output=True,
+                         text=True, timeout=600)
+    assert ref.returncode == 0, ref.stdout[-2000:]
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    slave = qpctrl("slave", str(sec5), "--listen", ep, "--out", str(tmp_path / "slave"), "--no-progress")
+    master = None
+    try:
+        time.sleep(1.0)
+        master = qpctrl("master", str(sec5), "--connect", ep, "--out", str(tmp_path / "master"),
+                        "--no-progress")
+        out, _ = master.communicate(timeout=180)
+        assert master.returncode == 0, out[-3000:]
+        slave.communicate(timeout=30)
+        assert slave.returncode == 0
+    finally:
+        for p in (master, slave):
+            if p is not None:
+                stop(p)
+    s = json.loads((tmp_path / "master" / "summary.json").read_text())
+    assert s["result"] == "PASSED" and s["link"]["round_trip_ms"]["median"] < 50.0
+    for fig in ("fig8_redundant_rate.png", "fig9_internal_force.png", "fig10_hand_pose.png",
+                "phase_timeline.png", "replay.html"):
+        assert (tmp_path / "master" / fig).is_file(), fig
+    a, c = log_of(tmp_path / "inproc"), log_of(tmp_path / "slave")
+    assert np.abs(a["q_slave"][-1] - c["q_slave"][-1]).max() < 1e-3
+    assert phase_sequence(a["phase"]) == phase_sequence(log_of(tmp_path / "master")["phase"])

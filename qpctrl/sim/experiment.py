@@ -22,7 +22,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..io.taskfile import Segment, Task
-from ..robot import load_robot
+from ..robot import DualArm, load_robot
 
 __all__ = ["OperatorInput", "run_task", "RunResult", "operator_input", "teleop_config",
            "experiment_log"]
@@ -170,21 +170,26 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
 
 
 def experiment_log(session: Any, task: Task) -> dict[str, np.ndarray]:
-    """The station logs as the Sec. V telemetry (:mod:`qpctrl.io.telemetry`)."""
-    robot = session.robot
-    M = session.arrays()
-    S = session.slave_station.arrays()
+    """The log of a one-process session as the Sec. V telemetry (:mod:`qpctrl.io.telemetry`)."""
+    return experiment_log_from(session.arrays(), session.robot, task, session.slave.object_mass)
+
+
+def experiment_log_from(M: dict[str, np.ndarray], robot: DualArm, task: Task,
+                        object_mass: float) -> dict[str, np.ndarray]:
+    """A station log (the master's: its state and the slave's) as the Sec. V telemetry.
+
+    Works for a one-process log and for a master's log over a network (the slave's columns as
+    reported back).
+    """
     log = {k: M[k] for k in ("t", "phase", "q_virtual", "q_slave", "qdot_slave", "w_slave",
                              "w_virtual", "h_r", "h_r_true", "h_r_des", "s3_rate_cmd",
                              "flange_slave", "object_slave", "tick_time", "safe_hold",
-                             "twist_cmd", "joint_names")}
-    log["phase_slave"] = np.array([_SLAVE_PHASE[str(k)] for k in S["command"]])
-    log["qdot_cmd"] = S["qdot_cmd"]
-    log["h_a"] = S["h_a"]
+                             "twist_cmd", "h_a", "joint_names")}
+    log["phase_slave"] = np.array([_SLAVE_PHASE[str(k)] for k in M["command_slave"]])
     log["status"] = M["status_slave"]
     log["lower"] = np.asarray(robot.lower)
     log["upper"] = np.asarray(robot.upper)
-    log["object_mass"] = np.array(session.slave.object_mass)
+    log["object_mass"] = np.array(object_mass)
     log["dt"] = np.array(task.control.dt)
     log["delay"] = np.array(task.delay)
     log["grasp_duration"] = np.array(task.grasp_duration)

@@ -176,6 +176,9 @@ class SlaveState(Message):
         echo_seq, echo_t: seq and t_sent of the newest master message received (-1, NaN: none).
         echo_age: time between receiving that message and sending this one [s].
         tick_time: the controller's tick time [s] (NaN when no tick ran).
+        command: the :class:`CommandKind` the slave executed this tick.
+        h_a: (6,) the hands' total wrench on the object from the sensors, world axes [N, N m]
+            (NaN if invalid).
     """
 
     KIND: ClassVar[int] = 7
@@ -193,6 +196,8 @@ class SlaveState(Message):
     echo_t: float = math.nan
     echo_age: float = 0.0
     tick_time: float = math.nan
+    command: CommandKind = CommandKind.HOLD
+    h_a: tuple[float, ...] = (math.nan,) * 6
 
 
 MUST_ARRIVE = (ExecutePath, PhaseChange, Resume, EndSession)
@@ -207,7 +212,7 @@ _BODY: dict[type[Message], struct.Struct] = {
     Resume: struct.Struct("<i"),
     EndSession: struct.Struct("<i"),
     Ack: struct.Struct("<i"),
-    SlaveState: struct.Struct("<d14d14d6d6d6d7dBBiidd d".replace(" ", "")),
+    SlaveState: struct.Struct("<d14d14d6d6d6d7dBBiidddB6d"),
 }
 _BY_KIND: dict[int, type[Message]] = {cls.KIND: cls for cls in _BODY}
 _PATH_SAMPLE = struct.Struct("<3d")
@@ -240,7 +245,8 @@ def encode(msg: Message) -> bytes:
     assert isinstance(msg, SlaveState)
     return head + body.pack(msg.t_slave, *msg.q, *msg.qdot, *msg.h_r, *msg.h_r_true, *msg.h_r_des,
                             *msg.object_pose, int(msg.safe_hold), int(msg.status), msg.done_id,
-                            msg.echo_seq, msg.echo_t, msg.echo_age, msg.tick_time)
+                            msg.echo_seq, msg.echo_t, msg.echo_age, msg.tick_time, int(msg.command),
+                            *msg.h_a)
 
 
 def _finite(values: tuple[float, ...]) -> bool:
@@ -314,14 +320,17 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
     t_slave, *rest_v = v
     q, qdot = rest_v[0:14], rest_v[14:28]
     h_r, h_true, h_des, pose = rest_v[28:34], rest_v[34:40], rest_v[40:46], rest_v[46:53]
-    hold, status, done_id, echo_seq, echo_t, echo_age, tick_time = rest_v[53:60]
+    hold, status, done_id, echo_seq, echo_t, echo_age, tick_time, command = rest_v[53:61]
+    h_a = rest_v[61:67]
+    if command not in CommandKind._value2member_map_:
+        return None, f"SlaveState: bad command kind {command}"
     if not (_finite((t_slave, *q, *qdot, *h_des, echo_age)) and math.isfinite(t_slave)):
         return None, "SlaveState: non-finite joints, rates or setpoint"
     if hold not in HoldReason._value2member_map_ or status > 3:
         return None, f"SlaveState: bad SAFE_HOLD reason {hold} or status {status}"
     return SlaveState(seq, t_sent, t_slave, tuple(q), tuple(qdot), tuple(h_r), tuple(h_true),
                       tuple(h_des), tuple(pose), HoldReason(hold), status, done_id, echo_seq,
-                      echo_t, echo_age, tick_time), ""
+                      echo_t, echo_age, tick_time, CommandKind(command), tuple(h_a)), ""
 
 
 def field_names(cls: type[Message]) -> tuple[str, ...]:

@@ -173,7 +173,14 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
 
     cfg = _network_config(task.config)
     robot = load_robot(task.model)
-    master = device if device is not None else ScriptedMaster(list(task.master))
+    if device is not None:
+        master = device
+    elif task.source is not None:  # a Sec. V file: the timeline is the operator
+        from .devices.timeline import TimelineMaster
+
+        master = TimelineMaster(task.source, cfg.K_a)
+    else:
+        master = ScriptedMaster(list(task.master))
     grasp_end = cfg.grasp_duration
     losses = tuple(f for f in task.faults if f.kind == "link_loss")
 
@@ -237,9 +244,38 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
     L = station.arrays()
     extra = {"transport": {"kind": "zenoh", "connect": connect, "key": key}, "stopped": reason}
     try:
+        if task.source is not None:
+            return _write_timeline_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
         return write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
     finally:
         link.close()
+
+
+def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], task: Any, out_dir: Path,
+                            wall: float, extra: dict[str, Any]) -> dict[str, Any]:
+    """A Sec. V run's outputs from the master's log (the slave's state as reported back)."""
+    from ..io.figures import write_figures
+    from ..io.telemetry import summarize, write_summary
+    from ..sim.experiment import experiment_log_from
+
+    src = task.source
+    mass = src.object_mass
+    log = experiment_log_from(L, station.robot, src, mass)
+    log["solver"] = np.array(task.config.solver)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_log(log, out_dir / "log.npz")
+    summary = summarize(log, src, wall)
+    rtt = L["rtt"][np.isfinite(L["rtt"])]
+    st = station.link.stats.as_dict()
+    summary["link"] = {"round_trip_ms": {"median": float(np.median(rtt)) * 1e3 if rtt.size else None,
+                                         "p99": float(np.percentile(rtt, 99)) * 1e3 if rtt.size else None},
+                       "master": st, "loss": st["lost"] / max(1, st["lost"] + st["received"])}
+    summary.update(extra)
+    summary["figures"] = [str(p) for p in write_figures(log, out_dir, summary)]
+    write_summary(summary, out_dir / "summary.json")
+    summary["_log"] = log
+    summary["_session"] = station
+    return summary
 
 
 def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True,

@@ -34,8 +34,8 @@ from .faults import Fault
 from .phases import Phase
 from .session import TeleopConfig, TeleopSession
 
-__all__ = ["TeleopTask", "is_teleop_task", "load_teleop_task", "run_teleop_task", "summarize_teleop",
-           "summary_lines"]
+__all__ = ["TeleopTask", "from_timeline_task", "is_teleop_task", "load_teleop_task", "run_teleop_task",
+           "summarize_teleop", "summary_lines", "write_teleop_outputs"]
 
 
 @dataclass(frozen=True)
@@ -50,6 +50,17 @@ class TeleopTask:
     master: tuple[dict[str, Any], ...]
     force_band: float
     faults: tuple[Fault, ...] = ()
+    source: Any = None  # the Sec. V task (qpctrl.io.taskfile.Task) this was made from, if any
+
+
+def from_timeline_task(task: Any) -> TeleopTask:
+    """A Sec. V ``[[timeline]]`` task as the stations' task (its timeline plays the operator)."""
+    from ..sim.experiment import teleop_config
+
+    return TeleopTask(path=task.path, name=task.name, description=task.description, model=task.model,
+                      initial_q=task.initial_q, config=teleop_config(task),
+                      duration=task.duration - task.grasp_duration, master=(),
+                      force_band=task.thresholds.force_band, faults=task.faults, source=task)
 
 
 def _probability(r: _Reader, lk: dict[str, Any]) -> float:

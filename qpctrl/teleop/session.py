@@ -25,7 +25,7 @@ from .safety import SafetyLimits
 from .stations import STATUS_NAMES, MasterStation, SensorLimits, SlaveStation, Transition
 
 SLAVE_COLUMNS = ("q_slave", "qdot_slave", "w_slave", "flange_slave", "h_r", "h_r_true", "h_r_des",
-                 "object_slave", "safe_hold", "tick_time")
+                 "object_slave", "safe_hold", "tick_time", "h_a")
 
 __all__ = ["TeleopConfig", "TeleopSession", "Transition"]
 
@@ -205,6 +205,7 @@ class TeleopSession:
         if len(own["t"]) == len(out["t"]):
             for k in SLAVE_COLUMNS:
                 out[k] = own[k]
+            out["command_slave"] = own["command"]
             out["status_slave"] = np.array(STATUS_NAMES)[own["status_slave"]] if len(own["t"]) else \
                 np.array([], dtype=str)
         return out

@@ -490,7 +490,7 @@ class SlaveStation:
                            safe_hold=self.hold, status=status, done_id=self.done_id,
                            echo_seq=echo_seq, echo_t=echo_t,
                            echo_age=self.link.now(t) - echo_rx if echo_seq >= 0 else 0.0,
-                           tick_time=tick_time)
+                           tick_time=tick_time, command=cmd.kind, h_a=tuple(h_a))
         self.link.send(t, state)
         slave.step(dt)
         return state
@@ -598,7 +598,7 @@ class MasterStation:
             "t", "phase", "q_virtual", "q_slave", "q_ghost", "qdot_slave", "w_virtual", "w_slave",
             "w_ghost", "h_r", "h_r_true", "h_r_des", "s3_rate_cmd", "flange_virtual",
             "flange_slave", "object_slave", "status_slave", "safe_hold", "lever", "tick_time",
-            "divergence", "rtt", "twist_cmd")}
+            "divergence", "rtt", "twist_cmd", "command_slave", "h_a")}
 
     # ------------------------------------------------------------------------------------------
 
@@ -847,6 +847,8 @@ class MasterStation:
                                  else pose_from7(np.array(r.object_pose)))
         L["status_slave"].append("NONE" if r is None else STATUS_NAMES[r.status])
         L["safe_hold"].append("NONE" if r is None else r.safe_hold.name)
+        L["command_slave"].append("GRASP" if r is None else r.command.name)
+        L["h_a"].append(np.full(6, np.nan) if r is None else np.array(r.h_a))
         L["tick_time"].append(math.nan if r is None else r.tick_time)
         kv = robot.kinematics(self.q_virtual)
         L["w_virtual"].append(kv.manipulability.copy())
