@@ -11,7 +11,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices,sim,viz,solvers,bench]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices,sim,viz,solvers,bench,net]'
 	touch $(STAMP)
 
 test: $(STAMP)
@@ -23,6 +23,7 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tick.py
 	$(BIN)/python benchmarks/bench_selfmotion.py
+	$(BIN)/python benchmarks/bench_link.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check qpctrl tests benchmarks examples docs
