@@ -42,7 +42,7 @@ from .qp.solvers import available_solvers, make_backend
 from .qp.solving import _DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
-from .robot import JOINTS, DualArm
+from .robot import DualArm
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
            "Tick", "Status", "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
@@ -50,8 +50,6 @@ __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection",
 
 log = logging.getLogger("qpctrl")
 
-# Joints that may be the redundant axis. E1 never takes part in the PA10's self-motion.
-_REDUNDANT_CHOICES = tuple(j for j in JOINTS if j != "E1")
 
 
 class Mode(enum.Enum):
@@ -274,28 +272,46 @@ def _pair(value: object, name: str) -> list[float]:
     return _vector(value, 2, name).tolist()
 
 
-def _joint_index(name: object, arm: int) -> int:
-    """The index (0..6) within arm ``arm`` of a redundant joint given by name or index."""
-    prefix = ("r_", "l_")[arm]
-    accepted = (f"accepted values: {', '.join(_REDUNDANT_CHOICES)} (optionally with the arm prefix "
-                f"{prefix!r}), or a joint index 0..6 other than 3")
+def _joint_index(name: object, arm: int, robot: DualArm) -> int:
+    """The index (0..6) within arm ``arm`` of a redundant joint given by name, index or ``"auto"``.
+
+    A name is the robot's own joint name (``r_S3``, ``right_e0``, ``l_panda_joint3``) or the
+    same without the arm's prefix (``S3``, ``e0``, ``panda_joint3``). ``"auto"`` is the joint with
+    the largest median share ``|n_j| / |n|`` of the self-motion over random configurations
+    (:meth:`DualArm.self_motion_shares`). ``"default"`` is the robot spec's default. A joint that
+    never takes part in the self-motion (median share below 1e-6, like the PA10's E1) is refused.
+    """
+    if name == "default":
+        name = robot.default_redundant_joint[arm]
+    prefix = robot.arm_prefixes[arm]
+    names = robot.arm_joints[arm]
+    shares = robot.self_motion_shares()[arm]
+    short_names = tuple(n[len(prefix):] for n in names)
+    usable = tuple(s for s, sh in zip(short_names, shares, strict=True) if sh >= 1e-6)
+    accepted = (f"accepted values: {', '.join(usable)} (optionally with the arm prefix "
+                f"{prefix!r}), a joint index 0..6 of one with a part in the self-motion, or \"auto\"")
     if isinstance(name, int | np.integer) and not isinstance(name, bool | np.bool_):
-        if not 0 <= int(name) < len(JOINTS):
+        if not 0 <= int(name) < len(names):
             raise InvalidInput(f"redundant_joint of arm {arm + 1}: index {name} is out of range; "
                                f"{accepted}")
-        name = JOINTS[int(name)]
+        j = int(name)
     elif not isinstance(name, str):
         raise InvalidInput(f"redundant_joint of arm {arm + 1} must be a joint name or index, got "
                            f"{name!r}; {accepted}")
-    if name.startswith(prefix):
-        name = name[len(prefix):]
-    if name == "E1":
+    elif name == "auto":
+        return int(np.argmax(shares))
+    else:
+        short = name[len(prefix):] if name.startswith(prefix) and name in names else name
+        if short not in short_names:
+            check_choice(short, usable + ("auto",), f"redundant_joint of arm {arm + 1}")
+        j = short_names.index(short)
+    if shares[j] < 1e-6:
+        who = "the PA10's" if robot.is_pa10 else f"{robot.name}'s"
         raise InvalidInput(
-            f"redundant_joint {prefix}E1 is not allowed: the elbow E1 never takes part in the "
-            "PA10's self-motion (its null-vector component is 0), so it cannot move through the "
-            f"null space; {accepted}")
-    short = check_choice(name, _REDUNDANT_CHOICES, f"redundant_joint of arm {arm + 1}")
-    return JOINTS.index(short)
+            f"redundant_joint {names[j]} is not allowed: {short_names[j]} never takes part in {who} "
+            f"self-motion (its null-vector component is 0 in every sampled configuration), so it "
+            f"cannot move through the null space; {accepted}")
+    return j
 
 
 def _command_limits(robot: DualArm, tips: np.ndarray) -> tuple[float, float, np.ndarray]:
@@ -333,7 +349,10 @@ class Controller:
             solver, or a fault injector wrapping one).
         dt: control period [s].
         redundant_joint: the redundant joint of both arms (``"S3"``, or its index ``2``), or one
-            per arm (``("S3", "S2")``, ``("r_S3", "l_S2")``, ``(2, 1)``). Any joint but E1.
+            per arm (``("S3", "S2")``, ``("r_S3", "l_S2")``, ``(2, 1)``); the robot's own names
+            (``"panda_joint3"``, ``("right_e0", "left_e0")``); ``"auto"`` (the joint with the
+            largest median share of the self-motion); ``"default"``: the robot spec's default
+            (the PA10's S3). Any joint that takes part in the self-motion (not the PA10's E1).
         grasp: the grasp; default :func:`qpctrl.cooperative.nominal_grasp`.
         params: every gain and setting as one :class:`~qpctrl.params.ControllerParams`; the
             keyword arguments below override its fields (``kp``, ``kf``, ``internal_force``,
@@ -349,7 +368,7 @@ class Controller:
     """
 
     def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float = 0.001,
-                 redundant_joint: object = "S3", grasp: Grasp | None = None, *,
+                 redundant_joint: object = "default", grasp: Grasp | None = None, *,
                  params: ControllerParams | None = None, qp_path: str = "fast",
                  failure_dir: str | Path | None = None, direct_solve: bool = True,
                  **settings: Any) -> None:
@@ -370,7 +389,7 @@ class Controller:
             if len(joints) != 2:
                 raise InvalidInput("redundant_joint must be one joint name or one per arm "
                                    f"(a pair), got {redundant_joint!r}")
-        self.joint_index = (_joint_index(joints[0], 0), _joint_index(joints[1], 1))
+        self.joint_index = (_joint_index(joints[0], 0, robot), _joint_index(joints[1], 1, robot))
         self.redundant_joints = tuple(robot.joint_names[7 * a + j]
                                       for a, j in enumerate(self.joint_index))
         self.qp_path = qp_path

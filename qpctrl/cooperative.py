@@ -210,6 +210,13 @@ def internal_wrench_in_object(tip_wrenches: np.ndarray, world_R_object: np.ndarr
 
 
 def nominal_grasp(robot: DualArm) -> Grasp:
-    """The grasp of the scene's nominal configuration: sticks to the object centre, x_a = +y."""
-    kin = robot.kinematics(np.array(DUAL_SCENE.nominal_q))
-    return Grasp.from_object_pose(kin.world_T_hand, nominal_object_pose())
+    """The grasp of the robot's nominal configuration: sticks to the object centre.
+
+    The configuration and object pose come from the robot's spec (``[scene]``); the PA10 pair's
+    are :data:`qpctrl.description.DUAL_SCENE` (x_a = world +y).
+    """
+    q = robot.nominal_q if robot.nominal_q is not None else np.array(DUAL_SCENE.nominal_q)
+    T = robot.world_T_object if robot.world_T_object is not None else nominal_object_pose()
+    kin = robot.kinematics(np.array(q))
+    mass = robot.object_mass if robot.object_mass is not None else OBJECT.mass
+    return Grasp.from_object_pose(kin.world_T_hand, T, mass)

@@ -39,10 +39,11 @@ FRAMES = ("flange", "ft_frame", "hand")
 
 def known_models() -> list[str]:
     """Names of the dual-arm robots shipped under models/: folders holding a spec ``<name>.toml``
-    (or, as before specs, a dual-arm ``<name>.urdf``)."""
+    (or, as before specs, a dual-arm ``<name>.urdf``); the generated PA10 pair first."""
     root = models_dir()
-    return sorted(p.name for p in root.iterdir() if (p / f"{p.name}.toml").is_file()
-                  or ((p / f"{p.name}.urdf").is_file() and _is_dual(p / f"{p.name}.urdf")))
+    names = sorted(p.name for p in root.iterdir() if (p / f"{p.name}.toml").is_file()
+                   or ((p / f"{p.name}.urdf").is_file() and _is_dual(p / f"{p.name}.urdf")))
+    return sorted(names, key=lambda n: n != "dual_pa10")
 
 
 def _is_dual(path: Path) -> bool:
@@ -62,7 +63,7 @@ def load_robot(name_or_path: str | Path) -> DualArm:
             a spec naming a missing joint or frame, or a model that is not two redundant arms.
     """
     if not isinstance(name_or_path, str | Path) or not str(name_or_path):
-        raise ModelError(f"load_robot takes a robot name ({', '.join(known_models())}) or a path "
+        raise ModelError(f"load_robot takes a model name ({', '.join(known_models())}) or a path "
                          f"to a spec .toml or a .urdf file, got {name_or_path!r}")
     candidate = Path(name_or_path)
     if candidate.suffix.lower() == ".toml":
@@ -78,6 +79,16 @@ def load_robot(name_or_path: str | Path) -> DualArm:
         raise ModelError(f"unknown robot model {name!r}; known models: {', '.join(known_models())} "
                          "(or pass a path to a spec .toml or a .urdf file)")
     return DualArm(path)
+
+
+def _name_prefix(names: tuple[str, ...]) -> str:
+    """The common prefix of an arm's joint names up to its last ``_`` (``r_``, ``right_``), or ''."""
+    common = names[0]
+    for n in names[1:]:
+        while not n.startswith(common):
+            common = common[:-1]
+    cut = common.rfind("_")
+    return common[:cut + 1] if cut >= 0 else ""
 
 
 def skew(r: np.ndarray) -> np.ndarray:
@@ -272,6 +283,12 @@ class DualArm:
                                  "other robot with a spec: models/<name>/<name>.toml)")
         self._setup(model, where)
         self.arm_joints = (self.joint_names[:7], self.joint_names[7:])
+        # the part of each arm's joint names that tells the arms apart (r_, right_)
+        self.arm_prefixes = tuple(spec.arms[a].prefix if spec is not None and spec.two_copies
+                                  else _name_prefix(self.arm_joints[a]) for a in range(2))
+        self._shares: np.ndarray | None = None
+        # the PA10's named singular families (SingularFamily) apply to the PA10 naming only
+        self.is_pa10 = self.joint_names == tuple(p + j for p in PREFIXES for j in JOINTS)
         if spec is not None:
             self.default_redundant_joint = tuple(a.redundant_joint for a in spec.arms)
             self.manipulability_threshold = spec.manipulability_threshold
@@ -297,6 +314,27 @@ class DualArm:
             self.world_T_object = T
             self.object_size = np.array([OBJECT.length, OBJECT.width, OBJECT.height])
             self.object_mass = OBJECT.mass
+
+    def self_motion_shares(self, samples: int = 200, seed: int = 0) -> np.ndarray:
+        """Median share ``|n_j| / |n|`` of each joint in each arm's self-motion, (2, 7).
+
+        Over ``samples`` configurations drawn uniformly inside the limits (seeded, so the answer
+        is the same every time; computed once and cached for the defaults). A joint whose median
+        share is ~0 never takes part in the self-motion (the PA10's E1) and cannot be the
+        redundant joint; ``redundant_joint="auto"`` picks the largest.
+        """
+        if self._shares is not None and (samples, seed) == (200, 0):
+            return self._shares
+        rng = np.random.default_rng(seed)
+        out = np.empty((samples, 2, 7))
+        for i in range(samples):
+            c = self.null_vectors(rng.uniform(self.lower, self.upper))
+            out[i] = np.abs(c)
+        shares = np.median(out, axis=0)
+        shares.flags.writeable = False
+        if (samples, seed) == (200, 0):
+            self._shares = shares
+        return shares
 
     def _setup(self, model: pin.Model, where: str) -> None:
         self._model = model

@@ -142,7 +142,7 @@ def test_classifier_distance_grows_away_from_the_family(robot) -> None:
 
 
 def test_unknown_model_lists_known_names() -> None:
-    with pytest.raises(qpctrl.ModelError, match="known models: .*dual_pa10"):
+    with pytest.raises(qpctrl.ModelError, match="known models: dual_pa10"):
         qpctrl.load_robot("pa11")
 
 
