@@ -31,7 +31,8 @@ import numpy as np
 
 from ._validate import check_choice
 
-__all__ = ["spec_dual", "ArmParameters", "ToolParameters", "SceneParameters", "SimParameters", "PA10", "PA10_MHI",
+__all__ = ["spec_dual",
+           "ArmParameters", "ToolParameters", "SceneParameters", "SimParameters", "PA10", "PA10_MHI",
            "ARM_VARIANTS", "arm_parameters", "TOOL", "DUAL_SCENE", "SIM", "dh_transform",
            "dh_flange_pose", "write_models", "mjcf_dual_scene"]
 

@@ -29,7 +29,7 @@ from ._validate import as_finite_array, check_choice
 from .errors import InvalidInput, ModelError
 from .spec import RobotSpec, build_model, load_spec
 
-__all__ = ["DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
+__all__ = ["ArmSingularity", "DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
            "known_models", "skew", "point_transform"]
 
 JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
@@ -144,6 +144,40 @@ class SingularityReport:
     distance: float
     distances: dict[SingularFamily, float]
     manipulability: float
+
+
+@dataclass(frozen=True)
+class ArmSingularity:
+    """How near one arm is to a singularity, for any 7-joint arm (no named families needed).
+
+    Attributes:
+        arm: 0 for arm 1 (right), 1 for arm 2 (left).
+        manipulability: w = sqrt(det(J J^T)) [m, rad] (point- and axes-invariant).
+        gradient: (7,) exact dw/dq [m per rad] (the motion-cross-product formula).
+        null_vector: (7,) unit self-motion direction, signed so that the redundant joint's
+            component is >= 0 (moving along it turns the redundant joint forwards).
+        sigma_min: smallest singular value of the flange Jacobian (world axes) [m/s or rad/s
+            per rad/s]; it depends on the reference point, unlike w.
+        weakest_direction: (6,) unit task-space twist direction ``[v; omega]`` (world axes, at
+            the flange) the arm can least produce: the left singular vector of sigma_min.
+        redundant_joint: index (0..6) of the redundant joint within the arm.
+        redundant_share: ``|n_j|`` of the unit null vector (0: the joint has no authority).
+        dw_dredundant: ``(n . grad w) / n_j`` [m per rad]: the change of w per radian of the
+            redundant joint when it drives the self-motion (0 when ``n_j`` is 0).
+        raises_w: whether turning the redundant joint forwards along the self-motion raises w
+            (the sign of ``n . grad w`` with n signed as above).
+    """
+
+    arm: int
+    manipulability: float
+    gradient: np.ndarray
+    null_vector: np.ndarray
+    sigma_min: float
+    weakest_direction: np.ndarray
+    redundant_joint: int
+    redundant_share: float
+    dw_dredundant: float
+    raises_w: bool
 
 
 def _wrap(angle: float) -> float:
@@ -477,13 +511,16 @@ class DualArm:
     def skeleton_points(self, q: object) -> np.ndarray:
         """Points along each arm for capsule models, (2, 6, 3) [m], world.
 
-        Base, shoulder centre (S1/S2/S3), elbow (E1), wrist centre (E2/W1/W2), flange, hand.
+        The origins of joints 1, 2, 4 and 6 (the PA10's base, shoulder centre S1/S2/S3, elbow E1,
+        wrist centre E2/W1/W2), then the flange and the hand. For another arm these are its
+        joints of the same index, which may not be where its links bend.
         """
         s = self.kinematics(q)
         out = np.empty((2, 6, 3))
-        for a, p in enumerate(PREFIXES):
-            for k, joint in enumerate(("S1", "S2", "E1", "W1")):
-                out[a, k] = self._data.oMi[self._model.getJointId(p + joint)].translation
+        for a in range(2):
+            for k, jj in enumerate((0, 1, 3, 5)):
+                joint = self.arm_joints[a][jj]
+                out[a, k] = self._data.oMi[self._model.getJointId(joint)].translation
             out[a, 4] = s.world_T_flange[a, :3, 3]
             out[a, 5] = s.world_T_hand[a, :3, 3]
         return out
@@ -516,7 +553,14 @@ class DualArm:
         return np.stack([cofactor_null_vector(s.J_spatial[a]) for a in range(2)])
 
     def singularity(self, q: object) -> tuple[SingularityReport, SingularityReport]:
-        """Classify each arm against the singular families A, B+-, C+-, D (docs/theory.md 4)."""
+        """Classify each arm against the PA10's singular families A, B+-, C+-, D (theory.md 4).
+
+        A PA10 extra: other robots raise :class:`InvalidInput`; use :meth:`singularity_report`,
+        which works for any arm.
+        """
+        if not self.is_pa10:
+            raise InvalidInput(f"singularity() classifies the PA10's named singular families; "
+                               f"{self.name!r} is not a PA10 pair: use singularity_report(q)")
         qv = self.check_q(q)
         w = self.manipulability(qv)
         reports = []
@@ -525,6 +569,47 @@ class DualArm:
             fam = min(dist, key=dist.__getitem__)
             reports.append(SingularityReport(a, fam, dist[fam], dist, float(w[a])))
         return reports[0], reports[1]
+
+    def singularity_report(self, q: object, redundant_joint: object = (2, 2)
+                           ) -> tuple[ArmSingularity, ArmSingularity]:
+        """w, its exact gradient, the null vector, sigma_min and its direction, per arm.
+
+        Args:
+            q: (14,) [rad].
+            redundant_joint: the redundant joint's index within each arm, one int or a pair
+                (default 2, the third joint: the PA10's S3, the Panda's joint 3, the Baxter's e0).
+        """
+        qv = self.check_q(q)
+        pair = (redundant_joint, redundant_joint) if isinstance(redundant_joint, int) \
+            else tuple(redundant_joint) if isinstance(redundant_joint, tuple | list) else ()
+        if len(pair) != 2 or not all(isinstance(j, int) and not isinstance(j, bool) and 0 <= j < 7
+                                     for j in pair):
+            raise InvalidInput(f"redundant_joint must be an index 0..6 or a pair of them, got "
+                               f"{redundant_joint!r}")
+        s = self.kinematics(qv)
+        w = s.manipulability.copy()
+        J_flange = np.stack([point_transform(s.world_T_flange[a, :3, 3] - s.world_T_hand[a, :3, 3])
+                             @ s.J_hand[a] for a in range(2)])
+        Js = s.J_spatial.copy()
+        out = []
+        for a in range(2):
+            grad = manipulability_gradient(Js[a])
+            c = cofactor_null_vector(Js[a])
+            norm = float(np.linalg.norm(c))
+            n = c / norm if norm > 0.0 else c
+            j = int(pair[a])
+            if n[j] < 0.0:
+                n = -n
+            U, sig, _ = np.linalg.svd(J_flange[a])
+            nj = float(n[j])
+            slope = float(n @ grad)
+            out.append(ArmSingularity(arm=a, manipulability=float(w[a]), gradient=grad,
+                                      null_vector=n, sigma_min=float(sig[-1]),
+                                      weakest_direction=U[:, -1].copy(), redundant_joint=j,
+                                      redundant_share=abs(nj),
+                                      dw_dredundant=slope / nj if nj > 1e-12 else 0.0,
+                                      raises_w=slope > 0.0))
+        return out[0], out[1]
 
     def arm_slice(self, arm: int) -> slice:
         """Slice of ``q`` holding arm ``arm`` (0 or 1)."""

@@ -231,7 +231,8 @@ def load_spec(path: str | Path) -> RobotSpec:
     _unknown(path, "", raw, _TOP_KEYS)
     arms_raw = raw.get("arms")
     if not isinstance(arms_raw, list) or len(arms_raw) != 2:
-        found = "nothing" if arms_raw is None else f"{len(arms_raw) if isinstance(arms_raw, list) else arms_raw!r}"
+        found = "nothing" if arms_raw is None else \
+            f"{len(arms_raw)} tables" if isinstance(arms_raw, list) else repr(arms_raw)
         raise _err(path, "arms", f"expected two [[arms]] tables (arm 1 = right, arm 2 = left), found {found}")
     arms = (_arm(path, 0, arms_raw[0]), _arm(path, 1, arms_raw[1]))
     same_file = arms[0].model == arms[1].model
@@ -374,7 +375,8 @@ def dual_urdf_text(spec: RobotSpec) -> tuple[str, list[Path]]:
             raise _err(spec.path, f"arms[{k}].model", f"{str(file)!r}: {err}") from err
         for el in copy:
             if el.tag in ("link", "joint", "material"):
-                if el.tag == "material" and any(m.get("name") == el.get("name") for m in out.iter("material")):
+                known = {m.get("name") for m in out.iter("material")}
+                if el.tag == "material" and el.get("name") in known:
                     continue
                 out.append(el)
         joint = ET.fromstring(f'<joint name="{arm.prefix}world_joint" type="fixed">'

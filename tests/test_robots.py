@@ -1,0 +1,163 @@
+"""Every shipped robot spec: the compiled tick against the closed form, the exact gradient of w
+against central differences, the general singularity report, the nominal grasp.
+
+The Panda and Baxter models come from the ``robots`` extra (example-robot-data); without it their
+cases are skipped, the PA10 pair always runs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import qpctrl
+from qpctrl.closed_form import fast_dual_arm_law
+from qpctrl.cooperative import cooperative_kinematics
+from qpctrl.spec import package_roots
+
+H = 1e-6  # central-difference step [rad]
+HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())
+needs_erd = pytest.mark.skipif(not HAVE_ERD, reason="needs the robots extra (example-robot-data)")
+ROBOTS = ["dual_pa10", pytest.param("dual_panda", marks=needs_erd),
+          pytest.param("baxter", marks=needs_erd)]
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def any_robot(request) -> qpctrl.DualArm:
+    return qpctrl.load_robot(request.param)
+
+
+def _near_grasp(robot: qpctrl.DualArm, n: int, seed: int, spread: float = 0.35) -> list[np.ndarray]:
+    """n configurations within +-spread [rad] of the nominal grasp, inside the limits (0.05 rad
+    margin), both arms with w >= 60 % of the robot's threshold (not near-singular)."""
+    rng = np.random.default_rng(seed)
+    out: list[np.ndarray] = []
+    while len(out) < n:
+        q = robot.nominal_q + rng.uniform(-spread, spread, 14)
+        if robot.within_limits(q, 0.05) and np.all(robot.manipulability(q)
+                                                   >= 0.6 * robot.manipulability_threshold):
+            out.append(q)
+    return out
+
+
+def test_redundancy_tick_matches_closed_form_on_1000_configurations(any_robot) -> None:
+    """Both modes alternately; each case asserts first that no bound is active."""
+    robot = any_robot
+    ctrl = qpctrl.Controller(robot)
+    j = ctrl.joint_index
+    assert j[0] == j[1]  # fast_dual_arm_law takes one index for both arms
+    rng = np.random.default_rng(1)
+    worst = {qpctrl.Mode.COOPERATIVE: 0.0, qpctrl.Mode.REDUNDANCY: 0.0}
+    checked = 0
+    for k, q in enumerate(_near_grasp(robot, 1200, 0)):
+        if checked == 1000:
+            break
+        mode = qpctrl.Mode.REDUNDANCY if k % 2 else qpctrl.Mode.COOPERATIVE
+        red = mode is qpctrl.Mode.REDUNDANCY
+        v = rng.normal(0.0, 0.03, 6)
+        rates = rng.uniform(-0.15, 0.15, 2)
+        J_tip = cooperative_kinematics(robot.kinematics(q), ctrl.grasp).J_tip
+        ref = fast_dual_arm_law(J_tip, np.zeros(6) if red else v, np.zeros(6), rates, j[0], red)
+        lb = np.maximum(-robot.velocity_limit, (robot.lower - q) * 0.5 / ctrl.dt)
+        ub = np.minimum(robot.velocity_limit, (robot.upper - q) * 0.5 / ctrl.dt)
+        if not (np.all(ref > lb + 1e-3) and np.all(ref < ub - 1e-3)):
+            continue  # a bound would be active: the closed form is not the reference there
+        ctrl.reset(keep_warm_start=True)
+        tick = ctrl.step(q, qpctrl.Command(mode, v, rates))
+        assert tick.status is qpctrl.Status.OK, tick.message
+        assert tick.solver.path == "direct"
+        if red:
+            assert tick.qdot[j[0]] == pytest.approx(rates[0], abs=1e-9)
+        worst[mode] = max(worst[mode], float(np.max(np.abs(tick.qdot - ref))))
+        checked += 1
+    assert checked == 1000
+    assert max(worst.values()) <= 1e-9, worst
+
+
+def test_manipulability_gradient_matches_central_differences(any_robot) -> None:
+    robot = any_robot
+    worst, worst_col = 0.0, None
+    for q in _near_grasp(robot, 60, 2, spread=0.8):
+        g = robot.manipulability_gradient(q)
+        for k in range(14):
+            e = np.zeros(14)
+            e[k] = H
+            fd = (robot.manipulability(q + e) - robot.manipulability(q - e))[k // 7] / (2 * H)
+            err = abs(fd - g[k // 7, k % 7])
+            if err > worst:
+                worst, worst_col = err, robot.joint_names[k]
+    assert worst < 1e-7, f"worst column {worst_col}: {worst:.2e}"
+
+
+def test_singularity_report(any_robot) -> None:
+    """The null vector is a unit self-motion, sigma_min bounds every direction, and the sign of
+    n . grad w says which way w goes when the redundant joint drives the self-motion (checked by
+    stepping q along n and measuring w)."""
+    robot = any_robot
+    rng = np.random.default_rng(3)
+    for q in _near_grasp(robot, 30, 4, spread=0.8):
+        reports = robot.singularity_report(q, redundant_joint=2)
+        J = robot.jacobians(q, "flange")
+        for a, rep in enumerate(reports):
+            assert rep.arm == a
+            assert rep.manipulability == pytest.approx(robot.manipulability(q)[a], rel=1e-12)
+            assert np.linalg.norm(rep.null_vector) == pytest.approx(1.0, abs=1e-12)
+            assert np.abs(J[a] @ rep.null_vector).max() < 1e-10
+            assert rep.null_vector[2] >= 0.0
+            # sigma_min: ||J^T u|| = sigma_min along u, and no unit direction does worse
+            u = rep.weakest_direction
+            assert np.linalg.norm(J[a].T @ u) == pytest.approx(rep.sigma_min, abs=1e-10)
+            d = rng.normal(size=(200, 6))
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            assert np.min(np.linalg.norm(d @ J[a], axis=1)) >= rep.sigma_min - 1e-12
+            # the redundant joint's self-motion: a small step along +n (joint 3 forwards)
+            step = 1e-5
+            dq = np.zeros(14)
+            dq[robot.arm_slice(a)] = step * rep.null_vector
+            dw = (robot.manipulability(q + dq) - robot.manipulability(q - dq))[a] / (2 * step)
+            if abs(dw) > 1e-6:
+                assert rep.raises_w is bool(dw > 0.0)
+                assert rep.dw_dredundant * rep.null_vector[2] == pytest.approx(dw, rel=1e-4)
+
+
+def test_nominal_grasp_is_comfortable_and_holds_the_object(any_robot) -> None:
+    """The spec's grasp: within the limits, w above the threshold, the hands at the object's end
+    faces (object_size x apart, along x_a), the sticks meeting at the object centre."""
+    robot = any_robot
+    q = robot.nominal_q
+    assert robot.within_limits(q)
+    assert np.all(robot.manipulability(q) > robot.manipulability_threshold)
+    hands = robot.frame_poses(q, "hand")[:, :3, 3]
+    T = robot.world_T_object
+    gap = T[:3, :3].T @ (hands[1] - hands[0])  # in the object frame
+    np.testing.assert_allclose(gap, [robot.object_size[0], 0.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose((hands[0] + hands[1]) / 2, T[:3, 3], atol=1e-5)
+
+
+def test_pa10_families_are_a_pa10_extra() -> None:
+    if not HAVE_ERD:
+        pytest.skip("needs the robots extra (example-robot-data)")
+    panda = qpctrl.load_robot("dual_panda")
+    with pytest.raises(qpctrl.InvalidInput, match="singularity_report"):
+        panda.singularity(panda.nominal_q)
+
+
+@needs_erd
+def test_redundant_joint_by_own_name_index_and_auto() -> None:
+    baxter = qpctrl.load_robot("baxter")
+    by_name = qpctrl.Controller(baxter, redundant_joint=("right_e0", "left_e0"))
+    by_short = qpctrl.Controller(baxter, redundant_joint="e0")
+    by_index = qpctrl.Controller(baxter, redundant_joint=2)
+    assert by_name.redundant_joints == by_short.redundant_joints == by_index.redundant_joints \
+        == ("right_e0", "left_e0")
+    auto = qpctrl.Controller(baxter, redundant_joint="auto")
+    shares = baxter.self_motion_shares()
+    assert auto.joint_index == tuple(int(np.argmax(shares[a])) for a in range(2))
+    with pytest.raises(qpctrl.InvalidInput, match="accepted values: s0, s1, e0"):
+        qpctrl.Controller(baxter, redundant_joint="S3")
+
+
+def test_pa10_elbow_never_in_the_self_motion(robot) -> None:
+    """The shares table finds the PA10's E1 structurally out of the self-motion (theory.md 6)."""
+    shares = robot.self_motion_shares()
+    assert np.all(shares[:, 3] < 1e-9) and np.all(np.delete(shares, 3, axis=1) > 0.05)
