@@ -67,7 +67,7 @@ def test_arm_object_distance_matches_brute_force(robot, geometry) -> None:
     for q in _configurations(robot, 6, 0):
         d = geometry.distances(q)
         poses = geometry.body_poses(q)
-        for k, (a, b, kind) in enumerate(geometry.pair_names):
+        for k, (a, _b, kind) in enumerate(geometry.pair_names):
             if kind != "arm-object" or d[k] <= 1e-3:
                 continue
             shape = geometry.shape(a)
