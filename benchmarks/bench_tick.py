@@ -53,7 +53,7 @@ def _time(fn, ticks: int, warmup: int = 200) -> np.ndarray:
 def _trajectory(robot, n: int) -> np.ndarray:
     """Configurations visited by n redundancy ticks from the nominal grasp (a real loop's input)."""
     ctrl = qpctrl.Controller(robot)
-    q = np.array(DUAL_SCENE.nominal_q)
+    q = np.array(robot.nominal_q if robot.nominal_q is not None else DUAL_SCENE.nominal_q)
     qs = np.empty((n, 14))
     for i in range(n):
         qs[i] = q
@@ -74,8 +74,37 @@ def _cycle(qs: np.ndarray):
     return nxt
 
 
-def bench(ticks: int, repeat: int = 1) -> dict:
+ROBOT_ROWS = ("dual_panda", "baxter")  # the shipped specs beside the PA10 pair (robots extra)
+
+
+def _robot_rows(name: str, ticks: int) -> dict[str, np.ndarray]:
+    """The default tick and the fast closed form for one robot spec, near its nominal grasp."""
+    try:
+        robot = qpctrl.load_robot(name)
+    except qpctrl.ModelError:  # the robots extra is not installed: NaN rows
+        nan = np.full(ticks, np.nan)
+        return {f"robot {name}: {DEFAULT}, full tick": nan,
+                f"robot {name}: closed form, fast numpy, with kinematics": nan}
+    ctrl = qpctrl.Controller(robot)
+    grasp, kin_state, j = ctrl.grasp, robot.new_state(), ctrl.joint_index[0]
+    nxt = _cycle(_trajectory(robot, 2000))
+    rates, zero6 = np.array([0.1, -0.1]), np.zeros(6)
+    cmd = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1))
+
+    def cf():
+        k = robot.kinematics(nxt(), out=kin_state, validate=False)
+        Jt = stick_tip_jacobians(k.world_T_hand, k.J_hand, grasp.sticks)
+        return fast_dual_arm_law(Jt, zero6, zero6, rates, j, True)
+
+    return {f"robot {name}: {DEFAULT}, full tick": _time(lambda: ctrl.step(nxt(), cmd), ticks),
+            f"robot {name}: closed form, fast numpy, with kinematics": _time(cf, ticks)}
+
+
+def bench(ticks: int, repeat: int = 1, robots: tuple[str, ...] = ROBOT_ROWS) -> dict:
     runs = [_bench_rows(ticks) for _ in range(max(repeat, 1))]
+    for run in runs:
+        for name in robots:
+            run.update(_robot_rows(name, ticks))
     rows = {k: np.concatenate([r[k] for r in runs]) for k in runs[0]}
     ref = "closed form, fast numpy, with kinematics"
     default = f"{DEFAULT}, full tick"
@@ -262,9 +291,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="run all rows this many times; statistics over all samples")
     parser.add_argument("--json", type=Path, default=ROOT / "out" / "bench" / "results.json",
                         help="where to write the results (default out/bench/results.json)")
+    parser.add_argument("--robot", action="append", default=None, metavar="NAME",
+                        help="add the per-robot rows of this spec (repeatable; default: "
+                             f"{', '.join(ROBOT_ROWS)}; 'none' for the PA10 rows only)")
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore")
-    res = bench(args.ticks, args.repeat)
+    robots = ROBOT_ROWS if args.robot is None else tuple(r for r in args.robot if r != "none")
+    res = bench(args.ticks, args.repeat, robots)
     ref = res["results"][res["reference"]]["median_us"]
     width = max(len(k) for k in res["results"])
     print(f"| {'path'.ljust(width)} | median [us] | p99 [us] | / fast closed form |")
