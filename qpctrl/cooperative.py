@@ -215,6 +215,13 @@ def nominal_grasp(robot: DualArm) -> Grasp:
     The configuration and object pose come from the robot's spec (``[scene]``); the PA10 pair's
     are :data:`qpctrl.description.DUAL_SCENE` (x_a = world +y).
     """
+    if robot.nominal_q is None or robot.world_T_object is None:
+        if not robot.is_pa10:
+            from .errors import InvalidInput
+
+            raise InvalidInput(f"robot {robot.name!r} has no nominal grasp: its spec's [scene] needs "
+                               "object_pose and nominal_q (models/find_spec_grasp.py finds one), or "
+                               "pass grasp=Grasp.from_object_pose(...)")
     q = robot.nominal_q if robot.nominal_q is not None else np.array(DUAL_SCENE.nominal_q)
     T = robot.world_T_object if robot.world_T_object is not None else nominal_object_pose()
     kin = robot.kinematics(np.array(q))

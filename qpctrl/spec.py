@@ -356,13 +356,13 @@ def dual_urdf_text(spec: RobotSpec) -> tuple[str, list[Path]]:
     """The URDF text of both arms and the model files it came from.
 
     One model file for both arms: that file's text. Prefixed copies: one ``<robot>`` with a
-    ``world`` link and each prefixed copy fixed to it at the arm's ``base_pose``.
+    ``qpctrl_world`` link and each prefixed copy fixed to it at the arm's ``base_pose``.
     """
     files = [resolve_model_path(spec.path, a.model, f"arms[{k}].model") for k, a in enumerate(spec.arms)]
     if not spec.two_copies:
         return files[0].read_text(), files[:1]
     out = ET.Element("robot", {"name": spec.name})
-    ET.SubElement(out, "link", {"name": "world"})
+    ET.SubElement(out, "link", {"name": "qpctrl_world"})
     for k, (arm, file) in enumerate(zip(spec.arms, files, strict=True)):
         try:
             src = ET.fromstring(file.read_text())
@@ -379,8 +379,8 @@ def dual_urdf_text(spec: RobotSpec) -> tuple[str, list[Path]]:
                 if el.tag == "material" and el.get("name") in known:
                     continue
                 out.append(el)
-        joint = ET.fromstring(f'<joint name="{arm.prefix}world_joint" type="fixed">'
-                              f'{_origin(arm.base_pose)}<parent link="world"/>'
+        joint = ET.fromstring(f'<joint name="{arm.prefix}qpctrl_mount" type="fixed">'
+                              f'{_origin(arm.base_pose)}<parent link="qpctrl_world"/>'
                               f'<child link="{root}"/></joint>')
         out.append(joint)
     return ET.tostring(out, encoding="unicode"), files
