@@ -161,3 +161,32 @@ def test_pa10_elbow_never_in_the_self_motion(robot) -> None:
     """The shares table finds the PA10's E1 structurally out of the self-motion (theory.md 6)."""
     shares = robot.self_motion_shares()
     assert np.all(shares[:, 3] < 1e-9) and np.all(np.delete(shares, 3, axis=1) > 0.05)
+
+
+def _mdh(alpha: float, a: float, d: float, theta: float) -> np.ndarray:
+    """Craig's modified DH step: RotX(alpha) TransX(a) RotZ(theta) TransZ(d)."""
+    ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
+    return np.array([[ct, -st, 0.0, a], [st * ca, ct * ca, -sa, -d * sa],
+                     [st * sa, ct * sa, ca, d * ca], [0.0, 0.0, 0.0, 1.0]])
+
+
+@needs_erd
+def test_panda_flanges_match_frankas_published_dh_table() -> None:
+    """Both prefixed copies against Franka's modified-DH parameters (a, d, alpha per joint, the
+    flange 0.107 m beyond joint 7), each composed with its spec base pose: an independent check
+    of the URDF copy, the prefixes and the base poses."""
+    robot = qpctrl.load_robot("dual_panda")
+    a = (0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088)
+    d = (0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0)
+    alpha = (0.0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        q = rng.uniform(robot.lower, robot.upper)
+        flanges = robot.flange_poses(q)
+        for arm in range(2):
+            T = robot.base_poses[arm].copy()
+            for k in range(7):
+                T = T @ _mdh(alpha[k], a[k], d[k], q[7 * arm + k])
+            T = T @ _mdh(0.0, 0.0, 0.107, 0.0)
+            np.testing.assert_allclose(flanges[arm], T, atol=1e-12)
+    np.testing.assert_allclose(robot.base_poses[:, :3, 3], [[0.0, -0.35, 0.0], [0.0, 0.35, 0.0]])
