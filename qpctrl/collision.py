@@ -154,7 +154,7 @@ class CollisionGeometry:
             obj.geometry.computeLocalAABB()
             centres.append(np.array(obj.geometry.aabb_center))
             radii.append(float(obj.geometry.aabb_radius))
-        if self._box is not None:
+        if self.object_size is not None:
             centres.append(np.zeros(3))
             radii.append(float(np.linalg.norm(self.object_size) / 2))
         self._centres, self._radii = np.array(centres), np.array(radii)

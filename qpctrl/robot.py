@@ -27,7 +27,7 @@ import pinocchio as pin
 from ._paths import models_dir
 from ._validate import as_finite_array, check_choice
 from .errors import InvalidInput, ModelError
-from .spec import RobotSpec, build_model, load_spec
+from .spec import BuiltModel, RobotSpec, build_model, load_spec
 
 __all__ = ["ArmSingularity", "DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
            "known_models", "skew", "point_transform"]
@@ -279,6 +279,7 @@ class DualArm:
 
     def __init__(self, urdf_path: str | Path | None = None, *, spec: RobotSpec | None = None) -> None:
         self.spec = spec
+        self._built: BuiltModel | None = None
         if spec is not None:
             built = build_model(spec)
             model = built.model
@@ -307,7 +308,6 @@ class DualArm:
             self.path = path
             self.name = path.stem
             self.urdf_text, self.package_dirs = path.read_text(), [str(path.parent)]
-            self._built = None
             where = f"robot model {str(path)!r}"
             self.joint_names = tuple(p + j for p in PREFIXES for j in JOINTS)
             missing = [n for n in self.joint_names if not model.existJointName(n)]
