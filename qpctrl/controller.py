@@ -36,13 +36,14 @@ from .errors import InvalidInput
 from .params import RELATIVE_MODES, ControllerParams
 from .qp import kernel
 from .qp.build import build_problem, problem_for
+from .qp.collision_limit import CollisionAvoidance
 from .qp.limits import JointLimits
 from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import available_solvers, make_backend
 from .qp.solving import _DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
-from .robot import DualArm
+from .robot import DualArm, cofactor_null_vector
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
            "Tick", "Status", "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
@@ -205,8 +206,6 @@ class Tick:
 
 
 
-_DEL_COLS = np.array([[c for c in range(7) if c != k] for k in range(7)])
-_COF_SIGN = np.array([(-1.0) ** k for k in range(7)])
 
 
 def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
@@ -225,8 +224,7 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
     """
     if J_tip.shape == (6, 14):
         J_tip = np.stack([J_tip[:, :7], J_tip[:, 7:]])
-    minors = J_tip[:, :, _DEL_COLS].transpose(0, 2, 1, 3)  # (2, 7, 6, 6)
-    c = np.linalg.det(minors) * _COF_SIGN
+    c = np.stack([cofactor_null_vector(J_tip[a]) for a in range(2)])
     norm = np.sqrt(np.einsum("ak,ak->a", c, c))
     out = []
     for a in range(2):
@@ -347,7 +345,7 @@ class Controller:
         solver: a name from :func:`qpctrl.available_solvers` (``daqp``: native hierarchy), or
             a back-end object with ``solve(problem) -> SolveResult`` and ``reset()`` (a custom
             solver, or a fault injector wrapping one).
-        dt: control period [s].
+        dt: control period [s]; default ``params.dt`` (0.001 without params).
         redundant_joint: the redundant joint of both arms (``"S3"``, or its index ``2``), or one
             per arm (``("S3", "S2")``, ``("r_S3", "l_S2")``, ``(2, 1)``); the robot's own names
             (``"panda_joint3"``, ``("right_e0", "left_e0")``); ``"auto"`` (the joint with the
@@ -365,13 +363,16 @@ class Controller:
             (:func:`qpctrl.qp.kernel.solve_direct`: exact whenever level 1 can be met within the
             bounds and the arms are not singular; the back-end solves every other tick). False:
             always the back-end.
+        collision: arm–arm collision avoidance rows at level 0 (velocity dampers between the
+            arms' capsules): True for :class:`~qpctrl.qp.collision_limit.CollisionAvoidance`'s
+            defaults (2 cm minimum gap, rows within 10 cm), or one configured; False: none.
     """
 
-    def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float = 0.001,
+    def __init__(self, robot: DualArm, solver: Any = "daqp", dt: float | None = None,
                  redundant_joint: object = "default", grasp: Grasp | None = None, *,
                  params: ControllerParams | None = None, qp_path: str = "fast",
                  failure_dir: str | Path | None = None, direct_solve: bool = True,
-                 **settings: Any) -> None:
+                 collision: bool | CollisionAvoidance = False, **settings: Any) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm (from qpctrl.load_robot), got "
                                f"{type(robot).__name__}")
@@ -379,9 +380,11 @@ class Controller:
             raise InvalidInput(f"params must be a qpctrl.ControllerParams or None, got "
                                f"{type(params).__name__}")
         self.robot = robot
-        base = ControllerParams(dt=dt) if params is None else params.replace(dt=dt) \
-            if dt != params.dt and "dt" not in settings else params
-        self._params = base.replace(**settings) if settings else base
+        if params is None:
+            params = ControllerParams() if dt is None else ControllerParams(dt=dt)
+        elif dt is not None:
+            params = params.replace(dt=dt)
+        self._params = params.replace(**settings) if settings else params
         if isinstance(redundant_joint, str | int | np.integer):
             joints: tuple[Any, ...] = (redundant_joint, redundant_joint)
         else:
@@ -417,9 +420,18 @@ class Controller:
         # the tick's parts: one state, the tasks and limits of each mode, one problem per mode
         self._coop = CooperativeTask(self.grasp)
         self._rates_task = RedundantRateTask(self.joint_index)
-        self._state = TickState(robot, self._coop.hand_T_tip)
-        self._limits = (JointLimits(robot.lower, robot.upper, robot.velocity_limit,
-                                    self._params.dt, self._params.position_gamma),)
+        if collision is True:
+            collision = CollisionAvoidance(self._params.dt)
+        elif collision is not False and not isinstance(collision, CollisionAvoidance):
+            raise InvalidInput(f"collision must be True, False or a qpctrl.qp.CollisionAvoidance, "
+                               f"got {collision!r}")
+        self.collision = collision or None
+        points = () if self.collision is None else self.collision.point_names
+        self._state = TickState(robot, self._coop.hand_T_tip, points)
+        joint_limits = JointLimits(robot.lower, robot.upper, robot.velocity_limit,
+                                   self._params.dt, self._params.position_gamma)
+        self._limits: tuple = (joint_limits,) if self.collision is None else \
+            (joint_limits, self.collision)
         self._apply_params()
         self._modes: dict[Mode, tuple] = {}
         for mode, sel in MODE_SELECTIONS.items():
@@ -664,11 +676,12 @@ class Controller:
             stats = self._direct_stats
         else:
             key = (result.path, result.status, result.iterations)
-            stats = self._stats.get(key)
-            if stats is None:  # frozen, so one instance per outcome is shared between ticks
+            cached = self._stats.get(key)
+            if cached is None:  # frozen, so one instance per outcome is shared between ticks
                 if len(self._stats) > 256:
                     self._stats.clear()
-                stats = self._stats[key] = SolverStats(self.solver_name, *key)
+                cached = self._stats[key] = SolverStats(self.solver_name, *key)
+            stats = cached
         if not finite:
             path = self._save_failure(prob, mode, q, result.status)
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
