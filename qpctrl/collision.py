@@ -14,12 +14,15 @@ Which pairs are checked:
   robot's ``body`` and are not checked against the arms.
 * ``arm-object``: every arm body that does not move with the arm's last joint (the wrist and the
   hand, which hold the object by design) against the object box.
+* ``arm-body``: every arm body not moved by the arm's first joint only (the first link sits on its
+  mount by design) against every body of the robot's ``body`` (both arms' bases, a torso, a head,
+  a pedestal).
 
 Typical use, by the rehearsal check or anyone else::
 
     geometry = qpctrl.collision.CollisionGeometry(robot)
     c = geometry.clearance(q)                 # the closest pair at q
-    c.distance, c.pair, c.kind, c.points      # [m], (name, name), "arm-arm" | "arm-object", (2, 3)
+    c.distance, c.pair, c.kind, c.points      # [m], (name, name), kind ("arm-arm", ...), (2, 3)
     geometry.min_distance_along(path)         # the closest pair over a (N, 14) path
 """
 
@@ -41,7 +44,7 @@ __all__ = ["Clearance", "CollisionGeometry", "PAIR_KINDS"]
 
 log = logging.getLogger("qpctrl")
 
-PAIR_KINDS = ("arm-arm", "arm-object")
+PAIR_KINDS = ("arm-arm", "arm-object", "arm-body")
 
 
 @dataclass(frozen=True)
@@ -51,7 +54,7 @@ class Clearance:
     Attributes:
         distance: signed distance [m] (negative: penetration depth).
         pair: the two bodies' names (arm 1's first for arm-arm; the arm's first for arm-object).
-        kind: ``"arm-arm"`` or ``"arm-object"``.
+        kind: ``"arm-arm"``, ``"arm-object"`` or ``"arm-body"``.
         points: (2, 3) the nearest points on the two bodies, world [m].
         index: for :meth:`CollisionGeometry.min_distance_along`, the path index; else 0.
     """
@@ -124,12 +127,19 @@ class CollisionGeometry:
         self.bodies: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
         members: list[list[int]] = [[], []]
         near_hand: list[set[int]] = [set(), set()]
+        first_link: list[set[int]] = [set(), set()]
+        body: list[int] = []
         for g, obj in enumerate(geom.geometryObjects):
             a = int(arm_of_joint[obj.parentJoint]) if obj.parentJoint > 0 else -1
             if a >= 0:
                 members[a].append(g)
                 if depth_of_joint[obj.parentJoint] >= 7 - skip_neighbours:
                     near_hand[a].add(g)
+                if depth_of_joint[obj.parentJoint] == 0:
+                    first_link[a].add(g)
+            else:
+                body.append(g)
+        self.body = tuple(geom.geometryObjects[g].name for g in body)
         self.bodies = (tuple(geom.geometryObjects[g].name for g in members[0]),
                        tuple(geom.geometryObjects[g].name for g in members[1]))
         if not members[0] or not members[1]:
@@ -146,6 +156,9 @@ class CollisionGeometry:
         if "arm-object" in kinds and self._box is not None:
             pairs += [(g, -1, "arm-object") for a in range(2) for g in members[a]
                       if g not in near_hand[a]]
+        if "arm-body" in kinds:
+            pairs += [(g, b, "arm-body") for a in range(2) for g in members[a]
+                      if g not in first_link[a] for b in body]
         self.pairs = tuple(pairs)
         # Bounding spheres (local centre, radius) for the broad phase of clearance(): a pair whose
         # spheres are farther apart than the best distance so far cannot be the closest.

@@ -56,6 +56,11 @@ def test_pa10_bodies_and_pairs(geometry) -> None:
     # the hand (last joint's bodies) never pairs with the object it holds
     assert not any(a.startswith(("r_link7", "l_link7")) and b == "object"
                    for a, b, _ in geometry.pair_names)
+    # the bases are the body; each arm's first link (on its own base) is not checked against it
+    assert set(geometry.body) == {"r_base_0", "l_base_0"}
+    body_pairs = [(a, b) for a, b, k in geometry.pair_names if k == "arm-body"]
+    assert ("r_link2_0", "l_base_0") in body_pairs and ("r_link2_0", "r_base_0") in body_pairs
+    assert not any(a.startswith(("r_link1", "l_link1")) for a, _ in body_pairs)
 
 
 def test_arm_object_distance_matches_brute_force(robot, geometry) -> None:
@@ -129,12 +134,14 @@ def test_min_distance_along_a_path(robot, geometry) -> None:
     each = [geometry.min_distance(q)[0] for q in path]
     assert best.index == int(np.argmin(each)) and best.distance == pytest.approx(min(each))
     moved = robot.world_T_object.copy()
-    moved[2, 3] += 5.0  # the object far above: only arm-arm pairs can be closest
-    assert geometry.clearance(path[0], moved).kind == "arm-arm"
+    moved[2, 3] += 5.0  # the object far above: it cannot be in the closest pair
+    assert geometry.clearance(path[0], moved).kind != "arm-object"
+    assert geometry.clearance(path[0], moved, kinds=["arm-object"]).distance > 3.0
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
-    ({"kinds": ["arm-floor"]}, "unknown pair kind 'arm-floor'; accepted values: arm-arm, arm-object"),
+    ({"kinds": ["arm-floor"]}, "unknown pair kind 'arm-floor'; accepted values: arm-arm, arm-object, "
+                               "arm-body"),
     ({"skip_neighbours": 9}, "skip_neighbours must be an int 0..7"),
     ({"object_size": [0.1, 0.2]}, "object_size"),
     ({"object_size": [0.1, -0.2, 0.3]}, "object_size must be three lengths > 0"),
@@ -151,7 +158,7 @@ def test_mesh_robots_load_their_collision_geometry(name) -> None:
     geometry = CollisionGeometry(robot)
     assert len(geometry.bodies[0]) >= 7 and len(geometry.bodies[1]) >= 7
     c = geometry.clearance(robot.nominal_q)
-    assert c.distance > 0.0  # the nominal grasp is collision-free
+    assert c.distance > 0.0, c  # the nominal grasp is collision-free, the body included
     for q in _configurations(robot, 5, 4):
         d = geometry.distances(q)
         assert geometry.clearance(q).distance == pytest.approx(d.min(), abs=1e-12)
