@@ -93,11 +93,7 @@ class CollisionGeometry:
         if not isinstance(skip_neighbours, int) or not 0 <= skip_neighbours <= 7:
             raise InvalidInput(f"skip_neighbours must be an int 0..7, got {skip_neighbours!r}")
         self.robot = robot
-        built = robot._built
-        if built is not None:
-            model, self._q_full = built.full_model, built.q_locked.copy()
-        else:
-            model, self._q_full = robot._model, pin.neutral(robot._model)
+        model, self._q_full = robot.full_model()
         self._model, self._data = model, model.createData()
         try:
             geom = pin.buildGeomFromUrdfString(model, robot.urdf_text, pin.COLLISION, None,

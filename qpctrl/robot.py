@@ -349,6 +349,26 @@ class DualArm:
             self.object_size = np.array([OBJECT.length, OBJECT.width, OBJECT.height])
             self.object_mass = OBJECT.mass
 
+    def full_model(self) -> tuple[pin.Model, np.ndarray]:
+        """The model before the joints outside the arms were locked, and its locked configuration.
+
+        Returns a copy of that Pinocchio model (the one the URDF's collision and visual geometry
+        attach to) and its configuration (nq_full,) with every locked joint at its spec value;
+        :meth:`full_configuration` puts the arms' joints in. For a robot with no locked joints
+        this is the robot's own model.
+        """
+        if self._built is not None:
+            return pin.Model(self._built.full_model), self._built.q_locked.copy()
+        return pin.Model(self._model), pin.neutral(self._model)
+
+    def full_configuration(self, q: object, model: pin.Model | None = None) -> np.ndarray:
+        """``q`` (14,) [rad] written into the full model's configuration (see :meth:`full_model`)."""
+        qv = self.check_q(q)
+        full, q_full = self.full_model() if model is None else (model, self.full_model()[1])
+        idx = [full.idx_qs[full.getJointId(n)] for n in self.joint_names]
+        q_full[idx] = qv
+        return q_full
+
     def self_motion_shares(self, samples: int = 200, seed: int = 0) -> np.ndarray:
         """Median share ``|n_j| / |n|`` of each joint in each arm's self-motion, (2, 7).
 
