@@ -190,3 +190,22 @@ def test_panda_flanges_match_frankas_published_dh_table() -> None:
             T = T @ _mdh(0.0, 0.0, 0.107, 0.0)
             np.testing.assert_allclose(flanges[arm], T, atol=1e-12)
     np.testing.assert_allclose(robot.base_poses[:, :3, 3], [[0.0, -0.35, 0.0], [0.0, 0.35, 0.0]])
+
+
+def test_collision_rows_run_on_any_robot(any_robot) -> None:
+    """``collision=True``: the capsule points named by the PA10's joints (S2, E1, W1) are the
+    origins of the joints of the same index on any arm (2nd, 4th, 6th), and a redundancy tick
+    at the nominal grasp is still exact."""
+    robot = any_robot
+    ctrl = qpctrl.Controller(robot, collision=True)
+    q = robot.nominal_q
+    tick = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.1, -0.1)))
+    assert tick.status is qpctrl.Status.OK
+    j = ctrl.joint_index
+    assert tick.qdot[j[0]] == pytest.approx(0.1, abs=1e-9)
+    assert tick.qdot[7 + j[1]] == pytest.approx(-0.1, abs=1e-9)
+    skeleton = robot.skeleton_points(q)  # joints 1, 2, 4, 6, flange, hand
+    column = {"S2": 1, "E1": 2, "W1": 3, "hand": 5}
+    points = ctrl._state.points_view[..., 3]  # (points, arm, 3) after the tick's pass
+    for k, name in enumerate(ctrl._state.point_names):
+        np.testing.assert_allclose(points[k], skeleton[:, column[name]], atol=1e-12)

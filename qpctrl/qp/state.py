@@ -21,7 +21,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..errors import ModelError
-from ..robot import PREFIXES, DualArm, arm_jacobian_view, frame_pose_view, pin_q_writer
+from ..robot import JOINTS, PREFIXES, DualArm, arm_jacobian_view, frame_pose_view, pin_q_writer
 
 __all__ = ["TickState"]
 
@@ -45,10 +45,15 @@ class TickState:
             tip_ids.append(model.addFrame(pin.Frame(f"{p}qpctrl_stick_tip", hand.parentJoint,
                                                     hand_id, placement, pin.FrameType.OP_FRAME)))
         # one frame per (point, arm), in that order, so that all sit evenly in data.oMf
+        # A point named by a PA10 joint (S2, E1, W1) on another robot is the origin of the joint
+        # of the same index in that arm (as DualArm.skeleton_points does).
         point_ids = []
         for name in points:
-            for p in PREFIXES:
-                point_ids.append(model.addFrame(_point_frame(model, p + name)))
+            for a, p in enumerate(PREFIXES):
+                full = p + name
+                if not model.existJointName(full) and not model.existFrame(full) and name in JOINTS:
+                    full = robot.arm_joints[a][JOINTS.index(name)]
+                point_ids.append(model.addFrame(_point_frame(model, full, p + name)))
         self._model = model
         self._data = model.createData()
         self.point_names = tuple(points)
@@ -81,15 +86,16 @@ class TickState:
         return out
 
 
-def _point_frame(model: pin.Model, name: str) -> pin.Frame:
-    """A frame at joint ``name``'s origin, or a copy of the frame ``name``."""
+def _point_frame(model: pin.Model, name: str, label: str | None = None) -> pin.Frame:
+    """A frame at joint ``name``'s origin, or a copy of the frame ``name`` (named after ``label``)."""
+    label = name if label is None else label
     if model.existJointName(name):
         jid = model.getJointId(name)
-        return pin.Frame(f"{name}_qpctrl_point", jid, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME)
+        return pin.Frame(f"{label}_qpctrl_point", jid, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME)
     if not model.existFrame(name):
         raise ModelError(f"no joint or frame {name!r} in the robot model")
     f = model.frames[model.getFrameId(name)]
-    return pin.Frame(f"{name}_qpctrl_point", f.parentJoint, f.parentFrame, f.placement,
+    return pin.Frame(f"{label}_qpctrl_point", f.parentJoint, f.parentFrame, f.placement,
                      pin.FrameType.OP_FRAME)
 
 
