@@ -27,8 +27,9 @@ import pinocchio as pin
 from ._paths import models_dir
 from ._validate import as_finite_array, check_choice
 from .errors import InvalidInput, ModelError
+from .spec import BuiltModel, RobotSpec, build_model, load_spec
 
-__all__ = ["DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
+__all__ = ["ArmSingularity", "DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
            "known_models", "skew", "point_transform"]
 
 JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
@@ -37,10 +38,12 @@ FRAMES = ("flange", "ft_frame", "hand")
 
 
 def known_models() -> list[str]:
-    """Names of the dual-arm models shipped under models/ (folders holding ``<name>.urdf``)."""
+    """Names of the dual-arm robots shipped under models/: folders holding a spec ``<name>.toml``
+    (or, as before specs, a dual-arm ``<name>.urdf``); the generated PA10 pair first."""
     root = models_dir()
-    return sorted(p.name for p in root.iterdir() if (p / f"{p.name}.urdf").is_file()
-                  and _is_dual(p / f"{p.name}.urdf"))
+    names = sorted(p.name for p in root.iterdir() if (p / f"{p.name}.toml").is_file()
+                   or ((p / f"{p.name}.urdf").is_file() and _is_dual(p / f"{p.name}.urdf")))
+    return sorted(names, key=lambda n: n != "dual_pa10")
 
 
 def _is_dual(path: Path) -> bool:
@@ -49,24 +52,43 @@ def _is_dual(path: Path) -> bool:
 
 
 def load_robot(name_or_path: str | Path) -> DualArm:
-    """Load a dual-arm model by name (a folder under models/) or from a URDF path.
+    """Load a dual arm by spec name (``models/<name>/<name>.toml``), spec path or URDF path.
+
+    A URDF path must hold the PA10 naming (joints ``r_S1``..``l_W2``, frames ``<p>flange``,
+    ``<p>ft_frame``, ``<p>hand``, ``<p>base``); any other robot is described by a spec
+    (:mod:`qpctrl.spec`).
 
     Raises:
         ModelError: unknown name (the message lists the known ones), unreadable or malformed file,
-            or a model without the 14 joints ``r_S1``..``r_W2``, ``l_S1``..``l_W2``.
+            a spec naming a missing joint or frame, or a model that is not two redundant arms.
     """
     if not isinstance(name_or_path, str | Path) or not str(name_or_path):
         raise ModelError(f"load_robot takes a model name ({', '.join(known_models())}) or a path "
-                         f"to a .urdf file, got {name_or_path!r}")
+                         f"to a spec .toml or a .urdf file, got {name_or_path!r}")
     candidate = Path(name_or_path)
+    if candidate.suffix.lower() == ".toml":
+        return DualArm(spec=load_spec(candidate))
     if candidate.suffix.lower() == ".urdf" or candidate.exists():
         return DualArm(candidate)
     name = str(name_or_path)
+    spec_path = models_dir() / name / f"{name}.toml"
+    if spec_path.is_file():
+        return DualArm(spec=load_spec(spec_path))
     path = models_dir() / name / f"{name}.urdf"
     if not path.is_file() or not _is_dual(path):
         raise ModelError(f"unknown robot model {name!r}; known models: {', '.join(known_models())} "
-                         "(or pass a path to a .urdf file)")
+                         "(or pass a path to a spec .toml or a .urdf file)")
     return DualArm(path)
+
+
+def _name_prefix(names: tuple[str, ...]) -> str:
+    """The common prefix of an arm's joint names up to its last ``_`` (``r_``, ``right_``), or ''."""
+    common = names[0]
+    for n in names[1:]:
+        while not n.startswith(common):
+            common = common[:-1]
+    cut = common.rfind("_")
+    return common[:cut + 1] if cut >= 0 else ""
 
 
 def skew(r: np.ndarray) -> np.ndarray:
@@ -122,6 +144,40 @@ class SingularityReport:
     distance: float
     distances: dict[SingularFamily, float]
     manipulability: float
+
+
+@dataclass(frozen=True)
+class ArmSingularity:
+    """How near one arm is to a singularity, for any 7-joint arm (no named families needed).
+
+    Attributes:
+        arm: 0 for arm 1 (right), 1 for arm 2 (left).
+        manipulability: w = sqrt(det(J J^T)) [m, rad] (point- and axes-invariant).
+        gradient: (7,) exact dw/dq [m per rad] (the motion-cross-product formula).
+        null_vector: (7,) unit self-motion direction, signed so that the redundant joint's
+            component is >= 0 (moving along it turns the redundant joint forwards).
+        sigma_min: smallest singular value of the flange Jacobian (world axes) [m/s or rad/s
+            per rad/s]; it depends on the reference point, unlike w.
+        weakest_direction: (6,) unit task-space twist direction ``[v; omega]`` (world axes, at
+            the flange) the arm can least produce: the left singular vector of sigma_min.
+        redundant_joint: index (0..6) of the redundant joint within the arm.
+        redundant_share: ``|n_j|`` of the unit null vector (0: the joint has no authority).
+        dw_dredundant: ``(n . grad w) / n_j`` [m per rad]: the change of w per radian of the
+            redundant joint when it drives the self-motion (0 when ``n_j`` is 0).
+        raises_w: whether turning the redundant joint forwards along the self-motion raises w
+            (the sign of ``n . grad w`` with n signed as above).
+    """
+
+    arm: int
+    manipulability: float
+    gradient: np.ndarray
+    null_vector: np.ndarray
+    sigma_min: float
+    weakest_direction: np.ndarray
+    redundant_joint: int
+    redundant_share: float
+    dw_dredundant: float
+    raises_w: bool
 
 
 def _wrap(angle: float) -> float:
@@ -206,66 +262,185 @@ class DualArm:
 
     Args:
         urdf_path: a URDF with joints ``r_S1``..``r_W2`` and ``l_S1``..``l_W2`` and frames
-            ``<p>flange``, ``<p>ft_frame``, ``<p>hand`` (as generated by qpctrl.description).
+            ``<p>base``, ``<p>flange``, ``<p>ft_frame``, ``<p>hand`` (as generated by
+            qpctrl.description); or None with ``spec``.
+        spec: a robot spec (:func:`qpctrl.spec.load_spec`): any pair of 7-joint arms, from one
+            URDF holding both or two copies of a single-arm URDF.
+
+    Attributes (besides the kinematics): ``spec`` (or None), ``joint_names`` (14,), ``arm_joints``
+    (the 7 names of each arm), ``default_redundant_joint`` (one per arm: a name, an index or
+    ``"auto"``), ``manipulability_threshold`` [m, rad], ``nominal_q`` (14,) [rad] or None,
+    ``world_T_object`` (4, 4) [m] or None, ``object_size`` (3,) [m] or None, ``urdf_text`` and
+    ``package_dirs`` (for collision and visual geometry), ``path`` (the model file for one-file
+    robots, else the spec).
     """
 
     nq = 14
 
-    def __init__(self, urdf_path: str | Path) -> None:
-        path = Path(urdf_path)
-        if not path.is_file():
-            raise ModelError(f"cannot read robot model file {str(path)!r}: no such file")
-        try:
-            model = pin.buildModelFromUrdf(str(path))
-        except (RuntimeError, ValueError) as err:
-            raise ModelError(f"malformed robot model file {str(path)!r}: {err}") from err
-        self.path = path
-        self.name = path.stem
-        self.joint_names: tuple[str, ...] = tuple(p + j for p in PREFIXES for j in JOINTS)
-        missing = [n for n in self.joint_names if not model.existJointName(n)]
-        if missing or model.nq != 14 or model.nv != 14:
-            raise ModelError(f"robot model {str(path)!r} is not a dual 7-DOF arm: expected the 14 "
-                             f"revolute joints {', '.join(self.joint_names)}; missing {missing}")
+    def __init__(self, urdf_path: str | Path | None = None, *, spec: RobotSpec | None = None) -> None:
+        self.spec = spec
+        self._built: BuiltModel | None = None
+        if spec is not None:
+            built = build_model(spec)
+            model = built.model
+            self.path = built.files[0] if len(built.files) == 1 else spec.path
+            self.name = spec.name
+            self.joint_names = built.joint_names
+            self.urdf_text, self.package_dirs = built.urdf_text, built.package_dirs
+            self._built = built
+            where = f"robot spec {str(spec.path)!r}"
+            counts = [len(a.joints) for a in spec.arms]
+            if counts != [7, 7]:
+                k = 0 if counts[0] != 7 else 1
+                raise ModelError(f"{where}, field 'arms[{k}].joints': found {counts[k]} joints; DualArm "
+                                 "handles 7 joints per arm (the paper's case) in this version")
+        else:
+            if urdf_path is None:
+                raise ModelError("DualArm needs a URDF path or a spec (qpctrl.load_robot(name) loads "
+                                 "either)")
+            path = Path(urdf_path)
+            if not path.is_file():
+                raise ModelError(f"cannot read robot model file {str(path)!r}: no such file")
+            try:
+                model = pin.buildModelFromUrdf(str(path))
+            except (RuntimeError, ValueError) as err:
+                raise ModelError(f"malformed robot model file {str(path)!r}: {err}") from err
+            self.path = path
+            self.name = path.stem
+            self.urdf_text, self.package_dirs = path.read_text(), [str(path.parent)]
+            where = f"robot model {str(path)!r}"
+            self.joint_names = tuple(p + j for p in PREFIXES for j in JOINTS)
+            missing = [n for n in self.joint_names if not model.existJointName(n)]
+            if missing or model.nq != 14 or model.nv != 14:
+                raise ModelError(f"{where} is not a dual 7-DOF arm: expected the 14 revolute joints "
+                                 f"{', '.join(self.joint_names)}; missing {missing} (describe any "
+                                 "other robot with a spec: models/<name>/<name>.toml)")
+        self._setup(model, where)
+        self.arm_joints = (self.joint_names[:7], self.joint_names[7:])
+        # the part of each arm's joint names that tells the arms apart (r_, right_)
+        self.arm_prefixes = tuple(spec.arms[a].prefix if spec is not None and spec.two_copies
+                                  else _name_prefix(self.arm_joints[a]) for a in range(2))
+        self._shares: np.ndarray | None = None
+        # the PA10's named singular families (SingularFamily) apply to the PA10 naming only
+        self.is_pa10 = self.joint_names == tuple(p + j for p in PREFIXES for j in JOINTS)
+        if spec is not None:
+            self.default_redundant_joint = tuple(a.redundant_joint for a in spec.arms)
+            self.manipulability_threshold = spec.manipulability_threshold
+            sc = spec.scene
+            self.nominal_q = None if sc.nominal_q is None else sc.nominal_q.copy()
+            self.world_T_object = None if sc.world_T_object is None else sc.world_T_object.copy()
+            self.object_size = None if sc.object_size is None else np.array(sc.object_size)
+            self.object_mass = sc.object_mass
+            if self.nominal_q is not None and not self.within_limits(self.nominal_q):
+                k = int(np.argmax((self.nominal_q < self.lower) | (self.nominal_q > self.upper)))
+                raise ModelError(f"{where}, field 'scene.nominal_q': joint {self.joint_names[k]} = "
+                                 f"{self.nominal_q[k]:.4f} rad is outside its limits "
+                                 f"[{self.lower[k]:.4f}, {self.upper[k]:.4f}]")
+        else:
+            from .description import DUAL_SCENE, OBJECT  # the generated PA10 pair's scene
+
+            self.default_redundant_joint = ("r_S3", "l_S3")
+            self.manipulability_threshold = 0.1
+            self.nominal_q = np.array(DUAL_SCENE.nominal_q)
+            T = np.eye(4)
+            T[:3, :3] = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+            T[:3, 3] = DUAL_SCENE.object_centre
+            self.world_T_object = T
+            self.object_size = np.array([OBJECT.length, OBJECT.width, OBJECT.height])
+            self.object_mass = OBJECT.mass
+
+    def full_model(self) -> tuple[pin.Model, np.ndarray]:
+        """The model before the joints outside the arms were locked, and its locked configuration.
+
+        Returns a copy of that Pinocchio model (the one the URDF's collision and visual geometry
+        attach to) and its configuration (nq_full,) with every locked joint at its spec value;
+        :meth:`full_configuration` puts the arms' joints in. For a robot with no locked joints
+        this is the robot's own model.
+        """
+        if self._built is not None:
+            return pin.Model(self._built.full_model), self._built.q_locked.copy()
+        return pin.Model(self._model), pin.neutral(self._model)
+
+    def full_configuration(self, q: object, model: pin.Model | None = None) -> np.ndarray:
+        """``q`` (14,) [rad] written into the full model's configuration (see :meth:`full_model`)."""
+        qv = self.check_q(q)
+        full, q_full = self.full_model() if model is None else (model, self.full_model()[1])
+        idx = [full.idx_qs[full.getJointId(n)] for n in self.joint_names]
+        q_full[idx] = qv
+        return q_full
+
+    def self_motion_shares(self, samples: int = 200, seed: int = 0) -> np.ndarray:
+        """Median share ``|n_j| / |n|`` of each joint in each arm's self-motion, (2, 7).
+
+        Over ``samples`` configurations drawn uniformly inside the limits (seeded, so the answer
+        is the same every time; computed once and cached for the defaults). A joint whose median
+        share is ~0 never takes part in the self-motion (the PA10's E1) and cannot be the
+        redundant joint; ``redundant_joint="auto"`` picks the largest.
+        """
+        if self._shares is not None and (samples, seed) == (200, 0):
+            return self._shares
+        rng = np.random.default_rng(seed)
+        out = np.empty((samples, 2, 7))
+        for i in range(samples):
+            c = self.null_vectors(rng.uniform(self.lower, self.upper))
+            out[i] = np.abs(c)
+        shares = np.median(out, axis=0)
+        shares.flags.writeable = False
+        if (samples, seed) == (200, 0):
+            self._shares = shares
+        return shares
+
+    def _setup(self, model: pin.Model, where: str) -> None:
         self._model = model
         self._data = model.createData()
         # Ours -> Pinocchio's index in q / v (identical for revolute joints). Each arm is one
         # contiguous, increasing block in Pinocchio's order, so slices (views) do the mapping.
+        if model.nq != 14 or model.nv != 14:
+            raise ModelError(f"{where}: the reduced model has {model.nq} coordinates, expected 14")
         self._to_pin = np.array([model.idx_qs[model.getJointId(n)] for n in self.joint_names])
         blocks = self._to_pin.reshape(2, 7)
         if np.any(np.diff(blocks, axis=1) != 1):
-            raise ModelError(f"robot model {str(path)!r}: each arm's joints must form one chain "
-                             "S1..W2 from the base")
+            raise ModelError(f"{where}: each arm's joints must form one chain from the base")
         self._arm_cols = [slice(int(b[0]), int(b[0]) + 7) for b in blocks]
         self._frame_ids = {}
-        for f in FRAMES:
+        for f in FRAMES + ("base",):
             for p in PREFIXES:
                 if not model.existFrame(p + f):
-                    raise ModelError(f"robot model {str(path)!r} has no frame {p + f!r}; "
-                                     f"required frames: {', '.join(FRAMES)} for each arm")
+                    raise ModelError(f"{where} has no frame {p + f!r}; required frames: "
+                                     f"{', '.join(FRAMES + ('base',))} for each arm (prefixes r_, l_)")
                 self._frame_ids[p + f] = model.getFrameId(p + f)
         self._hand_ids = [self._frame_ids[p + "hand"] for p in PREFIXES]
         self.lower = model.lowerPositionLimit[self._to_pin].copy()
         self.upper = model.upperPositionLimit[self._to_pin].copy()
         self.velocity_limit = model.velocityLimit[self._to_pin].copy()
+        if self.spec is not None:
+            for k, arm in enumerate(self.spec.arms):
+                for key, target in (("lower", self.lower), ("upper", self.upper),
+                                    ("velocity", self.velocity_limit)):
+                    if key in arm.limits:
+                        target[7 * k:7 * k + 7] = arm.limits[key]
         bad = [(n, lo, hi, v) for n, lo, hi, v in zip(self.joint_names, self.lower, self.upper,
                                                          self.velocity_limit, strict=True)
                if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi and np.isfinite(v) and v > 0)]
         if bad:
             n, lo, hi, v = bad[0]
-            raise ModelError(f"robot model {str(path)!r}: joint {n} has limits lower={lo}, "
+            k = self.joint_names.index(n)
+            fieldname = f"arms[{k // 7}].limits" if self.spec is not None else "limits"
+            raise ModelError(f"{where}, field {fieldname!r}: joint {n} has limits lower={lo}, "
                              f"upper={hi} [rad], velocity={v} [rad/s]; each joint needs finite "
                              "lower < upper and a positive velocity limit")
         for arr in (self.lower, self.upper, self.velocity_limit):
             arr.flags.writeable = False
-        # Arm base poses (the fixed base links) and the constant hand -> flange / sensor offsets.
+        # Arm base poses (the fixed base frames) and the constant hand -> flange / sensor offsets.
         pin.framesForwardKinematics(model, self._data, pin.neutral(model))
         oMf = self._data.oMf
-        self.base_poses = np.stack([oMf[model.getFrameId(p + "base")].homogeneous
-                                    for p in PREFIXES])
+        self.base_poses = np.stack([oMf[self._frame_ids[p + "base"]].homogeneous for p in PREFIXES])
         self.base_poses.flags.writeable = False
-        hand_T = {f: oMf[self._frame_ids["r_hand"]].actInv(oMf[self._frame_ids["r_" + f]]).homogeneous
-                  for f in ("flange", "ft_frame")}
-        self._hand_T_flange, self._hand_T_ft = hand_T["flange"], hand_T["ft_frame"]
+        hand_T = [{f: oMf[self._frame_ids[p + "hand"]].actInv(oMf[self._frame_ids[p + f]]).homogeneous
+                   for f in ("flange", "ft_frame")} for p in PREFIXES]
+        # (2, 4, 4) each arm's own constant offsets (the tools may differ)
+        self._hand_T_flange = np.stack([h["flange"] for h in hand_T])
+        self._hand_T_ft = np.stack([h["ft_frame"] for h in hand_T])
         self._state = self.new_state()
         self._pin_q = pin_q_writer(self._arm_cols)
         # Live views into Pinocchio's data (no per-call wrappers or copies): the spatial Jacobian
@@ -356,13 +531,16 @@ class DualArm:
     def skeleton_points(self, q: object) -> np.ndarray:
         """Points along each arm for capsule models, (2, 6, 3) [m], world.
 
-        Base, shoulder centre (S1/S2/S3), elbow (E1), wrist centre (E2/W1/W2), flange, hand.
+        The origins of joints 1, 2, 4 and 6 (the PA10's base, shoulder centre S1/S2/S3, elbow E1,
+        wrist centre E2/W1/W2), then the flange and the hand. For another arm these are its
+        joints of the same index, which may not be where its links bend.
         """
         s = self.kinematics(q)
         out = np.empty((2, 6, 3))
-        for a, p in enumerate(PREFIXES):
-            for k, joint in enumerate(("S1", "S2", "E1", "W1")):
-                out[a, k] = self._data.oMi[self._model.getJointId(p + joint)].translation
+        for a in range(2):
+            for k, jj in enumerate((0, 1, 3, 5)):
+                joint = self.arm_joints[a][jj]
+                out[a, k] = self._data.oMi[self._model.getJointId(joint)].translation
             out[a, 4] = s.world_T_flange[a, :3, 3]
             out[a, 5] = s.world_T_hand[a, :3, 3]
         return out
@@ -395,7 +573,14 @@ class DualArm:
         return np.stack([cofactor_null_vector(s.J_spatial[a]) for a in range(2)])
 
     def singularity(self, q: object) -> tuple[SingularityReport, SingularityReport]:
-        """Classify each arm against the singular families A, B+-, C+-, D (docs/theory.md 4)."""
+        """Classify each arm against the PA10's singular families A, B+-, C+-, D (theory.md 4).
+
+        A PA10 extra: other robots raise :class:`InvalidInput`; use :meth:`singularity_report`,
+        which works for any arm.
+        """
+        if not self.is_pa10:
+            raise InvalidInput(f"singularity() classifies the PA10's named singular families; "
+                               f"{self.name!r} is not a PA10 pair: use singularity_report(q)")
         qv = self.check_q(q)
         w = self.manipulability(qv)
         reports = []
@@ -404,6 +589,47 @@ class DualArm:
             fam = min(dist, key=dist.__getitem__)
             reports.append(SingularityReport(a, fam, dist[fam], dist, float(w[a])))
         return reports[0], reports[1]
+
+    def singularity_report(self, q: object, redundant_joint: object = (2, 2)
+                           ) -> tuple[ArmSingularity, ArmSingularity]:
+        """w, its exact gradient, the null vector, sigma_min and its direction, per arm.
+
+        Args:
+            q: (14,) [rad].
+            redundant_joint: the redundant joint's index within each arm, one int or a pair
+                (default 2, the third joint: the PA10's S3, the Panda's joint 3, the Baxter's e0).
+        """
+        qv = self.check_q(q)
+        pair = (redundant_joint, redundant_joint) if isinstance(redundant_joint, int) \
+            else tuple(redundant_joint) if isinstance(redundant_joint, tuple | list) else ()
+        if len(pair) != 2 or not all(isinstance(j, int) and not isinstance(j, bool) and 0 <= j < 7
+                                     for j in pair):
+            raise InvalidInput(f"redundant_joint must be an index 0..6 or a pair of them, got "
+                               f"{redundant_joint!r}")
+        s = self.kinematics(qv)
+        w = s.manipulability.copy()
+        J_flange = np.stack([point_transform(s.world_T_flange[a, :3, 3] - s.world_T_hand[a, :3, 3])
+                             @ s.J_hand[a] for a in range(2)])
+        Js = s.J_spatial.copy()
+        out = []
+        for a in range(2):
+            grad = manipulability_gradient(Js[a])
+            c = cofactor_null_vector(Js[a])
+            norm = float(np.linalg.norm(c))
+            n = c / norm if norm > 0.0 else c
+            j = int(pair[a])
+            if n[j] < 0.0:
+                n = -n
+            U, sig, _ = np.linalg.svd(J_flange[a])
+            nj = float(n[j])
+            slope = float(n @ grad)
+            out.append(ArmSingularity(arm=a, manipulability=float(w[a]), gradient=grad,
+                                      null_vector=n, sigma_min=float(sig[-1]),
+                                      weakest_direction=U[:, -1].copy(), redundant_joint=j,
+                                      redundant_share=abs(nj),
+                                      dw_dredundant=slope / nj if nj > 1e-12 else 0.0,
+                                      raises_w=slope > 0.0))
+        return out[0], out[1]
 
     def arm_slice(self, arm: int) -> slice:
         """Slice of ``q`` holding arm ``arm`` (0 or 1)."""
