@@ -40,6 +40,8 @@ class MasterInput:
         select: the grip button, pressed this tick (selects the ghost's configuration).
         quit: the operator asked to end the session (keyboard ``q``, gamepad start button).
         resume: the operator's explicit action that ends a link SAFE_HOLD, pressed this tick.
+        suggest: in PREVIEW, move the ghost to the self-motion map's suggestion (the nearest
+            reachable configuration with w at the threshold plus a margin), pressed this tick.
         internal_force: (6,) a new internal-force setpoint h_r,d in Sigma_a [N, N m], or None
             for the task's.
         relative_mode: six "force" | "position", the per-axis relative control, or None for
@@ -52,6 +54,7 @@ class MasterInput:
     select: bool = False
     quit: bool = False
     resume: bool = False
+    suggest: bool = False
     internal_force: np.ndarray | None = None
     relative_mode: tuple[str, ...] | None = None
 

@@ -63,6 +63,8 @@ def script_from_inputs(inputs: list[tuple[float, MasterInput]], dt: float) -> li
             segs.append({"t": tau, "select": True})
         if inp.resume:
             segs.append({"t": tau, "resume": True})
+        if inp.suggest:
+            segs.append({"t": tau, "suggest": True})
     segs.sort(key=lambda s: s["t"])  # stable: same-time entries keep their order
     return segs
 

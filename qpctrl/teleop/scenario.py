@@ -210,6 +210,10 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "ghost_redundant_travel": (np.nanmax(L["q_ghost"][prev][:, session._jidx], axis=0)
                                        - np.nanmin(L["q_ghost"][prev][:, session._jidx], axis=0)).tolist(),
         }
+    suggestions = getattr(session, "suggestions", [])
+    if suggestions:  # the operator's "suggest" presses in PREVIEW and what the map answered
+        out["suggestions"] = [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in e.items()}
+                              for e in suggestions]
     reh = mask("REHEARSAL")
     if reh.any():
         dp, dr = _max_drift(L["flange_virtual"][reh])
@@ -408,6 +412,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         rows.append(("PREVIEW", f"virtual moved {p['virtual_joint_motion']:.1e} rad, slave flange "
                      f"{p['slave_flange_motion_mm']:.3f} mm; ghost S3 travel "
                      f"{max(p['ghost_redundant_travel']):.2f} rad"))
+    for e in s.get("suggestions", []):
+        rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
     if "rehearsal" in s:
         rows.append(("REHEARSAL", f"virtual flange drift {s['rehearsal']['virtual_flange_drift_mm']:.3f} mm"
                      f" ({s['rehearsal']['check']})"))

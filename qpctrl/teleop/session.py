@@ -160,6 +160,11 @@ class TeleopSession:
                       key=lambda x: x[0])
 
     @property
+    def suggestions(self) -> list[dict]:
+        """The operator's "suggest" presses in PREVIEW: arm, joint, the map's answer."""
+        return self.master_station.suggestions
+
+    @property
     def rehearsal_report(self):  # noqa: ANN201
         return self.master_station.rehearsal_report
 

@@ -582,6 +582,8 @@ class MasterStation:
         self._ghost_path = _Path()
         self._virtual_path = _Path()
         self._rehearsal: PathFollower | None = None
+        self._suggested: list[np.ndarray] = []  # the ghost's steps to the map's suggestion
+        self.suggestions: list[dict[str, Any]] = []  # every suggest press: arm, joint, outcome
         self._rehearsal_t0 = 0.0
         self._rehearsal_outcome = RehearsalOutcome.RUNNING
         self._virtual_flange0: np.ndarray | None = None
@@ -782,9 +784,15 @@ class MasterStation:
             self.q_virtual = self.q_virtual + dt * qdot
             kind, rates = CommandKind.RATES, (float(s3_cmd[0]), float(s3_cmd[1]))
         elif self.phase is Phase.PREVIEW and self.q_ghost is not None:
-            s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, spec.S1_matrix())
-            qdot = self._tick(self.ctrl_ghost, self.q_ghost, Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
-            self.q_ghost = self.q_ghost + dt * qdot
+            if inp.suggest:
+                self._suggest()
+            if self._suggested:  # the ghost walks the suggested self-motion, one step a tick
+                self.q_ghost = self._suggested.pop(0)
+            else:
+                s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, spec.S1_matrix())
+                qdot = self._tick(self.ctrl_ghost, self.q_ghost,
+                                  Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
+                self.q_ghost = self.q_ghost + dt * qdot
             self._ghost_path.add(t + dt, self.q_ghost)
         elif self.phase is Phase.REHEARSAL and self._rehearsal is not None and \
                 self._rehearsal_outcome is RehearsalOutcome.RUNNING:
@@ -807,6 +815,43 @@ class MasterStation:
         self._log(t, s3_cmd)
         self.k += 1
         self.t = t + dt
+
+    def _suggest(self) -> None:
+        """The operator's "suggest": the ghost goes, along the self-motion, to the nearest
+        reachable configuration of the stopped arm with w at the threshold plus a margin.
+
+        The arm is the one with the lowest w at the ghost; its map (:func:`qpctrl.self_motion_map`)
+        gives the target and the joint path to it, which the ghost then walks with its redundant
+        joint at :data:`SUGGEST_RATE`. When no reachable configuration gets there, the event log
+        (and the summary) says so, with the nearest singular family and what to try instead.
+        """
+        from ..robot import JOINTS
+        from ..selfmotion import self_motion_map, suggest_target
+
+        assert self.q_ghost is not None
+        goal = self.cfg.threshold + SUGGEST_MARGIN
+        w = self.robot.manipulability(self.q_ghost)
+        arm = int(np.argmin(w))
+        joint = JOINTS[self.j[arm]]
+        entry: dict[str, Any] = {"t": self.t, "arm": arm, "joint": joint, "w": float(w[arm]),
+                                 "w_goal": goal}
+        try:
+            smap = self_motion_map(self.robot, self.q_ghost, arm, joint=joint,
+                                   world_T_object=self._object_pose(self.q_ghost))
+        except Exception as err:  # noqa: BLE001 - a map that cannot be traced is a logged no
+            entry.update(found=False, message=f"no self-motion map: {err}")
+        else:
+            i = smap.best(goal)
+            _, message = suggest_target(smap, goal)
+            entry.update(found=i is not None, message=message)
+            if i is not None:
+                path = smap.path_to(i)
+                entry.update(w_target=float(smap.w[i]), angle=float(smap.angle[i]))
+                self._suggested = _resample(path, 7 * arm + self.j[arm],
+                                            SUGGEST_RATE * self.cfg.dt)
+        self.suggestions.append(entry)
+        self.events.append((self.t, "suggest: " + entry["message"]))
+        log.info("master t = %.2f s: suggest: %s", self.t, entry["message"])
 
     def finish(self, t: float) -> None:
         """Tell the slave the session is over (must arrive)."""
@@ -881,6 +926,24 @@ class MasterStation:
         out = {k: np.asarray(v) for k, v in self.log.items()}
         out["joint_names"] = np.array(self.robot.joint_names)
         return out
+
+
+# the ghost's redundant-joint rate while it walks a suggested self-motion [rad/s], and the margin
+# above the threshold a suggestion aims at [m, rad]
+SUGGEST_RATE = 0.3
+SUGGEST_MARGIN = 0.02
+
+
+def _resample(path: np.ndarray, joint: int, step: float) -> list[np.ndarray]:
+    """Configurations along ``path`` (k, 14) at equal steps ``step`` [rad] of joint ``joint``'s
+    travelled angle (turning points included), the path's last sample last."""
+    travel = np.r_[0.0, np.cumsum(np.abs(np.diff(path[:, joint])))]
+    if travel[-1] <= step:
+        return [path[-1].copy()]
+    marks = np.arange(step, travel[-1], step)
+    out = [np.array([np.interp(s, travel, path[:, c]) for c in range(path.shape[1])]) for s in marks]
+    out.append(path[-1].copy())
+    return out
 
 
 def _moving_part(times: np.ndarray, path: np.ndarray, jidx: np.ndarray,

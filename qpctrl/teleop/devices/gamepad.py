@@ -51,6 +51,7 @@ class GamepadMaster:
                         ``force`` [N]; arm 1's redundant axis, eq. 6) instead of rotation about y
     RB held             the same for Master Arm 2 (both held: both arms)
     A                   select (a one-tick press)
+    X                   suggest: in PREVIEW, the ghost goes to the self-motion map's suggestion
     B                   toggle the lever (down = cooperative, up = redundancy / preview); starts down
     start               quit (stays set)
     ==================  ==================================================================
@@ -93,6 +94,7 @@ class GamepadMaster:
         self._hat = (0, 0)
         self._lever_up = False
         self._select = False
+        self._suggest = False
         self._quit = False
 
         pg = _import_pygame()
@@ -162,6 +164,8 @@ class GamepadMaster:
                 self._lever_up = not self._lever_up
             elif b == self.buttons["start"]:
                 self._quit = True
+            elif b == self.buttons["x"]:
+                self._suggest = True
         elif event.type == pg.JOYBUTTONUP:
             self._held.discard(int(event.button))
         elif event.type == pg.JOYDEVICEREMOVED:
@@ -191,10 +195,10 @@ class GamepadMaster:
             forces[0, 2] = right_y * self.force
         if rb:
             forces[1, 2] = right_y * self.force
-        select_ = self._select
-        self._select = False
+        select_, suggest = self._select, self._suggest
+        self._select = self._suggest = False
         return MasterInput(object_twist=twist, forces=forces, lever_up=self._lever_up, select=select_,
-                           quit=self._quit)
+                           quit=self._quit, suggest=suggest)
 
     def close(self) -> None:
         """Release the joystick (pygame itself stays initialised for other users)."""

@@ -38,6 +38,7 @@ KEYMAP: dict[str, tuple[str, int, float]] = {
 SELECT_KEY = " "
 LEVER_KEY = "v"
 RESUME_KEY = "g"  # "go on": leave a link SAFE_HOLD
+SUGGEST_KEY = "m"  # the self-motion map's suggestion (PREVIEW)
 QUIT_KEYS = ("q", "\x03")  # q, or Ctrl-C if it reaches us as a character
 STOP_KEY = "x"
 
@@ -62,6 +63,7 @@ class KeyboardMaster:
     space      select (a one-tick press)
     v          toggle the lever (down = cooperative, up = redundancy / preview); starts down
     g          resume: the explicit action that ends a link SAFE_HOLD (a one-tick press)
+    m          suggest: in PREVIEW, the ghost goes to the self-motion map's suggestion
     x          stop: release every held motion key at once
     q          quit (stays set)
     =========  ===========================================================
@@ -103,6 +105,7 @@ class KeyboardMaster:
         self._lever_up = False
         self._select = False
         self._resume = False
+        self._suggest = False
         self._quit = False
         self._esc: str | None = None
         self._esc_t = -math.inf
@@ -235,6 +238,8 @@ class KeyboardMaster:
                 self._lever_up = not self._lever_up
             elif key == RESUME_KEY:
                 self._resume = True
+            elif key == SUGGEST_KEY:
+                self._suggest = True
             elif key in QUIT_KEYS:
                 self._quit = True
             elif key == STOP_KEY:
@@ -252,7 +257,7 @@ class KeyboardMaster:
                 twist[idx] = sign * (self.linear_speed if idx < 3 else self.angular_speed)
             else:
                 forces[idx, 2] = sign * self.force
-        select_, resume = self._select, self._resume
-        self._select = self._resume = False
+        select_, resume, suggest = self._select, self._resume, self._suggest
+        self._select = self._resume = self._suggest = False
         return MasterInput(object_twist=twist, forces=forces, lever_up=self._lever_up, select=select_,
-                           quit=self._quit, resume=resume)
+                           quit=self._quit, resume=resume, suggest=suggest)

@@ -17,7 +17,8 @@ __all__ = ["Segment", "TimelineError", "ScriptedMaster", "SEGMENT_KEYS"]
 
 _TIME_TOL = 1e-9  # [s] an event at t fires on a read at t - tol or later (tick arithmetic)
 
-SEGMENT_KEYS = ("t", "until", "duration", "object_twist", "force_z", "lever", "select", "resume", "quit",
+SEGMENT_KEYS = ("t", "until", "duration", "object_twist", "force_z", "lever", "select", "resume",
+                "suggest", "quit",
                 "label")
 
 
@@ -51,6 +52,7 @@ class Segment:
     lever: str | None = None
     select: bool = False
     resume: bool = False
+    suggest: bool = False
     quit: bool = False
     label: str | None = None
 
@@ -135,6 +137,7 @@ def parse_segment(index: int, seg: object) -> Segment:
             raise TimelineError(index, "lever", f"must be 'up' or 'down', got {lever!r}")
     select = _flag(index, "select", raw["select"]) if "select" in raw else False
     resume = _flag(index, "resume", raw["resume"]) if "resume" in raw else False
+    suggest = _flag(index, "suggest", raw["suggest"]) if "suggest" in raw else False
     quit_ = _flag(index, "quit", raw["quit"]) if "quit" in raw else False
     label = raw.get("label")
     if label is not None and not isinstance(label, str):
@@ -144,7 +147,8 @@ def parse_segment(index: int, seg: object) -> Segment:
         raise TimelineError(index, "until" if "until" in raw else "duration",
                             "an end time applies only to object_twist or force_z; this segment has neither")
     return Segment(t=t, end=end, object_twist=twist, force_z=force,  # type: ignore[arg-type]
-                   lever=lever, select=select, resume=resume, quit=quit_, label=label)
+                   lever=lever, select=select, resume=resume, suggest=suggest, quit=quit_,
+                   label=label)
 
 
 class ScriptedMaster:
@@ -159,6 +163,8 @@ class ScriptedMaster:
     - ``lever``: ``"up"`` or ``"down"``, latched from ``t`` until a later segment changes it (starts down).
     - ``select``: ``true``: a one-tick press, reported by the first ``read`` at or after ``t``.
     - ``resume``: ``true``: a one-tick press of the resume button (ends a link SAFE_HOLD).
+    - ``suggest``: ``true``: a one-tick press of the suggest button (PREVIEW: the ghost goes to
+      the self-motion map's suggestion).
     - ``quit``: ``true``: the operator ends the session; ``quit`` stays set from ``t`` on.
     - ``label``: a free-text note for logs.
 
@@ -204,6 +210,8 @@ class ScriptedMaster:
         self._next_select = 0
         self._resumes = [s.t for s in self.segments if s.resume]
         self._next_resume = 0
+        self._suggests = [s.t for s in self.segments if s.suggest]
+        self._next_suggest = 0
         self._last_t = -math.inf
 
     @property
@@ -249,8 +257,14 @@ class ScriptedMaster:
         while self._next_resume < len(self._resumes) and self._resumes[self._next_resume] <= t + _TIME_TOL:
             resume = True
             self._next_resume += 1
+        suggest = False
+        while self._next_suggest < len(self._suggests) and \
+                self._suggests[self._next_suggest] <= t + _TIME_TOL:
+            suggest = True
+            self._next_suggest += 1
         return MasterInput(object_twist=np.zeros(6) if twist is None else np.array(twist), forces=forces,
-                           lever_up=lever_up, select=select, quit=quit_, resume=resume)
+                           lever_up=lever_up, select=select, quit=quit_, resume=resume,
+                           suggest=suggest)
 
     def close(self) -> None:
         """Nothing to release."""

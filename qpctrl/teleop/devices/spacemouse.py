@@ -70,6 +70,7 @@ class SpaceMouseMaster:
     ``lever_button`` (1)    toggle the lever (down = cooperative, up = redundancy / preview)
     ``arm_button`` (none)   toggle the selected arm between 1 and 2
     ``quit_button`` (none)  quit (stays set)
+    ``suggest_button`` (none) suggest: in PREVIEW, the ghost goes to the map's suggestion
     ======================  ===============================================================
 
     Axes go through ``deadzone`` (rescaled so full deflection is still 1). Buttons act on the press
@@ -81,7 +82,8 @@ class SpaceMouseMaster:
         force: master-arm z-force at full deflection [N].
         deadzone: fraction of full deflection ignored, in [0, 1).
         arm: the master arm (1 or 2) whose z-force the puck drives with the lever up.
-        select_button, lever_button, arm_button, quit_button: button indices (``None``: unused).
+        select_button, lever_button, arm_button, quit_button, suggest_button: button indices
+            (``None``: unused; a two-button puck has no spare one for suggest by default).
         device: pyspacemouse device name (``None``: the first one found).
         state_source: instead of a device, a zero-argument callable (or an object with ``read()``)
             returning states with ``x, y, z, roll, pitch, yaw`` and ``buttons`` (a list of 0/1); for
@@ -94,6 +96,7 @@ class SpaceMouseMaster:
     def __init__(self, linear_speed: float = 0.02, angular_speed: float = 0.1, force: float = 10.0,
                  deadzone: float = 0.05, arm: int = 2, select_button: int | None = 0,
                  lever_button: int | None = 1, arm_button: int | None = None, quit_button: int | None = None,
+                 suggest_button: int | None = None,
                  device: str | None = None, state_source: Callable[[], Any] | Any | None = None):
         self.linear_speed, self.angular_speed, self.force, self.deadzone = motion_gains(
             linear_speed, angular_speed, force, deadzone)
@@ -102,7 +105,8 @@ class SpaceMouseMaster:
         self.selected_arm = int(arm)
         self._button_of: dict[str, int | None] = {}
         for name, value in (("select_button", select_button), ("lever_button", lever_button),
-                            ("arm_button", arm_button), ("quit_button", quit_button)):
+                            ("arm_button", arm_button), ("quit_button", quit_button),
+                            ("suggest_button", suggest_button)):
             if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
                 raise InvalidInput(f"{name} must be a non-negative button index or None, got {value!r}")
             self._button_of[name] = value
@@ -145,6 +149,7 @@ class SpaceMouseMaster:
             self.selected_arm = 3 - self.selected_arm
         if self._pressed(buttons, "quit_button"):
             self._quit = True
+        suggest = self._pressed(buttons, "suggest_button")
         self._prev_buttons = buttons
         twist = np.zeros(6)
         forces = np.zeros((2, 6))
@@ -154,7 +159,7 @@ class SpaceMouseMaster:
             twist[:3] = np.array(axes[:3]) * self.linear_speed
             twist[3:] = np.array(axes[3:]) * self.angular_speed
         return MasterInput(object_twist=twist, forces=forces, lever_up=self._lever_up, select=select_,
-                           quit=self._quit)
+                           quit=self._quit, suggest=suggest)
 
     def close(self) -> None:
         """Release the HID device (idempotent)."""
