@@ -141,10 +141,13 @@ def _teleop(args: argparse.Namespace) -> int:
 
             scene = Scene(load_robot(task.model), live=True, threshold=task.config.threshold)
             print(f"viewer: {scene.url}", flush=True)
+            dial = _preview_dial(scene, task.config.threshold)
 
             def on_tick(s) -> None:  # noqa: ANN001
                 scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
                              s.slave.object_pose(), s.log["w_virtual"][-1])
+                if dial is not None:
+                    dial.update(s)
 
     def status(s) -> None:  # noqa: ANN001
         if not args.no_progress:
@@ -326,8 +329,11 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
         else:
             scene = Scene(robot, live=True, threshold=task.config.threshold)
             print(f"viewer: {scene.url}")
+            dial = _preview_dial(scene, task.config.threshold)
 
             def on_tick(s) -> None:  # noqa: ANN001
+                if dial is not None:
+                    dial.update(s)
                 scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
                              s.slave.object_pose(), s.log["w_virtual"][-1])
     try:
@@ -345,6 +351,17 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
     print("\n".join(summary_lines(summary)))
     print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files))
     return 0 if summary["passed"] else 1
+
+
+def _preview_dial(scene, threshold: float):  # noqa: ANN001, ANN202
+    """The self-motion dial shown in PREVIEW, or None where it cannot be drawn (another robot)."""
+    try:
+        from .viz.dial import PreviewDial
+
+        return PreviewDial(scene, threshold)
+    except Exception as err:  # noqa: BLE001 - the viewer runs without the dial
+        print(f"qpctrl: no self-motion dial in the viewer ({err})", file=sys.stderr)
+        return None
 
 
 def _viz_phase(phase: str) -> str:

@@ -120,3 +120,29 @@ def test_dial_in_chromium(robot, maps, tmp_path):
     assert count((0.15, 0.88, 0.35)) + count((0.75, 0.85, 0.20)) > 100  # green/yellow ring parts
     assert count(DIAL_COLLISION_COLOR) > 20
     assert count(GHOST_COLOR, tol=50) > 50
+
+
+class _Station:
+    """What PreviewDial reads of a master station."""
+
+    def __init__(self, robot, phase, q_ghost, t):
+        from qpctrl.teleop.phases import Phase
+
+        self.phase, self.q_ghost, self.t = Phase[phase], q_ghost, t
+        self.ctrl_ghost = qpctrl.Controller(robot)
+
+
+def test_the_preview_dial_follows_the_phase(robot):
+    from qpctrl.viz.dial import PreviewDial
+
+    scene = Scene(robot, live=False)
+    dial = PreviewDial(scene, 0.1, period=0.5)
+    assert dial.update(_Station(robot, "COOPERATIVE", None, 0.0)) is None
+    geo = dial.update(_Station(robot, "PREVIEW", SHOULDER_STOP, 1.0))
+    assert geo is not None and geo.root == "/qpctrl/dial/l_S3"  # arm 2 has the lowest w
+    assert scene._sink.nodes[geo.root]["props"]["visible"]["value"] is True
+    moved = SHOULDER_STOP.copy()
+    assert dial.update(_Station(robot, "PREVIEW", moved, 1.2)) is geo  # not redrawn yet
+    assert dial.update(_Station(robot, "PREVIEW", moved, 1.6)) is not geo  # redrawn
+    assert dial.update(_Station(robot, "REHEARSAL", moved, 2.0)) is None
+    assert scene._sink.nodes[geo.root]["props"]["visible"]["value"] is False

@@ -40,7 +40,7 @@ from ..selfmotion import SelfMotionMap
 from ._geometry import rgb_int, text_png, textured_plane
 from .scene import GHOST_COLOR, HUD, ROOT, Scene
 
-__all__ = ["Dial", "DialGeometry", "dial_color", "DIAL_LIMIT_COLOR", "DIAL_COLLISION_COLOR"]
+__all__ = ["Dial", "DialGeometry", "PreviewDial", "dial_color", "DIAL_LIMIT_COLOR", "DIAL_COLLISION_COLOR"]
 
 DIAL_LIMIT_COLOR = (0.50, 0.50, 0.55)
 DIAL_COLLISION_COLOR = (1.0, 0.45, 0.0)
@@ -304,3 +304,54 @@ def _radial_pose(angle: float, r: float, z: float) -> np.ndarray:
     T[:3, :3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     T[:3, 3] = [r * c, r * s, z]
     return T
+
+
+class PreviewDial:
+    """The dial of the stopped arm, shown while the master is in PREVIEW (the live viewer's).
+
+    Call :meth:`update` once per master tick with the station (or session): in PREVIEW it shows
+    the map of the arm with the lowest w at the ghost, redrawn every ``period`` seconds so that
+    its current marker follows the ghost; in any other phase it hides the dial.
+
+    Args:
+        scene: the live (or recording) scene.
+        threshold: the HOLD threshold on w [m, rad]; the target is at ``threshold + margin``.
+        margin: as the master's "suggest" uses [m, rad].
+        period: how often the map is traced again while the ghost moves [s].
+    """
+
+    def __init__(self, scene: Scene, threshold: float, margin: float = 0.02,
+                 period: float = 0.5) -> None:
+        self.dial = Dial(scene)
+        self.threshold = positive_float(threshold, "threshold")
+        self.goal = self.threshold + positive_float(margin, "margin")
+        self.period = positive_float(period, "period")
+        self.shown_at: float | None = None  # master time of the last redraw, None: hidden
+        self.geometry: DialGeometry | None = None
+
+    def update(self, station) -> DialGeometry | None:  # noqa: ANN001 - a master station or session
+        """Show, redraw or hide the dial for this tick; the geometry drawn, if any."""
+        from ..robot import JOINTS as _JOINTS
+        from ..selfmotion import self_motion_map
+
+        station = getattr(station, "master_station", station)  # a session holds its station
+        phase = getattr(station.phase, "name", str(station.phase))
+        q = station.q_ghost
+        if phase != "PREVIEW" or q is None:
+            if self.shown_at is not None:
+                self.dial.hide()
+                self.shown_at, self.geometry = None, None
+            return None
+        t = float(station.t)
+        if self.shown_at is not None and t - self.shown_at < self.period:
+            return self.geometry
+        robot = self.dial.scene.robot
+        arm = int(np.argmin(robot.manipulability(q)))
+        joint = _JOINTS[station.ctrl_ghost.joint_index[arm]]
+        try:
+            smap = self_motion_map(robot, q, arm, joint=joint)
+        except Exception:  # noqa: BLE001 - a map that cannot be traced leaves the dial as it was
+            return self.geometry
+        self.geometry = self.dial.show(smap, self.threshold, w_goal=self.goal)
+        self.shown_at = t
+        return self.geometry
