@@ -207,6 +207,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "virtual_joint_motion": float(np.abs(L["q_virtual"][prev] - L["q_virtual"][prev][0]).max()),
             "slave_joint_motion": float(np.abs(L["q_slave"][prev] - L["q_slave"][prev][0]).max()),
             "slave_flange_motion_mm": 1e3 * _max_drift(L["flange_slave"][prev])[0],
+            "slave_flange_motion_mrad": 1e3 * _max_drift(L["flange_slave"][prev])[1],
             "ghost_redundant_travel": (np.nanmax(L["q_ghost"][prev][:, session._jidx], axis=0)
                                        - np.nanmin(L["q_ghost"][prev][:, session._jidx], axis=0)).tolist(),
         }
@@ -410,7 +411,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
     if "preview" in s:
         p = s["preview"]
         rows.append(("PREVIEW", f"virtual moved {p['virtual_joint_motion']:.1e} rad, slave flange "
-                     f"{p['slave_flange_motion_mm']:.3f} mm; ghost S3 travel "
+                     f"{p['slave_flange_motion_mm']:.3f} mm / {p['slave_flange_motion_mrad']:.3f} mrad; "
+                     "ghost S3 travel "
                      f"{max(p['ghost_redundant_travel']):.2f} rad"))
     for e in s.get("suggestions", []):
         rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
