@@ -197,7 +197,7 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
             lambda ctrl=ctrl, nxt_d=nxt_d, cmd=cmd, wr=wr: ctrl.step(nxt_d(), cmd, wr), ticks)
     kin_t, asm_t, sol_t, total_t = parts(qpctrl.Controller(robot), red, ticks)
     solve_only["default tick, part: validation + kinematics pass"] = kin_t
-    solve_only["default tick, part: assembly (one kernel call)"] = asm_t
+    solve_only["default tick, part: build_problem (tasks and limits)"] = asm_t
     solve_only["default tick, part: direct solve"] = sol_t
     solve_only["default tick, part: residual check and the Tick"] = total_t - kin_t - asm_t - sol_t
     # a bound binds every tick: S3 asked for 5 rad/s (limit 2), saturated along the self-motion
