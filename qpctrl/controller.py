@@ -652,7 +652,13 @@ class Controller:
             self._rates_task.set_rates(rates)
         build_problem(self._state, tasks, self._limits, prob)
         t2 = time.perf_counter()
-        qdot, res, result, finite = self._solver.solve(prob, ends)
+        qdot, res = np.empty(14), np.empty(len(ends))
+        solver = self._solver
+        if solver.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot,
+                                                       res) and not prob.G.shape[0]:
+            result, finite = _DIRECT, True  # the common tick (TickSolver.solve's first attempt)
+        else:
+            qdot, res, result, finite = solver.solve(prob, ends)
         t3 = time.perf_counter()
         h_r = self._coop.h_r.copy() if sensed is not None else None
         tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, sel, h_r,
