@@ -181,3 +181,15 @@ def test_shoulder_singularity_task_escapes_with_a_short_s3_turn(tmp_path: Path) 
     assert travel[0] == 0.0 and 0.4 < travel[1] < 0.6  # arm 2's S3 only, ~30 deg
     assert s["execution"]["w_slave_end"][1] > 0.18  # from 0.0998 at HOLD
     assert s["execution"]["slave_flange_drift_mm"] < 1.0
+
+
+def test_sec6_files_take_a_relative_mode_per_axis(tmp_path: Path) -> None:
+    text = Path("tasks/singularity_avoidance.toml").read_text()
+    modes = '["force", "force", "force", "position", "force", "force"]'
+    f = tmp_path / "rx.toml"
+    f.write_text(text.replace('redundant_joint = "S3"', f'redundant_joint = "S3"\nrelative_mode = {modes}', 1))
+    task = load_teleop_task(f)
+    assert task.config.relative_mode == ("force", "force", "force", "position", "force", "force")
+    f.write_text(text.replace('redundant_joint = "S3"', 'redundant_joint = "S3"\nrelative_mode = "stiff"', 1))
+    with pytest.raises(TaskFileError, match="relative_mode"):
+        load_teleop_task(f)

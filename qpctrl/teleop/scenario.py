@@ -99,7 +99,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
                  else np.array(r.vector(rb, "robot", "initial_q", 14)))
     c = r.table("control", required=True)
     r.check_keys(c, "control", ("solver", "dt", "physics_dt", "redundant_joint", "internal_force",
-                                "force_gain", "moment_gain", "pose_gain"))
+                                "force_gain", "moment_gain", "pose_gain", "relative_mode"))
     solver = r.string(c, "control", "solver", default=D["control.solver"])
     if solver not in KNOWN_SOLVERS:
         raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
@@ -132,6 +132,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         hysteresis=r.number(th, "thresholds", "hysteresis", default=D["thresholds.hysteresis"], nonneg=True),
         K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
         internal_force=r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]),
+        relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
         force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
         moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"], positive=True),
         pose_gain=r.number(c, "control", "pose_gain", default=D["control.pose_gain"], positive=True),
