@@ -187,7 +187,8 @@ def test_sec6_files_take_a_relative_mode_per_axis(tmp_path: Path) -> None:
     text = Path("tasks/singularity_avoidance.toml").read_text()
     modes = '["force", "force", "force", "position", "force", "force"]'
     f = tmp_path / "rx.toml"
-    f.write_text(text.replace('redundant_joint = "S3"', f'redundant_joint = "S3"\nrelative_mode = {modes}', 1))
+    f.write_text(text.replace('redundant_joint = "S3"',
+                              f'redundant_joint = "S3"\nrelative_mode = {modes}', 1))
     task = load_teleop_task(f)
     assert task.config.relative_mode == ("force", "force", "force", "position", "force", "force")
     f.write_text(text.replace('redundant_joint = "S3"', 'redundant_joint = "S3"\nrelative_mode = "stiff"', 1))
