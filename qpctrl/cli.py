@@ -365,8 +365,8 @@ def _preview_dial(scene, threshold: float):  # noqa: ANN001, ANN202
 
 
 def _viz_phase(phase: str) -> str:
-    """The viewer's phase for a runner phase (the grasp and SAFE_HOLD show as HOLD: nothing moves)."""
-    return "HOLD" if phase in ("grasp", "SAFE_HOLD", "safe_hold") else phase.upper()
+    """The viewer's phase for a runner phase (the grasp shows as HOLD: nothing moves)."""
+    return "HOLD" if phase == "grasp" else phase.upper()
 
 
 def _replay_teleop(summary: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001

@@ -23,7 +23,10 @@ def test_the_shoulder_singularity_is_escaped_with_the_suggestion_alone(tmp_path)
     assert sug["found"] and sug["arm"] == 1 and sug["joint"] == "S3"
     assert sug["w_target"] >= sug["w_goal"] == pytest.approx(0.12)
     assert min(s["execution"]["w_slave_end"]) >= 0.12 - 2e-3  # the slave got there
-    assert json.loads((tmp_path / "out" / "summary.json").read_text())["suggestions"][0]["found"]
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["suggestions"][0]["found"]
+    fig = tmp_path / "out" / "selfmotion.png"  # w along the stopped arm's self-motion at the HOLD
+    assert fig.is_file() and fig.stat().st_size > 10_000 and str(fig) in summary["figures"]
     log = np.load(tmp_path / "out" / "log.npz")
     prev = log["phase"] == "PREVIEW"
     s3 = log["q_ghost"][prev][:, 9]

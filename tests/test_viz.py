@@ -298,3 +298,15 @@ def test_replay_in_chromium_offline_plays_the_animation(robot, tmp_path):
                             offline=True))
     _assert_not_blank(img)
     assert _ghost_pixels(img) > 400, _ghost_pixels(img)
+
+
+def test_safe_hold_has_its_own_label(robot):
+    from qpctrl.teleop.phases import Phase
+    from qpctrl.viz.scene import PHASE_CAPTIONS, PHASE_COLORS, Scene
+
+    assert Phase.SAFE_HOLD.name in PHASE_COLORS and Phase.SAFE_HOLD.name in PHASE_CAPTIONS
+    assert PHASE_COLORS["SAFE_HOLD"] != PHASE_COLORS["HOLD"]
+    scene = Scene(robot, live=False)
+    st = scene.frame_state(Phase.SAFE_HOLD, np.array(DUAL_SCENE.nominal_q))
+    shown = {path for path, on in st.visible.items() if on and "phase" in path.lower()}
+    assert any("SAFE_HOLD" in path for path in shown), shown  # its label is the one shown

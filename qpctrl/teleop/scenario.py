@@ -383,10 +383,41 @@ def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTas
         summary["recorded_script"] = str(write_recorded_task(out_dir / "recorded.toml", task.path, script,
                                                              duration, name=f"{task.name}_recorded"))
     summary["figures"] = [str(p) for p in write_teleop_figures(L, out_dir, task.name, task.config)]
+    fig = _self_motion_figure(session, L, task, summary, out_dir)
+    if fig is not None:
+        summary["figures"].append(str(fig))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     summary["_log"] = L
     summary["_session"] = session
     return summary
+
+
+def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask,
+                        summary: dict[str, Any], out_dir: Path) -> Path | None:
+    """``selfmotion.png``: w along the stopped arm's self-motion at the HOLD (none without one).
+
+    A figure that cannot be made (a map that cannot be traced) is logged, never an error: the
+    run's other outputs stand.
+    """
+    hold = summary.get("hold")
+    if not hold:
+        return None
+    import logging
+
+    from ..selfmotion import plot_self_motion, self_motion_map
+
+    try:
+        k = int(np.searchsorted(L["t"], hold["t"]))
+        q = L["q_virtual"][min(k, len(L["t"]) - 1)]
+        arm = int(np.argmin(L["w_virtual"][min(k, len(L["t"]) - 1)]))
+        joint = str(task.config.redundant_joint).removeprefix("r_").removeprefix("l_")
+        smap = self_motion_map(session.robot, q, arm, joint=joint)
+        goal = task.config.threshold + 0.02
+        return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",
+                                     w_goal=goal, title=f"{task.name}: arm {arm + 1} at the HOLD"))
+    except Exception as err:  # noqa: BLE001 - the other outputs stand
+        logging.getLogger("qpctrl").warning("no self-motion figure: %s", err)
+        return None
 
 
 def _json_default(x: Any) -> Any:

@@ -50,7 +50,7 @@ __all__ = ["PHASES", "PHASE_COLORS", "PHASE_CAPTIONS", "GHOST_COLOR", "SLAVE_COL
 
 _log = logging.getLogger("qpctrl")
 
-PHASES = ("COOPERATIVE", "HOLD", "REDUNDANCY", "PREVIEW", "REHEARSAL", "EXECUTION")
+PHASES = ("COOPERATIVE", "HOLD", "REDUNDANCY", "PREVIEW", "REHEARSAL", "EXECUTION", "SAFE_HOLD")
 PHASE_COLORS = {  # label backgrounds, RGB in [0, 1]
     "COOPERATIVE": (0.16, 0.55, 0.30),
     "HOLD": (0.80, 0.22, 0.16),
@@ -58,6 +58,7 @@ PHASE_COLORS = {  # label backgrounds, RGB in [0, 1]
     "PREVIEW": (0.78, 0.16, 0.62),
     "REHEARSAL": (0.05, 0.55, 0.60),  # teal: apart from the amber of a low-w arm
     "EXECUTION": (0.45, 0.25, 0.75),
+    "SAFE_HOLD": (0.95, 0.45, 0.05),  # orange: a fault hold, apart from the red of a w stop
 }
 PHASE_CAPTIONS = {
     "COOPERATIVE": "virtual + slave arms carry the object",
@@ -66,6 +67,7 @@ PHASE_CAPTIONS = {
     "PREVIEW": "choose S3 on the wire-frame ghost",
     "REHEARSAL": "virtual arm follows the chosen path",
     "EXECUTION": "slave arm follows the rehearsed path",
+    "SAFE_HOLD": "fault: slave holds the object by position",
 }
 GHOST_COLOR = (1.0, 0.25, 0.85)  # magenta, used nowhere else in the 3-D scene
 SLAVE_COLOR = (0.35, 0.65, 1.0)
