@@ -194,3 +194,27 @@ def test_sec6_files_take_a_relative_mode_per_axis(tmp_path: Path) -> None:
     f.write_text(text.replace('redundant_joint = "S3"', 'redundant_joint = "S3"\nrelative_mode = "stiff"', 1))
     with pytest.raises(TaskFileError, match="relative_mode"):
         load_teleop_task(f)
+
+
+def test_the_stop_at_hold_is_smooth_and_keeps_the_internal_force(tmp_path: Path) -> None:
+    """An abrupt stop of the 5 cm/s carry dipped the force to 46.3 N; the ramp (0.2 s) keeps it at
+    50 +/- 2 N through the HOLD (and the twist never steps)."""
+    from qpctrl.teleop.stations import STOP_TIME
+
+    text = Path("tasks/singularity_avoidance.toml").read_text().replace("duration = 50.0", "duration = 9.5")
+    f = tmp_path / "stop.toml"
+    f.write_text(text)
+    task = load_teleop_task(f)
+    s = run_teleop_task(task, tmp_path / "out", progress=False)
+    log = np.load(tmp_path / "out" / "log.npz")
+    t, phase, h = log["t"], log["phase"], log["h_r"][:, 0]
+    k0 = int(np.argmax((phase == "HOLD") & (t > task.config.grasp_duration)))
+    window = (t >= t[k0] - 0.5) & (t <= t[k0] + 2.5)
+    assert np.nanmin(h[window]) >= 48.0 and np.nanmax(h[window]) <= 52.0, (np.nanmin(h[window]),
+                                                                             np.nanmax(h[window]))
+    v = np.linalg.norm(log["twist_cmd"], axis=1)
+    ramp = (t >= t[k0]) & (t <= t[k0] + STOP_TIME + 0.05)
+    assert v[k0 - 1] > 0.04 and v[ramp][-1] == 0.0  # from the carry's 5 cm/s down to rest
+    assert np.max(np.abs(np.diff(v[k0 - 1:k0 + 40]))) < 0.05 * 0.2  # no step, a ramp
+    # the ramp's extra travel costs a little w (0.0999 -> 0.097 here, near family A)
+    assert min(s["min_manipulability"]["virtual"]) > 0.096

@@ -583,6 +583,7 @@ class MasterStation:
         self._virtual_path = _Path()
         self._rehearsal: PathFollower | None = None
         self._suggested: list[np.ndarray] = []  # the ghost's steps to the map's suggestion
+        self._stop: tuple[float, np.ndarray] | None = None  # (start, twist) of a smooth stop
         self.suggestions: list[dict[str, Any]] = []  # every suggest press: arm, joint, outcome
         self._rehearsal_t0 = 0.0
         self._rehearsal_outcome = RehearsalOutcome.RUNNING
@@ -613,6 +614,11 @@ class MasterStation:
             self.link.send_reliable(self.t, PhaseChange(phase=new.name))
         if new is Phase.HOLD and old is Phase.COOPERATIVE:
             self.q_stop = self.q_virtual.copy()
+            # a smooth stop: the last commanded twist ramps to zero over STOP_TIME
+            last = self.log["twist_cmd"][-1] if self.log["twist_cmd"] else np.zeros(6)
+            self._stop = (self.t, np.array(last, dtype=float)) if np.any(last) else None
+        elif new is not Phase.HOLD:
+            self._stop = None
         if new is Phase.PREVIEW and old is not Phase.REHEARSAL:
             self.q_ghost = self.q_virtual.copy()
             self.ctrl_ghost.reset()
@@ -777,6 +783,18 @@ class MasterStation:
             qdot = self._tick(self.ctrl_virtual, self.q_virtual, Command(Mode.COOPERATIVE, inp.object_twist))
             self.q_virtual = self.q_virtual + dt * qdot
             kind, twist = CommandKind.COOPERATIVE, tuple(float(x) for x in inp.object_twist)
+        elif self.phase is Phase.HOLD and self._stop is not None:
+            # the stop's ramp: twist (1 - raised_cosine) from the last command to zero, so that the
+            # arms decelerate smoothly (an abrupt stop of a carry jolts the internal force)
+            t0, v0 = self._stop
+            s = 1.0 - raised_cosine((t + dt - t0) / STOP_TIME)
+            if s <= 0.0:
+                self._stop = None
+            else:
+                v = s * v0
+                qdot = self._tick(self.ctrl_virtual, self.q_virtual, Command(Mode.COOPERATIVE, v))
+                self.q_virtual = self.q_virtual + dt * qdot
+                kind, twist = CommandKind.COOPERATIVE, tuple(float(x) for x in v)
         elif self.phase is Phase.REDUNDANCY:
             s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, spec.S1_matrix())
             qdot = self._tick(self.ctrl_virtual, self.q_virtual,
@@ -928,6 +946,8 @@ class MasterStation:
         return out
 
 
+# the time the object twist takes to ramp to zero when cooperation stops at HOLD [s]
+STOP_TIME = 0.2
 # the ghost's redundant-joint rate while it walks a suggested self-motion [rad/s], and the margin
 # above the threshold a suggestion aims at [m, rad]
 SUGGEST_RATE = 0.3
