@@ -218,3 +218,19 @@ def test_the_stop_at_hold_is_smooth_and_keeps_the_internal_force(tmp_path: Path)
     assert np.max(np.abs(np.diff(v[k0 - 1:k0 + 40]))) < 0.05 * 0.2  # no step, a ramp
     # the ramp's extra travel costs a little w (0.0999 -> 0.097 here, near family A)
     assert min(s["min_manipulability"]["virtual"]) > 0.096
+
+
+def test_the_stations_tick_with_collision_rows_unless_the_task_says_not(tmp_path: Path, robot) -> None:
+    from qpctrl.cooperative import nominal_grasp
+    from qpctrl.teleop.stations import make_controller
+
+    text = Path("tasks/singularity_avoidance.toml").read_text()
+    task = load_teleop_task(Path("tasks/singularity_avoidance.toml"))
+    assert task.config.collision and make_controller(robot, task.config, nominal_grasp(robot)).collision
+    f = tmp_path / "off.toml"
+    f.write_text(text.replace('redundant_joint = "S3"', 'redundant_joint = "S3"\ncollision = false', 1))
+    off = load_teleop_task(f)
+    assert make_controller(robot, off.config, nominal_grasp(robot)).collision is None
+    f.write_text(text.replace('redundant_joint = "S3"', 'redundant_joint = "S3"\ncollision = "yes"', 1))
+    with pytest.raises(TaskFileError, match="control.collision"):
+        load_teleop_task(f)

@@ -99,7 +99,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
                  else np.array(r.vector(rb, "robot", "initial_q", 14)))
     c = r.table("control", required=True)
     r.check_keys(c, "control", ("solver", "dt", "physics_dt", "redundant_joint", "internal_force",
-                                "force_gain", "moment_gain", "pose_gain", "relative_mode"))
+                                "force_gain", "moment_gain", "pose_gain", "relative_mode", "collision"))
     solver = r.string(c, "control", "solver", default=D["control.solver"])
     if solver not in KNOWN_SOLVERS:
         raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
@@ -133,6 +133,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
         internal_force=r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]),
         relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
+        collision=_flag(r, c, "collision", True),
         force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
         moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"], positive=True),
         pose_gain=r.number(c, "control", "pose_gain", default=D["control.pose_gain"], positive=True),
@@ -418,6 +419,13 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
     except Exception as err:  # noqa: BLE001 - the other outputs stand
         logging.getLogger("qpctrl").warning("no self-motion figure: %s", err)
         return None
+
+
+def _flag(r: Any, table: dict[str, Any], key: str, default: bool) -> bool:
+    value = table.get(key, default)
+    if not isinstance(value, bool):
+        raise r.fail(f"control.{key}", f"must be true or false, got {value!r}")
+    return value
 
 
 def _json_default(x: Any) -> Any:

@@ -56,6 +56,9 @@ class TeleopConfig:
         resend_after: a must-arrive message unacknowledged this long is sent again [s].
         sensors: the slave's wrist-reading validation (:class:`~qpctrl.teleop.stations.SensorLimits`).
         relative_mode: the per-axis relative control, six "force" | "position".
+        collision: arm–arm collision-avoidance rows in every controller tick (master twin, ghost
+            and slave; :class:`~qpctrl.qp.CollisionAvoidance` defaults: 2 cm minimum, rows
+            within 10 cm, no effect farther apart).
         object_mass: the simulated object's mass [kg] (None: the scene's).
         model: the robot model (a folder under models/).
     """
@@ -87,6 +90,7 @@ class TeleopConfig:
     resend_after: float = 0.25
     sensors: SensorLimits = field(default_factory=SensorLimits)
     relative_mode: tuple[str, ...] = ("force",) * 6
+    collision: bool = True
     object_mass: float | None = None
     model: str = "dual_pa10"
 

@@ -116,7 +116,8 @@ def make_controller(robot: DualArm, cfg: Any, grasp: Any) -> Controller:
     kf = (cfg.force_gain,) * 3 + (cfg.moment_gain,) * 3
     return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=cfg.redundant_joint,
                       grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force,
-                      relative_mode=tuple(getattr(cfg, "relative_mode", ("force",) * 6)))
+                      relative_mode=tuple(getattr(cfg, "relative_mode", ("force",) * 6)),
+                      collision=bool(getattr(cfg, "collision", True)))
 
 
 def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
