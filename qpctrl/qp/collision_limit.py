@@ -26,7 +26,7 @@ from .problem import HierarchyProblem
 if TYPE_CHECKING:
     from .state import TickState
 
-__all__ = ["CollisionAvoidance", "Capsule", "closest_points"]  # closest_points: for tests
+__all__ = ["CollisionAvoidance", "Capsule", "closest_points"]
 
 _EMPTY = np.zeros((0, 14)), np.zeros(0)
 
@@ -53,7 +53,9 @@ def _pa10_capsules() -> tuple[Capsule, ...]:
 
 def closest_points(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """The closest points of segments [p0, p1] and [q0, q1] (3-D), one on each."""
+    """The closest points of segments [p0, p1] and [q0, q1] (3-D), one on each (the rehearsal's
+    :func:`qpctrl.teleop.safety.segment_distance` uses it; the compiled rows have their own,
+    :func:`qpctrl.qp.kernel.collision_rows`, tested against this one)."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
     eps = 1e-12

@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..description import OBJECT, PA10
+from ..qp.collision_limit import closest_points
 from ..robot import DualArm
 
 __all__ = ["SafetyLimits", "SafetyReport", "check_path", "segment_distance", "point_box_distance"]
@@ -71,27 +72,9 @@ class SafetyReport:
 
 def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
     """Shortest distance between segments [p0, p1] and [q0, q1] in 3-D [m]."""
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
-    eps = 1e-12
-    if a <= eps and e <= eps:
-        return float(np.linalg.norm(r))
-    if a <= eps:
-        s, t = 0.0, np.clip(f / e, 0.0, 1.0)
-    else:
-        c = d1 @ r
-        if e <= eps:
-            s, t = np.clip(-c / a, 0.0, 1.0), 0.0
-        else:
-            b = d1 @ d2
-            denom = a * e - b * b
-            s = np.clip((b * f - c * e) / denom, 0.0, 1.0) if denom > eps else 0.0
-            t = (b * s + f) / e
-            if t < 0.0:
-                s, t = np.clip(-c / a, 0.0, 1.0), 0.0
-            elif t > 1.0:
-                s, t = np.clip((b - c) / a, 0.0, 1.0), 1.0
-    return float(np.linalg.norm(p0 + d1 * s - (q0 + d2 * t)))
+    c1, c2 = closest_points(np.asarray(p0, dtype=float), np.asarray(p1, dtype=float),
+                            np.asarray(q0, dtype=float), np.asarray(q1, dtype=float))
+    return float(np.linalg.norm(c1 - c2))
 
 
 def point_box_distance(points: np.ndarray, world_T_box: np.ndarray,
