@@ -40,7 +40,7 @@ from .qp.collision_limit import CollisionAvoidance
 from .qp.limits import JointLimits
 from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import available_solvers, make_backend
-from .qp.solving import _DIRECT, RANK_TOL, TickSolver
+from .qp.solving import DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import DualArm, cofactor_null_vector
@@ -441,7 +441,7 @@ class Controller:
             self._modes[mode] = (sel, tasks, prob, np.array(prob.level_ends, dtype=np.int64), S1)
         self._zero6 = np.zeros(6)
         self._stats: dict[tuple, SolverStats] = {}
-        self._direct_stats = SolverStats(self.solver_name, _DIRECT.path, _DIRECT.status, 0)
+        self._direct_stats = SolverStats(self.solver_name, DIRECT.path, DIRECT.status, 0)
         self._ticks = 0
         self._warm_up()
         self._max_linear, self._max_angular, vmax100 = _command_limits(
@@ -656,7 +656,7 @@ class Controller:
         solver = self._solver
         if solver.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot,
                                                        res) and not prob.G.shape[0]:
-            result, finite = _DIRECT, True  # the common tick (TickSolver.solve's first attempt)
+            result, finite = DIRECT, True  # the common tick (TickSolver.solve's first attempt)
         else:
             qdot, res, result, finite = solver.solve(prob, ends)
         t3 = time.perf_counter()
@@ -678,7 +678,7 @@ class Controller:
                 "what the arms reach with every joint at its velocity limit)")
 
     def _finish(self, prob, result, finite, qdot, res, mode, sel, h_r, t0, t1, t2, t3, q) -> Tick:
-        if result is _DIRECT:  # the common tick: one shared instance
+        if result is DIRECT:  # the common tick: one shared instance
             stats = self._direct_stats
         else:
             key = (result.path, result.status, result.iterations)

@@ -25,6 +25,22 @@ def random_configurations(robot: qpctrl.DualArm, n: int, seed: int = 0, min_w: f
     return np.array(out)
 
 
+def worst_gradient_error(robot: qpctrl.DualArm, configurations, h: float = 1e-6) -> tuple[float, str | None]:
+    """The largest error of ``robot.manipulability_gradient`` against central differences (step
+    ``h`` [rad]) over the configurations, and the joint (column) where it occurs."""
+    worst, worst_col = 0.0, None
+    for q in configurations:
+        g = robot.manipulability_gradient(q)
+        for k in range(robot.nq):
+            e = np.zeros(robot.nq)
+            e[k] = h
+            fd = (robot.manipulability(q + e) - robot.manipulability(q - e))[k // 7] / (2 * h)
+            err = abs(fd - g[k // 7, k % 7])
+            if err > worst:
+                worst, worst_col = err, robot.joint_names[k]
+    return worst, worst_col
+
+
 @pytest.fixture(scope="session")
 def configs(robot: qpctrl.DualArm) -> np.ndarray:
     """200 non-singular configurations (w >= 0.05 on both arms)."""

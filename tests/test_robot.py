@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import worst_gradient_error
 
 import qpctrl
 from qpctrl.description import DUAL_SCENE
@@ -64,16 +65,7 @@ def test_jacobians_match_finite_differences(robot, configs, frame) -> None:
 
 
 def test_manipulability_gradient_matches_central_differences(robot, configs) -> None:
-    worst, worst_col = 0.0, None
-    for q in configs[:100]:
-        g = robot.manipulability_gradient(q)
-        for k in range(14):
-            e = np.zeros(14)
-            e[k] = H
-            fd = (robot.manipulability(q + e) - robot.manipulability(q - e))[k // 7] / (2 * H)
-            err = abs(fd - g[k // 7, k % 7])
-            if err > worst:
-                worst, worst_col = err, robot.joint_names[k]
+    worst, worst_col = worst_gradient_error(robot, configs[:100], H)
     assert worst < 1e-7, f"worst column {worst_col}: {worst:.2e}"
 
 

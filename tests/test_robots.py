@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import worst_gradient_error
 
 import qpctrl
 from qpctrl.closed_form import fast_dual_arm_law
@@ -76,16 +77,7 @@ def test_redundancy_tick_matches_closed_form_on_1000_configurations(any_robot) -
 
 def test_manipulability_gradient_matches_central_differences(any_robot) -> None:
     robot = any_robot
-    worst, worst_col = 0.0, None
-    for q in _near_grasp(robot, 60, 2, spread=0.8):
-        g = robot.manipulability_gradient(q)
-        for k in range(14):
-            e = np.zeros(14)
-            e[k] = H
-            fd = (robot.manipulability(q + e) - robot.manipulability(q - e))[k // 7] / (2 * H)
-            err = abs(fd - g[k // 7, k % 7])
-            if err > worst:
-                worst, worst_col = err, robot.joint_names[k]
+    worst, worst_col = worst_gradient_error(robot, _near_grasp(robot, 60, 2, spread=0.8), H)
     assert worst < 1e-7, f"worst column {worst_col}: {worst:.2e}"
 
 

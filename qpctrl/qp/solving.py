@@ -25,7 +25,7 @@ from . import kernel
 from .problem import HierarchyProblem, SolveResult
 from .solvers import make_backend
 
-__all__ = ["TickSolver", "Solution", "solve", "MAX_ENTRY", "RANK_TOL"]
+__all__ = ["TickSolver", "Solution", "solve", "MAX_ENTRY", "RANK_TOL", "DIRECT"]
 
 log = logging.getLogger("qpctrl")
 
@@ -35,7 +35,8 @@ RANK_TOL = 1e-9
 # no external solver is given a problem with an entry beyond this (the compiled paths take any
 # finite value; OSQP raises above 1e30, and scaling that far loses every digit of the answer)
 MAX_ENTRY = 1e12
-_DIRECT = SolveResult(None, "ok", 0, "direct")
+# the outcome of a tick the direct solve answered (one shared instance: the common tick)
+DIRECT = SolveResult(None, "ok", 0, "direct")
 _DEGRADED_DIRECT = SolveResult(None, "ok", 0, "direct+bounded-lsq")
 
 
@@ -115,7 +116,7 @@ class TickSolver:
             ends = np.array(prob.level_ends, dtype=np.int64)
         qdot, res = np.empty(prob.n), np.empty(len(ends))
         if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot, res):
-            result, finite = _DIRECT, True
+            result, finite = DIRECT, True
         else:
             if self._active_set.shape[0] != prob.n:
                 self._active_set = np.zeros(prob.n, dtype=np.int8)
