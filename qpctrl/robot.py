@@ -27,7 +27,7 @@ import pinocchio as pin
 from ._paths import models_dir
 from ._validate import as_finite_array, check_choice
 from .errors import InvalidInput, ModelError
-from .spec import BuiltModel, RobotSpec, build_model, load_spec
+from .spec import BuiltModel, RobotSpec, build_model, load_spec, locked_values, tool_inertia
 
 __all__ = ["ArmSingularity", "DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
            "known_models", "skew", "point_transform"]
@@ -272,7 +272,8 @@ class DualArm:
     ``"auto"``), ``manipulability_threshold`` [m, rad], ``nominal_q`` (14,) [rad] or None,
     ``world_T_object`` (4, 4) [m] or None, ``object_size`` (3,) [m] or None, ``urdf_text`` and
     ``package_dirs`` (for collision and visual geometry), ``path`` (the model file for one-file
-    robots, else the spec).
+    robots, else the spec), ``tool_mass`` [kg] / ``tool_com`` [m] (beyond each wrist sensor, see
+    :meth:`_set_tool`).
     """
 
     nq = 14
@@ -331,6 +332,7 @@ class DualArm:
             self.world_T_object = None if sc.world_T_object is None else sc.world_T_object.copy()
             self.object_size = None if sc.object_size is None else np.array(sc.object_size)
             self.object_mass = sc.object_mass
+            self._set_tool(spec, built)
             if self.nominal_q is not None and not self.within_limits(self.nominal_q):
                 k = int(np.argmax((self.nominal_q < self.lower) | (self.nominal_q > self.upper)))
                 raise ModelError(f"{where}, field 'scene.nominal_q': joint {self.joint_names[k]} = "
@@ -348,6 +350,28 @@ class DualArm:
             self.world_T_object = T
             self.object_size = np.array([OBJECT.length, OBJECT.width, OBJECT.height])
             self.object_mass = OBJECT.mass
+            self._set_tool(None, None)
+
+    def _set_tool(self, spec: RobotSpec | None, built: BuiltModel | None) -> None:
+        """``tool_mass`` [kg] and ``tool_com`` [m]: what hangs beyond each wrist sensor.
+
+        The PA10 pair's tool is :data:`qpctrl.description.TOOL` (its generated scene's palm and
+        pad); any other robot's is read from its URDF (:func:`qpctrl.spec.tool_inertia`: every
+        link beyond the sensor frame's link, the locked joints at their values). The controller
+        compensates one mass at ``tool_com`` on each sensor's z axis: the two arms' mean (equal
+        for the shipped robots), ``tool_com_offaxis`` [m] is how far off that axis the centre
+        of mass really lies (its weight's moment about it is not compensated).
+        """
+        from .description import TOOL
+
+        if spec is None or built is None or self.is_pa10:
+            self.tool_mass, self.tool_com, self.tool_com_offaxis = TOOL.mass, TOOL.com, 0.0
+            return
+        locked = locked_values(built.full_model, built.q_locked, built.joint_names, spec.name)
+        masses, coms = tool_inertia(spec, built.urdf_text, locked)
+        self.tool_mass = float(masses.mean())
+        self.tool_com = float(coms[:, 2].mean())
+        self.tool_com_offaxis = float(np.linalg.norm(coms[:, :2], axis=1).max())
 
     def full_model(self) -> tuple[pin.Model, np.ndarray]:
         """The model before the joints outside the arms were locked, and its locked configuration.

@@ -40,7 +40,8 @@ import pinocchio as pin
 from .errors import ModelError
 
 __all__ = ["ArmSpec", "FrameSpec", "RobotSpec", "SceneSpec", "BuiltModel", "load_spec", "build_model",
-           "resolve_model_path", "package_roots", "pose_matrix", "ARM_PREFIXES", "FRAME_ROLES"]
+           "resolve_model_path", "package_roots", "pose_matrix", "ARM_PREFIXES", "FRAME_ROLES",
+           "locked_values", "joint_motion", "origin_pose", "tool_inertia"]
 
 ARM_PREFIXES = ("r_", "l_")  # arm 1 (right), arm 2 (left): the frame names qpctrl adds
 FRAME_ROLES = ("base", "flange", "hand", "ft_frame")
@@ -521,3 +522,104 @@ def _add_frame(spec: RobotSpec, model: pin.Model, fieldname: str, name: str, fs:
                                          "it itself: name the model's own frame instead")
     return model.addFrame(pin.Frame(name, parent.parentJoint, parent_id, placement,
                                     pin.FrameType.OP_FRAME))
+
+
+# ------------------------------------------------------------------------------------------------
+# URDF joints, locked values and the tool beyond each wrist sensor
+
+
+def origin_pose(el: ET.Element | None) -> np.ndarray:
+    """An ``<origin xyz rpy>`` element (or None) as a 4 x 4 pose."""
+    T = np.eye(4)
+    if el is None:
+        return T
+    xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
+    rpy = [float(v) for v in el.get("rpy", "0 0 0").split()]
+    T[:3, :3] = pin.rpy.rpyToMatrix(np.array(rpy))
+    T[:3, 3] = xyz
+    return T
+
+
+def locked_values(full: pin.Model, q_locked: np.ndarray, arm_joints: tuple[str, ...],
+                  robot_name: str) -> dict[str, float]:
+    """Each locked joint's value in the reduced model [rad or m], by URDF name.
+
+    ``full``/``q_locked``: the model before the reduction and its locked configuration
+    (:attr:`BuiltModel.full_model`, :attr:`BuiltModel.q_locked`); ``arm_joints``: the kept joints.
+    """
+    arm = set(arm_joints)
+    out = {}
+    for jid in range(1, full.njoints):
+        name = full.names[jid]
+        if name in arm:
+            continue
+        i, nq = full.idx_qs[jid], full.nqs[jid]
+        if nq == 1:
+            out[name] = float(q_locked[i])
+        elif nq == 2:  # a continuous joint: (cos, sin)
+            out[name] = math.atan2(float(q_locked[i + 1]), float(q_locked[i]))
+        else:
+            raise ModelError(f"robot {robot_name!r}: joint {name!r} outside the arms has {nq} "
+                             "coordinates; the simulator can lock 1-DOF joints only")
+    return out
+
+
+def joint_motion(joint: ET.Element, value: float) -> np.ndarray:
+    """The motion (4, 4) of a revolute/prismatic URDF joint at ``value`` about/along its axis."""
+    axis_el = joint.find("axis")
+    axis = np.array([float(v) for v in (axis_el.get("xyz", "1 0 0") if axis_el is not None
+                                        else "1 0 0").split()])
+    axis = axis / np.linalg.norm(axis)
+    M = np.eye(4)
+    if joint.get("type") == "prismatic":
+        M[:3, 3] = value * axis
+    else:
+        M[:3, :3] = pin.exp3(value * axis)
+    return M
+
+
+def tool_inertia(spec: RobotSpec, urdf_text: str, locked: dict[str, float]
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Mass and centre of mass of each arm's tool: every link beyond its wrist sensor.
+
+    The tool is the subtree of the sensor frame's parent link without that link (what the spec
+    scene's sensors carry), with the locked joints at their values; read from the URDF's
+    ``<inertial>`` elements.
+
+    Args:
+        spec: the robot spec; urdf_text: its URDF (both arms, :attr:`BuiltModel.urdf_text`);
+        locked: the locked joints' values (:func:`locked_values`) [rad or m].
+
+    Returns:
+        (2,) masses [kg] and (2, 3) centres of mass in each sensor frame [m].
+    """
+    root = ET.fromstring(urdf_text)
+    links = {lk.get("name"): lk for lk in root.findall("link")}
+    children: dict[str, list[ET.Element]] = {}
+    for j in root.findall("joint"):
+        par, ch = j.find("parent"), j.find("child")
+        if par is not None and ch is not None:
+            children.setdefault(par.get("link", ""), []).append(j)
+    masses, coms = np.zeros(2), np.zeros((2, 3))
+    for k, arm in enumerate(spec.arms):
+        offset = np.eye(4) if arm.ft_sensor.offset is None else arm.ft_sensor.offset
+        total, moment = 0.0, np.zeros(3)
+        stack = [(arm.prefix + arm.ft_sensor.parent, np.linalg.inv(offset))]
+        while stack:
+            name, ft_T_link = stack.pop()
+            for j in children.get(name, []):
+                T = ft_T_link @ origin_pose(j.find("origin"))
+                if j.get("type") != "fixed":
+                    T = T @ joint_motion(j, locked.get(j.get("name", ""), 0.0))
+                child = j.find("child").get("link", "")  # type: ignore[union-attr]
+                inertial = links[child].find("inertial") if child in links else None
+                mass_el = None if inertial is None else inertial.find("mass")
+                if inertial is not None and mass_el is not None:
+                    m = float(mass_el.get("value", "0"))
+                    c = T @ origin_pose(inertial.find("origin"))
+                    total += m
+                    moment += m * c[:3, 3]
+                stack.append((child, T))
+        masses[k] = total
+        coms[k] = moment / total if total > 0 else 0.0
+    return masses, coms

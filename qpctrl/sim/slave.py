@@ -28,8 +28,9 @@ in the site's axes, the wrench that the parent (the arm side) exerts on the grip
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import mujoco
 import numpy as np
@@ -39,7 +40,10 @@ from .._validate import as_finite_array
 from ..description import DUAL_SCENE, JOINTS, PREFIXES
 from ..errors import InvalidInput, ModelError
 
-__all__ = ["Slave", "MujocoSlave", "scene_path"]
+if TYPE_CHECKING:
+    from ..robot import DualArm
+
+__all__ = ["Slave", "MujocoSlave", "LoadedScene", "scene_path"]
 
 JOINT_NAMES = tuple(p + j for p in PREFIXES for j in JOINTS)
 
@@ -51,6 +55,54 @@ def scene_path(model: str = "dual_pa10") -> Path:
         raise ModelError(f"no simulation scene for robot model {model!r}: {path} does not exist "
                          "(regenerate with `python -m qpctrl.description models`)")
     return path
+
+
+@dataclass
+class LoadedScene:
+    """A compiled slave scene: the model, its arm joints (14,) and nominal grasp (14,) [rad]."""
+
+    model: mujoco.MjModel
+    joint_names: tuple[str, ...]
+    nominal_q: np.ndarray
+    tool_bodies: tuple[str, ...] = ()  # the drive compensates these tools' weight (spec scenes)
+
+
+def _load_scene(model: str | Path | DualArm) -> LoadedScene:
+    """The scene ``model`` names (see :class:`MujocoSlave`)."""
+    from ..robot import DualArm, load_robot
+
+    if isinstance(model, DualArm):
+        folder = models_dir() / model.name
+        if model.is_pa10 and (folder / "scene.xml").is_file():
+            return _xml_scene(folder / "scene.xml")
+        return _spec_scene(model)
+    path = Path(model)
+    if path.suffix == ".xml":
+        return _xml_scene(path)
+    if path.suffix == ".toml":
+        return _spec_scene(load_robot(path))
+    name = str(model)
+    if (models_dir() / name / "scene.xml").is_file():
+        return _xml_scene(scene_path(name))
+    if (models_dir() / name / f"{name}.toml").is_file():
+        return _spec_scene(load_robot(name))
+    return _xml_scene(scene_path(name))  # raises: no such scene
+
+
+def _xml_scene(path: Path) -> LoadedScene:
+    """A scene file with the PA10 naming (the generated ``models/dual_pa10/scene.xml``)."""
+    try:
+        m = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as err:
+        raise ModelError(f"cannot load simulation scene {str(path)!r}: {err}") from err
+    return LoadedScene(m, JOINT_NAMES, np.array(DUAL_SCENE.nominal_q))
+
+
+def _spec_scene(robot: DualArm) -> LoadedScene:
+    from .from_spec import build_scene
+
+    b = build_scene(robot)
+    return LoadedScene(b.model, b.joint_names, b.nominal_q, b.tool_bodies)
 
 
 @runtime_checkable
@@ -74,23 +126,26 @@ class Slave(Protocol):
 
 
 class MujocoSlave:
-    """The dual-PA10 slave simulated in MuJoCo, holding the paper's object.
+    """The dual-arm slave simulated in MuJoCo, holding the robot's object.
+
+    The PA10 pair runs its generated scene (``models/dual_pa10/scene.xml``); every other robot
+    a scene built from its own model file by :func:`qpctrl.sim.from_spec.build_scene` (the same
+    servos, sensors, pads and object, see there).
 
     Args:
         q0: (14,) initial joint angles [rad]; default the nominal grasp configuration, in which
             the pads touch the plates with zero force.
-        model: robot model name (its folder under models/ must hold ``scene.xml``) or a path.
+        model: a robot model name (its folder under models/ holds ``scene.xml``, or a spec
+            ``<name>.toml``), a path to a scene ``.xml`` or a spec ``.toml``, or a
+            :class:`~qpctrl.robot.DualArm` (from :func:`qpctrl.load_robot`).
         timestep: physics step [s]; default the scene's (1 ms).
         object_mass: override the object's mass [kg] (scales core and plates together).
     """
 
-    def __init__(self, q0: object | None = None, model: str | Path = "dual_pa10",
+    def __init__(self, q0: object | None = None, model: str | Path | DualArm = "dual_pa10",
                  timestep: float | None = None, object_mass: float | None = None) -> None:
-        path = Path(model) if Path(model).suffix == ".xml" else scene_path(str(model))
-        try:
-            self.model = mujoco.MjModel.from_xml_path(str(path))
-        except ValueError as err:
-            raise ModelError(f"cannot load simulation scene {str(path)!r}: {err}") from err
+        self.scene = _load_scene(model)
+        self.model = self.scene.model
         m = self.model
         if timestep is not None:
             if not timestep > 0.0:
@@ -104,12 +159,14 @@ class MujocoSlave:
             m.body_mass[obj] *= scale
             m.body_inertia[obj] *= scale
         self.data = mujoco.MjData(m)
-        self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in JOINT_NAMES])
-        self._vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in JOINT_NAMES])
+        names = self.scene.joint_names
+        self._joint_names = names
+        self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in names])
+        self._vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in names])
         # ctrl index of every servo input, through actuator_ctrladr (nu need not equal the
         # number of actuators in MuJoCo 4).
-        self._pos_ctrl = np.array([m.actuator_ctrladr[m.actuator(n + "_pos").id] for n in JOINT_NAMES])
-        self._vel_ctrl = np.array([m.actuator_ctrladr[m.actuator(n + "_vel").id] for n in JOINT_NAMES])
+        self._pos_ctrl = np.array([m.actuator_ctrladr[m.actuator(n + "_pos").id] for n in names])
+        self._vel_ctrl = np.array([m.actuator_ctrladr[m.actuator(n + "_vel").id] for n in names])
         self._sensor = []
         for p in PREFIXES:
             f, t = m.sensor(p + "ft_force"), m.sensor(p + "ft_torque")
@@ -121,6 +178,8 @@ class MujocoSlave:
         self.object_mass = float(m.body_subtreemass[obj])
         self._pads = tuple(m.geom(p + "pad").id for p in PREFIXES)
         self._plates = tuple(m.geom("object_plate_" + p.rstrip("_")).id for p in PREFIXES)
+        self._tools = tuple(m.body(n).id for n in self.scene.tool_bodies)
+        self._jac = np.zeros((3, m.nv))
         self.reset(q0)
 
     # ------------------------------------------------------------------------------------------
@@ -137,7 +196,8 @@ class MujocoSlave:
 
     @property
     def joint_names(self) -> tuple[str, ...]:
-        return JOINT_NAMES
+        """The arms' joints (14,), arm 1 first, in the order of ``q`` and ``qdot``."""
+        return self._joint_names
 
     @property
     def fixture_active(self) -> bool:
@@ -146,7 +206,7 @@ class MujocoSlave:
 
     def reset(self, q0: object | None = None) -> None:
         """Back to ``q0`` (default nominal) at rest, object on its fixture, servos holding q0."""
-        q = np.array(DUAL_SCENE.nominal_q) if q0 is None else as_finite_array(q0, (14,), "q0")
+        q = self.scene.nominal_q.copy() if q0 is None else as_finite_array(q0, (14,), "q0")
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[self._qadr] = q
@@ -188,9 +248,26 @@ class MujocoSlave:
         for _ in range(n):
             self._q_d += self._qdot_d * h
             d.ctrl[pos] = self._q_d
+            if self._tools:
+                self._tool_gravity()
             mujoco.mj_step(m, d)
         # Sensors of the state reached (mj_step evaluates them before integrating).
         mujoco.mj_forward(m, d)
+
+    def _tool_gravity(self) -> None:
+        """The drive's compensation of each tool's weight, as joint torques (spec scenes).
+
+        A real arm's drive knows its end-effector load and adds ``-J_c^T m g`` (``J_c`` the
+        translational Jacobian of the tool's centre of mass) to its joint torques; the wrist
+        sensor between arm and tool still feels the tool's full weight. (The gravcomp of the
+        tool's bodies would instead lift the tool itself, and the sensor would feel nothing.)
+        Uses the centre of mass of the last :func:`mujoco.mj_step` (1 physics step old).
+        """
+        m, d = self.model, self.data
+        d.qfrc_applied[:] = 0.0
+        for b in self._tools:
+            mujoco.mj_jac(m, d, self._jac, None, d.subtree_com[b], b)
+            d.qfrc_applied -= m.body_subtreemass[b] * (self._jac.T @ m.opt.gravity)
 
     # ------------------------------------------------------------------------------------------
     # ground truth, for logs and tests (a real robot has no such thing)
