@@ -20,7 +20,8 @@ from .._paths import tasks_dir
 from ..description import DUAL_SCENE, JOINTS
 from ..errors import TaskFileError
 
-__all__ = ["Task", "Segment", "ControlSettings", "GraspSettings", "Thresholds", "load_task",
+__all__ = ["Task", "Segment", "ControlSettings", "GraspSettings", "Thresholds", "load_task", "RobotDefaults",
+           "robot_defaults",
            "find_task", "PHASES", "PROFILES", "RELATIVE_MODES"]
 
 PHASES = ("hold", "redundancy", "cooperative")
@@ -291,6 +292,71 @@ class _Reader:
         return tuple(v)
 
 
+@dataclass(frozen=True)
+class RobotDefaults:
+    """What a task file's ``[robot] model`` gives the rest of the file.
+
+    Attributes:
+        nominal_q: (14,) the grasp configuration ``initial_q = "nominal"`` means [rad].
+        object_mass: ``[object] mass`` when the file gives none [kg].
+        threshold: ``[thresholds] manipulability`` when the file gives none [m, rad].
+        redundant_joint: ``[control] redundant_joint`` when the file gives none.
+        joints: the accepted ``redundant_joint`` values (the joint names without the arm's
+            prefix, common to both arms, plus ``"auto"``).
+    """
+
+    nominal_q: np.ndarray
+    object_mass: float
+    threshold: float
+    redundant_joint: str
+    joints: tuple[str, ...]
+
+
+def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
+    """The defaults of ``[robot] model``: the PA10 pair's, or a robot spec's (its ``[scene]``).
+
+    A spec robot is read from its spec file only (no model is built): ``models/<model>/<model>.toml``
+    or a ``.toml`` path (relative to the task file).
+    """
+    D = DEFAULTS
+    if model == D["robot.model"]:
+        return RobotDefaults(np.array(DUAL_SCENE.nominal_q), D["object.mass"], D["thresholds.manipulability"],
+                             D["control.redundant_joint"], tuple(j for j in JOINTS if j != "E1"))
+    from .._paths import models_dir
+    from ..errors import ModelError
+    from ..robot import _name_prefix, known_models
+    from ..spec import load_spec
+
+    path = Path(model)
+    if path.suffix != ".toml":
+        path = models_dir() / model / f"{model}.toml"
+    elif not path.is_absolute():
+        path = r.path.parent / path
+    if not path.is_file():
+        raise r.fail("robot.model", f"unknown robot model {model!r}; known models: "
+                                    f"{', '.join(known_models())} (or a path to a spec .toml)")
+    try:
+        spec = load_spec(path)
+    except ModelError as err:
+        raise r.fail("robot.model", str(err)) from err
+    if spec.scene.nominal_q is None:
+        raise r.fail("robot.model", f"robot spec {str(path)!r} has no [scene] nominal_q; give "
+                                    "[robot] initial_q (14 angles [rad])")
+    shorts = []
+    for arm in spec.arms:
+        cut = 0 if spec.two_copies else len(_name_prefix(arm.joints))
+        shorts.append([j[cut:] for j in arm.joints])
+    common = tuple(j for j in shorts[0] if j in shorts[1])
+    red = spec.arms[0].redundant_joint
+    if isinstance(red, int):
+        red = shorts[0][red]
+    elif red != "auto":
+        red = shorts[0][list(spec.arms[0].joints).index(red)]
+    return RobotDefaults(spec.scene.nominal_q.copy(),
+                         spec.scene.object_mass if spec.scene.object_mass is not None else D["object.mass"],
+                         spec.manipulability_threshold, str(red), common + ("auto",))
+
+
 def find_task(name_or_path: str | Path) -> Path:
     """A task file path: an existing path, or a name (with or without .toml) under tasks/."""
     p = Path(name_or_path)
@@ -336,14 +402,15 @@ def load_task(path: str | Path) -> Task:
     rb = r.table("robot")
     r.check_keys(rb, "robot", ("model", "initial_q"))
     model = r.string(rb, "robot", "model", default=D["robot.model"])
+    rd = robot_defaults(r, model)
     if "initial_q" in rb and rb["initial_q"] != "nominal":
         initial_q = np.array(r.vector(rb, "robot", "initial_q", 14))
     else:
-        initial_q = np.array(DUAL_SCENE.nominal_q)
+        initial_q = rd.nominal_q
 
     ob = r.table("object")
     r.check_keys(ob, "object", ("mass",))
-    object_mass = r.number(ob, "object", "mass", default=D["object.mass"], positive=True)
+    object_mass = r.number(ob, "object", "mass", default=rd.object_mass, positive=True)
 
     c = r.table("control", required=True)
     fields = ControlSettings.__dataclass_fields__
@@ -356,8 +423,8 @@ def load_task(path: str | Path) -> Task:
         dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
         physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"],
                               positive=True),
-        redundant_joint=r.string(c, "control", "redundant_joint", default=D["control.redundant_joint"],
-                                 choices=tuple(j for j in JOINTS if j != "E1")),
+        redundant_joint=r.string(c, "control", "redundant_joint", default=rd.redundant_joint,
+                                 choices=rd.joints),
         relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
         force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
         moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"],
@@ -386,8 +453,7 @@ def load_task(path: str | Path) -> Task:
     th = r.table("thresholds")
     r.check_keys(th, "thresholds", tuple(Thresholds.__dataclass_fields__))
     thresholds = Thresholds(
-        manipulability=r.number(th, "thresholds", "manipulability", default=D["thresholds.manipulability"],
-                                positive=True),
+        manipulability=r.number(th, "thresholds", "manipulability", default=rd.threshold, positive=True),
         force_band=r.number(th, "thresholds", "force_band", default=D["thresholds.force_band"],
                             positive=True),
         drift_position=r.number(th, "thresholds", "drift_position", default=D["thresholds.drift_position"],

@@ -193,8 +193,11 @@ def experiment_log_from(M: dict[str, np.ndarray], robot: DualArm, task: Task,
     log["dt"] = np.array(task.control.dt)
     log["delay"] = np.array(task.delay)
     log["grasp_duration"] = np.array(task.grasp_duration)
-    j = list(robot.joint_names).index("r_" + task.control.redundant_joint)
-    log["redundant_index"] = np.array([j, j + 7])
+    # the controller's own reading of the name (the robot's short names, "auto", an index)
+    from ..controller import _joint_index
+
+    log["redundant_index"] = np.array([_joint_index(task.control.redundant_joint, 0, robot),
+                                       7 + _joint_index(task.control.redundant_joint, 1, robot)])
     return log
 
 

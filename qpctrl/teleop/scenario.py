@@ -21,12 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from ..description import DUAL_SCENE, JOINTS
 from ..errors import InvalidInput, TaskFileError
 from ..io.figures import write_teleop_figures
 from ..io.progress import sim_time_stepper
 from ..io.taskfile import DEFAULTS as D
-from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task, read_faults
+from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task, read_faults, robot_defaults
 from ..io.telemetry import flange_drift, write_log
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
@@ -95,7 +94,8 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
     r.check_keys(t, "task", ("name", "description"))
     rb = r.table("robot")
     r.check_keys(rb, "robot", ("model", "initial_q"))
-    initial_q = (np.array(DUAL_SCENE.nominal_q) if rb.get("initial_q", "nominal") == "nominal"
+    rd = robot_defaults(r, r.string(rb, "robot", "model", default=D["robot.model"]))
+    initial_q = (rd.nominal_q if rb.get("initial_q", "nominal") == "nominal"
                  else np.array(r.vector(rb, "robot", "initial_q", 14)))
     c = r.table("control", required=True)
     r.check_keys(c, "control", ("solver", "dt", "physics_dt", "redundant_joint", "internal_force",
@@ -119,16 +119,15 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
         physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"], positive=True),
         solver=solver,
-        redundant_joint=r.string(c, "control", "redundant_joint", default=D["control.redundant_joint"],
-                                 choices=tuple(j for j in JOINTS if j != "E1")),
+        redundant_joint=r.string(c, "control", "redundant_joint", default=rd.redundant_joint,
+                                 choices=rd.joints),
         delay=r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True),
         jitter=r.number(lk, "link", "jitter", default=D["link.jitter"], nonneg=True),
         timeout=r.number(lk, "link", "timeout", default=D["link.timeout"], positive=True),
         loss=_probability(r, lk),
-        object_mass=r.number(ob, "object", "mass", default=D["object.mass"], positive=True),
+        object_mass=r.number(ob, "object", "mass", default=rd.object_mass, positive=True),
         model=r.string(rb, "robot", "model", default=D["robot.model"]),
-        threshold=r.number(th, "thresholds", "manipulability", default=D["thresholds.manipulability"],
-                           positive=True),
+        threshold=r.number(th, "thresholds", "manipulability", default=rd.threshold, positive=True),
         hysteresis=r.number(th, "thresholds", "hysteresis", default=D["thresholds.hysteresis"], nonneg=True),
         K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
         internal_force=r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]),

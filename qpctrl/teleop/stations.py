@@ -117,7 +117,8 @@ def make_controller(robot: DualArm, cfg: Any, grasp: Any) -> Controller:
     return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=cfg.redundant_joint,
                       grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force,
                       relative_mode=tuple(getattr(cfg, "relative_mode", ("force",) * 6)),
-                      collision=bool(getattr(cfg, "collision", True)))
+                      collision=bool(getattr(cfg, "collision", True)),
+                      tool_mass=robot.tool_mass, tool_com=robot.tool_com)
 
 
 def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
@@ -402,7 +403,8 @@ class SlaveStation:
         tip_points = ck.world_T_tip[:, :3, 3]
         R_obj = ck.world_T_object[:3, :3]
         if np.all(np.isfinite(w)):
-            tips = tip_wrenches_from_sensors(w, kin.world_T_ft, tip_points)
+            tips = tip_wrenches_from_sensors(w, kin.world_T_ft, tip_points, self.robot.tool_mass,
+                                             self.robot.tool_com)
             h_r = internal_wrench_in_object(tips, R_obj)
             f_a = tips[0, :3] + tips[1, :3]
             h_a = tips[0] + tips[1]

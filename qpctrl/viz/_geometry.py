@@ -48,19 +48,27 @@ class Visual:
 
     Attributes:
         link: the URDF link that owns it.
-        kind: ``cylinder``, ``box`` or ``sphere``.
-        size: (radius, length) for a cylinder, (x, y, z) for a box, (radius,) for a sphere [m].
+        kind: ``cylinder``, ``box``, ``sphere`` or ``mesh``.
+        size: (radius, length) for a cylinder, (x, y, z) for a box, (radius,) for a sphere [m];
+            the scale (3,) of a mesh [-].
         carrier_T_visual: (4, 4) the meshcat object's pose in its carrier's frame (for cylinders
             including the y -> z axis swap).
+        file: a mesh's file (``.dae``, ``.stl`` or ``.obj``).
     """
 
     link: str
     kind: str
     size: tuple[float, ...]
     carrier_T_visual: np.ndarray
+    file: str = ""
 
     def geometry(self, segments: int = 32, inflate: float = 1.0) -> mg.Geometry:
-        """The meshcat geometry; ``inflate`` scales its cross-section (radius, box sizes)."""
+        """The meshcat geometry; ``inflate`` scales its cross-section (radius, box sizes; not a
+        mesh's, whose scale is in :attr:`transform`)."""
+        if self.kind == "mesh":
+            loader = {".dae": mg.DaeMeshGeometry, ".stl": mg.StlMeshGeometry,
+                      ".obj": mg.ObjMeshGeometry}[Path(self.file).suffix.lower()]
+            return loader.from_file(self.file)
         if self.kind == "cylinder":
             return Cylinder(self.size[1], self.size[0] * inflate, segments)
         if self.kind == "box":
@@ -83,18 +91,39 @@ def _origin(el: ET.Element | None) -> np.ndarray:
     return T
 
 
-def read_urdf_visuals(path: Path) -> tuple[list[Visual], dict[str, tuple[str, np.ndarray]]]:
-    """Primitive visuals of a URDF, each placed in its carrier's frame.
+def _mesh_file(filename: str, path: Path, package_dirs: list[str]) -> Path | None:
+    """A URDF mesh's file: ``package://`` in ``package_dirs``, else relative to the URDF."""
+    if filename.startswith("package://"):
+        rel = filename[len("package://"):]
+        for root in package_dirs:
+            if (Path(root) / rel).is_file():
+                return Path(root) / rel
+        return None
+    p = Path(filename.removeprefix("file://"))
+    p = p if p.is_absolute() else path.parent / p
+    return p if p.is_file() else None
+
+
+def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[str] | None = None
+                      ) -> tuple[list[Visual], dict[str, tuple[str, np.ndarray]]]:
+    """The visuals of a URDF, each placed in its carrier's frame.
+
+    Args:
+        path: the URDF file (or, with ``text``, where its relative mesh paths start).
+        text: the URDF's text (a spec robot's two arms); default read from ``path``.
+        package_dirs: where ``package://`` meshes resolve. With it, mesh visuals (``.dae``,
+            ``.stl``, ``.obj``) are drawn; without it only primitives are supported.
 
     Returns:
         (visuals, carrier_of): ``carrier_of[link] = (carrier, carrier_T_link)`` for every link;
         the carrier is ``"world"`` for links welded to the world.
 
     Raises:
-        ModelError: unreadable URDF or a mesh visual (only primitives are supported).
+        ModelError: unreadable URDF, a mesh visual without ``package_dirs``, or a mesh file that
+            is not there.
     """
     try:
-        root = ET.parse(path).getroot()
+        root = ET.fromstring(text) if text is not None else ET.parse(path).getroot()
     except (OSError, ET.ParseError) as err:
         raise ModelError(f"cannot read robot model file {str(path)!r}: {err}") from err
     parent: dict[str, tuple[str, str, np.ndarray]] = {}
@@ -140,6 +169,13 @@ def read_urdf_visuals(path: Path) -> tuple[list[Visual], dict[str, tuple[str, np
                 visuals.append(Visual(name, "box", size, T))
             elif shape.tag == "sphere":
                 visuals.append(Visual(name, "sphere", (float(shape.get("radius", 0)),), T))
+            elif shape.tag == "mesh" and package_dirs is not None:
+                file = _mesh_file(shape.get("filename", ""), path, package_dirs)
+                if file is None or file.suffix.lower() not in (".dae", ".stl", ".obj"):
+                    raise ModelError(f"robot model {str(path)!r}: link {name!r}: mesh "
+                                     f"{shape.get('filename')!r} not found or not .dae/.stl/.obj")
+                scale = tuple(float(v) for v in shape.get("scale", "1 1 1").split())
+                visuals.append(Visual(name, "mesh", scale, T @ np.diag([*scale, 1.0]), str(file)))
             else:
                 raise ModelError(f"robot model {str(path)!r}: link {name!r} has a "
                                  f"{shape.tag!r} visual; qpctrl.viz draws primitives only")

@@ -273,9 +273,15 @@ class Scene:
     # model
 
     def _load_kinematics(self) -> None:
-        visuals, carrier_of = read_urdf_visuals(self.robot.path)
+        if self.robot.spec is not None and not self.robot.is_pa10:
+            # a spec robot: both arms' URDF text, its meshes from the installed packages
+            visuals, carrier_of = read_urdf_visuals(self.robot.spec.path, self.robot.urdf_text,
+                                                    self.robot.package_dirs)
+            model = pin.buildModelFromXML(self.robot.urdf_text)
+        else:
+            visuals, carrier_of = read_urdf_visuals(self.robot.path)
+            model = pin.buildModelFromUrdf(str(self.robot.path))
         self._visuals, self._carrier_of = visuals, carrier_of
-        model = pin.buildModelFromUrdf(str(self.robot.path))
         self._model, self._data = model, model.createData()
         self._q_index = np.array([model.idx_qs[model.getJointId(n)]
                                   for n in self.robot.joint_names])
@@ -291,8 +297,13 @@ class Scene:
                 continue
             c, c_T_hand = carrier_of[hand]
             pad, palm = TOOL.pad_size, TOOL.palm_size
-            for name, size, z in (("palm", palm, -pad[2] - palm[2] / 2),
-                                  ("pad", pad, -pad[2] / 2)):
+            parts = [("palm", palm, -pad[2] - palm[2] / 2), ("pad", pad, -pad[2] / 2)]
+            if not self.robot.is_pa10 and self.robot.spec is not None:
+                # a spec robot draws its own hand; add the simulator's pad (gripper.pad_size)
+                k = ARM_PREFIXES.index(p)
+                pad = self.robot.spec.arms[k].gripper.get("pad_size", (0.02, 0.02, 0.01))
+                parts = [("pad", pad, -pad[2] / 2)]
+            for name, size, z in parts:
                 T = np.eye(4)
                 T[2, 3] = z
                 self._tool.append(Visual(p + name, "box", tuple(size), c_T_hand @ T))
@@ -325,6 +336,7 @@ class Scene:
         for v in self._tool:
             self._visual_carrier[id(v)] = self._hand_carrier[v.link[:2]][0]
         self._colored: dict[str, list[str]] = {p: [] for p in ARM_PREFIXES}
+        arm_of = self._arm_of_carrier()
         for layer in LAYERS:
             for i, v in enumerate(self._visuals + self._tool):
                 carrier = self._visual_carrier[id(v)]
@@ -338,14 +350,16 @@ class Scene:
                         color=rgb_int(GHOST_COLOR), opacity=0.18, transparent=True,
                         depthWrite=False)))
                     s.set_transform(path + "_fill", v.carrier_T_visual)
-                if layer == "virtual" and not is_tool:
-                    self._colored[v.link[:2]].append(path)
+                if layer == "virtual" and not is_tool and carrier in arm_of:
+                    self._colored[arm_of[carrier]].append(path)
         s.set_property(f"{ROOT}/ghost", "visible", False)
         s.set_property(f"{ROOT}/slave", "visible", False)
         # Object and frames.
         from ..description import OBJECT
 
-        box = mg.Box([OBJECT.length, OBJECT.width, OBJECT.height])  # x_a along the long side
+        size = (self.robot.object_size if self.robot.object_size is not None
+                else (OBJECT.length, OBJECT.width, OBJECT.height))
+        box = mg.Box([float(v) for v in size])  # x_a along the long side
         s.set_object(f"{ROOT}/object/box", mg.Mesh(box, mg.MeshPhongMaterial(
             color=rgb_int(OBJECT_COLOR), opacity=0.55, transparent=True, depthWrite=False)))
         s.set_object(f"{ROOT}/object/frame", mg.triad(0.18))
@@ -359,6 +373,20 @@ class Scene:
             s.set_object(f"{ROOT}/tips/{p}hand/tip", mg.triad(0.10))
             s.set_transform(f"{ROOT}/tips/{p}hand/tip", tip_T)
         self._build_hud()
+
+    def _arm_of_carrier(self) -> dict[str, str]:
+        """The arm prefix (``r_``/``l_``) of every carrier link an arm's joint moves."""
+        model = self._model
+        arm_joint = {model.getJointId(n): ARM_PREFIXES[k // 7]
+                     for k, n in enumerate(self.robot.joint_names)}
+        out = {}
+        for c, fid in zip(self._carriers, self._carrier_ids, strict=True):
+            j = model.frames[fid].parentJoint
+            while j > 0 and j not in arm_joint:
+                j = model.parents[j]
+            if j in arm_joint:
+                out[c] = arm_joint[j]
+        return out
 
     def _mesh(self, layer: str, v: Visual, is_tool: bool) -> mg.Mesh:
         if layer == "ghost":
