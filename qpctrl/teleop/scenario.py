@@ -190,14 +190,24 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
     if hold:
         k = int(np.searchsorted(t, hold[0].t))
         arm = int(np.argmin(L["w_virtual"][k]))
-        report = robot.singularity(L["q_virtual"][k])[arm]
         out["hold"] = {"t": hold[0].t, "w_virtual": L["w_virtual"][k].tolist(),
-                       "threshold": cfg.threshold, "reason": hold[0].reason,
-                       "nearest_family": {"arm": arm + 1, "family": report.family.name,
-                                          "description": report.family.value,
-                                          "distance_rad": report.distance}}
-        if cfg.redundant_joint in ("S3", "r_S3", "l_S3"):
-            out["hold"]["nearest_family"]["s3_escape"] = report.family.s3_escape
+                       "threshold": cfg.threshold, "reason": hold[0].reason}
+        if robot.is_pa10:  # the PA10's named singular families
+            report = robot.singularity(L["q_virtual"][k])[arm]
+            out["hold"]["nearest_family"] = {"arm": arm + 1, "family": report.family.name,
+                                             "description": report.family.value,
+                                             "distance_rad": report.distance}
+            if cfg.redundant_joint in ("S3", "r_S3", "l_S3"):
+                out["hold"]["nearest_family"]["s3_escape"] = report.family.s3_escape
+        # any arm: sigma_min, its direction, and whether the redundant joint's self-motion raises w
+        j = session._jidx
+        gen = robot.singularity_report(L["q_virtual"][k], (int(j[0]), int(j[1]) - 7))[arm]
+        out["hold"]["singularity"] = {
+            "arm": arm + 1, "sigma_min": gen.sigma_min,
+            "weakest_direction": gen.weakest_direction.tolist(),
+            "redundant_joint": robot.joint_names[7 * arm + gen.redundant_joint],
+            "redundant_share": gen.redundant_share, "dw_dredundant": gen.dw_dredundant,
+            "raises_w_forwards": gen.raises_w}
 
     def mask(name: str) -> np.ndarray:
         return phase == name
@@ -442,11 +452,17 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         rows.append(("HOLD entered", f"t = {s['hold']['t']:.2f} s, w = "
                      f"{s['hold']['w_virtual'][0]:.4f} / {s['hold']['w_virtual'][1]:.4f} "
                      f"(threshold {s['hold']['threshold']:g})"))
-        fam = s["hold"]["nearest_family"]
-        rows.append(("nearest singular family", f"arm {fam['arm']}: {fam['family']} ({fam['description']}), "
-                     f"{fam['distance_rad']:.2f} rad away in joint space"))
-        if "s3_escape" in fam:
-            rows.append(("S3 self-motion escapes it", fam["s3_escape"]))
+        fam = s["hold"].get("nearest_family")
+        if fam is not None:
+            rows.append(("nearest singular family", f"arm {fam['arm']}: {fam['family']} "
+                         f"({fam['description']}), {fam['distance_rad']:.2f} rad away in joint space"))
+            if "s3_escape" in fam:
+                rows.append(("S3 self-motion escapes it", fam["s3_escape"]))
+        else:
+            g = s["hold"]["singularity"]
+            rows.append(("singularity", f"arm {g['arm']}: sigma_min {g['sigma_min']:.4f}; "
+                         f"{g['redundant_joint']} {'raises' if g['raises_w_forwards'] else 'lowers'} "
+                         f"w turning forwards ({g['dw_dredundant']:+.4f} per rad)"))
     if "preview" in s:
         p = s["preview"]
         rows.append(("PREVIEW", f"virtual moved {p['virtual_joint_motion']:.1e} rad, slave flange "

@@ -582,6 +582,7 @@ class MasterStation:
         self.transitions: list[Transition] = []
         self.events: list[tuple[float, str]] = []
         self.rehearsal_report: SafetyReport | None = None
+        self._geometry: Any = None  # a spec robot's collision geometry, built at the first check
         self._ghost_path = _Path()
         self._virtual_path = _Path()
         self._rehearsal: PathFollower | None = None
@@ -654,7 +655,10 @@ class MasterStation:
         self._rehearsal_outcome = RehearsalOutcome.RUNNING
 
         def check() -> SafetyReport:
-            return check_path(self.robot, path, pose, self.cfg.safety, stride=max(1, len(path) // 200))
+            stride = max(1, len(path) // 200)
+            if self.robot.is_pa10:
+                return check_path(self.robot, path, pose, self.cfg.safety, stride=stride)
+            return self._check_spec_robot(path, pose, stride)
 
         if self.background:
             # a real-time master must keep talking to the slave while the path is checked
@@ -665,6 +669,37 @@ class MasterStation:
             self._pending_check = self._pool.submit(check)
         else:
             self._apply_check(check())
+
+    def _check_spec_robot(self, path: np.ndarray, pose: np.ndarray, stride: int) -> SafetyReport:
+        """The rehearsal check of a robot other than the PA10 pair.
+
+        :func:`~qpctrl.teleop.safety.check_path` sizes its arm-object test for the PA10 (its
+        capsule radii and the PA10 scene's object box), so here it checks the joint margins, the
+        arm-arm capsules, the flange drift and the final manipulability (against the task's
+        threshold, not the PA10's 0.1, unless ``safety.min_manipulability`` was changed); the
+        arm-object and arm-body clearances come from the robot's own collision geometry
+        (:class:`qpctrl.collision.CollisionGeometry`, coal) with the robot's object box.
+        """
+        from dataclasses import replace
+
+        from ..collision import CollisionGeometry
+        from .safety import SafetyLimits
+
+        lim = self.cfg.safety
+        if lim.min_manipulability == SafetyLimits().min_manipulability:
+            lim = replace(lim, min_manipulability=self.cfg.threshold)
+        report = check_path(self.robot, path, None, lim, stride=stride)
+        if self._geometry is None:
+            self._geometry = CollisionGeometry(self.robot, kinds=("arm-object", "arm-body"))
+        idx = sorted(set(range(0, len(path), stride)) | {len(path) - 1})
+        c = self._geometry.min_distance_along(path[idx], pose)
+        report.min_clearance = min(report.min_clearance, c.distance)
+        if c.distance < lim.clearance:
+            report.reasons.append(f"collision risk {c.pair[0]} / {c.pair[1]} ({c.kind}): gap "
+                                  f"{c.distance * 1e3:.0f} mm at sample {idx[c.index]} (clearance "
+                                  f"required {lim.clearance * 1e3:.0f} mm)")
+            report.ok = False
+        return report
 
     def _apply_check(self, report: SafetyReport) -> None:
         path = self._ghost_path.array()

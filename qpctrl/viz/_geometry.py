@@ -127,7 +127,7 @@ def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[st
     except (OSError, ET.ParseError) as err:
         raise ModelError(f"cannot read robot model file {str(path)!r}: {err}") from err
     parent: dict[str, tuple[str, str, np.ndarray]] = {}
-    for joint in root.iter("joint"):
+    for joint in root.findall("joint"):  # not a <transmission>'s <joint>
         child_el, parent_el = joint.find("child"), joint.find("parent")
         if child_el is None or parent_el is None:
             raise ModelError(f"robot model {str(path)!r}: joint {joint.get('name')!r} lacks "
@@ -151,7 +151,7 @@ def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[st
         return carrier_of[link]
 
     visuals = []
-    for link in root.iter("link"):
+    for link in root.findall("link"):
         name = link.get("name", "")
         c, c_T_link = carrier(name)
         for vis in link.findall("visual"):
