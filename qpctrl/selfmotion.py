@@ -533,12 +533,7 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
     t0 = time.perf_counter()
     qv = robot.check_q(q)
     a = _check_arm(arm)
-    if robot.is_pa10:
-        j = JOINTS.index(_check_joint(joint))
-    else:  # any robot: its own joint names (without the arm prefix), an index or "auto"
-        from .controller import _joint_index
-
-        j = _joint_index(joint, a, robot)
+    j = JOINTS.index(_check_joint(joint))
     h = positive_float(step, "step")
     if h > 0.2:
         raise InvalidInput(f"step must be at most 0.2 rad (about 11 deg), got {h}")

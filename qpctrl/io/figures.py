@@ -175,6 +175,17 @@ def _spans(t: np.ndarray, phase: np.ndarray, dt: float) -> list[tuple[str, float
     return [(a, b, c) for a, b, c in out]
 
 
+def _joint_column(names: list[str], arm: int, short: str) -> int:
+    """Column of arm ``arm``'s joint ``short`` (a name with or without the arm's prefix, ``r_S3``,
+    ``S3``, ``e0``, ``panda_joint3``) among the 14 joint names; the third joint if not found."""
+    for p in ("r_", "l_"):
+        short = short.removeprefix(p)
+    for k, n in enumerate(names[7 * arm:7 * arm + 7]):
+        if n == short or n.endswith("_" + short):
+            return 7 * arm + k
+    return 7 * arm + 2  # "auto" or an index: the figure shows the third joint
+
+
 def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config: Any) -> list[Path]:
     """The teleoperation figure: ``timeline.png`` (phases, w, the redundant joint, internal force).
 
@@ -215,7 +226,7 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     ax.axhline(config.threshold, color="k", ls="--", lw=1, label="threshold")
     ax.set_ylabel("manipulability w")
     ax.legend(loc="upper right", ncol=5, fontsize=8, framealpha=0.9)
-    ax.set_ylim(0.09, 1.15 * np.nanmax(L["w_virtual"]))
+    ax.set_ylim(0.9 * config.threshold, 1.15 * np.nanmax(L["w_virtual"]))
     ax.set_title(f"{name}: phases and manipulability (link delay {config.delay} s)")
     shown = [n for n in ("GRASP", *colours) if (labels == n).any()]
     shown = list(dict.fromkeys(shown))
@@ -224,11 +235,19 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     ax = axes[1]
     shade(ax)
     names = [str(n) for n in L["joint_names"]]
-    j = [names.index("r_" + config.redundant_joint), names.index("l_" + config.redundant_joint)]
-    ax.plot(t, np.degrees(L["q_virtual"][:, j[1]]), color="tab:red", label="arm 2 S3 (virtual)")
-    ax.plot(t, np.degrees(L["q_slave"][:, j[1]]), color="tab:red", ls=":", label="arm 2 S3 (slave)")
-    ax.plot(t, np.degrees(L["q_ghost"][:, j[1]]), color="tab:orange", lw=2, label="arm 2 S3 (ghost)")
-    ax.set_ylabel("S3 [deg]")
+    short = str(config.redundant_joint)
+    j = [_joint_column(names, a, short) for a in range(2)]
+    # the arm whose redundant joint the ghost moved (arm 2 in the PA10 files)
+    ghost = L["q_ghost"][:, j]
+    travel = [float(np.nanmax(ghost[:, a]) - np.nanmin(ghost[:, a])) if np.isfinite(ghost[:, a]).any()
+              else 0.0 for a in range(2)]
+    a = 0 if travel[0] > travel[1] else 1
+    label = "S3" if short in ("S3", "r_S3", "l_S3") else short
+    ax.plot(t, np.degrees(L["q_virtual"][:, j[a]]), color="tab:red", label=f"arm {a + 1} {label} (virtual)")
+    ax.plot(t, np.degrees(L["q_slave"][:, j[a]]), color="tab:red", ls=":", label=f"arm {a + 1} {label} (slave)")
+    ax.plot(t, np.degrees(L["q_ghost"][:, j[a]]), color="tab:orange", lw=2,
+            label=f"arm {a + 1} {label} (ghost)")
+    ax.set_ylabel(f"{label} [deg]")
     ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
     ax = axes[2]
     shade(ax)

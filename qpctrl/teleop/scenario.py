@@ -412,6 +412,9 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
     hold = summary.get("hold")
     if not hold:
         return None
+    if not session.robot.is_pa10:
+        # qpctrl.selfmotion maps the PA10's named singular families and capsules only
+        return None
     import logging
 
     from ..selfmotion import plot_self_motion, self_motion_map

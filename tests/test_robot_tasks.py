@@ -1,0 +1,80 @@
+"""The shipped robots' task files end to end: tasks/<robot>/redundancy_experiment.toml (Sec. V) and
+tasks/<robot>/singularity_avoidance.toml (Sec. VI) for the Panda pair and the Baxter.
+
+Each runs in full, on the slave simulated from the robot's own model (qpctrl.sim.from_spec); its
+summary's result must be PASSED, and a few figures behind the checks are asserted directly. The
+four runs take about 90 s of wall time together (17.5 + 17.5 + 54.5 + 43.5 s simulated). The
+robots come from the ``robots`` extra (example-robot-data); without it the tests skip.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qpctrl._paths import tasks_dir
+from qpctrl.cli import main
+from qpctrl.io import load_task
+from qpctrl.io.telemetry import summarize
+from qpctrl.sim.experiment import run_task
+from qpctrl.spec import load_spec, package_roots
+from qpctrl.teleop.scenario import load_teleop_task, run_teleop_task
+
+HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())
+pytestmark = pytest.mark.skipif(not HAVE_ERD, reason="needs the robots extra (example-robot-data)")
+ROBOTS = ("dual_panda", "baxter")
+
+
+def _threshold(robot: str) -> float:
+    from qpctrl._paths import models_dir
+
+    return load_spec(models_dir() / robot / f"{robot}.toml").manipulability_threshold
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_redundancy_experiment_passes(robot: str) -> None:
+    task = load_task(tasks_dir() / robot / "redundancy_experiment.toml")
+    assert task.model == robot
+    assert task.thresholds.manipulability == _threshold(robot)  # the spec's threshold, documented
+    result = run_task(task)
+    s = summarize(result.log, task, result.wall_time)
+    assert s["result"] == "PASSED", [c for c in s["checks"] if not c["passed"]]
+    # the redundant joints really moved, both ways, while the hands stayed put at the setpoint
+    travel = s["redundant_travel"]
+    assert min(travel["plus"]) > 0.1 and max(travel["minus"]) < -0.1
+    f = s["internal_force_during_motion"]
+    assert abs(f["min"] - 20.0) < 1.0 and abs(f["max"] - 20.0) < 1.0
+    assert max(max(s["flange_drift_during_motion"]["position"]), 0.0) < 2e-4  # [m]
+    assert s["object_weight"]["relative_error"] < 0.02
+    assert min(s["min_manipulability"]) > task.thresholds.manipulability
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_singularity_avoidance_passes(robot: str, tmp_path) -> None:
+    task = load_teleop_task(tasks_dir() / robot / "singularity_avoidance.toml")
+    assert task.config.threshold == _threshold(robot)
+    s = run_teleop_task(task, tmp_path, progress=False)
+    assert s["result"] == "PASSED", [c for c in s["checks"] if not c["passed"]]
+    # the whole Sec. VI sequence, with the cooperation resumed at the end
+    phases = [p["phase"] for p in s["phases"]]
+    for name in ("COOPERATIVE", "HOLD", "PREVIEW", "REHEARSAL", "EXECUTION"):
+        assert name in phases
+    assert phases[-1] == "COOPERATIVE"
+    assert min(s["hold"]["w_virtual"]) < task.config.threshold
+    arm = int(np.argmin(s["hold"]["w_virtual"]))
+    assert min(s["execution"]["w_slave_end"]) >= task.config.threshold + task.config.hysteresis
+    assert s["hold"]["singularity"]["arm"] == arm + 1
+    assert s["slip_mm"] < 2.0
+    assert (tmp_path / "summary.json").is_file() and (tmp_path / "log.npz").is_file()
+
+
+def test_the_cli_runs_a_robot_task_with_its_replay(tmp_path, capsys) -> None:
+    """``qpctrl run tasks/dual_panda/redundancy_experiment.toml``: exit 0, the replay written
+    (the viewer draws the Panda's own meshes)."""
+    out = tmp_path / "p5"
+    code = main(["run", str(tasks_dir() / "dual_panda" / "redundancy_experiment.toml"), "--out", str(out),
+                 "--no-viz", "--no-progress"])
+    assert code == 0, capsys.readouterr()
+    assert "ALL CHECKS PASSED" in capsys.readouterr().out
+    html = (out / "replay.html").read_text()
+    assert len(html) > 100_000  # the meshes are embedded
