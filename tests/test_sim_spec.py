@@ -135,10 +135,10 @@ def test_the_grasp_holds_the_object_at_the_internal_force(robot_and_slave, tmp_p
     """The stations' force loop on this slave: squeeze to the setpoint, release the fixture,
     hold: the internal force (sensors and simulator contacts) stays at the setpoint and the
     object stays in the hands."""
+    from qpctrl.io import load_task
     from qpctrl.sim.experiment import teleop_config
     from qpctrl.teleop.devices.timeline import TimelineMaster
     from qpctrl.teleop.session import TeleopSession
-    from qpctrl.io import load_task
 
     robot, _ = robot_and_slave
     path = tmp_path / "hold.toml"

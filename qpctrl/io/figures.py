@@ -244,7 +244,8 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     a = 0 if travel[0] > travel[1] else 1
     label = "S3" if short in ("S3", "r_S3", "l_S3") else short
     ax.plot(t, np.degrees(L["q_virtual"][:, j[a]]), color="tab:red", label=f"arm {a + 1} {label} (virtual)")
-    ax.plot(t, np.degrees(L["q_slave"][:, j[a]]), color="tab:red", ls=":", label=f"arm {a + 1} {label} (slave)")
+    ax.plot(t, np.degrees(L["q_slave"][:, j[a]]), color="tab:red", ls=":",
+            label=f"arm {a + 1} {label} (slave)")
     ax.plot(t, np.degrees(L["q_ghost"][:, j[a]]), color="tab:orange", lw=2,
             label=f"arm {a + 1} {label} (ghost)")
     ax.set_ylabel(f"{label} [deg]")

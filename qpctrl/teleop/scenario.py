@@ -182,6 +182,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             spans.append({"phase": str(phase[k]), "start": float(t[k]), "end": float(t[k])})
         spans[-1]["end"] = float(t[k] + cfg.dt)
     out: dict[str, Any] = {"task": task.name, "solver": cfg.solver, "delay": cfg.delay,
+                           "redundant_joint": str(cfg.redundant_joint),
                            "phases": spans,
                            "transitions": [{"t": round(x.t, 3), "from": x.old.name, "to": x.new.name,
                                             "reason": x.reason} for x in session.transitions],
@@ -451,6 +452,7 @@ def _json_default(x: Any) -> Any:
 def summary_lines(s: dict[str, Any]) -> list[str]:
     """The summary as a table for the terminal."""
     rows = [("phases", " -> ".join(f"{p['phase']} {p['start']:.1f}s" for p in s["phases"]))]
+    joint = str(s.get("redundant_joint", "S3")).removeprefix("r_").removeprefix("l_")
     if "hold" in s:
         rows.append(("HOLD entered", f"t = {s['hold']['t']:.2f} s, w = "
                      f"{s['hold']['w_virtual'][0]:.4f} / {s['hold']['w_virtual'][1]:.4f} "
@@ -470,7 +472,7 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         p = s["preview"]
         rows.append(("PREVIEW", f"virtual moved {p['virtual_joint_motion']:.1e} rad, slave flange "
                      f"{p['slave_flange_motion_mm']:.3f} mm / {p['slave_flange_motion_mrad']:.3f} mrad; "
-                     "ghost S3 travel "
+                     f"ghost {joint} travel "
                      f"{max(p['ghost_redundant_travel']):.2f} rad"))
     for e in s.get("suggestions", []):
         rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
@@ -480,7 +482,7 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
     if "execution" in s:
         e = s["execution"]
         rows.append(("EXECUTION", f"slave flange drift {e['slave_flange_drift_mm']:.3f} mm / "
-                     f"{e['slave_flange_drift_mrad']:.3f} mrad; end error S3 "
+                     f"{e['slave_flange_drift_mrad']:.3f} mrad; end error {joint} "
                      f"{e['slave_end_redundant_error_rad']:.4f} rad, all joints "
                      f"{e['slave_end_error_rad']:.4f} rad (squeezed grasp); "
                      f"w = {e['w_slave_end'][0]:.3f} / {e['w_slave_end'][1]:.3f}"))
