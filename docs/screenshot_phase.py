@@ -27,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("time", type=float, help="the moment [s]")
     parser.add_argument("png", type=Path, help="the screenshot to write")
     parser.add_argument("--threshold", type=float, default=0.1, help="w threshold of the colours")
+    parser.add_argument("--robot", default="dual_pa10", help="the run's robot (a spec name or path)")
     args = parser.parse_args(argv)
     # The log holds only numeric and fixed-width string arrays: loading needs no pickle (a log
     # that would need it is refused by numpy with a clear error rather than run).
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     m = np.where((d["phase"] == args.phase) & (np.abs(t - args.time) <= 0.3))[0]
     if len(m) == 0:
         parser.error(f"no {args.phase} sample within 0.3 s of t = {args.time} s in {args.log}")
-    robot = qpctrl.load_robot("dual_pa10")
+    robot = qpctrl.load_robot(args.robot)
     with tempfile.TemporaryDirectory() as tmp:
         page = write_replay(Path(tmp) / "replay.html", robot, t[m], list(d["phase"][m]),
                             d["q_virtual"][m], q_slave=d["q_slave"][m], q_ghost=d["q_ghost"][m],

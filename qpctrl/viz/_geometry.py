@@ -104,6 +104,23 @@ def _mesh_file(filename: str, path: Path, package_dirs: list[str]) -> Path | Non
     return p if p.is_file() else None
 
 
+def _drawn_elements(link: ET.Element, meshes: bool) -> list[ET.Element]:
+    """A link's ``<visual>`` elements; drawing a spec robot (``meshes``), its ``<collision>``
+    ones, the geometry its simulator uses too (its COLLADA files as fitted boxes: the browser's
+    loader misplaces the Baxter's ``.dae`` visuals, whose node transforms it applies)."""
+    return link.findall("collision") if meshes else link.findall("visual")
+
+
+def _fitted_box(file: Path, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and size (3,) of a mesh's bounding box in its own frame [m] (read by coal)."""
+    import coal
+
+    bvh = coal.MeshLoader().load(str(file), scale)
+    bvh.computeLocalAABB()
+    lo, hi = np.array(bvh.aabb_local.min_), np.array(bvh.aabb_local.max_)
+    return 0.5 * (lo + hi), np.maximum(hi - lo, 1e-4)
+
+
 def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[str] | None = None
                       ) -> tuple[list[Visual], dict[str, tuple[str, np.ndarray]]]:
     """The visuals of a URDF, each placed in its carrier's frame.
@@ -111,8 +128,9 @@ def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[st
     Args:
         path: the URDF file (or, with ``text``, where its relative mesh paths start).
         text: the URDF's text (a spec robot's two arms); default read from ``path``.
-        package_dirs: where ``package://`` meshes resolve. With it, mesh visuals (``.dae``,
-            ``.stl``, ``.obj``) are drawn; without it only primitives are supported.
+        package_dirs: where ``package://`` meshes resolve. With it, the ``<collision>``
+            geometry is drawn, meshes included (``.stl``, ``.obj``; ``.dae`` as its fitted box);
+            without it the ``<visual>`` primitives only.
 
     Returns:
         (visuals, carrier_of): ``carrier_of[link] = (carrier, carrier_T_link)`` for every link;
@@ -154,7 +172,7 @@ def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[st
     for link in root.findall("link"):
         name = link.get("name", "")
         c, c_T_link = carrier(name)
-        for vis in link.findall("visual"):
+        for vis in _drawn_elements(link, package_dirs is not None):
             geom = vis.find("geometry")
             shape = geom[0] if geom is not None and len(geom) else None
             T = c_T_link @ _origin(vis.find("origin"))
@@ -175,7 +193,13 @@ def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[st
                     raise ModelError(f"robot model {str(path)!r}: link {name!r}: mesh "
                                      f"{shape.get('filename')!r} not found or not .dae/.stl/.obj")
                 scale = tuple(float(v) for v in shape.get("scale", "1 1 1").split())
-                visuals.append(Visual(name, "mesh", scale, T @ np.diag([*scale, 1.0]), str(file)))
+                if file.suffix.lower() == ".dae":
+                    centre, size = _fitted_box(file, np.array(scale))
+                    B = np.eye(4)
+                    B[:3, 3] = centre
+                    visuals.append(Visual(name, "box", tuple(size), T @ B))
+                else:
+                    visuals.append(Visual(name, "mesh", scale, T @ np.diag([*scale, 1.0]), str(file)))
             else:
                 raise ModelError(f"robot model {str(path)!r}: link {name!r} has a "
                                  f"{shape.tag!r} visual; qpctrl.viz draws primitives only")

@@ -213,8 +213,10 @@ class Scene:
         grasp: the virtual sticks; default the scene's nominal grasp.
         show_slave: start with the slave overlay shown.
         ghost_phases: phases during which the ghost is visible.
-        view_centre: world point [m] the camera orbits around.
-        camera_offset: camera position relative to ``view_centre``, world axes [m].
+        view_centre: world point [m] the camera orbits around (default: halfway from the world
+            origin to the robot's object, 0.15 m below it).
+        camera_offset: camera position relative to ``view_centre``, world axes [m] (default:
+            behind the arms, (-1.30, -0.50, 0.80); in front for a robot with a torso).
         max_rate: in live mode, at most this many updates per second reach the browser [Hz];
             a change of phase always goes through.
 
@@ -225,12 +227,22 @@ class Scene:
     def __init__(self, robot: DualArm, live: bool = True, *, threshold: float = 0.1,
                  grasp: Grasp | None = None, show_slave: bool = True,
                  ghost_phases: tuple[str, ...] = ("PREVIEW",),
-                 view_centre: tuple[float, float, float] = (0.30, 0.0, 0.55),
-                 camera_offset: tuple[float, float, float] = (-1.30, -0.50, 0.80),
+                 view_centre: tuple[float, float, float] | None = None,
+                 camera_offset: tuple[float, float, float] | None = None,
                  max_rate: float = 30.0, _sink: Sink | None = None) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm, got {type(robot).__name__}")
         self.robot = robot
+        if view_centre is None:
+            # halfway from the world origin to the object, 0.15 m below it: (0.30, 0, 0.55) for
+            # the PA10 pair's object at (0.6, 0, 0.7)
+            c = robot.world_T_object[:3, 3] if robot.world_T_object is not None else np.array([0.6, 0, 0.7])
+            view_centre = (0.5 * float(c[0]), float(c[1]), float(c[2]) - 0.15)
+        if camera_offset is None:
+            # from behind the arms; a robot whose arms share one model file (a torso between
+            # them, the Baxter) from the front, where the torso does not hide the arms
+            torso = robot.spec is not None and not robot.spec.two_copies and not robot.is_pa10
+            camera_offset = (1.50, -0.70, 0.60) if torso else (-1.30, -0.50, 0.80)
         self.threshold = positive_float(threshold, "threshold")
         self.grasp = nominal_grasp(robot) if grasp is None else grasp
         self.ghost_phases = tuple(phase_name(p) for p in ghost_phases)
