@@ -2,8 +2,9 @@
 tasks/<robot>/singularity_avoidance.toml (Sec. VI) for the Panda pair and the Baxter.
 
 Each runs in full, on the slave simulated from the robot's own model (qpctrl.sim.from_spec); its
-summary's result must be PASSED, and a few figures behind the checks are asserted directly. The
-four runs take about 90 s of wall time together (17.5 + 17.5 + 54.5 + 43.5 s simulated). The
+summary's result must be PASSED, and a few figures behind the checks are asserted directly (the
+Panda's Sec. V file through the ``qpctrl run`` command, with its replay). The four runs take about
+90 s of wall time on an idle machine (17.5 + 17.5 + 54.5 + 43.5 s simulated). The
 robots come from the ``robots`` extra (example-robot-data); without it the tests skip.
 """
 
@@ -31,22 +32,25 @@ def _threshold(robot: str) -> float:
     return load_spec(models_dir() / robot / f"{robot}.toml").manipulability_threshold
 
 
-@pytest.mark.parametrize("robot", ROBOTS)
-def test_redundancy_experiment_passes(robot: str) -> None:
-    task = load_task(tasks_dir() / robot / "redundancy_experiment.toml")
-    assert task.model == robot
-    assert task.thresholds.manipulability == _threshold(robot)  # the spec's threshold, documented
-    result = run_task(task)
-    s = summarize(result.log, task, result.wall_time)
+def _check_sec5(s: dict, task) -> None:  # noqa: ANN001
     assert s["result"] == "PASSED", [c for c in s["checks"] if not c["passed"]]
     # the redundant joints really moved, both ways, while the hands stayed put at the setpoint
     travel = s["redundant_travel"]
     assert min(travel["plus"]) > 0.1 and max(travel["minus"]) < -0.1
     f = s["internal_force_during_motion"]
     assert abs(f["min"] - 20.0) < 1.0 and abs(f["max"] - 20.0) < 1.0
-    assert max(max(s["flange_drift_during_motion"]["position"]), 0.0) < 2e-4  # [m]
+    assert max(s["flange_drift_during_motion"]["position"]) < 2e-4  # [m]
     assert s["object_weight"]["relative_error"] < 0.02
     assert min(s["min_manipulability"]) > task.thresholds.manipulability
+
+
+def test_redundancy_experiment_passes_baxter() -> None:
+    """(The Panda's Sec. V file runs through the CLI below.)"""
+    task = load_task(tasks_dir() / "baxter" / "redundancy_experiment.toml")
+    assert task.model == "baxter"
+    assert task.thresholds.manipulability == _threshold("baxter")  # the spec's threshold, documented
+    result = run_task(task)
+    _check_sec5(summarize(result.log, task, result.wall_time), task)
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -68,13 +72,18 @@ def test_singularity_avoidance_passes(robot: str, tmp_path) -> None:
     assert (tmp_path / "summary.json").is_file() and (tmp_path / "log.npz").is_file()
 
 
-def test_the_cli_runs_a_robot_task_with_its_replay(tmp_path, capsys) -> None:
-    """``qpctrl run tasks/dual_panda/redundancy_experiment.toml``: exit 0, the replay written
-    (the viewer draws the Panda's own meshes)."""
+def test_the_cli_runs_the_panda_redundancy_experiment_with_its_replay(tmp_path, capsys) -> None:
+    """``qpctrl run tasks/dual_panda/redundancy_experiment.toml``: exit 0, every check passed, the
+    replay written (the viewer draws the Panda's own collision meshes)."""
+    import json
+
+    path = tasks_dir() / "dual_panda" / "redundancy_experiment.toml"
+    task = load_task(path)
+    assert task.thresholds.manipulability == _threshold("dual_panda")
     out = tmp_path / "p5"
-    code = main(["run", str(tasks_dir() / "dual_panda" / "redundancy_experiment.toml"), "--out", str(out),
-                 "--no-viz", "--no-progress"])
+    code = main(["run", str(path), "--out", str(out), "--no-viz", "--no-progress"])
     assert code == 0, capsys.readouterr()
     assert "ALL CHECKS PASSED" in capsys.readouterr().out
+    _check_sec5(json.loads((out / "summary.json").read_text()), task)
     html = (out / "replay.html").read_text()
     assert len(html) > 100_000  # the meshes are embedded

@@ -125,3 +125,35 @@ def test_sec5_file_accepts_faults(tmp_path):
     assert task.faults[0].kind == "sensor_nan" and task.faults[0].arm == 2
     with pytest.raises(TaskFileError, match="faults"):
         load_task(_write(tmp_path, text.replace("arm = 2", "arm = 7"), "bad.toml"))
+
+
+def test_robot_tasks_load_with_the_robots_defaults(tmp_path):
+    """[robot] model names a spec: its nominal grasp, object mass, threshold and redundant joint
+    are the defaults, and redundant_joint takes the robot's own joint names only."""
+    from qpctrl._paths import models_dir
+    from qpctrl.spec import load_spec
+    from qpctrl.teleop.scenario import load_teleop_task
+
+    text = GOOD.replace("[control]", '[robot]\nmodel = "baxter"\n\n[control]')
+    task = load_task(_write(tmp_path, text))
+    spec = load_spec(models_dir() / "baxter" / "baxter.toml")  # the spec alone, no URDF needed
+    assert (task.initial_q == spec.scene.nominal_q).all()
+    assert task.object_mass == spec.scene.object_mass == 0.5
+    assert task.thresholds.manipulability == spec.manipulability_threshold == 0.08
+    assert task.control.redundant_joint == "e0"  # the spec's right_e0 / left_e0
+    with pytest.raises(TaskFileError, match=r"redundant_joint.*accepted: s0, s1, e0, e1, w0, w1, w2"):
+        load_task(_write(tmp_path, text.replace('dt = 0.01', 'dt = 0.01\nredundant_joint = "S3"'), "s3.toml"))
+    sec6 = load_teleop_task(_write(tmp_path, '[task]\nname = "b"\n[robot]\nmodel = "dual_panda"\n[control]\n'
+                                             '[teleop]\nduration = 1.0\n[[master]]\nt = 0.0\n', "b.toml"))
+    assert sec6.config.threshold == 0.055 and sec6.config.redundant_joint == "panda_joint3"
+    assert sec6.config.object_mass == 0.5
+    with pytest.raises(TaskFileError, match=r"robot.model.*unknown robot model 'nope'.*dual_panda"):
+        load_task(_write(tmp_path, text.replace('model = "baxter"', 'model = "nope"'), "nope.toml"))
+
+
+def test_robot_task_files_load():
+    from qpctrl.teleop.scenario import load_teleop_task
+
+    for robot in ("dual_panda", "baxter"):
+        assert load_task(tasks_dir() / robot / "redundancy_experiment.toml").model == robot
+        assert load_teleop_task(tasks_dir() / robot / "singularity_avoidance.toml").model == robot

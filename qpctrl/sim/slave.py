@@ -1,5 +1,11 @@
 """The slave robot interface, and the MuJoCo simulator behind it.
 
+Two kinds of scene, one simulator: the PA10 pair's generated ``models/dual_pa10/scene.xml``
+(described below, with the PA10's numbers), and the scene of any other spec robot, built from its
+own URDF by :mod:`qpctrl.sim.from_spec` with the same grasp model, servos and sensor convention
+(its tool's weight is compensated in the drive as joint torques, see
+:meth:`MujocoSlave._tool_gravity`). ``MujocoSlave(model=...)`` picks the scene.
+
 Grasp model: **contact friction pads**, not soft site welds. Each gripper's pad (120 x 120 mm)
 presses on the object's acrylic plate through an explicit MuJoCo contact pair (elliptic friction
 cone, torsional and rolling friction, ``impratio`` 10). Contacts were chosen because they make the
