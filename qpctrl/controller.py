@@ -246,10 +246,13 @@ def _kernel_array(arr: np.ndarray) -> np.ndarray:
     return arr if flags.c_contiguous and flags.writeable else arr.copy()
 
 
+_FLOAT64 = np.dtype(np.float64)  # (an identity test; any other dtype takes the checked path)
+
+
 def _vector(value: object, n: int, name: str) -> np.ndarray:
     """Validated (n,) float vector for the kernels; a fast path for float64 arrays and tuples."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (n,):
-        if math.isfinite(value.dot(value)):
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (n,):
+        if math.isfinite(sum(value.tolist())):  # a filter: anything else takes the checked path
             return _kernel_array(value)
     elif type(value) is tuple and len(value) == n:
         try:
@@ -457,6 +460,7 @@ class Controller:
                              tool_com=P.tool_com, sensor_sign=P.sensor_sign)
         self._solver.degraded_tol = self._tol = P.degraded_tol
         self._authority = P.authority_threshold
+        self._authority_args = (self.joint_index, self.robot.joint_names, self._authority)
 
     def _warm_up(self) -> None:
         """Compile (or load from Numba's cache) the tick's kernels now, not in the first tick.
@@ -561,6 +565,22 @@ class Controller:
         """The last tick's kinematics (views that the next tick overwrites: copy to keep)."""
         return self._state
 
+    def state_at(self, q: object) -> TickState:
+        """The controller's kinematics at ``q`` (14,) [rad]: one Pinocchio pass, none if the
+        state is already there.
+
+        For a loop that reads the kinematics before its tick (a sensor monitor, a log) and then
+        calls ``step(q, ..., reuse_state=True)`` at the same ``q``: one pass per tick in all.
+
+        Raises:
+            InvalidInput: ``q`` of the wrong shape or type, or not finite.
+        """
+        qv = _vector(q, 14, "q")
+        state = self._state
+        if not state.is_at(qv):
+            state.update(qv)
+        return state
+
     @property
     def cooperative_task(self) -> CooperativeTask:
         """Level 1's task: references, the last tick's object frame, pose errors and h_r."""
@@ -609,7 +629,8 @@ class Controller:
 
     # -- the tick ------------------------------------------------------------------------------
 
-    def step(self, q: object, command: Command, wrenches: object = None) -> Tick:
+    def step(self, q: object, command: Command, wrenches: object = None, *,
+             reuse_state: bool = False) -> Tick:
         """One tick: validate, update the state, build the mode's problem, solve, check.
 
         Args:
@@ -617,6 +638,8 @@ class Controller:
             command: :class:`Command`.
             wrenches: (2, 6) raw wrist F/T readings, each in its sensor's own frame [N, N m],
                 or None (no force feedback: the relative twist only holds the grasp's pose).
+            reuse_state: skip the kinematics pass if :attr:`state` is already at exactly ``q``
+                (after :meth:`state_at`); checked, so a state elsewhere is still updated.
 
         Raises:
             InvalidInput: wrong shape, type or non-finite q, twist, rates or wrenches; a twist
@@ -644,7 +667,8 @@ class Controller:
         sensed = None if wrenches is None else \
             _kernel_array(as_finite_array(wrenches, (2, 6), "wrenches"))
 
-        self._state.update(qv)
+        if not (reuse_state and self._state.is_at(qv)):
+            self._state.update(qv)
         t1 = time.perf_counter()
         state_before = self._coop.state.copy()  # a failed tick must not move the references
         self._coop.set_command(S1, twist, sensed)
@@ -699,8 +723,7 @@ class Controller:
                         message=f"solver {self.solver_name} failed ({result.status}); zero velocity")
         source = None
         if sel.redundancy_level:
-            source = (prob.A[6:12].copy(), self.joint_index, self.robot.joint_names,
-                      self._authority)
+            source = (prob.A[6:12].copy(), *self._authority_args)
         tol = self._tol
         for k, rk in enumerate(res):
             if rk > tol:

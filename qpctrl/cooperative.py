@@ -140,11 +140,18 @@ def cooperative_kinematics(kin: KinematicState, grasp: Grasp) -> CooperativeKine
         tips[a, :3, :3] = R @ grasp.hand_R_object[a]
         tips[a, :3, 3] = p + R @ grasp.sticks[a]
     J_tip = stick_tip_jacobians(kin.world_T_hand, kin.J_hand, grasp.sticks)
+    return CooperativeKinematics(tips, J_tip, cooperative_jacobian(J_tip), object_frame(tips))
+
+
+def object_frame(world_T_tip: np.ndarray) -> np.ndarray:
+    """The object frame Sigma_a (4, 4) from the two stick tips' poses (2, 3 or 4, 4), world: the
+    tips' midpoint, with the orientation midway between the tips' (half the relative rotation)."""
     obj = np.eye(4)
-    obj[:3, 3] = 0.5 * (tips[0, :3, 3] + tips[1, :3, 3])
-    half = 0.5 * pin.log3(tips[0, :3, :3].T @ tips[1, :3, :3])
-    obj[:3, :3] = tips[0, :3, :3] @ pin.exp3(half)
-    return CooperativeKinematics(tips, J_tip, cooperative_jacobian(J_tip), obj)
+    obj[:3, 3] = 0.5 * (world_T_tip[0, :3, 3] + world_T_tip[1, :3, 3])
+    R0 = world_T_tip[0, :3, :3]
+    half = 0.5 * pin.log3(R0.T @ world_T_tip[1, :3, :3])
+    obj[:3, :3] = R0 @ pin.exp3(half)
+    return obj
 
 
 def absolute_relative(v1: np.ndarray, v2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

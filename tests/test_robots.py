@@ -201,3 +201,28 @@ def test_collision_rows_run_on_any_robot(any_robot) -> None:
     points = ctrl._state.points_view[..., 3]  # (points, arm, 3) after the tick's pass
     for k, name in enumerate(ctrl._state.point_names):
         np.testing.assert_allclose(points[k], skeleton[:, column[name]], atol=1e-12)
+
+
+def test_tick_state_kinematic_copy_matches_the_robot(any_robot):
+    """The controller's own pass (a copy of the model with only the frames it reads) gives the
+    robot's full-model flanges, F/T frames, stick tips and Jacobians, on random configurations."""
+    robot = any_robot
+    ctrl = qpctrl.Controller(robot)
+    state = ctrl.state
+    assert state._model.nframes < robot._model.nframes  # the copy carries fewer frames
+    grasp = ctrl.grasp
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(robot.lower, robot.upper)
+        state.update(q)
+        kin = robot.kinematics(q)
+        ck = cooperative_kinematics(kin, grasp)
+        np.testing.assert_allclose(state.world_T(state.flanges), kin.world_T_flange, atol=1e-12)
+        np.testing.assert_allclose(state.world_T(state.ft), kin.world_T_ft, atol=1e-12)
+        np.testing.assert_allclose(state.tips, ck.world_T_tip[:, :3], atol=1e-12)
+        np.testing.assert_allclose(state.manipulability(), kin.manipulability, rtol=1e-10)
+        for a in range(2):  # spatial Jacobian (world origin) -> hand-origin Jacobian
+            p = kin.world_T_hand[a, :3, 3]
+            J = state.J[a].copy()
+            J[:3] -= np.cross(p, J[3:], axis=0)
+            np.testing.assert_allclose(J, kin.J_hand[a], atol=1e-12)

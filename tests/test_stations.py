@@ -266,11 +266,14 @@ def test_a_failing_twin_tick_is_a_logged_fault_not_a_crash(robot):
         def __init__(self, ctrl):
             self.ctrl, self.calls = ctrl, 0
 
-        def step(self, q, command, wrenches=None):
+        def step(self, q, command, wrenches=None, **options):
             self.calls += 1
             if 50 <= self.calls < 60:
                 raise RuntimeError("back-end blew up")
-            return self.ctrl.step(q, command, wrenches)
+            return self.ctrl.step(q, command, wrenches, **options)
+
+        def state_at(self, q):
+            return self.ctrl.state_at(q)
 
         def reset(self):
             self.ctrl.reset()

@@ -54,25 +54,37 @@ class TickState:
                 if not model.existJointName(full) and not model.existFrame(full) and name in JOINTS:
                     full = robot.arm_joints[a][JOINTS.index(name)]
                 point_ids.append(model.addFrame(_point_frame(model, full, p + name)))
+        ft_ids = [model.getFrameId(p + "ft_frame") for p in PREFIXES]
+        flange_ids = [model.getFrameId(p + "flange") for p in PREFIXES]
+        # The pass updates every frame of its model: keep only the frames read here (a URDF
+        # brings one per link and joint, 52 for the PA10 pair), which saves most of that step.
+        model, new_id = _kinematic_copy(model, tip_ids + ft_ids + flange_ids + point_ids)
         self._model = model
         self._data = model.createData()
         self.point_names = tuple(points)
-        self.points_view = _even_frames_view(self._data, point_ids, len(points))
+        self.points_view = _even_frames_view(self._data, [new_id[f] for f in point_ids],
+                                             len(points))
         self._pin_q = pin_q_writer(robot._arm_cols)
         self.q = np.zeros(robot.nq)
+        self._passed = False
         self.J_full = self._data.J
         self.cols = np.array([c.start for c in robot._arm_cols], dtype=np.int64)
         self.J = arm_jacobian_view(self.J_full, robot._arm_cols)
-        self.tips = frame_pose_view(self._data, tip_ids)
-        self.ft = frame_pose_view(self._data, [model.getFrameId(p + "ft_frame") for p in PREFIXES])
-        self.flanges = frame_pose_view(self._data, [model.getFrameId(p + "flange") for p in PREFIXES])
+        self.tips = frame_pose_view(self._data, [new_id[f] for f in tip_ids])
+        self.ft = frame_pose_view(self._data, [new_id[f] for f in ft_ids])
+        self.flanges = frame_pose_view(self._data, [new_id[f] for f in flange_ids])
 
     def update(self, q: np.ndarray) -> None:
         """One pass at ``q`` (14,) [rad], arm 1 first (validated by the caller)."""
+        self._passed = True
         self.q[:] = q
         model, data = self._model, self._data
         pin.computeJointJacobians(model, data, self._pin_q(q))
         pin.updateFramePlacements(model, data)
+
+    def is_at(self, q: np.ndarray) -> bool:
+        """Whether the last pass was at exactly ``q`` (14,) [rad] (False before the first)."""
+        return self._passed and self.q.tolist() == q.tolist()
 
     def manipulability(self) -> np.ndarray:
         """(2,) w = sqrt(det(J J^T)) of each arm at the last pass (any reference point) [m, rad]."""
@@ -84,6 +96,26 @@ class TickState:
         out = np.tile(np.eye(4), (2, 1, 1))
         out[:, :3, :] = frames
         return out
+
+
+def _kinematic_copy(model: pin.Model, frame_ids: list[int]) -> tuple[pin.Model, dict[int, int]]:
+    """The joints of ``model`` (same ids, order and placements) with only the frames
+    ``frame_ids`` (each re-attached to its joint, placement unchanged); returns the new model and
+    a map old frame id -> new frame id. Kinematics only: no inertias, limits or other frames."""
+    out = pin.Model()
+    for jid in range(1, model.njoints):
+        got = out.addJoint(model.parents[jid], model.joints[jid], model.jointPlacements[jid],
+                           model.names[jid])
+        if got != jid:  # pragma: no cover (Pinocchio keeps the order joints are added in)
+            raise ModelError("could not copy the robot's joint tree in order")
+    new_id = {}
+    for fid in frame_ids:
+        f = model.frames[fid]
+        new_id[fid] = out.addFrame(pin.Frame(f.name, f.parentJoint, 0, f.placement,
+                                             pin.FrameType.OP_FRAME))
+    if out.nq != model.nq or out.nv != model.nv:  # pragma: no cover (layout guard)
+        raise ModelError("the kinematic copy of the robot model changed its configuration size")
+    return out, new_id
 
 
 def _point_frame(model: pin.Model, name: str, label: str | None = None) -> pin.Frame:

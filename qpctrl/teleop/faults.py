@@ -128,13 +128,13 @@ class FaultyController:
         self.controller = controller
         self.faults = tuple(f for f in faults if f.kind in ("solver_error", "solver_nan"))
 
-    def step(self, tau: float, q: np.ndarray, command: Any, wrenches: Any) -> Any:
+    def step(self, tau: float, q: np.ndarray, command: Any, wrenches: Any, **options: Any) -> Any:
         from dataclasses import replace
 
         now = [f.kind for f in self.faults if f.active(tau)]
         if "solver_error" in now:
             raise InjectedFault("injected back-end error (solver_error fault)")
-        tick = self.controller.step(q, command, wrenches)
+        tick = self.controller.step(q, command, wrenches, **options)
         if "solver_nan" in now:
             return replace(tick, qdot=np.full(14, np.nan))
         return tick

@@ -33,6 +33,7 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,7 @@ from ..cooperative import (
     cooperative_kinematics,
     internal_wrench_in_object,
     nominal_grasp,
+    object_frame,
     tip_wrenches_from_sensors,
 )
 from ..robot import DualArm
@@ -397,12 +399,14 @@ class SlaveStation:
         if modes != self._modes:
             self.ctrl.set_relative_mode(modes)
             self._modes = modes
-        kin = self.robot.kinematics(q)
-        ck = cooperative_kinematics(kin, self.grasp)
-        tip_points = ck.world_T_tip[:, :3, 3]
-        R_obj = ck.world_T_object[:3, :3]
+        # the controller's own kinematics pass at q, read here and reused by its tick
+        kin = self.ctrl.state_at(q)
+        tip_points = kin.tips[:, :, 3].copy()
+        R_obj = object_frame(kin.tips)[:3, :3]
         if np.all(np.isfinite(w)):
-            tips = tip_wrenches_from_sensors(w, kin.world_T_ft, tip_points)
+            P = self.ctrl.params
+            tips = tip_wrenches_from_sensors(w, kin.world_T(kin.ft), tip_points, P.tool_mass,
+                                             P.tool_com, P.sensor_sign)
             h_r = internal_wrench_in_object(tips, R_obj)
             f_a = tips[0, :3] + tips[1, :3]
             h_a = tips[0] + tips[1]
@@ -440,7 +444,8 @@ class SlaveStation:
         if cmd.kind is CommandKind.COOPERATIVE and self._prev_kind in (CommandKind.FOLLOW, CommandKind.RATES):
             self.ctrl.reset()  # cooperation resumes from the configuration reached
         self._prev_kind = cmd.kind
-        tick, why = safe_tick(self._call.step, tau, q, command, wrenches)
+        w_slave, flanges = kin.manipulability(), kin.world_T(kin.flanges)  # (before the tick)
+        tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command, wrenches)
         if tick is None:
             self._enter_hold(t, HoldReason.CONTROLLER, why)
             self._good_since = None
@@ -473,12 +478,12 @@ class SlaveStation:
         L["t"].append(t)
         L["q_slave"].append(q.copy())
         L["qdot_slave"].append(qd)
-        L["w_slave"].append(kin.manipulability.copy())
+        L["w_slave"].append(w_slave)
         L["h_r"].append(h_r)
         L["h_r_true"].append(h_true)
         L["h_r_des"].append(h_des)
         L["object_slave"].append(T_obj)
-        L["flange_slave"].append(kin.world_T_flange.copy())
+        L["flange_slave"].append(flanges)
         L["status_slave"].append(status)
         L["safe_hold"].append(self.hold.name)
         L["tick_time"].append(tick_time)
@@ -696,7 +701,7 @@ class MasterStation:
 
     def _tick(self, ctrl: Controller, q: np.ndarray, command: Command) -> np.ndarray:
         """The twin's controller tick; a fault is logged and holds the twin still."""
-        tick, why = safe_tick(ctrl.step, q, command)
+        tick, why = safe_tick(partial(ctrl.step, reuse_state=True), q, command)
         if tick is None:
             self.events.append((self.t, f"master twin fault: {why}"))
             log.warning("master t = %.2f s: twin tick fault: %s", self.t, why)
@@ -722,7 +727,12 @@ class MasterStation:
             elif isinstance(msg, Ack):  # pragma: no cover - consumed by the link
                 pass
         self.link.service(t)
-        w_v = tuple(float(x) for x in self.robot.manipulability(self.q_virtual))
+        # the twin's kinematics at this tick's configuration: its controller's one pass, which
+        # the twin's tick reuses; the log records this configuration and these values
+        kin_v = self.ctrl_virtual.state_at(self.q_virtual)
+        self._q_logged = kin_v.q.copy()
+        self._w_logged, self._flanges_logged = kin_v.manipulability(), kin_v.world_T(kin_v.flanges)
+        w_v = tuple(self._w_logged.tolist())
         self.held = update_held(self.held, w_v, cfg.threshold, cfg.hysteresis)  # type: ignore[arg-type]
 
         # the slave's safety, mirrored
@@ -881,7 +891,8 @@ class MasterStation:
         follower = self._rehearsal
         if follower is None or self._virtual_flange0 is None:
             return
-        T = self.robot.flange_poses(self.q_virtual)
+        kin = self.ctrl_virtual.state_at(self.q_virtual)  # (the next tick, at this q, reuses it)
+        T = kin.flanges
         drift = max(float(np.linalg.norm(T[a, :3, 3] - self._virtual_flange0[a, :3, 3])) for a in range(2))
         if drift > self.cfg.safety.max_drift_position:
             self._rehearsal_outcome = RehearsalOutcome.REFUSED
@@ -896,7 +907,7 @@ class MasterStation:
         L, robot, r = self.log, self.robot, self.report
         L["t"].append(t)
         L["phase"].append(self.phase.name)
-        L["q_virtual"].append(self.q_virtual.copy())
+        L["q_virtual"].append(self._q_logged)  # at the start of this tick (see step)
         L["q_ghost"].append(np.full(14, np.nan) if self.q_ghost is None else self.q_ghost.copy())
         q_s = self.q0 if r is None else np.array(r.q)
         kin = robot.kinematics(q_s)
@@ -914,11 +925,10 @@ class MasterStation:
         L["command_slave"].append("GRASP" if r is None else r.command.name)
         L["h_a"].append(np.full(6, np.nan) if r is None else np.array(r.h_a))
         L["tick_time"].append(math.nan if r is None else r.tick_time)
-        kv = robot.kinematics(self.q_virtual)
-        L["w_virtual"].append(kv.manipulability.copy())
-        L["flange_virtual"].append(kv.world_T_flange.copy())
+        L["w_virtual"].append(self._w_logged)
+        L["flange_virtual"].append(self._flanges_logged)
         L["w_ghost"].append(np.full(2, np.nan) if self.q_ghost is None
-                            else robot.manipulability(self.q_ghost))
+                            else self.ctrl_ghost.state_at(self.q_ghost).manipulability())
         L["s3_rate_cmd"].append(s3_cmd.copy())
         L["lever"].append(self.phase in (Phase.REDUNDANCY, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION))
         L["rtt"].append(self.rtt[-1] if self.rtt else math.nan)
