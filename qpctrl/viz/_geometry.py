@@ -194,10 +194,10 @@ def read_urdf_visuals(path: Path, text: str | None = None, package_dirs: list[st
                                      f"{shape.get('filename')!r} not found or not .dae/.stl/.obj")
                 scale = tuple(float(v) for v in shape.get("scale", "1 1 1").split())
                 if file.suffix.lower() == ".dae":
-                    centre, size = _fitted_box(file, np.array(scale))
+                    centre, extent = _fitted_box(file, np.array(scale))
                     B = np.eye(4)
                     B[:3, 3] = centre
-                    visuals.append(Visual(name, "box", tuple(size), T @ B))
+                    visuals.append(Visual(name, "box", tuple(float(v) for v in extent), T @ B))
                 else:
                     visuals.append(Visual(name, "mesh", scale, T @ np.diag([*scale, 1.0]), str(file)))
             else:
