@@ -38,6 +38,7 @@ import pinocchio as pin
 
 from ._validate import as_finite_array
 from .errors import InvalidInput, ModelError
+from .qp.collision_limit import Capsule
 from .robot import DualArm
 
 __all__ = ["Clearance", "CollisionGeometry", "PAIR_KINDS"]
@@ -64,6 +65,27 @@ class Clearance:
     kind: str
     points: np.ndarray
     index: int = 0
+
+
+def _fit_segment(shape: coal.CollisionGeometry) -> tuple[np.ndarray, np.ndarray, float]:
+    """A capsule enclosing ``shape``: its segment's ends (2 x (3,)) in the shape's frame and its
+    radius [m] (see :meth:`CollisionGeometry.capsules`)."""
+    if isinstance(shape, coal.Cylinder | coal.Capsule):
+        h = float(shape.halfLength)
+        return np.array([0.0, 0.0, -h]), np.array([0.0, 0.0, h]), float(shape.radius)
+    if isinstance(shape, coal.Sphere):
+        return np.zeros(3), np.zeros(3), float(shape.radius)
+    if isinstance(shape, coal.Box):
+        centre, half = np.zeros(3), np.array(shape.halfSide, dtype=float)
+    else:  # a mesh, a convex hull, a cone...: its local bounding box
+        shape.computeLocalAABB()
+        lo, hi = np.array(shape.aabb_local.min_), np.array(shape.aabb_local.max_)
+        centre, half = (lo + hi) / 2, (hi - lo) / 2
+    axis = int(np.argmax(half))
+    along = np.zeros(3)
+    along[axis] = half[axis]
+    others = np.delete(half, axis)
+    return centre - along, centre + along, float(np.hypot(*others))
 
 
 class CollisionGeometry:
@@ -135,6 +157,8 @@ class CollisionGeometry:
                     first_link[a].add(g)
             else:
                 body.append(g)
+        self._members, self._near_hand, self._first_link = members, near_hand, first_link
+        self._arm_ids, self._depth_of_joint = arm_ids, depth_of_joint
         self.body = tuple(geom.geometryObjects[g].name for g in body)
         self.bodies = (tuple(geom.geometryObjects[g].name for g in members[0]),
                        tuple(geom.geometryObjects[g].name for g in members[1]))
@@ -190,6 +214,30 @@ class CollisionGeometry:
                 return obj.geometry
         raise InvalidInput(f"unknown collision body {name!r}; bodies: "
                            f"{', '.join(self.bodies[0] + self.bodies[1])}")
+
+    def capsules(self) -> tuple[Capsule, ...]:
+        """One capsule enclosing each arm body, in the frame of the arm joint that moves it.
+
+        The fit is exact for a capsule or a sphere and encloses a cylinder (its axis, its
+        radius), a box (its longest axis, the half diagonal of the other two) and a mesh or any
+        other shape (the box of its local bounding box). Arm 1's capsules first. These are the
+        per-tick collision rows' geometry (:class:`qpctrl.qp.CollisionAvoidance`): never smaller
+        than the body, so a gap the rows keep is kept by the model's geometry too.
+        """
+        model, data = self._model, self._data
+        pin.forwardKinematics(model, data, self._q_full)
+        pin.updateGeometryPlacements(model, data, self._geom, self._gdata, self._q_full)
+        out = []
+        for a in range(2):
+            for g in self._members[a]:
+                obj = self._geom.geometryObjects[g]
+                k = int(self._depth_of_joint[obj.parentJoint])
+                joint_T_geom = data.oMi[self._arm_ids[a][k]].actInv(self._gdata.oMg[g])
+                e0, e1, radius = _fit_segment(obj.geometry)
+                out.append(Capsule(obj.name, a, k, joint_T_geom.act(e0), joint_T_geom.act(e1),
+                                   radius, near_hand=g in self._near_hand[a],
+                                   first_link=g in self._first_link[a]))
+        return tuple(out)
 
     def body_poses(self, q: object) -> dict[str, np.ndarray]:
         """world_T_body (4, 4) [m] of every collision body at ``q`` (14,) [rad], by name."""

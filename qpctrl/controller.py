@@ -421,7 +421,7 @@ class Controller:
         self._coop = CooperativeTask(self.grasp)
         self._rates_task = RedundantRateTask(self.joint_index)
         if collision is True:
-            collision = CollisionAvoidance(self._params.dt)
+            collision = CollisionAvoidance(self._params.dt, robot)
         elif collision is not False and not isinstance(collision, CollisionAvoidance):
             raise InvalidInput(f"collision must be True, False or a qpctrl.qp.CollisionAvoidance, "
                                f"got {collision!r}")

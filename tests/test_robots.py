@@ -8,6 +8,7 @@ cases are skipped, the PA10 pair always runs.
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from conftest import worst_gradient_error
 
@@ -185,9 +186,9 @@ def test_panda_flanges_match_frankas_published_dh_table() -> None:
 
 
 def test_collision_rows_run_on_any_robot(any_robot) -> None:
-    """``collision=True``: the capsule points named by the PA10's joints (S2, E1, W1) are the
-    origins of the joints of the same index on any arm (2nd, 4th, 6th), and a redundancy tick
-    at the nominal grasp is still exact."""
+    """``collision=True``: capsules fitted to the robot's own collision bodies, carried by the
+    frames of its arms' joints (TickState points S1..W2 = the origins of joints 1..7 of any
+    arm), and a redundancy tick at the nominal grasp is still exact."""
     robot = any_robot
     ctrl = qpctrl.Controller(robot, collision=True)
     q = robot.nominal_q
@@ -196,8 +197,32 @@ def test_collision_rows_run_on_any_robot(any_robot) -> None:
     j = ctrl.joint_index
     assert tick.qdot[j[0]] == pytest.approx(0.1, abs=1e-9)
     assert tick.qdot[7 + j[1]] == pytest.approx(-0.1, abs=1e-9)
-    skeleton = robot.skeleton_points(q)  # joints 1, 2, 4, 6, flange, hand
-    column = {"S2": 1, "E1": 2, "W1": 3, "hand": 5}
+    model, _ = robot.full_model()
+    data = model.createData()
+    pin.forwardKinematics(model, data, robot.full_configuration(q))
     points = ctrl._state.points_view[..., 3]  # (points, arm, 3) after the tick's pass
+    short = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
     for k, name in enumerate(ctrl._state.point_names):
-        np.testing.assert_allclose(points[k], skeleton[:, column[name]], atol=1e-12)
+        for a in range(2):
+            jid = model.getJointId(robot.arm_joints[a][short.index(name)])
+            np.testing.assert_allclose(points[k, a], data.oMi[jid].translation, atol=1e-12)
+
+
+def test_capsules_fitted_for_every_robot(any_robot) -> None:
+    """The rows' distances at the nominal grasp are coal's between the fitted capsules (and the
+    object box), on every robot."""
+    from test_collision_limit import Reference
+
+    from qpctrl.qp import CollisionAvoidance, TickState
+
+    limit = CollisionAvoidance(0.001, any_robot, minimum=0.0, detection=50.0)
+    arms = [sum(c.arm == a for c in limit.capsules) for a in range(2)]
+    assert min(arms) >= 3 and all(c.radius > 0.0 for c in limit.capsules)
+    assert limit.n_pairs[0] > 0 and limit.n_pairs[1] > 0
+    ctrl = qpctrl.Controller(any_robot)
+    state = TickState(any_robot, ctrl.cooperative_task.hand_T_tip, limit.point_names)
+    q = any_robot.nominal_q
+    state.update(q)
+    _, h = limit.inequalities(state)
+    # coal (GJK for a capsule against a box) and the golden-section search agree to ~0.1 um
+    np.testing.assert_allclose(h * 0.001 / 0.5, Reference(any_robot, limit).distances(q), atol=1e-6)

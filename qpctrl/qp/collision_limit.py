@@ -1,54 +1,96 @@
-"""Level 0 inequality rows: collision avoidance between the two arms, as velocity dampers.
+"""Level 0 inequality rows: collision avoidance between the arms and with the held object.
 
-For every pair of capsules (one on each arm) closer than ``detection`` (surface to surface), with
-closest points c1, c2 and unit normal n = (c1 - c2) / |c1 - c2|, the distance's rate is
-``d' = n^T (J_c1 qdot_1 - J_c2 qdot_2)``, with J_c the linear Jacobian of the point c on its link.
-The damper (as mink's collision-avoidance limit) lets the gap close by at most a fraction
-``gain`` of what is left above ``minimum`` per tick:
+Each arm body of the model's collision geometry is enclosed by a capsule fitted to it
+(:meth:`qpctrl.collision.CollisionGeometry.capsules`: any robot, from its own URDF). For every pair
+closer than ``detection`` (surface to surface), with closest points c1, c2 and unit normal
+n = (c1 - c2) / |c1 - c2|, the distance's rate is ``d' = n^T (v_c1 - v_c2)``, with v_c the
+velocity of the point c (the linear Jacobian of the point on its link times qdot). The damper (as
+mink's collision-avoidance limit) lets the gap close by at most a fraction ``gain`` of what is
+left above ``minimum`` per tick:
 
-    -d' <= gain (d - minimum) / dt          i.e.   G qdot <= h,  G = -n^T [J_c1, -J_c2]
+    -d' <= gain (d - minimum) / dt          i.e.   G qdot <= h
 
-Far from contact the limit has no rows (the tick is unchanged and as fast). The capsules are the
-arms' skeletons (shoulder to elbow, elbow to wrist, wrist to hand) with the radii of the model's
-links; the gripper capsules are left out of arm–arm pairs (both hold the same object apart).
+The pairs:
+
+* arm–arm: every capsule of arm 1 against every one of arm 2, except hand against hand (bodies
+  moved by the last joint hold the same object apart) and first link against first link (both
+  turn about their fixed bases: their gap does not change).
+* arm–object: every capsule not moved by the arm's last joint (the wrist and the hand hold the
+  object by design) against the object box, at the object frame as that arm's hand carries it
+  (the grasp's stick tip): its point moves with all seven joints of that arm.
+
+Far from contact the limit has no rows (the tick is unchanged and as fast); arm–object pairs
+whose bounding spheres are farther than ``detection`` are not computed at all.
 """
 
 from __future__ import annotations
 
+import weakref
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._validate import as_finite_array
 from ..errors import InvalidInput
 from . import kernel
 from .problem import HierarchyProblem
 
 if TYPE_CHECKING:
+    from ..robot import DualArm
     from .state import TickState
 
-__all__ = ["CollisionAvoidance", "Capsule", "closest_points"]
+__all__ = ["CollisionAvoidance", "Capsule", "closest_points", "model_capsules"]
 
 _EMPTY = np.zeros((0, 14)), np.zeros(0)
+# the arm joints' short names: a capsule on joint k of any arm is carried by the frame of
+# TickState point JOINTS[k] (the origin of that arm's k-th joint)
+_JOINT_POINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
 
 
 class Capsule:
-    """A capsule between two points of one arm: ``start``, ``end`` are joint names whose
-    origins it spans (or ``"hand"``/``"flange"`` for those frames), ``radius`` [m], and
-    ``moved_by`` the number of the arm's first joints that move it (its link's chain)."""
+    """A capsule on one arm: the segment [a, b] in the frame of the arm's joint ``joint``
+    (0..6, which moves it together with the joints before it), and ``radius`` [m].
 
-    __slots__ = ("name", "start", "end", "radius", "moved_by")
+    ``near_hand``: moved by the arm's last joint (no arm–object pair, no pair with the other
+    hand's); ``first_link``: moved by the first joint only (no pair with the other first link).
+    """
 
-    def __init__(self, name: str, start: str, end: str, radius: float, moved_by: int) -> None:
-        self.name, self.start, self.end = name, start, end
-        self.radius, self.moved_by = float(radius), int(moved_by)
+    __slots__ = ("name", "arm", "joint", "a", "b", "radius", "near_hand", "first_link")
+
+    def __init__(self, name: str, arm: int, joint: int, a: object, b: object, radius: float, *,
+                 near_hand: bool = False, first_link: bool = False) -> None:
+        if arm not in (0, 1) or not 0 <= int(joint) < 7:
+            raise InvalidInput(f"capsule {name!r}: arm must be 0 or 1 and joint 0..6, got arm "
+                               f"{arm}, joint {joint}")
+        if not float(radius) >= 0.0:
+            raise InvalidInput(f"capsule {name!r}: radius must be >= 0 [m], got {radius}")
+        self.name, self.arm, self.joint = name, int(arm), int(joint)
+        self.a = as_finite_array(a, (3,), f"capsule {name!r} end a")
+        self.b = as_finite_array(b, (3,), f"capsule {name!r} end b")
+        self.radius = float(radius)
+        self.near_hand, self.first_link = bool(near_hand), bool(first_link)
+
+    @property
+    def moved_by(self) -> int:
+        """How many of the arm's first joints move it."""
+        return self.joint + 1
+
+    def __repr__(self) -> str:
+        return (f"Capsule({self.name!r}, arm {self.arm + 1}, joint {self.joint}, "
+                f"radius {self.radius:.3f} m, length {np.linalg.norm(self.b - self.a):.3f} m)")
 
 
-def _pa10_capsules() -> tuple[Capsule, ...]:
-    from ..description import PA10
+_FITTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
-    r = PA10.link_radius
-    return (Capsule("upper arm", "S2", "E1", r[2], 3), Capsule("forearm", "E1", "W1", r[4], 5),
-            Capsule("wrist", "W1", "hand", 0.06, 7))
+
+def model_capsules(robot: DualArm) -> tuple[Capsule, ...]:
+    """The capsules fitted to ``robot``'s collision geometry (computed once per robot)."""
+    found = _FITTED.get(robot)
+    if found is None:
+        from ..collision import CollisionGeometry
+
+        found = _FITTED[robot] = CollisionGeometry(robot, kinds=("arm-arm",)).capsules()
+    return found
 
 
 def closest_points(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
@@ -80,17 +122,22 @@ def closest_points(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarra
 
 
 class CollisionAvoidance:
-    """Arm–arm collision avoidance rows (hard, level 0) from the tick's state.
+    """Arm–arm and arm–object collision avoidance rows (hard, level 0) from the tick's state.
 
-    The controller's :class:`~qpctrl.qp.state.TickState` must carry the capsules' end points
+    The controller's :class:`~qpctrl.qp.state.TickState` must carry the capsules' joint frames
     (``TickState(..., points=limit.point_names)``; :class:`~qpctrl.Controller` does this).
 
     Args:
         dt: control period [s].
+        robot: the dual arm whose collision geometry gives the capsules
+            (:func:`model_capsules`); or give ``capsules``.
         minimum: the smallest surface gap allowed [m].
         detection: pairs closer than this get a row [m] (> minimum).
         gain: fraction of the gap above ``minimum`` that may close per tick, (0, 1].
-        capsules: the capsules of each arm (the same for both), default the PA10 skeleton.
+        capsules: the capsules of both arms (:class:`Capsule`), instead of the robot's.
+        object_size: (3,) the held object box's edges along the object frame's x, y, z [m];
+            default the robot's scene object; None with no scene: no arm–object rows.
+        arm_object: False leaves the arm–object pairs out.
 
     A limit with inequality rows (``kind = "rows"``): :func:`~qpctrl.qp.build.build_problem`
     sets ``problem.G``, ``problem.h`` from it and leaves the box bounds to the box limits.
@@ -98,49 +145,94 @@ class CollisionAvoidance:
 
     kind = "rows"
 
-    def __init__(self, dt: float, minimum: float = 0.02, detection: float = 0.10,
-                 gain: float = 0.5, capsules: tuple[Capsule, ...] | None = None) -> None:
+    def __init__(self, dt: float, robot: DualArm | None = None, minimum: float = 0.02,
+                 detection: float = 0.10, gain: float = 0.5,
+                 capsules: tuple[Capsule, ...] | None = None, object_size: object | None = None,
+                 arm_object: bool = True) -> None:
         if not (0.0 <= minimum < detection):
             raise InvalidInput(f"collision distances must satisfy 0 <= minimum < detection, got "
                                f"minimum={minimum} m, detection={detection} m")
         if not 0.0 < gain <= 1.0:
             raise InvalidInput(f"collision gain must be in (0, 1], got {gain}")
+        if capsules is None:
+            if robot is None:
+                raise InvalidInput("CollisionAvoidance needs the robot (its collision geometry "
+                                   "gives the capsules) or capsules=")
+            capsules = model_capsules(robot)
+        self.capsules = tuple(capsules)
+        if not all(isinstance(c, Capsule) for c in self.capsules):
+            raise InvalidInput("capsules must be qpctrl.qp.Capsule objects")
+        if not any(c.arm == 0 for c in self.capsules) or not any(c.arm == 1 for c in self.capsules):
+            raise InvalidInput("capsules must include at least one of each arm")
         self.dt, self.minimum, self.detection, self.gain = dt, minimum, detection, gain
-        self.capsules = _pa10_capsules() if capsules is None else tuple(capsules)
-        names = sorted({c.start for c in self.capsules} | {c.end for c in self.capsules})
-        self.point_names = tuple(names)
-        index = {n: i for i, n in enumerate(names)}
-        self._spec = np.array([[index[c.start], index[c.end], c.moved_by, int(c.end == "hand")]
-                               for c in self.capsules], dtype=np.int64)
-        self._radii = np.array([c.radius for c in self.capsules])
+        used = sorted({c.joint for c in self.capsules})
+        self.point_names = tuple(_JOINT_POINTS[k] for k in used)
+        index = {k: i for i, k in enumerate(used)}
+        self._cap_i = np.array([[c.arm, index[c.joint], c.moved_by] for c in self.capsules],
+                               dtype=np.int64)
+        self._cap_f = np.array([np.r_[c.a, c.b, c.radius] for c in self.capsules])
+        arm1 = [i for i, c in enumerate(self.capsules) if c.arm == 0]
+        arm2 = [i for i, c in enumerate(self.capsules) if c.arm == 1]
+        caps = self.capsules
+        self._pairs = np.array([(i, j) for i in arm1 for j in arm2
+                                if not (caps[i].near_hand and caps[j].near_hand)
+                                and not (caps[i].first_link and caps[j].first_link)],
+                               dtype=np.int64).reshape(-1, 2)
+        size = None
+        if arm_object:
+            size = getattr(robot, "object_size", None) if object_size is None else object_size
+        if size is None:
+            self.object_size = None
+            self._objects = np.zeros(0, dtype=np.int64)
+            self._half = np.zeros(3)
+        else:
+            self.object_size = as_finite_array(size, (3,), "object_size")
+            if np.any(self.object_size <= 0):
+                raise InvalidInput(f"object_size must be three lengths > 0 [m], got {size}")
+            self._half = self.object_size / 2
+            self._objects = np.array([i for i, c in enumerate(caps) if not c.near_hand],
+                                     dtype=np.int64)
         self._params = np.array([minimum, detection, gain, dt])
-        k = len(self.capsules) ** 2
+        k = len(self._pairs) + len(self._objects)
+        self._ends = np.zeros((len(caps), 2, 3))
         self._G, self._h = np.zeros((k, 14)), np.zeros(k)
         self._closest = np.array([np.inf, -1.0])
 
+    @property
+    def n_pairs(self) -> tuple[int, int]:
+        """How many (arm–arm, arm–object) pairs are checked every tick."""
+        return len(self._pairs), len(self._objects)
+
     def inequalities(self, state: TickState) -> tuple[np.ndarray, np.ndarray]:
-        """``(G (k, 14), h (k,))`` for every capsule pair within ``detection``; k may be 0."""
+        """``(G (k, 14), h (k,))`` for every pair within ``detection``; k may be 0."""
         if state.point_names != self.point_names:
             raise InvalidInput(f"the tick state carries the points {state.point_names}; this "
                                f"limit needs {self.point_names} (TickState(..., points=...))")
-        k = kernel.collision_rows(state.points_view, state.J, self._spec, self._radii,
-                                  self._params, self._G, self._h, self._closest)
+        k = kernel.collision_rows(state.points_view, state.J, state.tips, self._cap_i,
+                                  self._cap_f, self._pairs, self._objects, self._half,
+                                  self._params, self._ends, self._G, self._h, self._closest)
         if k == 0:
             return _EMPTY
         return self._G[:k], self._h[:k]  # views, rewritten by the next tick
 
     @property
     def last_distance(self) -> float:
-        """The smallest arm–arm surface gap of the last tick [m] (inf before the first)."""
+        """The smallest surface gap of the last tick [m] (inf before the first; an arm–object
+        pair beyond ``detection`` may count with a lower bound of its gap)."""
         return float(self._closest[0])
 
     @property
     def last_pair(self) -> str:
-        """Which capsules that was, e.g. ``arm 1 forearm / arm 2 forearm``."""
-        pair, C = int(self._closest[1]), len(self.capsules)
-        if pair < 0:
+        """Which pair that was, e.g. ``arm 1 r_link3_0 / arm 2 l_link3_0`` or ``arm 2 l_link5_0 /
+        object``."""
+        m, K = int(self._closest[1]), len(self._pairs)
+        if m < 0:
             return ""
-        return f"arm 1 {self.capsules[pair // C].name} / arm 2 {self.capsules[pair % C].name}"
+        if m < K:
+            i, j = self._pairs[m]
+            return f"arm 1 {self.capsules[i].name} / arm 2 {self.capsules[j].name}"
+        c = self.capsules[self._objects[m - K]]
+        return f"arm {c.arm + 1} {c.name} / object"
 
     def write(self, state: TickState, problem: HierarchyProblem) -> None:
         """Set ``problem.G``, ``problem.h`` (the box bounds are another limit's)."""

@@ -820,53 +820,195 @@ def _segment_closest(p0, p1, q0, q1, c1, c2):
 
 
 @_jit
-def collision_rows(points, J, capsules, radii, params, G, h, closest):
-    """Velocity-damper rows ``G qdot <= h`` for the arm–arm capsule pairs within detection.
+def _point_velocity_dot(J, arm, col, pt, n0, n1, n2):
+    """n . (velocity of the world point ``pt`` moved by column ``col`` of arm ``arm``'s spatial
+    Jacobian): n . (v + w x p)."""
+    w0, w1, w2 = J[arm, 3, col], J[arm, 4, col], J[arm, 5, col]
+    v0 = J[arm, 0, col] + w1 * pt[2] - w2 * pt[1]
+    v1 = J[arm, 1, col] + w2 * pt[0] - w0 * pt[2]
+    v2 = J[arm, 2, col] + w0 * pt[1] - w1 * pt[0]
+    return n0 * v0 + n1 * v1 + n2 * v2
+
+
+@_jit
+def _box_sdf(x0, x1, x2, half, out):
+    """Signed distance of the point (x0, x1, x2), in the box's frame, to the box of half sizes
+    ``half`` (negative inside); ``out`` gets the nearest point of the box's surface."""
+    d0, d1, d2 = abs(x0) - half[0], abs(x1) - half[1], abs(x2) - half[2]
+    if d0 > 0.0 or d1 > 0.0 or d2 > 0.0:
+        out[0] = min(max(x0, -half[0]), half[0])
+        out[1] = min(max(x1, -half[1]), half[1])
+        out[2] = min(max(x2, -half[2]), half[2])
+        e0, e1, e2 = x0 - out[0], x1 - out[1], x2 - out[2]
+        return math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    out[0], out[1], out[2] = x0, x1, x2
+    if d0 >= d1 and d0 >= d2:  # inside: the nearest face
+        out[0] = half[0] if x0 >= 0.0 else -half[0]
+        return d0
+    if d1 >= d2:
+        out[1] = half[1] if x1 >= 0.0 else -half[1]
+        return d1
+    out[2] = half[2] if x2 >= 0.0 else -half[2]
+    return d2
+
+
+@_jit
+def _segment_box(l0, l1, half, c_seg, c_box):
+    """The point c_seg of segment [l0, l1] nearest the box (both in the box's frame), the box's
+    nearest point c_box and their signed distance [m] (negative: penetration).
+
+    The signed distance of a convex body is convex, so along the segment it has one minimum:
+    golden-section search to 1e-9 of the segment's length.
+    """
+    g = 0.6180339887498949
+    lo, hi = 0.0, 1.0
+    a = hi - g * (hi - lo)
+    b = lo + g * (hi - lo)
+    fa = _box_sdf(l0[0] + a * (l1[0] - l0[0]), l0[1] + a * (l1[1] - l0[1]),
+                  l0[2] + a * (l1[2] - l0[2]), half, c_box)
+    fb = _box_sdf(l0[0] + b * (l1[0] - l0[0]), l0[1] + b * (l1[1] - l0[1]),
+                  l0[2] + b * (l1[2] - l0[2]), half, c_box)
+    for _ in range(44):
+        if fa <= fb:
+            hi, b, fb = b, a, fa
+            a = hi - g * (hi - lo)
+            fa = _box_sdf(l0[0] + a * (l1[0] - l0[0]), l0[1] + a * (l1[1] - l0[1]),
+                          l0[2] + a * (l1[2] - l0[2]), half, c_box)
+        else:
+            lo, a, fa = a, b, fb
+            b = lo + g * (hi - lo)
+            fb = _box_sdf(l0[0] + b * (l1[0] - l0[0]), l0[1] + b * (l1[1] - l0[1]),
+                          l0[2] + b * (l1[2] - l0[2]), half, c_box)
+    t = 0.5 * (lo + hi)
+    for x in range(3):
+        c_seg[x] = l0[x] + t * (l1[x] - l0[x])
+    return _box_sdf(c_seg[0], c_seg[1], c_seg[2], half, c_box)
+
+
+@_jit
+def capsule_ends(points, cap_i, cap_f, ends):
+    """World end points ``ends`` (C, 2, 3) of the capsules: ``R a + p`` of their joint frames.
 
     Args:
-        points: (P, 2, 3, 4) [R | p] of the capsules' end points, per arm (a live view).
-        J: (2, 6, 7) spatial Jacobians; capsules: (C, 4) int rows (start point, end point,
-            joints that move it, 1 if it is a gripper); radii: (C,) [m].
+        points: (P, 2, 3, 4) [R | p] of the joint frames, per arm (a live view).
+        cap_i: (C, 3) int rows (arm, point index, joints that move it); cap_f: (C, 7) float rows
+            (a (3,), b (3,) in the joint's frame [m], radius [m]).
+    """
+    for c in range(cap_i.shape[0]):
+        arm, p = cap_i[c, 0], cap_i[c, 1]
+        for e in range(2):
+            for x in range(3):
+                ends[c, e, x] = (points[p, arm, x, 0] * cap_f[c, 3 * e]
+                                 + points[p, arm, x, 1] * cap_f[c, 3 * e + 1]
+                                 + points[p, arm, x, 2] * cap_f[c, 3 * e + 2] + points[p, arm, x, 3])
+
+
+@_jit
+def collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params, ends, G, h,
+                   closest):
+    """Velocity-damper rows ``G qdot <= h`` for the capsule pairs within detection.
+
+    Arm–arm pairs (capsule i of arm 1, capsule j of arm 2) and arm–object pairs (a capsule of
+    arm a against the object box, carried by arm a's hand: the object frame is that arm's stick
+    tip), each with the rate of its distance, ``d' = n^T (v_1 - v_2)`` at the witness points.
+
+    Args:
+        points: (P, 2, 3, 4) [R | p] of the capsules' joint frames, per arm (a live view).
+        J: (2, 6, 7) spatial Jacobians; tips: (2, 3, 4) [R | p] of the stick tips (the object
+            frame as each hand carries it).
+        cap_i, cap_f: the capsules (see :func:`capsule_ends`); pairs: (K, 2) int capsule
+            indices of the arm–arm pairs; objects: (M,) int capsule indices tested against the
+            object; half: (3,) the object box's half sizes [m].
         params: (minimum [m], detection [m], gain, dt [s]).
-        G: (C * C, 14) and h: (C * C,) written from row 0; closest: (2,) the smallest surface
-            gap [m] and the index of its pair (i * C + j).
+        ends: (C, 2, 3) work array; G: (K + M, 14) and h: (K + M,) written from row 0;
+        closest: (2,) the smallest surface gap computed [m] (pairs farther than ``detection``
+            from their bounding spheres are skipped: then a lower bound) and its pair's index
+            (arm–arm k, or K + m for arm–object m).
 
     Returns the number of rows written.
     """
     minimum, detection, gain, dt = params[0], params[1], params[2], params[3]
-    C = capsules.shape[0]
-    work = np.empty((6, 3))  # p0, p1, q0, q1, c1, c2
-    p0, p1, q0, q1, c1, c2 = work[0], work[1], work[2], work[3], work[4], work[5]
+    capsule_ends(points, cap_i, cap_f, ends)
+    work = np.empty((6, 3))  # c1, c2, local end 0, local end 1, box point, segment point
+    c1, c2, l0, l1, cb, cs = work[0], work[1], work[2], work[3], work[4], work[5]
     k = 0
     closest[0], closest[1] = np.inf, -1.0
-    for i in range(C):
-        for j in range(C):
-            if capsules[i, 3] == 1 and capsules[j, 3] == 1:
-                continue  # both grippers hold the same object apart
+    K = pairs.shape[0]
+    for m in range(K):
+        i, j = pairs[m, 0], pairs[m, 1]
+        _segment_closest(ends[i, 0], ends[i, 1], ends[j, 0], ends[j, 1], c1, c2)
+        n0, n1, n2 = c1[0] - c2[0], c1[1] - c2[1], c1[2] - c2[2]
+        gap = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        d = gap - cap_f[i, 6] - cap_f[j, 6]
+        if d < closest[0]:
+            closest[0], closest[1] = d, m
+        if d >= detection or gap < 1e-9:
+            continue
+        n0, n1, n2 = n0 / gap, n1 / gap, n2 / gap
+        for c in range(14):
+            G[k, c] = 0.0
+        for col in range(cap_i[i, 2]):  # G = -n^T [J_c1, -J_c2]
+            G[k, col] = -_point_velocity_dot(J, 0, col, c1, n0, n1, n2)
+        for col in range(cap_i[j, 2]):
+            G[k, 7 + col] = _point_velocity_dot(J, 1, col, c2, n0, n1, n2)
+        h[k] = gain * (d - minimum) / dt
+        k += 1
+    hx, hy, hz = half[0], half[1], half[2]
+    reach = math.sqrt(hx * hx + hy * hy + hz * hz)
+    for m in range(objects.shape[0]):
+        i = objects[m]
+        arm = cap_i[i, 0]
+        # broad phase: the capsule's bounding sphere against the box's
+        r_seg = 0.0
+        for x in range(3):
+            c1[x] = 0.5 * (ends[i, 0, x] + ends[i, 1, x]) - tips[arm, x, 3]
+            r_seg += (ends[i, 1, x] - ends[i, 0, x]) ** 2
+        lower = (math.sqrt(c1[0] * c1[0] + c1[1] * c1[1] + c1[2] * c1[2]) - 0.5 * math.sqrt(r_seg)
+                 - cap_f[i, 6] - reach)
+        if lower >= detection:
+            if lower < closest[0]:
+                closest[0], closest[1] = lower, K + m
+            continue
+        for e in range(2):  # the segment in the box's frame: R^T (x - o)
             for x in range(3):
-                p0[x], p1[x] = points[capsules[i, 0], 0, x, 3], points[capsules[i, 1], 0, x, 3]
-                q0[x], q1[x] = points[capsules[j, 0], 1, x, 3], points[capsules[j, 1], 1, x, 3]
-            _segment_closest(p0, p1, q0, q1, c1, c2)
-            n0, n1, n2 = c1[0] - c2[0], c1[1] - c2[1], c1[2] - c2[2]
-            gap = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            d = gap - radii[i] - radii[j]
-            if d < closest[0]:
-                closest[0], closest[1] = d, i * C + j
-            if d >= detection or gap < 1e-9:
-                continue
-            n0, n1, n2 = n0 / gap, n1 / gap, n2 / gap
-            for c in range(14):
-                G[k, c] = 0.0
-            for arm in range(2):
-                cap = capsules[i] if arm == 0 else capsules[j]
-                pt = c1 if arm == 0 else c2
-                sign = -1.0 if arm == 0 else 1.0  # G = -n^T [J_c1, -J_c2]
-                for col in range(cap[2]):
-                    w0, w1, w2 = J[arm, 3, col], J[arm, 4, col], J[arm, 5, col]
-                    v0 = J[arm, 0, col] + w1 * pt[2] - w2 * pt[1]  # v + w x p
-                    v1 = J[arm, 1, col] + w2 * pt[0] - w0 * pt[2]
-                    v2 = J[arm, 2, col] + w0 * pt[1] - w1 * pt[0]
-                    G[k, 7 * arm + col] = sign * (n0 * v0 + n1 * v1 + n2 * v2)
-            h[k] = gain * (d - minimum) / dt
-            k += 1
+                v = 0.0
+                for y in range(3):
+                    v += tips[arm, y, x] * (ends[i, e, y] - tips[arm, y, 3])
+                if e == 0:
+                    l0[x] = v
+                else:
+                    l1[x] = v
+        sd = _segment_box(l0, l1, half, cs, cb)
+        d = sd - cap_f[i, 6]
+        if d < closest[0]:
+            closest[0], closest[1] = d, K + m
+        if d >= detection:
+            continue
+        # the normal from the box to the segment, world axes (inside: the nearest face's)
+        e0, e1, e2 = cs[0] - cb[0], cs[1] - cb[1], cs[2] - cb[2]
+        norm = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if norm < 1e-12:
+            continue
+        if sd < 0.0:
+            e0, e1, e2 = -e0, -e1, -e2
+        e0, e1, e2 = e0 / norm, e1 / norm, e2 / norm
+        n0 = tips[arm, 0, 0] * e0 + tips[arm, 0, 1] * e1 + tips[arm, 0, 2] * e2
+        n1 = tips[arm, 1, 0] * e0 + tips[arm, 1, 1] * e1 + tips[arm, 1, 2] * e2
+        n2 = tips[arm, 2, 0] * e0 + tips[arm, 2, 1] * e1 + tips[arm, 2, 2] * e2
+        for x in range(3):  # the witness points in the world
+            c1[x] = (tips[arm, x, 0] * cs[0] + tips[arm, x, 1] * cs[1] + tips[arm, x, 2] * cs[2]
+                     + tips[arm, x, 3])
+            c2[x] = (tips[arm, x, 0] * cb[0] + tips[arm, x, 1] * cb[1] + tips[arm, x, 2] * cb[2]
+                     + tips[arm, x, 3])
+        for c in range(14):
+            G[k, c] = 0.0
+        # d' = n^T (v_c1 - v_c2): the capsule's point moves with the first joints, the box's
+        # point with all seven (the object is carried by this arm's hand)
+        for col in range(7):
+            g = _point_velocity_dot(J, arm, col, c2, n0, n1, n2)
+            if col < cap_i[i, 2]:
+                g -= _point_velocity_dot(J, arm, col, c1, n0, n1, n2)
+            G[k, 7 * arm + col] = g
+        h[k] = gain * (d - minimum) / dt
+        k += 1
     return k
