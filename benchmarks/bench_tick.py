@@ -209,12 +209,16 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         ctrl, nxt_b = qpctrl.Controller(robot), _cycle(qs)
         rows[f"{DEFAULT}, {label}"] = _time(
             lambda ctrl=ctrl, nxt_b=nxt_b, cmd=cmd: ctrl.step(nxt_b(), cmd), ticks)
-    # collision rows on: far from contact (no rows), and with rows binding (the upper arms held
-    # 0.16 m apart while S3 swings them together; DAQP's hierarchy with the rows)
+    # collision rows on (arm-arm and arm-object, capsules fitted to the model's collision
+    # bodies): far from contact (no rows), and with rows binding (the elbows held 0.16 m apart
+    # while S3 swings them together; arm 1's forearm held 2 cm off the object; DAQP's hierarchy
+    # with the rows)
     ctrl, nxt_b = qpctrl.Controller(robot, collision=True), _cycle(qs)
     rows[f"{DEFAULT}, collision rows on, far from contact"] = _time(
         lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), red), ticks)
-    rows[f"{DEFAULT}, collision rows binding"] = _time(_binding_collision(robot), ticks)
+    rows[f"{DEFAULT}, collision rows binding (arm-arm)"] = _time(_binding_collision(robot), ticks)
+    rows[f"{DEFAULT}, collision rows binding (arm-object)"] = _time(
+        _binding_collision(robot, object_rows=True), ticks)
     ctrl, nxt_b = qpctrl.Controller(robot, direct_solve=False), _cycle(qs)
     rows["Controller.step, daqp (native-hierarchy), S3 rate saturated"] = _time(
         lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), sat), ticks)
@@ -238,12 +242,18 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     return rows
 
 
-def _binding_collision(robot):
-    """A tick whose collision rows bind: S3 of both arms swinging the upper arms together,
-    stopped 0.16 m apart (the configuration where they stop, replayed)."""
-    limit = qpctrl.qp.CollisionAvoidance(0.001, minimum=0.16, detection=0.25)
+def _binding_collision(robot, object_rows: bool = False):
+    """A tick whose collision rows bind: S3 of both arms swinging the elbows together, stopped
+    0.16 m apart, or (``object_rows``) arm 1's S3 swinging its forearm into the object, stopped
+    2 cm off it (the configuration where they stop, replayed)."""
+    if object_rows:
+        limit = qpctrl.qp.CollisionAvoidance(0.001, robot)
+        rates = (-1.0, 0.0)
+    else:
+        limit = qpctrl.qp.CollisionAvoidance(0.001, robot, minimum=0.16, detection=0.25)
+        rates = (-1.0, 1.0)
     ctrl = qpctrl.Controller(robot, collision=limit)
-    q, cmd = np.array(DUAL_SCENE.nominal_q), qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (-1.0, 1.0))
+    q, cmd = np.array(DUAL_SCENE.nominal_q), qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, rates)
     for _ in range(3000):  # drive there
         q = q + ctrl.dt * ctrl.step(q, cmd).qdot
     assert ctrl.step(q, cmd).solver.path == "inequality-rows", "the rows do not bind"

@@ -3,8 +3,10 @@
 A 7-DOF arm holding its hand pose fixed has a one-dimensional set of configurations, its
 *self-motion manifold*. :func:`self_motion_map` samples it for one arm, ordered along the manifold,
 and for every sample gives the redundant joint's value, the manipulability w, the distance to the
-joint limits and the clearance to the other arm and the object (the capsule geometry of the
-rehearsal check, :mod:`qpctrl.teleop.safety`). The samples that can be reached from the current
+joint limits and the clearance to the other arm and the object (capsules on the arms' skeletons
+that enclose the model's collision bodies: a fast, conservative stand-in for the rehearsal check's
+exact geometry, :mod:`qpctrl.teleop.safety`, so that what the map calls clear the rehearsal
+passes). The samples that can be reached from the current
 configuration without crossing a joint limit or a collision are marked; :meth:`SelfMotionMap.best`
 picks the nearest of them with a required w.
 
@@ -85,8 +87,9 @@ class SelfMotionMap:
         w: (N,) manipulability of the arm [m, rad].
         limit_margin: (N,) smallest distance of the arm's joints to a position limit [rad];
             negative outside the limits.
-        clearance: (N,) smallest capsule gap of the whole robot to itself and the object, as the
-            rehearsal check measures it [m] (only this arm moves along the map).
+        clearance: (N,) smallest gap of the two arms and of each arm to the object [m] (only this
+            arm moves along the map): the skeleton capsules', which enclose the model's
+            collision bodies (never more than the rehearsal check's exact gap).
         reachable: (N,) connected to the current sample without crossing a sample whose limit
             margin or clearance is below ``limits`` (the current sample itself always is).
         s: (N,) joint-space arc length from the first sample [rad].
@@ -209,9 +212,30 @@ class SelfMotionMap:
 # Geometry shared by both methods
 
 
-def _object_half_sizes() -> np.ndarray:
-    # the rehearsal check's box (qpctrl.teleop.safety.check_path): the object, 1 mm smaller
-    return np.array([OBJECT.length, OBJECT.width, OBJECT.height]) / 2 - 1e-3
+def _object_half_sizes(robot: DualArm) -> np.ndarray:
+    """The held object box's half sizes [m] (the rehearsal check's, the model's scene)."""
+    size = robot.object_size
+    if size is None:
+        size = np.array([OBJECT.length, OBJECT.width, OBJECT.height])
+    return np.asarray(size, dtype=float) / 2
+
+
+# The map's clearance: each arm's skeleton (DualArm.skeleton_points: base, shoulder,
+# elbow, wrist, flange, hand) as four capsules, k joining points _SKELETON[k]; capsule k encloses
+# the collision bodies of the arm joints _SEGMENT_JOINTS[k] (its radius is the largest of their
+# capsules fitted to the model, qpctrl.qp.collision_limit.model_capsules). The hand capsule (3)
+# is left out of the arm-object gaps and of hand-hand pairs (they hold the object).
+_SKELETON = ((0, 1), (1, 2), (2, 3), (3, 5))
+_SEGMENT_JOINTS = ((0,), (1, 2), (3, 4), (5, 6))
+
+
+def skeleton_radii(robot: DualArm) -> np.ndarray:
+    """(2, 4) radius [m] of each arm's four skeleton capsules, from the model's collision bodies."""
+    from .qp.collision_limit import model_capsules
+
+    caps = model_capsules(robot)
+    return np.array([[max((c.radius for c in caps if c.arm == a and c.joint in joints),
+                          default=0.0) for joints in _SEGMENT_JOINTS] for a in range(2)])
 
 
 def _segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
@@ -244,15 +268,16 @@ def _segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.nd
     return np.sqrt(np.einsum("ij,ij->i", gap, gap))
 
 
-def _clearances(points: np.ndarray, world_T_object: np.ndarray | None,
-                moving_arm: int | None = None) -> np.ndarray:
-    """The rehearsal check's smallest capsule gap for a batch of skeletons.
-
-    Same capsules, radii, excluded pairs and object box as :func:`qpctrl.teleop.safety.check_path`
-    (the radii and skeleton are imported from it; the tests compare the two sample by sample).
+def _clearances(points: np.ndarray, world_T_object: np.ndarray | None, radii: np.ndarray,
+                half: np.ndarray, moving_arm: int | None = None) -> np.ndarray:
+    """The smallest skeleton-capsule gap for a batch of skeletons (the map's clearance, both
+    methods: conservative against the rehearsal check's exact one, the capsules enclosing the
+    model's bodies; the tests compare the two).
 
     Args:
         points: (N, 2, 6, 3) skeleton points of both arms (:meth:`DualArm.skeleton_points`) [m].
+        radii: (2, 4) the capsules' radii (:func:`skeleton_radii`) [m]; half: (3,) the object
+            box's half sizes [m].
         world_T_object: (4, 4) the object's pose, or None to skip the arm-object gaps.
         moving_arm: if given, only that arm's elbow (skeleton point 2) differs between the
             samples (a self-motion): the gaps that do not involve it are computed once.
@@ -260,9 +285,7 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None,
     Returns:
         (N,) gap [m].
     """
-    safety = _safety()
-    _SKELETON, _CAPSULE_RADII = safety._SKELETON, safety._CAPSULE_RADII
-    point_box_distance = safety.point_box_distance
+    point_box_distance = _safety().point_box_distance
     n = points.shape[0]
 
     def moves(arm: int, capsule: int) -> bool:
@@ -277,7 +300,7 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None,
             m = moves(0, i) or moves(1, j)
             pts = points if m else points[:1]
             groups[m].append((pts[:, 0, a0], pts[:, 0, a1], pts[:, 1, b0], pts[:, 1, b1],
-                              np.full(len(pts), _CAPSULE_RADII[i] + _CAPSULE_RADII[j])))
+                              np.full(len(pts), radii[0, i] + radii[1, j])))
     best = np.full(n, np.inf)
     for pairs in groups.values():
         if pairs:
@@ -285,7 +308,6 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None,
             gap = (_segment_distances(p0, p1, q0, q1) - rad).reshape(len(pairs), -1).min(axis=0)
             np.minimum(best, gap, out=best)
     if world_T_object is not None:
-        half = _object_half_sizes()
         s = np.linspace(0.0, 1.0, 12)[None, :, None]
         for m in (True, False):
             caps = [(arm, i) for arm in range(2) for i in range(3) if moves(arm, i) == m]
@@ -297,7 +319,7 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None,
                     for arm, i in caps]
             d = point_box_distance(np.concatenate(segs).reshape(-1, 3), world_T_object, half)
             d = d.reshape(len(caps), len(pts), 12).min(axis=2)
-            d -= np.array([_CAPSULE_RADII[i] for _, i in caps])[:, None]
+            d -= np.array([radii[arm, i] for arm, i in caps])[:, None]
             np.minimum(best, d.min(axis=0), out=best)
     return best
 
@@ -702,7 +724,8 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
     loop = q_turn[:n]
     # Everything but the joint values is periodic in psi: one turn of clearance and w serves all.
     world_elbows = elbows[:n] @ srs_arm.world_T_base[:3, :3].T + srs_arm.world_T_base[:3, 3]
-    clear_loop = _clearances(_skeletons(robot, qv, a, world_elbows), T_obj, moving_arm=a)
+    clear_loop = _clearances(_skeletons(robot, qv, a, world_elbows), T_obj, skeleton_radii(robot),
+                             _object_half_sizes(robot), moving_arm=a)
     w_loop = _srs_manipulability(srs_arm, loop)
     lower, upper = robot.lower[7 * a: 7 * a + 7], robot.upper[7 * a: 7 * a + 7]
     closed = bool(np.max(np.abs(winding)) < 1e-6)
@@ -754,8 +777,10 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
     sl = robot.arm_slice(a)
     lower, upper = robot.lower[sl], robot.upper[sl]
 
-    def clearance_of(q: np.ndarray) -> float:
-        return _safety().check_path(robot, q[None], T_obj, limits=lim).min_clearance
+    radii, half = skeleton_radii(robot), _object_half_sizes(robot)
+
+    def clearance_of(q: np.ndarray) -> float:  # the closed form's skeleton capsules, one sample
+        return float(_clearances(robot.skeleton_points(q)[None], T_obj, radii, half)[0])
 
     def blocked_at(q: np.ndarray) -> bool:
         return bool(_limit_margins(q[sl], lower, upper) < lim.joint_margin

@@ -13,7 +13,13 @@ import qpctrl
 from qpctrl import InvalidInput, SingularFamily
 from qpctrl.cooperative import cooperative_kinematics, nominal_grasp
 from qpctrl.description import DUAL_SCENE
-from qpctrl.selfmotion import REDUNDANT_CANDIDATES, _clearances
+from qpctrl.selfmotion import (
+    _SKELETON,
+    REDUNDANT_CANDIDATES,
+    _clearances,
+    _object_half_sizes,
+    skeleton_radii,
+)
 from qpctrl.teleop.safety import SafetyLimits, check_path
 
 # The stop configurations (both arms, r_S1..r_W2 then l_S1..l_W2 [rad]): the row of out/<task>/log.npz
@@ -99,19 +105,60 @@ def test_reachable_range_agrees_with_an_independent_continuation(robot, random_m
     assert turning >= 1  # some reachable ranges pass a turning point of S3 (and agree)
 
 
-def test_clearance_is_the_rehearsal_checks(robot, stop_maps):
+def test_clearance_is_conservative_against_the_rehearsal_checks(robot, stop_maps):
+    """The map's skeleton capsules stand in for the model's collision bodies: along the stop's
+    self-motion their gap is never more than the rehearsal check's exact one (coal, the model's
+    cylinders) and within 5 cm of it; on arbitrary configurations at most 2 cm more (the joint
+    housings, short cylinders across the arm, stick out of the skeleton by up to 2 cm) and at most
+    10 cm less (the skeleton's hand capsule runs on to the grip point, where the PA10 model has no
+    collision body)."""
     m = stop_maps["demo"]
     g = nominal_grasp(robot)
     T = cooperative_kinematics(robot.kinematics(DEMO_STOP), g).world_T_object.copy()
     for i in np.linspace(0, len(m) - 1, 25).astype(int):
         rep = check_path(robot, m.configuration(i)[None], T)
-        assert abs(rep.min_clearance - m.clearance[i]) < 1e-9
+        assert m.clearance[i] <= rep.min_clearance + 1e-9
+        assert rep.min_clearance - m.clearance[i] < 0.05
     # the batched capsule distances on arbitrary (colliding, far-apart) configurations
     qs = random_configurations(robot, 30, seed=5, min_w=0.0)
     pts = np.array([robot.skeleton_points(q) for q in qs])
-    got = _clearances(pts, T)
-    want = [check_path(robot, q[None], T).min_clearance for q in qs]
-    np.testing.assert_allclose(got, want, atol=1e-9)
+    got = _clearances(pts, T, skeleton_radii(robot), _object_half_sizes(robot))
+    want = np.array([check_path(robot, q[None], T).min_clearance for q in qs])
+    assert np.all(got - want < 0.02), (got - want).max()
+    assert np.all(want - got < 0.10), (want - got).max()  # the hand segment reaches the grip point
+    # and exactly the skeleton capsules' gap, from coal's capsule distances
+    np.testing.assert_allclose(got, [_skeleton_gap(robot, p, T) for p in pts], atol=1e-6)
+
+
+def _skeleton_gap(robot, pts, T):
+    """The skeleton capsules' smallest gap (arm-arm, arm-object) from coal, for one (2, 6, 3)."""
+    import coal
+
+    radii = skeleton_radii(robot)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+
+    def capsule(arm, k):
+        a, b = pts[arm, _SKELETON[k][0]], pts[arm, _SKELETON[k][1]]
+        z = (b - a) / np.linalg.norm(b - a)
+        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        x /= np.linalg.norm(x)
+        R = np.column_stack([x, np.cross(z, x), z])
+        return coal.Capsule(radii[arm, k], np.linalg.norm(b - a)), coal.Transform3s(R, (a + b) / 2)
+
+    best = np.inf
+    for i in range(4):
+        for j in range(4):
+            if i == 3 and j == 3:
+                continue
+            res.clear()
+            best = min(best, coal.distance(*capsule(0, i), *capsule(1, j), req, res))
+    box = coal.Box(*(2 * _object_half_sizes(robot)))
+    for arm in range(2):
+        for i in range(3):
+            res.clear()
+            best = min(best, coal.distance(*capsule(arm, i), box,
+                                           coal.Transform3s(T[:3, :3], T[:3, 3]), req, res))
+    return best
 
 
 def test_limit_margin_and_reachable_are_consistent(random_maps, stop_maps, robot):

@@ -19,8 +19,8 @@ The pairs:
   object by design) against the object box, at the object frame as that arm's hand carries it
   (the grasp's stick tip): its point moves with all seven joints of that arm.
 
-Far from contact the limit has no rows (the tick is unchanged and as fast); arm–object pairs
-whose bounding spheres are farther than ``detection`` are not computed at all.
+Far from contact the limit has no rows (the tick is unchanged); a pair whose bounding spheres
+(of each capsule; of the box) are farther apart than ``detection`` is not computed at all.
 """
 
 from __future__ import annotations
@@ -192,9 +192,17 @@ class CollisionAvoidance:
             self._half = self.object_size / 2
             self._objects = np.array([i for i, c in enumerate(caps) if not c.near_hand],
                                      dtype=np.int64)
-        self._params = np.array([minimum, detection, gain, dt])
-        k = len(self._pairs) + len(self._objects)
-        self._ends = np.zeros((len(caps), 2, 3))
+        C, K, M = len(caps), len(self._pairs), len(self._objects)
+        self._ints = np.zeros((1 + C + K + M, 3), dtype=np.int64)
+        self._ints[0] = C, K, M
+        self._ints[1:1 + C] = self._cap_i
+        self._ints[1 + C:1 + C + K, :2] = self._pairs
+        self._ints[1 + C + K:, 0] = self._objects
+        self._floats = np.zeros((1 + C, 7))
+        self._floats[0] = np.r_[minimum, detection, gain, dt, self._half]
+        self._floats[1:] = self._cap_f
+        k = K + M
+        self._ends = np.zeros((len(caps), 3, 3))
         self._G, self._h = np.zeros((k, 14)), np.zeros(k)
         self._closest = np.array([np.inf, -1.0])
 
@@ -208,9 +216,8 @@ class CollisionAvoidance:
         if state.point_names != self.point_names:
             raise InvalidInput(f"the tick state carries the points {state.point_names}; this "
                                f"limit needs {self.point_names} (TickState(..., points=...))")
-        k = kernel.collision_rows(state.points_view, state.J, state.tips, self._cap_i,
-                                  self._cap_f, self._pairs, self._objects, self._half,
-                                  self._params, self._ends, self._G, self._h, self._closest)
+        k = kernel.collision_rows(state.points_view, state.J, state.tips, self._ints,
+                                  self._floats, self._ends, self._G, self._h, self._closest)
         if k == 0:
             return _EMPTY
         return self._G[:k], self._h[:k]  # views, rewritten by the next tick

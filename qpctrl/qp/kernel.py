@@ -853,32 +853,47 @@ def _box_sdf(x0, x1, x2, half, out):
 
 
 @_jit
-def _segment_box(l0, l1, half, c_seg, c_box):
-    """The point c_seg of segment [l0, l1] nearest the box (both in the box's frame), the box's
-    nearest point c_box and their signed distance [m] (negative: penetration).
+def _sdf_at(l0, l1, t, half, out):
+    """The box's signed distance at the point l0 + t (l1 - l0) (box frame); ``out``: its
+    nearest surface point."""
+    return _box_sdf(l0[0] + t * (l1[0] - l0[0]), l0[1] + t * (l1[1] - l0[1]),
+                    l0[2] + t * (l1[2] - l0[2]), half, out)
 
-    The signed distance of a convex body is convex, so along the segment it has one minimum:
-    golden-section search to 1e-9 of the segment's length.
+
+@_jit
+def _segment_box(l0, l1, half, slack, c_seg, c_box):
+    """The point c_seg of segment [l0, l1] nearest the box (both in the box's frame), the box's
+    nearest point c_box and their signed distance [m] (negative: penetration); or, when five
+    evenly spaced samples show the segment is farther than ``slack`` [m], a lower bound.
+
+    The signed distance of a convex body is convex and 1-Lipschitz: along the segment it has one
+    minimum, within a quarter of the segment of the best of the five samples, and no point is
+    closer than the best sample less an eighth of the segment's length. Golden-section search in
+    that bracket to 1e-7 of the segment's length.
     """
+    length = math.sqrt((l1[0] - l0[0]) ** 2 + (l1[1] - l0[1]) ** 2 + (l1[2] - l0[2]) ** 2)
+    best, kbest = np.inf, 0
+    for s in range(5):
+        f = _sdf_at(l0, l1, 0.25 * s, half, c_box)
+        if f < best:
+            best, kbest = f, s
+    lower = best - 0.125 * length
+    if lower >= slack:
+        return lower
     g = 0.6180339887498949
-    lo, hi = 0.0, 1.0
+    lo, hi = max(0.25 * (kbest - 1), 0.0), min(0.25 * (kbest + 1), 1.0)
     a = hi - g * (hi - lo)
     b = lo + g * (hi - lo)
-    fa = _box_sdf(l0[0] + a * (l1[0] - l0[0]), l0[1] + a * (l1[1] - l0[1]),
-                  l0[2] + a * (l1[2] - l0[2]), half, c_box)
-    fb = _box_sdf(l0[0] + b * (l1[0] - l0[0]), l0[1] + b * (l1[1] - l0[1]),
-                  l0[2] + b * (l1[2] - l0[2]), half, c_box)
-    for _ in range(44):
+    fa, fb = _sdf_at(l0, l1, a, half, c_box), _sdf_at(l0, l1, b, half, c_box)
+    for _ in range(32):
         if fa <= fb:
             hi, b, fb = b, a, fa
             a = hi - g * (hi - lo)
-            fa = _box_sdf(l0[0] + a * (l1[0] - l0[0]), l0[1] + a * (l1[1] - l0[1]),
-                          l0[2] + a * (l1[2] - l0[2]), half, c_box)
+            fa = _sdf_at(l0, l1, a, half, c_box)
         else:
             lo, a, fa = a, b, fb
             b = lo + g * (hi - lo)
-            fb = _box_sdf(l0[0] + b * (l1[0] - l0[0]), l0[1] + b * (l1[1] - l0[1]),
-                          l0[2] + b * (l1[2] - l0[2]), half, c_box)
+            fb = _sdf_at(l0, l1, b, half, c_box)
     t = 0.5 * (lo + hi)
     for x in range(3):
         c_seg[x] = l0[x] + t * (l1[x] - l0[x])
@@ -887,7 +902,7 @@ def _segment_box(l0, l1, half, c_seg, c_box):
 
 @_jit
 def capsule_ends(points, cap_i, cap_f, ends):
-    """World end points ``ends`` (C, 2, 3) of the capsules: ``R a + p`` of their joint frames.
+    """World end points ``ends[:, :2]`` (C, 2, 3) of the capsules: ``R a + p`` of their joint frames.
 
     Args:
         points: (P, 2, 3, 4) [R | p] of the joint frames, per arm (a live view).
@@ -904,8 +919,25 @@ def capsule_ends(points, cap_i, cap_f, ends):
 
 
 @_jit
-def collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params, ends, G, h,
-                   closest):
+def collision_rows(points, J, tips, ints, floats, ends, G, h, closest):
+    """Velocity-damper rows ``G qdot <= h`` for the capsule pairs within detection.
+
+    The geometry packed in two arrays (few arguments: a compiled call's cost grows with them):
+    ``ints`` (1 + C + K + M, 3): row 0 (C, K, M), then the C capsules (arm, point index, joints
+    that move it), the K arm–arm pairs (i, j, 0), the M arm–object capsules (i, 0, 0);
+    ``floats`` (1 + C, 7): row 0 (minimum [m], detection [m], gain, dt [s], the object box's
+    half sizes [m]), then the capsules (a (3,), b (3,) [m] in the joint's frame, radius [m]).
+    See :func:`_collision_rows` for the rest; returns the number of rows written.
+    """
+    C, K, M = ints[0, 0], ints[0, 1], ints[0, 2]
+    return _collision_rows(points, J, tips, ints[1:1 + C], floats[1:1 + C],
+                           ints[1 + C:1 + C + K, :2], ints[1 + C + K:1 + C + K + M, 0],
+                           floats[0, 4:7], floats[0, :4], ends, G, h, closest)
+
+
+@_jit
+def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params, ends, G, h,
+                    closest):
     """Velocity-damper rows ``G qdot <= h`` for the capsule pairs within detection.
 
     Arm–arm pairs (capsule i of arm 1, capsule j of arm 2) and arm–object pairs (a capsule of
@@ -920,23 +952,44 @@ def collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params, 
             indices of the arm–arm pairs; objects: (M,) int capsule indices tested against the
             object; half: (3,) the object box's half sizes [m].
         params: (minimum [m], detection [m], gain, dt [s]).
-        ends: (C, 2, 3) work array; G: (K + M, 14) and h: (K + M,) written from row 0;
-        closest: (2,) the smallest surface gap computed [m] (pairs farther than ``detection``
-            from their bounding spheres are skipped: then a lower bound) and its pair's index
+        ends: (C, 3, 3) work array (the ends, then the bounding sphere's radius);
+        G: (K + M, 14) and h: (K + M,) written from row 0;
+        closest: (2,) the smallest surface gap [m] (a pair found farther than ``detection`` by
+            its bounds counts with that lower bound of its gap) and its pair's index
             (arm–arm k, or K + m for arm–object m).
 
     Returns the number of rows written.
     """
     minimum, detection, gain, dt = params[0], params[1], params[2], params[3]
     capsule_ends(points, cap_i, cap_f, ends)
-    work = np.empty((6, 3))  # c1, c2, local end 0, local end 1, box point, segment point
+    work = np.empty((10, 3))  # c1, c2, local ends, box and segment points, segment ends
     c1, c2, l0, l1, cb, cs = work[0], work[1], work[2], work[3], work[4], work[5]
+    p0, p1, q0, q1 = work[6], work[7], work[8], work[9]
     k = 0
     closest[0], closest[1] = np.inf, -1.0
     K = pairs.shape[0]
+    # bounding spheres of the capsules: centre (mid-point) and radius (half length + radius)
+    C = cap_i.shape[0]
+    for c in range(C):
+        r2 = 0.0
+        for x in range(3):
+            r2 += (ends[c, 1, x] - ends[c, 0, x]) ** 2
+        ends[c, 2, 0] = 0.5 * math.sqrt(r2) + cap_f[c, 6]
     for m in range(K):
         i, j = pairs[m, 0], pairs[m, 1]
-        _segment_closest(ends[i, 0], ends[i, 1], ends[j, 0], ends[j, 1], c1, c2)
+        # broad phase: the spheres' gap is a lower bound of the capsules'
+        s0 = 0.5 * (ends[i, 0, 0] + ends[i, 1, 0] - ends[j, 0, 0] - ends[j, 1, 0])
+        s1 = 0.5 * (ends[i, 0, 1] + ends[i, 1, 1] - ends[j, 0, 1] - ends[j, 1, 1])
+        s2 = 0.5 * (ends[i, 0, 2] + ends[i, 1, 2] - ends[j, 0, 2] - ends[j, 1, 2])
+        lower = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) - ends[i, 2, 0] - ends[j, 2, 0]
+        if lower >= detection:
+            if lower < closest[0]:
+                closest[0], closest[1] = lower, m
+            continue
+        for x in range(3):
+            p0[x], p1[x] = ends[i, 0, x], ends[i, 1, x]
+            q0[x], q1[x] = ends[j, 0, x], ends[j, 1, x]
+        _segment_closest(p0, p1, q0, q1, c1, c2)
         n0, n1, n2 = c1[0] - c2[0], c1[1] - c2[1], c1[2] - c2[2]
         gap = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
         d = gap - cap_f[i, 6] - cap_f[j, 6]
@@ -953,22 +1006,9 @@ def collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params, 
             G[k, 7 + col] = _point_velocity_dot(J, 1, col, c2, n0, n1, n2)
         h[k] = gain * (d - minimum) / dt
         k += 1
-    hx, hy, hz = half[0], half[1], half[2]
-    reach = math.sqrt(hx * hx + hy * hy + hz * hz)
     for m in range(objects.shape[0]):
         i = objects[m]
         arm = cap_i[i, 0]
-        # broad phase: the capsule's bounding sphere against the box's
-        r_seg = 0.0
-        for x in range(3):
-            c1[x] = 0.5 * (ends[i, 0, x] + ends[i, 1, x]) - tips[arm, x, 3]
-            r_seg += (ends[i, 1, x] - ends[i, 0, x]) ** 2
-        lower = (math.sqrt(c1[0] * c1[0] + c1[1] * c1[1] + c1[2] * c1[2]) - 0.5 * math.sqrt(r_seg)
-                 - cap_f[i, 6] - reach)
-        if lower >= detection:
-            if lower < closest[0]:
-                closest[0], closest[1] = lower, K + m
-            continue
         for e in range(2):  # the segment in the box's frame: R^T (x - o)
             for x in range(3):
                 v = 0.0
@@ -978,11 +1018,11 @@ def collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params, 
                     l0[x] = v
                 else:
                     l1[x] = v
-        sd = _segment_box(l0, l1, half, cs, cb)
+        sd = _segment_box(l0, l1, half, detection + cap_f[i, 6], cs, cb)
         d = sd - cap_f[i, 6]
         if d < closest[0]:
             closest[0], closest[1] = d, K + m
-        if d >= detection:
+        if d >= detection:  # (or a lower bound of the gap beyond detection)
             continue
         # the normal from the box to the segment, world axes (inside: the nearest face's)
         e0, e1, e2 = cs[0] - cb[0], cs[1] - cb[1], cs[2] - cb[2]

@@ -1,33 +1,42 @@
 """The rehearsal's safety check over a whole joint path (docs/theory.md section 8).
 
 Before the slave moves, the path chosen on the ghost is checked end to end: joint limits with a
-margin, arm-arm and arm-object collisions (capsule distances), manipulability above the threshold
-at the end, and drift of each flange from where it started (the path is a self-motion, so the
-hands must stay put). A refused path says why, naming the first sample, the arm and the figure.
+margin, arm-arm and arm-object collisions, manipulability above the threshold at the end, and
+drift of each flange from where it started (the path is a self-motion, so the hands must stay
+put). A refused path says why, naming the first sample, the bodies and the figure.
 
-Capsules: each arm is four capsules on its skeleton (base-shoulder, shoulder-elbow, elbow-wrist,
-wrist-hand) with radii from the model's link radii plus a clearance margin. The object is a box;
-the hand segment of each arm (which holds the object) is excluded from the arm-object test, and
-the grippers' segments from each other are not compared (they hold the same object apart).
+Collisions: the robot model's own ``<collision>`` bodies and the held object box, through
+:class:`qpctrl.collision.CollisionGeometry` (Pinocchio's GeometryModel and coal): every body of
+arm 1 against every body of arm 2, and every arm body not moved by the arm's last joint (the
+wrist and the hand hold the object by design) against the object. Any robot, from its URDF.
 """
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
 
-from ..description import OBJECT, PA10
+from ..collision import CollisionGeometry
 from ..qp.collision_limit import closest_points
 from ..robot import DualArm
 
-__all__ = ["SafetyLimits", "SafetyReport", "check_path", "segment_distance", "point_box_distance"]
+__all__ = ["SafetyLimits", "SafetyReport", "check_path", "collision_geometry", "segment_distance",
+           "point_box_distance"]
 
-# Capsule k joins skeleton points k and k+1 (see DualArm.skeleton_points): radius [m].
-_CAPSULE_RADII = (PA10.link_radius[0], PA10.link_radius[2], PA10.link_radius[4], 0.06)
-_CAPSULE_NAMES = ("column", "upper arm", "forearm", "wrist+gripper")
-_SKELETON = ((0, 1), (1, 2), (2, 3), (3, 5))
+_KINDS = ("arm-arm", "arm-object")
+_GEOMETRY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def collision_geometry(robot: DualArm) -> CollisionGeometry:
+    """The rehearsal's collision geometry of ``robot`` (arm-arm and arm-object pairs), built
+    once per robot."""
+    found = _GEOMETRY.get(robot)
+    if found is None:
+        found = _GEOMETRY[robot] = CollisionGeometry(robot, kinds=_KINDS)
+    return found
 
 
 @dataclass(frozen=True)
@@ -36,7 +45,8 @@ class SafetyLimits:
 
     Attributes:
         joint_margin: required distance from every position limit [rad].
-        clearance: required gap between capsules, and between capsules and the object [m].
+        clearance: required gap between the two arms' collision bodies, and between an arm and
+            the object [m].
         min_manipulability: w both arms must have at the end of the path [m, rad].
         max_drift_position, max_drift_rotation: allowed flange drift from the first sample
             [m], [rad] (0.5 mm and 0.5 mrad by default).
@@ -87,28 +97,12 @@ def point_box_distance(points: np.ndarray, world_T_box: np.ndarray,
     return outside + inside
 
 
-def _capsule_clearances(points: np.ndarray, world_T_object: np.ndarray | None,
-                        half_sizes: np.ndarray) -> tuple[float, str]:
-    """Smallest gap (surface to surface) in one configuration, and which pair it is."""
-    best, where = np.inf, ""
-    for i, (a0, a1) in enumerate(_SKELETON):
-        for j, (b0, b1) in enumerate(_SKELETON):
-            if i == 3 and j == 3:  # both grippers hold the same object apart
-                continue
-            gap = segment_distance(points[0, a0], points[0, a1], points[1, b0], points[1, b1])
-            gap -= _CAPSULE_RADII[i] + _CAPSULE_RADII[j]
-            if gap < best:
-                best, where = gap, f"arm 1 {_CAPSULE_NAMES[i]} / arm 2 {_CAPSULE_NAMES[j]}"
-    if world_T_object is not None:
-        s = np.linspace(0.0, 1.0, 12)[:, None]
-        for arm in range(2):
-            for i, (a0, a1) in enumerate(_SKELETON[:3]):  # the hand segment holds the object
-                pts = points[arm, a0] + s * (points[arm, a1] - points[arm, a0])
-                gap = float(point_box_distance(pts, world_T_object, half_sizes).min())
-                gap -= _CAPSULE_RADII[i]
-                if gap < best:
-                    best, where = gap, f"arm {arm + 1} {_CAPSULE_NAMES[i]} / object"
-    return best, where
+def _clearance(robot: DualArm, q: np.ndarray, world_T_object: np.ndarray | None) -> tuple[float, str]:
+    """Smallest gap [m] (arm-arm, and arm-object with an object pose) in one configuration, and
+    which bodies it is between."""
+    kinds = _KINDS if world_T_object is not None and robot.object_size is not None else ("arm-arm",)
+    c = collision_geometry(robot).clearance(q, world_T_object, kinds=kinds)
+    return c.distance, f"{c.pair[0]} / {c.pair[1]}"
 
 
 def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | None = None,
@@ -121,7 +115,7 @@ def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | No
         world_T_object: the held object's pose (4, 4), fixed during a self-motion; None skips
             the arm-object test.
         limits: thresholds (defaults of :class:`SafetyLimits`).
-        stride: check every stride-th sample (collision tests cost ~0.5 ms per sample).
+        stride: check every stride-th sample (collision tests cost ~0.4 ms per sample).
     """
     lim = limits or SafetyLimits()
     path = np.asarray(path, dtype=float)
@@ -129,7 +123,6 @@ def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | No
         from ..errors import InvalidInput
 
         raise InvalidInput(f"path must have shape (N, 14) with N >= 1, got {path.shape}")
-    half = np.array([OBJECT.length, OBJECT.width, OBJECT.height]) / 2 - 1e-3
     report = SafetyReport(ok=True)
     reasons: dict[str, str] = {}
     start = robot.flange_poses(path[0])
@@ -146,7 +139,7 @@ def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | No
             reasons["limits"] = (f"joint {robot.joint_names[j]} comes within "
                                  f"{np.degrees(margin):.2f} deg of its limit at sample {k} "
                                  f"(margin required {np.degrees(lim.joint_margin):.1f} deg)")
-        gap, where = _capsule_clearances(robot.skeleton_points(q), world_T_object, half)
+        gap, where = _clearance(robot, q, world_T_object)
         if gap < report.min_clearance:
             report.min_clearance = gap
         if gap < lim.clearance and "collision" not in reasons:
