@@ -108,8 +108,9 @@ def test_reachable_range_agrees_with_an_independent_continuation(robot, random_m
 def test_clearance_is_conservative_against_the_rehearsal_checks(robot, stop_maps):
     """The map's skeleton capsules stand in for the model's collision bodies: along the stop's
     self-motion their gap is never more than the rehearsal check's exact one (coal, the model's
-    cylinders) and within 5 cm of it; on arbitrary configurations at most 2 cm more (the joint
-    housings, short cylinders across the arm, stick out of the skeleton by up to 2 cm) and at most
+    cylinders) and within 5 cm of it; on arbitrary configurations at most 2.5 cm more (the joint
+    housings, short cylinders across the arm, stick out of it: the shoulder by hypot(0.07, 0.075)
+    - 0.08 = 2.3 cm) and at most
     10 cm less (the skeleton's hand capsule runs on to the grip point, where the PA10 model has no
     collision body)."""
     m = stop_maps["demo"]
@@ -124,10 +125,16 @@ def test_clearance_is_conservative_against_the_rehearsal_checks(robot, stop_maps
     pts = np.array([robot.skeleton_points(q) for q in qs])
     got = _clearances(pts, T, skeleton_radii(robot), _object_half_sizes(robot))
     want = np.array([check_path(robot, q[None], T).min_clearance for q in qs])
-    assert np.all(got - want < 0.02), (got - want).max()
+    assert np.all(got - want < 0.025), (got - want).max()
     assert np.all(want - got < 0.10), (want - got).max()  # the hand segment reaches the grip point
-    # and exactly the skeleton capsules' gap, from coal's capsule distances
-    np.testing.assert_allclose(got, [_skeleton_gap(robot, p, T) for p in pts], atol=1e-6)
+    # and the skeleton capsules' gap from coal's capsule distances: exact arm-arm; arm-object
+    # from 12 points along each segment, so never less and (1-Lipschitz) at most half a spacing
+    # (2.2 cm on the 0.48 m forearm) more
+    exact = np.array([_skeleton_gap(robot, p, T) for p in pts])
+    assert np.all(got >= exact - 1e-6) and np.all(got - exact < 0.022), (got - exact).max()
+    arm_arm = np.array([_skeleton_gap(robot, p, None) for p in pts])
+    np.testing.assert_allclose(_clearances(pts, None, skeleton_radii(robot),
+                                           _object_half_sizes(robot)), arm_arm, atol=1e-6)
 
 
 def _skeleton_gap(robot, pts, T):
@@ -152,6 +159,8 @@ def _skeleton_gap(robot, pts, T):
                 continue
             res.clear()
             best = min(best, coal.distance(*capsule(0, i), *capsule(1, j), req, res))
+    if T is None:
+        return best
     box = coal.Box(*(2 * _object_half_sizes(robot)))
     for arm in range(2):
         for i in range(3):
