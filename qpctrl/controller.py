@@ -270,6 +270,18 @@ def _pair(value: object, name: str) -> list[float]:
     return _vector(value, 2, name).tolist()
 
 
+def _joint_indices(redundant_joint: object, robot: DualArm) -> tuple[int, int]:
+    """Each arm's redundant joint index (0..6) from one joint (both arms) or a pair."""
+    if isinstance(redundant_joint, str | int | np.integer):
+        joints: tuple[Any, ...] = (redundant_joint, redundant_joint)
+    else:
+        joints = tuple(redundant_joint) if isinstance(redundant_joint, list | tuple) else ()
+        if len(joints) != 2:
+            raise InvalidInput("redundant_joint must be one joint name or one per arm "
+                               f"(a pair), got {redundant_joint!r}")
+    return _joint_index(joints[0], 0, robot), _joint_index(joints[1], 1, robot)
+
+
 def _joint_index(name: object, arm: int, robot: DualArm) -> int:
     """The index (0..6) within arm ``arm`` of a redundant joint given by name, index or ``"auto"``.
 
@@ -385,14 +397,7 @@ class Controller:
         elif dt is not None:
             params = params.replace(dt=dt)
         self._params = params.replace(**settings) if settings else params
-        if isinstance(redundant_joint, str | int | np.integer):
-            joints: tuple[Any, ...] = (redundant_joint, redundant_joint)
-        else:
-            joints = tuple(redundant_joint) if isinstance(redundant_joint, list | tuple) else ()
-            if len(joints) != 2:
-                raise InvalidInput("redundant_joint must be one joint name or one per arm "
-                                   f"(a pair), got {redundant_joint!r}")
-        self.joint_index = (_joint_index(joints[0], 0, robot), _joint_index(joints[1], 1, robot))
+        self.joint_index = _joint_indices(redundant_joint, robot)
         self.redundant_joints = tuple(robot.joint_names[7 * a + j]
                                       for a, j in enumerate(self.joint_index))
         self.qp_path = qp_path
@@ -446,8 +451,29 @@ class Controller:
         self._warm_up()
         self._max_linear, self._max_angular, vmax100 = _command_limits(
             robot, self._state.tips[:, :, 3].copy())
+        self._vmax100 = vmax100
         self._max_rates = (float(vmax100[self.joint_index[0]]),
                            float(vmax100[7 + self.joint_index[1]]))
+
+    def set_redundant_joint(self, redundant_joint: object) -> tuple[str, str]:
+        """Change each arm's redundant joint at run time (e.g. chosen at a stop from the
+        self-motion maps, :func:`qpctrl.selfmotion.auto_redundant_joint`).
+
+        Accepts what the constructor's ``redundant_joint`` does (one joint, or one per arm);
+        the redundancy mode's rows, the rate limits and :attr:`joint_index` follow. Returns the
+        joints' full names.
+        """
+        self.joint_index = _joint_indices(redundant_joint, self.robot)
+        self.redundant_joints = tuple(self.robot.joint_names[7 * a + j]
+                                      for a, j in enumerate(self.joint_index))
+        self._rates_task.joint_index = self.joint_index
+        for sel, tasks, prob, _, _ in self._modes.values():
+            if sel.redundancy_level:  # the selector rows are constant: written once per problem
+                self._rates_task.init_rows(prob, sum(t.size for t in tasks[:-1]))
+        self._max_rates = (float(self._vmax100[self.joint_index[0]]),
+                           float(self._vmax100[7 + self.joint_index[1]]))
+        self._solver.reset()  # the warm starts were for the other rows
+        return self.redundant_joints  # type: ignore[return-value]
 
     def _apply_params(self) -> None:
         P = self._params

@@ -224,11 +224,15 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     ax = axes[1]
     shade(ax)
     names = [str(n) for n in L["joint_names"]]
-    j = [names.index("r_" + config.redundant_joint), names.index("l_" + config.redundant_joint)]
-    ax.plot(t, np.degrees(L["q_virtual"][:, j[1]]), color="tab:red", label="arm 2 S3 (virtual)")
-    ax.plot(t, np.degrees(L["q_slave"][:, j[1]]), color="tab:red", ls=":", label="arm 2 S3 (slave)")
-    ax.plot(t, np.degrees(L["q_ghost"][:, j[1]]), color="tab:orange", lw=2, label="arm 2 S3 (ghost)")
-    ax.set_ylabel("S3 [deg]")
+    if "redundant_joints" in L:  # the joints used at the end (redundant_joint = "auto": chosen)
+        j = [int(x) for x in L["redundant_joints"][-1]]
+    else:
+        j = [names.index("r_" + config.redundant_joint), names.index("l_" + config.redundant_joint)]
+    jn = names[j[1]].removeprefix("l_")
+    ax.plot(t, np.degrees(L["q_virtual"][:, j[1]]), color="tab:red", label=f"arm 2 {jn} (virtual)")
+    ax.plot(t, np.degrees(L["q_slave"][:, j[1]]), color="tab:red", ls=":", label=f"arm 2 {jn} (slave)")
+    ax.plot(t, np.degrees(L["q_ghost"][:, j[1]]), color="tab:orange", lw=2, label=f"arm 2 {jn} (ghost)")
+    ax.set_ylabel(f"{jn} [deg]")
     ax.legend(loc="lower left", fontsize=8, framealpha=0.9)
     ax = axes[2]
     shade(ax)

@@ -42,7 +42,7 @@ __all__ = ["VERSION", "CommandKind", "HoldReason", "Message", "StreamCommand", "
            "PhaseChange", "Resume", "EndSession", "Ack", "SlaveState", "encode", "decode",
            "MUST_ARRIVE", "MAX_PATH_SAMPLES"]
 
-VERSION = 1
+VERSION = 2  # 2: PhaseChange and ExecutePath carry the redundant joints
 _MAGIC = b"QP"
 _HEADER = struct.Struct("<2sBBIId")
 MAX_PATH_SAMPLES = 100_000  # an ExecutePath longer than this is malformed (1000 s at 10 ms)
@@ -117,21 +117,29 @@ class ExecutePath(Message):
         msg_id: the must-arrive id (acknowledged by :class:`Ack`).
         times: (N,) times from the path's start [s], increasing.
         joints: (N, 2) redundant-joint angles of arm 1, arm 2 [rad].
+        redundant_joints: which joint of each arm (index 0..6) ``joints`` are the angles of;
+            -1: the slave's current one.
     """
 
     KIND: ClassVar[int] = 2
     msg_id: int = 0
     times: tuple[float, ...] = ()
     joints: tuple[tuple[float, float], ...] = ()
+    redundant_joints: tuple[int, int] = (-1, -1)
 
 
 @dataclass(frozen=True)
 class PhaseChange(Message):
-    """Must arrive: the master's phase changed (``phase`` is a :class:`~qpctrl.teleop.Phase` name)."""
+    """Must arrive: the master's phase changed (``phase`` is a :class:`~qpctrl.teleop.Phase` name).
+
+    ``redundant_joints``: each arm's redundant joint (index 0..6) from this phase on, e.g. the
+    one ``redundant_joint = "auto"`` chose at the stop; -1: unchanged.
+    """
 
     KIND: ClassVar[int] = 3
     msg_id: int = 0
     phase: str = ""
+    redundant_joints: tuple[int, int] = (-1, -1)
 
 
 @dataclass(frozen=True)
@@ -207,8 +215,8 @@ _PHASE_CODE = 16  # PhaseChange.phase: up to 16 ASCII bytes
 # body layouts (after the header); the variable part of ExecutePath follows its fixed part
 _BODY: dict[type[Message], struct.Struct] = {
     StreamCommand: struct.Struct("<BI6d2dd6dBB"),
-    ExecutePath: struct.Struct("<iI"),
-    PhaseChange: struct.Struct(f"<i{_PHASE_CODE}s"),
+    ExecutePath: struct.Struct("<iIbb"),
+    PhaseChange: struct.Struct(f"<i{_PHASE_CODE}sbb"),
     Resume: struct.Struct("<i"),
     EndSession: struct.Struct("<i"),
     Ack: struct.Struct("<i"),
@@ -231,7 +239,7 @@ def encode(msg: Message) -> bytes:
                                 msg.scale, *msg.internal_force, int(msg.release), msg.position_mask)
     if isinstance(msg, ExecutePath):
         n = len(msg.times)
-        parts = [head, body.pack(msg.msg_id, n)]
+        parts = [head, body.pack(msg.msg_id, n, *msg.redundant_joints)]
         arr = np.empty((n, 3))
         if n:
             arr[:, 0] = msg.times
@@ -239,7 +247,8 @@ def encode(msg: Message) -> bytes:
         parts.append(arr.astype("<f8").tobytes())
         return b"".join(parts)
     if isinstance(msg, PhaseChange):
-        return head + body.pack(msg.msg_id, msg.phase.encode("ascii")[:_PHASE_CODE])
+        return head + body.pack(msg.msg_id, msg.phase.encode("ascii")[:_PHASE_CODE],
+                                *msg.redundant_joints)
     if isinstance(msg, Resume | EndSession | Ack):
         return head + body.pack(msg.msg_id)
     assert isinstance(msg, SlaveState)
@@ -286,14 +295,16 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
     if cls is ExecutePath:
         if len(rest) < body.size:
             return None, "ExecutePath: truncated"
-        msg_id, n = body.unpack_from(rest)
+        msg_id, n, j0, j1 = body.unpack_from(rest)
+        if not (-1 <= j0 <= 6 and -1 <= j1 <= 6):
+            return None, f"ExecutePath: bad redundant joints ({j0}, {j1})"
         if n > MAX_PATH_SAMPLES or len(rest) != body.size + n * _PATH_SAMPLE.size:
             return None, f"ExecutePath: {n} samples do not match {len(rest)} bytes"
         arr = np.frombuffer(rest, dtype="<f8", count=3 * n, offset=body.size).reshape(n, 3)
         if n == 0 or not np.all(np.isfinite(arr)) or np.any(np.diff(arr[:, 0]) < 0):
             return None, "ExecutePath: empty, non-finite or non-increasing times"
         return ExecutePath(seq, t_sent, msg_id, tuple(arr[:, 0].tolist()),
-                           tuple(map(tuple, arr[:, 1:].tolist()))), ""
+                           tuple(map(tuple, arr[:, 1:].tolist())), (j0, j1)), ""
     if len(rest) != body.size:
         return None, f"{cls.__name__}: {len(rest)} body bytes, expected {body.size}"
     v = body.unpack(rest)
@@ -314,7 +325,9 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
 
         if name not in Phase.__members__:
             return None, f"PhaseChange: unknown phase {name!r}"
-        return PhaseChange(seq, t_sent, v[0], name), ""
+        if not (-1 <= v[2] <= 6 and -1 <= v[3] <= 6):
+            return None, f"PhaseChange: bad redundant joints ({v[2]}, {v[3]})"
+        return PhaseChange(seq, t_sent, v[0], name, (v[2], v[3])), ""
     if cls in (Resume, EndSession, Ack):
         return cls(seq, t_sent, v[0]), ""  # type: ignore[call-arg]
     t_slave, *rest_v = v

@@ -120,7 +120,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"], positive=True),
         solver=solver,
         redundant_joint=r.string(c, "control", "redundant_joint", default=D["control.redundant_joint"],
-                                 choices=tuple(j for j in JOINTS if j != "E1")),
+                                 choices=tuple(j for j in JOINTS if j != "E1") + ("auto",)),
         delay=r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True),
         jitter=r.number(lk, "link", "jitter", default=D["link.jitter"], nonneg=True),
         timeout=r.number(lk, "link", "timeout", default=D["link.timeout"], positive=True),
@@ -197,8 +197,15 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
                        "nearest_family": {"arm": arm + 1, "family": report.family.name,
                                           "description": report.family.value,
                                           "distance_rad": report.distance}}
-        if cfg.redundant_joint in ("S3", "r_S3", "l_S3"):
+        if cfg.redundant_joint in ("S3", "r_S3", "l_S3", "auto"):
             out["hold"]["nearest_family"]["s3_escape"] = report.family.s3_escape
+    choices = getattr(session.master_station, "joint_choices", []) if hasattr(
+        session, "master_station") else []
+    if cfg.redundant_joint == "auto":  # which joint each stop chose, and why (w per candidate)
+        out["redundant_joint"] = {"setting": "auto", "choices": [
+            {k: (round(v, 4) if isinstance(v, float) else
+                 {n: round(x, 4) for n, x in v.items()} if k == "best_w" else v)
+             for k, v in e.items()} for e in choices]}
 
     def mask(name: str) -> np.ndarray:
         return phase == name
@@ -412,6 +419,9 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
         q = L["q_virtual"][min(k, len(L["t"]) - 1)]
         arm = int(np.argmin(L["w_virtual"][min(k, len(L["t"]) - 1)]))
         joint = str(task.config.redundant_joint).removeprefix("r_").removeprefix("l_")
+        auto = summary.get("redundant_joint", {}).get("choices", [])
+        if joint == "auto":  # the joint chosen at the stop (the default before any)
+            joint = auto[0]["joint"] if auto else "S3"
         smap = self_motion_map(session.robot, q, arm, joint=joint)
         goal = task.config.threshold + 0.02
         return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",
@@ -454,6 +464,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
                      f"{p['slave_flange_motion_mm']:.3f} mm / {p['slave_flange_motion_mrad']:.3f} mrad; "
                      "ghost S3 travel "
                      f"{max(p['ghost_redundant_travel']):.2f} rad"))
+    for e in s.get("redundant_joint", {}).get("choices", []):
+        rows.append(("auto redundant joint", f"t = {e['t']:.2f} s: {e['reason']}"))
     for e in s.get("suggestions", []):
         rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
     if "rehearsal" in s:

@@ -114,7 +114,9 @@ class PathFollower:
 def make_controller(robot: DualArm, cfg: Any, grasp: Any) -> Controller:
     """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.session.TeleopConfig`)."""
     kf = (cfg.force_gain,) * 3 + (cfg.moment_gain,) * 3
-    return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=cfg.redundant_joint,
+    # "auto" is chosen per arm at each stop (MasterStation._choose_joints); until then the default
+    joint = "default" if cfg.redundant_joint == "auto" else cfg.redundant_joint
+    return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=joint,
                       grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force,
                       relative_mode=tuple(getattr(cfg, "relative_mode", ("force",) * 6)),
                       collision=bool(getattr(cfg, "collision", True)))
@@ -311,6 +313,16 @@ class SlaveStation:
         self.queue.clear()
         self.command = StreamCommand(kind=CommandKind.HOLD)
 
+    def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
+        """Take the redundant joints the master sent (-1: keep the arm's), e.g. the ones
+        ``redundant_joint = "auto"`` chose at the stop."""
+        new = tuple(int(j) if j >= 0 else self.ctrl.joint_index[a] for a, j in enumerate(joints))
+        if new == tuple(self.ctrl.joint_index):
+            return
+        names = self.ctrl.set_redundant_joint(new)
+        self._jidx = np.array([new[0], 7 + new[1]])
+        self.events.append((t, f"redundant joints {names[0]}, {names[1]}"))
+
     # -- one tick -------------------------------------------------------------------------------
 
     def _tau(self, t: float) -> float:
@@ -332,6 +344,7 @@ class SlaveStation:
                 if self.hold is HoldReason.NONE and self._resync == 0:
                     self.queue.append(msg)
             elif isinstance(msg, ExecutePath):
+                self._use_joints(t, msg.redundant_joints)
                 self.follow = PathFollower(np.array(msg.times), np.array(msg.joints), 1.0, cfg.track_gain)
                 self.follow_id, self._follow_tau = msg.msg_id, 0.0
             elif isinstance(msg, Resume):
@@ -340,6 +353,7 @@ class SlaveStation:
             elif isinstance(msg, EndSession):
                 self.ended = True
             elif isinstance(msg, PhaseChange):
+                self._use_joints(t, msg.redundant_joints)
                 if msg.phase == Phase.SAFE_HOLD.name:
                     self._saw_master_safe = True
                     if self._resync == 1:
@@ -566,6 +580,10 @@ class MasterStation:
         self.ctrl_ghost = make_controller(robot, config, self.grasp)
         self.j = self.ctrl_virtual.joint_index
         self._jidx = np.array([self.j[0], 7 + self.j[1]])
+        # redundant_joint = "auto": chosen per arm at each stop (_choose_joints), from these
+        self.auto_joint = getattr(config, "redundant_joint", "") == "auto"
+        self._default_joints = tuple(self.j)
+        self.joint_choices: list[dict[str, Any]] = []  # every auto choice: arm, joint, why
         self.faults = tuple(faults)
         self.t = 0.0
         self.k = 0
@@ -602,7 +620,7 @@ class MasterStation:
             "t", "phase", "q_virtual", "q_slave", "q_ghost", "qdot_slave", "w_virtual", "w_slave",
             "w_ghost", "h_r", "h_r_true", "h_r_des", "s3_rate_cmd", "flange_virtual",
             "flange_slave", "object_slave", "status_slave", "safe_hold", "lever", "tick_time",
-            "divergence", "rtt", "twist_cmd", "command_slave", "h_a")}
+            "divergence", "rtt", "twist_cmd", "command_slave", "h_a", "redundant_joints")}
 
     # ------------------------------------------------------------------------------------------
 
@@ -611,8 +629,11 @@ class MasterStation:
         self.transitions.append(Transition(self.t, old, new, reason))
         log.info("t = %.2f s: %s -> %s: %s", self.t, old.name, new.name, reason)
         self.phase = new
+        joints = (-1, -1)
+        if self.auto_joint and old is Phase.HOLD and new in (Phase.PREVIEW, Phase.REDUNDANCY):
+            joints = self._choose_joints()  # the arms are at rest: pick from the maps
         if new is not Phase.EXECUTION:
-            self.link.send_reliable(self.t, PhaseChange(phase=new.name))
+            self.link.send_reliable(self.t, PhaseChange(phase=new.name, redundant_joints=joints))
         if new is Phase.HOLD and old is Phase.COOPERATIVE:
             self.q_stop = self.q_virtual.copy()
             # a smooth stop: the last commanded twist ramps to zero over STOP_TIME
@@ -630,7 +651,8 @@ class MasterStation:
         if new is Phase.EXECUTION:
             path = self._virtual_path
             self._execution_id = self.link.send_reliable(self.t, ExecutePath(
-                times=tuple(path.t), joints=tuple(map(tuple, path.array()[:, self._jidx].tolist()))))
+                times=tuple(path.t), joints=tuple(map(tuple, path.array()[:, self._jidx].tolist())),
+                redundant_joints=(int(self.j[0]), int(self.j[1]))))
             self.link.send_reliable(self.t, PhaseChange(phase=new.name))
         if old is Phase.SAFE_HOLD:
             if self.report is not None:  # the robot is the truth: the twin restarts where it is
@@ -835,6 +857,44 @@ class MasterStation:
         self.k += 1
         self.t = t + dt
 
+    def _choose_joints(self) -> tuple[int, int]:
+        """``redundant_joint = "auto"``: the stopped arm's redundant joint, from its self-motion
+        map (:func:`qpctrl.selfmotion.auto_redundant_joint`: the joint that can drive the
+        self-motion to the best w, or to the threshold plus :data:`SUGGEST_MARGIN` soonest);
+        the other arm keeps the robot's default. The virtual arm's and the ghost's controllers
+        switch now; the slave gets the joints with this phase change (and with the path).
+
+        Returns the joints (index 0..6 per arm) sent to the slave.
+        """
+        from ..robot import JOINTS
+        from ..selfmotion import auto_redundant_joint
+
+        q = self.q_virtual
+        w = self.robot.manipulability(q)
+        arm = int(np.argmin(w))
+        goal = self.cfg.threshold + SUGGEST_MARGIN
+        joints = list(self._default_joints)
+        entry: dict[str, Any] = {"t": self.t, "arm": arm + 1, "w": float(w[arm]), "w_goal": goal}
+        try:
+            choice = auto_redundant_joint(self.robot, q, arm, goal,
+                                          world_T_object=self._object_pose(q))
+        except Exception as err:  # noqa: BLE001 - no map: keep the joints, say why
+            entry.update(joint=JOINTS[self.j[arm]], reason=f"no self-motion map ({err}); kept")
+            joints[arm] = self.j[arm]
+        else:
+            joints[arm] = JOINTS.index(choice.joint)
+            entry.update(joint=choice.joint, reason=choice.reason, best_w=choice.best_w,
+                         reaches_goal=choice.reaches_goal)
+        for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
+            names = ctrl.set_redundant_joint(tuple(joints))
+        self.j = self.ctrl_virtual.joint_index
+        self._jidx = np.array([self.j[0], 7 + self.j[1]])
+        entry["joints"] = list(names)
+        self.joint_choices.append(entry)
+        self.events.append((self.t, f"auto redundant joint: {entry['reason']}"))
+        log.info("master t = %.2f s: auto redundant joint: %s", self.t, entry["reason"])
+        return int(self.j[0]), int(self.j[1])
+
     def _suggest(self) -> None:
         """The operator's "suggest": the ghost goes, along the self-motion, to the nearest
         reachable configuration of the stopped arm with w at the threshold plus a margin.
@@ -920,6 +980,7 @@ class MasterStation:
         L["w_ghost"].append(np.full(2, np.nan) if self.q_ghost is None
                             else robot.manipulability(self.q_ghost))
         L["s3_rate_cmd"].append(s3_cmd.copy())
+        L["redundant_joints"].append(self._jidx.copy())  # each arm's joint, index into the 14
         L["lever"].append(self.phase in (Phase.REDUNDANCY, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION))
         L["rtt"].append(self.rtt[-1] if self.rtt else math.nan)
         # Divergence monitor: the slave's hands (as reported) against the virtual's one round
