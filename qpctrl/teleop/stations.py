@@ -876,7 +876,7 @@ class MasterStation:
         joints = list(self._default_joints)
         entry: dict[str, Any] = {"t": self.t, "arm": arm + 1, "w": float(w[arm]), "w_goal": goal}
         try:
-            choice = auto_redundant_joint(self.robot, q, arm, goal,
+            choice = auto_redundant_joint(self.robot, q, arm, goal, candidates=AUTO_CANDIDATES,
                                           world_T_object=self._object_pose(q))
         except Exception as err:  # noqa: BLE001 - no map: keep the joints, say why
             entry.update(joint=JOINTS[self.j[arm]], reason=f"no self-motion map ({err}); kept")
@@ -1014,6 +1014,8 @@ STOP_TIME = 0.2
 # above the threshold a suggestion aims at [m, rad]
 SUGGEST_RATE = 0.3
 SUGGEST_MARGIN = 0.02
+# the joints redundant_joint = "auto" chooses among (E1 never moves in a PA10 self-motion)
+AUTO_CANDIDATES = ("S1", "S2", "S3", "E2", "W1", "W2")
 
 
 def _resample(path: np.ndarray, joint: int, step: float) -> list[np.ndarray]:
