@@ -855,12 +855,16 @@ class JointChoice:
         reason: one sentence saying why.
         best_w: per candidate, the highest w reachable by driving that joint [m, rad].
         reaches_goal: per candidate, whether that w is at least ``w_goal``.
+        travel: per candidate, how far that joint turns on the way to its target (the nearest
+            sample with w >= ``w_goal``, else its highest w) [rad]; per radian of self-motion,
+            the joint's authority over it.
     """
 
     joint: str
     reason: str
     best_w: dict[str, float]
     reaches_goal: dict[str, bool]
+    travel: dict[str, float] = field(default_factory=dict)
 
 
 def _driven_run(smap: SelfMotionMap) -> np.ndarray:
@@ -878,20 +882,26 @@ def _driven_run(smap: SelfMotionMap) -> np.ndarray:
 
 def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
                          candidates: tuple[str, ...] = REDUNDANT_CANDIDATES,
-                         step: float = math.radians(1.0), **kwargs) -> JointChoice:
+                         step: float = math.radians(1.0), prefer: str = "S3",
+                         **kwargs) -> JointChoice:
     """Pick the redundant joint for arm ``arm`` at ``q`` that leads to the best w.
 
     The self-motion itself is the same whichever joint drives it; what differs is how far a rate
     command on joint j can drive it: only until j reverses (a turning point, where the null
     vector's j-th component vanishes and the other joints' rates grow without bound). So for each
-    candidate the highest w over the reachable samples between its turning points counts; ties
-    go to the candidate that reaches ``w_goal`` with the shortest self-motion, then to S3.
+    candidate the highest w over the reachable samples between its turning points counts. The
+    order: reaching ``w_goal`` first; then the shorter self-motion to it (or, when none reaches
+    it, the higher w). Among the joints equal on those, ``prefer`` (the operator's usual joint)
+    unless it turns less than half as far on the way as the one that turns the most; else that
+    one (the most authority over the self-motion: the gentlest motion for a given rate of it; a
+    joint that barely turns would race the rest of the arm).
 
     Args:
         robot, q, arm: as for :func:`self_motion_map`.
         w_goal: the manipulability wanted [m, rad].
         candidates: joints to consider (E1 is refused).
         step, kwargs: passed to :func:`self_motion_map`.
+        prefer: the joint kept on a tie (see above).
 
     Returns:
         A :class:`JointChoice`.
@@ -904,6 +914,7 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
     best_w: dict[str, float] = {}
     reach: dict[str, bool] = {}
     dist: dict[str, float] = {}
+    travel: dict[str, float] = {}
     for name in names:
         jj = JOINTS.index(name)
         k = robot.arm_slice(base.arm).start + jj
@@ -914,22 +925,41 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
         best_w[name] = float(w.max())
         ok = run & (m.w >= goal)
         reach[name] = bool(ok.any())
-        dist[name] = float(m.path_length()[ok].min()) if ok.any() else math.inf
+        length = m.path_length()
+        if ok.any():
+            dist[name] = float(length[ok].min())
+            target = int(np.flatnonzero(ok)[np.argmin(length[ok])])
+        else:
+            dist[name] = math.inf
+            target = int(np.argmax(w))
+        # no turning point of this joint lies on its driven run: its travel is the difference
+        travel[name] = abs(float(m.angle[target] - m.angle[m.index]))
 
-    def key(n: str) -> tuple:  # reaching the goal first, then the shorter way (or higher w), S3
-        return (not reach[n], dist[n] if reach[n] else -best_w[n], n != "S3")
+    def rank(n: str) -> tuple:
+        return (not reach[n], round(dist[n], 6) if reach[n] else -round(best_w[n], 6))
 
-    choice = min(names, key=key)
+    first = min(rank(n) for n in names)
+    tied = [n for n in names if rank(n) == first]
+    most = max(travel[n] for n in tied)
+    # keep the preferred joint (the operator's usual one) unless it has under half the authority
+    if prefer in tied and travel[prefer] >= 0.5 * most:
+        choice = prefer
+    else:
+        choice = max(tied, key=lambda n: travel[n])
+    tied.remove(choice)
     if reach[choice]:
         reason = (f"arm {arm + 1}: {choice} reaches w >= {goal:.3f} after {dist[choice]:.2f} rad of "
                   f"self-motion (highest w {best_w[choice]:.3f} before {choice} turns back or is blocked)")
     else:
         reason = (f"arm {arm + 1}: no joint reaches w = {goal:.3f}; {choice} gets highest, "
                   f"w = {best_w[choice]:.3f} (nearest singular family {base.family.name})")
+    if tied:
+        reason += (f", turning {travel[choice]:.2f} rad on the way (as far as {', '.join(tied)} "
+                   f"get, turning {', '.join(f'{travel[n]:.2f}' for n in tied)} rad)")
     others = ", ".join(f"{n} {best_w[n]:.3f}" for n in names if n != choice)
     if others:
         reason += f"; others: {others}"
-    return JointChoice(choice, reason, best_w, reach)
+    return JointChoice(choice, reason, best_w, reach, travel)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -257,6 +257,32 @@ def test_auto_redundant_joint(robot):
         qpctrl.auto_redundant_joint(robot, DEMO_STOP, 1, 0.15, candidates=("S3", "E1"))
 
 
+def test_auto_redundant_joint_ties_go_by_authority(robot, stop_maps):
+    """At the shoulder stop S1, S2, S3 and E2 all reach w = 0.12 after the same self-motion; the
+    preferred S3 is kept (it turns 0.12 rad on the way, over half of the most, 0.15); without S3
+    the joint that turns the most wins, never S1, which turns 0.02 rad (driving it at a given
+    rate would race the rest of the arm)."""
+    m = stop_maps["shoulder"]
+    c = qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12)
+    assert c.joint == "S3" and all(c.reaches_goal[n] for n in ("S1", "S2", "S3", "E2"))
+    # the travel is the joint's own change between the current sample and the target
+    i = int(np.flatnonzero(m.reachable & (m.w >= 0.12))[np.argmin(m.path_length()[m.reachable & (m.w >= 0.12)])])
+    for n in REDUNDANT_CANDIDATES:
+        jj = qpctrl.robot.JOINTS.index(n)
+        if c.reaches_goal[n]:
+            assert c.travel[n] == pytest.approx(abs(m.q[i, jj] - m.q[m.index, jj]), abs=1e-12)
+    assert c.travel["S1"] < 0.25 * c.travel["S3"] < 0.25 * max(c.travel.values())
+    other = qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12,
+                                        candidates=("S1", "S2", "E2", "W1", "W2"))
+    tied = [n for n in ("S1", "S2", "E2") if other.reaches_goal[n]]
+    assert other.joint == max(tied, key=lambda n: other.travel[n]) and other.joint != "S1"
+    assert "turning" in other.reason
+    # a preferred joint with under half the authority is not kept (S1), one with over half is
+    # (W2 turns 0.077 rad, the most 0.151)
+    assert qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12, prefer="S1").joint == other.joint
+    assert qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12, prefer="W2").joint == "W2"
+
+
 def test_other_redundant_joint_same_manifold(robot, stop_maps):
     m = qpctrl.self_motion_map(robot, SHOULDER_STOP, 1, joint="W1")
     np.testing.assert_allclose(m.q, stop_maps["shoulder"].q, atol=1e-12)

@@ -56,8 +56,8 @@ def test_auto_picks_s3_at_the_shoulder_stop_and_the_run_passes(tmp_path):
 
 
 def test_the_chosen_joint_drives_ghost_virtual_arm_and_slave(tmp_path, monkeypatch):
-    """Without S3 among the candidates the map picks another joint of arm 2 (one that reaches
-    the goal soonest); the master's twin and ghost and the slave's controller switch to it, the
+    """Without S3 among the candidates the map picks another joint of arm 2 (of those that reach
+    the goal soonest, the one that turns the most on the way: S2 or E2, not S1); the master's twin and ghost and the slave's controller switch to it, the
     suggested path is walked, rehearsed and executed with it, and the run still passes."""
     import qpctrl.teleop.stations as stations
 
@@ -66,7 +66,7 @@ def test_the_chosen_joint_drives_ghost_virtual_arm_and_slave(tmp_path, monkeypat
     session, s = _run(task, tmp_path / "out")
     (choice,) = s["redundant_joint"]["choices"]
     joint = choice["joint"]
-    assert joint != "S3" and choice["reaches_goal"][joint], choice
+    assert joint in ("S2", "E2") and choice["reaches_goal"][joint], choice
     k = qpctrl.robot.JOINTS.index(joint)
     master, slave = session.master_station, session.slave_station
     assert master.ctrl_virtual.joint_index[1] == master.ctrl_ghost.joint_index[1] == k
