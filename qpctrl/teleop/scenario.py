@@ -203,9 +203,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
         session, "master_station") else []
     if cfg.redundant_joint == "auto":  # which joint each stop chose, and why (w per candidate)
         out["redundant_joint"] = {"setting": "auto", "choices": [
-            {k: (round(v, 4) if isinstance(v, float) else
-                 {n: round(x, 4) for n, x in v.items()} if k == "best_w" else v)
-             for k, v in e.items()} for e in choices]}
+            {k: _rounded(v) for k, v in e.items()} for e in choices]}
 
     def mask(name: str) -> np.ndarray:
         return phase == name
@@ -429,6 +427,15 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
     except Exception as err:  # noqa: BLE001 - the other outputs stand
         logging.getLogger("qpctrl").warning("no self-motion figure: %s", err)
         return None
+
+
+def _rounded(v: Any) -> Any:
+    """Floats (and a dict's float values) to 4 decimals, for the summary."""
+    if isinstance(v, float):
+        return round(v, 4)
+    if isinstance(v, dict):
+        return {k: _rounded(x) for k, x in v.items()}
+    return v
 
 
 def _flag(r: Any, table: dict[str, Any], key: str, default: bool) -> bool:

@@ -884,7 +884,7 @@ class MasterStation:
         else:
             joints[arm] = JOINTS.index(choice.joint)
             entry.update(joint=choice.joint, reason=choice.reason, best_w=choice.best_w,
-                         reaches_goal=choice.reaches_goal)
+                         reaches_goal=choice.reaches_goal, travel=choice.travel)
         for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
             names = ctrl.set_redundant_joint(tuple(joints))
         self.j = self.ctrl_virtual.joint_index
