@@ -266,7 +266,8 @@ def test_auto_redundant_joint_ties_go_by_authority(robot, stop_maps):
     c = qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12)
     assert c.joint == "S3" and all(c.reaches_goal[n] for n in ("S1", "S2", "S3", "E2"))
     # the travel is the joint's own change between the current sample and the target
-    i = int(np.flatnonzero(m.reachable & (m.w >= 0.12))[np.argmin(m.path_length()[m.reachable & (m.w >= 0.12)])])
+    ok = np.flatnonzero(m.reachable & (m.w >= 0.12))
+    i = int(ok[np.argmin(m.path_length()[ok])])
     for n in REDUNDANT_CANDIDATES:
         jj = qpctrl.robot.JOINTS.index(n)
         if c.reaches_goal[n]:

@@ -56,9 +56,10 @@ def test_auto_picks_s3_at_the_shoulder_stop_and_the_run_passes(tmp_path):
 
 
 def test_the_chosen_joint_drives_ghost_virtual_arm_and_slave(tmp_path, monkeypatch):
-    """Without S3 among the candidates the map picks another joint of arm 2 (of those that reach
-    the goal soonest, the one that turns the most on the way: S2 or E2, not S1); the master's twin and ghost and the slave's controller switch to it, the
-    suggested path is walked, rehearsed and executed with it, and the run still passes."""
+    """Without S3 among the candidates the map picks another joint of arm 2: of those that reach
+    the goal soonest, the one that turns the most on the way (S2 or E2, not S1). The master's
+    twin and ghost and the slave's controller switch to it; the suggested path is walked,
+    rehearsed and executed with it, and the run still passes."""
     import qpctrl.teleop.stations as stations
 
     monkeypatch.setattr(stations, "AUTO_CANDIDATES", ("S1", "S2", "E2", "W1", "W2"))
