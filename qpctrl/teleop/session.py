@@ -38,7 +38,9 @@ class TeleopConfig:
 
     Attributes:
         dt: control tick [s]; physics_dt: simulator step [s].
-        solver: QP back-end; redundant_joint: each arm's redundant axis.
+        solver: QP back-end; redundant_joint: each arm's redundant axis, or ``"auto"``: the
+            stopped arm's chosen at each stop from its self-motion map
+            (:meth:`~qpctrl.teleop.stations.MasterStation._choose_joints`).
         delay, jitter: one-way link delay and its jitter [s].
         threshold, hysteresis: manipulability switch to HOLD and its release band [m, rad].
         K_a: eq. 6 gain, master z-force to redundant-axis rate [(rad/s)/N].
@@ -56,9 +58,9 @@ class TeleopConfig:
         resend_after: a must-arrive message unacknowledged this long is sent again [s].
         sensors: the slave's wrist-reading validation (:class:`~qpctrl.teleop.stations.SensorLimits`).
         relative_mode: the per-axis relative control, six "force" | "position".
-        collision: arm–arm collision-avoidance rows in every controller tick (master twin, ghost
-            and slave; :class:`~qpctrl.qp.CollisionAvoidance` defaults: 2 cm minimum, rows
-            within 10 cm, no effect farther apart).
+        collision: arm–arm and arm–object collision-avoidance rows in every controller tick
+            (master twin, ghost and slave; :class:`~qpctrl.qp.CollisionAvoidance` defaults: 2 cm
+            minimum, rows within 10 cm, no effect farther apart).
         object_mass: the simulated object's mass [kg] (None: the scene's).
         model: the robot model (a folder under models/).
     """
