@@ -190,3 +190,32 @@ def test_needs_a_robot_or_capsules():
 def test_a_controller_refuses_something_else(robot):
     with pytest.raises(qpctrl.InvalidInput, match="collision must be True, False or"):
         qpctrl.Controller(robot, collision="yes")
+
+
+def test_segment_box_distance_against_dense_sampling():
+    """The compiled segment-box signed distance (exact outside, golden-section inside) against
+    the box's signed distance sampled densely along the segment, outside, touching and through."""
+    from qpctrl.qp import kernel
+    from qpctrl.teleop.safety import point_box_distance
+
+    rng = np.random.default_rng(7)
+    half = np.array([0.295, 0.1, 0.1])
+    ts, cs, cb = np.zeros(8), np.zeros(3), np.zeros(3)
+    s = np.linspace(0.0, 1.0, 20001)[:, None]
+    inside = 0
+    for _ in range(300):
+        l0, l1 = rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, 3)
+        d = kernel._segment_box(l0, l1, half, np.inf, ts, cs, cb)
+        dense = point_box_distance(l0 + s * (l1 - l0), np.eye(4), half)
+        step = np.linalg.norm(l1 - l0) / 20000
+        assert dense.min() - step <= d <= dense.min() + 1e-9, (l0, l1, d, dense.min())
+        # the witness points: c_seg on the segment, c_box on the box's surface, d apart
+        t = np.dot(cs - l0, l1 - l0) / np.dot(l1 - l0, l1 - l0)
+        np.testing.assert_allclose(cs, l0 + t * (l1 - l0), atol=1e-9)
+        assert abs(np.abs(cb) - half).min() < 1e-12 and np.all(np.abs(cb) <= half + 1e-12)
+        assert abs(abs(d) - np.linalg.norm(cs - cb)) < 1e-9
+        inside += d < 0
+    assert 20 < inside < 280  # both cases exercised
+    # far away: a lower bound only when the slack allows it
+    far = kernel._segment_box(np.array([2.0, 0, 0]), np.array([2.0, 0.5, 0]), half, 0.1, ts, cs, cb)
+    assert 0.1 <= far <= 2.0 - 0.295

@@ -861,31 +861,95 @@ def _sdf_at(l0, l1, t, half, out):
 
 
 @_jit
-def _segment_box(l0, l1, half, slack, c_seg, c_box):
-    """The point c_seg of segment [l0, l1] nearest the box (both in the box's frame), the box's
-    nearest point c_box and their signed distance [m] (negative: penetration); or, when five
-    evenly spaced samples show the segment is farther than ``slack`` [m], a lower bound.
+def _segment_box_outside(l0, l1, half, ts, c_seg):
+    """The exact distance of segment [l0, l1] to the box (box frame) when the segment stays
+    outside it, with the segment's nearest point c_seg; -1.0 if the segment enters the box.
 
-    The signed distance of a convex body is convex and 1-Lipschitz: along the segment it has one
-    minimum, within a quarter of the segment of the best of the five samples, and no point is
-    closer than the best sample less an eighth of the segment's length. Golden-section search in
-    that bracket to 1e-7 of the segment's length.
+    Between the (at most six) parameters where a coordinate crosses a face plane the set of
+    coordinates outside their slab is fixed, so the squared distance is one quadratic in t there:
+    its minimum, clipped to the interval, for each interval. ``ts``: (8,) work array.
+    """
+    n = 1
+    ts[0] = 0.0
+    for x in range(3):
+        dx = l1[x] - l0[x]
+        if abs(dx) > 1e-15:
+            t = (-half[x] - l0[x]) / dx
+            if 0.0 < t < 1.0:
+                ts[n] = t
+                n += 1
+            t = (half[x] - l0[x]) / dx
+            if 0.0 < t < 1.0:
+                ts[n] = t
+                n += 1
+    ts[n] = 1.0
+    n += 1
+    for i in range(1, n):  # insertion sort, n <= 8
+        v = ts[i]
+        j = i - 1
+        while j >= 0 and ts[j] > v:
+            ts[j + 1] = ts[j]
+            j -= 1
+        ts[j + 1] = v
+    best, t_best = np.inf, 0.0
+    for k in range(n - 1):
+        ta, tb = ts[k], ts[k + 1]
+        if tb - ta <= 1e-15 and n > 2:
+            continue
+        tm = 0.5 * (ta + tb)
+        qa = qb = qc = 0.0
+        outside = False
+        for x in range(3):
+            dx = l1[x] - l0[x]
+            v = l0[x] + tm * dx
+            if v > half[x]:
+                c = half[x]
+            elif v < -half[x]:
+                c = -half[x]
+            else:
+                continue
+            outside = True
+            e = l0[x] - c
+            qa += dx * dx
+            qb += 2.0 * dx * e
+            qc += e * e
+        if not outside:
+            return -1.0  # this part of the segment is inside the box
+        t = -qb / (2.0 * qa) if qa > 0.0 else ta
+        t = min(max(t, ta), tb)
+        f2 = (qa * t + qb) * t + qc
+        if f2 < best:
+            best, t_best = f2, t
+    for x in range(3):
+        c_seg[x] = l0[x] + t_best * (l1[x] - l0[x])
+    return math.sqrt(max(best, 0.0))
+
+
+@_jit
+def _segment_box(l0, l1, half, slack, ts, c_seg, c_box):
+    """The point c_seg of segment [l0, l1] nearest the box (both in the box's frame), the box's
+    nearest point c_box and their signed distance [m] (negative: penetration); or, when the
+    segment is surely farther than ``slack`` [m], a lower bound of the distance.
+
+    The bound: the signed distance is 1-Lipschitz, so no point of the segment is closer than the
+    nearest of its ends and mid-point less a quarter of its length. Outside the box the distance is exact
+    (:func:`_segment_box_outside`); a segment that enters the box is solved by golden-section
+    search on the signed distance (convex: one minimum) to 1e-9 of its length.
     """
     length = math.sqrt((l1[0] - l0[0]) ** 2 + (l1[1] - l0[1]) ** 2 + (l1[2] - l0[2]) ** 2)
-    best, kbest = np.inf, 0
-    for s in range(5):
-        f = _sdf_at(l0, l1, 0.25 * s, half, c_box)
-        if f < best:
-            best, kbest = f, s
-    lower = best - 0.125 * length
+    lower = min(_sdf_at(l0, l1, 0.0, half, c_box), _sdf_at(l0, l1, 0.5, half, c_box),
+                _sdf_at(l0, l1, 1.0, half, c_box)) - 0.25 * length
     if lower >= slack:
         return lower
+    d = _segment_box_outside(l0, l1, half, ts, c_seg)
+    if d >= 0.0:
+        return _box_sdf(c_seg[0], c_seg[1], c_seg[2], half, c_box)
     g = 0.6180339887498949
-    lo, hi = max(0.25 * (kbest - 1), 0.0), min(0.25 * (kbest + 1), 1.0)
+    lo, hi = 0.0, 1.0
     a = hi - g * (hi - lo)
     b = lo + g * (hi - lo)
     fa, fb = _sdf_at(l0, l1, a, half, c_box), _sdf_at(l0, l1, b, half, c_box)
-    for _ in range(32):
+    for _ in range(44):
         if fa <= fb:
             hi, b, fb = b, a, fa
             a = hi - g * (hi - lo)
@@ -962,9 +1026,10 @@ def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params,
     """
     minimum, detection, gain, dt = params[0], params[1], params[2], params[3]
     capsule_ends(points, cap_i, cap_f, ends)
-    work = np.empty((10, 3))  # c1, c2, local ends, box and segment points, segment ends
+    work = np.empty((13, 3))  # c1, c2, local ends, box and segment points, segment ends, ts
     c1, c2, l0, l1, cb, cs = work[0], work[1], work[2], work[3], work[4], work[5]
     p0, p1, q0, q1 = work[6], work[7], work[8], work[9]
+    ts = work[10:].reshape(9)[:8]
     k = 0
     closest[0], closest[1] = np.inf, -1.0
     K = pairs.shape[0]
@@ -1018,7 +1083,7 @@ def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params,
                     l0[x] = v
                 else:
                     l1[x] = v
-        sd = _segment_box(l0, l1, half, detection + cap_f[i, 6], cs, cb)
+        sd = _segment_box(l0, l1, half, detection + cap_f[i, 6], ts, cs, cb)
         d = sd - cap_f[i, 6]
         if d < closest[0]:
             closest[0], closest[1] = d, K + m
