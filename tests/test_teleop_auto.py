@@ -96,3 +96,17 @@ def test_auto_is_accepted_in_sec_vi_files_and_nothing_else_new(tmp_path):
     with pytest.raises(ValueError, match="control.redundant_joint") as err:
         load_teleop_task(f)
     assert "auto" in str(err.value)
+
+
+def test_the_slave_refuses_a_joint_its_controller_cannot_drive(robot):
+    """A phase change naming the PA10's E1 (index 3, never in the self-motion) leaves the slave's
+    joints as they were and says so, instead of raising in its tick."""
+    from qpctrl.teleop.session import TeleopConfig
+    from qpctrl.teleop.stations import SlaveStation
+
+    slave = SlaveStation(robot, None, TeleopConfig(), link=None)  # only its controller is used
+    slave._use_joints(1.0, (2, 3))
+    assert slave.ctrl.redundant_joints == ("r_S3", "l_S3")
+    assert "refused" in slave.events[-1][1] and "E1" in slave.events[-1][1]
+    slave._use_joints(2.0, (-1, 4))
+    assert slave.ctrl.redundant_joints == ("r_S3", "l_E2") and list(slave._jidx) == [2, 11]

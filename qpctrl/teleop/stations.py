@@ -44,6 +44,7 @@ from ..cooperative import (
     nominal_grasp,
     tip_wrenches_from_sensors,
 )
+from ..errors import InvalidInput
 from ..robot import DualArm
 from ..sim.experiment import raised_cosine
 from .faults import SENSOR_KINDS, Fault, FaultyController, active, corrupt_reading
@@ -319,7 +320,12 @@ class SlaveStation:
         new = tuple(int(j) if j >= 0 else self.ctrl.joint_index[a] for a, j in enumerate(joints))
         if new == tuple(self.ctrl.joint_index):
             return
-        names = self.ctrl.set_redundant_joint(new)
+        try:
+            names = self.ctrl.set_redundant_joint(new)
+        except InvalidInput as err:  # e.g. the PA10's E1: keep the joints, say why
+            self.events.append((t, f"redundant joints {new} refused: {err}"))
+            log.warning("slave t = %.2f s: redundant joints %s refused: %s", t, new, err)
+            return
         self._jidx = np.array([new[0], 7 + new[1]])
         self.events.append((t, f"redundant joints {names[0]}, {names[1]}"))
 
@@ -885,8 +891,14 @@ class MasterStation:
             joints[arm] = JOINTS.index(choice.joint)
             entry.update(joint=choice.joint, reason=choice.reason, best_w=choice.best_w,
                          reaches_goal=choice.reaches_goal, travel=choice.travel)
-        for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
-            names = ctrl.set_redundant_joint(tuple(joints))
+        try:
+            for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
+                names = ctrl.set_redundant_joint(tuple(joints))
+        except InvalidInput as err:  # a joint this robot's controller refuses: keep the old ones
+            entry.update(joint=JOINTS[self.j[arm]], reason=f"{entry['reason']} (not usable: {err}); "
+                         f"kept {JOINTS[self.j[arm]]}")
+            for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
+                names = ctrl.set_redundant_joint(tuple(self.j))
         self.j = self.ctrl_virtual.joint_index
         self._jidx = np.array([self.j[0], 7 + self.j[1]])
         entry["joints"] = list(names)
