@@ -1071,9 +1071,19 @@ def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params,
             G[k, 7 + col] = _point_velocity_dot(J, 1, col, c2, n0, n1, n2)
         h[k] = gain * (d - minimum) / dt
         k += 1
+    reach = math.sqrt(half[0] * half[0] + half[1] * half[1] + half[2] * half[2])
     for m in range(objects.shape[0]):
         i = objects[m]
         arm = cap_i[i, 0]
+        # broad phase: the capsule's bounding sphere against the box's (no rotation needed)
+        s0 = 0.5 * (ends[i, 0, 0] + ends[i, 1, 0]) - tips[arm, 0, 3]
+        s1 = 0.5 * (ends[i, 0, 1] + ends[i, 1, 1]) - tips[arm, 1, 3]
+        s2 = 0.5 * (ends[i, 0, 2] + ends[i, 1, 2]) - tips[arm, 2, 3]
+        lower = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) - ends[i, 2, 0] - reach
+        if lower >= detection:
+            if lower < closest[0]:
+                closest[0], closest[1] = lower, K + m
+            continue
         for e in range(2):  # the segment in the box's frame: R^T (x - o)
             for x in range(3):
                 v = 0.0
