@@ -2,8 +2,8 @@
 
 The whole one-dimensional family of configurations that the operator can reach by turning S3
 (the paper's redundancy control) is traced through the null space in both directions; the plot
-marks where the joint limits (with a 2 deg margin) and collisions (capsule clearance 10 mm) allow
-the arm to be, and the threshold 0.1. Writes redundancy_sweep.png.
+marks where the joint limits (with a 2 deg margin) and collisions (the model's collision bodies,
+10 mm clearance) allow the arm to be, and the threshold 0.1. Writes redundancy_sweep.png.
 
     python examples/redundancy_sweep.py --arm 2
     python examples/redundancy_sweep.py --steps 20 --no-viz
