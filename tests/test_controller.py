@@ -344,3 +344,20 @@ def test_state_at_then_reuse_runs_one_pass_and_the_same_tick(robot, monkeypatch)
     assert len(passes) == 2
     with pytest.raises(qpctrl.InvalidInput, match="q must be finite"):
         ctrl.state_at(np.full(14, np.nan))
+
+
+def test_set_redundant_joint_moves_the_rows_the_limits_and_the_report(robot):
+    q = np.array(DUAL_SCENE.nominal_q)
+    ctrl = qpctrl.Controller(robot, authority_threshold=1.0)  # every arm reported as "weak"
+    cmd = qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.002, -0.002))
+    assert [w.joint for w in ctrl.step(q, cmd).weak_authority] == ["r_S3", "l_S3"]
+    assert ctrl.set_redundant_joint(("S2", "W1")) == ("r_S2", "l_W1")
+    assert ctrl.joint_index == (1, 5)
+    tick = ctrl.step(q, cmd)
+    assert tick.status is qpctrl.Status.OK
+    assert tick.qdot[1] == pytest.approx(0.002, abs=1e-12)
+    assert tick.qdot[7 + 5] == pytest.approx(-0.002, abs=1e-12)
+    assert [w.joint for w in tick.weak_authority] == ["r_S2", "l_W1"]
+    with pytest.raises(qpctrl.InvalidInput, match="E1"):
+        ctrl.set_redundant_joint("E1")
+    assert ctrl.joint_index == (1, 5)  # a refused joint changes nothing

@@ -13,7 +13,13 @@ import qpctrl
 from qpctrl import InvalidInput, SingularFamily
 from qpctrl.cooperative import cooperative_kinematics, nominal_grasp
 from qpctrl.description import DUAL_SCENE
-from qpctrl.selfmotion import REDUNDANT_CANDIDATES, _clearances
+from qpctrl.selfmotion import (
+    _SKELETON,
+    REDUNDANT_CANDIDATES,
+    _clearances,
+    _object_half_sizes,
+    skeleton_radii,
+)
 from qpctrl.teleop.safety import SafetyLimits, check_path
 
 # The stop configurations (both arms, r_S1..r_W2 then l_S1..l_W2 [rad]): the row of out/<task>/log.npz
@@ -99,19 +105,69 @@ def test_reachable_range_agrees_with_an_independent_continuation(robot, random_m
     assert turning >= 1  # some reachable ranges pass a turning point of S3 (and agree)
 
 
-def test_clearance_is_the_rehearsal_checks(robot, stop_maps):
+def test_clearance_is_conservative_against_the_rehearsal_checks(robot, stop_maps):
+    """The map's skeleton capsules stand in for the model's collision bodies: along the stop's
+    self-motion their gap is never more than the rehearsal check's exact one (coal, the model's
+    cylinders) and within 5 cm of it; on arbitrary configurations at most 2.5 cm more (the joint
+    housings, short cylinders across the arm, stick out of it: the shoulder by hypot(0.07, 0.075)
+    - 0.08 = 2.3 cm) and at most
+    10 cm less (the skeleton's hand capsule runs on to the grip point, where the PA10 model has no
+    collision body)."""
     m = stop_maps["demo"]
     g = nominal_grasp(robot)
     T = cooperative_kinematics(robot.kinematics(DEMO_STOP), g).world_T_object.copy()
     for i in np.linspace(0, len(m) - 1, 25).astype(int):
         rep = check_path(robot, m.configuration(i)[None], T)
-        assert abs(rep.min_clearance - m.clearance[i]) < 1e-9
+        assert m.clearance[i] <= rep.min_clearance + 1e-9
+        assert rep.min_clearance - m.clearance[i] < 0.05
     # the batched capsule distances on arbitrary (colliding, far-apart) configurations
     qs = random_configurations(robot, 30, seed=5, min_w=0.0)
     pts = np.array([robot.skeleton_points(q) for q in qs])
-    got = _clearances(pts, T)
-    want = [check_path(robot, q[None], T).min_clearance for q in qs]
-    np.testing.assert_allclose(got, want, atol=1e-9)
+    got = _clearances(pts, T, skeleton_radii(robot), _object_half_sizes(robot))
+    want = np.array([check_path(robot, q[None], T).min_clearance for q in qs])
+    assert np.all(got - want < 0.025), (got - want).max()
+    assert np.all(want - got < 0.10), (want - got).max()  # the hand segment reaches the grip point
+    # and the skeleton capsules' gap from coal's capsule distances: exact arm-arm; arm-object
+    # from 12 points along each segment, so never less and (1-Lipschitz) at most half a spacing
+    # (2.2 cm on the 0.48 m forearm) more
+    exact = np.array([_skeleton_gap(robot, p, T) for p in pts])
+    assert np.all(got >= exact - 1e-6) and np.all(got - exact < 0.022), (got - exact).max()
+    arm_arm = np.array([_skeleton_gap(robot, p, None) for p in pts])
+    np.testing.assert_allclose(_clearances(pts, None, skeleton_radii(robot),
+                                           _object_half_sizes(robot)), arm_arm, atol=1e-6)
+
+
+def _skeleton_gap(robot, pts, T):
+    """The skeleton capsules' smallest gap (arm-arm, arm-object) from coal, for one (2, 6, 3)."""
+    import coal
+
+    radii = skeleton_radii(robot)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+
+    def capsule(arm, k):
+        a, b = pts[arm, _SKELETON[k][0]], pts[arm, _SKELETON[k][1]]
+        z = (b - a) / np.linalg.norm(b - a)
+        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+        x /= np.linalg.norm(x)
+        R = np.column_stack([x, np.cross(z, x), z])
+        return coal.Capsule(radii[arm, k], np.linalg.norm(b - a)), coal.Transform3s(R, (a + b) / 2)
+
+    best = np.inf
+    for i in range(4):
+        for j in range(4):
+            if i == 3 and j == 3:
+                continue
+            res.clear()
+            best = min(best, coal.distance(*capsule(0, i), *capsule(1, j), req, res))
+    if T is None:
+        return best
+    box = coal.Box(*(2 * _object_half_sizes(robot)))
+    for arm in range(2):
+        for i in range(3):
+            res.clear()
+            best = min(best, coal.distance(*capsule(arm, i), box,
+                                           coal.Transform3s(T[:3, :3], T[:3, 3]), req, res))
+    return best
 
 
 def test_limit_margin_and_reachable_are_consistent(random_maps, stop_maps, robot):
@@ -199,6 +255,33 @@ def test_auto_redundant_joint(robot):
     assert not any(demo.reaches_goal.values()) and "family A" in demo.reason
     with pytest.raises(InvalidInput, match="E1"):
         qpctrl.auto_redundant_joint(robot, DEMO_STOP, 1, 0.15, candidates=("S3", "E1"))
+
+
+def test_auto_redundant_joint_ties_go_by_authority(robot, stop_maps):
+    """At the shoulder stop S1, S2, S3 and E2 all reach w = 0.12 after the same self-motion; the
+    preferred S3 is kept (it turns 0.12 rad on the way, over half of the most, 0.15); without S3
+    the joint that turns the most wins, never S1, which turns 0.02 rad (driving it at a given
+    rate would race the rest of the arm)."""
+    m = stop_maps["shoulder"]
+    c = qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12)
+    assert c.joint == "S3" and all(c.reaches_goal[n] for n in ("S1", "S2", "S3", "E2"))
+    # the travel is the joint's own change between the current sample and the target
+    ok = np.flatnonzero(m.reachable & (m.w >= 0.12))
+    i = int(ok[np.argmin(m.path_length()[ok])])
+    for n in REDUNDANT_CANDIDATES:
+        jj = qpctrl.robot.JOINTS.index(n)
+        if c.reaches_goal[n]:
+            assert c.travel[n] == pytest.approx(abs(m.q[i, jj] - m.q[m.index, jj]), abs=1e-12)
+    assert c.travel["S1"] < 0.25 * c.travel["S3"] < 0.25 * max(c.travel.values())
+    other = qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12,
+                                        candidates=("S1", "S2", "E2", "W1", "W2"))
+    tied = [n for n in ("S1", "S2", "E2") if other.reaches_goal[n]]
+    assert other.joint == max(tied, key=lambda n: other.travel[n]) and other.joint != "S1"
+    assert "turning" in other.reason
+    # a preferred joint with under half the authority is not kept (S1), one with over half is
+    # (W2 turns 0.077 rad, the most 0.151)
+    assert qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12, prefer="S1").joint == other.joint
+    assert qpctrl.auto_redundant_joint(robot, SHOULDER_STOP, 1, 0.12, prefer="W2").joint == "W2"
 
 
 def test_other_redundant_joint_same_manifold(robot, stop_maps):

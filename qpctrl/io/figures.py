@@ -235,14 +235,18 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     ax = axes[1]
     shade(ax)
     names = [str(n) for n in L["joint_names"]]
-    short = str(config.redundant_joint)
-    j = [_joint_column(names, a, short) for a in range(2)]
+    if "redundant_joints" in L:  # the joints used at the end (redundant_joint = "auto": chosen)
+        j = [int(x) for x in L["redundant_joints"][-1]]
+    else:
+        j = [_joint_column(names, a, str(config.redundant_joint)) for a in range(2)]
     # the arm whose redundant joint the ghost moved (arm 2 in the PA10 files)
     ghost = L["q_ghost"][:, j]
     travel = [float(np.nanmax(ghost[:, a]) - np.nanmin(ghost[:, a])) if np.isfinite(ghost[:, a]).any()
               else 0.0 for a in range(2)]
     a = 0 if travel[0] > travel[1] else 1
-    label = "S3" if short in ("S3", "r_S3", "l_S3") else short
+    label = names[j[a]]
+    for prefix in ("r_", "l_"):
+        label = label.removeprefix(prefix)
     ax.plot(t, np.degrees(L["q_virtual"][:, j[a]]), color="tab:red", label=f"arm {a + 1} {label} (virtual)")
     ax.plot(t, np.degrees(L["q_slave"][:, j[a]]), color="tab:red", ls=":",
             label=f"arm {a + 1} {label} (slave)")

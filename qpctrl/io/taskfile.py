@@ -321,7 +321,7 @@ def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
     D = DEFAULTS
     if model == D["robot.model"]:
         return RobotDefaults(np.array(DUAL_SCENE.nominal_q), D["object.mass"], D["thresholds.manipulability"],
-                             D["control.redundant_joint"], tuple(j for j in JOINTS if j != "E1"))
+                             D["control.redundant_joint"], tuple(j for j in JOINTS if j != "E1") + ("auto",))
     from .._paths import models_dir
     from ..errors import ModelError
     from ..robot import _name_prefix, known_models

@@ -120,7 +120,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"], positive=True),
         solver=solver,
         redundant_joint=r.string(c, "control", "redundant_joint", default=rd.redundant_joint,
-                                 choices=rd.joints),
+                                 choices=tuple(j for j in rd.joints if j != "E1")),
         delay=r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True),
         jitter=r.number(lk, "link", "jitter", default=D["link.jitter"], nonneg=True),
         timeout=r.number(lk, "link", "timeout", default=D["link.timeout"], positive=True),
@@ -198,7 +198,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             out["hold"]["nearest_family"] = {"arm": arm + 1, "family": report.family.name,
                                              "description": report.family.value,
                                              "distance_rad": report.distance}
-            if cfg.redundant_joint in ("S3", "r_S3", "l_S3"):
+            if cfg.redundant_joint in ("S3", "r_S3", "l_S3", "auto"):
                 out["hold"]["nearest_family"]["s3_escape"] = report.family.s3_escape
         # any arm: sigma_min, its direction, and whether the redundant joint's self-motion raises w
         j = session._jidx
@@ -209,6 +209,11 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "redundant_joint": robot.joint_names[7 * arm + gen.redundant_joint],
             "redundant_share": gen.redundant_share, "dw_dredundant": gen.dw_dredundant,
             "raises_w_forwards": gen.raises_w}
+    choices = getattr(session.master_station, "joint_choices", []) if hasattr(
+        session, "master_station") else []
+    if cfg.redundant_joint == "auto":  # which joint each stop chose, and why (w per candidate)
+        out["auto_redundant_joint"] = {"choices": [
+            {k: _rounded(v) for k, v in e.items()} for e in choices]}
 
     def mask(name: str) -> np.ndarray:
         return phase == name
@@ -425,6 +430,9 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
         q = L["q_virtual"][min(k, len(L["t"]) - 1)]
         arm = int(np.argmin(L["w_virtual"][min(k, len(L["t"]) - 1)]))
         joint = str(task.config.redundant_joint).removeprefix("r_").removeprefix("l_")
+        auto = summary.get("auto_redundant_joint", {}).get("choices", [])
+        if joint == "auto":  # the joint chosen at the stop (the default before any)
+            joint = auto[0]["joint"] if auto else "S3"
         smap = self_motion_map(session.robot, q, arm, joint=joint)
         goal = task.config.threshold + 0.02
         return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",
@@ -432,6 +440,15 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
     except Exception as err:  # noqa: BLE001 - the other outputs stand
         logging.getLogger("qpctrl").warning("no self-motion figure: %s", err)
         return None
+
+
+def _rounded(v: Any) -> Any:
+    """Floats (and a dict's float values) to 4 decimals, for the summary."""
+    if isinstance(v, float):
+        return round(v, 4)
+    if isinstance(v, dict):
+        return {k: _rounded(x) for k, x in v.items()}
+    return v
 
 
 def _flag(r: Any, table: dict[str, Any], key: str, default: bool) -> bool:
@@ -474,6 +491,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
                      f"{p['slave_flange_motion_mm']:.3f} mm / {p['slave_flange_motion_mrad']:.3f} mrad; "
                      f"ghost {joint} travel "
                      f"{max(p['ghost_redundant_travel']):.2f} rad"))
+    for e in s.get("auto_redundant_joint", {}).get("choices", []):
+        rows.append(("auto redundant joint", f"t = {e['t']:.2f} s: {e['reason']}"))
     for e in s.get("suggestions", []):
         rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
     if "rehearsal" in s:

@@ -32,7 +32,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any
 
@@ -46,6 +46,7 @@ from ..cooperative import (
     object_frame,
     tip_wrenches_from_sensors,
 )
+from ..errors import InvalidInput
 from ..robot import DualArm
 from ..sim.experiment import raised_cosine
 from .faults import SENSOR_KINDS, Fault, FaultyController, active, corrupt_reading
@@ -63,7 +64,7 @@ from .messages import (
     StreamCommand,
 )
 from .phases import PHASES, Phase, RehearsalOutcome, Signals, next_phase, update_held
-from .safety import SafetyReport, check_path
+from .safety import SafetyLimits, SafetyReport, check_path
 
 __all__ = ["MasterStation", "SlaveStation", "SensorMonitor", "SensorLimits", "Transition",
            "PathFollower", "safe_tick", "make_controller", "raised_cosine"]
@@ -116,7 +117,9 @@ class PathFollower:
 def make_controller(robot: DualArm, cfg: Any, grasp: Any) -> Controller:
     """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.session.TeleopConfig`)."""
     kf = (cfg.force_gain,) * 3 + (cfg.moment_gain,) * 3
-    return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=cfg.redundant_joint,
+    # "auto" is chosen per arm at each stop (MasterStation._choose_joints); until then the default
+    joint = "default" if cfg.redundant_joint == "auto" else cfg.redundant_joint
+    return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=joint,
                       grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force,
                       relative_mode=tuple(getattr(cfg, "relative_mode", ("force",) * 6)),
                       collision=bool(getattr(cfg, "collision", True)),
@@ -314,6 +317,21 @@ class SlaveStation:
         self.queue.clear()
         self.command = StreamCommand(kind=CommandKind.HOLD)
 
+    def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
+        """Take the redundant joints the master sent (-1: keep the arm's), e.g. the ones
+        ``redundant_joint = "auto"`` chose at the stop."""
+        new = tuple(int(j) if j >= 0 else self.ctrl.joint_index[a] for a, j in enumerate(joints))
+        if new == tuple(self.ctrl.joint_index):
+            return
+        try:
+            names = self.ctrl.set_redundant_joint(new)
+        except InvalidInput as err:  # e.g. the PA10's E1: keep the joints, say why
+            self.events.append((t, f"redundant joints {new} refused: {err}"))
+            log.warning("slave t = %.2f s: redundant joints %s refused: %s", t, new, err)
+            return
+        self._jidx = np.array([new[0], 7 + new[1]])
+        self.events.append((t, f"redundant joints {names[0]}, {names[1]}"))
+
     # -- one tick -------------------------------------------------------------------------------
 
     def _tau(self, t: float) -> float:
@@ -335,6 +353,7 @@ class SlaveStation:
                 if self.hold is HoldReason.NONE and self._resync == 0:
                     self.queue.append(msg)
             elif isinstance(msg, ExecutePath):
+                self._use_joints(t, msg.redundant_joints)
                 self.follow = PathFollower(np.array(msg.times), np.array(msg.joints), 1.0, cfg.track_gain)
                 self.follow_id, self._follow_tau = msg.msg_id, 0.0
             elif isinstance(msg, Resume):
@@ -343,6 +362,7 @@ class SlaveStation:
             elif isinstance(msg, EndSession):
                 self.ended = True
             elif isinstance(msg, PhaseChange):
+                self._use_joints(t, msg.redundant_joints)
                 if msg.phase == Phase.SAFE_HOLD.name:
                     self._saw_master_safe = True
                     if self._resync == 1:
@@ -365,8 +385,6 @@ class SlaveStation:
                 a = self.queue.popleft()
                 b = self.queue[0]
                 if a.kind is b.kind and a.kind in (CommandKind.COOPERATIVE, CommandKind.RATES):
-                    from dataclasses import replace
-
                     self.queue[0] = replace(b, twist=tuple(np.add(a.twist, b.twist)),
                                             rates=tuple(np.add(a.rates, b.rates)))
             self.command = self.queue.popleft()
@@ -572,6 +590,10 @@ class MasterStation:
         self.ctrl_ghost = make_controller(robot, config, self.grasp)
         self.j = self.ctrl_virtual.joint_index
         self._jidx = np.array([self.j[0], 7 + self.j[1]])
+        # redundant_joint = "auto": chosen per arm at each stop (_choose_joints), from these
+        self.auto_joint = getattr(config, "redundant_joint", "") == "auto"
+        self._default_joints = tuple(self.j)
+        self.joint_choices: list[dict[str, Any]] = []  # every auto choice: arm, joint, why
         self.faults = tuple(faults)
         self.t = 0.0
         self.k = 0
@@ -586,7 +608,6 @@ class MasterStation:
         self.transitions: list[Transition] = []
         self.events: list[tuple[float, str]] = []
         self.rehearsal_report: SafetyReport | None = None
-        self._geometry: Any = None  # a spec robot's collision geometry, built at the first check
         self._ghost_path = _Path()
         self._virtual_path = _Path()
         self._rehearsal: PathFollower | None = None
@@ -609,7 +630,7 @@ class MasterStation:
             "t", "phase", "q_virtual", "q_slave", "q_ghost", "qdot_slave", "w_virtual", "w_slave",
             "w_ghost", "h_r", "h_r_true", "h_r_des", "s3_rate_cmd", "flange_virtual",
             "flange_slave", "object_slave", "status_slave", "safe_hold", "lever", "tick_time",
-            "divergence", "rtt", "twist_cmd", "command_slave", "h_a")}
+            "divergence", "rtt", "twist_cmd", "command_slave", "h_a", "redundant_joints")}
 
     # ------------------------------------------------------------------------------------------
 
@@ -618,8 +639,11 @@ class MasterStation:
         self.transitions.append(Transition(self.t, old, new, reason))
         log.info("t = %.2f s: %s -> %s: %s", self.t, old.name, new.name, reason)
         self.phase = new
+        joints = (-1, -1)
+        if self.auto_joint and old is Phase.HOLD and new in (Phase.PREVIEW, Phase.REDUNDANCY):
+            joints = self._choose_joints()  # the arms are at rest: pick from the maps
         if new is not Phase.EXECUTION:
-            self.link.send_reliable(self.t, PhaseChange(phase=new.name))
+            self.link.send_reliable(self.t, PhaseChange(phase=new.name, redundant_joints=joints))
         if new is Phase.HOLD and old is Phase.COOPERATIVE:
             self.q_stop = self.q_virtual.copy()
             # a smooth stop: the last commanded twist ramps to zero over STOP_TIME
@@ -637,7 +661,8 @@ class MasterStation:
         if new is Phase.EXECUTION:
             path = self._virtual_path
             self._execution_id = self.link.send_reliable(self.t, ExecutePath(
-                times=tuple(path.t), joints=tuple(map(tuple, path.array()[:, self._jidx].tolist()))))
+                times=tuple(path.t), joints=tuple(map(tuple, path.array()[:, self._jidx].tolist())),
+                redundant_joints=(int(self.j[0]), int(self.j[1]))))
             self.link.send_reliable(self.t, PhaseChange(phase=new.name))
         if old is Phase.SAFE_HOLD:
             if self.report is not None:  # the robot is the truth: the twin restarts where it is
@@ -658,11 +683,13 @@ class MasterStation:
         self._rehearsal = None
         self._rehearsal_outcome = RehearsalOutcome.RUNNING
 
+        lim = self.cfg.safety
+        if lim.min_manipulability == SafetyLimits().min_manipulability:
+            # the final w is judged against the task's threshold (the robot's), unless set
+            lim = replace(lim, min_manipulability=self.cfg.threshold)
+
         def check() -> SafetyReport:
-            stride = max(1, len(path) // 200)
-            if self.robot.is_pa10:
-                return check_path(self.robot, path, pose, self.cfg.safety, stride=stride)
-            return self._check_spec_robot(path, pose, stride)
+            return check_path(self.robot, path, pose, lim, stride=max(1, len(path) // 200))
 
         if self.background:
             # a real-time master must keep talking to the slave while the path is checked
@@ -673,37 +700,6 @@ class MasterStation:
             self._pending_check = self._pool.submit(check)
         else:
             self._apply_check(check())
-
-    def _check_spec_robot(self, path: np.ndarray, pose: np.ndarray, stride: int) -> SafetyReport:
-        """The rehearsal check of a robot other than the PA10 pair.
-
-        :func:`~qpctrl.teleop.safety.check_path` sizes its arm-object test for the PA10 (its
-        capsule radii and the PA10 scene's object box), so here it checks the joint margins, the
-        arm-arm capsules, the flange drift and the final manipulability (against the task's
-        threshold, not the PA10's 0.1, unless ``safety.min_manipulability`` was changed); the
-        arm-object and arm-body clearances come from the robot's own collision geometry
-        (:class:`qpctrl.collision.CollisionGeometry`, coal) with the robot's object box.
-        """
-        from dataclasses import replace
-
-        from ..collision import CollisionGeometry
-        from .safety import SafetyLimits
-
-        lim = self.cfg.safety
-        if lim.min_manipulability == SafetyLimits().min_manipulability:
-            lim = replace(lim, min_manipulability=self.cfg.threshold)
-        report = check_path(self.robot, path, None, lim, stride=stride)
-        if self._geometry is None:
-            self._geometry = CollisionGeometry(self.robot, kinds=("arm-object", "arm-body"))
-        idx = sorted(set(range(0, len(path), stride)) | {len(path) - 1})
-        c = self._geometry.min_distance_along(path[idx], pose)
-        report.min_clearance = min(report.min_clearance, c.distance)
-        if c.distance < lim.clearance:
-            report.reasons.append(f"collision risk {c.pair[0]} / {c.pair[1]} ({c.kind}): gap "
-                                  f"{c.distance * 1e3:.0f} mm at sample {idx[c.index]} (clearance "
-                                  f"required {lim.clearance * 1e3:.0f} mm)")
-            report.ok = False
-        return report
 
     def _apply_check(self, report: SafetyReport) -> None:
         path = self._ghost_path.array()
@@ -881,6 +877,50 @@ class MasterStation:
         self.k += 1
         self.t = t + dt
 
+    def _choose_joints(self) -> tuple[int, int]:
+        """``redundant_joint = "auto"``: the stopped arm's redundant joint, from its self-motion
+        map (:func:`qpctrl.selfmotion.auto_redundant_joint`: the joint that can drive the
+        self-motion to the best w, or to the threshold plus :data:`SUGGEST_MARGIN` soonest);
+        the other arm keeps the robot's default. The virtual arm's and the ghost's controllers
+        switch now; the slave gets the joints with this phase change (and with the path).
+
+        Returns the joints (index 0..6 per arm) sent to the slave.
+        """
+        from ..robot import JOINTS
+        from ..selfmotion import auto_redundant_joint
+
+        q = self.q_virtual
+        w = self.robot.manipulability(q)
+        arm = int(np.argmin(w))
+        goal = self.cfg.threshold + SUGGEST_MARGIN
+        joints = list(self._default_joints)
+        entry: dict[str, Any] = {"t": self.t, "arm": arm + 1, "w": float(w[arm]), "w_goal": goal}
+        try:
+            choice = auto_redundant_joint(self.robot, q, arm, goal, candidates=AUTO_CANDIDATES,
+                                          world_T_object=self._object_pose(q))
+        except Exception as err:  # noqa: BLE001 - no map: keep the joints, say why
+            entry.update(joint=JOINTS[self.j[arm]], reason=f"no self-motion map ({err}); kept")
+            joints[arm] = self.j[arm]
+        else:
+            joints[arm] = JOINTS.index(choice.joint)
+            entry.update(joint=choice.joint, reason=choice.reason, best_w=choice.best_w,
+                         reaches_goal=choice.reaches_goal, travel=choice.travel)
+        try:
+            for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
+                names = ctrl.set_redundant_joint(tuple(joints))
+        except InvalidInput as err:  # a joint this robot's controller refuses: keep the old ones
+            entry.update(joint=JOINTS[self.j[arm]], reason=f"{entry['reason']} (not usable: {err}); "
+                         f"kept {JOINTS[self.j[arm]]}")
+            for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
+                names = ctrl.set_redundant_joint(tuple(self.j))
+        self.j = self.ctrl_virtual.joint_index
+        self._jidx = np.array([self.j[0], 7 + self.j[1]])
+        entry["joints"] = list(names)
+        self.joint_choices.append(entry)
+        self.events.append((self.t, f"auto redundant joint: {entry['reason']}"))
+        log.info("master t = %.2f s: auto redundant joint: %s", self.t, entry["reason"])
+        return int(self.j[0]), int(self.j[1])
+
     def _suggest(self) -> None:
         """The operator's "suggest": the ghost goes, along the self-motion, to the nearest
         reachable configuration of the stopped arm with w at the threshold plus a margin.
@@ -966,6 +1006,7 @@ class MasterStation:
         L["w_ghost"].append(np.full(2, np.nan) if self.q_ghost is None
                             else self.ctrl_ghost.state_at(self.q_ghost).manipulability())
         L["s3_rate_cmd"].append(s3_cmd.copy())
+        L["redundant_joints"].append(self._jidx.copy())  # each arm's joint, index into the 14
         L["lever"].append(self.phase in (Phase.REDUNDANCY, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION))
         L["rtt"].append(self.rtt[-1] if self.rtt else math.nan)
         # Divergence monitor: the slave's hands (as reported) against the virtual's one round
@@ -999,6 +1040,8 @@ STOP_TIME = 0.2
 # above the threshold a suggestion aims at [m, rad]
 SUGGEST_RATE = 0.3
 SUGGEST_MARGIN = 0.02
+# the joints redundant_joint = "auto" chooses among (E1 never moves in a PA10 self-motion)
+AUTO_CANDIDATES = ("S1", "S2", "S3", "E2", "W1", "W2")
 
 
 def _resample(path: np.ndarray, joint: int, step: float) -> list[np.ndarray]:
