@@ -432,7 +432,21 @@ class SimParameters:
             followed without lag); ``kv`` gives a damping ratio of about 1 for the reflected
             inertias of the nominal posture.
         friction: pad-plate friction (slide, torsion, roll, as MuJoCo's 5-vector) [-, m, m].
-        solref, solimp: MuJoCo soft-contact parameters of the pad-plate pairs.
+        condim: the pad-plate contacts' dimension: 4 = sliding and torsional friction. Rolling
+            friction (6) is left out: each pad touches its plate at four corner contacts, so the
+            normal forces already carry rolling moments, as on a flat rubber pad; the rolling
+            rows cost more than half the simulation time and only added creep.
+        solref, solimp: MuJoCo soft-contact parameters of the pad-plate pairs (the normal
+            direction: its stiffness is the grasp's compliance).
+        solreffriction: the friction rows' own ``solref``. MuJoCo's friction is a constraint on
+            the slip *velocity* with no position term, so a contact under a changing tangential
+            load slips at a rate set by this time constant; 2 ms (two physics steps, the
+            shortest MuJoCo accepts) instead of the normal's 20 ms cut the slip rate during the
+            S3 motion about 40 times.
+        noslip_iterations, noslip_tolerance: MuJoCo's no-slip pass (friction re-solved without
+            the soft-constraint regulariser), so a steady load does not creep. With MuJoCo's
+            default tolerance (1e-6) the pass stopped before it converged and the pads kept
+            turning on the plates (0.2 mrad/s, the held object's creep); 1e-12 converges.
         plate_thickness, plate_mass: the acrylic grip plates at both ends [m], [kg] each.
         timestep: physics step [s].
     """
@@ -442,6 +456,10 @@ class SimParameters:
     friction: tuple[float, ...] = (1.0, 1.0, 0.02, 0.002, 0.002)
     solref: tuple[float, float] = (0.02, 1.0)
     solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    condim: int = 4
+    solreffriction: tuple[float, float] = (0.002, 1.0)
+    noslip_iterations: int = 20
+    noslip_tolerance: float = 1e-12
     plate_thickness: float = 0.002
     plate_mass: float = 0.095
     timestep: float = 0.001
@@ -486,8 +504,9 @@ def mjcf_dual_scene(scene: SceneParameters = DUAL_SCENE, arm: ArmParameters = PA
     ]) + "\n"
     fr = _v(*sim.friction)
     pairs = "".join(
-        f'    <pair name="{p}grip" geom1="{p}pad" geom2="object_plate_{p[0]}" condim="6" '
-        f'friction="{fr}" solref="{_v(*sim.solref)}" solimp="{_v(*sim.solimp)}"/>\n'
+        f'    <pair name="{p}grip" geom1="{p}pad" geom2="object_plate_{p[0]}" condim="{sim.condim}" '
+        f'friction="{fr}" solref="{_v(*sim.solref)}" solreffriction="{_v(*sim.solreffriction)}" '
+        f'solimp="{_v(*sim.solimp)}"/>\n'
         for p in PREFIXES)
     acts = []
     for p in PREFIXES:
@@ -498,7 +517,8 @@ def mjcf_dual_scene(scene: SceneParameters = DUAL_SCENE, arm: ArmParameters = PA
             acts.append(f'    <velocity name="{p}{name}_vel" joint="{p}{name}" kv="{_f(sim.kv[j])}"/>')
     header = _MJ_HEADER.format(name="dual_pa10_scene").replace(
         'integrator="implicitfast"/>',
-        'integrator="implicitfast" cone="elliptic" impratio="10" noslip_iterations="10"/>').replace(
+        'integrator="implicitfast" cone="elliptic" impratio="10" '
+        f'noslip_iterations="{sim.noslip_iterations}" noslip_tolerance="{sim.noslip_tolerance!r}"/>').replace(
         'timestep="0.001"', f'timestep="{_f(sim.timestep)}"')
     sensors = _mjcf_sensors(PREFIXES).replace(
         "  </sensor>\n",
