@@ -39,7 +39,7 @@ DEFAULTS: dict[str, Any] = {
     "control.redundant_joint": "S3",
     "control.internal_force": (50.0, 0.0, 0.0, 0.0, 0.0, 0.0),
     "control.force_gain": 0.001,
-    "control.moment_gain": 0.01,
+    "control.moment_gain": 0.015,
     "control.pose_gain": 5.0,
     "grasp.squeeze_time": 1.5,
     "grasp.settle_time": 1.0,
@@ -53,6 +53,8 @@ DEFAULTS: dict[str, Any] = {
     "thresholds.force_band": 5.0,
     "thresholds.drift_position": 1e-3,
     "thresholds.drift_orientation": 1e-3,
+    "thresholds.other_force": 1.0,
+    "thresholds.moment": 0.5,
 }
 
 
@@ -66,7 +68,7 @@ class ControlSettings:
     redundant_joint: str = "S3"
     relative_mode: tuple[str, ...] = ("force",) * 6   # per Sigma_a axis: "force" | "position"
     force_gain: float = 0.001           # K_f [(m/s)/N]
-    moment_gain: float = 0.01           # [(rad/s)/(N m)]
+    moment_gain: float = 0.015          # [(rad/s)/(N m)]
     pose_gain: float = 5.0              # K_p [1/s]
     internal_force: tuple[float, ...] = (50.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # h_r,d in Sigma_a
 
@@ -88,6 +90,8 @@ class Thresholds:
     force_band: float = 5.0             # |h_r,x - h_r,d,x| allowed during the timeline [N]
     drift_position: float = 1e-3        # flange drift allowed [m]
     drift_orientation: float = 1e-3     # [rad]
+    other_force: float = 1.0            # |h_r - h_r,d| along y_a, z_a allowed [N]
+    moment: float = 0.5                 # |h_r - h_r,d| about x_a, y_a, z_a allowed [N m]
 
 
 @dataclass(frozen=True)
@@ -394,6 +398,9 @@ def load_task(path: str | Path) -> Task:
                                 positive=True),
         drift_orientation=r.number(th, "thresholds", "drift_orientation",
                                    default=D["thresholds.drift_orientation"], positive=True),
+        other_force=r.number(th, "thresholds", "other_force", default=D["thresholds.other_force"],
+                             positive=True),
+        moment=r.number(th, "thresholds", "moment", default=D["thresholds.moment"], positive=True),
     )
 
     timeline = _timeline(r, doc)

@@ -111,6 +111,12 @@ def summarize(log: dict[str, np.ndarray], task: Any, wall_time: float | None = N
         out["internal_force_during_motion"] = fs
         checks["internal_force_band"] = {"value": fs["max_abs_error"], "limit": th.force_band,
                                          "unit": "N", "ok": fs["max_abs_error"] <= th.force_band}
+        # the internal components besides x_a: controlled to 0 by force, or left to the grasp
+        # when held by relative position; either way the object must not be twisted or sheared
+        checks["internal_other_force"] = {"value": fs["max_abs_other_force"], "limit": th.other_force,
+                                          "unit": "N", "ok": fs["max_abs_other_force"] <= th.other_force}
+        checks["internal_moment"] = {"value": fs["max_abs_moment"], "limit": th.moment,
+                                     "unit": "N m", "ok": fs["max_abs_moment"] <= th.moment}
         ref = log["flange_slave"][sl.start]
         dp, dr = flange_drift(log["flange_slave"][sl], ref)
         out["flange_drift_during_motion"] = {"position": dp.tolist(), "orientation": dr.tolist()}

@@ -172,6 +172,50 @@ def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
     return float(dp.max()), float(dr.max())
 
 
+#: The slave's hold (issue 14): while it executes HOLD commands its flanges stay within these [mm],
+#: [mrad] over a phase, from its first held tick.
+HELD_LIMITS_MM_MRAD = (0.05, 0.05)
+#: Settling after the stop: the force loop removes the internal-wrench errors the carry and its
+#: stop left, so the flanges still move this long after the slave's first HOLD command [s]; the
+#: held figures are also reported from then on (``after_settle``).
+HOLD_SETTLE = 1.0
+
+
+def _slave_held(L: dict[str, np.ndarray], delay: float, dt: float, t0: float) -> dict[str, Any]:
+    """The slave's flange drift while it is held, per master phase (HOLD, PREVIEW, REHEARSAL).
+
+    The slave executes a master command one link delay after the master's tick, so the slave
+    ticks that belong to master phase P are those one ``delay`` [s] later; only ticks after
+    ``t0`` [s] (the grasp) on which the slave executes a HOLD command count. Each phase's drift is
+    measured from its own first such tick, [mm] and [mrad].
+    """
+    if "command_slave" not in L or not len(L["t"]):
+        return {}
+    t, phase = L["t"], np.asarray(L["phase"]).astype(str)
+    shift = int(round(delay / dt))
+    source = phase if shift == 0 else np.concatenate([np.full(shift, phase[0]), phase[:-shift]])
+    held = (np.asarray(L["command_slave"]).astype(str) == "HOLD") & (t >= t0)
+    out: dict[str, Any] = {}
+    for name in ("HOLD", "PREVIEW", "REHEARSAL"):
+        idx = np.flatnonzero(held & (source == name))
+        if idx.size == 0:
+            continue
+        dp, dr = _max_drift(L["flange_slave"][idx])
+        out[name] = {"start": float(t[idx[0]]), "end": float(t[idx[-1]] + dt),
+                     "flange_mm": dp * 1e3, "flange_mrad": dr * 1e3}
+    idx = np.flatnonzero(held)
+    if idx.size:
+        # the first held span (consecutive ticks), from HOLD_SETTLE after its start
+        breaks = np.flatnonzero(np.diff(idx) > 1)
+        span = idx[:breaks[0] + 1] if breaks.size else idx
+        late = span[t[span] >= t[span[0]] + HOLD_SETTLE]
+        if late.size:
+            dp, dr = _max_drift(L["flange_slave"][late])
+            out["after_settle"] = {"start": float(t[late[0]]), "end": float(t[late[-1]] + dt),
+                                   "flange_mm": dp * 1e3, "flange_mrad": dr * 1e3}
+    return out
+
+
 def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: TeleopTask,
                      wall_time: float) -> dict[str, Any]:
     """The figures the Sec. VI run must show (issue 5), as a JSON-ready dict."""
@@ -213,6 +257,9 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "ghost_redundant_travel": (np.nanmax(L["q_ghost"][prev][:, session._jidx], axis=0)
                                        - np.nanmin(L["q_ghost"][prev][:, session._jidx], axis=0)).tolist(),
         }
+    held = _slave_held(L, cfg.delay, cfg.dt, cfg.grasp_duration)
+    if held:
+        out["slave_held"] = held
     suggestions = getattr(session, "suggestions", [])
     if suggestions:  # the operator's "suggest" presses in PREVIEW and what the map answered
         out["suggestions"] = [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in e.items()}
@@ -265,6 +312,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "hold_at_threshold": bool(hold) and min(out["hold"]["w_virtual"]) < cfg.threshold,
             "still_during_preview": "preview" in out and out["preview"]["virtual_joint_motion"] == 0.0
             and out["preview"]["slave_flange_motion_mm"] < 0.5,
+            "slave_held_still": _held_still(out.get("slave_held", {})),
             "rehearsal_within_0.5mm": "rehearsal" in out
             and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
             "execution_within_1mm": "execution" in out and out["execution"]["slave_flange_drift_mm"] <= 1.0,
@@ -279,6 +327,16 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
     out["checks"] = [{"name": k, "passed": bool(v)} for k, v in checks.items()]
     out = {"result": "PASSED" if out["passed"] else "FAILED", **out}
     return out
+
+
+def _held_still(held: dict[str, Any]) -> bool:
+    """The slave's flanges within :data:`HELD_LIMITS_MM_MRAD` in PREVIEW and REHEARSAL.
+
+    (HOLD itself begins with the stop's settling, reported but not judged.)
+    """
+    lim_mm, lim_mrad = HELD_LIMITS_MM_MRAD
+    spans = [held[k] for k in ("PREVIEW", "REHEARSAL") if k in held]
+    return bool(spans) and all(h["flange_mm"] <= lim_mm and h["flange_mrad"] <= lim_mrad for h in spans)
 
 
 def _safety_figures(L: dict[str, np.ndarray], cfg: Any, session: Any) -> dict[str, Any]:
@@ -454,11 +512,17 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
                      f"{p['slave_flange_motion_mm']:.3f} mm / {p['slave_flange_motion_mrad']:.3f} mrad; "
                      "ghost S3 travel "
                      f"{max(p['ghost_redundant_travel']):.2f} rad"))
+    lim_mm, lim_mrad = HELD_LIMITS_MM_MRAD
+    for name, h in s.get("slave_held", {}).items():
+        label = "slave held, settled" if name == "after_settle" else f"slave held in {name}"
+        rows.append((label, f"{h['flange_mm']:.3f} mm / {h['flange_mrad']:.3f} mrad over "
+                     f"{h['start']:.1f} .. {h['end']:.1f} s (limit {lim_mm:g} mm / {lim_mrad:g} mrad"
+                     + (", the stop's settling included)" if name == "HOLD" else ")")))
     for e in s.get("suggestions", []):
         rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
     if "rehearsal" in s:
-        rows.append(("REHEARSAL", f"virtual flange drift {s['rehearsal']['virtual_flange_drift_mm']:.3f} mm"
-                     f" ({s['rehearsal']['check']})"))
+        rows.append(("REHEARSAL", f"virtual flange drift {s['rehearsal']['virtual_flange_drift_mm']:.3f} mm / "
+                     f"{s['rehearsal']['virtual_flange_drift_mrad']:.3f} mrad ({s['rehearsal']['check']})"))
     if "execution" in s:
         e = s["execution"]
         rows.append(("EXECUTION", f"slave flange drift {e['slave_flange_drift_mm']:.3f} mm / "

@@ -74,7 +74,7 @@ class TeleopConfig:
     K_a: float = 0.01
     internal_force: tuple[float, ...] = (50.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     force_gain: float = 0.001
-    moment_gain: float = 0.01
+    moment_gain: float = 0.015
     pose_gain: float = 5.0
     squeeze_time: float = 1.5
     settle_time: float = 1.0
