@@ -114,3 +114,29 @@ def test_signs_of_h_r_and_v_r(robot):
             assert tips[0][1] > 2.0 and tips[1][1] < -2.0 and h_r_world[1] > 2.0
     assert forces[0] > 5.0  # 2 mm of squeeze: clearly positive
     assert forces[1] < forces[0] - 5.0  # backing off releases it
+
+
+def test_the_grip_holds_still_with_every_axis_force_controlled(tmp_path):
+    """Issue 14: the held object does not turn in the hands. With all six internal components
+    force-controlled and the object held for 6 s, the flanges (from the logged joint angles,
+    with the model's kinematics) move less than 20 um and 20 urad after the first 2 s; the scene
+    before the fix (MuJoCo's default no-slip tolerance) turned them at 0.2 mrad/s."""
+    import pinocchio as pin
+
+    from qpctrl.robot import load_robot
+
+    text = STEPS_TASK.replace('relative_mode = ["force", "position", "position", "position", "position", '
+                              '"position"]', 'relative_mode = "force"')
+    text = text[:text.index("[[timeline]]")] + '[[timeline]]\nphase = "hold"\nduration = 6.0\n'
+    path = tmp_path / "hold.toml"
+    path.write_text(text)
+    task = load_task(path)
+    log = run_task(task).log
+    t = log["t"]
+    late = t >= task.grasp_duration + 2.0
+    robot = load_robot("dual_pa10")
+    F = np.array([robot.flange_poses(q) for q in log["q_slave"][late]])
+    dp = np.linalg.norm(F[:, :, :3, 3] - F[0, :, :3, 3], axis=2).max()
+    dr = max(np.linalg.norm(pin.log3(F[0, a, :3, :3].T @ G[a, :3, :3])) for G in F for a in range(2))
+    assert dp < 2e-5 and dr < 2e-5, (dp, dr)  # (0.8 mrad before the fix)
+    assert np.abs(log["h_r"][late] - log["h_r_des"][late])[:, 3:].max() < 0.01  # and 0 N m held

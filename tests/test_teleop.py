@@ -234,3 +234,46 @@ def test_the_stations_tick_with_collision_rows_unless_the_task_says_not(tmp_path
     f.write_text(text.replace('redundant_joint = "S3"', 'redundant_joint = "S3"\ncollision = "yes"', 1))
     with pytest.raises(TaskFileError, match="control.collision"):
         load_teleop_task(f)
+
+
+def test_the_slave_holds_still_once_the_stop_has_settled(short_run, robot) -> None:
+    """Issue 14: while the slave executes HOLD commands (the master in HOLD, PREVIEW, REHEARSAL)
+    its flanges stay within 0.05 mm and 0.05 mrad once the stop has settled (1 s); measured here
+    with the model's own kinematics from the logged joint angles."""
+    import pinocchio as pin
+
+    from qpctrl.teleop.scenario import HOLD_SETTLE
+
+    session, L = short_run
+    t = L["t"]
+    held = np.flatnonzero(np.asarray(L["command_slave"]).astype(str) == "HOLD")
+    held = held[t[held] > session.cfg.grasp_duration]
+    span = held[:np.flatnonzero(np.diff(held) > 1)[0] + 1] if np.any(np.diff(held) > 1) else held
+    assert t[span[-1]] - t[span[0]] > 8.0  # HOLD, the 6 s PREVIEW and the REHEARSAL
+    late = span[t[span] >= t[span[0]] + HOLD_SETTLE]
+    F = np.array([robot.flange_poses(q) for q in L["q_slave"][late]])
+    dp = np.linalg.norm(F[:, :, :3, 3] - F[0, :, :3, 3], axis=2).max()
+    dr = max(np.linalg.norm(pin.log3(F[0, a, :3, :3].T @ G[a, :3, :3])) for G in F for a in range(2))
+    assert dp < 5e-5 and dr < 5e-5, (dp, dr)
+
+
+def test_slave_held_figures_belong_to_the_master_phase_one_delay_earlier() -> None:
+    """The summary's per-phase hold figures: a slave tick belongs to the master's phase one link
+    delay earlier, and only HOLD commands after the grasp count."""
+    from qpctrl.teleop.scenario import _slave_held
+
+    dt, delay, n = 0.1, 0.3, 40
+    t = np.arange(n) * dt
+    phase = np.array(["COOPERATIVE"] * 10 + ["HOLD"] * 10 + ["PREVIEW"] * 20)
+    command = np.array(["COOPERATIVE"] * 13 + ["HOLD"] * 27)  # the slave stops 3 ticks later
+    flanges = np.tile(np.eye(4), (n, 2, 1, 1))
+    flanges[:13, :, 0, 3] = np.arange(13)[:, None] * 0.01  # carried, then still ...
+    flanges[12:, :, 0, 3] = 0.12
+    flanges[30:, 0, 1, 3] = 2e-5  # ... but for a 0.02 mm step of arm 1 in PREVIEW
+    L = {"t": t, "phase": phase, "command_slave": command, "flange_slave": flanges}
+    held = _slave_held(L, delay, dt, t0=0.0)
+    assert (held["HOLD"]["start"], held["HOLD"]["end"]) == pytest.approx((1.3, 2.3))
+    assert (held["PREVIEW"]["start"], held["PREVIEW"]["end"]) == pytest.approx((2.3, 4.0))
+    assert held["HOLD"]["flange_mm"] == pytest.approx(0.0)
+    assert held["PREVIEW"]["flange_mm"] == pytest.approx(0.02)
+    assert held["after_settle"]["start"] == pytest.approx(2.3)  # 1 s after the first HOLD command
