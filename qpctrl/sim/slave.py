@@ -2,13 +2,16 @@
 
 Grasp model: **contact friction pads**, not soft site welds. Each gripper's pad (120 x 120 mm)
 presses on the object's acrylic plate through an explicit MuJoCo contact pair (elliptic friction
-cone, torsional and rolling friction, ``impratio`` 10). Contacts were chosen because they make the
+cone, sliding and torsional friction, ``impratio`` 10; four corner contacts per pad carry the
+rolling moments). Contacts were chosen because they make the
 internal force physical: it exists only while the pads squeeze, it is measured by the wrist
 sensors exactly as on the real robot, and losing it has the real consequence (the object slips or
 drops). A weld would hold the object at any internal force, even a pulling one, so it could not
 show that the force loop works. MuJoCo's soft friction lets a loaded contact creep (the object
-slid down about 0.1 mm/s at 50 N); the scene's noslip solver pass removes that, so static friction
-holds as it does between acrylic and rubber. Before the squeeze the object hangs on a temporary fixture (a
+slid down about 0.1 mm/s at 50 N); the scene's no-slip solver pass, run to convergence, and
+friction rows with a 2 ms time constant remove that, so static friction holds as it does between
+acrylic and rubber (the parameters and what each one fixed: :class:`qpctrl.description.SimParameters`,
+docs/theory.md section 9). Before the squeeze the object hangs on a temporary fixture (a
 site-to-site weld to the world, the "stand" of the experiment) that :meth:`MujocoSlave.release`
 removes once the pads carry it.
 
