@@ -521,8 +521,9 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
     for e in s.get("suggestions", []):
         rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
     if "rehearsal" in s:
-        rows.append(("REHEARSAL", f"virtual flange drift {s['rehearsal']['virtual_flange_drift_mm']:.3f} mm / "
-                     f"{s['rehearsal']['virtual_flange_drift_mrad']:.3f} mrad ({s['rehearsal']['check']})"))
+        r = s["rehearsal"]
+        rows.append(("REHEARSAL", f"virtual flange drift {r['virtual_flange_drift_mm']:.3f} mm / "
+                     f"{r['virtual_flange_drift_mrad']:.3f} mrad ({r['check']})"))
     if "execution" in s:
         e = s["execution"]
         rows.append(("EXECUTION", f"slave flange drift {e['slave_flange_drift_mm']:.3f} mm / "
