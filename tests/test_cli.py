@@ -22,6 +22,8 @@ internal_force = [50.0, 0, 0, 0, 0, 0]
 squeeze_time = 0.8
 settle_time = 0.3
 after_release = 0.4
+[thresholds]
+moment = 5.0    # the moments are held by relative position here: the release leaves ~1.8 N m
 [[timeline]]
 phase = "redundancy"
 duration = 1.2

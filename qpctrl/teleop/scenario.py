@@ -184,8 +184,9 @@ HOLD_SETTLE = 1.0
 def _slave_held(L: dict[str, np.ndarray], delay: float, dt: float, t0: float) -> dict[str, Any]:
     """The slave's flange drift while it is held, per master phase (HOLD, PREVIEW, REHEARSAL).
 
-    The slave executes a master command one link delay after the master's tick, so the slave
-    ticks that belong to master phase P are those one ``delay`` [s] later; only ticks after
+    The slave's rows of the log act on the master's commands ``delay`` [s] after the master's tick
+    (one link delay in one process, a round trip in a master's log over a network), so the rows
+    that belong to master phase P are those ``delay`` later; only ticks after
     ``t0`` [s] (the grasp) on which the slave executes a HOLD command count. Each phase's drift is
     measured from its own first such tick, [mm] and [mrad].
     """
@@ -257,7 +258,13 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "ghost_redundant_travel": (np.nanmax(L["q_ghost"][prev][:, session._jidx], axis=0)
                                        - np.nanmin(L["q_ghost"][prev][:, session._jidx], axis=0)).tolist(),
         }
-    held = _slave_held(L, cfg.delay, cfg.dt, cfg.grasp_duration)
+    # one process: the log has the slave's own rows, which act on the master's commands one link
+    # delay later; a master over a network logs the slave's state as reported back, one round
+    # trip after the command it acted on
+    lag = cfg.delay
+    if not hasattr(session, "slave_station") and "rtt" in L and np.isfinite(L["rtt"]).any():
+        lag = float(np.median(L["rtt"][np.isfinite(L["rtt"])]))
+    held = _slave_held(L, lag, cfg.dt, cfg.grasp_duration)
     if held:
         out["slave_held"] = held
     suggestions = getattr(session, "suggestions", [])
