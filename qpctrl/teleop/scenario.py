@@ -331,9 +331,29 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "joint_limits_ok": out["joint_limits_ok"],
         }
     out["passed"] = all(checks.values())
-    out["checks"] = [{"name": k, "passed": bool(v)} for k, v in checks.items()]
+    out["checks"] = [{"name": k, "passed": bool(v), **({"value": _check_values(k, out)}
+                                                       if _check_values(k, out) else {})}
+                     for k, v in checks.items()]
     out = {"result": "PASSED" if out["passed"] else "FAILED", **out}
     return out
+
+
+def _check_values(name: str, out: dict[str, Any]) -> str:
+    """The flange figures behind a Sec. VI check, position and orientation ("" if none)."""
+    def mm_mrad(d: dict[str, Any], mm: str, mrad: str) -> str:
+        return f"{d[mm]:.3f} mm / {d[mrad]:.3f} mrad"
+
+    if name == "still_during_preview" and "preview" in out:
+        return "slave " + mm_mrad(out["preview"], "slave_flange_motion_mm", "slave_flange_motion_mrad")
+    if name == "slave_held_still" and out.get("slave_held"):
+        held = out["slave_held"]
+        return "; ".join(f"{k} {mm_mrad(held[k], 'flange_mm', 'flange_mrad')}"
+                         for k in ("PREVIEW", "REHEARSAL") if k in held)
+    if name == "rehearsal_within_0.5mm" and "rehearsal" in out:
+        return "virtual " + mm_mrad(out["rehearsal"], "virtual_flange_drift_mm", "virtual_flange_drift_mrad")
+    if name == "execution_within_1mm" and "execution" in out:
+        return "slave " + mm_mrad(out["execution"], "slave_flange_drift_mm", "slave_flange_drift_mrad")
+    return ""
 
 
 def _held_still(held: dict[str, Any]) -> bool:
@@ -555,7 +575,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         rows.append(("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms, "
                      f"loss {100 * s['link'].get('loss', 0.0):.1f} %"))
     for c in s["checks"]:
-        rows.append((f"check {c['name']}", "pass" if c["passed"] else "FAIL"))
+        rows.append((f"check {c['name']}", ("pass" if c["passed"] else "FAIL")
+                     + (f" ({c['value']})" if c.get("value") else "")))
     rows.append(("result", s["result"]))
     width = max(len(k) for k, _ in rows)
     return [f"{k:<{width}}  {v}" for k, v in rows]
