@@ -181,14 +181,18 @@ HELD_LIMITS_MM_MRAD = (0.05, 0.05)
 HOLD_SETTLE = 1.0
 
 
-def _slave_held(L: dict[str, np.ndarray], delay: float, dt: float, t0: float) -> dict[str, Any]:
+def _slave_held(L: dict[str, np.ndarray], delay: float, dt: float, t0: float,
+                robot: Any = None) -> dict[str, Any]:
     """The slave's flange drift while it is held, per master phase (HOLD, PREVIEW, REHEARSAL).
 
     The slave's rows of the log act on the master's commands ``delay`` [s] after the master's tick
     (one link delay in one process, a round trip in a master's log over a network), so the rows
     that belong to master phase P are those ``delay`` later; only ticks after
     ``t0`` [s] (the grasp) on which the slave executes a HOLD command count. Each phase's drift is
-    measured from its own first such tick, [mm] and [mrad].
+    measured from its own first such tick, [mm] and [mrad]. With ``robot`` the flange poses are
+    recomputed from the logged joint angles ``q_slave`` (the summary does: a master station's
+    logged ``flange_slave`` rows are computed while its rehearsal check may run in a worker thread
+    on the same model, and one such row was seen off by 1.3 mm); without, ``flange_slave`` is used.
     """
     if "command_slave" not in L or not len(L["t"]):
         return {}
@@ -196,12 +200,16 @@ def _slave_held(L: dict[str, np.ndarray], delay: float, dt: float, t0: float) ->
     shift = int(round(delay / dt))
     source = phase if shift == 0 else np.concatenate([np.full(shift, phase[0]), phase[:-shift]])
     held = (np.asarray(L["command_slave"]).astype(str) == "HOLD") & (t >= t0)
+    flanges = np.asarray(L["flange_slave"]).copy() if robot is None else np.full((len(t), 2, 4, 4), np.nan)
+    if robot is not None:
+        for k in np.flatnonzero(held):
+            flanges[k] = robot.flange_poses(L["q_slave"][k])
     out: dict[str, Any] = {}
     for name in ("HOLD", "PREVIEW", "REHEARSAL"):
         idx = np.flatnonzero(held & (source == name))
         if idx.size == 0:
             continue
-        dp, dr = _max_drift(L["flange_slave"][idx])
+        dp, dr = _max_drift(flanges[idx])
         out[name] = {"start": float(t[idx[0]]), "end": float(t[idx[-1]] + dt),
                      "flange_mm": dp * 1e3, "flange_mrad": dr * 1e3}
     idx = np.flatnonzero(held)
@@ -211,7 +219,7 @@ def _slave_held(L: dict[str, np.ndarray], delay: float, dt: float, t0: float) ->
         span = idx[:breaks[0] + 1] if breaks.size else idx
         late = span[t[span] >= t[span[0]] + HOLD_SETTLE]
         if late.size:
-            dp, dr = _max_drift(L["flange_slave"][late])
+            dp, dr = _max_drift(flanges[late])
             out["after_settle"] = {"start": float(t[late[0]]), "end": float(t[late[-1]] + dt),
                                    "flange_mm": dp * 1e3, "flange_mrad": dr * 1e3}
     return out
@@ -264,7 +272,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
     lag = cfg.delay
     if not hasattr(session, "slave_station") and "rtt" in L and np.isfinite(L["rtt"]).any():
         lag = float(np.median(L["rtt"][np.isfinite(L["rtt"])]))
-    held = _slave_held(L, lag, cfg.dt, cfg.grasp_duration)
+    held = _slave_held(L, lag, cfg.dt, cfg.grasp_duration, robot)
     if held:
         out["slave_held"] = held
     suggestions = getattr(session, "suggestions", [])
