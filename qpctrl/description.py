@@ -442,7 +442,7 @@ class SimParameters:
             the slip *velocity* with no position term, so a contact under a changing tangential
             load slips at a rate set by this time constant; 2 ms (two physics steps, the
             shortest MuJoCo accepts) instead of the normal's 20 ms cut the slip rate during the
-            S3 motion about 40 times.
+            S3 motion from 9e-5 to 1e-6 m/s (median over the Sec. V run).
         noslip_iterations, noslip_tolerance: MuJoCo's no-slip pass (friction re-solved without
             the soft-constraint regulariser), so a steady load does not creep. With MuJoCo's
             default tolerance (1e-6) the pass stopped before it converged and the pads kept
