@@ -77,8 +77,11 @@ class SpecSimParameters:
     Attributes:
         omega: servo bandwidth [rad/s]; zeta: its damping ratio [-].
         armature: reflected rotor inertia added to every arm joint [kg m^2].
-        friction, solref, solimp: the pad-plate contact pairs (MuJoCo's 5-vector [-, m, m], soft
-            contact parameters), the PA10 scene's :data:`qpctrl.description.SIM`.
+        friction, solref, solimp, condim, solreffriction: the pad-plate contact pairs (MuJoCo's
+            5-vector [-, m, m], soft contact parameters, contact dimension, the friction rows'
+            time constant), the PA10 scene's :data:`qpctrl.description.SIM`.
+        noslip_iterations, noslip_tolerance: MuJoCo's no-slip pass, run to convergence so that
+            a held object does not creep (see :class:`qpctrl.description.SimParameters`).
         plate_thickness: the object's end plates [m]; plate_share: each plate's share of the
             object's mass [-].
         timestep: physics step [s].
@@ -90,6 +93,10 @@ class SpecSimParameters:
     friction: tuple[float, ...] = SIM.friction
     solref: tuple[float, float] = SIM.solref
     solimp: tuple[float, float, float] = SIM.solimp
+    condim: int = SIM.condim
+    solreffriction: tuple[float, float] = SIM.solreffriction
+    noslip_iterations: int = SIM.noslip_iterations
+    noslip_tolerance: float = SIM.noslip_tolerance
     plate_thickness: float = SIM.plate_thickness
     plate_share: float = 0.08
     timestep: float = SIM.timestep
@@ -307,7 +314,8 @@ def build_scene(robot: DualArm, sim: SpecSimParameters = SPEC_SIM,
     opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     opt.impratio = 10.0
-    opt.noslip_iterations = 10
+    opt.noslip_iterations = sim.noslip_iterations
+    opt.noslip_tolerance = sim.noslip_tolerance
     mj.visual.global_.offwidth, mj.visual.global_.offheight = 1280, 960
     # every geom of the robot is display only: the grasp is the explicit pad-plate pairs
     for g in mj.geoms:
@@ -339,7 +347,8 @@ def build_scene(robot: DualArm, sim: SpecSimParameters = SPEC_SIM,
         mujoco.mju_mat2Quat(quat, T[:3, :3].ravel())
         mj.body(hand_body).add_geom(name=p + "pad", type=mujoco.mjtGeom.mjGEOM_BOX, size=hz,
                                     pos=T[:3, 3], quat=quat, rgba=[0.1, 0.1, 0.1, 1], contype=2,
-                                    conaffinity=1, condim=6, friction=sim.friction[:1] + sim.friction[2:4],
+                                    conaffinity=1, condim=sim.condim,
+                                    friction=sim.friction[:1] + sim.friction[2:4],
                                     group=1)
     for b in mj.bodies:
         if b.name != "world":
@@ -421,8 +430,9 @@ def _add_object(mj: mujoco.MjSpec, spec: RobotSpec, world_T_object: np.ndarray, 
     mj.add_equality(name="fixture", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_SITE,
                     name1="object_frame", name2="fixture")
     for p in PREFIXES:
-        mj.add_pair(name=p + "grip", geomname1=p + "pad", geomname2="object_plate_" + p[0], condim=6,
-                    friction=list(sim.friction), solref=list(sim.solref), solimp=[*sim.solimp, 0.5, 2.0])
+        mj.add_pair(name=p + "grip", geomname1=p + "pad", geomname2="object_plate_" + p[0],
+                    condim=sim.condim, friction=list(sim.friction), solref=list(sim.solref),
+                    solreffriction=list(sim.solreffriction), solimp=[*sim.solimp, 0.5, 2.0])
     mj.add_sensor(name="object_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
                   objtype=mujoco.mjtObj.mjOBJ_SITE, objname="object_frame")
     mj.add_sensor(name="object_quat", type=mujoco.mjtSensor.mjSENS_FRAMEQUAT,
