@@ -15,6 +15,7 @@ see the arm-1-first order above.
 
 from __future__ import annotations
 
+import copy as _copy
 import enum
 import math
 from dataclasses import dataclass
@@ -476,6 +477,23 @@ class DualArm:
         self._W = np.empty((2, 6, 6))
         self._W_flat = self._W.reshape(72)
         self._W_of_T = _point_transform_map()
+
+    def copy(self) -> DualArm:
+        """An independent copy for another thread: the same (immutable) model and limits, its own
+        Pinocchio data, scratch state and live views.
+
+        The kinematics methods reuse one Pinocchio data per instance, so two threads must never
+        call one instance at once (e.g. a background path check beside a station's tick).
+        """
+        new = _copy.copy(self)
+        new._data = self._model.createData()
+        new._state = new.new_state()
+        new._pin_q = pin_q_writer(self._arm_cols)
+        new._J_arms = arm_jacobian_view(new._data.J, self._arm_cols)
+        new._hand_Rp = frame_pose_view(new._data, self._hand_ids)
+        new._W = np.empty((2, 6, 6))
+        new._W_flat = new._W.reshape(72)
+        return new
 
     def new_state(self) -> KinematicState:
         """A fresh :class:`KinematicState` to pass as ``out=`` (one per independent user)."""

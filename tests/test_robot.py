@@ -183,3 +183,29 @@ def test_arm_index_is_zero_based_across_the_api(robot) -> None:
     assert [w.arm for w in weak] == [1]
     assert weak[0].joint == "l_S3"
     assert "arm 2" in tick.describe()
+
+
+def test_copy_has_its_own_data_for_another_thread(robot):
+    """A background path check uses robot.copy(): both instances compute at once and agree
+    with a serial run (one instance shares one Pinocchio data and must not be used so)."""
+    import threading
+
+    rng = np.random.default_rng(11)
+    qa = rng.uniform(robot.lower, robot.upper, size=(1500, 14))
+    qb = rng.uniform(robot.lower, robot.upper, size=(1500, 14))
+    expected = np.array([robot.flange_poses(q) for q in qb])
+    other = robot.copy()
+    assert other._data is not robot._data
+    got = np.empty_like(expected)
+
+    def work() -> None:
+        for k, q in enumerate(qb):
+            got[k] = other.flange_poses(q)
+
+    thread = threading.Thread(target=work)
+    thread.start()
+    for q in qa:  # the main thread keeps computing meanwhile
+        robot.kinematics(q)
+    thread.join()
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_allclose(other.manipulability(qa[0]), robot.manipulability(qa[0]), rtol=0, atol=0)

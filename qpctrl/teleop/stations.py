@@ -608,6 +608,7 @@ class MasterStation:
         self.transitions: list[Transition] = []
         self.events: list[tuple[float, str]] = []
         self.rehearsal_report: SafetyReport | None = None
+        self._check_robot: DualArm | None = None  # the background check's copy of the robot
         self._ghost_path = _Path()
         self._virtual_path = _Path()
         self._rehearsal: PathFollower | None = None
@@ -688,8 +689,8 @@ class MasterStation:
             # the final w is judged against the task's threshold (the robot's), unless set
             lim = replace(lim, min_manipulability=self.cfg.threshold)
 
-        def check() -> SafetyReport:
-            return check_path(self.robot, path, pose, lim, stride=max(1, len(path) // 200))
+        def check(robot: DualArm) -> SafetyReport:
+            return check_path(robot, path, pose, lim, stride=max(1, len(path) // 200))
 
         if self.background:
             # a real-time master must keep talking to the slave while the path is checked
@@ -697,9 +698,11 @@ class MasterStation:
 
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="qpctrl-check")
-            self._pending_check = self._pool.submit(check)
+                # the worker's own copy of the model's data: this thread keeps using self.robot
+                self._check_robot = self.robot.copy()
+            self._pending_check = self._pool.submit(check, self._check_robot)
         else:
-            self._apply_check(check())
+            self._apply_check(check(self.robot))
 
     def _apply_check(self, report: SafetyReport) -> None:
         path = self._ghost_path.array()
