@@ -50,7 +50,8 @@ if TYPE_CHECKING:
     from .teleop.safety import SafetyLimits
 
 __all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target",
-           "auto_redundant_joint", "plot_self_motion", "REDUNDANT_CANDIDATES", "METHODS"]
+           "auto_redundant_joint", "plot_self_motion", "joint_names", "candidate_joints",
+           "REDUNDANT_CANDIDATES", "METHODS"]
 
 _log = logging.getLogger("qpctrl")
 
@@ -96,7 +97,8 @@ class SelfMotionMap:
         index: the current configuration's sample (``q[index]`` is the given configuration).
         closed: True when the samples form a closed loop (the last joins the first).
         q_full: (14,) the configuration the map was made at [rad].
-        family: the singular family the arm is nearest at ``q_full`` (:meth:`DualArm.singularity`).
+        family: the singular family the arm is nearest at ``q_full`` (:meth:`DualArm.singularity`;
+            the PA10's named families), or None for another robot.
         limits: the thresholds that define ``reachable`` (the rehearsal's).
         method: ``"closed_form"`` or ``"continuation"``.
         elapsed: time spent making the map [s].
@@ -115,7 +117,7 @@ class SelfMotionMap:
     index: int
     closed: bool
     q_full: np.ndarray
-    family: SingularFamily
+    family: SingularFamily | None
     limits: SafetyLimits = field(default_factory=_default_limits)
     method: str = "closed_form"
     elapsed: float = 0.0
@@ -524,6 +526,35 @@ def _check_joint(joint: object) -> str:
     return check_choice(joint, REDUNDANT_CANDIDATES, "joint")
 
 
+def joint_names(robot: DualArm, arm: int) -> tuple[str, ...]:
+    """Arm ``arm``'s 7 joints by the names the map uses: the PA10's S1..W2, or another robot's
+    own joint names without the arm's prefix (``panda_joint3``, ``e0``)."""
+    if robot.is_pa10:
+        return JOINTS
+    prefix = robot.arm_prefixes[arm]
+    return tuple(n.removeprefix(prefix) for n in robot.arm_joints[arm])
+
+
+def _joint_of(robot: DualArm, arm: int, joint: object) -> int:
+    """The index (0..6) of the map's redundant joint ``joint`` in arm ``arm``."""
+    if robot.is_pa10:
+        return JOINTS.index(_check_joint(joint))
+    from .controller import _joint_index  # the controller's resolver: names, prefixes, indices
+
+    if joint in ("auto", "default"):
+        raise InvalidInput(f"joint must name one joint of arm {arm + 1}, got {joint!r}; accepted "
+                           f"values: {', '.join(candidate_joints(robot, arm))}")
+    return _joint_index(joint, arm, robot)
+
+
+def candidate_joints(robot: DualArm, arm: int) -> tuple[str, ...]:
+    """The joints of arm ``arm`` that take part in its self-motion (the PA10: all but E1)."""
+    if robot.is_pa10:
+        return REDUNDANT_CANDIDATES
+    shares = robot.self_motion_shares()[arm]
+    return tuple(n for n, sh in zip(joint_names(robot, arm), shares, strict=True) if sh >= 1e-6)
+
+
 def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
                     step: float = math.radians(1.0), *, world_T_object: object | None = None,
                     check_object: bool = True, limits: SafetyLimits | None = None,
@@ -555,7 +586,7 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
     t0 = time.perf_counter()
     qv = robot.check_q(q)
     a = _check_arm(arm)
-    j = JOINTS.index(_check_joint(joint))
+    j = _joint_of(robot, a, joint)
     h = positive_float(step, "step")
     if h > 0.2:
         raise InvalidInput(f"step must be at most 0.2 rad (about 11 deg), got {h}")
@@ -569,9 +600,9 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
         T_obj = as_finite_array(world_T_object, (4, 4), "world_T_object")
     else:
         T_obj = None
-    family = robot.singularity(qv)[a].family
+    family = robot.singularity(qv)[a].family if robot.is_pa10 else None
 
-    srs = _srs_arms(str(robot.path)) if method != "continuation" else None
+    srs = _srs_arms(str(robot.path)) if method != "continuation" and robot.is_pa10 else None
     result = None
     if srs is not None:
         result = _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs[a], family)
@@ -767,7 +798,7 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
         qs, w, clearance, margin, blocked = allq[sel], allw[sel], allc[sel], allm[sel], allb[sel]
         index = i0 - start
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
-    return SelfMotionMap(arm=a, joint=JOINTS[j], angle=qs[:, j].copy(), q=qs, w=w,
+    return SelfMotionMap(arm=a, joint=joint_names(robot, a)[j], angle=qs[:, j].copy(), q=qs, w=w,
                          limit_margin=margin, clearance=clearance,
                          reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
                          q_full=qv.copy(), family=family, limits=lim, method="closed_form")
@@ -799,7 +830,7 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
     margin = _limit_margins(qs, lower, upper)
     blocked = (margin < lim.joint_margin) | (clearance < lim.clearance)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
-    return SelfMotionMap(arm=a, joint=JOINTS[j], angle=qs[:, j].copy(), q=qs, w=w,
+    return SelfMotionMap(arm=a, joint=joint_names(robot, a)[j], angle=qs[:, j].copy(), q=qs, w=w,
                          limit_margin=margin, clearance=clearance,
                          reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
                          q_full=qv.copy(), family=family, limits=lim, method="continuation")
@@ -841,9 +872,10 @@ def suggest_target(smap: SelfMotionMap, w_goal: float) -> tuple[np.ndarray | Non
                 f"{1e3 * smap.clearance[i0]:.0f} mm), so the rehearsal check refuses any path from it")
     return None, (
         f"{name}: no reachable self-motion reaches w = {w_goal:.3f} (best {smap.w[k]:.3f} at "
-        f"{smap.joint} = {smap.angle[k]:+.3f} rad){why}. Nearest singular family {fam.name} "
-        f"({fam.value}); S3 self-motion escapes it: {fam.s3_escape}. Try the other arm's "
-        "redundant joint, or lower the object.")
+        f"{smap.joint} = {smap.angle[k]:+.3f} rad){why}." + (
+            f" Nearest singular family {fam.name} ({fam.value}); S3 self-motion escapes it: "
+            f"{fam.s3_escape}." if fam is not None else "") +
+        " Try the other arm's redundant joint, or lower the object.")
 
 
 @dataclass(frozen=True)
@@ -881,8 +913,8 @@ def _driven_run(smap: SelfMotionMap) -> np.ndarray:
 
 
 def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
-                         candidates: tuple[str, ...] = REDUNDANT_CANDIDATES,
-                         step: float = math.radians(1.0), prefer: str = "S3",
+                         candidates: tuple[str, ...] | None = None,
+                         step: float = math.radians(1.0), prefer: str | None = None,
                          **kwargs) -> JointChoice:
     """Pick the redundant joint for arm ``arm`` at ``q`` that leads to the best w.
 
@@ -899,24 +931,35 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
     Args:
         robot, q, arm: as for :func:`self_motion_map`.
         w_goal: the manipulability wanted [m, rad].
-        candidates: joints to consider (E1 is refused).
+        candidates: joints to consider (names as :func:`joint_names`; E1 is refused); default
+            every joint that takes part in the self-motion (:func:`candidate_joints`).
         step, kwargs: passed to :func:`self_motion_map`.
-        prefer: the joint kept on a tie (see above).
+        prefer: the joint kept on a tie (see above); default the robot's default redundant
+            joint (the PA10's S3).
 
     Returns:
         A :class:`JointChoice`.
     """
     goal = positive_float(w_goal, "w_goal")
+    a = _check_arm(arm)
+    short = joint_names(robot, a)
+    if candidates is None:
+        candidates = candidate_joints(robot, a)
     if not candidates:
-        raise InvalidInput(f"candidates must name at least one of {', '.join(REDUNDANT_CANDIDATES)}")
-    names = [_check_joint(c) for c in candidates]
+        raise InvalidInput(f"candidates must name at least one of "
+                           f"{', '.join(candidate_joints(robot, a))}")
+    names = [short[_joint_of(robot, a, c)] for c in candidates]
+    if prefer is None:
+        from .controller import _joint_index
+
+        prefer = short[_joint_index("default", a, robot)]
     base = self_motion_map(robot, q, arm, names[0], step, **kwargs)
     best_w: dict[str, float] = {}
     reach: dict[str, bool] = {}
     dist: dict[str, float] = {}
     travel: dict[str, float] = {}
     for name in names:
-        jj = JOINTS.index(name)
+        jj = short.index(name)
         k = robot.arm_slice(base.arm).start + jj
         m = SelfMotionMap(**{**base.__dict__, "joint": name, "angle": base.q[:, jj].copy(),
                              "joint_limits": (float(robot.lower[k]), float(robot.upper[k]))})
@@ -952,7 +995,8 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
                   f"self-motion (highest w {best_w[choice]:.3f} before {choice} turns back or is blocked)")
     else:
         reason = (f"arm {arm + 1}: no joint reaches w = {goal:.3f}; {choice} gets highest, "
-                  f"w = {best_w[choice]:.3f} (nearest singular family {base.family.name})")
+                  f"w = {best_w[choice]:.3f}" + (f" (nearest singular family {base.family.name})"
+                                                 if base.family is not None else ""))
     if tied:
         reason += (f", turning {travel[choice]:.2f} rad on the way (as far as {', '.join(tied)} "
                    f"get, turning {', '.join(f'{travel[n]:.2f}' for n in tied)} rad)")
@@ -1050,7 +1094,8 @@ def plot_self_motion(smap: SelfMotionMap, threshold: float, path, w_goal: float 
                    if best is not None else
                    f"no reachable sample reaches w = {goal:g} (best {smap.w[smap.reachable].max():.3f})")
         title = (f"arm {smap.arm + 1}, {smap.joint} self-motion with the hand held; nearest singular "
-                 f"family {fam.name}\n{outcome}")
+                 f"family {fam.name}\n{outcome}") if fam is not None else \
+            f"arm {smap.arm + 1}, {smap.joint} self-motion with the hand held\n{outcome}"
     fig.suptitle(title, fontsize=9.5)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)

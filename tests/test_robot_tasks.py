@@ -70,6 +70,34 @@ def test_singularity_avoidance_passes(robot: str, tmp_path) -> None:
     assert s["hold"]["singularity"]["arm"] == arm + 1
     assert s["slip_mm"] < 2.0
     assert (tmp_path / "summary.json").is_file() and (tmp_path / "log.npz").is_file()
+    assert (tmp_path / "selfmotion.png").is_file()  # the stopped arm's map, by the robot's joint
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_self_motion_map_and_auto_joint_by_the_robots_own_joint_names(robot: str) -> None:
+    """The map of a non-PA10 arm (continuation) holds the hand pose, is named by the robot's own
+    joint, has no PA10 family; the auto choice considers every joint with a part in the
+    self-motion and reaches the goal at the nominal grasp (w is at its maximum there)."""
+    import qpctrl
+    from qpctrl.selfmotion import auto_redundant_joint, candidate_joints, joint_names, self_motion_map
+
+    r = qpctrl.load_robot(robot)
+    names = joint_names(r, 1)
+    j = 2  # the third joint: the shipped files' redundant joint (panda_joint3, e0)
+    m = self_motion_map(r, r.nominal_q, 1, joint=names[j])
+    assert m.method == "continuation" and m.family is None and m.joint == names[j]
+    hand = r.frame_poses(r.nominal_q, "hand")[1]
+    for i in range(0, len(m.angle), max(1, len(m.angle) // 40)):
+        np.testing.assert_allclose(r.frame_poses(m.configuration(i), "hand")[1], hand, atol=1e-9)
+    np.testing.assert_allclose(m.angle, m.q[:, j])
+    assert m.reachable[m.index] and m.reachable.sum() > 10
+    assert set(candidate_joints(r, 1)) <= set(names) and len(candidate_joints(r, 1)) >= 5
+    goal = _threshold(robot) + 0.02
+    choice = auto_redundant_joint(r, r.nominal_q, 1, goal)
+    assert choice.joint in candidate_joints(r, 1) and set(choice.best_w) == set(candidate_joints(r, 1))
+    assert choice.reaches_goal[choice.joint]
+    with pytest.raises(qpctrl.InvalidInput, match="accepted values"):
+        self_motion_map(r, r.nominal_q, 1, joint="S3" if robot == "baxter" else "e0")
 
 
 def test_the_cli_runs_the_panda_redundancy_experiment_with_its_replay(tmp_path, capsys) -> None:

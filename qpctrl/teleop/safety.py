@@ -8,8 +8,9 @@ put). A refused path says why, naming the first sample, the bodies and the figur
 Collisions: the robot model's own ``<collision>`` bodies and the held object box, through
 :class:`qpctrl.collision.CollisionGeometry` (Pinocchio's GeometryModel and coal): every body of
 arm 1 against every body of arm 2, every arm body not moved by the arm's last joint (the wrist
-and the hand hold the object by design) against the object, and the arms against the robot's
-other bodies (bases, a torso, a head). Any robot, from its URDF.
+and the hand hold the object by design) against the object, and (robots other than the PA10
+pair) the arms against the robot's other bodies (bases, a torso, a head). Any robot, from its
+URDF.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from ..robot import DualArm
 __all__ = ["SafetyLimits", "SafetyReport", "check_path", "collision_geometry", "segment_distance",
            "point_box_distance"]
 
-_KINDS = ("arm-arm", "arm-object", "arm-body")
+_KINDS = ("arm-arm", "arm-object", "arm-body")  # arm-body: robots other than the PA10 pair
 _GEOMETRY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -99,10 +100,12 @@ def point_box_distance(points: np.ndarray, world_T_box: np.ndarray,
 
 
 def _clearance(robot: DualArm, q: np.ndarray, world_T_object: np.ndarray | None) -> tuple[float, str]:
-    """Smallest gap [m] (arm-arm, arm-body: an arm against the bases or a torso, and arm-object
-    with an object pose) in one configuration, and which bodies it is between."""
-    kinds = _KINDS if world_T_object is not None and robot.object_size is not None else \
-        ("arm-arm", "arm-body")
+    """Smallest gap [m] (arm-arm; arm-object with an object pose; arm-body, an arm against the
+    bases or a torso, for robots other than the PA10 pair, whose arms stand on bare pedestals)
+    in one configuration, and which bodies it is between."""
+    kinds = tuple(k for k in _KINDS if (k != "arm-object" or world_T_object is not None and
+                                        robot.object_size is not None)
+                  and (k != "arm-body" or not robot.is_pa10))
     c = collision_geometry(robot).clearance(q, world_T_object, kinds=kinds)
     return c.distance, f"{c.pair[0]} / {c.pair[1]}"
 

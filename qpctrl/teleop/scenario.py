@@ -511,12 +511,9 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
     hold = summary.get("hold")
     if not hold:
         return None
-    if not session.robot.is_pa10:
-        # qpctrl.selfmotion maps the PA10's named singular families and capsules only
-        return None
     import logging
 
-    from ..selfmotion import plot_self_motion, self_motion_map
+    from ..selfmotion import joint_names, plot_self_motion, self_motion_map
 
     try:
         k = int(np.searchsorted(L["t"], hold["t"]))
@@ -525,7 +522,9 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
         joint = str(task.config.redundant_joint).removeprefix("r_").removeprefix("l_")
         auto = summary.get("auto_redundant_joint", {}).get("choices", [])
         if joint == "auto":  # the joint chosen at the stop (the default before any)
-            joint = auto[0]["joint"] if auto else "S3"
+            joint = auto[0]["joint"] if auto else "default"
+        if joint == "default":
+            joint = joint_names(session.robot, arm)[int(session.master_station.j[arm])]
         smap = self_motion_map(session.robot, q, arm, joint=joint)
         goal = task.config.threshold + 0.02
         return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",

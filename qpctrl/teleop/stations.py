@@ -889,31 +889,32 @@ class MasterStation:
 
         Returns the joints (index 0..6 per arm) sent to the slave.
         """
-        from ..robot import JOINTS
-        from ..selfmotion import auto_redundant_joint
+        from ..selfmotion import auto_redundant_joint, joint_names
 
         q = self.q_virtual
         w = self.robot.manipulability(q)
         arm = int(np.argmin(w))
+        names = joint_names(self.robot, arm)
+        candidates = AUTO_CANDIDATES if self.robot.is_pa10 else None  # None: every usable joint
         goal = self.cfg.threshold + SUGGEST_MARGIN
         joints = list(self._default_joints)
         entry: dict[str, Any] = {"t": self.t, "arm": arm + 1, "w": float(w[arm]), "w_goal": goal}
         try:
-            choice = auto_redundant_joint(self.robot, q, arm, goal, candidates=AUTO_CANDIDATES,
+            choice = auto_redundant_joint(self.robot, q, arm, goal, candidates=candidates,
                                           world_T_object=self._object_pose(q))
         except Exception as err:  # noqa: BLE001 - no map: keep the joints, say why
-            entry.update(joint=JOINTS[self.j[arm]], reason=f"no self-motion map ({err}); kept")
+            entry.update(joint=names[self.j[arm]], reason=f"no self-motion map ({err}); kept")
             joints[arm] = self.j[arm]
         else:
-            joints[arm] = JOINTS.index(choice.joint)
+            joints[arm] = names.index(choice.joint)
             entry.update(joint=choice.joint, reason=choice.reason, best_w=choice.best_w,
                          reaches_goal=choice.reaches_goal, travel=choice.travel)
         try:
             for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
                 names = ctrl.set_redundant_joint(tuple(joints))
         except InvalidInput as err:  # a joint this robot's controller refuses: keep the old ones
-            entry.update(joint=JOINTS[self.j[arm]], reason=f"{entry['reason']} (not usable: {err}); "
-                         f"kept {JOINTS[self.j[arm]]}")
+            entry.update(joint=names[self.j[arm]], reason=f"{entry['reason']} (not usable: {err}); "
+                         f"kept {names[self.j[arm]]}")
             for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
                 names = ctrl.set_redundant_joint(tuple(self.j))
         self.j = self.ctrl_virtual.joint_index

@@ -35,8 +35,8 @@ import pinocchio as pin
 
 from .._validate import positive_float
 from ..errors import InvalidInput
-from ..robot import JOINTS, PREFIXES
-from ..selfmotion import SelfMotionMap
+from ..robot import PREFIXES
+from ..selfmotion import SelfMotionMap, joint_names
 from ._geometry import rgb_int, text_png, textured_plane
 from .scene import GHOST_COLOR, HUD, ROOT, Scene
 
@@ -266,8 +266,8 @@ class Dial:
                            f"(now {math.degrees(smap.angle[smap.index]):+.0f}): w {smap.w[best]:.3f}")
             else:
                 top = float(smap.w[smap.reachable].max())
-                message = (f"no target: best reachable w {top:.3f} < {goal:g}; "
-                           f"nearest family {smap.family.name}")
+                message = f"no target: best reachable w {top:.3f} < {goal:g}" + (
+                    f"; nearest family {smap.family.name}" if smap.family is not None else "")
         geo.message = message
         png = text_png([(f"arm {smap.arm + 1} {smap.joint} dial: w along the self-motion", 44),
                         ("ring: red, amber at the threshold, green", 32),
@@ -286,8 +286,9 @@ class Dial:
 
     def hide(self, arm: int | None = None, joint: str | None = None) -> None:
         """Hide the dial of one arm and joint, or every dial shown."""
-        if joint is not None and joint not in JOINTS:
-            raise InvalidInput(f"unknown joint {joint!r}; accepted values: {', '.join(JOINTS)}")
+        names = joint_names(self.scene.robot, 0 if arm is None else arm)
+        if joint is not None and joint not in names:
+            raise InvalidInput(f"unknown joint {joint!r}; accepted values: {', '.join(names)}")
         sink = self.scene._sink
         self.scene.flush()
         for key in list(self._shown):
@@ -331,8 +332,7 @@ class PreviewDial:
 
     def update(self, station) -> DialGeometry | None:  # noqa: ANN001 - a master station or session
         """Show, redraw or hide the dial for this tick; the geometry drawn, if any."""
-        from ..robot import JOINTS as _JOINTS
-        from ..selfmotion import self_motion_map
+        from ..selfmotion import joint_names, self_motion_map
 
         station = getattr(station, "master_station", station)  # a session holds its station
         phase = getattr(station.phase, "name", str(station.phase))
@@ -347,7 +347,7 @@ class PreviewDial:
             return self.geometry
         robot = self.dial.scene.robot
         arm = int(np.argmin(robot.manipulability(q)))
-        joint = _JOINTS[station.ctrl_ghost.joint_index[arm]]
+        joint = joint_names(robot, arm)[station.ctrl_ghost.joint_index[arm]]
         try:
             smap = self_motion_map(robot, q, arm, joint=joint)
         except Exception:  # noqa: BLE001 - a map that cannot be traced leaves the dial as it was
