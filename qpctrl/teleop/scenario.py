@@ -562,6 +562,9 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
     """The summary as a table for the terminal."""
     rows = [("phases", " -> ".join(f"{p['phase']} {p['start']:.1f}s" for p in s["phases"]))]
     joint = str(s.get("redundant_joint", "S3")).removeprefix("r_").removeprefix("l_")
+    chosen = s.get("auto_redundant_joint", {}).get("choices", [])
+    if joint == "auto" and chosen:  # the joint the last stop chose
+        joint = str(chosen[-1]["joint"])
     if "hold" in s:
         rows.append(("HOLD entered", f"t = {s['hold']['t']:.2f} s, w = "
                      f"{s['hold']['w_virtual'][0]:.4f} / {s['hold']['w_virtual'][1]:.4f} "
