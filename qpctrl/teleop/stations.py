@@ -273,6 +273,12 @@ class SlaveStation:
         self._prev_kind = CommandKind.GRASP
         self._default_modes = tuple(getattr(config, "relative_mode", ("force",) * 6))
         self._modes = self._default_modes
+        # While the arms are stopped (HOLD commands, the object released): only the squeeze
+        # along x_a stays force-controlled; the other five axes hold the hands' relative pose as
+        # it is, so the force loop does not move the hands to settle the shear and moments the
+        # carry left (about 0.1 mm in the first second otherwise); they are settled again by force
+        # when the arms next move.
+        self.hold_by_position = True
         # After a SAFE_HOLD the slave follows the master again only from the master's first phase
         # change after its own SAFE_HOLD (when it has set its twin to the slave's configuration):
         # 1 = waiting for the master's SAFE_HOLD notice, 2 = for the phase after it, 0 = following.
@@ -415,8 +421,15 @@ class SlaveStation:
         self.ctrl.set_internal_force(h_des)
         modes = self._default_modes if cmd.position_mask == 255 else \
             tuple("position" if cmd.position_mask >> i & 1 else "force" for i in range(6))
+        if self.hold_by_position and cmd.kind is CommandKind.HOLD and released and \
+                cmd.position_mask == 255:
+            modes = (modes[0],) + ("position",) * 5
         if modes != self._modes:
+            held = any(m == "position" and o == "force" for m, o in zip(modes, self._modes,
+                                                                         strict=True))
             self.ctrl.set_relative_mode(modes)
+            if held:  # hold the relative pose where the hands are now, not at an old reference
+                self.ctrl.reset(keep_warm_start=True)
             self._modes = modes
         # the controller's own kinematics pass at q, read here and reused by its tick
         kin = self.ctrl.state_at(q)
