@@ -277,3 +277,15 @@ def test_slave_held_figures_belong_to_the_master_phase_one_delay_earlier() -> No
     assert held["HOLD"]["flange_mm"] == pytest.approx(0.0)
     assert held["PREVIEW"]["flange_mm"] == pytest.approx(0.02)
     assert held["after_settle"]["start"] == pytest.approx(2.3)  # 1 s after the first HOLD command
+
+
+def test_the_stopped_slave_holds_all_but_the_squeeze_by_position(short_run) -> None:
+    """While the slave executes HOLD commands with the object released, the five relative axes
+    besides the squeeze are held by position (bits 1..5 of the logged ``position_axes``); while
+    it carries or follows a path, every axis is force-controlled as the task says."""
+    session, L = short_run
+    t, cmd, axes = L["t"], np.asarray(L["command_slave"]).astype(str), L["position_axes"]
+    after = t > session.cfg.grasp_duration
+    assert np.all(axes[after & (cmd == "HOLD")] == 0b111110)
+    moving = after & np.isin(cmd, ["COOPERATIVE", "FOLLOW"])
+    assert moving.sum() > 100 and np.all(axes[moving] == 0)

@@ -25,7 +25,7 @@ from .safety import SafetyLimits
 from .stations import STATUS_NAMES, MasterStation, SensorLimits, SlaveStation, Transition
 
 SLAVE_COLUMNS = ("q_slave", "qdot_slave", "w_slave", "flange_slave", "h_r", "h_r_true", "h_r_des",
-                 "object_slave", "safe_hold", "tick_time", "h_a")
+                 "object_slave", "safe_hold", "tick_time", "h_a", "position_axes")
 
 __all__ = ["TeleopConfig", "TeleopSession", "Transition"]
 

@@ -294,7 +294,7 @@ class SlaveStation:
         self.log: dict[str, list[Any]] = {k: [] for k in (
             "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
             "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
-            "qdot_cmd", "h_a")}
+            "qdot_cmd", "h_a", "position_axes")}
 
     # -- safety state ---------------------------------------------------------------------------
 
@@ -523,6 +523,8 @@ class SlaveStation:
         L["qdot_cmd"].append(np.array(qdot, dtype=float))
         L["h_a"].append(h_a)
         L["master_age"].append(math.nan if self.link.last_valid is None else t - self.link.last_valid)
+        # which relative axes (bit i: Sigma_a axis i) were held by position, not by force
+        L["position_axes"].append(sum(1 << i for i, m in enumerate(self._modes) if m == "position"))
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
                            safe_hold=self.hold, status=status, done_id=self.done_id,
