@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from ._validate import as_finite_array, check_choice
+from ._validate import as_finite_array
 from .cooperative import Grasp, nominal_grasp
 from .errors import InvalidInput
 from .params import RELATIVE_MODES, ControllerParams
@@ -282,49 +282,7 @@ def _joint_indices(redundant_joint: object, robot: DualArm) -> tuple[int, int]:
         if len(joints) != 2:
             raise InvalidInput("redundant_joint must be one joint name or one per arm "
                                f"(a pair), got {redundant_joint!r}")
-    return _joint_index(joints[0], 0, robot), _joint_index(joints[1], 1, robot)
-
-
-def _joint_index(name: object, arm: int, robot: DualArm) -> int:
-    """The index (0..6) within arm ``arm`` of a redundant joint given by name, index or ``"auto"``.
-
-    A name is the robot's own joint name (``r_S3``, ``right_e0``, ``l_panda_joint3``) or the
-    same without the arm's prefix (``S3``, ``e0``, ``panda_joint3``). ``"auto"`` is the joint with
-    the largest median share ``|n_j| / |n|`` of the self-motion over random configurations
-    (:meth:`DualArm.self_motion_shares`). ``"default"`` is the robot spec's default. A joint that
-    never takes part in the self-motion (median share below 1e-6, like the PA10's E1) is refused.
-    """
-    if name == "default":
-        name = robot.default_redundant_joint[arm]
-    prefix = robot.arm_prefixes[arm]
-    names = robot.arm_joints[arm]
-    shares = robot.self_motion_shares()[arm]
-    short_names = tuple(n[len(prefix):] for n in names)
-    usable = tuple(s for s, sh in zip(short_names, shares, strict=True) if sh >= 1e-6)
-    accepted = (f"accepted values: {', '.join(usable)} (optionally with the arm prefix "
-                f"{prefix!r}), a joint index 0..6 of one with a part in the self-motion, or \"auto\"")
-    if isinstance(name, int | np.integer) and not isinstance(name, bool | np.bool_):
-        if not 0 <= int(name) < len(names):
-            raise InvalidInput(f"redundant_joint of arm {arm + 1}: index {name} is out of range; "
-                               f"{accepted}")
-        j = int(name)
-    elif not isinstance(name, str):
-        raise InvalidInput(f"redundant_joint of arm {arm + 1} must be a joint name or index, got "
-                           f"{name!r}; {accepted}")
-    elif name == "auto":
-        return int(np.argmax(shares))
-    else:
-        short = name[len(prefix):] if name.startswith(prefix) and name in names else name
-        if short not in short_names:
-            check_choice(short, usable + ("auto",), f"redundant_joint of arm {arm + 1}")
-        j = short_names.index(short)
-    if shares[j] < 1e-6:
-        who = "the PA10's" if robot.is_pa10 else f"{robot.name}'s"
-        raise InvalidInput(
-            f"redundant_joint {names[j]} is not allowed: {short_names[j]} never takes part in {who} "
-            f"self-motion (its null-vector component is 0 in every sampled configuration), so it "
-            f"cannot move through the null space; {accepted}")
-    return j
+    return robot.redundant_joint_index(joints[0], 0), robot.redundant_joint_index(joints[1], 1)
 
 
 def _command_limits(robot: DualArm, tips: np.ndarray) -> tuple[float, float, np.ndarray]:

@@ -466,17 +466,21 @@ class DualArm:
         # (2, 4, 4) each arm's own constant offsets (the tools may differ)
         self._hand_T_flange = np.stack([h["flange"] for h in hand_T])
         self._hand_T_ft = np.stack([h["ft_frame"] for h in hand_T])
-        self._state = self.new_state()
-        self._pin_q = pin_q_writer(self._arm_cols)
-        # Live views into Pinocchio's data (no per-call wrappers or copies): the spatial Jacobian
-        # of each arm in our order (2, 6, 7) and both hands' [R | p] (2, 3, 4).
-        self._J_arms = arm_jacobian_view(self._data.J, self._arm_cols)
-        self._hand_Rp = frame_pose_view(self._data, self._hand_ids)
+        self._bind_scratch()
         # W(p_hand) of both arms, flattened, is linear in world_T_hand (its [3, 3] entries give
         # the identity part): W.ravel() = _W_of_T @ world_T_hand.ravel().
+        self._W_of_T = _point_transform_map()
+
+    def _bind_scratch(self) -> None:
+        """The per-instance scratch around ``self._data``: the state, the q writer, the live
+        views into Pinocchio's data (no per-call wrappers or copies: the spatial Jacobian of each
+        arm in our order (2, 6, 7) and both hands' [R | p] (2, 3, 4)) and W's buffer."""
+        self._state = self.new_state()
+        self._pin_q = pin_q_writer(self._arm_cols)
+        self._J_arms = arm_jacobian_view(self._data.J, self._arm_cols)
+        self._hand_Rp = frame_pose_view(self._data, self._hand_ids)
         self._W = np.empty((2, 6, 6))
         self._W_flat = self._W.reshape(72)
-        self._W_of_T = _point_transform_map()
 
     def copy(self) -> DualArm:
         """An independent copy for another thread: the same (immutable) model and limits, its own
@@ -487,12 +491,7 @@ class DualArm:
         """
         new = _copy.copy(self)
         new._data = self._model.createData()
-        new._state = new.new_state()
-        new._pin_q = pin_q_writer(self._arm_cols)
-        new._J_arms = arm_jacobian_view(new._data.J, self._arm_cols)
-        new._hand_Rp = frame_pose_view(new._data, self._hand_ids)
-        new._W = np.empty((2, 6, 6))
-        new._W_flat = new._W.reshape(72)
+        new._bind_scratch()
         return new
 
     def new_state(self) -> KinematicState:
@@ -672,6 +671,53 @@ class DualArm:
                                       dw_dredundant=slope / nj if nj > 1e-12 else 0.0,
                                       raises_w=slope > 0.0))
         return out[0], out[1]
+
+    def short_joint_names(self, arm: int) -> tuple[str, ...]:
+        """Arm ``arm``'s 7 joint names without the arm's prefix (the PA10's ``S1`` .. ``W2``, a
+        Panda's ``panda_joint1`` .., the Baxter's ``s0`` ..)."""
+        prefix = self.arm_prefixes[arm]
+        return tuple(n[len(prefix):] for n in self.arm_joints[arm])
+
+    def redundant_joint_index(self, name: object, arm: int) -> int:
+        """The index (0..6) within arm ``arm`` of a redundant joint given by name, index or ``"auto"``.
+
+        A name is the robot's own joint name (``r_S3``, ``right_e0``, ``l_panda_joint3``) or the
+        same without the arm's prefix (``S3``, ``e0``, ``panda_joint3``). ``"auto"`` is the joint with
+        the largest median share ``|n_j| / |n|`` of the self-motion over random configurations
+        (:meth:`self_motion_shares`). ``"default"`` is the robot spec's default. A joint that
+        never takes part in the self-motion (median share below 1e-6, like the PA10's E1) is refused.
+        """
+        if name == "default":
+            name = self.default_redundant_joint[arm]
+        prefix = self.arm_prefixes[arm]
+        names = self.arm_joints[arm]
+        shares = self.self_motion_shares()[arm]
+        short_names = self.short_joint_names(arm)
+        usable = tuple(s for s, sh in zip(short_names, shares, strict=True) if sh >= 1e-6)
+        accepted = (f"accepted values: {', '.join(usable)} (optionally with the arm prefix "
+                    f"{prefix!r}), a joint index 0..6 of one with a part in the self-motion, or \"auto\"")
+        if isinstance(name, int | np.integer) and not isinstance(name, bool | np.bool_):
+            if not 0 <= int(name) < len(names):
+                raise InvalidInput(f"redundant_joint of arm {arm + 1}: index {name} is out of range; "
+                                   f"{accepted}")
+            j = int(name)
+        elif not isinstance(name, str):
+            raise InvalidInput(f"redundant_joint of arm {arm + 1} must be a joint name or index, got "
+                               f"{name!r}; {accepted}")
+        elif name == "auto":
+            return int(np.argmax(shares))
+        else:
+            short = name[len(prefix):] if name.startswith(prefix) and name in names else name
+            if short not in short_names:
+                check_choice(short, usable + ("auto",), f"redundant_joint of arm {arm + 1}")
+            j = short_names.index(short)
+        if shares[j] < 1e-6:
+            who = "the PA10's" if self.is_pa10 else f"{self.name}'s"
+            raise InvalidInput(
+                f"redundant_joint {names[j]} is not allowed: {short_names[j]} never takes part in {who} "
+                f"self-motion (its null-vector component is 0 in every sampled configuration), so it "
+                f"cannot move through the null space; {accepted}")
+        return j
 
     def arm_slice(self, arm: int) -> slice:
         """Slice of ``q`` holding arm ``arm`` (0 or 1)."""

@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     from .teleop.safety import SafetyLimits
 
 __all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target",
-           "auto_redundant_joint", "plot_self_motion", "joint_names", "candidate_joints",
+           "auto_redundant_joint", "plot_self_motion", "candidate_joints",
            "REDUNDANT_CANDIDATES", "METHODS"]
 
 _log = logging.getLogger("qpctrl")
@@ -526,25 +526,14 @@ def _check_joint(joint: object) -> str:
     return check_choice(joint, REDUNDANT_CANDIDATES, "joint")
 
 
-def joint_names(robot: DualArm, arm: int) -> tuple[str, ...]:
-    """Arm ``arm``'s 7 joints by the names the map uses: the PA10's S1..W2, or another robot's
-    own joint names without the arm's prefix (``panda_joint3``, ``e0``)."""
-    if robot.is_pa10:
-        return JOINTS
-    prefix = robot.arm_prefixes[arm]
-    return tuple(n.removeprefix(prefix) for n in robot.arm_joints[arm])
-
-
 def _joint_of(robot: DualArm, arm: int, joint: object) -> int:
     """The index (0..6) of the map's redundant joint ``joint`` in arm ``arm``."""
     if robot.is_pa10:
         return JOINTS.index(_check_joint(joint))
-    from .controller import _joint_index  # the controller's resolver: names, prefixes, indices
-
     if joint in ("auto", "default"):
         raise InvalidInput(f"joint must name one joint of arm {arm + 1}, got {joint!r}; accepted "
                            f"values: {', '.join(candidate_joints(robot, arm))}")
-    return _joint_index(joint, arm, robot)
+    return robot.redundant_joint_index(joint, arm)
 
 
 def candidate_joints(robot: DualArm, arm: int) -> tuple[str, ...]:
@@ -552,7 +541,7 @@ def candidate_joints(robot: DualArm, arm: int) -> tuple[str, ...]:
     if robot.is_pa10:
         return REDUNDANT_CANDIDATES
     shares = robot.self_motion_shares()[arm]
-    return tuple(n for n, sh in zip(joint_names(robot, arm), shares, strict=True) if sh >= 1e-6)
+    return tuple(n for n, sh in zip(robot.short_joint_names(arm), shares, strict=True) if sh >= 1e-6)
 
 
 def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
@@ -798,7 +787,7 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
         qs, w, clearance, margin, blocked = allq[sel], allw[sel], allc[sel], allm[sel], allb[sel]
         index = i0 - start
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
-    return SelfMotionMap(arm=a, joint=joint_names(robot, a)[j], angle=qs[:, j].copy(), q=qs, w=w,
+    return SelfMotionMap(arm=a, joint=robot.short_joint_names(a)[j], angle=qs[:, j].copy(), q=qs, w=w,
                          limit_margin=margin, clearance=clearance,
                          reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
                          q_full=qv.copy(), family=family, limits=lim, method="closed_form")
@@ -830,7 +819,7 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
     margin = _limit_margins(qs, lower, upper)
     blocked = (margin < lim.joint_margin) | (clearance < lim.clearance)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
-    return SelfMotionMap(arm=a, joint=joint_names(robot, a)[j], angle=qs[:, j].copy(), q=qs, w=w,
+    return SelfMotionMap(arm=a, joint=robot.short_joint_names(a)[j], angle=qs[:, j].copy(), q=qs, w=w,
                          limit_margin=margin, clearance=clearance,
                          reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
                          q_full=qv.copy(), family=family, limits=lim, method="continuation")
@@ -931,7 +920,7 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
     Args:
         robot, q, arm: as for :func:`self_motion_map`.
         w_goal: the manipulability wanted [m, rad].
-        candidates: joints to consider (names as :func:`joint_names`; E1 is refused); default
+        candidates: joints to consider (names as :meth:`DualArm.short_joint_names`; E1 is refused); default
             every joint that takes part in the self-motion (:func:`candidate_joints`).
         step, kwargs: passed to :func:`self_motion_map`.
         prefer: the joint kept on a tie (see above); default the robot's default redundant
@@ -942,7 +931,7 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
     """
     goal = positive_float(w_goal, "w_goal")
     a = _check_arm(arm)
-    short = joint_names(robot, a)
+    short = robot.short_joint_names(a)
     if candidates is None:
         candidates = candidate_joints(robot, a)
     if not candidates:
@@ -950,9 +939,7 @@ def auto_redundant_joint(robot: DualArm, q: object, arm: int, w_goal: float,
                            f"{', '.join(candidate_joints(robot, a))}")
     names = [short[_joint_of(robot, a, c)] for c in candidates]
     if prefer is None:
-        from .controller import _joint_index
-
-        prefer = short[_joint_index("default", a, robot)]
+        prefer = short[robot.redundant_joint_index("default", a)]
     base = self_motion_map(robot, q, arm, names[0], step, **kwargs)
     best_w: dict[str, float] = {}
     reach: dict[str, bool] = {}

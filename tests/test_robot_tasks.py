@@ -79,10 +79,10 @@ def test_self_motion_map_and_auto_joint_by_the_robots_own_joint_names(robot: str
     joint, has no PA10 family; the auto choice considers every joint with a part in the
     self-motion and reaches the goal at the nominal grasp (w is at its maximum there)."""
     import qpctrl
-    from qpctrl.selfmotion import auto_redundant_joint, candidate_joints, joint_names, self_motion_map
+    from qpctrl.selfmotion import auto_redundant_joint, candidate_joints, self_motion_map
 
     r = qpctrl.load_robot(robot)
-    names = joint_names(r, 1)
+    names = r.short_joint_names(1)
     j = 2  # the third joint: the shipped files' redundant joint (panda_joint3, e0)
     m = self_motion_map(r, r.nominal_q, 1, joint=names[j])
     assert m.method == "continuation" and m.family is None and m.joint == names[j]

@@ -193,11 +193,9 @@ def experiment_log_from(M: dict[str, np.ndarray], robot: DualArm, task: Task,
     log["dt"] = np.array(task.control.dt)
     log["delay"] = np.array(task.delay)
     log["grasp_duration"] = np.array(task.grasp_duration)
-    # the controller's own reading of the name (the robot's short names, "auto", an index)
-    from ..controller import _joint_index
-
-    log["redundant_index"] = np.array([_joint_index(task.control.redundant_joint, 0, robot),
-                                       7 + _joint_index(task.control.redundant_joint, 1, robot)])
+    # the robot's reading of the name (its short names, "auto", an index), as the controller's
+    log["redundant_index"] = np.array([robot.redundant_joint_index(task.control.redundant_joint, 0),
+                                       7 + robot.redundant_joint_index(task.control.redundant_joint, 1)])
     return log
 
 

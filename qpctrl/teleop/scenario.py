@@ -174,9 +174,9 @@ def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
 #: The slave's hold (issue 14): while it executes HOLD commands its flanges stay within these [mm],
 #: [mrad] over a phase, from its first held tick.
 HELD_LIMITS_MM_MRAD = (0.05, 0.05)
-#: Settling after the stop: the force loop removes the internal-wrench errors the carry and its
-#: stop left, so the flanges still move this long after the slave's first HOLD command [s]; the
-#: held figures are also reported from then on (``after_settle``).
+#: Settling after the stop: the flanges still move this long after the slave's first HOLD command
+#: (the servos catching up with the carry, docs/theory.md section 9) [s]; the held figures are
+#: also reported from then on (``after_settle``).
 HOLD_SETTLE = 1.0
 
 
@@ -189,9 +189,8 @@ def _slave_held(L: dict[str, np.ndarray], delay: float, dt: float, t0: float,
     that belong to master phase P are those ``delay`` later; only ticks after
     ``t0`` [s] (the grasp) on which the slave executes a HOLD command count. Each phase's drift is
     measured from its own first such tick, [mm] and [mrad]. With ``robot`` the flange poses are
-    recomputed from the logged joint angles ``q_slave`` (the summary does: a master station's
-    logged ``flange_slave`` rows are computed while its rehearsal check may run in a worker thread
-    on the same model, and one such row was seen off by 1.3 mm); without, ``flange_slave`` is used.
+    recomputed from the logged joint angles ``q_slave`` with the model (the summary does: an
+    independent check of the logged ``flange_slave`` rows); without, ``flange_slave`` is used.
     """
     if "command_slave" not in L or not len(L["t"]):
         return {}
@@ -262,9 +261,8 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "redundant_joint": robot.joint_names[7 * arm + gen.redundant_joint],
             "redundant_share": gen.redundant_share, "dw_dredundant": gen.dw_dredundant,
             "raises_w_forwards": gen.raises_w}
-    choices = getattr(session.master_station, "joint_choices", []) if hasattr(
-        session, "master_station") else []
     if cfg.redundant_joint == "auto":  # which joint each stop chose, and why (w per candidate)
+        choices = getattr(getattr(session, "master_station", None), "joint_choices", [])
         out["auto_redundant_joint"] = {"choices": [
             {k: _rounded(v) for k, v in e.items()} for e in choices]}
 
@@ -354,9 +352,10 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "joint_limits_ok": out["joint_limits_ok"],
         }
     out["passed"] = all(checks.values())
-    out["checks"] = [{"name": k, "passed": bool(v), **({"value": _check_values(k, out)}
-                                                       if _check_values(k, out) else {})}
-                     for k, v in checks.items()]
+    out["checks"] = []
+    for name, ok in checks.items():
+        value = _check_values(name, out)
+        out["checks"].append({"name": name, "passed": bool(ok), **({"value": value} if value else {})})
     out = {"result": "PASSED" if out["passed"] else "FAILED", **out}
     return out
 
@@ -513,7 +512,7 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
         return None
     import logging
 
-    from ..selfmotion import joint_names, plot_self_motion, self_motion_map
+    from ..selfmotion import plot_self_motion, self_motion_map
 
     try:
         k = int(np.searchsorted(L["t"], hold["t"]))
@@ -524,7 +523,7 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
         if joint == "auto":  # the joint chosen at the stop (the default before any)
             joint = auto[0]["joint"] if auto else "default"
         if joint == "default":
-            joint = joint_names(session.robot, arm)[int(session.master_station.j[arm])]
+            joint = session.robot.short_joint_names(arm)[int(session.master_station.j[arm])]
         smap = self_motion_map(session.robot, q, arm, joint=joint)
         goal = task.config.threshold + 0.02
         return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",

@@ -904,32 +904,31 @@ class MasterStation:
 
         Returns the joints (index 0..6 per arm) sent to the slave.
         """
-        from ..selfmotion import auto_redundant_joint, joint_names
+        from ..selfmotion import auto_redundant_joint
 
         q = self.q_virtual
         w = self.robot.manipulability(q)
         arm = int(np.argmin(w))
-        names = joint_names(self.robot, arm)
-        candidates = AUTO_CANDIDATES if self.robot.is_pa10 else None  # None: every usable joint
+        short = self.robot.short_joint_names(arm)
         goal = self.cfg.threshold + SUGGEST_MARGIN
         joints = list(self._default_joints)
         entry: dict[str, Any] = {"t": self.t, "arm": arm + 1, "w": float(w[arm]), "w_goal": goal}
         try:
-            choice = auto_redundant_joint(self.robot, q, arm, goal, candidates=candidates,
+            choice = auto_redundant_joint(self.robot, q, arm, goal, candidates=AUTO_CANDIDATES,
                                           world_T_object=self._object_pose(q))
         except Exception as err:  # noqa: BLE001 - no map: keep the joints, say why
-            entry.update(joint=names[self.j[arm]], reason=f"no self-motion map ({err}); kept")
+            entry.update(joint=short[self.j[arm]], reason=f"no self-motion map ({err}); kept")
             joints[arm] = self.j[arm]
         else:
-            joints[arm] = names.index(choice.joint)
+            joints[arm] = short.index(choice.joint)
             entry.update(joint=choice.joint, reason=choice.reason, best_w=choice.best_w,
                          reaches_goal=choice.reaches_goal, travel=choice.travel)
         try:
             for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
                 names = ctrl.set_redundant_joint(tuple(joints))
         except InvalidInput as err:  # a joint this robot's controller refuses: keep the old ones
-            entry.update(joint=names[self.j[arm]], reason=f"{entry['reason']} (not usable: {err}); "
-                         f"kept {names[self.j[arm]]}")
+            entry.update(joint=short[self.j[arm]], reason=f"{entry['reason']} (not usable: {err}); "
+                         f"kept {short[self.j[arm]]}")
             for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
                 names = ctrl.set_redundant_joint(tuple(self.j))
         self.j = self.ctrl_virtual.joint_index
@@ -1059,8 +1058,9 @@ STOP_TIME = 0.2
 # above the threshold a suggestion aims at [m, rad]
 SUGGEST_RATE = 0.3
 SUGGEST_MARGIN = 0.02
-# the joints redundant_joint = "auto" chooses among (E1 never moves in a PA10 self-motion)
-AUTO_CANDIDATES = ("S1", "S2", "S3", "E2", "W1", "W2")
+# the joints redundant_joint = "auto" chooses among; None: every joint with a part in the arm's
+# self-motion (qpctrl.selfmotion.candidate_joints: the PA10's all but E1)
+AUTO_CANDIDATES: tuple[str, ...] | None = None
 
 
 def _resample(path: np.ndarray, joint: int, step: float) -> list[np.ndarray]:

@@ -36,7 +36,7 @@ import pinocchio as pin
 from .._validate import positive_float
 from ..errors import InvalidInput
 from ..robot import PREFIXES
-from ..selfmotion import SelfMotionMap, joint_names
+from ..selfmotion import SelfMotionMap
 from ._geometry import rgb_int, text_png, textured_plane
 from .scene import GHOST_COLOR, HUD, ROOT, Scene
 
@@ -286,7 +286,7 @@ class Dial:
 
     def hide(self, arm: int | None = None, joint: str | None = None) -> None:
         """Hide the dial of one arm and joint, or every dial shown."""
-        names = joint_names(self.scene.robot, 0 if arm is None else arm)
+        names = self.scene.robot.short_joint_names(0 if arm is None else arm)
         if joint is not None and joint not in names:
             raise InvalidInput(f"unknown joint {joint!r}; accepted values: {', '.join(names)}")
         sink = self.scene._sink
@@ -332,7 +332,7 @@ class PreviewDial:
 
     def update(self, station) -> DialGeometry | None:  # noqa: ANN001 - a master station or session
         """Show, redraw or hide the dial for this tick; the geometry drawn, if any."""
-        from ..selfmotion import joint_names, self_motion_map
+        from ..selfmotion import self_motion_map
 
         station = getattr(station, "master_station", station)  # a session holds its station
         phase = getattr(station.phase, "name", str(station.phase))
@@ -347,7 +347,7 @@ class PreviewDial:
             return self.geometry
         robot = self.dial.scene.robot
         arm = int(np.argmin(robot.manipulability(q)))
-        joint = joint_names(robot, arm)[station.ctrl_ghost.joint_index[arm]]
+        joint = robot.short_joint_names(arm)[station.ctrl_ghost.joint_index[arm]]
         try:
             smap = self_motion_map(robot, q, arm, joint=joint)
         except Exception:  # noqa: BLE001 - a map that cannot be traced leaves the dial as it was
