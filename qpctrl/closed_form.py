@@ -17,6 +17,11 @@ garbage; the robust form solves the square system ``[J; e_j^T] qdot = [J qdot_co
 there. Both blow up as 1/n_j when the redundant joint takes no part in the self-motion.
 
 Dual arm (eq. 10-11): ``qdot = J_c^+ [S1 v_a; v_r] + S2 [qdot_r1; qdot_r2]``.
+
+Arms of n > 7 joints have an (n - 6)-dimensional null space, and the law needs a choice inside
+it: the robust form's system ``[J; e_j^T]`` (7 x n) is then solved for its least-norm answer,
+which is the tick's (its last level is ``min ||qdot||^2``); the literal eq. 8 with xi = grad w
+is one other answer of the same rows (it moves along ``(I - J^+ J) grad w`` only).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ __all__ = ["xi_eq2", "k_eq7", "redundancy_rates_literal", "redundancy_rates_robu
 
 
 def null_projector(J: np.ndarray) -> np.ndarray:
-    """``I - J^+ J`` (7, 7) with ``np.linalg.pinv``."""
+    """``I - J^+ J`` (n, n) with ``np.linalg.pinv``."""
     return np.eye(J.shape[1]) - np.linalg.pinv(J) @ J
 
 
@@ -84,32 +89,36 @@ def redundancy_rates_literal(J: np.ndarray, qdot_coop: np.ndarray, cmd: float, j
 
 def redundancy_rates_robust(J: np.ndarray, qdot_coop: np.ndarray, cmd: float,
                             j: int) -> np.ndarray:
-    """Robust form: solve ``[J; e_j^T] qdot = [J qdot_coop; cmd]`` (exact where n . xi = 0)."""
+    """Robust form: solve ``[J; e_j^T] qdot = [J qdot_coop; cmd]`` (exact where n . xi = 0);
+    for more than 7 joints its least-norm solution."""
     n = J.shape[1]
     A = np.vstack([J, np.eye(n)[j]])
     b = np.concatenate([J @ qdot_coop, [cmd]])
-    return np.linalg.solve(A, b)
+    if n == 7:
+        return np.linalg.solve(A, b)
+    return A.T @ np.linalg.solve(A @ A.T, b)
 
 
 def dual_arm_law(J_tip: np.ndarray, v_a: np.ndarray, v_r: np.ndarray, S1: np.ndarray,
                  S2: np.ndarray, rates: np.ndarray, j: int = 2, robust: bool = False,
                  xi: np.ndarray | None = None) -> np.ndarray:
-    """Eq. 10-11 with ``qdot_coop = J_c^+ [S1 v_a; v_r]`` (pinv), (14,) [rad/s].
+    """Eq. 10-11 with ``qdot_coop = J_c^+ [S1 v_a; v_r]`` (pinv), (2n,) [rad/s].
 
     Args:
-        J_tip: (2, 6, 7) stick-tip Jacobians.
+        J_tip: (2, 6, n) stick-tip Jacobians.
         v_a, v_r: (6,) commanded absolute twist and relative twist.
-        S1: (6, 6) master selection; S2: (14, 14) null-space switch.
+        S1: (6, 6) master selection; S2: (2n, 2n) null-space switch.
         rates: (2,) redundant-joint rates of arms 1 and 2 [rad/s].
         j: redundant joint index within each arm (S3 = 2).
         robust: use :func:`redundancy_rates_robust` instead of the literal eq. 8.
-        xi: optional (2, 7) arbitrary vectors for eq. 1 (default eq. 2).
+        xi: optional (2, n) arbitrary vectors for eq. 1 (default eq. 2).
     """
     Jc = cooperative_jacobian(J_tip)
     coop = np.linalg.pinv(Jc) @ np.concatenate([S1 @ v_a, v_r])
-    null_terms = np.zeros(14)
+    na = J_tip.shape[2]
+    null_terms = np.zeros(2 * na)
     for a in range(2):
-        sl = slice(7 * a, 7 * a + 7)
+        sl = slice(na * a, na * a + na)
         if robust:
             full = redundancy_rates_robust(J_tip[a], coop[sl], float(rates[a]), j)
         else:
@@ -121,12 +130,23 @@ def dual_arm_law(J_tip: np.ndarray, v_a: np.ndarray, v_r: np.ndarray, S1: np.nda
 
 def fast_dual_arm_law(J_tip: np.ndarray, v_a: np.ndarray, v_r: np.ndarray, rates: np.ndarray,
                       j: int = 2, redundancy: bool = True) -> np.ndarray:
-    """The same law in lean numpy (one batched solve), (14,) [rad/s].
+    """The same law in lean numpy (one batched solve), (2n,) [rad/s].
 
     Cooperative mode (S1 = I, S2 = 0): ``qdot_i = J_ti^T (J_ti J_ti^T)^-1 v_i``. Redundancy mode
     (S1 = 0, S2 = I): the square systems ``[J_ti; e_j^T] qdot_i = [v_i; rate_i]``, with
-    ``v_1 = v_r/2``, ``v_2 = -v_r/2``.
+    ``v_1 = v_r/2``, ``v_2 = -v_r/2`` (for n > 7 joints their least-norm solutions).
     """
+    na = J_tip.shape[2]
+    if redundancy and na != 7:
+        v1, v2 = 0.5 * v_r, -0.5 * v_r
+        A = np.zeros((2, 7, na))
+        A[:, :6] = J_tip
+        A[:, 6, j] = 1.0
+        b = np.empty((2, 7))
+        b[0, :6], b[1, :6] = v1, v2
+        b[:, 6] = rates
+        y = np.linalg.solve(A @ A.transpose(0, 2, 1), b[..., None])
+        return (A.transpose(0, 2, 1) @ y)[..., 0].reshape(2 * na)
     if redundancy:
         v1, v2 = 0.5 * v_r, -0.5 * v_r
         A = np.empty((2, 7, 7))
@@ -140,4 +160,4 @@ def fast_dual_arm_law(J_tip: np.ndarray, v_a: np.ndarray, v_r: np.ndarray, rates
     v = np.stack([v_a + 0.5 * v_r, v_a - 0.5 * v_r])
     JJt = J_tip @ J_tip.transpose(0, 2, 1)
     y = np.linalg.solve(JJt, v[..., None])
-    return (J_tip.transpose(0, 2, 1) @ y)[..., 0].reshape(14)
+    return (J_tip.transpose(0, 2, 1) @ y)[..., 0].reshape(2 * na)

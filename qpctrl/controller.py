@@ -1,6 +1,7 @@
 """One control tick of either mode: ``Controller.step(q, Command, wrenches) -> Tick``.
 
-Each tick solves, strictly by priority (docs/theory.md section 7), over qdot (14,) [rad/s]:
+Each tick solves, strictly by priority (docs/theory.md section 7), over qdot (2n,) [rad/s] (n
+joints per arm: 14 for the PA10 pair):
 
     0  lb <= qdot <= ub                          velocity limits, position limits as velocity bounds
     1  J_c qdot = [S1 v + K_p e_a ; v_r]          12 cooperative rows (absolute, relative)
@@ -12,7 +13,9 @@ relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). A tick upda
 :class:`~qpctrl.qp.state.TickState`, lets the mode's tasks and limits write the problem
 (:func:`qpctrl.qp.build.build_problem`) and solves it (:mod:`qpctrl.qp.solving`: the direct solve,
 the two-stage degraded solve, the back-end, the fall-backs; ``Tick.solver.path`` says which
-answered). A level that cannot be met within the bounds is met in the least-squares sense, the
+answered). Arms of 7 joints (the paper's case) take the compiled direct solve almost every tick;
+arms of more joints (a null space of n - 6 dimensions per arm) take the same rows, bounds and
+levels to the QP back-end: the general path, exact to the back-end's tolerance and slower. A level that cannot be met within the bounds is met in the least-squares sense, the
 levels above it stay exact, and the tick is DEGRADED; only when nothing answers is it FAILED,
 with zero velocity. The returned velocity is always finite and within the bounds.
 """
@@ -43,7 +46,7 @@ from .qp.solvers import available_solvers, make_backend
 from .qp.solving import DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
-from .robot import DualArm, cofactor_null_vector
+from .robot import DualArm, cofactor_null_vector, null_space_shares
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
            "Tick", "Status", "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
@@ -74,7 +77,8 @@ class ModeSelection:
 
     Attributes:
         S1: (6, 6) routes the master twist to the object.
-        S2: (14, 14) switches the per-arm null-space (redundant-axis) level on (I) or off (0).
+        S2: (14, 14) switches the per-arm null-space (redundant-axis) level on (I) or off (0)
+            (the paper's, for 7-joint arms; the tick reads only whether it is on).
     """
 
     S1: np.ndarray
@@ -155,7 +159,7 @@ class Tick:
     """The result of one :meth:`Controller.step`.
 
     Attributes:
-        qdot: (14,) joint velocities [rad/s], always finite and within the tick's bounds.
+        qdot: (2n,) joint velocities [rad/s], always finite and within the tick's bounds.
         status: :class:`Status`.
         mode: the mode of the command.
         degraded_level: the highest-priority level not met (1 cooperative, 2 redundant rates),
@@ -216,23 +220,29 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
     ``J_tip`` may also be the relative rows ``[J_t1, -J_t2]`` (6, 14) of J_c (signs do not matter).
 
     ``n`` is the cofactor null vector ``c_k = (-1)^k det(J without column k)`` of each arm's
-    6 x 7 Jacobian (``|c| = w``), so the share is independent of the reference point.
+    6 x 7 Jacobian (``|c| = w``), so the share is independent of the reference point; for arms
+    of more joints the share is ``sqrt(N_jj)`` of the null-space projector (the same for 7).
 
     Args:
-        J_tip: (2, 6, 7) Jacobians of both arms.
-        joint_index: redundant joint index in each arm; joint_names: the 14 names.
+        J_tip: (2, 6, n) Jacobians of both arms.
+        joint_index: redundant joint index in each arm; joint_names: the 2n names.
     """
-    if J_tip.shape == (6, 14):
-        J_tip = np.stack([J_tip[:, :7], J_tip[:, 7:]])
-    c = np.stack([cofactor_null_vector(J_tip[a]) for a in range(2)])
-    norm = np.sqrt(np.einsum("ak,ak->a", c, c))
+    if J_tip.ndim == 2:
+        na = J_tip.shape[1] // 2
+        J_tip = np.stack([J_tip[:, :na], J_tip[:, na:]])
+    na = J_tip.shape[2]
     out = []
     for a in range(2):
-        share = np.abs(c[a]) / norm[a] if norm[a] > 0.0 else np.zeros(7)
+        if na == 7:
+            c = cofactor_null_vector(J_tip[a])
+            norm = math.sqrt(float(c @ c))
+            share = np.abs(c) / norm if norm > 0.0 else np.zeros(7)
+        else:
+            share = null_space_shares(J_tip[a])
         j = joint_index[a]
         if share[j] < threshold:
-            names = tuple(joint_names[7 * a + k] for k in range(7) if share[k] >= threshold)
-            out.append(RedundantAuthority(a, joint_names[7 * a + j], float(share[j]), names))
+            names = tuple(joint_names[na * a + k] for k in range(na) if share[k] >= threshold)
+            out.append(RedundantAuthority(a, joint_names[na * a + j], float(share[j]), names))
     return tuple(out)
 
 
@@ -294,10 +304,10 @@ def _command_limits(robot: DualArm, tips: np.ndarray) -> tuple[float, float, np.
     pin.forwardKinematics(model, data, pin.neutral(model))
     linear, angular = 0.0, 0.0
     for a in range(2):
-        vmax = robot.velocity_limit[7 * a:7 * a + 7]
-        ids = [model.getJointId(n) for n in robot.joint_names[7 * a:7 * a + 7]]
+        vmax = robot.velocity_limit[robot.arm_slice(a)]
+        ids = [model.getJointId(n) for n in robot.arm_joints[a]]
         points = [data.oMi[i].translation for i in ids] + [tips[a]]
-        lengths = [float(np.linalg.norm(points[k + 1] - points[k])) for k in range(7)]
+        lengths = [float(np.linalg.norm(points[k + 1] - points[k])) for k in range(len(ids))]
         reach = np.cumsum(lengths[::-1])[::-1]  # joint k to the tip along the chain, at most
         linear = max(linear, float(vmax @ reach))
         angular = max(angular, float(vmax.sum()))
@@ -359,8 +369,8 @@ class Controller:
             params = params.replace(dt=dt)
         self._params = params.replace(**settings) if settings else params
         self.joint_index = _joint_indices(redundant_joint, robot)
-        self.redundant_joints = tuple(robot.joint_names[7 * a + j]
-                                      for a, j in enumerate(self.joint_index))
+        self._nq = robot.nq
+        self.redundant_joints = tuple(robot.arm_joints[a][j] for a, j in enumerate(self.joint_index))
         self.qp_path = qp_path
         budget = self.solver_budget
         if isinstance(solver, str):
@@ -386,6 +396,9 @@ class Controller:
         # the tick's parts: one state, the tasks and limits of each mode, one problem per mode
         self._coop = CooperativeTask(self.grasp)
         self._rates_task = RedundantRateTask(self.joint_index)
+        if collision is not False and robot.arm_dof != 7:
+            raise InvalidInput(f"collision rows are built for arms of 7 joints; {robot.name!r} has "
+                               f"{robot.arm_dof} per arm: use collision=False")
         if collision is True:
             collision = CollisionAvoidance(self._params.dt, robot)
         elif collision is not False and not isinstance(collision, CollisionAvoidance):
@@ -402,7 +415,7 @@ class Controller:
         self._modes: dict[Mode, tuple] = {}
         for mode, sel in MODE_SELECTIONS.items():
             tasks = (self._coop, self._rates_task) if sel.redundancy_level else (self._coop,)
-            prob = problem_for(tasks)
+            prob = problem_for(tasks, robot.nq)
             S1 = np.ascontiguousarray(sel.S1, dtype=float)
             self._modes[mode] = (sel, tasks, prob, np.array(prob.level_ends, dtype=np.int64), S1)
         self._zero6 = np.zeros(6)
@@ -414,7 +427,7 @@ class Controller:
             robot, self._state.tips[:, :, 3].copy())
         self._vmax100 = vmax100
         self._max_rates = (float(vmax100[self.joint_index[0]]),
-                           float(vmax100[7 + self.joint_index[1]]))
+                           float(vmax100[robot.arm_dof + self.joint_index[1]]))
 
     def set_redundant_joint(self, redundant_joint: object) -> tuple[str, str]:
         """Change each arm's redundant joint at run time (e.g. chosen at a stop from the
@@ -425,14 +438,14 @@ class Controller:
         joints' full names.
         """
         self.joint_index = _joint_indices(redundant_joint, self.robot)
-        self.redundant_joints = tuple(self.robot.joint_names[7 * a + j]
+        self.redundant_joints = tuple(self.robot.arm_joints[a][j]
                                       for a, j in enumerate(self.joint_index))
         self._rates_task.joint_index = self.joint_index
         for sel, tasks, prob, _, _ in self._modes.values():
             if sel.redundancy_level:  # the selector rows are constant: written once per problem
                 self._rates_task.init_rows(prob, sum(t.size for t in tasks[:-1]))
         self._max_rates = (float(self._vmax100[self.joint_index[0]]),
-                           float(self._vmax100[7 + self.joint_index[1]]))
+                           float(self._vmax100[self.robot.arm_dof + self.joint_index[1]]))
         self._authority_args = (self.joint_index, self.robot.joint_names, self._authority)
         self._solver.reset()  # the warm starts were for the other rows
         return self.redundant_joints  # type: ignore[return-value]
@@ -456,7 +469,8 @@ class Controller:
         if not kernel.is_cached():
             log.info("qpctrl: compiling the tick kernels (first use after an install, ~15 s)")
         state = self._state
-        state.update(np.clip(np.zeros(14), self.robot.lower, self.robot.upper))
+        nq = self._nq
+        state.update(np.clip(np.zeros(nq), self.robot.lower, self.robot.upper))
         saved = self._coop.state.copy()
         sel, tasks, prob, ends, S1 = self._modes[Mode.REDUNDANCY]
         scratch = prob.copy()
@@ -464,11 +478,11 @@ class Controller:
             self._coop.set_command(S1, self._zero6, wrench)
             self._rates_task.set_rates((0.0, 0.0))
             build_problem(state, tasks, self._limits, scratch)
-        x, res = np.zeros(14), np.zeros(2)
+        x, res = np.zeros(nq), np.zeros(2)
         kernel.solve_direct(scratch.A, scratch.packed, ends, RANK_TOL, x, res)
-        kernel.solve_degraded(scratch.A, scratch.packed, ends, RANK_TOL, np.empty(14),
-                              np.zeros(14, dtype=np.int8), False, x, res)
-        kernel.finish(scratch.A, scratch.packed, ends, x, np.empty(14), res)
+        kernel.solve_degraded(scratch.A, scratch.packed, ends, RANK_TOL, np.empty(nq),
+                              np.zeros(nq, dtype=np.int8), False, x, res)
+        kernel.finish(scratch.A, scratch.packed, ends, x, np.empty(nq), res)
         self._coop.state[:] = saved
         elapsed = time.perf_counter() - t0
         if elapsed > 1.0:  # compiled, not loaded from the cache: say why the wait
@@ -551,7 +565,7 @@ class Controller:
         return self._state
 
     def state_at(self, q: object) -> TickState:
-        """The controller's kinematics at ``q`` (14,) [rad]: one Pinocchio pass, none if the
+        """The controller's kinematics at ``q`` (2n,) [rad]: one Pinocchio pass, none if the
         state is already there.
 
         For a loop that reads the kinematics before its tick (a sensor monitor, a log) and then
@@ -560,7 +574,7 @@ class Controller:
         Raises:
             InvalidInput: ``q`` of the wrong shape or type, or not finite.
         """
-        qv = _vector(q, 14, "q")
+        qv = _vector(q, self._nq, "q")
         state = self._state
         if not state.is_at(qv):
             state.update(qv)
@@ -619,7 +633,7 @@ class Controller:
         """One tick: validate, update the state, build the mode's problem, solve, check.
 
         Args:
-            q: (14,) measured configuration [rad], arm 1 first.
+            q: (2n,) measured configuration [rad], arm 1 first (14 for 7-joint arms).
             command: :class:`Command`.
             wrenches: (2, 6) raw wrist F/T readings, each in its sensor's own frame [N, N m],
                 or None (no force feedback: the relative twist only holds the grasp's pose).
@@ -631,7 +645,7 @@ class Controller:
                 or rate beyond physical sense; not a Command.
         """
         t0 = time.perf_counter()
-        qv = _vector(q, 14, "q")
+        qv = _vector(q, self._nq, "q")
         if not isinstance(command, Command):
             raise InvalidInput(f"command must be a qpctrl.Command, got {type(command).__name__}")
         mode = command.mode
@@ -661,7 +675,7 @@ class Controller:
             self._rates_task.set_rates(rates)
         build_problem(self._state, tasks, self._limits, prob)
         t2 = time.perf_counter()
-        qdot, res = np.empty(14), np.empty(len(ends))
+        qdot, res = np.empty(self._nq), np.empty(len(ends))
         solver = self._solver
         if solver.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot,
                                                        res) and not prob.G.shape[0]:
@@ -702,7 +716,7 @@ class Controller:
             log.warning("qpctrl tick failed (%s, %s): holding with zero velocity", self.solver_name,
                         result.status)
             t4 = time.perf_counter()
-            return Tick(qdot=np.zeros(14), status=Status.FAILED, mode=mode, residual=float("inf"),
+            return Tick(qdot=np.zeros(self._nq), status=Status.FAILED, mode=mode, residual=float("inf"),
                         timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), solver=stats,
                         h_r=h_r, failure_path=path,
                         message=f"solver {self.solver_name} failed ({result.status}); zero velocity")

@@ -91,8 +91,8 @@ class CooperativeKinematics:
 
     Attributes:
         world_T_tip: (2, 4, 4) each stick tip's frame (the object frame as carried by arm i).
-        J_tip: (2, 6, 7) stick-tip Jacobians J_ti, world axes.
-        J_c: (12, 14) cooperative Jacobian, rows [v_a; v_r].
+        J_tip: (2, 6, n) stick-tip Jacobians J_ti, world axes (n joints per arm).
+        J_c: (12, 2n) cooperative Jacobian, rows [v_a; v_r].
         world_T_object: (4, 4) the object frame: tip midpoint, orientation midway between tips.
     """
 
@@ -107,13 +107,13 @@ _NEG_SKEW = np.zeros((3, 9))
 for _i, _k, _comp, _sign in ((0, 1, 2, 1.0), (0, 2, 1, -1.0), (1, 0, 2, -1.0), (1, 2, 0, 1.0),
                              (2, 0, 1, 1.0), (2, 1, 0, -1.0)):
     _NEG_SKEW[_comp, 3 * _i + _k] = _sign
-# J_c blocks: [[1/2, 1/2], [1, -1]] per (row block, arm), broadcast over (2, 6, 2, 7)
+# J_c blocks: [[1/2, 1/2], [1, -1]] per (row block, arm), broadcast over (2, 6, 2, n)
 _JC_COEF = np.array([[0.5, 0.5], [1.0, -1.0]]).reshape(2, 1, 2, 1)
 
 
 def stick_tip_jacobians(world_T_hand: np.ndarray, J_hand: np.ndarray,
                         sticks: np.ndarray) -> np.ndarray:
-    """``J_ti = W(R_hi r_i) J_i`` for both arms, (2, 6, 7) [m/s, rad/s per rad/s]."""
+    """``J_ti = W(R_hi r_i) J_i`` for both arms, (2, 6, n) [m/s, rad/s per rad/s]."""
     r_world = np.matmul(world_T_hand[:, :3, :3], np.asarray(sticks)[:, :, None])  # (2, 3, 1)
     W = np.empty((2, 6, 6))
     W[:] = _EYE6
@@ -125,9 +125,10 @@ _EYE6 = np.eye(6)
 
 
 def cooperative_jacobian(J_tip: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``J_c = [[J_t1/2, J_t2/2], [J_t1, -J_t2]]`` (12, 14) from stick-tip Jacobians (2, 6, 7)."""
-    Jc = np.empty((12, 14)) if out is None else out
-    np.multiply(_JC_COEF, np.asarray(J_tip).transpose(1, 0, 2), out=Jc.reshape(2, 6, 2, 7))
+    """``J_c = [[J_t1/2, J_t2/2], [J_t1, -J_t2]]`` (12, 2n) from stick-tip Jacobians (2, 6, n)."""
+    n = np.shape(J_tip)[2]
+    Jc = np.empty((12, 2 * n)) if out is None else out
+    np.multiply(_JC_COEF, np.asarray(J_tip).transpose(1, 0, 2), out=Jc.reshape(2, 6, 2, n))
     return Jc
 
 

@@ -1,12 +1,14 @@
 """The dual-arm robot: model loading, forward kinematics, Jacobians, manipulability, null vectors.
 
 Conventions:
-    * ``q`` is (14,) [rad], arm 1 (right, ``r_S1``..``r_W2``) first, then arm 2 (``l_S1``..``l_W2``).
-    * Twists are ``[v; omega]`` [m/s, rad/s]; Jacobians are 6 x 7 per arm, rows in that order.
+    * Each arm has ``n = DualArm.arm_dof`` joints (7 for the paper's arms, the PA10's ``S1``..``W2``;
+      more is allowed). ``q`` is (2n,) [rad] (14 for the PA10 pair), arm 1 (right, ``r_S1``..``r_W2``)
+      first, then arm 2 (``l_S1``..``l_W2``).
+    * Twists are ``[v; omega]`` [m/s, rad/s]; Jacobians are 6 x n per arm, rows in that order.
     * "World axes" Jacobians (Pinocchio's LOCAL_WORLD_ALIGNED) give the velocity of a point fixed
       in a frame, expressed in world axes. The *spatial* Jacobian ``J_s`` has the joint twists at
       the world origin as columns.
-    * Manipulability ``w = sqrt(det(J J^T))`` of the 6 x 7 flange Jacobian [m, rad]. It is the
+    * Manipulability ``w = sqrt(det(J J^T))`` of the 6 x n flange Jacobian [m, rad]. It is the
       same for every reference point and every frame rotation, so any of these Jacobians gives it.
 
 Pinocchio's own joint order (sorted by link name) is hidden behind index maps: callers only ever
@@ -149,20 +151,24 @@ class SingularityReport:
 
 @dataclass(frozen=True)
 class ArmSingularity:
-    """How near one arm is to a singularity, for any 7-joint arm (no named families needed).
+    """How near one arm is to a singularity, for any arm of n >= 7 joints (no named families needed).
 
     Attributes:
         arm: 0 for arm 1 (right), 1 for arm 2 (left).
         manipulability: w = sqrt(det(J J^T)) [m, rad] (point- and axes-invariant).
-        gradient: (7,) exact dw/dq [m per rad] (the motion-cross-product formula).
-        null_vector: (7,) unit self-motion direction, signed so that the redundant joint's
-            component is >= 0 (moving along it turns the redundant joint forwards).
+        gradient: (n,) exact dw/dq [m per rad] (the motion-cross-product formula).
+        null_vector: (n,) unit self-motion direction, signed so that the redundant joint's
+            component is >= 0 (moving along it turns the redundant joint forwards). With 7
+            joints the one self-motion; with more, the redundant joint's own: ``N e_j / |N e_j|``
+            for the null-space projector ``N = I - J^+ J`` (the self-motion that turns the joint
+            with the least motion of the others, what the tick's least-norm level does).
         sigma_min: smallest singular value of the flange Jacobian (world axes) [m/s or rad/s
             per rad/s]; it depends on the reference point, unlike w.
         weakest_direction: (6,) unit task-space twist direction ``[v; omega]`` (world axes, at
             the flange) the arm can least produce: the left singular vector of sigma_min.
-        redundant_joint: index (0..6) of the redundant joint within the arm.
-        redundant_share: ``|n_j|`` of the unit null vector (0: the joint has no authority).
+        redundant_joint: index (0..n-1) of the redundant joint within the arm.
+        redundant_share: ``|n_j|`` of the unit null vector, ``sqrt(N_jj)`` (0: the joint has no
+            authority).
         dw_dredundant: ``(n . grad w) / n_j`` [m per rad]: the change of w per radian of the
             redundant joint when it drives the self-motion (0 when ``n_j`` is 0).
         raises_w: whether turning the redundant joint forwards along the self-motion raises w
@@ -207,22 +213,22 @@ class KinematicState:
     cached, so a tick pays only for what it reads.
 
     Attributes (arm index first, arm 1 = 0):
-        q: (14,) configuration [rad].
+        q: (2n,) configuration [rad].
         world_T_hand: (2, 4, 4) hand (grip-face) frame poses [m].
-        J_hand: (2, 6, 7) Jacobians of the hand origin, world axes [m/s, rad/s per rad/s].
+        J_hand: (2, 6, n) Jacobians of the hand origin, world axes [m/s, rad/s per rad/s].
         world_T_flange, world_T_ft: (2, 4, 4) flange and F/T-sensor frame poses [m] (derived).
-        J_spatial: (2, 6, 7) spatial Jacobians, joint twists at the world origin (derived).
+        J_spatial: (2, 6, n) spatial Jacobians, joint twists at the world origin (derived).
         manipulability: (2,) w of each arm [m, rad] (derived; w is point- and axes-invariant).
     """
 
     __slots__ = ("q", "world_T_hand", "J_hand", "_hand_T", "_cache", "_T_rows", "_T_flat")
 
-    def __init__(self, hand_T_flange: np.ndarray, hand_T_ft: np.ndarray) -> None:
-        self.q = np.zeros(14)
+    def __init__(self, hand_T_flange: np.ndarray, hand_T_ft: np.ndarray, arm_dof: int = 7) -> None:
+        self.q = np.zeros(2 * arm_dof)
         self.world_T_hand = np.tile(np.eye(4), (2, 1, 1))
         self._T_rows = self.world_T_hand[:, :3]  # the [R | p] rows, filled by DualArm.kinematics
         self._T_flat = self.world_T_hand.reshape(32)
-        self.J_hand = np.zeros((2, 6, 7))
+        self.J_hand = np.zeros((2, 6, arm_dof))
         self._hand_T = {"flange": hand_T_flange, "ft": hand_T_ft}
         self._cache: dict[str, np.ndarray] = {}
 
@@ -259,25 +265,31 @@ class KinematicState:
 
 
 class DualArm:
-    """Two 7-DOF arms in one Pinocchio model, seen through the arm-1-first joint order.
+    """Two redundant arms in one Pinocchio model, seen through the arm-1-first joint order.
+
+    Each arm has :attr:`arm_dof` joints, the same for both: 7 is the paper's case (the PA10 pair,
+    the Panda, the Baxter), and every part of qpctrl runs on it; arms of more joints (a Panda on
+    a linear axis: 8) load, and their kinematics, singularity reports and controller tick (the
+    general path: a wider null space, solved by the QP back-end) work the same way.
 
     Args:
         urdf_path: a URDF with joints ``r_S1``..``r_W2`` and ``l_S1``..``l_W2`` and frames
             ``<p>base``, ``<p>flange``, ``<p>ft_frame``, ``<p>hand`` (as generated by
             qpctrl.description); or None with ``spec``.
-        spec: a robot spec (:func:`qpctrl.spec.load_spec`): any pair of 7-joint arms, from one
-            URDF holding both or two copies of a single-arm URDF.
+        spec: a robot spec (:func:`qpctrl.spec.load_spec`): any pair of arms of n >= 7 joints, from
+            one URDF holding both or two copies of a single-arm URDF.
 
-    Attributes (besides the kinematics): ``spec`` (or None), ``joint_names`` (14,), ``arm_joints``
-    (the 7 names of each arm), ``default_redundant_joint`` (one per arm: a name, an index or
-    ``"auto"``), ``manipulability_threshold`` [m, rad], ``nominal_q`` (14,) [rad] or None,
+    Attributes (besides the kinematics): ``spec`` (or None), ``arm_dof`` (n), ``nq`` (2n),
+    ``joint_names`` (2n,), ``arm_joints`` (the n names of each arm), ``default_redundant_joint`` (one per arm: a name, an index or
+    ``"auto"``), ``manipulability_threshold`` [m, rad], ``nominal_q`` (2n,) [rad] or None,
     ``world_T_object`` (4, 4) [m] or None, ``object_size`` (3,) [m] or None, ``urdf_text`` and
     ``package_dirs`` (for collision and visual geometry), ``path`` (the model file for one-file
     robots, else the spec), ``tool_mass`` [kg] / ``tool_com`` [m] (beyond each wrist sensor, see
     :meth:`_set_tool`).
     """
 
-    nq = 14
+    arm_dof = 7  # joints per arm (set per instance)
+    nq = 14  # 2 * arm_dof
 
     def __init__(self, urdf_path: str | Path | None = None, *, spec: RobotSpec | None = None) -> None:
         self.spec = spec
@@ -292,10 +304,10 @@ class DualArm:
             self._built = built
             where = f"robot spec {str(spec.path)!r}"
             counts = [len(a.joints) for a in spec.arms]
-            if counts != [7, 7]:
-                k = 0 if counts[0] != 7 else 1
-                raise ModelError(f"{where}, field 'arms[{k}].joints': found {counts[k]} joints; DualArm "
-                                 "handles 7 joints per arm (the paper's case) in this version")
+            if counts[0] != counts[1]:
+                raise ModelError(f"{where}, field 'arms[1].joints': found {counts[1]} joints, arm 1 "
+                                 f"has {counts[0]}; both arms need the same number of joints")
+            self.arm_dof, self.nq = counts[0], 2 * counts[0]
         else:
             if urdf_path is None:
                 raise ModelError("DualArm needs a URDF path or a spec (qpctrl.load_robot(name) loads "
@@ -318,7 +330,8 @@ class DualArm:
                                  f"{', '.join(self.joint_names)}; missing {missing} (describe any "
                                  "other robot with a spec: models/<name>/<name>.toml)")
         self._setup(model, where)
-        self.arm_joints = (self.joint_names[:7], self.joint_names[7:])
+        n = self.arm_dof
+        self.arm_joints = (self.joint_names[:n], self.joint_names[n:])
         # the part of each arm's joint names that tells the arms apart (r_, right_)
         self.arm_prefixes = tuple(spec.arms[a].prefix if spec is not None and spec.two_copies
                                   else _name_prefix(self.arm_joints[a]) for a in range(2))
@@ -387,7 +400,7 @@ class DualArm:
         return pin.Model(self._model), pin.neutral(self._model)
 
     def full_configuration(self, q: object, model: pin.Model | None = None) -> np.ndarray:
-        """``q`` (14,) [rad] written into the full model's configuration (see :meth:`full_model`)."""
+        """``q`` (2n,) [rad] written into the full model's configuration (see :meth:`full_model`)."""
         qv = self.check_q(q)
         full, q_full = self.full_model() if model is None else (model, self.full_model()[1])
         idx = [full.idx_qs[full.getJointId(n)] for n in self.joint_names]
@@ -395,7 +408,11 @@ class DualArm:
         return q_full
 
     def self_motion_shares(self, samples: int = 200, seed: int = 0) -> np.ndarray:
-        """Median share ``|n_j| / |n|`` of each joint in each arm's self-motion, (2, 7).
+        """Median share ``|n_j| / |n|`` of each joint in each arm's self-motion, (2, n).
+
+        With more than 7 joints per arm the share of joint j is ``sqrt(N_jj)`` for the null-space
+        projector ``N = I - J^+ J`` (how far a unit of self-motion can turn it; for 7 joints the
+        same as ``|n_j|`` of the unit null vector).
 
         Over ``samples`` configurations drawn uniformly inside the limits (seeded, so the answer
         is the same every time; computed once and cached for the defaults). A joint whose median
@@ -405,10 +422,11 @@ class DualArm:
         if self._shares is not None and (samples, seed) == (200, 0):
             return self._shares
         rng = np.random.default_rng(seed)
-        out = np.empty((samples, 2, 7))
+        out = np.empty((samples, 2, self.arm_dof))
         for i in range(samples):
-            c = self.null_vectors(rng.uniform(self.lower, self.upper))
-            out[i] = np.abs(c)
+            q = rng.uniform(self.lower, self.upper)
+            out[i] = np.abs(self.null_vectors(q)) if self.arm_dof == 7 else \
+                np.stack([null_space_shares(J) for J in self.kinematics(q).J_spatial])
         shares = np.median(out, axis=0)
         shares.flags.writeable = False
         if (samples, seed) == (200, 0):
@@ -420,13 +438,14 @@ class DualArm:
         self._data = model.createData()
         # Ours -> Pinocchio's index in q / v (identical for revolute joints). Each arm is one
         # contiguous, increasing block in Pinocchio's order, so slices (views) do the mapping.
-        if model.nq != 14 or model.nv != 14:
-            raise ModelError(f"{where}: the reduced model has {model.nq} coordinates, expected 14")
+        if model.nq != self.nq or model.nv != self.nq:
+            raise ModelError(f"{where}: the reduced model has {model.nq} coordinates, expected "
+                             f"{self.nq} (two arms of {self.arm_dof} 1-DOF joints)")
         self._to_pin = np.array([model.idx_qs[model.getJointId(n)] for n in self.joint_names])
-        blocks = self._to_pin.reshape(2, 7)
+        blocks = self._to_pin.reshape(2, self.arm_dof)
         if np.any(np.diff(blocks, axis=1) != 1):
             raise ModelError(f"{where}: each arm's joints must form one chain from the base")
-        self._arm_cols = [slice(int(b[0]), int(b[0]) + 7) for b in blocks]
+        self._arm_cols = [slice(int(b[0]), int(b[0]) + self.arm_dof) for b in blocks]
         self._frame_ids = {}
         for f in FRAMES + ("base",):
             for p in PREFIXES:
@@ -443,14 +462,14 @@ class DualArm:
                 for key, target in (("lower", self.lower), ("upper", self.upper),
                                     ("velocity", self.velocity_limit)):
                     if key in arm.limits:
-                        target[7 * k:7 * k + 7] = arm.limits[key]
+                        target[self.arm_slice(k)] = arm.limits[key]
         bad = [(n, lo, hi, v) for n, lo, hi, v in zip(self.joint_names, self.lower, self.upper,
                                                          self.velocity_limit, strict=True)
                if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi and np.isfinite(v) and v > 0)]
         if bad:
             n, lo, hi, v = bad[0]
             k = self.joint_names.index(n)
-            fieldname = f"arms[{k // 7}].limits" if self.spec is not None else "limits"
+            fieldname = f"arms[{k // self.arm_dof}].limits" if self.spec is not None else "limits"
             raise ModelError(f"{where}, field {fieldname!r}: joint {n} has limits lower={lo}, "
                              f"upper={hi} [rad], velocity={v} [rad/s]; each joint needs finite "
                              "lower < upper and a positive velocity limit")
@@ -474,7 +493,7 @@ class DualArm:
     def _bind_scratch(self) -> None:
         """The per-instance scratch around ``self._data``: the state, the q writer, the live
         views into Pinocchio's data (no per-call wrappers or copies: the spatial Jacobian of each
-        arm in our order (2, 6, 7) and both hands' [R | p] (2, 3, 4)) and W's buffer."""
+        arm in our order (2, 6, n) and both hands' [R | p] (2, 3, 4)) and W's buffer."""
         self._state = self.new_state()
         self._pin_q = pin_q_writer(self._arm_cols)
         self._J_arms = arm_jacobian_view(self._data.J, self._arm_cols)
@@ -496,14 +515,14 @@ class DualArm:
 
     def new_state(self) -> KinematicState:
         """A fresh :class:`KinematicState` to pass as ``out=`` (one per independent user)."""
-        return KinematicState(self._hand_T_flange, self._hand_T_ft)
+        return KinematicState(self._hand_T_flange, self._hand_T_ft, self.arm_dof)
 
     # ------------------------------------------------------------------------------------------
     # validation
 
     def check_q(self, q: object, name: str = "q") -> np.ndarray:
-        """Return q as a finite (14,) float array, or raise :class:`InvalidInput`."""
-        return as_finite_array(q, (14,), name)
+        """Return q as a finite (2n,) float array, or raise :class:`InvalidInput`."""
+        return as_finite_array(q, (self.nq,), name)
 
     def check_frame(self, frame: str) -> str:
         """Return ``frame`` if it is one of ``flange``, ``ft_frame``, ``hand``; else raise."""
@@ -521,7 +540,7 @@ class DualArm:
         """One kinematics pass: frame poses, hand and spatial Jacobians, manipulability.
 
         Args:
-            q: (14,) [rad].
+            q: (2n,) [rad].
             out: a state to fill in place; by default the robot's own (overwritten next call).
             validate: check shape and finiteness (the controller validates once itself).
         """
@@ -551,10 +570,10 @@ class DualArm:
 
     def jacobians(self, q: object, frame: str = "flange",
                   offset: object | None = None) -> np.ndarray:
-        """Per-arm Jacobians of a point fixed in ``frame``, in world axes, (2, 6, 7).
+        """Per-arm Jacobians of a point fixed in ``frame``, in world axes, (2, 6, n).
 
         Args:
-            q: (14,) [rad].
+            q: (2n,) [rad].
             frame: ``flange``, ``ft_frame`` or ``hand``.
             offset: (2, 3) the point in each arm's ``frame`` coordinates [m]; default its origin.
         """
@@ -566,7 +585,7 @@ class DualArm:
         return np.stack([point_transform(points[a]) @ s.J_spatial[a] for a in range(2)])
 
     def spatial_jacobians(self, q: object) -> np.ndarray:
-        """Spatial Jacobians (2, 6, 7): columns are joint twists at the world origin."""
+        """Spatial Jacobians (2, 6, n): columns are joint twists at the world origin."""
         return self.kinematics(q).J_spatial.copy()
 
     def skeleton_points(self, q: object) -> np.ndarray:
@@ -591,7 +610,7 @@ class DualArm:
         return self.kinematics(q).manipulability.copy()
 
     def manipulability_gradient(self, q: object) -> np.ndarray:
-        """Exact dw/dq of each arm, (2, 7) [m per rad] (the paper's eq. 2, no finite differences).
+        """Exact dw/dq of each arm, (2, n) [m per rad] (the paper's eq. 2, no finite differences).
 
         ``dw/dq_l = w tr((J J^T)^-1 (dJ/dq_l) J^T)`` with the spatial Jacobian, whose column k
         moves as ``d xi_k / d q_l = xi_l x xi_k`` (motion cross product) for ``k > l``, else 0.
@@ -600,7 +619,11 @@ class DualArm:
         return np.stack([manipulability_gradient(s.J_spatial[a]) for a in range(2)])
 
     def null_vectors(self, q: object) -> np.ndarray:
-        """Unit self-motion direction of each arm, (2, 7), signed like the cofactor vector."""
+        """Unit self-motion direction of each 7-joint arm, (2, 7), signed like the cofactor vector.
+
+        Arms of more joints have a wider null space: see :meth:`null_space` and
+        :meth:`singularity_report` (each redundant joint's own self-motion).
+        """
         c = self.null_vectors_cofactor(q)
         norms = np.linalg.norm(c, axis=1, keepdims=True)
         return c / np.where(norms > 0.0, norms, 1.0)
@@ -609,9 +632,22 @@ class DualArm:
         """Cofactor null vector of each arm, (2, 7): ``c_k = (-1)^k det(J without column k)``.
 
         ``J c = 0`` and, by Cauchy-Binet, ``|c| = w``. Independent of reference point and axes.
+        7-joint arms only (:class:`InvalidInput` otherwise: use :meth:`null_space`).
         """
+        self._require_seven("null_vectors_cofactor", "null_space")
         s = self.kinematics(q)
         return np.stack([cofactor_null_vector(s.J_spatial[a]) for a in range(2)])
+
+    def null_space(self, q: object) -> np.ndarray:
+        """Orthonormal basis of each arm's self-motion space, (2, n, n - 6) [per rad]: the
+        columns span ``{x : J x = 0}`` (right singular vectors), for an arm of rank 6."""
+        s = self.kinematics(q)
+        return np.stack([np.linalg.svd(J)[2][6:].T for J in s.J_spatial])
+
+    def _require_seven(self, what: str, instead: str) -> None:
+        if self.arm_dof != 7:
+            raise InvalidInput(f"{what}() is defined for arms of 7 joints (one self-motion); "
+                               f"{self.name!r} has {self.arm_dof} per arm: use {instead}()")
 
     def singularity(self, q: object) -> tuple[SingularityReport, SingularityReport]:
         """Classify each arm against the PA10's singular families A, B+-, C+-, D (theory.md 4).
@@ -626,7 +662,7 @@ class DualArm:
         w = self.manipulability(qv)
         reports = []
         for a in range(2):
-            dist = _family_distances(qv[7 * a: 7 * a + 7])
+            dist = _family_distances(qv[self.arm_slice(a)])
             fam = min(dist, key=dist.__getitem__)
             reports.append(SingularityReport(a, fam, dist[fam], dist, float(w[a])))
         return reports[0], reports[1]
@@ -636,16 +672,17 @@ class DualArm:
         """w, its exact gradient, the null vector, sigma_min and its direction, per arm.
 
         Args:
-            q: (14,) [rad].
+            q: (2n,) [rad].
             redundant_joint: the redundant joint's index within each arm, one int or a pair
                 (default 2, the third joint: the PA10's S3, the Panda's joint 3, the Baxter's e0).
         """
         qv = self.check_q(q)
+        last = self.arm_dof - 1
         pair = (redundant_joint, redundant_joint) if isinstance(redundant_joint, int) \
             else tuple(redundant_joint) if isinstance(redundant_joint, tuple | list) else ()
-        if len(pair) != 2 or not all(isinstance(j, int) and not isinstance(j, bool) and 0 <= j < 7
+        if len(pair) != 2 or not all(isinstance(j, int) and not isinstance(j, bool) and 0 <= j <= last
                                      for j in pair):
-            raise InvalidInput(f"redundant_joint must be an index 0..6 or a pair of them, got "
+            raise InvalidInput(f"redundant_joint must be an index 0..{last} or a pair of them, got "
                                f"{redundant_joint!r}")
         s = self.kinematics(qv)
         w = s.manipulability.copy()
@@ -655,10 +692,11 @@ class DualArm:
         out = []
         for a in range(2):
             grad = manipulability_gradient(Js[a])
-            c = cofactor_null_vector(Js[a])
+            j = int(pair[a])
+            c = cofactor_null_vector(Js[a]) if self.arm_dof == 7 else \
+                null_space_projector(Js[a])[:, j]  # N e_j: the joint's own self-motion
             norm = float(np.linalg.norm(c))
             n = c / norm if norm > 0.0 else c
-            j = int(pair[a])
             if n[j] < 0.0:
                 n = -n
             U, sig, _ = np.linalg.svd(J_flange[a])
@@ -673,13 +711,13 @@ class DualArm:
         return out[0], out[1]
 
     def short_joint_names(self, arm: int) -> tuple[str, ...]:
-        """Arm ``arm``'s 7 joint names without the arm's prefix (the PA10's ``S1`` .. ``W2``, a
+        """Arm ``arm``'s n joint names without the arm's prefix (the PA10's ``S1`` .. ``W2``, a
         Panda's ``panda_joint1`` .., the Baxter's ``s0`` ..)."""
         prefix = self.arm_prefixes[arm]
         return tuple(n[len(prefix):] for n in self.arm_joints[arm])
 
     def redundant_joint_index(self, name: object, arm: int) -> int:
-        """The index (0..6) within arm ``arm`` of a redundant joint given by name, index or ``"auto"``.
+        """The index (0..n-1) within arm ``arm`` of a redundant joint given by name, index or ``"auto"``.
 
         A name is the robot's own joint name (``r_S3``, ``right_e0``, ``l_panda_joint3``) or the
         same without the arm's prefix (``S3``, ``e0``, ``panda_joint3``). ``"auto"`` is the joint with
@@ -695,7 +733,7 @@ class DualArm:
         short_names = self.short_joint_names(arm)
         usable = tuple(s for s, sh in zip(short_names, shares, strict=True) if sh >= 1e-6)
         accepted = (f"accepted values: {', '.join(usable)} (optionally with the arm prefix "
-                    f"{prefix!r}), a joint index 0..6 of one with a part in the self-motion, or \"auto\"")
+                    f"{prefix!r}), a joint index 0..{len(names) - 1} of one with a part in the self-motion, or \"auto\"")
         if isinstance(name, int | np.integer) and not isinstance(name, bool | np.bool_):
             if not 0 <= int(name) < len(names):
                 raise InvalidInput(f"redundant_joint of arm {arm + 1}: index {name} is out of range; "
@@ -723,10 +761,11 @@ class DualArm:
         """Slice of ``q`` holding arm ``arm`` (0 or 1)."""
         if arm not in (0, 1):
             raise InvalidInput(f"arm must be 0 (arm 1, right) or 1 (arm 2, left), got {arm!r}")
-        return slice(7 * arm, 7 * arm + 7)
+        n = self.arm_dof
+        return slice(n * arm, n * arm + n)
 
     def __repr__(self) -> str:
-        return f"DualArm({self.name!r}, nq=14, path={str(self.path)!r})"
+        return f"DualArm({self.name!r}, nq={self.nq}, path={str(self.path)!r})"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -734,15 +773,16 @@ class DualArm:
 
 
 def pin_q_writer(arm_cols: list[slice]):
-    """A function ``q (ours, 14) -> q in Pinocchio's order`` for arm column slices ``arm_cols``.
+    """A function ``q (ours, 2n) -> q in Pinocchio's order`` for arm column slices ``arm_cols``.
 
     Identity order passes ``q`` through; the swapped order (arm 2 first, as Pinocchio sorts the
-    link names) writes ``q`` twice into a 28-vector in one call and returns its middle 14.
+    link names) writes ``q`` twice into a 4n-vector in one call and returns its middle 2n.
     """
     if arm_cols[0].start == 0:
         return lambda q: q
-    buf = np.zeros(28)
-    rows, middle = buf.reshape(2, 14), buf[7:21]
+    n = arm_cols[0].stop - arm_cols[0].start
+    buf = np.zeros(4 * n)
+    rows, middle = buf.reshape(2, 2 * n), buf[n:3 * n]
 
     def write(q: np.ndarray) -> np.ndarray:
         rows[:] = q
@@ -751,8 +791,9 @@ def pin_q_writer(arm_cols: list[slice]):
 
 
 def arm_jacobian_view(J: np.ndarray, arm_cols: list[slice]) -> np.ndarray:
-    """(2, 6, 7) view of Pinocchio's (6, 14) ``data.J``: each arm's columns, arm 1 first."""
-    per_block = J.T.reshape(2, 7, 6).transpose(0, 2, 1)  # per_block[k] = J[:, 7k:7k+7]
+    """(2, 6, n) view of Pinocchio's (6, 2n) ``data.J``: each arm's columns, arm 1 first."""
+    n = arm_cols[0].stop - arm_cols[0].start
+    per_block = J.T.reshape(2, n, 6).transpose(0, 2, 1)  # per_block[k] = J[:, nk:nk+n]
     view = per_block if arm_cols[0].start == 0 else per_block[::-1]
     if not all(np.shares_memory(view, J) and np.array_equal(view[a], J[:, arm_cols[a]])
                for a in range(2)):  # pragma: no cover (layout guard)
@@ -832,7 +873,7 @@ def motion_cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def jacobian_derivatives(Js: np.ndarray) -> np.ndarray:
-    """``dJ_s/dq_l`` for every joint l of a serial arm, (7, 6, 7): column k is xi_l x xi_k, k > l."""
+    """``dJ_s/dq_l`` for every joint l of a serial arm, (n, 6, n): column k is xi_l x xi_k, k > l."""
     n = Js.shape[1]
     dJ = np.zeros((n, 6, n))
     for l in range(n - 1):
@@ -841,7 +882,7 @@ def jacobian_derivatives(Js: np.ndarray) -> np.ndarray:
 
 
 def manipulability_gradient(Js: np.ndarray) -> np.ndarray:
-    """Exact gradient of w for one arm from its spatial Jacobian (6, 7) -> (7,) [m per rad]."""
+    """Exact gradient of w for one arm from its spatial Jacobian (6, n) -> (n,) [m per rad]."""
     JJt = Js @ Js.T
     det = float(np.linalg.det(JJt))
     if det <= 0.0:
@@ -859,3 +900,16 @@ def cofactor_null_vector(J: np.ndarray) -> np.ndarray:
     for k in range(n):
         c[k] = (-1.0) ** k * np.linalg.det(np.delete(J, k, axis=1))
     return c
+
+
+def null_space_projector(J: np.ndarray) -> np.ndarray:
+    """``N = I - J^+ J`` (n, n) of a 6 x n Jacobian of rank 6, from its SVD (``N = V_2 V_2^T``)."""
+    V2 = np.linalg.svd(J)[2][6:]
+    return V2.T @ V2
+
+
+def null_space_shares(J: np.ndarray) -> np.ndarray:
+    """``sqrt(N_jj)`` of every joint (n,): how far a unit of self-motion can turn joint j (for 7
+    joints ``|n_j|`` of the unit null vector)."""
+    V2 = np.linalg.svd(J)[2][6:]
+    return np.sqrt(np.einsum("kj,kj->j", V2, V2))

@@ -34,8 +34,9 @@ def worst_gradient_error(robot: qpctrl.DualArm, configurations, h: float = 1e-6)
         for k in range(robot.nq):
             e = np.zeros(robot.nq)
             e[k] = h
-            fd = (robot.manipulability(q + e) - robot.manipulability(q - e))[k // 7] / (2 * h)
-            err = abs(fd - g[k // 7, k % 7])
+            arm, col = divmod(k, robot.arm_dof)
+            fd = (robot.manipulability(q + e) - robot.manipulability(q - e))[arm] / (2 * h)
+            err = abs(fd - g[arm, col])
             if err > worst:
                 worst, worst_col = err, robot.joint_names[k]
     return worst, worst_col

@@ -1,5 +1,6 @@
 """Every shipped robot spec: the compiled tick against the closed form, the exact gradient of w
-against central differences, the general singularity report, the nominal grasp.
+against central differences, the general singularity report, the nominal grasp; and the same for
+the 8-joint ``dual_panda_rail`` (the general path: the QP back-end, a wider null space).
 
 The Panda and Baxter models come from the ``robots`` extra (example-robot-data); without it their
 cases are skipped, the PA10 pair always runs.
@@ -21,7 +22,7 @@ H = 1e-6  # central-difference step [rad]
 HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())
 needs_erd = pytest.mark.skipif(not HAVE_ERD, reason="needs the robots extra (example-robot-data)")
 ROBOTS = ["dual_pa10", pytest.param("dual_panda", marks=needs_erd),
-          pytest.param("baxter", marks=needs_erd)]
+          pytest.param("baxter", marks=needs_erd), pytest.param("dual_panda_rail", marks=needs_erd)]
 
 
 @pytest.fixture(scope="module", params=ROBOTS)
@@ -35,7 +36,7 @@ def _near_grasp(robot: qpctrl.DualArm, n: int, seed: int, spread: float = 0.35) 
     rng = np.random.default_rng(seed)
     out: list[np.ndarray] = []
     while len(out) < n:
-        q = robot.nominal_q + rng.uniform(-spread, spread, 14)
+        q = robot.nominal_q + rng.uniform(-spread, spread, robot.nq)
         if robot.within_limits(q, 0.05) and np.all(robot.manipulability(q)
                                                    >= 0.6 * robot.manipulability_threshold):
             out.append(q)
@@ -67,9 +68,11 @@ def test_redundancy_tick_matches_closed_form_on_1000_configurations(any_robot) -
         ctrl.reset(keep_warm_start=True)
         tick = ctrl.step(q, qpctrl.Command(mode, v, rates))
         assert tick.status is qpctrl.Status.OK, tick.message
-        assert tick.solver.path == "direct"
+        # 7 joints: the compiled direct solve; more: the general path (DAQP's hierarchy)
+        assert tick.solver.path == ("direct" if robot.arm_dof == 7 else "native-hierarchy")
         if red:
             assert tick.qdot[j[0]] == pytest.approx(rates[0], abs=1e-9)
+            assert tick.qdot[robot.arm_dof + j[1]] == pytest.approx(rates[1], abs=1e-9)
         worst[mode] = max(worst[mode], float(np.max(np.abs(tick.qdot - ref))))
         checked += 1
     assert checked == 1000
@@ -105,7 +108,7 @@ def test_singularity_report(any_robot) -> None:
             assert np.min(np.linalg.norm(d @ J[a], axis=1)) >= rep.sigma_min - 1e-12
             # the redundant joint's self-motion: a small step along +n (joint 3 forwards)
             step = 1e-5
-            dq = np.zeros(14)
+            dq = np.zeros(robot.nq)
             dq[robot.arm_slice(a)] = step * rep.null_vector
             dw = (robot.manipulability(q + dq) - robot.manipulability(q - dq))[a] / (2 * step)
             if abs(dw) > 1e-6:
@@ -190,6 +193,10 @@ def test_collision_rows_run_on_any_robot(any_robot) -> None:
     frames of its arms' joints (TickState points S1..W2 = the origins of joints 1..7 of any
     arm), and a redundancy tick at the nominal grasp is still exact."""
     robot = any_robot
+    if robot.arm_dof != 7:  # the rows' kernels carry 7 joints per arm: a clear refusal
+        with pytest.raises(qpctrl.InvalidInput, match="7 joints.*8 per arm"):
+            qpctrl.Controller(robot, collision=True)
+        return
     ctrl = qpctrl.Controller(robot, collision=True)
     q = robot.nominal_q
     tick = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.1, -0.1)))
@@ -241,6 +248,8 @@ def test_capsules_fitted_for_every_robot(any_robot) -> None:
 
     from qpctrl.qp import CollisionAvoidance, TickState
 
+    if any_robot.arm_dof != 7:
+        pytest.skip("collision rows carry 7 joints per arm (the refusal: the test above)")
     limit = CollisionAvoidance(0.001, any_robot, minimum=0.0, detection=50.0)
     arms = [sum(c.arm == a for c in limit.capsules) for a in range(2)]
     assert min(arms) >= 3 and all(c.radius > 0.0 for c in limit.capsules)

@@ -183,8 +183,9 @@ def test_spec_fields_are_read(tmp_path) -> None:
     assert re.fullmatch(r"pa10_copies", spec.name)
 
 
-def test_eight_joint_arms_are_refused_by_dual_arm_with_the_reason(tmp_path) -> None:
-    """An 8-joint arm is a valid spec, but DualArm (and the compiled tick) handle 7 per arm."""
+def test_eight_joint_arms_load_and_unequal_arms_are_refused(tmp_path) -> None:
+    """An 8-joint arm (a wrist joint more) loads as a DualArm of 8 joints per arm; arms of
+    different joint counts are refused, naming the field and both counts."""
     text = Path(SINGLE).read_text().replace(
         '<joint name="flange_joint" type="fixed"><parent link="link7"/>',
         '<joint name="W3" type="revolute"><parent link="link7"/><child link="link8"/>'
@@ -196,6 +197,13 @@ def test_eight_joint_arms_are_refused_by_dual_arm_with_the_reason(tmp_path) -> N
     over = {"model": f'"{urdf.as_posix()}"', "joints": str(JOINTS + ["W3"]).replace("'", '"')}
     path = _write(tmp_path, _copies_spec(over, over))
     assert len(load_spec(path).arms[0].joints) == 8
-    with pytest.raises(qpctrl.ModelError, match=r"field 'arms\[0\]\.joints': found 8 joints; DualArm "
-                                                r"handles 7 joints per arm"):
+    robot = qpctrl.load_robot(path)
+    assert (robot.arm_dof, robot.nq) == (8, 16)
+    assert robot.arm_joints[0][-1] == "r_W3" and robot.arm_joints[1][0] == "l_S1"
+    with pytest.raises(qpctrl.InvalidInput, match="null_space"):
+        robot.null_vectors(np.zeros(16))  # one self-motion only for 7 joints
+    seven = {"model": f'"{urdf.as_posix()}"', "joints": str(JOINTS).replace("'", '"')}
+    path = _write(tmp_path, _copies_spec(over, seven))
+    with pytest.raises(qpctrl.ModelError, match=r"field 'arms\[1\]\.joints': found 7 joints, arm 1 "
+                                                r"has 8; both arms need the same number"):
         qpctrl.load_robot(path)

@@ -282,22 +282,23 @@ def pose_errors(tips, state, M, E, max_p, max_r, tmp, w):
 
 @_jit
 def cooperative_jacobian(J, cols, tips, A):
-    """``J_c`` (12, 14) into A[:12] from the spatial Jacobian J (6, nv) and the tip positions.
+    """``J_c`` (12, 2n) into A[:12] from the spatial Jacobian J (6, 2n) and the tip positions.
 
-    Arm a's columns are ``J[:, cols[a]:cols[a] + 7]`` (joint twists at the world origin); the tip
-    Jacobian is ``W(p_a) J_a`` with ``W(p) = [[I, -[p]x], [0, I]]``. Rows: absolute
-    ``[J_t1/2  J_t2/2]``, relative ``[J_t1  -J_t2]``.
+    Arm a's n = A.shape[1] / 2 columns are ``J[:, cols[a]:cols[a] + n]`` (joint twists at the world
+    origin); the tip Jacobian is ``W(p_a) J_a`` with ``W(p) = [[I, -[p]x], [0, I]]``. Rows:
+    absolute ``[J_t1/2  J_t2/2]``, relative ``[J_t1  -J_t2]``.
     """
+    na = A.shape[1] // 2
     for a in range(2):
         p0, p1, p2 = tips[a, 0, 3], tips[a, 1, 3], tips[a, 2, 3]
         sign = 1.0 if a == 0 else -1.0
-        for c in range(7):
+        for c in range(na):
             j = cols[a] + c
             w0, w1, w2 = J[3, j], J[4, j], J[5, j]
             t0 = J[0, j] + w1 * p2 - w2 * p1  # v + w x p (scalars: no allocation per column)
             t1 = J[1, j] + w2 * p0 - w0 * p2
             t2 = J[2, j] + w0 * p1 - w1 * p0
-            k = 7 * a + c
+            k = na * a + c
             A[0, k], A[1, k], A[2, k] = 0.5 * t0, 0.5 * t1, 0.5 * t2
             A[3, k], A[4, k], A[5, k] = 0.5 * w0, 0.5 * w1, 0.5 * w2
             A[6, k], A[7, k], A[8, k] = sign * t0, sign * t1, sign * t2
@@ -462,8 +463,11 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
 
     Returns True with x (n,) and the level residuals res (L,) written, or False (x undefined):
     a singular arm, level 1 not within the bounds, or NaN; then the tick needs the QP back-end.
+    Arms of 7 joints only (n = 14): a wider null space (more joints) is the back-end's, False.
     """
     m, n = A.shape
+    if n != 14:
+        return False
     b = packed[1, n:]
     lb, ub = packed[0, :n], packed[1, :n]
     work = np.empty((4, 6, 7))  # one allocation for the scratch of both arms

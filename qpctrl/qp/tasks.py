@@ -143,7 +143,8 @@ class RedundantRateTask:
     """Level 2: ``[qdot_i]_{j_i} = omega_i`` for both arms (2 rows, constant A).
 
     Args:
-        joint_index: (2,) index of the redundant joint within each arm (0..6, not E1 = 3).
+        joint_index: (2,) index of the redundant joint within each arm (0..n-1; not the PA10's
+            E1 = 3).
     """
 
     level = 2
@@ -154,10 +155,10 @@ class RedundantRateTask:
         self._rates: tuple[float, float] | list[float] = (0.0, 0.0)
 
     def fill_jacobian(self, A: np.ndarray) -> None:
-        """Write the two selector rows into ``A`` (2, 14)."""
+        """Write the two selector rows into ``A`` (2, 2n)."""
         A[:] = 0.0
         A[0, self.joint_index[0]] = 1.0
-        A[1, 7 + self.joint_index[1]] = 1.0
+        A[1, A.shape[1] // 2 + self.joint_index[1]] = 1.0
 
     def set_rates(self, rates: tuple[float, float] | list[float]) -> None:
         """This tick's redundant-joint rates of arm 1 and arm 2 [rad/s] (validated by the caller)."""
