@@ -54,7 +54,7 @@ def _trajectory(robot, n: int) -> np.ndarray:
     """Configurations visited by n redundancy ticks from the nominal grasp (a real loop's input)."""
     ctrl = qpctrl.Controller(robot)
     q = np.array(robot.nominal_q if robot.nominal_q is not None else DUAL_SCENE.nominal_q)
-    qs = np.empty((n, 14))
+    qs = np.empty((n, robot.nq))
     for i in range(n):
         qs[i] = q
         sign = 1.0 if (i // 500) % 2 == 0 else -1.0
@@ -74,7 +74,8 @@ def _cycle(qs: np.ndarray):
     return nxt
 
 
-ROBOT_ROWS = ("dual_panda", "baxter")  # the shipped specs beside the PA10 pair (robots extra)
+# the shipped specs beside the PA10 pair (robots extra); dual_panda_rail has 8 joints per arm
+ROBOT_ROWS = ("dual_panda", "baxter", "dual_panda_rail")
 
 
 def _robot_rows(name: str, ticks: int) -> dict[str, np.ndarray]:

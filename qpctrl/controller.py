@@ -13,11 +13,12 @@ relative-position feedback ``K_p e_r`` (see :mod:`qpctrl.qp.tasks`). A tick upda
 :class:`~qpctrl.qp.state.TickState`, lets the mode's tasks and limits write the problem
 (:func:`qpctrl.qp.build.build_problem`) and solves it (:mod:`qpctrl.qp.solving`: the direct solve,
 the two-stage degraded solve, the back-end, the fall-backs; ``Tick.solver.path`` says which
-answered). Arms of 7 joints (the paper's case) take the compiled direct solve almost every tick;
-arms of more joints (a null space of n - 6 dimensions per arm) take the same rows, bounds and
-levels to the QP back-end: the general path, exact to the back-end's tolerance and slower. A level that cannot be met within the bounds is met in the least-squares sense, the
-levels above it stay exact, and the tick is DEGRADED; only when nothing answers is it FAILED,
-with zero velocity. The returned velocity is always finite and within the bounds.
+answered). Arms of 7 joints (the paper's case) and arms of more (a null space of n - 6 dimensions
+per arm) take the compiled direct solve almost every tick (the least-norm answer, exact, where no
+bound binds); the QP back-end answers the rest. A level that cannot be met within the bounds is
+met in the least-squares sense, the levels above it stay exact, and the tick is DEGRADED; only
+when nothing answers is it FAILED, with zero velocity. The returned velocity is always finite
+and within the bounds.
 """
 
 from __future__ import annotations
@@ -396,9 +397,8 @@ class Controller:
         # the tick's parts: one state, the tasks and limits of each mode, one problem per mode
         self._coop = CooperativeTask(self.grasp)
         self._rates_task = RedundantRateTask(self.joint_index)
-        if collision is not False and robot.arm_dof != 7:
-            raise InvalidInput(f"collision rows are built for arms of 7 joints; {robot.name!r} has "
-                               f"{robot.arm_dof} per arm: use collision=False")
+        if collision is not False:
+            robot.require_seven_joints("collision=True (collision rows)")
         if collision is True:
             collision = CollisionAvoidance(self._params.dt, robot)
         elif collision is not False and not isinstance(collision, CollisionAvoidance):

@@ -270,7 +270,8 @@ class DualArm:
     Each arm has :attr:`arm_dof` joints, the same for both: 7 is the paper's case (the PA10 pair,
     the Panda, the Baxter), and every part of qpctrl runs on it; arms of more joints (a Panda on
     a linear axis: 8) load, and their kinematics, singularity reports and controller tick (the
-    general path: a wider null space, solved by the QP back-end) work the same way.
+    general path: a wider null space, the least-norm answer) work the same way; the parts built
+    on one self-motion and 7 + 7 joints refuse them (:meth:`require_seven_joints`).
 
     Args:
         urdf_path: a URDF with joints ``r_S1``..``r_W2`` and ``l_S1``..``l_W2`` and frames
@@ -280,9 +281,9 @@ class DualArm:
             one URDF holding both or two copies of a single-arm URDF.
 
     Attributes (besides the kinematics): ``spec`` (or None), ``arm_dof`` (n), ``nq`` (2n),
-    ``joint_names`` (2n,), ``arm_joints`` (the n names of each arm), ``default_redundant_joint`` (one per arm: a name, an index or
-    ``"auto"``), ``manipulability_threshold`` [m, rad], ``nominal_q`` (2n,) [rad] or None,
-    ``world_T_object`` (4, 4) [m] or None, ``object_size`` (3,) [m] or None, ``urdf_text`` and
+    ``joint_names`` (2n,), ``arm_joints`` (the n names of each arm), ``default_redundant_joint``
+    (one per arm: a name, an index or ``"auto"``), ``manipulability_threshold`` [m, rad],
+    ``nominal_q`` (2n,) [rad] or None, ``world_T_object`` (4, 4) [m] or None, ``object_size`` (3,) [m] or None, ``urdf_text`` and
     ``package_dirs`` (for collision and visual geometry), ``path`` (the model file for one-file
     robots, else the spec), ``tool_mass`` [kg] / ``tool_com`` [m] (beyond each wrist sensor, see
     :meth:`_set_tool`).
@@ -649,6 +650,19 @@ class DualArm:
             raise InvalidInput(f"{what}() is defined for arms of 7 joints (one self-motion); "
                                f"{self.name!r} has {self.arm_dof} per arm: use {instead}()")
 
+    def require_seven_joints(self, what: str) -> None:
+        """Raise :class:`InvalidInput` naming ``what`` unless each arm has 7 joints.
+
+        For the parts built on one self-motion per arm and 7 + 7 joints (the stations and their
+        messages, the self-motion map, the simulated slave, collision rows); the kinematics, the
+        reports and the controller's tick take any n >= 7.
+        """
+        if self.arm_dof != 7:
+            raise InvalidInput(f"{what} is built for arms of 7 joints (one self-motion each, "
+                               f"7 + 7 joints in its messages and logs); {self.name!r} has "
+                               f"{self.arm_dof} per arm: its kinematics, singularity reports and "
+                               "Controller tick work, this part does not yet")
+
     def singularity(self, q: object) -> tuple[SingularityReport, SingularityReport]:
         """Classify each arm against the PA10's singular families A, B+-, C+-, D (theory.md 4).
 
@@ -733,7 +747,8 @@ class DualArm:
         short_names = self.short_joint_names(arm)
         usable = tuple(s for s, sh in zip(short_names, shares, strict=True) if sh >= 1e-6)
         accepted = (f"accepted values: {', '.join(usable)} (optionally with the arm prefix "
-                    f"{prefix!r}), a joint index 0..{len(names) - 1} of one with a part in the self-motion, or \"auto\"")
+                    f"{prefix!r}), a joint index 0..{len(names) - 1} of one with a part in the "
+                    "self-motion, or \"auto\"")
         if isinstance(name, int | np.integer) and not isinstance(name, bool | np.bool_):
             if not 0 <= int(name) < len(names):
                 raise InvalidInput(f"redundant_joint of arm {arm + 1}: index {name} is out of range; "

@@ -448,7 +448,7 @@ def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
          np.cross(axes[3], r_el)]
     c = np.stack([_det3(A[1], A[2], A[3]), -_det3(A[0], A[2], A[3]), _det3(A[0], A[1], A[3]),
                   -_det3(A[0], A[1], A[2])], axis=1)
-    u = sum(axes[k] * c[:, k: k + 1] for k in range(4))  # B c
+    u = axes[0] * c[:, 0:1] + axes[1] * c[:, 1:2] + axes[2] * c[:, 2:3] + axes[3] * c[:, 3:4]  # B c
     c0, c1, c2 = axes[4], axes[5], axes[6]
     det_c = _det3(c0, c1, c2)
     adj_u = np.stack([_det3(u, c1, c2), _det3(c0, u, c2), _det3(c0, c1, u)], axis=1)
@@ -570,8 +570,10 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
 
     Raises:
         InvalidInput: bad ``q``, ``arm``, ``joint``, ``step`` or ``method``; ``closed_form`` asked
-            for an arm that is not an S-R-S chain; the arm exactly at family A (E1 = 0).
+            for an arm that is not an S-R-S chain; the arm exactly at family A (E1 = 0); arms of
+            more than 7 joints (a self-motion of more than one dimension).
     """
+    robot.require_seven_joints("the self-motion map")
     t0 = time.perf_counter()
     qv = robot.check_q(q)
     a = _check_arm(arm)

@@ -68,8 +68,8 @@ def test_redundancy_tick_matches_closed_form_on_1000_configurations(any_robot) -
         ctrl.reset(keep_warm_start=True)
         tick = ctrl.step(q, qpctrl.Command(mode, v, rates))
         assert tick.status is qpctrl.Status.OK, tick.message
-        # 7 joints: the compiled direct solve; more: the general path (DAQP's hierarchy)
-        assert tick.solver.path == ("direct" if robot.arm_dof == 7 else "native-hierarchy")
+        # the compiled direct solve, for 7 joints and (solve_direct_wide) for more
+        assert tick.solver.path == "direct"
         if red:
             assert tick.qdot[j[0]] == pytest.approx(rates[0], abs=1e-9)
             assert tick.qdot[robot.arm_dof + j[1]] == pytest.approx(rates[1], abs=1e-9)
@@ -194,7 +194,7 @@ def test_collision_rows_run_on_any_robot(any_robot) -> None:
     arm), and a redundancy tick at the nominal grasp is still exact."""
     robot = any_robot
     if robot.arm_dof != 7:  # the rows' kernels carry 7 joints per arm: a clear refusal
-        with pytest.raises(qpctrl.InvalidInput, match="7 joints.*8 per arm"):
+        with pytest.raises(qpctrl.InvalidInput, match="collision rows.* 7 joints.*8 per arm"):
             qpctrl.Controller(robot, collision=True)
         return
     ctrl = qpctrl.Controller(robot, collision=True)

@@ -154,9 +154,8 @@ class CollisionAvoidance:
                                f"minimum={minimum} m, detection={detection} m")
         if not 0.0 < gain <= 1.0:
             raise InvalidInput(f"collision gain must be in (0, 1], got {gain}")
-        if robot is not None and robot.arm_dof != 7:
-            raise InvalidInput(f"collision rows are built for arms of 7 joints; {robot.name!r} has "
-                               f"{robot.arm_dof} per arm")
+        if robot is not None:
+            robot.require_seven_joints("CollisionAvoidance (collision rows)")
         if capsules is None:
             if robot is None:
                 raise InvalidInput("CollisionAvoidance needs the robot (its collision geometry "

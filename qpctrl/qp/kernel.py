@@ -463,11 +463,11 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
 
     Returns True with x (n,) and the level residuals res (L,) written, or False (x undefined):
     a singular arm, level 1 not within the bounds, or NaN; then the tick needs the QP back-end.
-    Arms of 7 joints only (n = 14): a wider null space (more joints) is the back-end's, False.
+    Arms of more than 7 joints: :func:`solve_direct_wide`.
     """
     m, n = A.shape
     if n != 14:
-        return False
+        return solve_direct_wide(A, packed, level_ends, rank_tol, x, res)
     b = packed[1, n:]
     lb, ub = packed[0, :n], packed[1, :n]
     work = np.empty((4, 6, 7))  # one allocation for the scratch of both arms
@@ -532,6 +532,60 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
     for r in range(level_ends[0]):
         scale = max(scale, abs(b[r]))
     return res[0] <= 1e-10 * scale  # level 1 met (False for NaN)
+
+
+@_jit
+def solve_direct_wide(A, packed, level_ends, rank_tol, x, res):
+    """:func:`solve_direct` for arms of na = n / 2 > 7 joints, whose null space is wider.
+
+    Per arm, the least-norm x_i with ``J_ti x_i = c_i`` and its level-2 row ``g . x_i = r_i``
+    (dropped where it has no authority: within the rank tolerance of J_ti's rows, as in the
+    7-joint case) is the hierarchy's optimum without bounds; it is the answer when it lies within
+    the bounds. Returns False otherwise (a bound binds, a singular arm, not the per-arm
+    structure, NaN): then the tick needs the QP back-end.
+    """
+    m, n = A.shape
+    na = n // 2
+    b = packed[1, n:]
+    lb, ub = packed[0, :n], packed[1, :n]
+    rows, Wt, Vt = np.empty((7, na)), np.empty((7, na)), np.empty((7, na))
+    rhs, xa, nv = np.empty(7), np.empty(na), np.empty(na)
+    for a in range(2):
+        lo = na * a
+        sign = 1.0 if a == 0 else -1.0
+        for i in range(6):
+            for c in range(na):
+                rows[i, c] = sign * A[6 + i, lo + c]
+            rhs[i] = b[i] + sign * 0.5 * b[6 + i]
+        k = 6
+        for r in range(12, m):  # level 2 on this arm, if any: at most one row, its columns only
+            mine = other = False
+            for i in range(n):
+                if A[r, i] != 0.0:
+                    if lo <= i < lo + na:
+                        mine = True
+                    else:
+                        other = True
+            if mine and (other or k == 7):
+                return False
+            if mine:
+                for c in range(na):
+                    rows[6, c] = A[r, lo + c]
+                rhs[6] = b[r]
+                k = 7
+        if not (k == 7 and min_norm_into(rows, rhs, rank_tol, xa, nv, Wt, Vt)):
+            # no level 2 here, or it has no authority (level 3 decides): J_ti's rows alone
+            if not min_norm_into(rows[:6], rhs[:6], rank_tol, xa, nv, Wt[:6], Vt[:6]):
+                return False
+        for c in range(na):
+            if not (lb[lo + c] <= xa[c] <= ub[lo + c]):  # also False for NaN
+                return False
+            x[lo + c] = xa[c]
+    _residuals(A, b, level_ends, x, res)
+    scale = 1.0
+    for r in range(level_ends[0]):
+        scale = max(scale, abs(b[r]))
+    return res[0] <= 1e-10 * scale
 
 
 @_jit

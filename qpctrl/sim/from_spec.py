@@ -290,7 +290,9 @@ def build_scene(robot: DualArm, sim: SpecSimParameters = SPEC_SIM,
     Raises:
         ModelError: no spec, a scene without the object or grasp, a frame that is not on a link,
             a hand that is not beyond its wrist sensor, or a model MuJoCo cannot compile.
+        InvalidInput: arms of more than 7 joints (the slave's servos, logs and messages carry 7).
     """
+    robot.require_seven_joints("the simulated slave")
     spec = _spec_of(robot)
     sc = spec.scene
     missing = [n for n, v in (("object_size", sc.object_size), ("object_mass", sc.object_mass),

@@ -249,6 +249,7 @@ class SlaveStation:
 
     def __init__(self, robot: DualArm, slave: Any, config: Any, link: Link,
                  faults: tuple[Fault, ...] = (), sensor_limits: SensorLimits | None = None) -> None:
+        robot.require_seven_joints("the slave station")
         self.robot, self.slave, self.cfg, self.link = robot, slave, config, link
         self.grasp = nominal_grasp(robot)
         self.ctrl = make_controller(robot, config, self.grasp)
@@ -596,6 +597,7 @@ class MasterStation:
 
     def __init__(self, robot: DualArm, master: MasterDevice, config: Any, q0: np.ndarray,
                  link: Link, faults: tuple[Fault, ...] = (), background: bool = False) -> None:
+        robot.require_seven_joints("the master station")
         self.background = background
         self._pool: Any = None
         self._pending_check: Any = None

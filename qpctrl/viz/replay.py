@@ -195,7 +195,7 @@ class Recorder:
             dense = self._dense(samples, n)
             series = [dense[i] for i in frames]
             if kind == "transform":
-                mats = np.stack(series)
+                mats = np.stack([np.asarray(m) for m in series])
                 pos = mats[:, :3, 3]
                 quat = _quats(mats)
                 scale = np.linalg.norm(mats[:, :3, :3], axis=1)
