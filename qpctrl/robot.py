@@ -284,9 +284,9 @@ class DualArm:
     ``joint_names`` (2n,), ``arm_joints`` (the n names of each arm), ``default_redundant_joint``
     (one per arm: a name, an index or ``"auto"``), ``manipulability_threshold`` [m, rad],
     ``nominal_q`` (2n,) [rad] or None, ``world_T_object`` (4, 4) [m] or None, ``object_size``
-    (3,) [m] or None, ``urdf_text`` and ``package_dirs`` (for collision and visual geometry), ``path`` (the model file for one-file
-    robots, else the spec), ``tool_mass`` [kg] / ``tool_com`` [m] (beyond each wrist sensor, see
-    :meth:`_set_tool`).
+    (3,) [m] or None, ``urdf_text`` and ``package_dirs`` (for collision and visual geometry),
+    ``path`` (the model file for one-file robots, else the spec), ``tool_mass`` [kg] /
+    ``tool_com`` [m] (beyond each wrist sensor, see :meth:`_set_tool`).
     """
 
     arm_dof = 7  # joints per arm (set per instance)
