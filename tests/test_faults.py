@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FAULT_FILES = sorted((ROOT / "tasks" / "faults").glob("*.toml"))
 EXPECTED_HOLD = {"sensor_nan": "SENSOR", "sensor_zero": "SENSOR", "sensor_freeze": "SENSOR",
                  "sensor_spike": "SENSOR", "link_loss": "LINK", "solver_error": "CONTROLLER",
-                 "solver_nan": "CONTROLLER"}
+                 "solver_nan": "CONTROLLER", "joint_nan": "SENSOR", "joint_spike": "SENSOR"}
 
 
 def test_one_file_per_kind():

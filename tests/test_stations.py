@@ -64,6 +64,51 @@ def test_bad_reading_holds_by_position_and_resumes(robot, kind, arm):
     assert Phase.SAFE_HOLD in seq and seq[seq.index(Phase.SAFE_HOLD) + 1] is Phase.HOLD
 
 
+@pytest.mark.parametrize("kind, arm, magnitude", [("joint_nan", 2, 0.0), ("joint_spike", 1, 0.2),
+                                                  ("joint_spike", None, -0.05)])
+def test_bad_joint_reading_holds_the_servos_and_resumes(robot, kind, arm, magnitude):
+    """A NaN or jumping joint reading never reaches the kinematics or the tick: the station works
+    on the last good reading, commands zero rates (the servos hold their targets), holds in
+    SAFE_HOLD (sensor) and resumes once the readings are good again."""
+    fault = Fault(kind, t=1.0, duration=0.3, arm=arm, magnitude=magnitude)
+    s, L = run(robot, [fault])
+    t_fault = 2.0 + 1.0
+    k0 = int(np.flatnonzero(holds(L, "SENSOR"))[0])
+    assert t_fault - 1e-9 <= L["t"][k0] <= t_fault + 0.011  # detected at once
+    window = (L["t"] >= L["t"][k0] - 1e-9) & (L["t"] < L["t"][k0] + 0.29)
+    assert holds(L, "SENSOR")[window].all()
+    qdot_cmd = s.slave_station.arrays()["qdot_cmd"]  # the rates sent to the servos
+    assert np.all(qdot_cmd[window] == 0.0)  # no tick on a stale configuration
+    assert np.all(np.isfinite(L["q_slave"])) and np.all(np.isfinite(qdot_cmd))
+    # the logged configuration is the last good one, which the servos hold to a fraction of a mrad
+    q0 = L["q_slave"][np.flatnonzero(window)[0]]
+    np.testing.assert_array_equal(L["q_slave"][window], np.broadcast_to(q0, L["q_slave"][window].shape))
+    assert any("joint reading" in e for _, e in s.events)
+    hx = L["h_r_true"][settled(L), 0]
+    assert np.all(np.abs(hx - 50.0) < 10.0), (hx.min(), hx.max())
+    assert not holds(L, "SENSOR")[-1] and not holds(L, "CONTROLLER").any()
+
+
+def test_joint_check_names_the_joint_and_the_reason(robot):
+    mon = SensorMonitor(SensorLimits(), 0.01)
+    q = np.array(DUAL_SCENE.nominal_q)
+    assert mon.check_joints(q, 0.0, robot) == ""
+    moved = q + 0.9 * 2.0 * robot.velocity_limit * 0.01  # as fast as the joints can go: good
+    assert mon.check_joints(moved, 0.01, robot) == ""
+    jump = moved.copy()
+    jump[9] += 0.1
+    assert "l_S3 is 0.100 rad from the last good one" in mon.check_joints(jump, 0.02, robot)
+    assert mon.check_joints(jump, 1.02, robot) == ""  # after a 1 s stall the jump is possible
+    far = jump.copy()
+    far[3] = robot.upper[3] + 0.1
+    assert "r_E1" in mon.check_joints(far, 1.03, robot) and "beyond its limits" in \
+        mon.check_joints(far, 1.04, robot)
+    nan = jump.copy()
+    nan[0] = np.nan
+    assert mon.check_joints(nan, 1.05, robot) == "joint reading not finite (r_S1)"
+    np.testing.assert_array_equal(mon.q_good, jump)  # bad readings never become the reference
+
+
 def test_bad_reading_is_not_fed_to_the_force_loop(robot):
     """Without validation, a zero reading would make the loop squeeze; with it, h_r_true stays put."""
     s, L = run(robot, [Fault("sensor_zero", t=0.5, duration=1.0)], duration=2.0)

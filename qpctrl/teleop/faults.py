@@ -6,6 +6,9 @@ A fault is active for master time ``t`` from the end of the grasp (like ``[[mast
 - ``sensor_nan``, ``sensor_zero``, ``sensor_freeze``, ``sensor_spike``: the slave's wrist reading of
   ``arm`` (1, 2, or both when omitted) reads NaN, zero, the last reading before the fault, or the
   true reading plus ``magnitude`` newtons along each force axis (default 500 N);
+- ``joint_nan``, ``joint_spike``: the slave's joint reading of ``arm`` (1, 2, or both) reads NaN,
+  or the true angles plus ``magnitude`` radians on every joint of the arm (default 0.2 rad: an
+  encoder glitch);
 - ``link_loss``: nothing gets through the link in either direction;
 - ``solver_error``, ``solver_nan``: the slave station's controller call raises, or returns a
   non-finite velocity (injected around the station's call to :meth:`qpctrl.Controller.step`, not in
@@ -27,11 +30,13 @@ import numpy as np
 from ..errors import InvalidInput
 
 __all__ = ["FAULT_KINDS", "Fault", "parse_fault", "FaultyController", "InjectedFault",
-           "corrupt_reading", "active"]
+           "corrupt_reading", "corrupt_joints", "active"]
 
 FAULT_KINDS = ("sensor_nan", "sensor_zero", "sensor_freeze", "sensor_spike", "link_loss",
-               "solver_error", "solver_nan")
+               "solver_error", "solver_nan", "joint_nan", "joint_spike")
 SENSOR_KINDS = FAULT_KINDS[:4]
+JOINT_KINDS = ("joint_nan", "joint_spike")
+_DEFAULT_MAGNITUDE = {"sensor_spike": 500.0, "joint_spike": 0.2}  # [N], [rad]
 
 
 class InjectedFault(RuntimeError):
@@ -46,8 +51,8 @@ class Fault:
         kind: one of :data:`FAULT_KINDS`.
         t: start, master time from the end of the grasp [s].
         duration: how long it lasts [s], > 0.
-        magnitude: the spike's size [N] (sensor_spike only).
-        arm: 1 or 2, or None for both (sensor faults only).
+        magnitude: the spike's size: [N] for sensor_spike, [rad] for joint_spike.
+        arm: 1 or 2, or None for both (sensor and joint faults only).
     """
 
     kind: str
@@ -92,7 +97,7 @@ def parse_fault(index: int, raw: object) -> Fault:
     if arm is not None and (isinstance(arm, bool) or arm not in (1, 2)):
         raise InvalidInput(f"{where}.arm: must be 1 or 2, got {arm!r}")
     return Fault(kind=kind, t=number("t"), duration=number("duration", positive=True),
-                 magnitude=number("magnitude", 500.0), arm=arm)
+                 magnitude=number("magnitude", _DEFAULT_MAGNITUDE.get(kind, 500.0)), arm=arm)
 
 
 def active(faults: tuple[Fault, ...], kinds: tuple[str, ...], tau: float) -> list[Fault]:
@@ -116,6 +121,21 @@ def corrupt_reading(faults: list[Fault], wrenches: np.ndarray, frozen: np.ndarra
     return w
 
 
+def corrupt_joints(faults: list[Fault], q: np.ndarray) -> np.ndarray:
+    """The joint reading (2n,) [rad] the station sees while ``faults`` (joint kinds) are active."""
+    if not faults:
+        return q
+    out = np.array(q, dtype=float)
+    n = out.shape[0] // 2
+    for f in faults:
+        for a in f.arms:
+            if f.kind == "joint_nan":
+                out[n * a:n * a + n] = np.nan
+            elif f.kind == "joint_spike":
+                out[n * a:n * a + n] += f.magnitude
+    return out
+
+
 class FaultyController:
     """The station's controller call with ``solver_error`` / ``solver_nan`` faults around it.
 
@@ -136,5 +156,5 @@ class FaultyController:
             raise InjectedFault("injected back-end error (solver_error fault)")
         tick = self.controller.step(q, command, wrenches, **options)
         if "solver_nan" in now:
-            return replace(tick, qdot=np.full(14, np.nan))
+            return replace(tick, qdot=np.full_like(tick.qdot, np.nan))
         return tick

@@ -49,7 +49,15 @@ from ..cooperative import (
 from ..errors import InvalidInput
 from ..robot import DualArm
 from ..sim.experiment import raised_cosine
-from .faults import SENSOR_KINDS, Fault, FaultyController, active, corrupt_reading
+from .faults import (
+    JOINT_KINDS,
+    SENSOR_KINDS,
+    Fault,
+    FaultyController,
+    active,
+    corrupt_joints,
+    corrupt_reading,
+)
 from .link import Link
 from .master import MasterDevice, MasterInput, redundant_rates_from_forces
 from .messages import (
@@ -149,7 +157,7 @@ def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
 
 @dataclass(frozen=True)
 class SensorLimits:
-    """What a valid wrist reading looks like.
+    """What a valid wrist reading (and joint reading) looks like.
 
     Attributes:
         force_range: |each force component| below this [N]; torque_range: [N m].
@@ -160,6 +168,11 @@ class SensorLimits:
         settle_time: after a step of the setpoint, the internal force is not compared for this
             long [s].
         recover_time: readings good for this long end a sensor SAFE_HOLD [s].
+        joint_margin: a joint reading beyond its position limit by more than this is bad [rad].
+        joint_jump: a joint reading further from the last good reading than twice the joint's
+            velocity limit times the time since the previous reading, plus this, is bad (an
+            encoder glitch) [rad]. While readings are bad the servos hold their targets (zero
+            rates), so the joints do not move away from the last good reading.
     """
 
     force_range: float = 300.0
@@ -170,6 +183,8 @@ class SensorLimits:
     freeze_ticks: int = 5
     recover_time: float = 0.1
     settle_time: float = 1.0
+    joint_margin: float = 0.05
+    joint_jump: float = 0.01
 
 
 class SensorMonitor:
@@ -181,6 +196,33 @@ class SensorMonitor:
         self._same = np.zeros(2, dtype=int)
         self._setpoint: float | None = None
         self._setpoint_t = -np.inf
+        self.q_good: np.ndarray | None = None  # the last good joint reading [rad]
+        self._t_prev = -np.inf  # the time of the previous joint reading [s]
+
+    def check_joints(self, q: np.ndarray, t: float, robot: DualArm) -> str:
+        """The reason the joint reading ``q`` (2n,) [rad] at time ``t`` [s] is bad, or "" (then
+        it becomes :attr:`q_good`): not finite, beyond a position limit by more than
+        ``joint_margin``, or a jump no joint can make (see :class:`SensorLimits`)."""
+        L, names = self.limits, robot.joint_names
+        elapsed, self._t_prev = t - self._t_prev, t
+        finite = np.isfinite(q)
+        if not finite.all():
+            bad = [n for n, ok in zip(names, finite, strict=True) if not ok]
+            return f"joint reading not finite ({', '.join(bad)})"
+        beyond = (q < robot.lower - L.joint_margin) | (q > robot.upper + L.joint_margin)
+        if beyond.any():
+            k = int(np.argmax(beyond))
+            return (f"joint reading {names[k]} = {q[k]:.3f} rad is beyond its limits "
+                    f"[{robot.lower[k]:.3f}, {robot.upper[k]:.3f}]")
+        if self.q_good is not None:
+            reach = 2.0 * robot.velocity_limit * max(elapsed, self.dt) + L.joint_jump
+            jump = np.abs(q - self.q_good) - reach
+            if jump.max() > 0.0:
+                k = int(np.argmax(jump))
+                return (f"joint reading {names[k]} is {abs(q[k] - self.q_good[k]):.3f} rad from "
+                        f"the last good one (at most {reach[k]:.3f} in {elapsed:.3f} s)")
+        self.q_good = np.array(q, dtype=float)
+        return ""
 
     def check(self, w: np.ndarray, h_r: np.ndarray | None, h_r_des: np.ndarray,
               f_a: np.ndarray | None, weight: float | None, force_controlled: bool = True,
@@ -403,6 +445,10 @@ class SlaveStation:
         if cmd.release and getattr(slave, "fixture_active", False):
             slave.release()
         q, raw = slave.read()
+        q = corrupt_joints(active(self.faults, JOINT_KINDS, tau), q)
+        joints_bad = self.monitor.check_joints(q, t, self.robot)
+        if joints_bad:  # no valid joint reading: work on the last good one; the servos hold
+            q = self._last_good_q(slave)
         sensor_faults = active(self.faults, SENSOR_KINDS, tau)
         if sensor_faults:
             if self._frozen is None:
@@ -446,9 +492,10 @@ class SlaveStation:
         else:
             h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
         weight = getattr(slave, "object_mass", None)
-        bad = self.monitor.check(w, h_r, h_des, f_a if released and scale >= 1.0 else None,
-                                 None if weight is None else weight * 9.81,
-                                 force_controlled=self._modes[0] == "force", t=t)
+        bad = joints_bad or self.monitor.check(w, h_r, h_des,
+                                               f_a if released and scale >= 1.0 else None,
+                                               None if weight is None else weight * 9.81,
+                                               force_controlled=self._modes[0] == "force", t=t)
         if bad:
             self._sensor_bad = True
             self._enter_hold(t, HoldReason.SENSOR, bad)
@@ -478,11 +525,16 @@ class SlaveStation:
             self.ctrl.reset()  # cooperation resumes from the configuration reached
         self._prev_kind = cmd.kind
         w_slave, flanges = kin.manipulability(), kin.world_T(kin.flanges)  # (before the tick)
-        tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command, wrenches)
+        if joints_bad:  # no tick on a stale configuration: zero rates, the servos hold their targets
+            tick, why = None, ""
+        else:
+            tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command,
+                                  wrenches)
         if tick is None:
-            self._enter_hold(t, HoldReason.CONTROLLER, why)
-            self._good_since = None
-            qdot = np.zeros(14)
+            if why:
+                self._enter_hold(t, HoldReason.CONTROLLER, why)
+                self._good_since = None
+            qdot = np.zeros(self.robot.nq)
             status = 3
         else:
             qdot = tick.qdot
@@ -535,6 +587,17 @@ class SlaveStation:
         self.link.send(t, state)
         slave.step(dt)
         return state
+
+    def _last_good_q(self, slave: Any) -> np.ndarray:
+        """The configuration to work on while the joint reading is bad [rad]: the last good
+        reading, else (none yet) the servos' targets, else the nominal grasp."""
+        if self.monitor.q_good is not None:
+            return self.monitor.q_good.copy()
+        target = getattr(slave, "servo_target", None)
+        if target is not None:
+            return np.asarray(target(), dtype=float)
+        return np.array(self.robot.nominal_q if self.robot.nominal_q is not None
+                        else np.clip(np.zeros(self.robot.nq), self.robot.lower, self.robot.upper))
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.log.items()}
