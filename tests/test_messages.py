@@ -28,6 +28,8 @@ SAMPLES = [
                  h_r_des=(50.0, 0, 0, 0, 0, 0), object_pose=(0.6, 0.3, 0.7, 1.0, 0, 0, 0),
                  safe_hold=m.HoldReason.LINK, status=1, done_id=7, echo_seq=99, echo_t=4.4,
                  echo_age=0.003, tick_time=2.5e-5),
+    m.SlaveState(seq=11, t_sent=4.6, t_slave=4.59, q=tuple(np.linspace(-1, 1, 16)),
+                 qdot=tuple(np.linspace(0, 0.1, 16)), h_r_des=(20.0, 0, 0, 0, 0, 0)),  # 8 joints per arm
 ]
 
 
@@ -57,8 +59,9 @@ def test_nan_in_slave_state_optional_fields_survives():
     (b"XX" + bytes(30), "bad magic"),
     (struct.pack("<2sBBIId", b"QP", 99, 1, 7, 0, 0.0) + bytes(80), "version 99"),
     (struct.pack("<2sBBIId", b"QP", m.VERSION, 42, 7, 0, 0.0), "unknown message kind 42"),
-    (struct.pack("<2sBBIId", b"QP", 1, 3, 7, 0, 0.0) + bytes(20), "version 1, this station speaks 2"),
-    (m.encode(m.PhaseChange(phase="HOLD", redundant_joints=(7, 2))), "bad redundant joints"),
+    (struct.pack("<2sBBIId", b"QP", 1, 3, 7, 0, 0.0) + bytes(20),
+     f"version 1, this station speaks {m.VERSION}"),
+    (m.encode(m.PhaseChange(phase="HOLD", redundant_joints=(m.MAX_ARM_JOINTS, 2))), "bad redundant joints"),
     (m.encode(m.ExecutePath(times=(0.0,), joints=((0.0, 0.0),), redundant_joints=(2, -3))),
      "bad redundant joints"),
     (m.encode(SAMPLES[0])[:-3], "body bytes"),
@@ -67,6 +70,8 @@ def test_nan_in_slave_state_optional_fields_survives():
     (m.encode(SAMPLES[2])[:-8], "samples do not match"),
     (m.encode(m.PhaseChange(phase="DANCING")), "unknown phase"),
     (m.encode(m.SlaveState(q=(math.inf,) + (0.0,) * 13)), "non-finite joints"),
+    (m.encode(SAMPLES[-1])[:-8], "expected"),  # a joint count that does not match the bytes
+    (m.encode(SAMPLES[-1])[:20] + bytes([0] * 8 + [40]) + m.encode(SAMPLES[-1])[29:], "40 joints"),
 ])
 def test_malformed_is_dropped_with_a_reason(data, reason):
     msg, why = m.decode(data)

@@ -38,11 +38,13 @@ from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["VERSION", "CommandKind", "HoldReason", "Message", "StreamCommand", "ExecutePath",
+__all__ = ["VERSION", "MAX_ARM_JOINTS", "CommandKind", "HoldReason", "Message", "StreamCommand", "ExecutePath",
            "PhaseChange", "Resume", "EndSession", "Ack", "SlaveState", "encode", "decode",
            "MUST_ARRIVE", "MAX_PATH_SAMPLES"]
 
-VERSION = 2  # 2: PhaseChange and ExecutePath carry the redundant joints
+VERSION = 3  # 2: PhaseChange and ExecutePath carry the redundant joints; 3: SlaveState its joint count
+#: the most joints per arm a message carries (a redundant joint index is below it)
+MAX_ARM_JOINTS = 32
 _MAGIC = b"QP"
 _HEADER = struct.Struct("<2sBBIId")
 MAX_PATH_SAMPLES = 100_000  # an ExecutePath longer than this is malformed (1000 s at 10 ms)
@@ -117,7 +119,7 @@ class ExecutePath(Message):
         msg_id: the must-arrive id (acknowledged by :class:`Ack`).
         times: (N,) times from the path's start [s], increasing.
         joints: (N, 2) redundant-joint angles of arm 1, arm 2 [rad].
-        redundant_joints: which joint of each arm (index 0..6) ``joints`` are the angles of;
+        redundant_joints: which joint of each arm (index 0..n-1) ``joints`` are the angles of;
             -1: the slave's current one.
     """
 
@@ -132,7 +134,7 @@ class ExecutePath(Message):
 class PhaseChange(Message):
     """Must arrive: the master's phase changed (``phase`` is a :class:`~qpctrl.teleop.Phase` name).
 
-    ``redundant_joints``: each arm's redundant joint (index 0..6) from this phase on, e.g. the
+    ``redundant_joints``: each arm's redundant joint (index 0..n-1) from this phase on, e.g. the
     one ``redundant_joint = "auto"`` chose at the stop; -1: unchanged.
     """
 
@@ -172,7 +174,8 @@ class SlaveState(Message):
 
     Attributes:
         t_slave: the slave's clock [s].
-        q: (14,) measured joints [rad]; qdot: (14,) measured rates [rad/s].
+        q: (2n,) measured joints [rad]; qdot: (2n,) measured rates [rad/s] (n joints per arm:
+            any count up to :data:`MAX_ARM_JOINTS`, 14 for the PA10 pair).
         h_r: (6,) internal wrench from the wrist sensors, Sigma_a axes [N, N m] (NaN if invalid).
         h_r_true: (6,) internal wrench from the simulator's contact forces [N, N m] (NaN on a
             real robot, which has no such thing).
@@ -220,8 +223,9 @@ _BODY: dict[type[Message], struct.Struct] = {
     Resume: struct.Struct("<i"),
     EndSession: struct.Struct("<i"),
     Ack: struct.Struct("<i"),
-    SlaveState: struct.Struct("<d14d14d6d6d6d7dBBiidddB6d"),
+    SlaveState: struct.Struct("<dB"),  # t_slave, n; then q, qdot (2n each) and _SLAVE_REST
 }
+_SLAVE_REST = struct.Struct("<6d6d6d7dBBiidddB6d")
 _BY_KIND: dict[int, type[Message]] = {cls.KIND: cls for cls in _BODY}
 _PATH_SAMPLE = struct.Struct("<3d")
 
@@ -252,10 +256,14 @@ def encode(msg: Message) -> bytes:
     if isinstance(msg, Resume | EndSession | Ack):
         return head + body.pack(msg.msg_id)
     assert isinstance(msg, SlaveState)
-    return head + body.pack(msg.t_slave, *msg.q, *msg.qdot, *msg.h_r, *msg.h_r_true, *msg.h_r_des,
-                            *msg.object_pose, int(msg.safe_hold), int(msg.status), msg.done_id,
-                            msg.echo_seq, msg.echo_t, msg.echo_age, msg.tick_time, int(msg.command),
-                            *msg.h_a)
+    nq = len(msg.q)
+    if nq != len(msg.qdot) or nq % 2 or not 0 < nq <= 2 * MAX_ARM_JOINTS:
+        raise ValueError(f"SlaveState: q and qdot must have one even length up to "
+                         f"{2 * MAX_ARM_JOINTS}, got {len(msg.q)} and {len(msg.qdot)}")
+    return head + body.pack(msg.t_slave, nq // 2) + struct.pack(f"<{2 * nq}d", *msg.q, *msg.qdot) \
+        + _SLAVE_REST.pack(*msg.h_r, *msg.h_r_true, *msg.h_r_des, *msg.object_pose,
+                           int(msg.safe_hold), int(msg.status), msg.done_id, msg.echo_seq,
+                           msg.echo_t, msg.echo_age, msg.tick_time, int(msg.command), *msg.h_a)
 
 
 def _finite(values: tuple[float, ...]) -> bool:
@@ -296,7 +304,7 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
         if len(rest) < body.size:
             return None, "ExecutePath: truncated"
         msg_id, n, j0, j1 = body.unpack_from(rest)
-        if not (-1 <= j0 <= 6 and -1 <= j1 <= 6):
+        if not (-1 <= j0 < MAX_ARM_JOINTS and -1 <= j1 < MAX_ARM_JOINTS):
             return None, f"ExecutePath: bad redundant joints ({j0}, {j1})"
         if n > MAX_PATH_SAMPLES or len(rest) != body.size + n * _PATH_SAMPLE.size:
             return None, f"ExecutePath: {n} samples do not match {len(rest)} bytes"
@@ -305,6 +313,8 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
             return None, "ExecutePath: empty, non-finite or non-increasing times"
         return ExecutePath(seq, t_sent, msg_id, tuple(arr[:, 0].tolist()),
                            tuple(map(tuple, arr[:, 1:].tolist())), (j0, j1)), ""
+    if cls is SlaveState:
+        return _decode_slave_state(seq, t_sent, rest)
     if len(rest) != body.size:
         return None, f"{cls.__name__}: {len(rest)} body bytes, expected {body.size}"
     v = body.unpack(rest)
@@ -325,16 +335,27 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
 
         if name not in Phase.__members__:
             return None, f"PhaseChange: unknown phase {name!r}"
-        if not (-1 <= v[2] <= 6 and -1 <= v[3] <= 6):
+        if not (-1 <= v[2] < MAX_ARM_JOINTS and -1 <= v[3] < MAX_ARM_JOINTS):
             return None, f"PhaseChange: bad redundant joints ({v[2]}, {v[3]})"
         return PhaseChange(seq, t_sent, v[0], name, (v[2], v[3])), ""
-    if cls in (Resume, EndSession, Ack):
-        return cls(seq, t_sent, v[0]), ""  # type: ignore[call-arg]
-    t_slave, *rest_v = v
-    q, qdot = rest_v[0:14], rest_v[14:28]
-    h_r, h_true, h_des, pose = rest_v[28:34], rest_v[34:40], rest_v[40:46], rest_v[46:53]
-    hold, status, done_id, echo_seq, echo_t, echo_age, tick_time, command = rest_v[53:61]
-    h_a = rest_v[61:67]
+    return cls(seq, t_sent, v[0]), ""  # type: ignore[call-arg]  (Resume, EndSession, Ack)
+
+
+def _decode_slave_state(seq: int, t_sent: float, rest: bytes) -> tuple[Message | None, str]:
+    head = _BODY[SlaveState]
+    if len(rest) < head.size:
+        return None, "SlaveState: truncated"
+    t_slave, n = head.unpack_from(rest)
+    nq = 2 * n
+    expected = head.size + 16 * nq + _SLAVE_REST.size
+    if not 0 < n <= MAX_ARM_JOINTS or len(rest) != expected:
+        return None, f"SlaveState: {len(rest)} body bytes, expected {expected} for {n} joints per arm"
+    joints = struct.unpack_from(f"<{2 * nq}d", rest, head.size)
+    q, qdot = joints[:nq], joints[nq:]
+    v = _SLAVE_REST.unpack_from(rest, head.size + 16 * nq)
+    h_r, h_true, h_des, pose = v[0:6], v[6:12], v[12:18], v[18:25]
+    hold, status, done_id, echo_seq, echo_t, echo_age, tick_time, command = v[25:33]
+    h_a = v[33:39]
     if command not in CommandKind._value2member_map_:
         return None, f"SlaveState: bad command kind {command}"
     if not (_finite((t_slave, *q, *qdot, *h_des, echo_age)) and math.isfinite(t_slave)):
