@@ -23,7 +23,7 @@ Typical use, by the rehearsal check or anyone else::
     geometry = qpctrl.collision.CollisionGeometry(robot)
     c = geometry.clearance(q)                 # the closest pair at q
     c.distance, c.pair, c.kind, c.points      # [m], (name, name), kind ("arm-arm", ...), (2, 3)
-    geometry.min_distance_along(path)         # the closest pair over a (N, 14) path
+    geometry.min_distance_along(path)         # the closest pair over a (N, 2n) path
 """
 
 from __future__ import annotations
@@ -112,8 +112,9 @@ class CollisionGeometry:
         if bad or not kinds:
             raise InvalidInput(f"unknown pair kind {bad[0] if bad else kinds!r}; accepted values: "
                                f"{', '.join(PAIR_KINDS)}")
-        if not isinstance(skip_neighbours, int) or not 0 <= skip_neighbours <= 7:
-            raise InvalidInput(f"skip_neighbours must be an int 0..7, got {skip_neighbours!r}")
+        if not isinstance(skip_neighbours, int) or not 0 <= skip_neighbours <= robot.arm_dof:
+            raise InvalidInput(f"skip_neighbours must be an int 0..{robot.arm_dof}, got "
+                               f"{skip_neighbours!r}")
         self.robot = robot
         model, self._q_full = robot.full_model()
         self._model, self._data = model, model.createData()
@@ -151,7 +152,7 @@ class CollisionGeometry:
             a = int(arm_of_joint[obj.parentJoint]) if obj.parentJoint > 0 else -1
             if a >= 0:
                 members[a].append(g)
-                if depth_of_joint[obj.parentJoint] >= 7 - skip_neighbours:
+                if depth_of_joint[obj.parentJoint] >= robot.arm_dof - skip_neighbours:
                     near_hand[a].add(g)
                 if depth_of_joint[obj.parentJoint] == 0:
                     first_link[a].add(g)
@@ -240,7 +241,7 @@ class CollisionGeometry:
         return tuple(out)
 
     def body_poses(self, q: object) -> dict[str, np.ndarray]:
-        """world_T_body (4, 4) [m] of every collision body at ``q`` (14,) [rad], by name."""
+        """world_T_body (4, 4) [m] of every collision body at ``q`` (2n,) [rad], by name."""
         self._update(self.robot.check_q(q))
         return {obj.name: self._gdata.oMg[g].homogeneous.copy()
                 for g, obj in enumerate(self._geom.geometryObjects)}
@@ -260,7 +261,7 @@ class CollisionGeometry:
         return float(d), pts
 
     def distances(self, q: object, world_T_object: object | None = None) -> np.ndarray:
-        """Signed distance of every pair in :attr:`pairs` at ``q`` (14,) [rad], (n_pairs,) [m].
+        """Signed distance of every pair in :attr:`pairs` at ``q`` (2n,) [rad], (n_pairs,) [m].
 
         ``world_T_object`` (4, 4) is the object's pose; default the robot's scene pose.
         """
@@ -275,7 +276,7 @@ class CollisionGeometry:
 
     def clearance(self, q: object, world_T_object: object | None = None,
                   kinds: Iterable[str] | None = None) -> Clearance:
-        """The closest pair at ``q`` (14,) [rad]: its distance [m], names, kind and points.
+        """The closest pair at ``q`` (2n,) [rad]: its distance [m], names, kind and points.
 
         Args:
             world_T_object: (4, 4) the object's pose [m]; default the robot's scene pose.
@@ -323,13 +324,14 @@ class CollisionGeometry:
         return c.distance, c.pair
 
     def min_distance_along(self, path: object, world_T_object: object | None = None) -> Clearance:
-        """The closest pair over a path of configurations (N, 14) [rad]; ``index`` says where.
+        """The closest pair over a path of configurations (N, 2n) [rad]; ``index`` says where.
 
         ``world_T_object`` is one pose (4, 4) or one per configuration (N, 4, 4).
         """
         qs = np.asarray(path, dtype=float)
-        if qs.ndim != 2 or qs.shape[1] != 14 or len(qs) == 0:
-            raise InvalidInput(f"path must be a non-empty (N, 14) array, got shape {qs.shape}")
+        nq = self.robot.nq
+        if qs.ndim != 2 or qs.shape[1] != nq or len(qs) == 0:
+            raise InvalidInput(f"path must be a non-empty (N, {nq}) array, got shape {qs.shape}")
         poses = None if world_T_object is None else np.asarray(world_T_object, dtype=float)
         found = []
         for i, q in enumerate(qs):

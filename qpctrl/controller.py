@@ -397,8 +397,6 @@ class Controller:
         # the tick's parts: one state, the tasks and limits of each mode, one problem per mode
         self._coop = CooperativeTask(self.grasp)
         self._rates_task = RedundantRateTask(self.joint_index)
-        if collision is not False:
-            robot.require_seven_joints("collision=True (collision rows)")
         if collision is True:
             collision = CollisionAvoidance(self._params.dt, robot)
         elif collision is not False and not isinstance(collision, CollisionAvoidance):

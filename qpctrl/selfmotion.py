@@ -84,7 +84,7 @@ class SelfMotionMap:
         arm: 0 for arm 1 (right), 1 for arm 2 (left).
         joint: the redundant joint's name without prefix (``"S3"``).
         angle: (N,) the redundant joint's value [rad] (continuous along the samples).
-        q: (N, 7) the arm's joints [rad].
+        q: (N, n) the arm's joints [rad].
         w: (N,) manipulability of the arm [m, rad].
         limit_margin: (N,) smallest distance of the arm's joints to a position limit [rad];
             negative outside the limits.
@@ -179,15 +179,20 @@ class SelfMotionMap:
         return int(near[np.argmax(self.limit_margin[near])])
 
     def configuration(self, i: int) -> np.ndarray:
-        """The full (14,) configuration of sample ``i`` (the other arm as at ``q_full``) [rad]."""
+        """The full (2n,) configuration of sample ``i`` (the other arm as at ``q_full``) [rad]."""
         if not -len(self) <= i < len(self):
             raise InvalidInput(f"sample index must be in [0, {len(self)}), got {i}")
         out = self.q_full.copy()
-        out[7 * self.arm: 7 * self.arm + 7] = self.q[i]
+        out[self._arm_slice] = self.q[i]
         return out
 
+    @property
+    def _arm_slice(self) -> slice:
+        n = self.q.shape[1]
+        return slice(n * self.arm, n * self.arm + n)
+
     def path_to(self, i: int) -> np.ndarray:
-        """Full configurations (k, 14) [rad] along the self-motion from the current sample to
+        """Full configurations (k, 2n) [rad] along the self-motion from the current sample to
         sample ``i``, both included: the joint path a rehearsal should check and follow (on a
         closed, entirely reachable loop, the shorter way round)."""
         n = len(self)
@@ -201,7 +206,7 @@ class SelfMotionMap:
         else:
             idx = np.arange(j0, i + (1 if i >= j0 else -1), 1 if i >= j0 else -1)
         out = np.tile(self.q_full, (len(idx), 1))
-        out[:, 7 * self.arm: 7 * self.arm + 7] = self.q[idx]
+        out[:, self._arm_slice] = self.q[idx]
         return out
 
     def reachable_range(self) -> tuple[float, float]:
@@ -457,22 +462,29 @@ def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
-# Continuation (any 7-DOF arm)
+# Continuation (any arm of 7 joints or more)
 
 
-def _null_vector(J: np.ndarray) -> np.ndarray:
-    return np.linalg.svd(J)[2][-1]
+def _null_vector(J: np.ndarray, joint: int) -> np.ndarray:
+    """The self-motion direction: the null vector of a 6 x 7 Jacobian; for more joints the
+    redundant joint's own self-motion ``N e_j / |N e_j|`` (what the tick does when the operator
+    turns joint j), so the map traces the curve the operator's dial drives."""
+    V = np.linalg.svd(J)[2]
+    if J.shape[1] == 7:
+        return V[-1]
+    col = V[6:].T @ V[6:, joint]
+    return col / np.linalg.norm(col)
 
 
-def _continuation_side(robot: DualArm, q_full: np.ndarray, arm: int, direction: float, step: float,
-                       max_length: float, blocked_at, tol: float = 1e-12):
+def _continuation_side(robot: DualArm, q_full: np.ndarray, arm: int, joint: int, direction: float,
+                       step: float, max_length: float, blocked_at, tol: float = 1e-12):
     """Trace one way from q_full; returns the arm samples (excluding the start) and whether the
     loop closed. Stops after the first blocked sample, at a closed loop, or at ``max_length``."""
     sl = robot.arm_slice(arm)
     kin = robot.kinematics(q_full)
     target = kin.world_T_hand[arm].copy()
     q = q_full.copy()
-    tangent = _null_vector(kin.J_hand[arm]) * direction
+    tangent = _null_vector(kin.J_hand[arm], joint) * direction
     out: list[np.ndarray] = []
     travelled, h = 0.0, step
     closed = False
@@ -496,7 +508,7 @@ def _continuation_side(robot: DualArm, q_full: np.ndarray, arm: int, direction: 
                 break
             continue
         travelled += float(np.linalg.norm(pred[sl] - q[sl]))
-        new_t = _null_vector(robot.kinematics(pred).J_hand[arm])
+        new_t = _null_vector(robot.kinematics(pred).J_hand[arm], joint)
         tangent = new_t if new_t @ tangent >= 0 else -new_t
         q = pred
         out.append(q[sl].copy())
@@ -552,7 +564,7 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
 
     Args:
         robot: the dual-arm model.
-        q: (14,) configuration [rad].
+        q: (2n,) configuration [rad].
         arm: 0 (arm 1, right) or 1 (arm 2, left).
         joint: the redundant joint (S1, S2, S3, E2, W1 or W2; E1 never moves in a self-motion).
         step: largest joint-space arc length between samples [rad] (default 1 deg).
@@ -570,10 +582,11 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
 
     Raises:
         InvalidInput: bad ``q``, ``arm``, ``joint``, ``step`` or ``method``; ``closed_form`` asked
-            for an arm that is not an S-R-S chain; the arm exactly at family A (E1 = 0); arms of
-            more than 7 joints (a self-motion of more than one dimension).
+            for an arm that is not an S-R-S chain; the arm exactly at family A (E1 = 0).
+
+    An arm of more than 7 joints has a wider self-motion; the map traces the redundant joint's
+    own (``N e_j``, the motion the tick makes when the operator turns that joint).
     """
-    robot.require_seven_joints("the self-motion map")
     t0 = time.perf_counter()
     qv = robot.check_q(q)
     a = _check_arm(arm)
@@ -603,7 +616,7 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
                                "shoulder and wrist, the PA10's DH table); accepted values: "
                                f"{', '.join(METHODS)}")
         result = _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length)
-    k = 7 * a + j
+    k = robot.arm_dof * a + j
     result.joint_limits = (float(robot.lower[k]), float(robot.upper[k]))
     result.elapsed = time.perf_counter() - t0
     _log.debug("self-motion map of arm %d (%s): %d samples, %s, %.2f ms", a + 1, joint,
@@ -808,10 +821,10 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
         return bool(_limit_margins(q[sl], lower, upper) < lim.joint_margin
                     or clearance_of(q) < lim.clearance)
 
-    fwd, closed = _continuation_side(robot, qv, a, +1.0, h, max_length, blocked_at)
+    fwd, closed = _continuation_side(robot, qv, a, j, +1.0, h, max_length, blocked_at)
     back: list[np.ndarray] = []
     if not closed:
-        back, _ = _continuation_side(robot, qv, a, -1.0, h, max_length, blocked_at)
+        back, _ = _continuation_side(robot, qv, a, j, -1.0, h, max_length, blocked_at)
     qs = np.array(back[::-1] + [qv[sl].copy()] + fwd)
     index = len(back)
     full = np.tile(qv, (len(qs), 1))

@@ -177,13 +177,14 @@ def _spans(t: np.ndarray, phase: np.ndarray, dt: float) -> list[tuple[str, float
 
 def _joint_column(names: list[str], arm: int, short: str) -> int:
     """Column of arm ``arm``'s joint ``short`` (a name with or without the arm's prefix, ``r_S3``,
-    ``S3``, ``e0``, ``panda_joint3``) among the 14 joint names; the third joint if not found."""
+    ``S3``, ``e0``, ``panda_joint3``) among the 2n joint names; the third joint if not found."""
     for p in ("r_", "l_"):
         short = short.removeprefix(p)
-    for k, n in enumerate(names[7 * arm:7 * arm + 7]):
+    n_arm = len(names) // 2
+    for k, n in enumerate(names[n_arm * arm:n_arm * arm + n_arm]):
         if n == short or n.endswith("_" + short):
-            return 7 * arm + k
-    return 7 * arm + 2  # "auto" or an index: the figure shows the third joint
+            return n_arm * arm + k
+    return n_arm * arm + 2  # "auto" or an index: the figure shows the third joint
 
 
 def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config: Any) -> list[Path]:

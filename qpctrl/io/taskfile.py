@@ -301,7 +301,7 @@ class RobotDefaults:
     """What a task file's ``[robot] model`` gives the rest of the file.
 
     Attributes:
-        nominal_q: (14,) the grasp configuration ``initial_q = "nominal"`` means [rad].
+        nominal_q: (2n,) the grasp configuration ``initial_q = "nominal"`` means [rad].
         object_mass: ``[object] mass`` when the file gives none [kg].
         threshold: ``[thresholds] manipulability`` when the file gives none [m, rad].
         redundant_joint: ``[control] redundant_joint`` when the file gives none.
@@ -345,7 +345,7 @@ def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
         raise r.fail("robot.model", str(err)) from err
     if spec.scene.nominal_q is None:
         raise r.fail("robot.model", f"robot spec {str(path)!r} has no [scene] nominal_q; give "
-                                    "[robot] initial_q (14 angles [rad])")
+                                    "[robot] initial_q (one angle per joint of both arms [rad])")
     shorts = []
     for arm in spec.arms:
         cut = 0 if spec.two_copies else len(_name_prefix(arm.joints))
@@ -408,7 +408,7 @@ def load_task(path: str | Path) -> Task:
     model = r.string(rb, "robot", "model", default=D["robot.model"])
     rd = robot_defaults(r, model)
     if "initial_q" in rb and rb["initial_q"] != "nominal":
-        initial_q = np.array(r.vector(rb, "robot", "initial_q", 14))
+        initial_q = np.array(r.vector(rb, "robot", "initial_q", len(rd.nominal_q)))
     else:
         initial_q = rd.nominal_q
 

@@ -6,10 +6,10 @@
 ``t``               (N,)          master time since the run start [s]
 ``phase``           (N,)          master-side phase: grasp, hold, redundancy, cooperative
 ``phase_slave``     (N,)          the phase the slave was executing (delayed by the link)
-``q_virtual``       (N, 14)       virtual twin's joint angles [rad]
-``q_slave``         (N, 14)       measured slave joint angles [rad]
-``qdot_slave``      (N, 14)       measured slave joint rates [rad/s]
-``qdot_cmd``        (N, 14)       joint rates commanded to the slave servos [rad/s]
+``q_virtual``       (N, 2n)       virtual twin's joint angles [rad]
+``q_slave``         (N, 2n)       measured slave joint angles [rad]
+``qdot_slave``      (N, 2n)       measured slave joint rates [rad/s]
+``qdot_cmd``        (N, 2n)       joint rates commanded to the slave servos [rad/s]
 ``w_slave``         (N, 2)        manipulability of each slave arm [m, rad]
 ``w_virtual``       (N, 2)        manipulability of each virtual arm
 ``h_r``             (N, 6)        measured internal wrench in Sigma_a [N, N m]
@@ -20,7 +20,7 @@
 ``object_slave``    (N, 4, 4)     the simulated object's pose (ground truth)
 ``status``          (N,)          the slave controller's tick status
 ``tick_time``       (N,)          slave controller step time [s]
-``joint_names``     (14,)         ``lower``, ``upper`` (14,) limits [rad]; scalars ``dt``,
+``joint_names``     (2n,)         ``lower``, ``upper`` (2n,) limits [rad]; scalars ``dt``,
                                   ``delay``, ``object_mass``; ``redundant_index`` (2,)
 ==================  ============  ==========================================================
 """

@@ -41,15 +41,20 @@ if TYPE_CHECKING:
 
 __all__ = ["CollisionAvoidance", "Capsule", "closest_points", "model_capsules"]
 
-_EMPTY = np.zeros((0, 14)), np.zeros(0)
 # the arm joints' short names: a capsule on joint k of any arm is carried by the frame of
-# TickState point JOINTS[k] (the origin of that arm's k-th joint)
+# TickState point _joint_point(k) (the origin of that arm's k-th joint): the PA10's names for the
+# first seven, then joint8, joint9, ...
 _JOINT_POINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
+MAX_JOINT = 32  # a capsule's joint index is below this
+
+
+def _joint_point(k: int) -> str:
+    return _JOINT_POINTS[k] if k < len(_JOINT_POINTS) else f"joint{k + 1}"
 
 
 class Capsule:
     """A capsule on one arm: the segment [a, b] in the frame of the arm's joint ``joint``
-    (0..6, which moves it together with the joints before it), and ``radius`` [m].
+    (0..n-1, which moves it together with the joints before it), and ``radius`` [m].
 
     ``near_hand``: moved by the arm's last joint (no arm–object pair, no pair with the other
     hand's); ``first_link``: moved by the first joint only (no pair with the other first link).
@@ -59,9 +64,9 @@ class Capsule:
 
     def __init__(self, name: str, arm: int, joint: int, a: object, b: object, radius: float, *,
                  near_hand: bool = False, first_link: bool = False) -> None:
-        if arm not in (0, 1) or not 0 <= int(joint) < 7:
-            raise InvalidInput(f"capsule {name!r}: arm must be 0 or 1 and joint 0..6, got arm "
-                               f"{arm}, joint {joint}")
+        if arm not in (0, 1) or not 0 <= int(joint) < MAX_JOINT:
+            raise InvalidInput(f"capsule {name!r}: arm must be 0 or 1 and joint 0..{MAX_JOINT - 1}, "
+                               f"got arm {arm}, joint {joint}")
         if not float(radius) >= 0.0:
             raise InvalidInput(f"capsule {name!r}: radius must be >= 0 [m], got {radius}")
         self.name, self.arm, self.joint = name, int(arm), int(joint)
@@ -154,8 +159,7 @@ class CollisionAvoidance:
                                f"minimum={minimum} m, detection={detection} m")
         if not 0.0 < gain <= 1.0:
             raise InvalidInput(f"collision gain must be in (0, 1], got {gain}")
-        if robot is not None:
-            robot.require_seven_joints("CollisionAvoidance (collision rows)")
+        nq = 14 if robot is None else robot.nq  # (capsules alone: 7 joints per arm)
         if capsules is None:
             if robot is None:
                 raise InvalidInput("CollisionAvoidance needs the robot (its collision geometry "
@@ -167,8 +171,10 @@ class CollisionAvoidance:
         if not any(c.arm == 0 for c in self.capsules) or not any(c.arm == 1 for c in self.capsules):
             raise InvalidInput("capsules must include at least one of each arm")
         self.dt, self.minimum, self.detection, self.gain = dt, minimum, detection, gain
+        if any(c.joint >= nq // 2 for c in self.capsules):
+            raise InvalidInput(f"a capsule's joint index is beyond the arm's {nq // 2} joints")
         used = sorted({c.joint for c in self.capsules})
-        self.point_names = tuple(_JOINT_POINTS[k] for k in used)
+        self.point_names = tuple(_joint_point(k) for k in used)
         index = {k: i for i, k in enumerate(used)}
         self._cap_i = np.array([[c.arm, index[c.joint], c.moved_by] for c in self.capsules],
                                dtype=np.int64)
@@ -205,7 +211,8 @@ class CollisionAvoidance:
         self._floats[1:] = self._cap_f
         k = K + M
         self._ends = np.zeros((len(caps), 3, 3))
-        self._G, self._h = np.zeros((k, 14)), np.zeros(k)
+        self._G, self._h = np.zeros((k, nq)), np.zeros(k)
+        self._empty = np.zeros((0, nq)), np.zeros(0)
         self._closest = np.array([np.inf, -1.0])
 
     @property
@@ -214,14 +221,14 @@ class CollisionAvoidance:
         return len(self._pairs), len(self._objects)
 
     def inequalities(self, state: TickState) -> tuple[np.ndarray, np.ndarray]:
-        """``(G (k, 14), h (k,))`` for every pair within ``detection``; k may be 0."""
+        """``(G (k, 2n), h (k,))`` for every pair within ``detection``; k may be 0."""
         if state.point_names != self.point_names:
             raise InvalidInput(f"the tick state carries the points {state.point_names}; this "
                                f"limit needs {self.point_names} (TickState(..., points=...))")
         k = kernel.collision_rows(state.points_view, state.J, state.tips, self._ints,
                                   self._floats, self._ends, self._G, self._h, self._closest)
         if k == 0:
-            return _EMPTY
+            return self._empty
         return self._G[:k], self._h[:k]  # views, rewritten by the next tick
 
     @property

@@ -1068,14 +1068,14 @@ def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params,
 
     Args:
         points: (P, 2, 3, 4) [R | p] of the capsules' joint frames, per arm (a live view).
-        J: (2, 6, 7) spatial Jacobians; tips: (2, 3, 4) [R | p] of the stick tips (the object
+        J: (2, 6, n) spatial Jacobians; tips: (2, 3, 4) [R | p] of the stick tips (the object
             frame as each hand carries it).
         cap_i, cap_f: the capsules (see :func:`capsule_ends`); pairs: (K, 2) int capsule
             indices of the arm–arm pairs; objects: (M,) int capsule indices tested against the
             object; half: (3,) the object box's half sizes [m].
         params: (minimum [m], detection [m], gain, dt [s]).
         ends: (C, 3, 3) work array (the ends, then the bounding sphere's radius);
-        G: (K + M, 14) and h: (K + M,) written from row 0;
+        G: (K + M, 2n) and h: (K + M,) written from row 0;
         closest: (2,) the smallest surface gap [m] (a pair found farther than ``detection`` by
             its bounds counts with that lower bound of its gap) and its pair's index
             (arm–arm k, or K + m for arm–object m).
@@ -1083,6 +1083,8 @@ def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params,
     Returns the number of rows written.
     """
     minimum, detection, gain, dt = params[0], params[1], params[2], params[3]
+    nv = G.shape[1]
+    na = nv // 2
     capsule_ends(points, cap_i, cap_f, ends)
     work = np.empty((13, 3))  # c1, c2, local ends, box and segment points, segment ends, ts
     c1, c2, l0, l1, cb, cs = work[0], work[1], work[2], work[3], work[4], work[5]
@@ -1121,12 +1123,12 @@ def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params,
         if d >= detection or gap < 1e-9:
             continue
         n0, n1, n2 = n0 / gap, n1 / gap, n2 / gap
-        for c in range(14):
+        for c in range(nv):
             G[k, c] = 0.0
         for col in range(cap_i[i, 2]):  # G = -n^T [J_c1, -J_c2]
             G[k, col] = -_point_velocity_dot(J, 0, col, c1, n0, n1, n2)
         for col in range(cap_i[j, 2]):
-            G[k, 7 + col] = _point_velocity_dot(J, 1, col, c2, n0, n1, n2)
+            G[k, na + col] = _point_velocity_dot(J, 1, col, c2, n0, n1, n2)
         h[k] = gain * (d - minimum) / dt
         k += 1
     reach = math.sqrt(half[0] * half[0] + half[1] * half[1] + half[2] * half[2])
@@ -1173,15 +1175,15 @@ def _collision_rows(points, J, tips, cap_i, cap_f, pairs, objects, half, params,
                      + tips[arm, x, 3])
             c2[x] = (tips[arm, x, 0] * cb[0] + tips[arm, x, 1] * cb[1] + tips[arm, x, 2] * cb[2]
                      + tips[arm, x, 3])
-        for c in range(14):
+        for c in range(nv):
             G[k, c] = 0.0
         # d' = n^T (v_c1 - v_c2): the capsule's point moves with the first joints, the box's
-        # point with all seven (the object is carried by this arm's hand)
-        for col in range(7):
+        # point with all of the arm's joints (the object is carried by this arm's hand)
+        for col in range(na):
             g = _point_velocity_dot(J, arm, col, c2, n0, n1, n2)
             if col < cap_i[i, 2]:
                 g -= _point_velocity_dot(J, arm, col, c1, n0, n1, n2)
-            G[k, 7 * arm + col] = g
+            G[k, na * arm + col] = g
         h[k] = gain * (d - minimum) / dt
         k += 1
     return k

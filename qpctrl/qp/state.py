@@ -46,13 +46,17 @@ class TickState:
                                                     hand_id, placement, pin.FrameType.OP_FRAME)))
         # one frame per (point, arm), in that order, so that all sit evenly in data.oMf
         # A point named by a PA10 joint (S2, E1, W1) on another robot is the origin of the joint
-        # of the same index in that arm (as DualArm.skeleton_points does).
+        # of the same index in that arm (as DualArm.skeleton_points does); joint8, joint9, ...
+        # name the joints beyond the seventh.
         point_ids = []
         for name in points:
             for a, p in enumerate(PREFIXES):
                 full = p + name
-                if not model.existJointName(full) and not model.existFrame(full) and name in JOINTS:
-                    full = robot.arm_joints[a][JOINTS.index(name)]
+                if not model.existJointName(full) and not model.existFrame(full):
+                    k = JOINTS.index(name) if name in JOINTS else \
+                        int(name[5:]) - 1 if name.startswith("joint") and name[5:].isdigit() else -1
+                    if 0 <= k < robot.arm_dof:
+                        full = robot.arm_joints[a][k]
                 point_ids.append(model.addFrame(_point_frame(model, full, p + name)))
         ft_ids = [model.getFrameId(p + "ft_frame") for p in PREFIXES]
         flange_ids = [model.getFrameId(p + "flange") for p in PREFIXES]

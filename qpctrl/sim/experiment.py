@@ -195,7 +195,8 @@ def experiment_log_from(M: dict[str, np.ndarray], robot: DualArm, task: Task,
     log["grasp_duration"] = np.array(task.grasp_duration)
     # the robot's reading of the name (its short names, "auto", an index), as the controller's
     log["redundant_index"] = np.array([robot.redundant_joint_index(task.control.redundant_joint, 0),
-                                       7 + robot.redundant_joint_index(task.control.redundant_joint, 1)])
+                                       robot.arm_dof
+                                       + robot.redundant_joint_index(task.control.redundant_joint, 1)])
     return log
 
 

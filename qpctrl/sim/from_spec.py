@@ -112,9 +112,9 @@ class SceneBuild:
     Attributes:
         model: the compiled MuJoCo model.
         spec: the MjSpec it was compiled from (``spec.to_xml()`` writes it out).
-        joint_names: (14,) the arms' joints, arm 1 first (the robot's own names).
-        nominal_q: (14,) the spec's grasp configuration [rad].
-        kp, kv: (14,) the servo gains [N m/rad], [N m s/rad].
+        joint_names: (2n,) the arms' joints, arm 1 first (the robot's own names).
+        nominal_q: (2n,) the spec's grasp configuration [rad].
+        kp, kv: (2n,) the servo gains [N m/rad], [N m s/rad] ([N/m], [N s/m] for a prismatic joint).
         tool_mass: mass beyond each wrist sensor [kg]; tool_com: its centre of mass in each
             sensor frame, (2, 3) [m].
         tool_bodies: the body of each tool (the sensor split body ``<p>qpctrl_ft``, whose
@@ -290,9 +290,7 @@ def build_scene(robot: DualArm, sim: SpecSimParameters = SPEC_SIM,
     Raises:
         ModelError: no spec, a scene without the object or grasp, a frame that is not on a link,
             a hand that is not beyond its wrist sensor, or a model MuJoCo cannot compile.
-        InvalidInput: arms of more than 7 joints (the slave's servos, logs and messages carry 7).
     """
-    robot.require_seven_joints("the simulated slave")
     spec = _spec_of(robot)
     sc = spec.scene
     missing = [n for n, v in (("object_size", sc.object_size), ("object_mass", sc.object_mass),

@@ -68,7 +68,7 @@ def scene_path(model: str = "dual_pa10") -> Path:
 
 @dataclass
 class LoadedScene:
-    """A compiled slave scene: the model, its arm joints (14,) and nominal grasp (14,) [rad]."""
+    """A compiled slave scene: the model, its arm joints (2n,) and nominal grasp (2n,) [rad]."""
 
     model: mujoco.MjModel
     joint_names: tuple[str, ...]
@@ -118,9 +118,9 @@ def _spec_scene(robot: DualArm) -> LoadedScene:
 class Slave(Protocol):
     """What the controller needs from the slave robot; a real robot driver implements the same.
 
-    ``read`` returns the measured joint angles (14,) [rad] (arm 1 first) and the raw wrist
+    ``read`` returns the measured joint angles (2n,) [rad] (arm 1 first) and the raw wrist
     sensor wrenches (2, 6) ``[f; n]`` in each sensor's axes [N, N m]; ``command`` sets the joint
-    rates (14,) [rad/s] that the servos follow until the next command; ``step`` lets ``dt`` [s]
+    rates (2n,) [rad/s] that the servos follow until the next command; ``step`` lets ``dt`` [s]
     of real (or simulated) time pass; ``time`` is the slave's clock [s].
     """
 
@@ -142,7 +142,7 @@ class MujocoSlave:
     servos, sensors, pads and object, see there).
 
     Args:
-        q0: (14,) initial joint angles [rad]; default the nominal grasp configuration, in which
+        q0: (2n,) initial joint angles [rad]; default the nominal grasp configuration, in which
             the pads touch the plates with zero force.
         model: a robot model name (its folder under models/ holds ``scene.xml``, or a spec
             ``<name>.toml``), a path to a scene ``.xml`` or a spec ``.toml``, or a
@@ -205,7 +205,7 @@ class MujocoSlave:
 
     @property
     def joint_names(self) -> tuple[str, ...]:
-        """The arms' joints (14,), arm 1 first, in the order of ``q`` and ``qdot``."""
+        """The arms' joints (2n,), arm 1 first, in the order of ``q`` and ``qdot``."""
         return self._joint_names
 
     @property
@@ -215,13 +215,13 @@ class MujocoSlave:
 
     def reset(self, q0: object | None = None) -> None:
         """Back to ``q0`` (default nominal) at rest, object on its fixture, servos holding q0."""
-        q = self.scene.nominal_q.copy() if q0 is None else as_finite_array(q0, (14,), "q0")
+        q = self.scene.nominal_q.copy() if q0 is None else as_finite_array(q0, (len(self._qadr),), "q0")
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[self._qadr] = q
         d.eq_active[self._fixture] = 1
         self._q_d = q.copy()
-        self._qdot_d = np.zeros(14)
+        self._qdot_d = np.zeros(len(self._qadr))
         # Controls before the first mj_forward, or the first sensor reading is garbage.
         d.ctrl[self._pos_ctrl] = self._q_d
         d.ctrl[self._vel_ctrl] = 0.0
@@ -235,7 +235,7 @@ class MujocoSlave:
     # the Slave interface
 
     def read(self) -> tuple[np.ndarray, np.ndarray]:
-        """Measured joint angles (14,) [rad] and raw wrist wrenches (2, 6) in sensor axes."""
+        """Measured joint angles (2n,) [rad] and raw wrist wrenches (2, 6) in sensor axes."""
         d = self.data
         w = np.empty((2, 6))
         for a, (fa, ta) in enumerate(self._sensor):
@@ -244,8 +244,8 @@ class MujocoSlave:
         return d.qpos[self._qadr].copy(), w
 
     def command(self, qdot: object) -> None:
-        """Joint rates (14,) [rad/s] for the servos to follow from now on."""
-        self._qdot_d = as_finite_array(qdot, (14,), "qdot").copy()
+        """Joint rates (2n,) [rad/s] for the servos to follow from now on."""
+        self._qdot_d = as_finite_array(qdot, (len(self._qadr),), "qdot").copy()
 
     def step(self, dt: float) -> None:
         """Simulate ``dt`` [s] (rounded to whole physics steps, at least one)."""
@@ -282,7 +282,7 @@ class MujocoSlave:
     # ground truth, for logs and tests (a real robot has no such thing)
 
     def qdot(self) -> np.ndarray:
-        """Measured joint rates (14,) [rad/s]."""
+        """Measured joint rates (2n,) [rad/s]."""
         return self.data.qvel[self._vadr].copy()
 
     def object_pose(self) -> np.ndarray:
@@ -326,5 +326,5 @@ class MujocoSlave:
         return out
 
     def servo_target(self) -> np.ndarray:
-        """The servos' integrated target angles q_d (14,) [rad]."""
+        """The servos' integrated target angles q_d (2n,) [rad]."""
         return self._q_d.copy()

@@ -38,8 +38,8 @@ from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["VERSION", "MAX_ARM_JOINTS", "CommandKind", "HoldReason", "Message", "StreamCommand", "ExecutePath",
-           "PhaseChange", "Resume", "EndSession", "Ack", "SlaveState", "encode", "decode",
+__all__ = ["VERSION", "MAX_ARM_JOINTS", "CommandKind", "HoldReason", "Message", "StreamCommand",
+           "ExecutePath", "PhaseChange", "Resume", "EndSession", "Ack", "SlaveState", "encode", "decode",
            "MUST_ARRIVE", "MAX_PATH_SAMPLES"]
 
 VERSION = 3  # 2: PhaseChange and ExecutePath carry the redundant joints; 3: SlaveState its joint count

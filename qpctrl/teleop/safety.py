@@ -112,7 +112,7 @@ def _clearance(robot: DualArm, q: np.ndarray, world_T_object: np.ndarray | None)
 
 def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | None = None,
                limits: SafetyLimits | None = None, stride: int = 1) -> SafetyReport:
-    """Check a joint path (N, 14) [rad] for the rehearsal; every ``stride``-th sample and the last.
+    """Check a joint path (N, 2n) [rad] for the rehearsal; every ``stride``-th sample and the last.
 
     Args:
         robot: the dual-arm model.
@@ -124,10 +124,10 @@ def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | No
     """
     lim = limits or SafetyLimits()
     path = np.asarray(path, dtype=float)
-    if path.ndim != 2 or path.shape[1] != 14 or len(path) == 0:
+    if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
         from ..errors import InvalidInput
 
-        raise InvalidInput(f"path must have shape (N, 14) with N >= 1, got {path.shape}")
+        raise InvalidInput(f"path must have shape (N, {robot.nq}) with N >= 1, got {path.shape}")
     report = SafetyReport(ok=True)
     reasons: dict[str, str] = {}
     start = robot.flange_poses(path[0])

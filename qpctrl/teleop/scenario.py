@@ -96,7 +96,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
     r.check_keys(rb, "robot", ("model", "initial_q"))
     rd = robot_defaults(r, r.string(rb, "robot", "model", default=D["robot.model"]))
     initial_q = (rd.nominal_q if rb.get("initial_q", "nominal") == "nominal"
-                 else np.array(r.vector(rb, "robot", "initial_q", 14)))
+                 else np.array(r.vector(rb, "robot", "initial_q", len(rd.nominal_q))))
     c = r.table("control", required=True)
     r.check_keys(c, "control", ("solver", "dt", "physics_dt", "redundant_joint", "internal_force",
                                 "force_gain", "moment_gain", "pose_gain", "relative_mode", "collision"))
@@ -254,11 +254,11 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
                 out["hold"]["nearest_family"]["s3_escape"] = report.family.s3_escape
         # any arm: sigma_min, its direction, and whether the redundant joint's self-motion raises w
         j = session._jidx
-        gen = robot.singularity_report(L["q_virtual"][k], (int(j[0]), int(j[1]) - 7))[arm]
+        gen = robot.singularity_report(L["q_virtual"][k], (int(j[0]), int(j[1]) - robot.arm_dof))[arm]
         out["hold"]["singularity"] = {
             "arm": arm + 1, "sigma_min": gen.sigma_min,
             "weakest_direction": gen.weakest_direction.tolist(),
-            "redundant_joint": robot.joint_names[7 * arm + gen.redundant_joint],
+            "redundant_joint": robot.arm_joints[arm][gen.redundant_joint],
             "redundant_share": gen.redundant_share, "dw_dredundant": gen.dw_dredundant,
             "raises_w_forwards": gen.raises_w}
     if cfg.redundant_joint == "auto":  # which joint each stop chose, and why (w per candidate)

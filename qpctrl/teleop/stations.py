@@ -291,7 +291,6 @@ class SlaveStation:
 
     def __init__(self, robot: DualArm, slave: Any, config: Any, link: Link,
                  faults: tuple[Fault, ...] = (), sensor_limits: SensorLimits | None = None) -> None:
-        robot.require_seven_joints("the slave station")
         self.robot, self.slave, self.cfg, self.link = robot, slave, config, link
         self.grasp = nominal_grasp(robot)
         self.ctrl = make_controller(robot, config, self.grasp)
@@ -299,7 +298,7 @@ class SlaveStation:
         self._call = FaultyController(self.ctrl, self.faults)
         self.monitor = SensorMonitor(sensor_limits or SensorLimits(), config.dt)
         j = self.ctrl.joint_index
-        self._jidx = np.array([j[0], 7 + j[1]])
+        self._jidx = np.array([j[0], robot.arm_dof + j[1]])
         self.queue: deque[StreamCommand] = deque()
         # A slave that fell behind (a stalled loop) plays the backlog out one command per tick
         # while it catches up; beyond this many it merges commands (a jerk, so only then).
@@ -378,7 +377,7 @@ class SlaveStation:
             self.events.append((t, f"redundant joints {new} refused: {err}"))
             log.warning("slave t = %.2f s: redundant joints %s refused: %s", t, new, err)
             return
-        self._jidx = np.array([new[0], 7 + new[1]])
+        self._jidx = np.array([new[0], self.robot.arm_dof + new[1]])
         self.events.append((t, f"redundant joints {names[0]}, {names[1]}"))
 
     # -- one tick -------------------------------------------------------------------------------
@@ -556,7 +555,7 @@ class SlaveStation:
         if hasattr(slave, "object_pose"):
             T_obj = slave.object_pose()
             pose7 = _pose7(T_obj)
-        qd = slave.qdot() if hasattr(slave, "qdot") else np.zeros(14)
+        qd = slave.qdot() if hasattr(slave, "qdot") else np.zeros(self.robot.nq)
         echo_seq, echo_t, echo_rx = self._echo
         tick_time = tick.timings.total if tick is not None and tick.timings else math.nan
         L = self.log
@@ -630,7 +629,7 @@ def pose_from7(p: np.ndarray) -> np.ndarray:
 
 @dataclass
 class _Path:
-    """A recorded joint path: times [s] from its start and configurations (N, 14) [rad]."""
+    """A recorded joint path: times [s] from its start and configurations (N, 2n) [rad]."""
 
     t: list[float] = field(default_factory=list)
     q: list[np.ndarray] = field(default_factory=list)
@@ -650,7 +649,7 @@ class MasterStation:
         robot: the dual-arm model.
         master: the operator's device.
         config: :class:`~qpctrl.teleop.session.TeleopConfig`.
-        q0: (14,) the configuration the robot starts in [rad].
+        q0: (2n,) the configuration the robot starts in [rad].
         link: this station's end of the link.
         faults: injected faults (recorded in the summary; they act in the slave and the link).
         background: check the rehearsal path in a worker thread (a real-time master keeps its
@@ -660,7 +659,6 @@ class MasterStation:
 
     def __init__(self, robot: DualArm, master: MasterDevice, config: Any, q0: np.ndarray,
                  link: Link, faults: tuple[Fault, ...] = (), background: bool = False) -> None:
-        robot.require_seven_joints("the master station")
         self.background = background
         self._pool: Any = None
         self._pending_check: Any = None
@@ -669,7 +667,7 @@ class MasterStation:
         self.ctrl_virtual = make_controller(robot, config, self.grasp)
         self.ctrl_ghost = make_controller(robot, config, self.grasp)
         self.j = self.ctrl_virtual.joint_index
-        self._jidx = np.array([self.j[0], 7 + self.j[1]])
+        self._jidx = np.array([self.j[0], self.robot.arm_dof + self.j[1]])
         # redundant_joint = "auto": chosen per arm at each stop (_choose_joints), from these
         self.auto_joint = getattr(config, "redundant_joint", "") == "auto"
         self._default_joints = tuple(self.j)
@@ -820,7 +818,7 @@ class MasterStation:
         if tick is None:
             self.events.append((self.t, f"master twin fault: {why}"))
             log.warning("master t = %.2f s: twin tick fault: %s", self.t, why)
-            return np.zeros(14)
+            return np.zeros(self.robot.nq)
         return tick.qdot
 
     # ------------------------------------------------------------------------------------------
@@ -997,7 +995,7 @@ class MasterStation:
             for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
                 names = ctrl.set_redundant_joint(tuple(self.j))
         self.j = self.ctrl_virtual.joint_index
-        self._jidx = np.array([self.j[0], 7 + self.j[1]])
+        self._jidx = np.array([self.j[0], self.robot.arm_dof + self.j[1]])
         entry["joints"] = list(names)
         self.joint_choices.append(entry)
         self.events.append((self.t, f"auto redundant joint: {entry['reason']}"))
@@ -1035,7 +1033,7 @@ class MasterStation:
             if i is not None:
                 path = smap.path_to(i)
                 entry.update(w_target=float(smap.w[i]), angle=float(smap.angle[i]))
-                self._suggested = _resample(path, 7 * arm + self.j[arm],
+                self._suggested = _resample(path, self.robot.arm_dof * arm + self.j[arm],
                                             SUGGEST_RATE * self.cfg.dt)
         self.suggestions.append(entry)
         self.events.append((self.t, "suggest: " + entry["message"]))
@@ -1067,11 +1065,12 @@ class MasterStation:
         L["t"].append(t)
         L["phase"].append(self.phase.name)
         L["q_virtual"].append(self._q_logged)  # at the start of this tick (see step)
-        L["q_ghost"].append(np.full(14, np.nan) if self.q_ghost is None else self.q_ghost.copy())
+        L["q_ghost"].append(np.full(self.robot.nq, np.nan) if self.q_ghost is None
+                            else self.q_ghost.copy())
         q_s = self.q0 if r is None else np.array(r.q)
         kin = robot.kinematics(q_s)
         L["q_slave"].append(q_s.copy())
-        L["qdot_slave"].append(np.zeros(14) if r is None else np.array(r.qdot))
+        L["qdot_slave"].append(np.zeros(self.robot.nq) if r is None else np.array(r.qdot))
         L["w_slave"].append(kin.manipulability.copy())
         L["flange_slave"].append(kin.world_T_flange.copy())
         L["h_r"].append(np.full(6, np.nan) if r is None else np.array(r.h_r))
@@ -1089,7 +1088,7 @@ class MasterStation:
         L["w_ghost"].append(np.full(2, np.nan) if self.q_ghost is None
                             else self.ctrl_ghost.state_at(self.q_ghost).manipulability())
         L["s3_rate_cmd"].append(s3_cmd.copy())
-        L["redundant_joints"].append(self._jidx.copy())  # each arm's joint, index into the 14
+        L["redundant_joints"].append(self._jidx.copy())  # each arm's joint, index into the 2n
         L["lever"].append(self.phase in (Phase.REDUNDANCY, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION))
         L["rtt"].append(self.rtt[-1] if self.rtt else math.nan)
         # Divergence monitor: the slave's hands (as reported) against the virtual's one round
@@ -1129,7 +1128,7 @@ AUTO_CANDIDATES: tuple[str, ...] | None = None
 
 
 def _resample(path: np.ndarray, joint: int, step: float) -> list[np.ndarray]:
-    """Configurations along ``path`` (k, 14) at equal steps ``step`` [rad] of joint ``joint``'s
+    """Configurations along ``path`` (k, 2n) at equal steps ``step`` [rad] of joint ``joint``'s
     travelled angle (turning points included), the path's last sample last."""
     travel = np.r_[0.0, np.cumsum(np.abs(np.diff(path[:, joint])))]
     if travel[-1] <= step:

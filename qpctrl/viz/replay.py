@@ -269,9 +269,9 @@ def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: obje
         robot: the dual arm.
         t: (N,) time [s], non-decreasing.
         phase: (N,) phase names (strings or enum members), one of :data:`PHASES` each.
-        q_virtual: (N, 14) virtual arms [rad].
-        q_slave: (N, 14) slave arms [rad], or None.
-        q_ghost: (N, 14) ghost [rad], or None; rows outside the ghost phases are ignored, and
+        q_virtual: (N, 2n) virtual arms [rad].
+        q_slave: (N, 2n) slave arms [rad], or None.
+        q_ghost: (N, 2n) ghost [rad], or None; rows outside the ghost phases are ignored, and
             rows with NaN hide the ghost.
         object_pose: (N, 4, 4) world_T_object, or None (carried by virtual arm 1's stick).
         manipulability: (N, 2) w shown by the colours [m, rad], or None (the virtual arms').
@@ -288,13 +288,14 @@ def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: obje
     phases: list = [phase] * n if isinstance(phase, str) else list(phase)  # type: ignore[call-overload]
     if len(phases) != n:
         raise InvalidInput(f"phase must have length {n} (like t), got {len(phases)}")
-    qv = as_finite_array(q_virtual, (n, 14), "q_virtual")
-    qs = None if q_slave is None else as_finite_array(q_slave, (n, 14), "q_slave")
+    nq = robot.nq
+    qv = as_finite_array(q_virtual, (n, nq), "q_virtual")
+    qs = None if q_slave is None else as_finite_array(q_slave, (n, nq), "q_slave")
     qg = None
     if q_ghost is not None:
         qg = np.asarray(q_ghost, dtype=float)
-        if qg.shape != (n, 14):
-            raise InvalidInput(f"q_ghost must have shape {(n, 14)}, got {qg.shape}")
+        if qg.shape != (n, nq):
+            raise InvalidInput(f"q_ghost must have shape {(n, nq)}, got {qg.shape}")
     To = None if object_pose is None else as_finite_array(object_pose, (n, 4, 4), "object_pose")
     w = None if manipulability is None else as_finite_array(manipulability, (n, 2),
                                                             "manipulability")

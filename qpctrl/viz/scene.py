@@ -389,7 +389,7 @@ class Scene:
     def _arm_of_carrier(self) -> dict[str, str]:
         """The arm prefix (``r_``/``l_``) of every carrier link an arm's joint moves."""
         model = self._model
-        arm_joint = {model.getJointId(n): ARM_PREFIXES[k // 7]
+        arm_joint = {model.getJointId(n): ARM_PREFIXES[k // self.robot.arm_dof]
                      for k, n in enumerate(self.robot.joint_names)}
         out = {}
         for c, fid in zip(self._carriers, self._carrier_ids, strict=True):
@@ -484,9 +484,9 @@ class Scene:
 
         Args:
             phase: one of :data:`PHASES` (string or enum).
-            q_virtual: (14,) virtual arms [rad].
-            q_slave: (14,) slave arms [rad], or ``None`` to hide the overlay.
-            q_ghost: (14,) ghost [rad], or ``None`` to hide it.
+            q_virtual: (2n,) virtual arms [rad].
+            q_slave: (2n,) slave arms [rad], or ``None`` to hide the overlay.
+            q_ghost: (2n,) ghost [rad], or ``None`` to hide it.
             object_pose: (4, 4) world_T_object; default carried by the virtual arm 1's stick.
             manipulability: (2,) w of the arms that the colours show [m, rad]; default the
                 virtual arms' w.
