@@ -269,9 +269,9 @@ class DualArm:
 
     Each arm has :attr:`arm_dof` joints, the same for both: 7 is the paper's case (the PA10 pair,
     the Panda, the Baxter), and every part of qpctrl runs on it; arms of more joints (a Panda on
-    a linear axis: 8) load, and their kinematics, singularity reports and controller tick (the
-    general path: a wider null space, the least-norm answer) work the same way; the parts built
-    on one self-motion and 7 + 7 joints refuse them (:meth:`require_seven_joints`).
+    a linear axis: 8) run through all of it the same way: the null space is wider, and the tick,
+    the self-motion map and the reports follow each redundant joint's own self-motion (the
+    least-norm motion that turns it with the hands still).
 
     Args:
         urdf_path: a URDF with joints ``r_S1``..``r_W2`` and ``l_S1``..``l_W2`` and frames
@@ -649,19 +649,6 @@ class DualArm:
         if self.arm_dof != 7:
             raise InvalidInput(f"{what}() is defined for arms of 7 joints (one self-motion); "
                                f"{self.name!r} has {self.arm_dof} per arm: use {instead}()")
-
-    def require_seven_joints(self, what: str) -> None:
-        """Raise :class:`InvalidInput` naming ``what`` unless each arm has 7 joints.
-
-        For the parts built on one self-motion per arm and 7 + 7 joints (the stations and their
-        messages, the self-motion map, the simulated slave, collision rows); the kinematics, the
-        reports and the controller's tick take any n >= 7.
-        """
-        if self.arm_dof != 7:
-            raise InvalidInput(f"{what} is built for arms of 7 joints (one self-motion each, "
-                               f"7 + 7 joints in its messages and logs); {self.name!r} has "
-                               f"{self.arm_dof} per arm: its kinematics, singularity reports and "
-                               "Controller tick work, this part does not yet")
 
     def singularity(self, q: object) -> tuple[SingularityReport, SingularityReport]:
         """Classify each arm against the PA10's singular families A, B+-, C+-, D (theory.md 4).

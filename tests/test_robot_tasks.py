@@ -1,10 +1,11 @@
 """The shipped robots' task files end to end: tasks/<robot>/redundancy_experiment.toml (Sec. V) and
-tasks/<robot>/singularity_avoidance.toml (Sec. VI) for the Panda pair and the Baxter.
+tasks/<robot>/singularity_avoidance.toml (Sec. VI) for the Panda pair, the Baxter and the Pandas on
+linear axes (8 joints per arm).
 
 Each runs in full, on the slave simulated from the robot's own model (qpctrl.sim.from_spec); its
 summary's result must be PASSED, and a few figures behind the checks are asserted directly (the
-Panda's Sec. V file through the ``qpctrl run`` command, with its replay). The four runs take about
-90 s of wall time on an idle machine (17.5 + 17.5 + 54.5 + 43.5 s simulated). The
+Panda's Sec. V file through the ``qpctrl run`` command, with its replay). The six runs take about
+three minutes of wall time on an idle machine. The
 robots come from the ``robots`` extra (example-robot-data); without it the tests skip.
 """
 
@@ -23,7 +24,7 @@ from qpctrl.teleop.scenario import load_teleop_task, run_teleop_task
 
 HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())
 pytestmark = pytest.mark.skipif(not HAVE_ERD, reason="needs the robots extra (example-robot-data)")
-ROBOTS = ("dual_panda", "baxter")
+ROBOTS = ("dual_panda", "baxter", "dual_panda_rail")
 
 
 def _threshold(robot: str) -> float:
@@ -44,11 +45,12 @@ def _check_sec5(s: dict, task) -> None:  # noqa: ANN001
     assert min(s["min_manipulability"]) > task.thresholds.manipulability
 
 
-def test_redundancy_experiment_passes_baxter() -> None:
+@pytest.mark.parametrize("robot", ["baxter", "dual_panda_rail"])
+def test_redundancy_experiment_passes(robot: str) -> None:
     """(The Panda's Sec. V file runs through the CLI below.)"""
-    task = load_task(tasks_dir() / "baxter" / "redundancy_experiment.toml")
-    assert task.model == "baxter"
-    assert task.thresholds.manipulability == _threshold("baxter")  # the spec's threshold, documented
+    task = load_task(tasks_dir() / robot / "redundancy_experiment.toml")
+    assert task.model == robot
+    assert task.thresholds.manipulability == _threshold(robot)  # the spec's threshold, documented
     result = run_task(task)
     _check_sec5(summarize(result.log, task, result.wall_time), task)
 
@@ -83,7 +85,7 @@ def test_self_motion_map_and_auto_joint_by_the_robots_own_joint_names(robot: str
 
     r = qpctrl.load_robot(robot)
     names = r.short_joint_names(1)
-    j = 2  # the third joint: the shipped files' redundant joint (panda_joint3, e0)
+    j = r.redundant_joint_index("default", 1)  # the shipped files' joint (panda_joint3, e0)
     m = self_motion_map(r, r.nominal_q, 1, joint=names[j])
     assert m.method == "continuation" and m.family is None and m.joint == names[j]
     hand = r.frame_poses(r.nominal_q, "hand")[1]

@@ -193,22 +193,18 @@ def test_collision_rows_run_on_any_robot(any_robot) -> None:
     frames of its arms' joints (TickState points S1..W2 = the origins of joints 1..7 of any
     arm), and a redundancy tick at the nominal grasp is still exact."""
     robot = any_robot
-    if robot.arm_dof != 7:  # the rows' kernels carry 7 joints per arm: a clear refusal
-        with pytest.raises(qpctrl.InvalidInput, match="collision rows.* 7 joints.*8 per arm"):
-            qpctrl.Controller(robot, collision=True)
-        return
     ctrl = qpctrl.Controller(robot, collision=True)
     q = robot.nominal_q
     tick = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.1, -0.1)))
     assert tick.status is qpctrl.Status.OK
     j = ctrl.joint_index
     assert tick.qdot[j[0]] == pytest.approx(0.1, abs=1e-9)
-    assert tick.qdot[7 + j[1]] == pytest.approx(-0.1, abs=1e-9)
+    assert tick.qdot[robot.arm_dof + j[1]] == pytest.approx(-0.1, abs=1e-9)
     model, _ = robot.full_model()
     data = model.createData()
     pin.forwardKinematics(model, data, robot.full_configuration(q))
     points = ctrl._state.points_view[..., 3]  # (points, arm, 3) after the tick's pass
-    short = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
+    short = ("S1", "S2", "S3", "E1", "E2", "W1", "W2") + tuple(f"joint{k}" for k in range(8, 33))
     for k, name in enumerate(ctrl._state.point_names):
         for a in range(2):
             jid = model.getJointId(robot.arm_joints[a][short.index(name)])
@@ -248,8 +244,6 @@ def test_capsules_fitted_for_every_robot(any_robot) -> None:
 
     from qpctrl.qp import CollisionAvoidance, TickState
 
-    if any_robot.arm_dof != 7:
-        pytest.skip("collision rows carry 7 joints per arm (the refusal: the test above)")
     limit = CollisionAvoidance(0.001, any_robot, minimum=0.0, detection=50.0)
     arms = [sum(c.arm == a for c in limit.capsules) for a in range(2)]
     assert min(arms) >= 3 and all(c.radius > 0.0 for c in limit.capsules)

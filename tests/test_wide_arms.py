@@ -2,7 +2,8 @@
 
 The tick's general path (a null space of two dimensions per arm): the compiled direct solve for
 the least-norm answer where no bound binds, the QP back-end where one does; the closed form's
-least-norm law as the reference; and a clear refusal from the parts built on 7 + 7 joints.
+least-norm law as the reference; the self-motion map along the redundant joint's own self-motion
+and the collision rows (the task files run end to end in tests/test_robot_tasks.py).
 """
 
 from __future__ import annotations
@@ -142,15 +143,31 @@ def test_bad_input_names_the_sizes(rail) -> None:
         rail.flange_poses(np.zeros(14))
 
 
-@pytest.mark.parametrize("part", ["self-motion map", "slave station", "simulated slave", "collision"])
-def test_the_parts_built_on_seven_joints_refuse_clearly(rail, part) -> None:
+def test_the_self_motion_map_traces_the_redundant_joints_own_self_motion(rail) -> None:
+    """With two self-motion dimensions the map follows N e_j: the hand stays put, and between
+    samples the arm moves along the joint's own self-motion (the tick's least-norm motion)."""
     from qpctrl.selfmotion import self_motion_map
-    from qpctrl.sim.from_spec import build_scene
-    from qpctrl.teleop.stations import SlaveStation
 
-    calls = {"self-motion map": lambda: self_motion_map(rail, rail.nominal_q, 0, "panda_joint3"),
-             "slave station": lambda: SlaveStation(rail, None, None, None),
-             "simulated slave": lambda: build_scene(rail),
-             "collision": lambda: qpctrl.Controller(rail, collision=True)}
-    with pytest.raises(qpctrl.InvalidInput, match=rf"{part.split()[0]}.*7 joints.*8 per arm"):
-        calls[part]()
+    m = self_motion_map(rail, rail.nominal_q, 1, "panda_joint3", step=np.radians(2.0))
+    assert m.method == "continuation" and m.q.shape[1] == 8 and len(m) > 50
+    hand = rail.frame_poses(rail.nominal_q, "hand")[1]
+    for i in range(0, len(m), 10):
+        q = m.configuration(i)
+        np.testing.assert_allclose(rail.frame_poses(q, "hand")[1], hand, atol=1e-9)
+        if i + 1 < len(m):
+            step = m.q[i + 1] - m.q[i]
+            own = rail.singularity_report(q, (3, 3))[1].null_vector
+            cos = abs(step @ own) / np.linalg.norm(step)
+            assert cos > 0.999, (i, cos)  # a chord of the curve N e_j is tangent to
+
+
+def test_collision_rows_on_eight_joints(rail) -> None:
+    """Capsules on every joint (the Panda's seventh is the arm's eighth: point joint8) and a
+    redundancy tick that stays exact beside them."""
+    ctrl = qpctrl.Controller(rail, collision=True)
+    assert ctrl.collision.point_names[-1] == "joint8"
+    tick = ctrl.step(rail.nominal_q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.1, -0.1)))
+    assert tick.status is qpctrl.Status.OK
+    assert tick.qdot[3] == pytest.approx(0.1, abs=1e-9) and tick.qdot[11] == pytest.approx(-0.1, abs=1e-9)
+    G, h = ctrl.collision.inequalities(ctrl.state)
+    assert G.shape[1] == 16 and np.all(G @ tick.qdot <= h + 1e-9)
