@@ -338,7 +338,7 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
         if not (-1 <= v[2] < MAX_ARM_JOINTS and -1 <= v[3] < MAX_ARM_JOINTS):
             return None, f"PhaseChange: bad redundant joints ({v[2]}, {v[3]})"
         return PhaseChange(seq, t_sent, v[0], name, (v[2], v[3])), ""
-    return cls(seq, t_sent, v[0]), ""  # type: ignore[call-arg]  (Resume, EndSession, Ack)
+    return cls(seq, t_sent, v[0]), ""  # type: ignore[call-arg]
 
 
 def _decode_slave_state(seq: int, t_sent: float, rest: bytes) -> tuple[Message | None, str]:
