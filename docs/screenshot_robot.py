@@ -40,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="camera position, world [m] (default: in front, above, to the right)")
     parser.add_argument("--collision", action="store_true",
                         help="draw the collision geometry instead of the visual meshes")
+    parser.add_argument("--settle", type=float, default=6.0,
+                        help="seconds the page gets to load the meshes before the screenshot "
+                             "(a busy machine needs more; default 6)")
     args = parser.parse_args(argv)
     robot = qpctrl.load_robot(args.robot)
     model, _ = robot.full_model()
@@ -72,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         viewer["/Cameras/default"].set_transform(np.eye(4))
         viewer["/Axes"].set_property("visible", False)
         viewer["/Grid"].set_property("visible", False)
-        screenshot(server.web_url, args.png, size=(1024, 768), settle=2.0)
+        screenshot(server.web_url, args.png, size=(1024, 768), settle=args.settle)
     print(f"{args.png}: {robot.name} at its nominal grasp, w = {robot.manipulability(q).round(3)}")
     return 0
 

@@ -7,7 +7,8 @@ the Panda's ``panda_link0``; everything else is the Panda's URDF unchanged (its 
 
     .venv/bin/python models/dual_panda_rail/make_panda_rail.py
 
-The rail's numbers are chosen, not a product's: +-0.25 m of travel, 0.5 m/s, a 10 kg carriage.
+The rail's numbers are chosen, not a product's: +-0.25 m of travel, 0.5 m/s, a 10 kg carriage;
+the track and the carriage are drawn as boxes (no collision geometry).
 """
 
 from __future__ import annotations
@@ -22,9 +23,22 @@ SOURCE = "package://example-robot-data/robots/panda_description/urdf/panda.urdf"
 HERE = Path(__file__).resolve().parent
 TRAVEL, SPEED, CARRIAGE_MASS = 0.25, 0.5, 10.0  # [m], [m/s], [kg]
 
+# The track and the carriage are drawn (visual geometry only: a collision body fixed to the world
+# under the arm would sit in contact with the Panda's first links in every rehearsal check).
 RAIL = f"""
-  <link name="rail_base"/>
+  <link name="rail_base">
+    <visual>
+      <origin xyz="0 0 -0.03" rpy="0 0 0"/>
+      <geometry><box size="{2 * TRAVEL + 0.3} 0.16 0.03"/></geometry>
+      <material name="rail_grey"><color rgba="0.45 0.47 0.5 1"/></material>
+    </visual>
+  </link>
   <link name="rail_carriage">
+    <visual>
+      <origin xyz="0 0 -0.0075" rpy="0 0 0"/>
+      <geometry><box size="0.26 0.22 0.015"/></geometry>
+      <material name="carriage_grey"><color rgba="0.3 0.32 0.35 1"/></material>
+    </visual>
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <mass value="{CARRIAGE_MASS}"/>
