@@ -183,8 +183,11 @@ def test_needs_a_robot_or_capsules():
         CollisionAvoidance(0.001)
     with pytest.raises(ValueError, match="one of each arm"):
         CollisionAvoidance(0.001, capsules=(Capsule("x", 0, 2, (0, 0, 0), (0, 0, 1), 0.1),))
-    with pytest.raises(ValueError, match="joint 0..6"):
-        Capsule("x", 0, 7, (0, 0, 0), (0, 0, 1), 0.1)
+    with pytest.raises(ValueError, match="joint 0..31"):
+        Capsule("x", 0, 32, (0, 0, 0), (0, 0, 1), 0.1)
+    caps = (Capsule("a", 0, 7, (0, 0, 0), (0, 0, 1), 0.1), Capsule("b", 1, 2, (0, 0, 0), (0, 0, 1), 0.1))
+    with pytest.raises(ValueError, match="beyond the arm's 7 joints"):
+        CollisionAvoidance(0.001, capsules=caps)  # capsules alone: 7 joints per arm
 
 
 def test_a_controller_refuses_something_else(robot):

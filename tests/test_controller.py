@@ -34,7 +34,7 @@ def test_first_tick_has_zero_pose_error_and_holds(robot, direct, path):
     t = ctrl.step(Q0, qpctrl.Command(COOP))
     assert t.status is qpctrl.Status.OK
     np.testing.assert_allclose(t.qdot, 0.0, atol=1e-12)
-    assert t.timings.total > 0 and t.solver.name == "daqp" and t.solver.path == path
+    assert t.timings.total > 0 and t.solver.name == "daqp" and t.solver.path.removesuffix("+polish") == path
 
 
 @pytest.mark.parametrize(("direct", "path", "tol"), [(True, "direct", 1e-12),
@@ -48,7 +48,7 @@ def test_redundancy_binding_rate_saturates_like_the_hierarchy(robot, direct, pat
     q[4] += 0.3  # move off the stationary point of w
     rates = np.array([5.0, -5.0])
     t = ctrl.step(q, qpctrl.Command(RED, None, rates))
-    assert t.solver.path == path
+    assert t.solver.path.removesuffix("+polish") == path  # (+polish: level 1 made exact)
     lb, ub = _bounds(robot, q)
     assert np.all(t.qdot >= lb) and np.all(t.qdot <= ub)
     assert t.status is qpctrl.Status.DEGRADED and t.degraded_level == 2
@@ -175,7 +175,7 @@ def test_a_failing_backend_falls_back_to_daqp(robot, backend):
     ctrl = qpctrl.Controller(robot, solver=backend, direct_solve=False)
     t = ctrl.step(Q0, qpctrl.Command(RED, None, (0.1, -0.1)))
     assert t.status is qpctrl.Status.OK, t.message
-    assert t.solver.path == "fallback-native-hierarchy" and t.solver.name == "broken"
+    assert t.solver.path.removesuffix("+polish") == "fallback-native-hierarchy" and t.solver.name == "broken"
     assert t.qdot[2] == pytest.approx(0.1, abs=1e-12) and t.qdot[9] == pytest.approx(-0.1, abs=1e-12)
 
 

@@ -47,7 +47,8 @@ def test_seeded_sweep_near_limits(robot):
         tick = ctrl.step(q, cmd)
         _check(robot, ctrl, q, tick)
         statuses[tick.status] += 1
-        paths[tick.solver.path] = paths.get(tick.solver.path, 0) + 1
+        path = tick.solver.path.removesuffix("+polish")  # (level 1 made exact after DAQP)
+        paths[path] = paths.get(path, 0) + 1
     assert statuses[qpctrl.Status.DEGRADED] > 1000  # the commands really are oversized
     # every path occurs: the direct solve, DAQP, and the degraded two stages on both
     for path in ("direct", "native-hierarchy", "direct+bounded-lsq", "native-hierarchy+bounded-lsq"):

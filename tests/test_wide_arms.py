@@ -77,12 +77,12 @@ def test_direct_solve_and_back_end_agree(rail) -> None:
         cmd = qpctrl.Command(mode, rng.normal(0.0, 0.02, 6), tuple(rng.uniform(-0.1, 0.1, 2)))
         a, b = fast.step(q, cmd), backend.step(q, cmd)
         assert a.status is b.status is qpctrl.Status.OK
-        assert b.solver.path == "native-hierarchy"
+        assert b.solver.path.startswith("native-hierarchy")  # (+polish: level 1 made exact)
         if a.solver.path == "direct" and mode is qpctrl.Mode.REDUNDANCY:
             assert a.qdot[fast.joint_index[0]] == pytest.approx(cmd.redundant_rates[0], abs=1e-12)
             assert a.qdot[8 + fast.joint_index[1]] == pytest.approx(cmd.redundant_rates[1], abs=1e-12)
         worst = max(worst, float(np.abs(a.qdot - b.qdot).max()))
-    assert worst < 2e-6, worst
+    assert worst < 1e-8, worst
 
 
 def test_a_binding_bound_goes_to_the_back_end_and_holds(rail) -> None:
