@@ -67,7 +67,8 @@ from .phases import PHASES, Phase, RehearsalOutcome, Signals, next_phase, update
 from .safety import SafetyLimits, SafetyReport, check_path
 
 __all__ = ["MasterStation", "SlaveStation", "SensorMonitor", "SensorLimits", "Transition",
-           "PathFollower", "safe_tick", "make_controller", "raised_cosine"]
+           "PathFollower", "safe_tick", "make_controller", "raised_cosine", "stop_scale",
+           "STOP_TIME"]
 
 log = logging.getLogger("qpctrl")
 
@@ -845,10 +846,11 @@ class MasterStation:
             self.q_virtual = self.q_virtual + dt * qdot
             kind, twist = CommandKind.COOPERATIVE, tuple(float(x) for x in inp.object_twist)
         elif self.phase is Phase.HOLD and self._stop is not None:
-            # the stop's ramp: twist (1 - raised_cosine) from the last command to zero, so that the
-            # arms decelerate smoothly (an abrupt stop of a carry jolts the internal force)
+            # the stop's ramp: the last command's twist times stop_scale, down to zero (an abrupt
+            # stop of a carry jolts the internal force; a stop that ends decelerating leaves the
+            # arms swinging on their servos into the hold)
             t0, v0 = self._stop
-            s = 1.0 - raised_cosine((t + dt - t0) / STOP_TIME)
+            s = stop_scale((t + dt - t0) / STOP_TIME)
             if s <= 0.0:
                 self._stop = None
             else:
@@ -1052,8 +1054,25 @@ class MasterStation:
         return out
 
 
-# the time the object twist takes to ramp to zero when cooperation stops at HOLD [s]
-STOP_TIME = 0.2
+# the time the object twist takes to ramp to zero when cooperation stops at HOLD [s]; with
+# stop_scale the arms travel a quarter of the carry's speed times this (5 mm at 5 cm/s)
+STOP_TIME = 0.4
+
+
+def stop_scale(x: float) -> float:
+    """The fraction of the carry's twist left at ``x`` = time since the stop / STOP_TIME:
+    ``(1 - x)^3``, 0 from ``x = 1`` on.
+
+    The arms decelerate hardest at once (3 v_0 / STOP_TIME, 0.375 m/s^2 after a 5 cm/s carry)
+    and the deceleration and its rate fall to zero at the end, so the arms arrive at rest on
+    their servos: the slave's first HOLD command finds them still. A raised-cosine ramp of the
+    same travel (0.2 s) ends at a finite rate of deceleration (a jerk step), and the arms, each a
+    servo-sprung mass carrying the object, swung back by 0.05 mm after it (docs/theory.md
+    section 9).
+    """
+    if x >= 1.0 - 1e-9:  # (the tick that ends the ramp, whatever the rounding of its time)
+        return 0.0
+    return (1.0 - max(x, 0.0)) ** 3
 # the ghost's redundant-joint rate while it walks a suggested self-motion [rad/s], and the margin
 # above the threshold a suggestion aims at [m, rad]
 SUGGEST_RATE = 0.3
