@@ -197,8 +197,11 @@ def test_sec6_files_take_a_relative_mode_per_axis(tmp_path: Path) -> None:
 
 
 def test_the_stop_at_hold_is_smooth_and_keeps_the_internal_force(tmp_path: Path) -> None:
-    """An abrupt stop of the 5 cm/s carry dipped the force to 46.3 N; the ramp (0.2 s) keeps it at
-    50 +/- 2 N through the HOLD (and the twist never steps)."""
+    """An abrupt stop of the 5 cm/s carry dipped the force to 46.3 N; the ramp (0.4 s) keeps it at
+    50 +/- 2 N through the HOLD (and the twist never steps). The ramp ends with the deceleration
+    at zero, so the slave is still from its first HOLD command on (issue 14: the raised-cosine
+    ramp of 0.2 s left 0.091 mm / 0.096 mrad in the HOLD)."""
+    from qpctrl.teleop.scenario import HELD_LIMITS_MM_MRAD
     from qpctrl.teleop.stations import STOP_TIME
 
     text = Path("tasks/singularity_avoidance.toml").read_text().replace("duration = 50.0", "duration = 9.5")
@@ -218,6 +221,13 @@ def test_the_stop_at_hold_is_smooth_and_keeps_the_internal_force(tmp_path: Path)
     assert np.max(np.abs(np.diff(v[k0 - 1:k0 + 40]))) < 0.05 * 0.2  # no step, a ramp
     # the ramp's extra travel costs a little w (0.0999 -> 0.097 here, near family A)
     assert min(s["min_manipulability"]["virtual"]) > 0.096
+    # the slave's HOLD, from its first HOLD command to PREVIEW, within issue 14's limits
+    hold = s["slave_held"]["HOLD"]
+    assert hold["end"] - hold["start"] > 0.9
+    assert hold["flange_mm"] <= HELD_LIMITS_MM_MRAD[0] and hold["flange_mrad"] <= HELD_LIMITS_MM_MRAD[1], hold
+    # the twist's rate of change falls to zero at the end of the ramp (the arms arrive at rest)
+    k_end = int(np.flatnonzero(ramp & (v > 0.0))[-1])
+    assert abs(v[k_end] - v[k_end - 1]) < 0.01 * abs(v[k0] - v[k0 - 1])
 
 
 def test_the_stations_tick_with_collision_rows_unless_the_task_says_not(tmp_path: Path, robot) -> None:
@@ -236,13 +246,12 @@ def test_the_stations_tick_with_collision_rows_unless_the_task_says_not(tmp_path
         load_teleop_task(f)
 
 
-def test_the_slave_holds_still_once_the_stop_has_settled(short_run, robot) -> None:
+def test_the_slave_holds_still_from_its_first_hold_command(short_run, robot) -> None:
     """Issue 14: while the slave executes HOLD commands (the master in HOLD, PREVIEW, REHEARSAL)
-    its flanges stay within 0.05 mm and 0.05 mrad once the stop has settled (1 s); measured here
-    with the model's own kinematics from the logged joint angles."""
+    its flanges stay within 0.05 mm and 0.05 mrad, from its first HOLD command after the stop of a
+    6 cm/s carry to the end of the REHEARSAL (the stop's settling included); measured here with
+    the model's own kinematics from the logged joint angles."""
     import pinocchio as pin
-
-    from qpctrl.teleop.scenario import HOLD_SETTLE
 
     session, L = short_run
     t = L["t"]
@@ -250,8 +259,8 @@ def test_the_slave_holds_still_once_the_stop_has_settled(short_run, robot) -> No
     held = held[t[held] > session.cfg.grasp_duration]
     span = held[:np.flatnonzero(np.diff(held) > 1)[0] + 1] if np.any(np.diff(held) > 1) else held
     assert t[span[-1]] - t[span[0]] > 8.0  # HOLD, the 6 s PREVIEW and the REHEARSAL
-    late = span[t[span] >= t[span[0]] + HOLD_SETTLE]
-    F = np.array([robot.flange_poses(q) for q in L["q_slave"][late]])
+    assert np.asarray(L["command_slave"]).astype(str)[span[0] - 1] == "COOPERATIVE"  # the stop's end
+    F = np.array([robot.flange_poses(q) for q in L["q_slave"][span]])
     dp = np.linalg.norm(F[:, :, :3, 3] - F[0, :, :3, 3], axis=2).max()
     dr = max(np.linalg.norm(pin.log3(F[0, a, :3, :3].T @ G[a, :3, :3])) for G in F for a in range(2))
     assert dp < 5e-5 and dr < 5e-5, (dp, dr)
@@ -277,6 +286,22 @@ def test_slave_held_figures_belong_to_the_master_phase_one_delay_earlier() -> No
     assert held["HOLD"]["flange_mm"] == pytest.approx(0.0)
     assert held["PREVIEW"]["flange_mm"] == pytest.approx(0.02)
     assert held["after_settle"]["start"] == pytest.approx(2.3)  # 1 s after the first HOLD command
+
+
+def test_slave_held_still_judges_hold_preview_and_rehearsal() -> None:
+    """The check ``slave_held_still`` fails when the slave moves beyond 0.05 mm or 0.05 mrad in any
+    of HOLD, PREVIEW and REHEARSAL, the HOLD (the stop's settling) included."""
+    from qpctrl.teleop.scenario import _held_still
+
+    def span(mm: float, mrad: float) -> dict:
+        return {"start": 0.0, "end": 1.0, "flange_mm": mm, "flange_mrad": mrad}
+
+    still = {k: span(0.01, 0.01) for k in ("HOLD", "PREVIEW", "REHEARSAL")}
+    assert _held_still(still)
+    for name in ("HOLD", "PREVIEW", "REHEARSAL"):
+        for bad in (span(0.06, 0.01), span(0.01, 0.06)):
+            assert not _held_still({**still, name: bad}), name
+    assert not _held_still({"after_settle": span(0.0, 0.0)})  # nothing held in a judged phase
 
 
 def test_the_stopped_slave_holds_all_but_the_squeeze_by_position(short_run) -> None:

@@ -174,9 +174,10 @@ def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
 #: The slave's hold (issue 14): while it executes HOLD commands its flanges stay within these [mm],
 #: [mrad] over a phase, from its first held tick.
 HELD_LIMITS_MM_MRAD = (0.05, 0.05)
-#: Settling after the stop: the flanges still move this long after the slave's first HOLD command
-#: (the servos catching up with the carry, docs/theory.md section 9) [s]; the held figures are
-#: also reported from then on (``after_settle``).
+#: The held figures are also reported from this long after the slave's first HOLD command on
+#: (``after_settle``) [s]: what is left once anything the stop may have set swinging has died
+#: out (with the stop of :func:`qpctrl.teleop.stations.stop_scale`, nothing measurable: the HOLD
+#: figure from the first HOLD tick is within the limits too, docs/theory.md section 9).
 HOLD_SETTLE = 1.0
 
 
@@ -370,7 +371,7 @@ def _check_values(name: str, out: dict[str, Any]) -> str:
     if name == "slave_held_still" and out.get("slave_held"):
         held = out["slave_held"]
         return "; ".join(f"{k} {mm_mrad(held[k], 'flange_mm', 'flange_mrad')}"
-                         for k in ("PREVIEW", "REHEARSAL") if k in held)
+                         for k in HELD_PHASES if k in held)
     if name == "rehearsal_within_0.5mm" and "rehearsal" in out:
         return "virtual " + mm_mrad(out["rehearsal"], "virtual_flange_drift_mm", "virtual_flange_drift_mrad")
     if name == "execution_within_1mm" and "execution" in out:
@@ -378,13 +379,18 @@ def _check_values(name: str, out: dict[str, Any]) -> str:
     return ""
 
 
-def _held_still(held: dict[str, Any]) -> bool:
-    """The slave's flanges within :data:`HELD_LIMITS_MM_MRAD` in PREVIEW and REHEARSAL.
+#: The master phases in which the slave executes HOLD commands, each judged by ``slave_held_still``.
+HELD_PHASES = ("HOLD", "PREVIEW", "REHEARSAL")
 
-    (HOLD itself begins with the stop's settling, reported but not judged.)
+
+def _held_still(held: dict[str, Any]) -> bool:
+    """The slave's flanges within :data:`HELD_LIMITS_MM_MRAD` in HOLD, PREVIEW and REHEARSAL,
+    each from its own first held tick (HOLD from the slave's first HOLD command after the stop).
+
+    Judges the phases the run has (False if none: a Sec. VI run stops before it previews).
     """
     lim_mm, lim_mrad = HELD_LIMITS_MM_MRAD
-    spans = [held[k] for k in ("PREVIEW", "REHEARSAL") if k in held]
+    spans = [held[k] for k in HELD_PHASES if k in held]
     return bool(spans) and all(h["flange_mm"] <= lim_mm and h["flange_mrad"] <= lim_mrad for h in spans)
 
 
@@ -592,7 +598,7 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         label = "slave held, settled" if name == "after_settle" else f"slave held in {name}"
         rows.append((label, f"{h['flange_mm']:.3f} mm / {h['flange_mrad']:.3f} mrad over "
                      f"{h['start']:.1f} .. {h['end']:.1f} s (limit {lim_mm:g} mm / {lim_mrad:g} mrad"
-                     + (", the stop's settling included)" if name == "HOLD" else ")")))
+                     + (", from the slave's first HOLD command)" if name == "HOLD" else ")")))
     for e in s.get("suggestions", []):
         rows.append(("suggest", f"t = {e['t']:.2f} s: {e['message']}"))
     if "rehearsal" in s:
