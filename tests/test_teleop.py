@@ -266,6 +266,33 @@ def test_the_slave_holds_still_from_its_first_hold_command(short_run, robot) -> 
     assert dp < 5e-5 and dr < 5e-5, (dp, dr)
 
 
+def test_a_slave_that_always_holds_the_relative_pose_stops_where_its_arms_stop(robot) -> None:
+    """With the five relative axes by position all along (as the Panda and Baxter tasks), the
+    switch to HOLD changes no mode; the slave still re-captures its references at its first HOLD
+    command, so the pose loop does not close the tracking error the stop left during the HOLD
+    (here, without the re-capture: 0.040 mm / 0.044 mrad of error, a HOLD of 0.045 mm / 0.050 mrad;
+    on the Pandas 0.059 mm / 0.130 mrad)."""
+    from qpctrl.teleop.scenario import _slave_held
+
+    cfg = short_config(relative_mode=("force",) + ("position",) * 5)
+    first: list[np.ndarray] = []
+
+    def at_first_hold(s: TeleopSession) -> None:
+        st = s.slave_station
+        if not first and st.command.kind.name == "HOLD" and s.t > cfg.grasp_duration + 0.1:
+            first.append(st.ctrl.cooperative_task.e_abs)  # the pose error of that tick
+
+    session = TeleopSession(robot, ScriptedMaster(SHORT_SCRIPT), cfg, np.array(DUAL_SCENE.nominal_q),
+                            on_tick=at_first_hold)
+    L = session.run(7.2)  # the carry, its stop and the HOLD up to the lever (6.5 s + the delay)
+    after = L["t"] > cfg.grasp_duration
+    assert np.all(L["position_axes"][after] == 0b111110)  # the same modes moving and held
+    assert first and np.abs(first[0]).max() < 1e-9, first  # held where the arms stopped
+    hold = _slave_held(L, cfg.delay, cfg.dt, cfg.grasp_duration, robot)["HOLD"]
+    assert hold["end"] - hold["start"] > 0.5
+    assert hold["flange_mm"] < 0.02 and hold["flange_mrad"] < 0.02, hold  # 0.003 / 0.005 here
+
+
 def test_slave_held_figures_belong_to_the_master_phase_one_delay_earlier() -> None:
     """The summary's per-phase hold figures: a slave tick belongs to the master's phase one link
     delay earlier, and only HOLD commands after the grasp count."""

@@ -278,7 +278,8 @@ class SlaveStation:
         # along x_a stays force-controlled; the other five axes hold the hands' relative pose as
         # it is, so the force loop does not move the hands to settle the shear and moments the
         # carry left (about 0.1 mm in the first second otherwise); they are settled again by force
-        # when the arms next move.
+        # when the arms next move. The references (the object's pose, the hands' relative pose)
+        # are re-captured at the first HOLD command after a motion, where the arms have stopped.
         self.hold_by_position = True
         # After a SAFE_HOLD the slave follows the master again only from the master's first phase
         # change after its own SAFE_HOLD (when it has set its twin to the slave's configuration):
@@ -422,16 +423,22 @@ class SlaveStation:
         self.ctrl.set_internal_force(h_des)
         modes = self._default_modes if cmd.position_mask == 255 else \
             tuple("position" if cmd.position_mask >> i & 1 else "force" for i in range(6))
-        if self.hold_by_position and cmd.kind is CommandKind.HOLD and released and \
-                cmd.position_mask == 255:
+        stopping = self.hold_by_position and cmd.kind is CommandKind.HOLD and released
+        if stopping and cmd.position_mask == 255:
             modes = (modes[0],) + ("position",) * 5
+        # the first HOLD command after a motion: hold the object and the hands where they are,
+        # not where the motion's references had got to (the pose loop would close the tracking
+        # error the stop left, 0.05 mm / 0.1 mrad on the Pandas, in the HOLD)
+        recapture = stopping and self._prev_kind in (CommandKind.COOPERATIVE, CommandKind.RATES,
+                                                     CommandKind.FOLLOW)
         if modes != self._modes:
             held = any(m == "position" and o == "force" for m, o in zip(modes, self._modes,
                                                                          strict=True))
             self.ctrl.set_relative_mode(modes)
-            if held:  # hold the relative pose where the hands are now, not at an old reference
-                self.ctrl.reset(keep_warm_start=True)
+            recapture = recapture or held  # the relative pose where the hands are now
             self._modes = modes
+        if recapture:
+            self.ctrl.reset(keep_warm_start=True)
         # the controller's own kinematics pass at q, read here and reused by its tick
         kin = self.ctrl.state_at(q)
         tip_points = kin.tips[:, :, 3].copy()
