@@ -75,7 +75,8 @@ from .phases import PHASES, Phase, RehearsalOutcome, Signals, next_phase, update
 from .safety import SafetyLimits, SafetyReport, check_path
 
 __all__ = ["MasterStation", "SlaveStation", "SensorMonitor", "SensorLimits", "Transition",
-           "PathFollower", "safe_tick", "make_controller", "raised_cosine"]
+           "PathFollower", "safe_tick", "make_controller", "raised_cosine", "stop_scale",
+           "STOP_TIME"]
 
 log = logging.getLogger("qpctrl")
 
@@ -319,7 +320,8 @@ class SlaveStation:
         # along x_a stays force-controlled; the other five axes hold the hands' relative pose as
         # it is, so the force loop does not move the hands to settle the shear and moments the
         # carry left (about 0.1 mm in the first second otherwise); they are settled again by force
-        # when the arms next move.
+        # when the arms next move. The references (the object's pose, the hands' relative pose)
+        # are re-captured at the first HOLD command after a motion, where the arms have stopped.
         self.hold_by_position = True
         # After a SAFE_HOLD the slave follows the master again only from the master's first phase
         # change after its own SAFE_HOLD (when it has set its twin to the slave's configuration):
@@ -467,16 +469,22 @@ class SlaveStation:
         self.ctrl.set_internal_force(h_des)
         modes = self._default_modes if cmd.position_mask == 255 else \
             tuple("position" if cmd.position_mask >> i & 1 else "force" for i in range(6))
-        if self.hold_by_position and cmd.kind is CommandKind.HOLD and released and \
-                cmd.position_mask == 255:
+        stopping = self.hold_by_position and cmd.kind is CommandKind.HOLD and released
+        if stopping and cmd.position_mask == 255:
             modes = (modes[0],) + ("position",) * 5
+        # the first HOLD command after a motion: hold the object and the hands where they are,
+        # not where the motion's references had got to (the pose loop would close the tracking
+        # error the stop left, 0.05 mm / 0.1 mrad on the Pandas, in the HOLD)
+        recapture = stopping and self._prev_kind in (CommandKind.COOPERATIVE, CommandKind.RATES,
+                                                     CommandKind.FOLLOW)
         if modes != self._modes:
             held = any(m == "position" and o == "force" for m, o in zip(modes, self._modes,
                                                                          strict=True))
             self.ctrl.set_relative_mode(modes)
-            if held:  # hold the relative pose where the hands are now, not at an old reference
-                self.ctrl.reset(keep_warm_start=True)
+            recapture = recapture or held  # the relative pose where the hands are now
             self._modes = modes
+        if recapture:
+            self.ctrl.reset(keep_warm_start=True)
         # the controller's own kinematics pass at q, read here and reused by its tick
         kin = self.ctrl.state_at(q)
         tip_points = kin.tips[:, :, 3].copy()
@@ -908,10 +916,11 @@ class MasterStation:
             self.q_virtual = self.q_virtual + dt * qdot
             kind, twist = CommandKind.COOPERATIVE, tuple(float(x) for x in inp.object_twist)
         elif self.phase is Phase.HOLD and self._stop is not None:
-            # the stop's ramp: twist (1 - raised_cosine) from the last command to zero, so that the
-            # arms decelerate smoothly (an abrupt stop of a carry jolts the internal force)
+            # the stop's ramp: the last command's twist times stop_scale, down to zero (an abrupt
+            # stop of a carry jolts the internal force; a stop that ends decelerating leaves the
+            # arms swinging on their servos into the hold)
             t0, v0 = self._stop
-            s = 1.0 - raised_cosine((t + dt - t0) / STOP_TIME)
+            s = stop_scale((t + dt - t0) / STOP_TIME)
             if s <= 0.0:
                 self._stop = None
             else:
@@ -1116,8 +1125,25 @@ class MasterStation:
         return out
 
 
-# the time the object twist takes to ramp to zero when cooperation stops at HOLD [s]
-STOP_TIME = 0.2
+# the time the object twist takes to ramp to zero when cooperation stops at HOLD [s]; with
+# stop_scale the arms travel a quarter of the carry's speed times this (5 mm at 5 cm/s)
+STOP_TIME = 0.4
+
+
+def stop_scale(x: float) -> float:
+    """The fraction of the carry's twist left at ``x`` = time since the stop / STOP_TIME:
+    ``(1 - x)^3``, 0 from ``x = 1`` on.
+
+    The arms decelerate hardest at once (3 v_0 / STOP_TIME, 0.375 m/s^2 after a 5 cm/s carry)
+    and the deceleration and its rate fall to zero at the end, so the arms arrive at rest on
+    their servos: the slave's first HOLD command finds them still. A raised-cosine ramp of the
+    same travel (0.2 s) ends at a finite rate of deceleration (a jerk step), and the arms, each a
+    servo-sprung mass carrying the object, swung back by 0.05 mm after it (docs/theory.md
+    section 9).
+    """
+    if x >= 1.0 - 1e-9:  # (the tick that ends the ramp, whatever the rounding of its time)
+        return 0.0
+    return (1.0 - max(x, 0.0)) ** 3
 # the ghost's redundant-joint rate while it walks a suggested self-motion [rad/s], and the margin
 # above the threshold a suggestion aims at [m, rad]
 SUGGEST_RATE = 0.3
