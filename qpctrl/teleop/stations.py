@@ -321,7 +321,7 @@ class SlaveStation:
         # it is, so the force loop does not move the hands to settle the shear and moments the
         # carry left (about 0.1 mm in the first second otherwise); they are settled again by force
         # when the arms next move. The references (the object's pose, the hands' relative pose)
-        # are re-captured at the first HOLD command after a motion, where the arms have stopped.
+        # are re-captured at the first HOLD command after a carry, where the arms have stopped.
         self.hold_by_position = True
         # After a SAFE_HOLD the slave follows the master again only from the master's first phase
         # change after its own SAFE_HOLD (when it has set its twin to the slave's configuration):
@@ -472,11 +472,13 @@ class SlaveStation:
         stopping = self.hold_by_position and cmd.kind is CommandKind.HOLD and released
         if stopping and cmd.position_mask == 255:
             modes = (modes[0],) + ("position",) * 5
-        # the first HOLD command after a motion: hold the object and the hands where they are,
-        # not where the motion's references had got to (the pose loop would close the tracking
-        # error the stop left, 0.05 mm / 0.1 mrad on the Pandas, in the HOLD)
-        recapture = stopping and self._prev_kind in (CommandKind.COOPERATIVE, CommandKind.RATES,
-                                                     CommandKind.FOLLOW)
+        # the first HOLD command after a carry: hold the object and the hands where they are,
+        # not where the carry's references had got to (the pose loop would close the tracking
+        # error the stop left, 0.05 mm / 0.1 mrad on the Pandas, in the HOLD). Not after a
+        # self-motion (RATES, FOLLOW): its references are where the hands must stay, and
+        # re-capturing them would keep whatever drift the motion left (over Zenoh, where HOLD
+        # ticks fall between a Sec. V file's segments, 0.111 mrad instead of 0.089)
+        recapture = stopping and self._prev_kind is CommandKind.COOPERATIVE
         if modes != self._modes:
             held = any(m == "position" and o == "force" for m, o in zip(modes, self._modes,
                                                                          strict=True))
