@@ -38,37 +38,41 @@ def _signals(phase: Phase, event: str) -> Signals:
         "done": replace(s, execution_done=True),  # lever stays where the phase has it
         "safe": replace(s, safe_hold=True),
         "safe_lever_down": replace(s, safe_hold=True, lever_up=False),
+        # HOLD's first STOP_TIME: the arms still decelerating on the stop's ramp
+        "stopping_lever_up": replace(s, lever_up=True, stopping=True),
+        "stopping_safe": replace(s, safe_hold=True, stopping=True),
     }[event]
 
 
 EVENTS = ("none", "w_low", "w_band", "lever_up", "lever_up_no_ghost", "lever_down",
           "lever_down_w_low", "select", "accepted", "refused", "done_lever_down", "done",
-          "safe", "safe_lever_down")
+          "safe", "safe_lever_down", "stopping_lever_up", "stopping_safe")
 
 # (phase, event) -> expected next phase. Written from docs/theory.md section 8, not from the code.
 TABLE = {
     C: dict(none=C, w_low=H, w_band=C, lever_up=P, lever_up_no_ghost=R, lever_down=C,
             lever_down_w_low=H, select=C, accepted=C, refused=C, done_lever_down=C,
-            done=C, safe=S, safe_lever_down=S),
+            done=C, safe=S, safe_lever_down=S, stopping_lever_up=P, stopping_safe=S),
     H: dict(none=C, w_low=H, w_band=H, lever_up=P, lever_up_no_ghost=R, lever_down=C,
             lever_down_w_low=H, select=C, accepted=C, refused=C, done_lever_down=C,
-            done=C, safe=S, safe_lever_down=S),
+            done=C, safe=S, safe_lever_down=S, stopping_lever_up=H, stopping_safe=S),
     R: dict(none=R, w_low=R, w_band=R, lever_up=R, lever_up_no_ghost=R, lever_down=C,
             lever_down_w_low=H, select=R, accepted=R, refused=R, done_lever_down=C,
-            done=R, safe=S, safe_lever_down=S),
+            done=R, safe=S, safe_lever_down=S, stopping_lever_up=R, stopping_safe=S),
     P: dict(none=P, w_low=P, w_band=P, lever_up=P, lever_up_no_ghost=P, lever_down=C,
             lever_down_w_low=H, select=RH, accepted=P, refused=P, done_lever_down=C,
-            done=P, safe=S, safe_lever_down=S),
+            done=P, safe=S, safe_lever_down=S, stopping_lever_up=P, stopping_safe=S),
     RH: dict(none=RH, w_low=RH, w_band=RH, lever_up=RH, lever_up_no_ghost=RH, lever_down=RH,
              lever_down_w_low=RH, select=RH, accepted=E, refused=P, done_lever_down=RH,
-             done=RH, safe=S, safe_lever_down=S),
+             done=RH, safe=S, safe_lever_down=S, stopping_lever_up=RH, stopping_safe=S),
     E: dict(none=E, w_low=E, w_band=E, lever_up=E, lever_up_no_ghost=E, lever_down=E,
             lever_down_w_low=E, select=E, accepted=E, refused=E, done_lever_down=C,
-            done=E, safe=S, safe_lever_down=S),
-    # SAFE_HOLD stays while the slave holds; once it has resumed, HOLD, whatever else happens
+            done=E, safe=S, safe_lever_down=S, stopping_lever_up=E, stopping_safe=S),
+    # SAFE_HOLD stays while the slave holds; once it has resumed, HOLD, whatever else happens.
+    # HOLD is left only after the stop's ramp (stopping), SAFE_HOLD entered at once.
     S: dict(none=H, w_low=H, w_band=H, lever_up=H, lever_up_no_ghost=H, lever_down=H,
             lever_down_w_low=H, select=H, accepted=H, refused=H, done_lever_down=H, done=H,
-            safe=S, safe_lever_down=S),
+            safe=S, safe_lever_down=S, stopping_lever_up=H, stopping_safe=S),
 }
 
 

@@ -341,3 +341,28 @@ def test_the_stopped_slave_holds_all_but_the_squeeze_by_position(short_run) -> N
     assert np.all(axes[after & (cmd == "HOLD")] == 0b111110)
     moving = after & np.isin(cmd, ["COOPERATIVE", "FOLLOW"])
     assert moving.sum() > 100 and np.all(axes[moving] == 0)
+
+
+def test_a_lever_lifted_during_the_stop_waits_for_the_arms_to_rest(short_run, robot) -> None:
+    """The operator lifts the lever 0.1 s into the stop's ramp: PREVIEW begins only when the ramp
+    has brought the arms to rest (STOP_TIME after HOLD), and the commanded twist falls along the
+    whole ramp instead of jumping to zero."""
+    from qpctrl.teleop.stations import STOP_TIME, stop_scale
+
+    session, _ = short_run
+    cfg = short_config()
+    t_hold = next(x.t for x in session.transitions if x.new is Phase.HOLD and x.old is Phase.COOPERATIVE)
+    lift = t_hold - cfg.grasp_duration + 0.1  # script time, from the grasp's end
+    script = [dict(t=0.0, until=7.0, object_twist=[0.0, 0.06, 0.0, 0.0, 0.0, 0.0]),
+              dict(t=lift, lever="up")]
+    s = TeleopSession(robot, ScriptedMaster(script), cfg, np.array(DUAL_SCENE.nominal_q))
+    L = s.run(t_hold - cfg.grasp_duration + 1.0)
+    seq = [(x.old, x.new, x.t) for x in s.transitions]
+    hold = next(t for old, new, t in seq if new is Phase.HOLD and old is Phase.COOPERATIVE)
+    assert hold == pytest.approx(t_hold)
+    preview = next(t for old, new, t in seq if new is Phase.PREVIEW)
+    assert preview >= hold + STOP_TIME - cfg.dt - 1e-9  # not at the lift, 0.1 s in
+    ramp = (L["t"] > hold) & (L["t"] < hold + STOP_TIME - cfg.dt)
+    speed = np.linalg.norm(L["twist_cmd"][ramp][:, :3], axis=1)
+    expected = 0.06 * np.array([stop_scale((t + cfg.dt - hold) / STOP_TIME) for t in L["t"][ramp]])
+    np.testing.assert_allclose(speed, expected, atol=1e-12)  # the whole ramp, through the lift

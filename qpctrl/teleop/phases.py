@@ -12,7 +12,9 @@ master input goes, which controller mode runs); :func:`next_phase` takes the pha
     any phase --slave in SAFE_HOLD or silent--> SAFE_HOLD --slave resumed--> HOLD
 
 Hysteresis: an arm whose w fell below ``threshold`` must climb to ``threshold + hysteresis``
-before cooperation may resume, so noise around the threshold cannot chatter the phase.
+before cooperation may resume, so noise around the threshold cannot chatter the phase. HOLD is
+left only once the stop's ramp has brought the arms to rest (``Signals.stopping``); SAFE_HOLD
+is entered at once from any phase.
 """
 
 from __future__ import annotations
@@ -98,6 +100,9 @@ class Signals:
         held: an arm is below the threshold and has not yet climbed above the hysteresis band
             (kept by the caller from the previous ticks; see :func:`update_held`).
         safe_hold: the slave reports SAFE_HOLD, or has not reported for the link timeout.
+        stopping: the arms are still coming to rest on the stop's ramp (HOLD's first
+            ``STOP_TIME``): a lever lifted then takes effect when the ramp has ended, so the stop
+            stays smooth.
     """
 
     manipulability: tuple[float, float] = (1.0, 1.0)
@@ -108,6 +113,7 @@ class Signals:
     execution_done: bool = False
     held: bool = False
     safe_hold: bool = False
+    stopping: bool = False
 
 
 def update_held(held: bool, manipulability: tuple[float, float],
@@ -154,6 +160,8 @@ def next_phase(phase: Phase, signals: Signals, threshold: float = DEFAULT_THRESH
             return lever_target, "lever up: redundancy control"
         return phase, ""
     if phase is Phase.HOLD:
+        if signals.stopping:
+            return phase, ""  # the arms are still decelerating: nothing changes until they rest
         if signals.lever_up:
             return lever_target, ("lever up: preview the self-motion on the ghost" if signals.ghost
                                   else "lever up: redundancy control (no ghost)")

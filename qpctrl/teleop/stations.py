@@ -889,7 +889,7 @@ class MasterStation:
             signals = Signals(manipulability=w_v, lever_up=inp.lever_up, select=inp.select,  # type: ignore[arg-type]
                               ghost=cfg.ghost, rehearsal=self._rehearsal_outcome,
                               execution_done=done and self.phase is Phase.EXECUTION, held=self.held,
-                              safe_hold=safe)
+                              safe_hold=safe, stopping=self._stop is not None)
             new, reason = next_phase(self.phase, signals, cfg.threshold, cfg.hysteresis)
             if new is Phase.SAFE_HOLD:
                 reason = f"{reason}: {self._safe_reason}"
