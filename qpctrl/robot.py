@@ -594,12 +594,14 @@ class DualArm:
 
         The origins of joints 1, 2, 4 and 6 (the PA10's base, shoulder centre S1/S2/S3, elbow E1,
         wrist centre E2/W1/W2), then the flange and the hand. For another arm these are its
-        joints of the same index, which may not be where its links bend.
+        joints of the same index, which may not be where its links bend; an arm of more than 7
+        joints is taken as extra joints at its base (a rail, a torso), so its last seven count.
         """
         s = self.kinematics(q)
         out = np.empty((2, 6, 3))
+        extra = self.arm_dof - 7
         for a in range(2):
-            for k, jj in enumerate((0, 1, 3, 5)):
+            for k, jj in enumerate((extra, extra + 1, extra + 3, extra + 5)):
                 joint = self.arm_joints[a][jj]
                 out[a, k] = self._data.oMi[self._model.getJointId(joint)].translation
             out[a, 4] = s.world_T_flange[a, :3, 3]

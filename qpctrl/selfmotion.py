@@ -241,7 +241,8 @@ def skeleton_radii(robot: DualArm) -> np.ndarray:
     from .qp.collision_limit import model_capsules
 
     caps = model_capsules(robot)
-    return np.array([[max((c.radius for c in caps if c.arm == a and c.joint in joints),
+    extra = robot.arm_dof - 7  # extra joints at the base (DualArm.skeleton_points)
+    return np.array([[max((c.radius for c in caps if c.arm == a and c.joint - extra in joints),
                           default=0.0) for joints in _SEGMENT_JOINTS] for a in range(2)])
 
 

@@ -45,6 +45,8 @@ def test_the_rail_robot_is_the_panda_pair_on_two_prismatic_joints(rail) -> None:
     q7 = panda.nominal_q
     q8 = np.concatenate([[0.0], q7[:7], [0.0], q7[7:]])
     np.testing.assert_allclose(rail.flange_poses(q8), panda.flange_poses(q7), atol=1e-12)
+    # the map's skeleton of an 8-joint arm is its last seven joints' (the extra one at the base)
+    np.testing.assert_allclose(rail.skeleton_points(q8), panda.skeleton_points(q7), atol=1e-12)
     q8[0] = 0.1
     np.testing.assert_allclose(rail.flange_poses(q8)[0, :3, 3] - panda.flange_poses(q7)[0, :3, 3],
                                [0.1, 0.0, 0.0], atol=1e-12)
