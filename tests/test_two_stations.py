@@ -272,3 +272,34 @@ def test_sec5_timeline_file_over_zenoh(tmp_path):
     a, c = log_of(tmp_path / "inproc"), log_of(tmp_path / "slave")
     assert np.abs(a["q_slave"][-1] - c["q_slave"][-1]).max() < 1e-3
     assert phase_sequence(a["phase"]) == phase_sequence(log_of(tmp_path / "master")["phase"])
+
+
+def test_eight_joint_robot_over_zenoh(tmp_path):
+    """The Pandas on linear axes (8 joints per arm) over Zenoh: the slave's state carries its 16
+    joints (message codec version 3), and the Sec. V file passes as it does in one process."""
+    from qpctrl.spec import package_roots
+
+    if not any((root / "example-robot-data").is_dir() for root in package_roots()):
+        pytest.skip("needs the robots extra (example-robot-data)")
+    sec5 = ROOT / "tasks" / "dual_panda_rail" / "redundancy_experiment.toml"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    slave = qpctrl("slave", str(sec5), "--listen", ep, "--out", str(tmp_path / "slave"), "--no-progress")
+    master = None
+    try:
+        time.sleep(1.0)
+        master = qpctrl("master", str(sec5), "--connect", ep, "--out", str(tmp_path / "master"),
+                        "--no-progress")
+        out, _ = master.communicate(timeout=180)
+        assert master.returncode == 0, out[-3000:]
+        slave.communicate(timeout=30)
+        assert slave.returncode == 0
+    finally:
+        for p in (master, slave):
+            if p is not None:
+                stop(p)
+    s = json.loads((tmp_path / "master" / "summary.json").read_text())
+    assert s["result"] == "PASSED", [c for c in s["checks"] if not c["passed"]]
+    master_log, slave_log = log_of(tmp_path / "master"), log_of(tmp_path / "slave")
+    assert master_log["q_slave"].shape[1] == slave_log["q_slave"].shape[1] == 16
+    # what the master logged as reported is what the slave measured (the codec's 16 joints)
+    np.testing.assert_allclose(master_log["q_slave"][-1], slave_log["q_slave"][-1], atol=1e-3)
