@@ -17,11 +17,13 @@ Two independent methods compute the map:
   elbow swivels on a circle about the shoulder-wrist line. Every sample is solved exactly from its
   swivel angle psi (sign branches of S2, E1 and W1 kept from the current configuration), the whole
   manifold at once with numpy; the samples are spaced evenly in joint-space arc length.
-* ``continuation`` (any 7-DOF arm; the cross-check): predictor-corrector continuation along the
-  null vector of the 6 x 7 hand Jacobian, with a Gauss-Newton corrector (minimum-norm steps) back onto
+* ``continuation`` (any arm; the cross-check): predictor-corrector continuation along the null
+  vector of the 6 x 7 hand Jacobian, with a Gauss-Newton corrector (minimum-norm steps) back onto
   the hand pose, parametrised by arc length in joint space, so it passes through the turning points
   where the redundant joint reverses. It stops at the first blocked sample each way, or when the
-  loop closes.
+  loop closes. An arm of more than 7 joints has a wider self-motion; the map follows the
+  redundant joint's own self-motion ``N e_j`` (``N = I - J^+ J``), the motion the tick makes when
+  the operator turns that joint.
 
 Arc length is the Euclidean norm of joint increments over the arm's seven joints [rad]. The elbow
 E1 never moves in a self-motion of this arm (it is fixed by the hand pose), so it cannot be the

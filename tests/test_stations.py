@@ -333,3 +333,22 @@ def test_a_failing_twin_tick_is_a_logged_fault_not_a_crash(robot):
     qv = L["q_virtual"][k + 50:k + 60]
     assert np.abs(qv - qv[0]).max() == 0.0
     assert np.abs(L["q_virtual"][-1] - L["q_virtual"][k + 60]).max() > 1e-3
+
+
+def test_lost_commands_do_not_stop_the_motion_for_a_tick(robot):
+    """With a lossy link some commands never arrive: the slave plays the last twist once more
+    instead of stopping the arms for a tick (a jolt), so the carry is as long as without the
+    loss. (A late command, over a real network, is told from a lost one by its master tick and
+    dropped when it comes: the unit test below.)"""
+    clean_s, clean = run(robot, duration=4.0)
+    s, L = run(robot, duration=4.0, loss=0.05)
+    st = s.slave_station
+    assert st.extrapolated > 0  # the link really lost commands
+    carry = np.array([c == "COOPERATIVE" for c in L["command_slave"]]) & (L["t"] > 2.2) & (L["t"] < 4.8)
+    speed = np.linalg.norm(np.diff(L["object_slave"][:, :3, 3], axis=0), axis=1) / 0.01
+    # never a tick without motion during the carry (0.03 m/s): the old slave stopped there
+    assert speed[carry[1:]].min() > 0.02, speed[carry[1:]].min()
+    # the whole carry still arrives (within a tick of motion, 0.3 mm, plus the servo noise)
+    travel = L["object_slave"][-1, :3, 3] - L["object_slave"][0, :3, 3]
+    travel0 = clean["object_slave"][-1, :3, 3] - clean["object_slave"][0, :3, 3]
+    assert np.abs(travel - travel0).max() < 0.5e-3, (travel, travel0)

@@ -272,6 +272,8 @@ def test_sec5_timeline_file_over_zenoh(tmp_path):
     a, c = log_of(tmp_path / "inproc"), log_of(tmp_path / "slave")
     assert np.abs(a["q_slave"][-1] - c["q_slave"][-1]).max() < 1e-3
     assert phase_sequence(a["phase"]) == phase_sequence(log_of(tmp_path / "master")["phase"])
+    ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
+    assert 0 <= ss["extrapolated_ticks"] < 0.05 * ss["ticks"]  # late commands are few, and counted
 
 
 def test_eight_joint_robot_over_zenoh(tmp_path):

@@ -82,6 +82,8 @@ def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, re
     checks = {"outputs_written": True, "ended_by_master": reason == "master ended the session"}
     out = {"result": "PASSED" if all(checks.values()) else "FAILED", "station": "slave",
            "task": task.name, "stopped": reason, "ticks": int(len(t)),
+           # ticks whose master command was late or lost, played with the last one again
+           "extrapolated_ticks": int(station.extrapolated),
            "safe_hold": spans, "events": [{"t": round(a, 3), "event": b} for a, b in station.events],
            "true_internal_force": {"min": float(hx.min()) if hx.size else None,
                                    "max": float(hx.max()) if hx.size else None,

@@ -304,6 +304,16 @@ class SlaveStation:
         # A slave that fell behind (a stalled loop) plays the backlog out one command per tick
         # while it catches up; beyond this many it merges commands (a jerk, so only then).
         self.max_backlog = max(3, int(round(0.5 / config.dt)))
+        # A tick whose command is late (jitter) or lost repeats the last twist or rates instead of
+        # stopping the arms for a tick (a jolt the wrist and the grasp feel: 0.17 mrad at the
+        # flanges for one late command of a Sec. V run over Zenoh), for at most this many ticks
+        # (50 ms). The master's tick numbers tell a late command from a lost one: a late one,
+        # arriving after its tick was played ahead, is dropped, so the motion stays whole either
+        # way. _played: the master tick last played; _ahead: how many of them were extrapolated;
+        # extrapolated: all such ticks of the run.
+        self.max_extrapolation = max(1, int(round(0.05 / config.dt)))
+        self._played, self._ahead = -1, 0
+        self.extrapolated = 0
         self.command = StreamCommand(kind=CommandKind.GRASP, scale=0.0)
         self.follow: PathFollower | None = None
         self.follow_id = -1
@@ -353,6 +363,7 @@ class SlaveStation:
         self._good_since = None
         self.ctrl.reset()  # hold the pose reached, and the grasp's relative pose as it is now
         self.queue.clear()
+        self._ahead = 0
         self.follow = None
         msg = f"SAFE_HOLD ({_HOLD_NAMES[reason]}): {why}"
         self.events.append((t, msg))
@@ -365,6 +376,7 @@ class SlaveStation:
         self._resync = 2 if self._saw_master_safe else 1
         self.ctrl.reset()
         self.queue.clear()
+        self._ahead = 0
         self.command = StreamCommand(kind=CommandKind.HOLD)
 
     def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
@@ -430,15 +442,27 @@ class SlaveStation:
         # the command of this tick: one stream command per tick, in order
         if self._resync:
             self.command = StreamCommand(kind=CommandKind.HOLD)
-        if self.hold is HoldReason.NONE and self._resync == 0 and self.queue:
+        following = self.hold is HoldReason.NONE and self._resync == 0
+        if following and self.queue:
             while len(self.queue) > self.max_backlog:  # far behind: merge, keeping the total motion
                 a = self.queue.popleft()
                 b = self.queue[0]
                 if a.kind is b.kind and a.kind in (CommandKind.COOPERATIVE, CommandKind.RATES):
                     self.queue[0] = replace(b, twist=tuple(np.add(a.twist, b.twist)),
                                             rates=tuple(np.add(a.rates, b.rates)))
+            while self.queue and self._ahead and self.queue[0].kind is self.command.kind and \
+                    self._played - self._ahead < self.queue[0].tick <= self._played:
+                self.queue.popleft()  # late: its tick was already played ahead
+        if following and self.queue:
             self.command = self.queue.popleft()
+            self._played, self._ahead = self.command.tick, 0
             fresh = True
+        elif following and self.command.kind in (CommandKind.COOPERATIVE, CommandKind.RATES) \
+                and self._ahead < self.max_extrapolation:
+            fresh = True  # late or lost: the last twist or rates once more (see max_extrapolation)
+            self._played += 1
+            self._ahead += 1
+            self.extrapolated += 1
         else:
             fresh = False
         cmd = self.command
