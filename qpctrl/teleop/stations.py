@@ -500,8 +500,7 @@ class SlaveStation:
         # not where the carry's references had got to (the pose loop would close the tracking
         # error the stop left, 0.05 mm / 0.1 mrad on the Pandas, in the HOLD). Not after a
         # self-motion (RATES, FOLLOW): its references are where the hands must stay, and
-        # re-capturing them would keep whatever drift the motion left (over Zenoh, where HOLD
-        # ticks fall between a Sec. V file's segments, 0.111 mrad instead of 0.089)
+        # re-capturing them would keep whatever drift the motion left
         recapture = stopping and self._prev_kind is CommandKind.COOPERATIVE
         if modes != self._modes:
             held = any(m == "position" and o == "force" for m, o in zip(modes, self._modes,
