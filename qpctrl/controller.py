@@ -47,7 +47,7 @@ from .qp.solvers import available_solvers, make_backend
 from .qp.solving import DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
-from .robot import DualArm, cofactor_null_vector, null_space_shares
+from .robot import DualArm, joint_shares
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
            "Tick", "Status", "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
@@ -234,12 +234,7 @@ def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
     na = J_tip.shape[2]
     out = []
     for a in range(2):
-        if na == 7:
-            c = cofactor_null_vector(J_tip[a])
-            norm = math.sqrt(float(c @ c))
-            share = np.abs(c) / norm if norm > 0.0 else np.zeros(7)
-        else:
-            share = null_space_shares(J_tip[a])
+        share = joint_shares(J_tip[a])
         j = joint_index[a]
         if share[j] < threshold:
             names = tuple(joint_names[na * a + k] for k in range(na) if share[k] >= threshold)

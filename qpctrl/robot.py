@@ -425,9 +425,8 @@ class DualArm:
         rng = np.random.default_rng(seed)
         out = np.empty((samples, 2, self.arm_dof))
         for i in range(samples):
-            q = rng.uniform(self.lower, self.upper)
-            out[i] = np.abs(self.null_vectors(q)) if self.arm_dof == 7 else \
-                np.stack([null_space_shares(J) for J in self.kinematics(q).J_spatial])
+            out[i] = [joint_shares(J) for J in self.kinematics(rng.uniform(self.lower,
+                                                                         self.upper)).J_spatial]
         shares = np.median(out, axis=0)
         shares.flags.writeable = False
         if (samples, seed) == (200, 0):
@@ -696,12 +695,7 @@ class DualArm:
         for a in range(2):
             grad = manipulability_gradient(Js[a])
             j = int(pair[a])
-            c = cofactor_null_vector(Js[a]) if self.arm_dof == 7 else \
-                null_space_projector(Js[a])[:, j]  # N e_j: the joint's own self-motion
-            norm = float(np.linalg.norm(c))
-            n = c / norm if norm > 0.0 else c
-            if n[j] < 0.0:
-                n = -n
+            n = joint_self_motion(Js[a], j)
             U, sig, _ = np.linalg.svd(J_flange[a])
             nj = float(n[j])
             slope = float(n @ grad)
@@ -917,3 +911,24 @@ def null_space_shares(J: np.ndarray) -> np.ndarray:
     joints ``|n_j|`` of the unit null vector)."""
     V2 = np.linalg.svd(J)[2][6:]
     return np.sqrt(np.einsum("kj,kj->j", V2, V2))
+
+
+def joint_shares(J: np.ndarray) -> np.ndarray:
+    """Each joint's share of one arm's self-motion, (n,) in [0, 1]: ``|n_j| / |n|`` of the
+    cofactor null vector for a 6 x 7 Jacobian (14 small determinants), ``sqrt(N_jj)`` for more
+    joints (:func:`null_space_shares`); zeros where the arm is singular."""
+    if J.shape[1] != 7:
+        return null_space_shares(J)
+    c = cofactor_null_vector(J)
+    norm = float(np.linalg.norm(c))
+    return np.abs(c) / norm if norm > 0.0 else np.zeros(7)
+
+
+def joint_self_motion(J: np.ndarray, j: int) -> np.ndarray:
+    """The unit self-motion that turns joint ``j`` forwards (component j >= 0), (n,): the
+    cofactor null vector of a 6 x 7 Jacobian, else ``N e_j / |N e_j|`` (the motion that turns
+    joint j with the least motion of the others); zero where joint j takes no part."""
+    c = cofactor_null_vector(J) if J.shape[1] == 7 else null_space_projector(J)[:, j]
+    norm = float(np.linalg.norm(c))
+    n = c / norm if norm > 0.0 else c
+    return -n if n[j] < 0.0 else n

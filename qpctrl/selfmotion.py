@@ -46,7 +46,7 @@ from ._validate import as_finite_array, check_choice, positive_float
 from .cooperative import cooperative_kinematics, nominal_grasp
 from .description import OBJECT
 from .errors import InvalidInput
-from .robot import JOINTS, DualArm, SingularFamily
+from .robot import JOINTS, DualArm, SingularFamily, joint_self_motion
 
 if TYPE_CHECKING:
     from .teleop.safety import SafetyLimits
@@ -472,11 +472,9 @@ def _null_vector(J: np.ndarray, joint: int) -> np.ndarray:
     """The self-motion direction: the null vector of a 6 x 7 Jacobian; for more joints the
     redundant joint's own self-motion ``N e_j / |N e_j|`` (what the tick does when the operator
     turns joint j), so the map traces the curve the operator's dial drives."""
-    V = np.linalg.svd(J)[2]
     if J.shape[1] == 7:
-        return V[-1]
-    col = V[6:].T @ V[6:, joint]
-    return col / np.linalg.norm(col)
+        return np.linalg.svd(J)[2][-1]  # (its sign is kept by the caller's continuity check)
+    return joint_self_motion(J, joint)
 
 
 def _continuation_side(robot: DualArm, q_full: np.ndarray, arm: int, joint: int, direction: float,

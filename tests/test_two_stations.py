@@ -62,6 +62,26 @@ def log_of(path: Path) -> dict:
     return dict(np.load(path / "log.npz"))
 
 
+def run_over_zenoh(task: Path, out: Path) -> None:
+    """Run ``task`` as a slave and a master process over Zenoh on loopback, into ``out/slave``
+    and ``out/master``; both must exit 0."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    slave = qpctrl("slave", str(task), "--listen", ep, "--out", str(out / "slave"), "--no-progress")
+    master = None
+    try:
+        time.sleep(1.0)
+        master = qpctrl("master", str(task), "--connect", ep, "--out", str(out / "master"),
+                        "--no-progress")
+        text, _ = master.communicate(timeout=180)
+        assert master.returncode == 0, text[-3000:]
+        slave.communicate(timeout=30)
+        assert slave.returncode == 0
+    finally:
+        for p in (master, slave):
+            if p is not None:
+                stop(p)
+
+
 def phase_sequence(phases) -> list[str]:
     p = [str(x) for x in phases]
     return [p[0]] + [p[k] for k in range(1, len(p)) if p[k] != p[k - 1]]
@@ -249,21 +269,7 @@ def test_sec5_timeline_file_over_zenoh(tmp_path):
                           str(tmp_path / "inproc"), "--no-progress"], env=ENV, capture_output=True,
                          text=True, timeout=600)
     assert ref.returncode == 0, ref.stdout[-2000:]
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    slave = qpctrl("slave", str(sec5), "--listen", ep, "--out", str(tmp_path / "slave"), "--no-progress")
-    master = None
-    try:
-        time.sleep(1.0)
-        master = qpctrl("master", str(sec5), "--connect", ep, "--out", str(tmp_path / "master"),
-                        "--no-progress")
-        out, _ = master.communicate(timeout=180)
-        assert master.returncode == 0, out[-3000:]
-        slave.communicate(timeout=30)
-        assert slave.returncode == 0
-    finally:
-        for p in (master, slave):
-            if p is not None:
-                stop(p)
+    run_over_zenoh(sec5, tmp_path)
     s = json.loads((tmp_path / "master" / "summary.json").read_text())
     assert s["result"] == "PASSED" and s["link"]["round_trip_ms"]["median"] < 50.0
     for fig in ("fig8_redundant_rate.png", "fig9_internal_force.png", "fig10_hand_pose.png",
@@ -283,22 +289,7 @@ def test_eight_joint_robot_over_zenoh(tmp_path):
 
     if not any((root / "example-robot-data").is_dir() for root in package_roots()):
         pytest.skip("needs the robots extra (example-robot-data)")
-    sec5 = ROOT / "tasks" / "dual_panda_rail" / "redundancy_experiment.toml"
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    slave = qpctrl("slave", str(sec5), "--listen", ep, "--out", str(tmp_path / "slave"), "--no-progress")
-    master = None
-    try:
-        time.sleep(1.0)
-        master = qpctrl("master", str(sec5), "--connect", ep, "--out", str(tmp_path / "master"),
-                        "--no-progress")
-        out, _ = master.communicate(timeout=180)
-        assert master.returncode == 0, out[-3000:]
-        slave.communicate(timeout=30)
-        assert slave.returncode == 0
-    finally:
-        for p in (master, slave):
-            if p is not None:
-                stop(p)
+    run_over_zenoh(ROOT / "tasks" / "dual_panda_rail" / "redundancy_experiment.toml", tmp_path)
     s = json.loads((tmp_path / "master" / "summary.json").read_text())
     assert s["result"] == "PASSED", [c for c in s["checks"] if not c["passed"]]
     master_log, slave_log = log_of(tmp_path / "master"), log_of(tmp_path / "slave")

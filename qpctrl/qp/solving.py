@@ -187,7 +187,7 @@ class TickSolver:
                 if staged is None:
                     return result, False
             elif res[0] <= self.degraded_tol:
-                return self._polished(prob, m1, result, qdot, res), True
+                return self._polished(prob, ends, result, qdot, res), True
             else:
                 staged = self._level1_optimum(prob, m1)
                 if staged is None:
@@ -216,20 +216,19 @@ class TickSolver:
             packed[:, n:n + m1] = targets
         return result, kernel.finish(A, packed, ends, np.asarray(x, dtype=float), qdot, res)
 
-    def _polished(self, prob: HierarchyProblem, m1: int, result: SolveResult, qdot: np.ndarray,
-                  res: np.ndarray) -> SolveResult:
+    def _polished(self, prob: HierarchyProblem, ends: np.ndarray, result: SolveResult,
+                  qdot: np.ndarray, res: np.ndarray) -> SolveResult:
         """The back-end's answer ``qdot`` (level 1 met to its tolerance, ~1e-7 for DAQP's soft
         levels) moved onto level 1 exactly by the least change of its free variables
         (:func:`_onto_level1`), kept when that stays within the bounds and lowers level 1's
         residual; ``qdot`` and ``res`` are updated in place."""
-        A, packed, n = prob.A, prob.packed, prob.n
+        A, packed, n, m1 = prob.A, prob.packed, prob.n, ends[0]
         if res[0] <= 1e-12 * (1.0 + float(np.max(np.abs(packed[1, n:n + m1])))):
             return result
         x = _onto_level1(A[:m1], packed[1, n:n + m1], prob.lb, prob.ub, qdot)
         if x is None:
             return result
         trial, trial_res = np.empty(n), np.empty_like(res)
-        ends = np.array(prob.level_ends, dtype=np.int64)
         if kernel.finish(A, packed, ends, x, trial, trial_res) and trial_res[0] < res[0]:
             qdot[:], res[:] = trial, trial_res
             return SolveResult(result.x, result.status, result.iterations, result.path + "+polish")
