@@ -22,8 +22,9 @@ import qpctrl
 from qpctrl.sim import MujocoSlave
 from qpctrl.teleop.devices import ScriptedMaster
 from qpctrl.teleop.link import Link, ZenohTransport
+from qpctrl.teleop.master_station import MasterStation
 from qpctrl.teleop.scenario import load_teleop_task
-from qpctrl.teleop.stations import MasterStation, SlaveStation
+from qpctrl.teleop.slave_station import SlaveStation
 
 
 def free_port() -> int:

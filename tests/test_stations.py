@@ -14,7 +14,8 @@ from qpctrl.teleop.devices.scripted import ScriptedMaster
 from qpctrl.teleop.faults import Fault, FaultyController, InjectedFault, parse_fault
 from qpctrl.teleop.phases import Phase
 from qpctrl.teleop.session import TeleopConfig, TeleopSession
-from qpctrl.teleop.stations import SensorLimits, SensorMonitor, safe_tick
+from qpctrl.teleop.slave_station import SensorLimits, SensorMonitor
+from qpctrl.teleop.station_common import safe_tick
 
 CARRY = [dict(t=0.0, until=3.0, object_twist=[0.0, 0.03, 0.0, 0.0, 0.0, 0.0])]
 

@@ -36,7 +36,7 @@ def test_the_shoulder_singularity_is_escaped_with_the_suggestion_alone(tmp_path)
 def test_no_suggestion_out_of_family_A_and_the_summary_says_why(tmp_path, monkeypatch):
     """The demo's stop (elbow stretched, family A): S3's self-motion reaches w = 0.128 at most,
     so a goal of 0.15 (a 0.05 margin) has no reachable sample."""
-    import qpctrl.teleop.stations as stations
+    import qpctrl.teleop.master_station as stations
 
     monkeypatch.setattr(stations, "SUGGEST_MARGIN", 0.05)
     text = (TASKS / "singularity_avoidance.toml").read_text()

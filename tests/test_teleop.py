@@ -202,7 +202,7 @@ def test_the_stop_at_hold_is_smooth_and_keeps_the_internal_force(tmp_path: Path)
     at zero, so the slave is still from its first HOLD command on (issue 14: the raised-cosine
     ramp of 0.2 s left 0.091 mm / 0.096 mrad in the HOLD)."""
     from qpctrl.teleop.scenario import HELD_LIMITS_MM_MRAD
-    from qpctrl.teleop.stations import STOP_TIME
+    from qpctrl.teleop.station_common import STOP_TIME
 
     text = Path("tasks/singularity_avoidance.toml").read_text().replace("duration = 50.0", "duration = 9.5")
     f = tmp_path / "stop.toml"
@@ -232,7 +232,7 @@ def test_the_stop_at_hold_is_smooth_and_keeps_the_internal_force(tmp_path: Path)
 
 def test_the_stations_tick_with_collision_rows_unless_the_task_says_not(tmp_path: Path, robot) -> None:
     from qpctrl.cooperative import nominal_grasp
-    from qpctrl.teleop.stations import make_controller
+    from qpctrl.teleop.station_common import make_controller
 
     text = Path("tasks/singularity_avoidance.toml").read_text()
     task = load_teleop_task(Path("tasks/singularity_avoidance.toml"))
@@ -347,7 +347,7 @@ def test_a_lever_lifted_during_the_stop_waits_for_the_arms_to_rest(short_run, ro
     """The operator lifts the lever 0.1 s into the stop's ramp: PREVIEW begins only when the ramp
     has brought the arms to rest (STOP_TIME after HOLD), and the commanded twist falls along the
     whole ramp instead of jumping to zero."""
-    from qpctrl.teleop.stations import STOP_TIME, stop_scale
+    from qpctrl.teleop.station_common import STOP_TIME, stop_scale
 
     session, _ = short_run
     cfg = short_config()

@@ -60,7 +60,7 @@ def test_the_chosen_joint_drives_ghost_virtual_arm_and_slave(tmp_path, monkeypat
     the goal soonest, the one that turns the most on the way (S2 or E2, not S1). The master's
     twin and ghost and the slave's controller switch to it; the suggested path is walked,
     rehearsed and executed with it, and the run still passes."""
-    import qpctrl.teleop.stations as stations
+    import qpctrl.teleop.master_station as stations
 
     monkeypatch.setattr(stations, "AUTO_CANDIDATES", ("S1", "S2", "E2", "W1", "W2"))
     task = load_teleop_task(TASKS / "singularity_avoidance_auto.toml")
@@ -102,7 +102,7 @@ def test_the_slave_refuses_a_joint_its_controller_cannot_drive(robot):
     """A phase change naming the PA10's E1 (index 3, never in the self-motion) leaves the slave's
     joints as they were and says so, instead of raising in its tick."""
     from qpctrl.teleop.session import TeleopConfig
-    from qpctrl.teleop.stations import SlaveStation
+    from qpctrl.teleop.slave_station import SlaveStation
 
     slave = SlaveStation(robot, None, TeleopConfig(), link=None)  # only its controller is used
     slave._use_joints(1.0, (2, 3))

@@ -4,7 +4,7 @@ The timeline is the operator (:class:`~qpctrl.teleop.devices.timeline.TimelineMa
 master station drives the **virtual** twin at once, the link (``task.delay``) carries its commands
 to the **slave** station, which reads the simulated robot (joint angles, raw wrist wrenches),
 validates the reading, closes the internal-force loop and commands joint rates (the same runtime
-as every teleoperation file, :mod:`qpctrl.teleop.stations`).
+as every teleoperation file, :mod:`qpctrl.teleop.slave_station`).
 
 Before the timeline, a grasp phase squeezes the object from contact to the setpoint along a
 smooth (raised-cosine) ramp while the object sits on its fixture, holds, and releases the fixture.

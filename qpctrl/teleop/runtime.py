@@ -1,10 +1,10 @@
 """The stations as two real-time processes over Zenoh (``qpctrl slave`` / ``qpctrl master``).
 
-:func:`run_slave` runs the :class:`~qpctrl.teleop.stations.SlaveStation` at the control rate on its
+:func:`run_slave` runs the :class:`~qpctrl.teleop.slave_station.SlaveStation` at the control rate on its
 own clock, listening on a Zenoh endpoint; it holds safely until a master appears, enters
 SAFE_HOLD when the master falls silent, and stops when the master ends the session or on SIGTERM /
 SIGINT, writing its outputs in every case. :func:`run_master` connects, waits for the slave's
-first report, runs the :class:`~qpctrl.teleop.stations.MasterStation` with the task's script (or
+first report, runs the :class:`~qpctrl.teleop.master_station.MasterStation` with the task's script (or
 a live device), tells the slave when the script is over, and writes the same outputs as
 ``qpctrl run`` plus the link's round trip and loss.
 
@@ -28,7 +28,8 @@ from ..io.telemetry import write_log
 from ..robot import load_robot
 from ..sim.slave import MujocoSlave
 from .link import Link, ZenohTransport
-from .stations import MasterStation, SlaveStation
+from .master_station import MasterStation
+from .slave_station import SlaveStation
 
 __all__ = ["run_slave", "run_master", "StopFlag", "slave_summary"]
 

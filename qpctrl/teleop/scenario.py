@@ -176,7 +176,7 @@ def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
 HELD_LIMITS_MM_MRAD = (0.05, 0.05)
 #: The held figures are also reported from this long after the slave's first HOLD command on
 #: (``after_settle``) [s]: what is left once anything the stop may have set swinging has died
-#: out (with the stop of :func:`qpctrl.teleop.stations.stop_scale`, nothing measurable: the HOLD
+#: out (with the stop of :func:`qpctrl.teleop.station_common.stop_scale`, nothing measurable: the HOLD
 #: figure from the first HOLD tick is within the limits too, docs/theory.md section 9).
 HOLD_SETTLE = 1.0
 
@@ -479,7 +479,7 @@ def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTas
     """Write log.npz, summary.json and the figures of a session; return the summary.
 
     Args:
-        session: a :class:`TeleopSession` or a :class:`~qpctrl.teleop.stations.MasterStation`.
+        session: a :class:`TeleopSession` or a :class:`~qpctrl.teleop.master_station.MasterStation`.
         extra: more entries for summary.json (e.g. the transport's endpoints).
     """
     from .recording import script_from_inputs, write_recorded_task

@@ -1,8 +1,8 @@
 """Both stations in one process over the in-process link: :class:`TeleopSession`.
 
 One :class:`TeleopSession` tick (``config.dt``) at time t runs the
-:class:`~qpctrl.teleop.stations.MasterStation` (device, phase machine, virtual twin, ghost,
-rehearsal) and then the :class:`~qpctrl.teleop.stations.SlaveStation` (the simulated robot, its
+:class:`~qpctrl.teleop.master_station.MasterStation` (device, phase machine, virtual twin, ghost,
+rehearsal) and then the :class:`~qpctrl.teleop.slave_station.SlaveStation` (the simulated robot, its
 controller and safety monitor), joined by a deterministic in-process
 :class:`~qpctrl.teleop.link.Link` with the configured delay, jitter and loss. The same stations
 run in two processes over Zenoh (:mod:`qpctrl.teleop.runtime`).
@@ -21,8 +21,10 @@ from ..sim.slave import MujocoSlave
 from .faults import Fault
 from .link import Link, in_process_pair
 from .master import MasterDevice
+from .master_station import MasterStation
 from .safety import SafetyLimits
-from .stations import STATUS_NAMES, MasterStation, SensorLimits, SlaveStation, Transition
+from .slave_station import SensorLimits, SlaveStation
+from .station_common import STATUS_NAMES, Transition
 
 SLAVE_COLUMNS = ("q_slave", "qdot_slave", "w_slave", "flange_slave", "h_r", "h_r_true", "h_r_des",
                  "object_slave", "safe_hold", "tick_time", "h_a", "position_axes")
@@ -40,7 +42,7 @@ class TeleopConfig:
         dt: control tick [s]; physics_dt: simulator step [s].
         solver: QP back-end; redundant_joint: each arm's redundant axis, or ``"auto"``: the
             stopped arm's chosen at each stop from its self-motion map
-            (:meth:`~qpctrl.teleop.stations.MasterStation._choose_joints`).
+            (:meth:`~qpctrl.teleop.master_station.MasterStation._choose_joints`).
         delay, jitter: one-way link delay and its jitter [s].
         threshold, hysteresis: manipulability switch to HOLD and its release band [m, rad].
         K_a: eq. 6 gain, master z-force to redundant-axis rate [(rad/s)/N].
@@ -56,7 +58,7 @@ class TeleopConfig:
         timeout: the link watchdog: no valid message for this long is a lost link [s].
         loss: in-process link: probability that a message is dropped, each direction.
         resend_after: a must-arrive message unacknowledged this long is sent again [s].
-        sensors: the slave's wrist-reading validation (:class:`~qpctrl.teleop.stations.SensorLimits`).
+        sensors: the slave's wrist-reading validation (:class:`~qpctrl.teleop.slave_station.SensorLimits`).
         relative_mode: the per-axis relative control, six "force" | "position".
         collision: arm–arm and arm–object collision-avoidance rows in every controller tick
             (master twin, ghost and slave; :class:`~qpctrl.qp.CollisionAvoidance` defaults: 2 cm
@@ -209,7 +211,7 @@ class TeleopSession:
 
         In one process both stations tick on one clock, so the slave's columns come from its own
         log (no report latency); over a network the master logs them as reported back
-        (:class:`~qpctrl.teleop.stations.MasterStation`).
+        (:class:`~qpctrl.teleop.master_station.MasterStation`).
         """
         out = self.master_station.arrays()
         own = self.slave_station.arrays()

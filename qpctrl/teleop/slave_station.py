@@ -1,0 +1,562 @@
+"""The slave station of model-based teleoperation (the robot's side), joined to the master by a
+:class:`~qpctrl.teleop.link.Link`.
+
+:class:`MasterStation` (the operator's side) holds the master device, the phase machine, the
+virtual twin (a kinematic copy of the robot driven at once by its own Controller), the ghost and
+the rehearsal. Each master tick it sends one :class:`~qpctrl.teleop.messages.StreamCommand` and,
+when they happen, must-arrive messages (the rehearsed path, phase changes, the operator's resume,
+the end of the session); it logs its own state with the slave's state as last reported back.
+
+:class:`SlaveStation` (the robot's side) holds the robot (:class:`~qpctrl.sim.MujocoSlave`, or a
+real driver behind the :class:`~qpctrl.sim.Slave` interface), its own Controller and a safety
+monitor. It plays the master's stream commands out one per tick, in order, validates every wrist
+reading (:class:`SensorMonitor`) and runs a link watchdog. Any of
+
+- a bad reading (non-finite, outside the sensor's range, changing faster than physics allows,
+  or disagreeing with the expected internal and external wrench),
+- no valid master message for ``timeout`` seconds,
+- a controller tick that raises, fails or is not finite,
+
+puts it in SAFE_HOLD: the object twist is zero and the pose held; with good sensors the internal
+force stays under control, with a bad reading the grasp is held by position (the controller's
+relative reference is re-captured at the last good squeeze, and no reading reaches the force
+loop); a failed tick commands zero velocity (the servos hold). SAFE_HOLD for a sensor or a
+controller fault ends by itself once the readings or ticks have been good for ``recover_time``;
+SAFE_HOLD for a lost link ends only when the operator's :class:`~qpctrl.teleop.messages.Resume`
+arrives. The master mirrors the slave: while the slave reports SAFE_HOLD (or stops reporting), the
+master is in ``Phase.SAFE_HOLD`` with its twin still; when the slave resumes, the twin is set to
+the slave's reported configuration and the master continues in HOLD.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import replace
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from ..controller import Command, Mode, Status
+from ..cooperative import (
+    internal_wrench_in_object,
+    nominal_grasp,
+    object_frame,
+    tip_wrenches_from_sensors,
+)
+from ..errors import InvalidInput
+from ..robot import DualArm
+from .faults import (
+    JOINT_KINDS,
+    SENSOR_KINDS,
+    Fault,
+    FaultyController,
+    active,
+    corrupt_joints,
+    corrupt_reading,
+)
+from .link import Link
+from .messages import (
+    CommandKind,
+    EndSession,
+    ExecutePath,
+    HoldReason,
+    PhaseChange,
+    Resume,
+    SlaveState,
+    StreamCommand,
+)
+from .phases import Phase
+from .station_common import (
+    _HOLD_NAMES,
+    PathFollower,
+    _pose7,
+    make_controller,
+    safe_tick,
+)
+
+__all__ = ["SlaveStation", "SensorMonitor", "SensorLimits"]
+
+log = logging.getLogger("qpctrl")
+
+class SensorLimits:
+    """What a valid wrist reading (and joint reading) looks like.
+
+    Attributes:
+        force_range: |each force component| below this [N]; torque_range: [N m].
+        max_force_rate: change of any force component per second [N/s]; max_torque_rate [N m/s].
+        agreement: |[h_r]_x - [h_r,d]_x| and |f_a - m g| (the arms carry the object's weight)
+            below this [N], once the grasp is under way.
+        freeze_ticks: this many bit-identical readings in a row is a frozen sensor.
+        settle_time: after a step of the setpoint, the internal force is not compared for this
+            long [s].
+        recover_time: readings good for this long end a sensor SAFE_HOLD [s].
+        joint_margin: a joint reading beyond its position limit by more than this is bad [rad].
+        joint_jump: a joint reading further from the last good reading than twice the joint's
+            velocity limit times the time since the previous reading, plus this, is bad (an
+            encoder glitch) [rad]. While readings are bad the servos hold their targets (zero
+            rates), so the joints do not move away from the last good reading.
+    """
+
+    force_range: float = 300.0
+    torque_range: float = 30.0
+    max_force_rate: float = 1500.0
+    max_torque_rate: float = 300.0
+    agreement: float = 20.0
+    freeze_ticks: int = 5
+    recover_time: float = 0.1
+    settle_time: float = 1.0
+    joint_margin: float = 0.05
+    joint_jump: float = 0.01
+
+
+class SensorMonitor:
+    """Validates the wrist readings tick by tick (see :class:`SensorLimits`)."""
+
+    def __init__(self, limits: SensorLimits, dt: float) -> None:
+        self.limits, self.dt = limits, dt
+        self._prev: np.ndarray | None = None
+        self._same = np.zeros(2, dtype=int)
+        self._setpoint: float | None = None
+        self._setpoint_t = -np.inf
+        self.q_good: np.ndarray | None = None  # the last good joint reading [rad]
+        self._t_prev = -np.inf  # the time of the previous joint reading [s]
+
+    def check_joints(self, q: np.ndarray, t: float, robot: DualArm) -> str:
+        """The reason the joint reading ``q`` (2n,) [rad] at time ``t`` [s] is bad, or "" (then
+        it becomes :attr:`q_good`): not finite, beyond a position limit by more than
+        ``joint_margin``, or a jump no joint can make (see :class:`SensorLimits`)."""
+        L, names = self.limits, robot.joint_names
+        elapsed, self._t_prev = t - self._t_prev, t
+        finite = np.isfinite(q)
+        if not finite.all():
+            bad = [n for n, ok in zip(names, finite, strict=True) if not ok]
+            return f"joint reading not finite ({', '.join(bad)})"
+        beyond = (q < robot.lower - L.joint_margin) | (q > robot.upper + L.joint_margin)
+        if beyond.any():
+            k = int(np.argmax(beyond))
+            return (f"joint reading {names[k]} = {q[k]:.3f} rad is beyond its limits "
+                    f"[{robot.lower[k]:.3f}, {robot.upper[k]:.3f}]")
+        if self.q_good is not None:
+            reach = 2.0 * robot.velocity_limit * max(elapsed, self.dt) + L.joint_jump
+            jump = np.abs(q - self.q_good) - reach
+            if jump.max() > 0.0:
+                k = int(np.argmax(jump))
+                return (f"joint reading {names[k]} is {abs(q[k] - self.q_good[k]):.3f} rad from "
+                        f"the last good one (at most {reach[k]:.3f} in {elapsed:.3f} s)")
+        self.q_good = np.array(q, dtype=float)
+        return ""
+
+    def check(self, w: np.ndarray, h_r: np.ndarray | None, h_r_des: np.ndarray,
+              f_a: np.ndarray | None, weight: float | None, force_controlled: bool = True,
+              t: float | None = None) -> str:
+        """The reason the reading ``w`` (2, 6) is bad, or "" when it is good.
+
+        Args:
+            h_r: internal wrench computed from it, Sigma_a [N, N m] (None: not computed).
+            h_r_des: the setpoint [N, N m] (its x is compared when >= 1 N).
+            f_a: (3,) total force of both hands on the object [N], world axes (None: skip).
+            weight: the object's weight m g [N] when the hands alone carry it (None: skip).
+            force_controlled: x_a is under force control (else its force is not compared).
+            t: the time [s]; the internal force is compared only once the setpoint has been
+                steady for ``settle_time`` (a new setpoint takes the loop a moment to reach).
+        """
+        L = self.limits
+        if t is not None:
+            if self._setpoint is None or abs(h_r_des[0] - self._setpoint) > 1e-9:
+                jump = 0.5 * L.agreement * self.dt
+                if self._setpoint is not None and abs(h_r_des[0] - self._setpoint) > jump:
+                    self._setpoint_t = t  # a step or a fast ramp, not the grasp's smooth squeeze
+                self._setpoint = float(h_r_des[0])
+            steady = t - self._setpoint_t >= L.settle_time
+        else:
+            steady = True
+        prev, self._prev = self._prev, np.array(w, dtype=float)
+        if not np.all(np.isfinite(w)):
+            self._same[:] = 0
+            return "wrist reading not finite"
+        for a in range(2):  # per sensor: bit-identical readings in a row
+            self._same[a] = self._same[a] + 1 if prev is not None and np.array_equal(w[a], prev[a]) else 0
+        if self._same.max() + 1 >= L.freeze_ticks:
+            a = int(np.argmax(self._same))
+            return f"arm {a + 1}'s wrist reading frozen ({self._same[a] + 1} identical readings)"
+        if np.abs(w[:, :3]).max() > L.force_range or np.abs(w[:, 3:]).max() > L.torque_range:
+            return (f"wrist reading out of range (|f| {np.abs(w[:, :3]).max():.0f} N, "
+                    f"|n| {np.abs(w[:, 3:]).max():.1f} N m)")
+        if prev is not None and np.all(np.isfinite(prev)):
+            df = np.abs(w[:, :3] - prev[:, :3]).max() / self.dt
+            dn = np.abs(w[:, 3:] - prev[:, 3:]).max() / self.dt
+            if df > L.max_force_rate or dn > L.max_torque_rate:
+                return f"wrist reading changes too fast ({df:.0f} N/s, {dn:.0f} N m/s)"
+        if h_r is not None and force_controlled and steady and h_r_des[0] >= 1.0 and \
+                abs(h_r[0] - h_r_des[0]) > L.agreement:
+            return f"internal force {h_r[0]:.1f} N disagrees with the setpoint {h_r_des[0]:.1f} N"
+        if f_a is not None and weight is not None:
+            err = float(np.linalg.norm(f_a - np.array([0.0, 0.0, weight])))
+            if err > L.agreement:
+                return f"the hands' total force is {err:.1f} N off the object's weight"
+        return ""
+
+
+class SlaveStation:
+    """The robot's side: its Controller, its safety monitor, one tick per ``step``.
+
+    Args:
+        robot: the dual-arm model (for kinematics).
+        slave: the robot (a :class:`~qpctrl.sim.MujocoSlave`, or a driver with ``read``,
+            ``command``, ``step``; ``release``, ``contact_wrenches``, ``object_pose``, ``qdot``
+            and ``fixture_active`` are used when present).
+        config: the session's :class:`~qpctrl.teleop.session.TeleopConfig`.
+        link: this station's end of the link.
+        faults: injected faults (sensor and solver kinds act here).
+        sensor_limits: :class:`SensorLimits`.
+    """
+
+    def __init__(self, robot: DualArm, slave: Any, config: Any, link: Link,
+                 faults: tuple[Fault, ...] = (), sensor_limits: SensorLimits | None = None) -> None:
+        self.robot, self.slave, self.cfg, self.link = robot, slave, config, link
+        self.grasp = nominal_grasp(robot)
+        self.ctrl = make_controller(robot, config, self.grasp)
+        self.faults = tuple(faults)
+        self._call = FaultyController(self.ctrl, self.faults)
+        self.monitor = SensorMonitor(sensor_limits or SensorLimits(), config.dt)
+        j = self.ctrl.joint_index
+        self._jidx = np.array([j[0], robot.arm_dof + j[1]])
+        self.queue: deque[StreamCommand] = deque()
+        # A slave that fell behind (a stalled loop) plays the backlog out one command per tick
+        # while it catches up; beyond this many it merges commands (a jerk, so only then).
+        self.max_backlog = max(3, int(round(0.5 / config.dt)))
+        # A tick whose command is late (jitter) or lost repeats the last twist or rates instead of
+        # stopping the arms for a tick (a jolt the wrist and the grasp feel: 0.17 mrad at the
+        # flanges for one late command of a Sec. V run over Zenoh), for at most this many ticks
+        # (50 ms). The master's tick numbers tell a late command from a lost one: a late one,
+        # arriving after its tick was played ahead, is dropped, so the motion stays whole either
+        # way. _played: the master tick last played; _ahead: how many of them were extrapolated;
+        # extrapolated: all such ticks of the run.
+        self.max_extrapolation = max(1, int(round(0.05 / config.dt)))
+        self._played, self._ahead = -1, 0
+        self.extrapolated = 0
+        self.command = StreamCommand(kind=CommandKind.GRASP, scale=0.0)
+        self.follow: PathFollower | None = None
+        self.follow_id = -1
+        self._follow_tau = 0.0
+        self.done_id = -1
+        self.hold = HoldReason.NONE
+        self.hold_reason = ""
+        self._good_since: float | None = None
+        self._sensor_bad = False
+        self._prev_kind = CommandKind.GRASP
+        self._default_modes = tuple(getattr(config, "relative_mode", ("force",) * 6))
+        self._modes = self._default_modes
+        # While the arms are stopped (HOLD commands, the object released): only the squeeze
+        # along x_a stays force-controlled; the other five axes hold the hands' relative pose as
+        # it is, so the force loop does not move the hands to settle the shear and moments the
+        # carry left (about 0.1 mm in the first second otherwise); they are settled again by force
+        # when the arms next move. The references (the object's pose, the hands' relative pose)
+        # are re-captured at the first HOLD command after a carry, where the arms have stopped.
+        self.hold_by_position = True
+        # After a SAFE_HOLD the slave follows the master again only from the master's first phase
+        # change after its own SAFE_HOLD (when it has set its twin to the slave's configuration):
+        # 1 = waiting for the master's SAFE_HOLD notice, 2 = for the phase after it, 0 = following.
+        self._resync = 0
+        self._saw_master_safe = False
+        self._frozen: np.ndarray | None = None
+        self._grasp_start: float | None = None  # slave time of the first master message
+        self.started = False
+        self.ended = False
+        self.t = 0.0
+        self.events: list[tuple[float, str]] = []
+        self._echo: tuple[int, float, float] = (-1, math.nan, 0.0)
+        self.log: dict[str, list[Any]] = {k: [] for k in (
+            "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
+            "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
+            "qdot_cmd", "h_a", "position_axes")}
+
+    # -- safety state ---------------------------------------------------------------------------
+
+    def _enter_hold(self, t: float, reason: HoldReason, why: str) -> None:
+        if self.hold is HoldReason.LINK and reason is not HoldReason.LINK:
+            return  # a link SAFE_HOLD is left only by the operator
+        if self.hold is reason:
+            return
+        if self.hold is HoldReason.NONE:
+            self._saw_master_safe = False
+        self.hold, self.hold_reason = reason, why
+        self._good_since = None
+        self.ctrl.reset()  # hold the pose reached, and the grasp's relative pose as it is now
+        self.queue.clear()
+        self._ahead = 0
+        self.follow = None
+        msg = f"SAFE_HOLD ({_HOLD_NAMES[reason]}): {why}"
+        self.events.append((t, msg))
+        log.warning("slave t = %.2f s: %s", t, msg)
+
+    def _leave_hold(self, t: float, why: str) -> None:
+        self.events.append((t, f"SAFE_HOLD ends: {why}"))
+        log.info("slave t = %.2f s: SAFE_HOLD ends: %s", t, why)
+        self.hold, self.hold_reason = HoldReason.NONE, ""
+        self._resync = 2 if self._saw_master_safe else 1
+        self.ctrl.reset()
+        self.queue.clear()
+        self._ahead = 0
+        self.command = StreamCommand(kind=CommandKind.HOLD)
+
+    def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
+        """Take the redundant joints the master sent (-1: keep the arm's), e.g. the ones
+        ``redundant_joint = "auto"`` chose at the stop."""
+        new = tuple(int(j) if j >= 0 else self.ctrl.joint_index[a] for a, j in enumerate(joints))
+        if new == tuple(self.ctrl.joint_index):
+            return
+        try:
+            names = self.ctrl.set_redundant_joint(new)
+        except InvalidInput as err:  # e.g. the PA10's E1: keep the joints, say why
+            self.events.append((t, f"redundant joints {new} refused: {err}"))
+            log.warning("slave t = %.2f s: redundant joints %s refused: %s", t, new, err)
+            return
+        self._jidx = np.array([new[0], self.robot.arm_dof + new[1]])
+        self.events.append((t, f"redundant joints {names[0]}, {names[1]}"))
+
+    # -- one tick -------------------------------------------------------------------------------
+
+    def _tau(self, t: float) -> float:
+        """Time from the end of the grasp [s] on the slave's clock (for the fault table)."""
+        if self._grasp_start is None:
+            return -math.inf
+        return t - self._grasp_start - self.cfg.grasp_duration
+
+    def step(self, t: float) -> SlaveState:
+        """One slave tick at slave time ``t`` [s]: messages, safety, controller, robot, report."""
+        cfg, dt = self.cfg, self.cfg.dt
+        self.t = t
+        for msg in self.link.receive(t):
+            self._echo = (msg.seq, msg.t_sent, self.link.last_received_t)
+            if self._grasp_start is None:
+                self._grasp_start = t - cfg.delay  # the master started one link delay ago
+            self.started = True
+            if isinstance(msg, StreamCommand):
+                if self.hold is HoldReason.NONE and self._resync == 0:
+                    self.queue.append(msg)
+            elif isinstance(msg, ExecutePath):
+                self._use_joints(t, msg.redundant_joints)
+                self.follow = PathFollower(np.array(msg.times), np.array(msg.joints), 1.0, cfg.track_gain)
+                self.follow_id, self._follow_tau = msg.msg_id, 0.0
+            elif isinstance(msg, Resume):
+                if self.hold is HoldReason.LINK:
+                    self._leave_hold(t, "the operator resumed")
+            elif isinstance(msg, EndSession):
+                self.ended = True
+            elif isinstance(msg, PhaseChange):
+                self._use_joints(t, msg.redundant_joints)
+                if msg.phase == Phase.SAFE_HOLD.name:
+                    self._saw_master_safe = True
+                    if self._resync == 1:
+                        self._resync = 2
+                elif self._resync == 2:
+                    self._resync = 0  # the master has restarted its twin here: follow it again
+        self.link.service(t)
+        tau = self._tau(t)
+        if self.started and not self.ended and self.link.last_valid is not None and \
+                t - self.link.last_valid > cfg.timeout + 1e-9:
+            self._enter_hold(t, HoldReason.LINK,
+                             f"no valid master message for {t - self.link.last_valid:.2f} s "
+                             f"(timeout {cfg.timeout:g} s)")
+
+        # the command of this tick: one stream command per tick, in order
+        if self._resync:
+            self.command = StreamCommand(kind=CommandKind.HOLD)
+        following = self.hold is HoldReason.NONE and self._resync == 0
+        if following and self.queue:
+            while len(self.queue) > self.max_backlog:  # far behind: merge, keeping the total motion
+                a = self.queue.popleft()
+                b = self.queue[0]
+                if a.kind is b.kind and a.kind in (CommandKind.COOPERATIVE, CommandKind.RATES):
+                    self.queue[0] = replace(b, twist=tuple(np.add(a.twist, b.twist)),
+                                            rates=tuple(np.add(a.rates, b.rates)))
+            while self.queue and self._ahead and self.queue[0].kind is self.command.kind and \
+                    self._played - self._ahead < self.queue[0].tick <= self._played:
+                self.queue.popleft()  # late: its tick was already played ahead
+        if following and self.queue:
+            self.command = self.queue.popleft()
+            self._played, self._ahead = self.command.tick, 0
+            fresh = True
+        elif following and self.command.kind in (CommandKind.COOPERATIVE, CommandKind.RATES) \
+                and self._ahead < self.max_extrapolation:
+            fresh = True  # late or lost: the last twist or rates once more (see max_extrapolation)
+            self._played += 1
+            self._ahead += 1
+            self.extrapolated += 1
+        else:
+            fresh = False
+        cmd = self.command
+        slave = self.slave
+        if cmd.release and getattr(slave, "fixture_active", False):
+            slave.release()
+        q, raw = slave.read()
+        q = corrupt_joints(active(self.faults, JOINT_KINDS, tau), q)
+        joints_bad = self.monitor.check_joints(q, t, self.robot)
+        if joints_bad:  # no valid joint reading: work on the last good one; the servos hold
+            q = self._last_good_q(slave)
+        sensor_faults = active(self.faults, SENSOR_KINDS, tau)
+        if sensor_faults:
+            if self._frozen is None:
+                self._frozen = raw.copy()
+            w = corrupt_reading(sensor_faults, raw, self._frozen)
+        else:
+            self._frozen = raw.copy()
+            w = raw
+        released = not getattr(slave, "fixture_active", False)
+        # once the hands alone carry the object, no command may loosen the grip (a master that
+        # restarts begins with its grasp ramp: the slave keeps the full squeeze)
+        scale = cmd.scale if cmd.kind is CommandKind.GRASP and not released else 1.0
+        base = np.asarray(cmd.internal_force, dtype=float)
+        if not np.all(np.isfinite(base)):
+            base = np.asarray(cfg.internal_force, dtype=float)
+        h_des = scale * base
+        self.ctrl.set_internal_force(h_des)
+        modes = self._default_modes if cmd.position_mask == 255 else \
+            tuple("position" if cmd.position_mask >> i & 1 else "force" for i in range(6))
+        stopping = self.hold_by_position and cmd.kind is CommandKind.HOLD and released
+        if stopping and cmd.position_mask == 255:
+            modes = (modes[0],) + ("position",) * 5
+        # the first HOLD command after a carry: hold the object and the hands where they are,
+        # not where the carry's references had got to (the pose loop would close the tracking
+        # error the stop left, 0.05 mm / 0.1 mrad on the Pandas, in the HOLD). Not after a
+        # self-motion (RATES, FOLLOW): its references are where the hands must stay, and
+        # re-capturing them would keep whatever drift the motion left
+        recapture = stopping and self._prev_kind is CommandKind.COOPERATIVE
+        if modes != self._modes:
+            held = any(m == "position" and o == "force" for m, o in zip(modes, self._modes,
+                                                                         strict=True))
+            self.ctrl.set_relative_mode(modes)
+            recapture = recapture or held  # the relative pose where the hands are now
+            self._modes = modes
+        if recapture:
+            self.ctrl.reset(keep_warm_start=True)
+        # the controller's own kinematics pass at q, read here and reused by its tick
+        kin = self.ctrl.state_at(q)
+        tip_points = kin.tips[:, :, 3].copy()
+        R_obj = object_frame(kin.tips)[:3, :3]
+        if np.all(np.isfinite(w)):
+            P = self.ctrl.params
+            tips = tip_wrenches_from_sensors(w, kin.world_T(kin.ft), tip_points, P.tool_mass,
+                                             P.tool_com, P.sensor_sign)
+            h_r = internal_wrench_in_object(tips, R_obj)
+            f_a = tips[0, :3] + tips[1, :3]
+            h_a = tips[0] + tips[1]
+        else:
+            h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
+        weight = getattr(slave, "object_mass", None)
+        bad = joints_bad or self.monitor.check(w, h_r, h_des,
+                                               f_a if released and scale >= 1.0 else None,
+                                               None if weight is None else weight * 9.81,
+                                               force_controlled=self._modes[0] == "force", t=t)
+        if bad:
+            self._sensor_bad = True
+            self._enter_hold(t, HoldReason.SENSOR, bad)
+            self._good_since = None
+        elif self._sensor_bad:
+            self._sensor_bad = False
+            self._good_since = t
+        # the controller command
+        wrenches: np.ndarray | None = None if bad or self.hold is HoldReason.SENSOR else w
+        if self.hold is not HoldReason.NONE:
+            command = Command(Mode.COOPERATIVE)
+        elif cmd.kind is CommandKind.COOPERATIVE:
+            command = Command(Mode.COOPERATIVE, np.array(cmd.twist) if fresh else None)
+        elif cmd.kind is CommandKind.RATES:
+            command = Command(Mode.REDUNDANCY, redundant_rates=cmd.rates if fresh else (0.0, 0.0))
+        elif cmd.kind is CommandKind.FOLLOW and self.follow is not None:
+            f = self.follow
+            tau_f = self._follow_tau
+            command = Command(Mode.REDUNDANCY, redundant_rates=f.rates(tau_f, q[self._jidx], dt))
+            self._follow_tau += dt
+            err = np.abs(f.target(f.duration) - q[self._jidx]).max()
+            if tau_f >= f.duration and err < cfg.arrive_tolerance:
+                self.done_id = self.follow_id
+        else:
+            command = Command(Mode.COOPERATIVE)
+        if cmd.kind is CommandKind.COOPERATIVE and self._prev_kind in (CommandKind.FOLLOW, CommandKind.RATES):
+            self.ctrl.reset()  # cooperation resumes from the configuration reached
+        self._prev_kind = cmd.kind
+        w_slave, flanges = kin.manipulability(), kin.world_T(kin.flanges)  # (before the tick)
+        if joints_bad:  # no tick on a stale configuration: zero rates, the servos hold their targets
+            tick, why = None, ""
+        else:
+            tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command,
+                                  wrenches)
+        if tick is None:
+            if why:
+                self._enter_hold(t, HoldReason.CONTROLLER, why)
+                self._good_since = None
+            qdot = np.zeros(self.robot.nq)
+            status = 3
+        else:
+            qdot = tick.qdot
+            status = {Status.OK: 0, Status.DEGRADED: 1, Status.FAILED: 2}[tick.status]
+            if self.hold is HoldReason.CONTROLLER and self._good_since is None:
+                self._good_since = t
+        if self.hold in (HoldReason.SENSOR, HoldReason.CONTROLLER) and self._good_since is not None \
+                and not self._sensor_bad and t - self._good_since >= self.monitor.limits.recover_time - 1e-9:
+            self._leave_hold(t, f"readings and ticks good for {self.monitor.limits.recover_time:g} s")
+            self._good_since = None
+        slave.command(qdot)
+
+        # ground truth and the report
+        h_true = np.full(6, np.nan)
+        if hasattr(slave, "contact_wrenches"):
+            h_true = internal_wrench_in_object(slave.contact_wrenches(tip_points), R_obj)
+        pose7 = np.full(7, np.nan)
+        T_obj = np.full((4, 4), np.nan)
+        if hasattr(slave, "object_pose"):
+            T_obj = slave.object_pose()
+            pose7 = _pose7(T_obj)
+        qd = slave.qdot() if hasattr(slave, "qdot") else np.zeros(self.robot.nq)
+        echo_seq, echo_t, echo_rx = self._echo
+        tick_time = tick.timings.total if tick is not None and tick.timings else math.nan
+        L = self.log
+        L["t"].append(t)
+        L["q_slave"].append(q.copy())
+        L["qdot_slave"].append(qd)
+        L["w_slave"].append(w_slave)
+        L["h_r"].append(h_r)
+        L["h_r_true"].append(h_true)
+        L["h_r_des"].append(h_des)
+        L["object_slave"].append(T_obj)
+        L["flange_slave"].append(flanges)
+        L["status_slave"].append(status)
+        L["safe_hold"].append(self.hold.name)
+        L["tick_time"].append(tick_time)
+        L["command"].append(cmd.kind.name)
+        L["qdot_cmd"].append(np.array(qdot, dtype=float))
+        L["h_a"].append(h_a)
+        L["master_age"].append(math.nan if self.link.last_valid is None else t - self.link.last_valid)
+        # which relative axes (bit i: Sigma_a axis i) were held by position, not by force
+        L["position_axes"].append(sum(1 << i for i, m in enumerate(self._modes) if m == "position"))
+        state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
+                           h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
+                           safe_hold=self.hold, status=status, done_id=self.done_id,
+                           echo_seq=echo_seq, echo_t=echo_t,
+                           echo_age=self.link.now(t) - echo_rx if echo_seq >= 0 else 0.0,
+                           tick_time=tick_time, command=cmd.kind, h_a=tuple(h_a))
+        self.link.send(t, state)
+        slave.step(dt)
+        return state
+
+    def _last_good_q(self, slave: Any) -> np.ndarray:
+        """The configuration to work on while the joint reading is bad [rad]: the last good
+        reading, else (none yet) the servos' targets, else the nominal grasp."""
+        if self.monitor.q_good is not None:
+            return self.monitor.q_good.copy()
+        target = getattr(slave, "servo_target", None)
+        if target is not None:
+            return np.asarray(target(), dtype=float)
+        return np.array(self.robot.nominal_q if self.robot.nominal_q is not None
+                        else np.clip(np.zeros(self.robot.nq), self.robot.lower, self.robot.upper))
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.asarray(v) for k, v in self.log.items()}
+        out["joint_names"] = np.array(self.robot.joint_names)
+        return out
+
