@@ -230,7 +230,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     from .io.progress import sim_time_stepper
     from .io.taskfile import KNOWN_SOLVERS, load_task
     from .io.telemetry import summarize, summary_table, write_log, write_summary
-    from .sim.experiment import run_task
+    from .teleop.redundancy_experiment import run_task
     from .teleop.scenario import is_teleop_task
 
     if solver is not None and solver not in KNOWN_SOLVERS:

@@ -224,7 +224,7 @@ def nominal_grasp(robot: DualArm) -> Grasp:
     are :data:`qpctrl.description.DUAL_SCENE` (x_a = world +y).
     """
     if robot.nominal_q is None or robot.world_T_object is None:
-        if not robot.is_pa10:
+        if not robot.capabilities.generated_model:
             from .errors import InvalidInput
 
             raise InvalidInput(f"robot {robot.name!r} has no nominal grasp: its spec's [scene] needs "

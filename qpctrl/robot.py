@@ -32,7 +32,8 @@ from ._validate import as_finite_array, check_choice
 from .errors import InvalidInput, ModelError
 from .spec import BuiltModel, RobotSpec, build_model, load_spec, locked_values, tool_inertia
 
-__all__ = ["ArmSingularity", "DualArm", "KinematicState", "SingularFamily", "SingularityReport", "load_robot",
+__all__ = ["ArmSingularity", "Capabilities", "DualArm", "KinematicState", "SingularFamily",
+           "SingularityReport", "load_robot",
            "known_models", "skew", "point_transform"]
 
 JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
@@ -127,6 +128,35 @@ class SingularFamily(enum.Enum):
 _S3_ESCAPE = {"A": "no (the hand pose fixes the elbow angle)", "B_PLUS": "yes, fastest",
               "B_MINUS": "yes, fastest", "C_PLUS": "yes, slowly", "C_MINUS": "yes, slowly",
               "D": "only very slowly"}
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a robot's model answers beyond the general n-joint kinematics.
+
+    The callers ask the robot (``robot.capabilities.singular_families``), never which robot it
+    is. Today the PA10 pair (the 14 joints ``r_S1``..``l_W2`` of :mod:`qpctrl.description`) has
+    all four; every other robot none.
+
+    Attributes:
+        singular_families: its singular configurations fall into the named families of
+            :class:`SingularFamily` (:meth:`DualArm.singularity`).
+        closed_form_self_motion: an offset-free S-R-S arm, whose self-motion at a fixed hand
+            pose has a closed form (the self-motion map's fast path, :mod:`qpctrl.selfmotion`).
+        generated_model: its model, simulator scene, gripper and drawing are generated from one
+            parameter set by :mod:`qpctrl.description` (tool mass ``TOOL``, the default grasp
+            ``DUAL_SCENE``, primitive shapes in the viewer) rather than read from a URDF.
+        body: collision bodies beyond the two arms (a torso, a base) that the rehearsal checks.
+    """
+
+    singular_families: bool = False
+    closed_form_self_motion: bool = False
+    generated_model: bool = False
+    body: bool = True
+
+
+PA10_CAPABILITIES = Capabilities(singular_families=True, closed_form_self_motion=True,
+                                 generated_model=True, body=False)
 
 
 @dataclass(frozen=True)
@@ -337,8 +367,10 @@ class DualArm:
         self.arm_prefixes = tuple(spec.arms[a].prefix if spec is not None and spec.two_copies
                                   else _name_prefix(self.arm_joints[a]) for a in range(2))
         self._shares: np.ndarray | None = None
-        # the PA10's named singular families (SingularFamily) apply to the PA10 naming only
-        self.is_pa10 = self.joint_names == tuple(p + j for p in PREFIXES for j in JOINTS)
+        # the PA10's closed forms (named singular families, S-R-S self-motion, generated
+        # models) apply to the PA10 pair's 14 joints only
+        pa10 = self.joint_names == tuple(p + j for p in PREFIXES for j in JOINTS)
+        self.capabilities = PA10_CAPABILITIES if pa10 else Capabilities()
         if spec is not None:
             self.default_redundant_joint = tuple(a.redundant_joint for a in spec.arms)
             self.manipulability_threshold = spec.manipulability_threshold
@@ -379,7 +411,7 @@ class DualArm:
         """
         from .description import TOOL
 
-        if spec is None or built is None or self.is_pa10:
+        if spec is None or built is None or self.capabilities.generated_model:
             self.tool_mass, self.tool_com, self.tool_com_offaxis = TOOL.mass, TOOL.com, 0.0
             return
         locked = locked_values(built.full_model, built.q_locked, built.joint_names, spec.name)
@@ -657,7 +689,7 @@ class DualArm:
         A PA10 extra: other robots raise :class:`InvalidInput`; use :meth:`singularity_report`,
         which works for any arm.
         """
-        if not self.is_pa10:
+        if not self.capabilities.singular_families:
             raise InvalidInput(f"singularity() classifies the PA10's named singular families; "
                                f"{self.name!r} is not a PA10 pair: use singularity_report(q)")
         qv = self.check_q(q)
@@ -748,7 +780,7 @@ class DualArm:
                 check_choice(short, usable + ("auto",), f"redundant_joint of arm {arm + 1}")
             j = short_names.index(short)
         if shares[j] < 1e-6:
-            who = "the PA10's" if self.is_pa10 else f"{self.name}'s"
+            who = f"{self.name}'s"
             raise InvalidInput(
                 f"redundant_joint {names[j]} is not allowed: {short_names[j]} never takes part in {who} "
                 f"self-motion (its null-vector component is 0 in every sampled configuration), so it "

@@ -541,7 +541,7 @@ def _check_joint(joint: object) -> str:
 
 def _joint_of(robot: DualArm, arm: int, joint: object) -> int:
     """The index (0..6) of the map's redundant joint ``joint`` in arm ``arm``."""
-    if robot.is_pa10:
+    if robot.capabilities.closed_form_self_motion:  # the S-R-S arm's named joints
         return JOINTS.index(_check_joint(joint))
     if joint in ("auto", "default"):
         raise InvalidInput(f"joint must name one joint of arm {arm + 1}, got {joint!r}; accepted "
@@ -551,7 +551,7 @@ def _joint_of(robot: DualArm, arm: int, joint: object) -> int:
 
 def candidate_joints(robot: DualArm, arm: int) -> tuple[str, ...]:
     """The joints of arm ``arm`` that take part in its self-motion (the PA10: all but E1)."""
-    if robot.is_pa10:
+    if robot.capabilities.closed_form_self_motion:
         return REDUNDANT_CANDIDATES
     shares = robot.self_motion_shares()[arm]
     return tuple(n for n, sh in zip(robot.short_joint_names(arm), shares, strict=True) if sh >= 1e-6)
@@ -605,9 +605,10 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
         T_obj = as_finite_array(world_T_object, (4, 4), "world_T_object")
     else:
         T_obj = None
-    family = robot.singularity(qv)[a].family if robot.is_pa10 else None
+    family = robot.singularity(qv)[a].family if robot.capabilities.singular_families else None
 
-    srs = _srs_arms(str(robot.path)) if method != "continuation" and robot.is_pa10 else None
+    closed_form = method != "continuation" and robot.capabilities.closed_form_self_motion
+    srs = _srs_arms(str(robot.path)) if closed_form else None
     result = None
     if srs is not None:
         result = _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs[a], family)

@@ -18,8 +18,8 @@ from qpctrl._paths import tasks_dir
 from qpctrl.cli import main
 from qpctrl.io import load_task
 from qpctrl.io.telemetry import summarize
-from qpctrl.sim.experiment import run_task
 from qpctrl.spec import load_spec, package_roots
+from qpctrl.teleop.redundancy_experiment import run_task
 from qpctrl.teleop.scenario import load_teleop_task, run_teleop_task
 
 HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())

@@ -15,7 +15,7 @@ from qpctrl.cooperative import (
 from qpctrl.description import TOOL
 from qpctrl.io import load_task
 from qpctrl.sim import MujocoSlave, Slave
-from qpctrl.sim.experiment import run_task
+from qpctrl.teleop.redundancy_experiment import run_task
 
 STEPS_TASK = """
 [task]

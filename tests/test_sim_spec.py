@@ -137,8 +137,8 @@ def test_the_grasp_holds_the_object_at_the_internal_force(robot_and_slave, tmp_p
     hold: the internal force (sensors and simulator contacts) stays at the setpoint and the
     object stays in the hands."""
     from qpctrl.io import load_task
-    from qpctrl.sim.experiment import teleop_config
     from qpctrl.teleop.devices.timeline import TimelineMaster
+    from qpctrl.teleop.redundancy_experiment import teleop_config
     from qpctrl.teleop.session import TeleopSession
 
     robot, _ = robot_and_slave

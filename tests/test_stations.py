@@ -289,7 +289,7 @@ def test_rehearsal_duration_depends_on_the_path_not_on_the_preview_time(robot):
 
 def test_a_crash_still_leaves_the_log(robot, tmp_path):
     from qpctrl.io.taskfile import load_task
-    from qpctrl.sim.experiment import run_task
+    from qpctrl.teleop.redundancy_experiment import run_task
 
     path = tmp_path / "t.toml"
     path.write_text('[task]\nname = "t"\n[control]\n[link]\ndelay = 0.0\n[[timeline]]\nphase = "hold"\n'

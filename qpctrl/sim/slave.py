@@ -82,7 +82,7 @@ def _load_scene(model: str | Path | DualArm) -> LoadedScene:
 
     if isinstance(model, DualArm):
         folder = models_dir() / model.name
-        if model.is_pa10 and (folder / "scene.xml").is_file():
+        if model.capabilities.generated_model and (folder / "scene.xml").is_file():
             return _xml_scene(folder / "scene.xml")
         return _spec_scene(model)
     path = Path(model)

@@ -26,7 +26,7 @@ from ..cooperative import (
 )
 from ..errors import InvalidInput
 from ..robot import DualArm
-from ..sim.experiment import raised_cosine
+from .config import TeleopConfig
 from .faults import (
     Fault,
 )
@@ -53,6 +53,7 @@ from .station_common import (
     Transition,
     make_controller,
     pose_from7,
+    raised_cosine,
     safe_tick,
     stop_scale,
 )
@@ -92,7 +93,7 @@ class MasterStation:
             tick, deterministically (one process).
     """
 
-    def __init__(self, robot: DualArm, master: MasterDevice, config: Any, q0: np.ndarray,
+    def __init__(self, robot: DualArm, master: MasterDevice, config: TeleopConfig, q0: np.ndarray,
                  link: Link, faults: tuple[Fault, ...] = (), background: bool = False) -> None:
         self.background = background
         self._pool: Any = None
@@ -104,7 +105,7 @@ class MasterStation:
         self.j = self.ctrl_virtual.joint_index
         self._jidx = np.array([self.j[0], self.robot.arm_dof + self.j[1]])
         # redundant_joint = "auto": chosen per arm at each stop (_choose_joints), from these
-        self.auto_joint = getattr(config, "redundant_joint", "") == "auto"
+        self.auto_joint = config.redundant_joint == "auto"
         self._default_joints = tuple(self.j)
         self.joint_choices: list[dict[str, Any]] = []  # every auto choice: arm, joint, why
         self.faults = tuple(faults)

@@ -27,6 +27,7 @@ import numpy as np
 from ..io.telemetry import write_log
 from ..robot import load_robot
 from ..sim.slave import MujocoSlave
+from .config import TeleopConfig
 from .link import Link, ZenohTransport
 from .master_station import MasterStation
 from .slave_station import SlaveStation
@@ -64,7 +65,7 @@ class StopFlag:
             signal.signal(s, h)
 
 
-def _network_config(cfg: Any) -> Any:
+def _network_config(cfg: TeleopConfig) -> TeleopConfig:
     return replace(cfg, delay=0.0, jitter=0.0, loss=0.0)
 
 
@@ -259,7 +260,7 @@ def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], ta
     """A Sec. V run's outputs from the master's log (the slave's state as reported back)."""
     from ..io.figures import write_figures
     from ..io.telemetry import summarize, write_summary
-    from ..sim.experiment import experiment_log_from
+    from .redundancy_experiment import experiment_log_from
 
     src = task.source
     mass = src.object_mass

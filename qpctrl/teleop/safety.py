@@ -105,7 +105,7 @@ def _clearance(robot: DualArm, q: np.ndarray, world_T_object: np.ndarray | None)
     in one configuration, and which bodies it is between."""
     kinds = tuple(k for k in _KINDS if (k != "arm-object" or world_T_object is not None and
                                         robot.object_size is not None)
-                  and (k != "arm-body" or not robot.is_pa10))
+                  and (k != "arm-body" or robot.capabilities.body))
     c = collision_geometry(robot).clearance(q, world_T_object, kinds=kinds)
     return c.distance, f"{c.pair[0]} / {c.pair[1]}"
 

@@ -54,7 +54,7 @@ class TeleopTask:
 
 def from_timeline_task(task: Any) -> TeleopTask:
     """A Sec. V ``[[timeline]]`` task as the stations' task (its timeline plays the operator)."""
-    from ..sim.experiment import teleop_config
+    from .redundancy_experiment import teleop_config
 
     return TeleopTask(path=task.path, name=task.name, description=task.description, model=task.model,
                       initial_q=task.initial_q, config=teleop_config(task),
@@ -246,7 +246,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
         arm = int(np.argmin(L["w_virtual"][k]))
         out["hold"] = {"t": hold[0].t, "w_virtual": L["w_virtual"][k].tolist(),
                        "threshold": cfg.threshold, "reason": hold[0].reason}
-        if robot.is_pa10:  # the PA10's named singular families
+        if robot.capabilities.singular_families:
             report = robot.singularity(L["q_virtual"][k])[arm]
             out["hold"]["nearest_family"] = {"arm": arm + 1, "family": report.family.name,
                                              "description": report.family.value,

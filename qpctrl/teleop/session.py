@@ -12,18 +12,17 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..robot import DualArm
 from ..sim.slave import MujocoSlave
+from .config import TeleopConfig
 from .faults import Fault
 from .link import Link, in_process_pair
 from .master import MasterDevice
 from .master_station import MasterStation
-from .safety import SafetyLimits
-from .slave_station import SensorLimits, SlaveStation
+from .slave_station import SlaveStation
 from .station_common import STATUS_NAMES, Transition
 
 SLAVE_COLUMNS = ("q_slave", "qdot_slave", "w_slave", "flange_slave", "h_r", "h_r_true", "h_r_des",
@@ -32,77 +31,6 @@ SLAVE_COLUMNS = ("q_slave", "qdot_slave", "w_slave", "flange_slave", "h_r", "h_r
 __all__ = ["TeleopConfig", "TeleopSession", "Transition"]
 
 log = logging.getLogger("qpctrl")
-
-
-@dataclass(frozen=True)
-class TeleopConfig:
-    """Settings of a teleoperation session (the task file's [control], [link], [teleop] tables).
-
-    Attributes:
-        dt: control tick [s]; physics_dt: simulator step [s].
-        solver: QP back-end; redundant_joint: each arm's redundant axis, or ``"auto"``: the
-            stopped arm's chosen at each stop from its self-motion map
-            (:meth:`~qpctrl.teleop.master_station.MasterStation._choose_joints`).
-        delay, jitter: one-way link delay and its jitter [s].
-        threshold, hysteresis: manipulability switch to HOLD and its release band [m, rad].
-        K_a: eq. 6 gain, master z-force to redundant-axis rate [(rad/s)/N].
-        internal_force: h_r,d in Sigma_a [N, N m]; force_gain [(m/s)/N]; moment_gain
-            [(rad/s)/(N m)]; pose_gain [1/s].
-        squeeze_time, settle_time, after_release: the grasp phase before the operator starts [s].
-        ghost: preview on a ghost (False: lever up goes straight to REDUNDANCY).
-        rehearsal_speed: the virtual arm runs the ghost path this many times faster than scrubbed.
-        track_gain: feedback on the redundant-joint path error while following a path [1/s].
-        arrive_tolerance: redundant-joint error that counts as arrived [rad].
-        divergence_tolerance: virtual/slave flange distance that the monitor reports [m].
-        safety: the rehearsal's thresholds.
-        timeout: the link watchdog: no valid message for this long is a lost link [s].
-        loss: in-process link: probability that a message is dropped, each direction.
-        resend_after: a must-arrive message unacknowledged this long is sent again [s].
-        sensors: the slave's wrist-reading validation (:class:`~qpctrl.teleop.slave_station.SensorLimits`).
-        relative_mode: the per-axis relative control, six "force" | "position".
-        collision: arm–arm and arm–object collision-avoidance rows in every controller tick
-            (master twin, ghost and slave; :class:`~qpctrl.qp.CollisionAvoidance` defaults: 2 cm
-            minimum, rows within 10 cm, no effect farther apart).
-        object_mass: the simulated object's mass [kg] (None: the scene's).
-        model: the robot model (a folder under models/).
-    """
-
-    dt: float = 0.01
-    physics_dt: float = 0.001
-    solver: str = "daqp"
-    redundant_joint: str = "S3"
-    delay: float = 0.5
-    jitter: float = 0.0
-    threshold: float = 0.1
-    hysteresis: float = 0.005
-    K_a: float = 0.01
-    internal_force: tuple[float, ...] = (50.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    force_gain: float = 0.001
-    moment_gain: float = 0.015
-    pose_gain: float = 5.0
-    squeeze_time: float = 1.5
-    settle_time: float = 1.0
-    after_release: float = 1.0
-    ghost: bool = True
-    rehearsal_speed: float = 1.0
-    track_gain: float = 2.0
-    arrive_tolerance: float = 2e-3
-    divergence_tolerance: float = 0.01
-    safety: SafetyLimits = field(default_factory=SafetyLimits)
-    timeout: float = 0.2
-    loss: float = 0.0
-    resend_after: float = 0.25
-    sensors: SensorLimits = field(default_factory=SensorLimits)
-    relative_mode: tuple[str, ...] = ("force",) * 6
-    collision: bool = True
-    object_mass: float | None = None
-    model: str = "dual_pa10"
-
-    @property
-    def grasp_duration(self) -> float:
-        return self.squeeze_time + self.settle_time + self.after_release
-
-
 
 
 class TeleopSession:

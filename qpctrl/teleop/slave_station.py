@@ -48,6 +48,7 @@ from ..cooperative import (
 )
 from ..errors import InvalidInput
 from ..robot import DualArm
+from .config import SensorLimits, TeleopConfig
 from .faults import (
     JOINT_KINDS,
     SENSOR_KINDS,
@@ -80,36 +81,6 @@ from .station_common import (
 __all__ = ["SlaveStation", "SensorMonitor", "SensorLimits"]
 
 log = logging.getLogger("qpctrl")
-
-class SensorLimits:
-    """What a valid wrist reading (and joint reading) looks like.
-
-    Attributes:
-        force_range: |each force component| below this [N]; torque_range: [N m].
-        max_force_rate: change of any force component per second [N/s]; max_torque_rate [N m/s].
-        agreement: |[h_r]_x - [h_r,d]_x| and |f_a - m g| (the arms carry the object's weight)
-            below this [N], once the grasp is under way.
-        freeze_ticks: this many bit-identical readings in a row is a frozen sensor.
-        settle_time: after a step of the setpoint, the internal force is not compared for this
-            long [s].
-        recover_time: readings good for this long end a sensor SAFE_HOLD [s].
-        joint_margin: a joint reading beyond its position limit by more than this is bad [rad].
-        joint_jump: a joint reading further from the last good reading than twice the joint's
-            velocity limit times the time since the previous reading, plus this, is bad (an
-            encoder glitch) [rad]. While readings are bad the servos hold their targets (zero
-            rates), so the joints do not move away from the last good reading.
-    """
-
-    force_range: float = 300.0
-    torque_range: float = 30.0
-    max_force_rate: float = 1500.0
-    max_torque_rate: float = 300.0
-    agreement: float = 20.0
-    freeze_ticks: int = 5
-    recover_time: float = 0.1
-    settle_time: float = 1.0
-    joint_margin: float = 0.05
-    joint_jump: float = 0.01
 
 
 class SensorMonitor:
@@ -214,7 +185,7 @@ class SlaveStation:
         sensor_limits: :class:`SensorLimits`.
     """
 
-    def __init__(self, robot: DualArm, slave: Any, config: Any, link: Link,
+    def __init__(self, robot: DualArm, slave: Any, config: TeleopConfig, link: Link,
                  faults: tuple[Fault, ...] = (), sensor_limits: SensorLimits | None = None) -> None:
         self.robot, self.slave, self.cfg, self.link = robot, slave, config, link
         self.grasp = nominal_grasp(robot)
@@ -248,7 +219,7 @@ class SlaveStation:
         self._good_since: float | None = None
         self._sensor_bad = False
         self._prev_kind = CommandKind.GRASP
-        self._default_modes = tuple(getattr(config, "relative_mode", ("force",) * 6))
+        self._default_modes = tuple(config.relative_mode)
         self._modes = self._default_modes
         # While the arms are stopped (HOLD commands, the object released): only the squeeze
         # along x_a stays force-controlled; the other five axes hold the hands' relative pose as

@@ -7,6 +7,7 @@ Imports neither station (:mod:`qpctrl.teleop.master_station`, :mod:`qpctrl.teleo
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,7 +15,7 @@ import numpy as np
 
 from ..controller import Controller, Status
 from ..robot import DualArm
-from ..sim.experiment import raised_cosine
+from .config import TeleopConfig
 from .messages import (
     HoldReason,
 )
@@ -68,15 +69,15 @@ class PathFollower:
         return float(self.times[-1])
 
 
-def make_controller(robot: DualArm, cfg: Any, grasp: Any) -> Controller:
-    """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.session.TeleopConfig`)."""
+def make_controller(robot: DualArm, cfg: TeleopConfig, grasp: Any) -> Controller:
+    """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.config.TeleopConfig`)."""
     kf = (cfg.force_gain,) * 3 + (cfg.moment_gain,) * 3
     # "auto" is chosen per arm at each stop (MasterStation._choose_joints); until then the default
     joint = "default" if cfg.redundant_joint == "auto" else cfg.redundant_joint
     return Controller(robot, solver=cfg.solver, dt=cfg.dt, redundant_joint=joint,
                       grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force,
-                      relative_mode=tuple(getattr(cfg, "relative_mode", ("force",) * 6)),
-                      collision=bool(getattr(cfg, "collision", True)),
+                      relative_mode=tuple(cfg.relative_mode),
+                      collision=cfg.collision,
                       tool_mass=robot.tool_mass, tool_com=robot.tool_com)
 
 
@@ -95,6 +96,12 @@ def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
     if not np.all(np.isfinite(tick.qdot)):
         return None, "controller tick returned a non-finite velocity"
     return tick, ""
+
+
+def raised_cosine(x: float) -> float:
+    """0 -> 1 smoothly over x in [0, 1] (clipped outside): 1/2 - cos(pi x)/2."""
+    x = min(max(x, 0.0), 1.0)
+    return 0.5 - 0.5 * math.cos(math.pi * x)
 
 
 def _pose7(T: np.ndarray) -> np.ndarray:

@@ -241,7 +241,7 @@ class Scene:
         if camera_offset is None:
             # from behind the arms; a robot whose arms share one model file (a torso between
             # them, the Baxter) from the front, where the torso does not hide the arms
-            torso = robot.spec is not None and not robot.spec.two_copies and not robot.is_pa10
+            torso = robot.spec is not None and not robot.spec.two_copies and robot.capabilities.body
             camera_offset = (1.50, -0.70, 0.60) if torso else (-1.30, -0.50, 0.80)
         self.threshold = positive_float(threshold, "threshold")
         self.grasp = nominal_grasp(robot) if grasp is None else grasp
@@ -285,7 +285,7 @@ class Scene:
     # model
 
     def _load_kinematics(self) -> None:
-        if self.robot.spec is not None and not self.robot.is_pa10:
+        if self.robot.spec is not None and not self.robot.capabilities.generated_model:
             # a spec robot: both arms' URDF text, its meshes from the installed packages
             visuals, carrier_of = read_urdf_visuals(self.robot.spec.path, self.robot.urdf_text,
                                                     self.robot.package_dirs)
@@ -310,7 +310,7 @@ class Scene:
             c, c_T_hand = carrier_of[hand]
             pad, palm = TOOL.pad_size, TOOL.palm_size
             parts = [("palm", palm, -pad[2] - palm[2] / 2), ("pad", pad, -pad[2] / 2)]
-            if not self.robot.is_pa10 and self.robot.spec is not None:
+            if not self.robot.capabilities.generated_model and self.robot.spec is not None:
                 # a spec robot draws its own hand; add the simulator's pad (gripper.pad_size)
                 k = ARM_PREFIXES.index(p)
                 pad = self.robot.spec.arms[k].gripper.get("pad_size", (0.02, 0.02, 0.01))

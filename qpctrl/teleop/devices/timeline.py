@@ -15,13 +15,71 @@ other task file (with the ghost off, the lever goes straight to REDUNDANCY):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ...io.taskfile import Segment, Task
 from ..master import MasterInput
+from ..station_common import raised_cosine
 
-__all__ = ["TimelineMaster"]
+__all__ = ["TimelineMaster", "OperatorInput", "operator_input"]
+
+
+@dataclass(frozen=True)
+class OperatorInput:
+    """What the master side sends for one tick (and the link delivers to the slave).
+
+    Attributes:
+        phase: "grasp", "hold", "redundancy" or "cooperative".
+        redundant_rate: (2,) redundant-axis rates of arm 1, arm 2 [rad/s].
+        object_twist: (6,) object twist, world axes [m/s, rad/s].
+        internal_force: (6,) h_r,d in Sigma_a [N, N m].
+        relative_mode: (6,) "force" | "position" per Sigma_a axis.
+        release: True from the tick at which the fixture lets the object go.
+    """
+
+    phase: str
+    redundant_rate: tuple[float, float]
+    object_twist: tuple[float, ...]
+    internal_force: tuple[float, ...]
+    relative_mode: tuple[str, ...]
+    release: bool
+
+
+def operator_input(task: Task, t: float) -> OperatorInput:
+    """The operator's input at master time ``t`` [s] from the run start (grasp first)."""
+    g = task.grasp
+    c = task.control
+    target = np.array(c.internal_force)
+    if t < task.grasp_duration:
+        s = raised_cosine(t / g.squeeze_time)
+        return OperatorInput("grasp", (0.0, 0.0), (0.0,) * 6, tuple(s * target), c.relative_mode,
+                             release=t >= g.squeeze_time + g.settle_time)
+    tau = t - task.grasp_duration
+    force, modes = target, c.relative_mode
+    current: Segment | None = None
+    for seg in task.timeline:
+        if seg.internal_force is not None:
+            new = np.array(seg.internal_force)
+            if tau < seg.duration:
+                ramp = 1.0 if seg.force_ramp == 0.0 else raised_cosine(tau / seg.force_ramp)
+                force = force + ramp * (new - force)
+            else:
+                force = new
+        if seg.relative_mode is not None:
+            modes = seg.relative_mode
+        if tau < seg.duration:
+            current = seg
+            break
+        tau -= seg.duration
+    if current is None:  # after the timeline (link delay tail): hold
+        return OperatorInput("hold", (0.0, 0.0), (0.0,) * 6, tuple(force), modes, True)
+    k = current.shape(tau)
+    rate = (k * current.redundant_rate[0], k * current.redundant_rate[1])
+    twist = tuple(k * v for v in current.object_twist)
+    return OperatorInput(current.phase, rate, twist, tuple(force), modes, True)
 
 
 class TimelineMaster:
@@ -37,7 +95,6 @@ class TimelineMaster:
 
     def read(self, t: float) -> MasterInput:
         """The input at master time ``t`` [s] from the end of the grasp."""
-        from ...sim.experiment import operator_input
 
         op = operator_input(self.task, self.task.grasp_duration + t)
         forces = np.zeros((2, 6))

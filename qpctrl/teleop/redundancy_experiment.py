@@ -12,7 +12,6 @@ smooth (raised-cosine) ramp while the object sits on its fixture, holds, and rel
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -21,72 +20,10 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from ..io.taskfile import Segment, Task
+from ..io.taskfile import Task
 from ..robot import DualArm, load_robot
 
-__all__ = ["OperatorInput", "run_task", "RunResult", "operator_input", "teleop_config",
-           "experiment_log"]
-
-
-@dataclass(frozen=True)
-class OperatorInput:
-    """What the master side sends for one tick (and the link delivers to the slave).
-
-    Attributes:
-        phase: "grasp", "hold", "redundancy" or "cooperative".
-        redundant_rate: (2,) redundant-axis rates of arm 1, arm 2 [rad/s].
-        object_twist: (6,) object twist, world axes [m/s, rad/s].
-        internal_force: (6,) h_r,d in Sigma_a [N, N m].
-        relative_mode: (6,) "force" | "position" per Sigma_a axis.
-        release: True from the tick at which the fixture lets the object go.
-    """
-
-    phase: str
-    redundant_rate: tuple[float, float]
-    object_twist: tuple[float, ...]
-    internal_force: tuple[float, ...]
-    relative_mode: tuple[str, ...]
-    release: bool
-
-
-def raised_cosine(x: float) -> float:
-    """0 -> 1 smoothly over x in [0, 1] (clipped outside): 1/2 - cos(pi x)/2."""
-    x = min(max(x, 0.0), 1.0)
-    return 0.5 - 0.5 * math.cos(math.pi * x)
-
-
-def operator_input(task: Task, t: float) -> OperatorInput:
-    """The operator's input at master time ``t`` [s] from the run start (grasp first)."""
-    g = task.grasp
-    c = task.control
-    target = np.array(c.internal_force)
-    if t < task.grasp_duration:
-        s = raised_cosine(t / g.squeeze_time)
-        return OperatorInput("grasp", (0.0, 0.0), (0.0,) * 6, tuple(s * target), c.relative_mode,
-                             release=t >= g.squeeze_time + g.settle_time)
-    tau = t - task.grasp_duration
-    force, modes = target, c.relative_mode
-    current: Segment | None = None
-    for seg in task.timeline:
-        if seg.internal_force is not None:
-            new = np.array(seg.internal_force)
-            if tau < seg.duration:
-                ramp = 1.0 if seg.force_ramp == 0.0 else raised_cosine(tau / seg.force_ramp)
-                force = force + ramp * (new - force)
-            else:
-                force = new
-        if seg.relative_mode is not None:
-            modes = seg.relative_mode
-        if tau < seg.duration:
-            current = seg
-            break
-        tau -= seg.duration
-    if current is None:  # after the timeline (link delay tail): hold
-        return OperatorInput("hold", (0.0, 0.0), (0.0,) * 6, tuple(force), modes, True)
-    k = current.shape(tau)
-    rate = (k * current.redundant_rate[0], k * current.redundant_rate[1])
-    twist = tuple(k * v for v in current.object_twist)
-    return OperatorInput(current.phase, rate, twist, tuple(force), modes, True)
+__all__ = ["run_task", "RunResult", "teleop_config", "experiment_log"]
 
 
 @dataclass
@@ -101,7 +38,7 @@ class RunResult:
 
 def teleop_config(task: Task, solver: str | None = None) -> Any:
     """The stations' settings for a Sec. V task file (the ghost off, as in the experiment)."""
-    from ..teleop.session import TeleopConfig
+    from .config import TeleopConfig
 
     c, g = task.control, task.grasp
     return TeleopConfig(dt=c.dt, physics_dt=c.physics_dt, solver=solver or c.solver,
@@ -141,8 +78,8 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
         a :class:`RunResult`; its log has the master's ``phase`` and the slave's ``phase_slave``
         (the phase its command belongs to) in the ``Phase`` vocabulary.
     """
-    from ..teleop.devices.timeline import TimelineMaster
-    from ..teleop.session import TeleopSession
+    from .devices.timeline import TimelineMaster
+    from .session import TeleopSession
 
     cfg = teleop_config(task, solver)
     robot = load_robot(task.model)
