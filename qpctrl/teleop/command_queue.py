@@ -1,0 +1,110 @@
+"""The slave's stream-command queue: one master command per tick, in order, with extrapolation.
+
+A pure part of the slave station (no clock, no I/O): the station pushes the stream commands it
+admits and asks, once per tick, which command this tick plays and whether it is *fresh* (a motion
+command to execute now) or stale (hold: the arms stop).
+
+- **In order, one per tick.** Commands play in the order the master sent them, one per slave
+  tick, so a slave that fell behind plays its backlog out while it catches up.
+- **A far backlog is merged.** Beyond ``max_backlog`` waiting commands (a stalled loop), the
+  oldest motion commands are merged into the next of the same kind (twists and rates add), which
+  keeps the total motion at the cost of a jerk, so only then.
+- **A late or lost command is extrapolated.** A tick with no new command repeats the last twist
+  or rates (COOPERATIVE / RATES only) for at most ``max_extrapolation`` ticks, instead of stopping
+  the arms for a tick (a jolt the grasp feels). The master's tick numbers tell a late command from
+  a lost one: a command whose tick was already played ahead is dropped when it arrives, so the
+  motion stays whole either way.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .messages import CommandKind, StreamCommand
+
+__all__ = ["CommandQueue"]
+
+_MOTION = (CommandKind.COOPERATIVE, CommandKind.RATES)
+
+
+@dataclass
+class CommandQueue:
+    """Which stream command each slave tick plays.
+
+    Attributes:
+        max_backlog: waiting commands beyond this many are merged (>= 1).
+        max_extrapolation: a motion command is repeated for at most this many ticks (>= 0).
+        command: the command the last tick played (a GRASP at zero squeeze before any arrives).
+        played: the master tick number of the last command played (or extrapolated).
+        ahead: how many of the ticks up to ``played`` were extrapolated, not received.
+        extrapolated: every extrapolated tick of the run.
+    """
+
+    max_backlog: int
+    max_extrapolation: int
+    command: StreamCommand = field(default_factory=lambda: StreamCommand(kind=CommandKind.GRASP,
+                                                                         scale=0.0))
+    played: int = -1
+    ahead: int = 0
+    extrapolated: int = 0
+    pending: deque[StreamCommand] = field(default_factory=deque)
+
+    @classmethod
+    def for_tick(cls, dt: float) -> CommandQueue:
+        """The slave's queue at control tick ``dt`` [s]: a backlog of 0.5 s (at least 3 commands)
+        before merging, 50 ms (at least one tick) of extrapolation."""
+        return cls(max_backlog=max(3, int(round(0.5 / dt))),
+                   max_extrapolation=max(1, int(round(0.05 / dt))))
+
+    def push(self, cmd: StreamCommand) -> None:
+        """Queue one admitted stream command."""
+        self.pending.append(cmd)
+
+    def clear(self, command: StreamCommand | None = None) -> None:
+        """Drop every waiting command and the extrapolation (entering or leaving a SAFE_HOLD);
+        ``command``: what the next ticks play until a new command arrives."""
+        self.pending.clear()
+        self.ahead = 0
+        if command is not None:
+            self.command = command
+
+    def __len__(self) -> int:
+        return len(self.pending)
+
+    def next(self, following: bool) -> tuple[StreamCommand, bool]:
+        """The command of this tick and whether it is fresh.
+
+        Args:
+            following: the slave follows its master this tick (no SAFE_HOLD, no resync): only
+                then are commands taken from the queue or extrapolated.
+
+        Returns:
+            ``(command, fresh)``: ``fresh`` is False when the tick must not move the arms (no
+            command, extrapolation exhausted, or not following); ``command`` still carries the
+            grasp settings (squeeze, setpoint, relative modes) of the last command played.
+        """
+        if not following:
+            return self.command, False
+        q = self.pending
+        while len(q) > self.max_backlog:  # far behind: merge, keeping the total motion
+            a = q.popleft()
+            b = q[0]
+            if a.kind is b.kind and a.kind in _MOTION:
+                q[0] = replace(b, twist=tuple(np.add(a.twist, b.twist)),
+                               rates=tuple(np.add(a.rates, b.rates)))
+        while q and self.ahead and q[0].kind is self.command.kind and \
+                self.played - self.ahead < q[0].tick <= self.played:
+            q.popleft()  # late: its tick was already played ahead
+        if q:
+            self.command = q.popleft()
+            self.played, self.ahead = self.command.tick, 0
+            return self.command, True
+        if self.command.kind in _MOTION and self.ahead < self.max_extrapolation:
+            self.played += 1
+            self.ahead += 1
+            self.extrapolated += 1
+            return self.command, True
+        return self.command, False

@@ -1,0 +1,102 @@
+"""The slave's command queue, by tables: which command each tick plays and whether it is fresh."""
+
+from __future__ import annotations
+
+import pytest
+
+from qpctrl.teleop.command_queue import CommandQueue
+from qpctrl.teleop.messages import CommandKind, StreamCommand
+
+C, R, H = CommandKind.COOPERATIVE, CommandKind.RATES, CommandKind.HOLD
+
+
+def cmd(kind: CommandKind, tick: int, v: float = 0.01) -> StreamCommand:
+    return StreamCommand(kind=kind, tick=tick, twist=(v, 0.0, 0.0, 0.0, 0.0, 0.0), rates=(v, -v))
+
+
+def play(queue: CommandQueue, arrivals: list[list[StreamCommand]],
+         following: list[bool] | None = None) -> list[tuple[str, int, bool]]:
+    """Each tick: push that tick's arrivals, then take the tick's command: (kind, tick, fresh)."""
+    out = []
+    for k, arriving in enumerate(arrivals):
+        for m in arriving:
+            queue.push(m)
+        c, fresh = queue.next(True if following is None else following[k])
+        out.append((c.kind.name, c.tick, fresh))
+    return out
+
+
+# (arrivals per tick, expected (kind, master tick, fresh) per tick)
+TABLE = [
+    # in order, one per tick
+    ([[cmd(C, 0)], [cmd(C, 1)], [cmd(C, 2)]],
+     [("COOPERATIVE", 0, True), ("COOPERATIVE", 1, True), ("COOPERATIVE", 2, True)]),
+    # two arrive at once (jitter): played one per tick, the next tick plays the second
+    ([[cmd(C, 0), cmd(C, 1)], [], [cmd(C, 2)]],
+     [("COOPERATIVE", 0, True), ("COOPERATIVE", 1, True), ("COOPERATIVE", 2, True)]),
+    # one lost: the last twist is repeated once (extrapolated), then the stream goes on
+    ([[cmd(C, 0)], [], [cmd(C, 2)]],
+     [("COOPERATIVE", 0, True), ("COOPERATIVE", 0, True), ("COOPERATIVE", 2, True)]),
+    # one late: played ahead by extrapolation, dropped when it arrives
+    ([[cmd(C, 0)], [], [cmd(C, 1), cmd(C, 2)]],
+     [("COOPERATIVE", 0, True), ("COOPERATIVE", 0, True), ("COOPERATIVE", 2, True)]),
+    # a HOLD is never extrapolated: no command, no motion
+    ([[cmd(H, 0)], [], []],
+     [("HOLD", 0, True), ("HOLD", 0, False), ("HOLD", 0, False)]),
+    # rates are extrapolated like twists
+    ([[cmd(R, 0)], [], [cmd(R, 2)]],
+     [("RATES", 0, True), ("RATES", 0, True), ("RATES", 2, True)]),
+]
+
+
+@pytest.mark.parametrize(("arrivals", "expected"), TABLE)
+def test_the_queue_plays_each_command_once_in_order(arrivals, expected):
+    assert play(CommandQueue(max_backlog=5, max_extrapolation=2), arrivals) == expected
+
+
+def test_extrapolation_stops_after_its_budget():
+    q = CommandQueue(max_backlog=5, max_extrapolation=2)
+    got = play(q, [[cmd(C, 0)], [], [], [], []])
+    assert [f for *_, f in got] == [True, True, True, False, False]
+    assert q.extrapolated == 2
+
+
+def test_a_far_backlog_is_merged_keeping_the_total_motion():
+    q = CommandQueue(max_backlog=3, max_extrapolation=0)
+    for k in range(6):
+        q.push(cmd(C, k, v=0.01))
+    first, fresh = q.next(True)
+    # six waiting, three allowed: the first four merge into one command of four ticks' motion
+    assert fresh and first.tick == 3 and first.twist[0] == pytest.approx(0.04)
+    assert [q.next(True)[0].tick for _ in range(2)] == [4, 5]
+    assert len(q) == 0
+
+
+def test_commands_of_other_kinds_are_not_merged():
+    q = CommandQueue(max_backlog=1, max_extrapolation=0)
+    q.push(cmd(C, 0))
+    q.push(cmd(H, 1))
+    q.push(cmd(C, 2))
+    c, _ = q.next(True)
+    # over the backlog, an older command of another kind is dropped, never added to a twist
+    assert c.kind is C and c.tick == 2 and c.twist[0] == pytest.approx(0.01)
+
+
+def test_not_following_plays_nothing_and_keeps_the_queue():
+    q = CommandQueue(max_backlog=5, max_extrapolation=2)
+    got = play(q, [[cmd(C, 0)], [cmd(C, 1)], []], following=[False, False, True])
+    assert got == [("GRASP", 0, False), ("GRASP", 0, False), ("COOPERATIVE", 0, True)]
+
+
+def test_clear_drops_the_queue_and_the_extrapolation():
+    q = CommandQueue(max_backlog=5, max_extrapolation=3)
+    play(q, [[cmd(C, 0)], []])
+    q.push(cmd(C, 2))
+    q.clear(StreamCommand(kind=H))
+    c, fresh = q.next(True)
+    assert (c.kind, fresh, len(q), q.ahead) == (H, False, 0, 0)
+
+
+def test_the_slave_queue_for_a_10_ms_tick():
+    q = CommandQueue.for_tick(0.01)
+    assert (q.max_backlog, q.max_extrapolation) == (50, 5)
