@@ -74,7 +74,7 @@ def main() -> int:
               f"over {rtt.size} reports")
     print(f"master end: {master_link.stats}")
     print(f"slave end:  {slave_link.stats}")
-    print(f"slave SAFE_HOLD: {slave.hold.name}; final w = {robot.manipulability(slave.log['q_slave'][-1])}")
+    print(f"slave SAFE_HOLD: {slave.hold.name}; final w = {robot.manipulability(slave.log[-1].q_slave)}")
     return 0
 
 

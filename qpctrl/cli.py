@@ -145,13 +145,13 @@ def _teleop(args: argparse.Namespace) -> int:
 
             def on_tick(s) -> None:  # noqa: ANN001
                 scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
-                             s.slave.object_pose(), s.log["w_virtual"][-1])
+                             s.slave.object_pose(), s.log[-1].w_virtual)
                 if dial is not None:
                     dial.update(s)
 
     def status(s) -> None:  # noqa: ANN001
         if not args.no_progress:
-            w = s.log["w_virtual"][-1]
+            w = s.log[-1].w_virtual
             print(f"\rt = {s.t:6.1f} s  {s.phase.name:<12} w = {w[0]:.3f} / {w[1]:.3f}", end="",
                   file=sys.stderr, flush=True)
 
@@ -335,7 +335,7 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
                 if dial is not None:
                     dial.update(s)
                 scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
-                             s.slave.object_pose(), s.log["w_virtual"][-1])
+                             s.slave.object_pose(), s.log[-1].w_virtual)
     try:
         summary = run_teleop_task(task, out_dir, solver=solver, progress=progress, on_tick=on_tick)
     finally:

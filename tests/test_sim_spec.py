@@ -150,7 +150,7 @@ def test_the_grasp_holds_the_object_at_the_internal_force(robot_and_slave, tmp_p
     session = TeleopSession(robot, TimelineMaster(task, cfg.K_a), cfg, task.initial_q)
     for _ in range(int(round(task.duration / cfg.dt))):
         session.step()
-    L = session.slave_station.log
+    L = session.slave_station.arrays()
     t = np.array(L["t"])
     after = t >= task.grasp_duration  # from 0.5 s after the release (the load transfer) to the end
     h_r = np.array(L["h_r"])[after, 0]

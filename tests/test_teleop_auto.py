@@ -30,7 +30,7 @@ def _run(task, out: Path) -> tuple[TeleopSession, dict]:
 def _executed_joint(session: TeleopSession) -> np.ndarray:
     """How far each of arm 2's joints moved on the slave during EXECUTION [rad]."""
     S = session.slave_station.arrays()
-    ex = S["command"] == "FOLLOW"
+    ex = S["command_slave"] == "FOLLOW"
     q = S["q_slave"][ex][:, 7:]
     return np.abs(q[-1] - q[0])
 

@@ -165,7 +165,7 @@ def test_killed_master_leaves_the_slave_holding(tmp_path):
     assert hold.any() and hold[-1]
     k0 = int(np.flatnonzero(hold)[0])
     # the carry was under way, and the watchdog tripped within the timeout (plus one tick)
-    assert str(L["command"][k0 - 1]) == "COOPERATIVE"
+    assert str(L["command_slave"][k0 - 1]) == "COOPERATIVE"
     assert 0.2 <= L["master_age"][k0] <= 0.2 + 0.03
     # the object stays put and held from then on
     p = L["object_slave"][hold][:, :3, 3]

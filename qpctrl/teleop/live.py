@@ -85,7 +85,7 @@ def run_live(master: MasterDevice, steps: int | None = None, viz: bool = True, s
             if session.t >= next_status:
                 w = robot.manipulability(session.q_virtual)
                 print(f"\rt = {session.t:6.1f} s  {session.phase.name:<12} w = {w[0]:.3f} / {w[1]:.3f}"
-                      f"  h_r,x = {session.log['h_r'][-1][0]:5.1f} N", end="", file=sys.stderr,
+                      f"  h_r,x = {session.log[-1].h_r[0]:5.1f} N", end="", file=sys.stderr,
                       flush=True)
                 next_status += status_every
             if realtime:

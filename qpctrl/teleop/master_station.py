@@ -44,6 +44,7 @@ from .messages import (
     StreamCommand,
 )
 from .phases import PHASES, Phase, RehearsalOutcome, Signals, next_phase, update_held
+from .records import MasterTick, TickRecords
 from .safety import SafetyLimits, SafetyReport, check_path
 from .station_common import (
     _HOLD_NAMES,
@@ -141,11 +142,7 @@ class MasterStation:
         self._gap0: np.ndarray | None = None
         self._diverged = False
         self.ended = False
-        self.log: dict[str, list[Any]] = {k: [] for k in (
-            "t", "phase", "q_virtual", "q_slave", "q_ghost", "qdot_slave", "w_virtual", "w_slave",
-            "w_ghost", "h_r", "h_r_true", "h_r_des", "s3_rate_cmd", "flange_virtual",
-            "flange_slave", "object_slave", "status_slave", "safe_hold", "lever", "tick_time",
-            "divergence", "rtt", "twist_cmd", "command_slave", "h_a", "redundant_joints")}
+        self.log: TickRecords[MasterTick] = TickRecords(MasterTick)
 
     # ------------------------------------------------------------------------------------------
 
@@ -162,7 +159,7 @@ class MasterStation:
         if new is Phase.HOLD and old is Phase.COOPERATIVE:
             self.q_stop = self.q_virtual.copy()
             # a smooth stop: the last commanded twist ramps to zero over STOP_TIME
-            last = self.log["twist_cmd"][-1] if self.log["twist_cmd"] else np.zeros(6)
+            last = self.log[-1].twist_cmd if len(self.log) else np.zeros(6)
             self._stop = (self.t, np.array(last, dtype=float)) if np.any(last) else None
         elif new is not Phase.HOLD:
             self._stop = None
@@ -390,8 +387,7 @@ class MasterStation:
         self.link.send(t, StreamCommand(kind=kind, tick=self.k, twist=twist, rates=rates,
                                         scale=scale, release=release, internal_force=force,
                                         position_mask=mask))
-        self.log["twist_cmd"].append(np.array(twist))
-        self._log(t, s3_cmd)
+        self._log(t, s3_cmd, np.array(twist))
         self.k += 1
         self.t = t + dt
 
@@ -497,47 +493,22 @@ class MasterStation:
         if tau >= follower.duration and err < self.cfg.arrive_tolerance:
             self._rehearsal_outcome = RehearsalOutcome.ACCEPTED
 
-    def _log(self, t: float, s3_cmd: np.ndarray) -> None:
-        L, robot, r = self.log, self.robot, self.report
-        L["t"].append(t)
-        L["phase"].append(self.phase.name)
-        L["q_virtual"].append(self._q_logged)  # at the start of this tick (see step)
-        L["q_ghost"].append(np.full(self.robot.nq, np.nan) if self.q_ghost is None
-                            else self.q_ghost.copy())
+    def _log(self, t: float, s3_cmd: np.ndarray, twist: np.ndarray) -> None:
+        robot, r = self.robot, self.report
         q_s = self.q0 if r is None else np.array(r.q)
         kin = robot.kinematics(q_s)
-        L["q_slave"].append(q_s.copy())
-        L["qdot_slave"].append(np.zeros(self.robot.nq) if r is None else np.array(r.qdot))
-        L["w_slave"].append(kin.manipulability.copy())
-        L["flange_slave"].append(kin.world_T_flange.copy())
-        L["h_r"].append(np.full(6, np.nan) if r is None else np.array(r.h_r))
-        L["h_r_true"].append(np.full(6, np.nan) if r is None else np.array(r.h_r_true))
-        L["h_r_des"].append(np.zeros(6) if r is None else np.array(r.h_r_des))
-        L["object_slave"].append(np.full((4, 4), np.nan) if r is None
-                                 else pose_from7(np.array(r.object_pose)))
-        L["status_slave"].append("NONE" if r is None else STATUS_NAMES[r.status])
-        L["safe_hold"].append("NONE" if r is None else r.safe_hold.name)
-        L["command_slave"].append("GRASP" if r is None else r.command.name)
-        L["h_a"].append(np.full(6, np.nan) if r is None else np.array(r.h_a))
-        L["tick_time"].append(math.nan if r is None else r.tick_time)
-        L["w_virtual"].append(self._w_logged)
-        L["flange_virtual"].append(self._flanges_logged)
-        L["w_ghost"].append(np.full(2, np.nan) if self.q_ghost is None
-                            else self.ctrl_ghost.state_at(self.q_ghost).manipulability())
-        L["s3_rate_cmd"].append(s3_cmd.copy())
-        L["redundant_joints"].append(self._jidx.copy())  # each arm's joint, index into the 2n
-        L["lever"].append(self.phase in (Phase.REDUNDANCY, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION))
-        L["rtt"].append(self.rtt[-1] if self.rtt else math.nan)
+        flange_slave = kin.world_T_flange.copy()
         # Divergence monitor: the slave's hands (as reported) against the virtual's one round
         # trip earlier, relative to their offset when monitoring (re)starts.
         rtt = self.rtt[-1] if self.rtt else 2 * self.cfg.delay
         lag = int(round(rtt / self.cfg.dt))
         gap = 0.0
-        n = len(L["flange_virtual"])
+        n = len(self.log) + 1  # this tick's record included
         monitored = self.phase not in (Phase.SAFE_HOLD,) and r is not None and \
             t >= self.cfg.grasp_duration + rtt
         if monitored and n > lag:
-            gap_vec = L["flange_virtual"][-1 - lag][:, :3, 3] - L["flange_slave"][-1][:, :3, 3]
+            then = self._flanges_logged if lag == 0 else self.log[-lag].flange_virtual
+            gap_vec = then[:, :3, 3] - flange_slave[:, :3, 3]
             if self._gap0 is None:
                 self._gap0 = gap_vec
             gap = float(np.max(np.linalg.norm(gap_vec - self._gap0, axis=1)))
@@ -545,10 +516,34 @@ class MasterStation:
                 self._diverged = not self._diverged
                 self.events.append((t, f"virtual/slave {'diverge' if self._diverged else 'agree again'}: "
                                        f"flange gap {gap * 1e3:.1f} mm"))
-        L["divergence"].append(gap)
+        nan6 = np.full(6, np.nan)
+        self.log.append(MasterTick(
+            t=t, phase=self.phase.name,
+            q_virtual=self._q_logged,  # at the start of this tick (see step)
+            q_slave=q_s.copy(),
+            q_ghost=np.full(robot.nq, np.nan) if self.q_ghost is None else self.q_ghost.copy(),
+            qdot_slave=np.zeros(robot.nq) if r is None else np.array(r.qdot),
+            w_virtual=self._w_logged, w_slave=kin.manipulability.copy(),
+            w_ghost=(np.full(2, np.nan) if self.q_ghost is None
+                     else self.ctrl_ghost.state_at(self.q_ghost).manipulability()),
+            h_r=nan6 if r is None else np.array(r.h_r),
+            h_r_true=nan6 if r is None else np.array(r.h_r_true),
+            h_r_des=np.zeros(6) if r is None else np.array(r.h_r_des),
+            s3_rate_cmd=s3_cmd.copy(), flange_virtual=self._flanges_logged,
+            flange_slave=flange_slave,
+            object_slave=(np.full((4, 4), np.nan) if r is None
+                          else pose_from7(np.array(r.object_pose))),
+            status_slave="NONE" if r is None else STATUS_NAMES[r.status],
+            safe_hold="NONE" if r is None else r.safe_hold.name,
+            lever=self.phase in (Phase.REDUNDANCY, Phase.PREVIEW, Phase.REHEARSAL, Phase.EXECUTION),
+            tick_time=math.nan if r is None else r.tick_time, divergence=gap,
+            rtt=self.rtt[-1] if self.rtt else math.nan, twist_cmd=twist,
+            command_slave="GRASP" if r is None else r.command.name,
+            h_a=nan6 if r is None else np.array(r.h_a),
+            redundant_joints=self._jidx.copy()))  # each arm's joint, index into the 2n
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {k: np.asarray(v) for k, v in self.log.items()}
+        out = self.log.arrays()
         out["joint_names"] = np.array(self.robot.joint_names)
         return out
 

@@ -91,9 +91,9 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
         for _ in range(n):
             session.step()
             if on_tick is not None:
-                L = session.slave_station.log
+                last = session.slave_station.log[-1]
                 on_tick(session.master_station.t - cfg.dt, session.phase.name, session.q_virtual,
-                        L["q_slave"][-1], L["object_slave"][-1], L["w_slave"][-1])
+                        last.q_slave, last.object_slave, last.w_slave)
             if progress is not None:
                 progress(cfg.dt)
     except BaseException:

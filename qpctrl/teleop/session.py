@@ -22,11 +22,9 @@ from .faults import Fault
 from .link import Link, in_process_pair
 from .master import MasterDevice
 from .master_station import MasterStation
+from .records import MasterTick, TickRecords, slave_columns_in_master_log
 from .slave_station import SlaveStation
-from .station_common import STATUS_NAMES, Transition
-
-SLAVE_COLUMNS = ("q_slave", "qdot_slave", "w_slave", "flange_slave", "h_r", "h_r_true", "h_r_des",
-                 "object_slave", "safe_hold", "tick_time", "h_a", "position_axes")
+from .station_common import Transition
 
 __all__ = ["TeleopConfig", "TeleopSession", "Transition"]
 
@@ -105,7 +103,8 @@ class TeleopSession:
         return self.master_station.rehearsal_report
 
     @property
-    def log(self) -> dict:
+    def log(self) -> TickRecords[MasterTick]:
+        """The master's records, one a tick (:class:`~qpctrl.teleop.records.MasterTick`)."""
         return self.master_station.log
 
     @property
@@ -144,9 +143,6 @@ class TeleopSession:
         out = self.master_station.arrays()
         own = self.slave_station.arrays()
         if len(own["t"]) == len(out["t"]):
-            for k in SLAVE_COLUMNS:
+            for k in slave_columns_in_master_log():
                 out[k] = own[k]
-            out["command_slave"] = own["command"]
-            out["status_slave"] = np.array(STATUS_NAMES)[own["status_slave"]] if len(own["t"]) else \
-                np.array([], dtype=str)
         return out

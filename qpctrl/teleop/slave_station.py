@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
-from dataclasses import replace
 from functools import partial
 from typing import Any
 
@@ -48,6 +46,7 @@ from ..cooperative import (
 )
 from ..errors import InvalidInput
 from ..robot import DualArm
+from .command_queue import CommandQueue
 from .config import SensorLimits, TeleopConfig
 from .faults import (
     JOINT_KINDS,
@@ -58,6 +57,7 @@ from .faults import (
     corrupt_joints,
     corrupt_reading,
 )
+from .hold_latch import HoldLatch
 from .link import Link
 from .messages import (
     CommandKind,
@@ -70,8 +70,10 @@ from .messages import (
     StreamCommand,
 )
 from .phases import Phase
+from .records import SlaveTick, TickRecords
 from .station_common import (
     _HOLD_NAMES,
+    STATUS_NAMES,
     PathFollower,
     _pose7,
     make_controller,
@@ -195,29 +197,14 @@ class SlaveStation:
         self.monitor = SensorMonitor(sensor_limits or SensorLimits(), config.dt)
         j = self.ctrl.joint_index
         self._jidx = np.array([j[0], robot.arm_dof + j[1]])
-        self.queue: deque[StreamCommand] = deque()
-        # A slave that fell behind (a stalled loop) plays the backlog out one command per tick
-        # while it catches up; beyond this many it merges commands (a jerk, so only then).
-        self.max_backlog = max(3, int(round(0.5 / config.dt)))
-        # A tick whose command is late (jitter) or lost repeats the last twist or rates instead of
-        # stopping the arms for a tick (a jolt the wrist and the grasp feel: 0.17 mrad at the
-        # flanges for one late command of a Sec. V run over Zenoh), for at most this many ticks
-        # (50 ms). The master's tick numbers tell a late command from a lost one: a late one,
-        # arriving after its tick was played ahead, is dropped, so the motion stays whole either
-        # way. _played: the master tick last played; _ahead: how many of them were extrapolated;
-        # extrapolated: all such ticks of the run.
-        self.max_extrapolation = max(1, int(round(0.05 / config.dt)))
-        self._played, self._ahead = -1, 0
-        self.extrapolated = 0
-        self.command = StreamCommand(kind=CommandKind.GRASP, scale=0.0)
+        # one stream command a tick, in order; a late or lost motion command is extrapolated
+        # for 50 ms (a one-tick stop jolted the flanges by 0.17 mrad in a Sec. V run over Zenoh)
+        self.commands = CommandQueue.for_tick(config.dt)
         self.follow: PathFollower | None = None
         self.follow_id = -1
         self._follow_tau = 0.0
         self.done_id = -1
-        self.hold = HoldReason.NONE
-        self.hold_reason = ""
-        self._good_since: float | None = None
-        self._sensor_bad = False
+        self.latch = HoldLatch(recover_time=self.monitor.limits.recover_time)
         self._prev_kind = CommandKind.GRASP
         self._default_modes = tuple(config.relative_mode)
         self._modes = self._default_modes
@@ -240,39 +227,53 @@ class SlaveStation:
         self.t = 0.0
         self.events: list[tuple[float, str]] = []
         self._echo: tuple[int, float, float] = (-1, math.nan, 0.0)
-        self.log: dict[str, list[Any]] = {k: [] for k in (
-            "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
-            "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
-            "qdot_cmd", "h_a", "position_axes")}
+        self.log: TickRecords[SlaveTick] = TickRecords(SlaveTick)
 
     # -- safety state ---------------------------------------------------------------------------
 
-    def _enter_hold(self, t: float, reason: HoldReason, why: str) -> None:
-        if self.hold is HoldReason.LINK and reason is not HoldReason.LINK:
-            return  # a link SAFE_HOLD is left only by the operator
-        if self.hold is reason:
-            return
-        if self.hold is HoldReason.NONE:
+    @property
+    def hold(self) -> HoldReason:
+        """Why the slave is in SAFE_HOLD (``HoldReason.NONE``: it is not)."""
+        return self.latch.reason
+
+    @property
+    def hold_reason(self) -> str:
+        return self.latch.why
+
+    @property
+    def command(self) -> StreamCommand:
+        """The stream command the last tick played."""
+        return self.commands.command
+
+    @property
+    def extrapolated(self) -> int:
+        """Ticks of the run that replayed a late or lost motion command."""
+        return self.commands.extrapolated
+
+    def _entered_hold(self, t: float, was: HoldReason) -> None:
+        """What SAFE_HOLD means, once the latch has taken it (was: the reason before)."""
+        if was is HoldReason.NONE:
             self._saw_master_safe = False
-        self.hold, self.hold_reason = reason, why
-        self._good_since = None
+        reason, why = self.latch.reason, self.latch.why
         self.ctrl.reset()  # hold the pose reached, and the grasp's relative pose as it is now
-        self.queue.clear()
-        self._ahead = 0
+        self.commands.clear()
         self.follow = None
         msg = f"SAFE_HOLD ({_HOLD_NAMES[reason]}): {why}"
         self.events.append((t, msg))
         log.warning("slave t = %.2f s: %s", t, msg)
 
+    def _fault(self, t: float, reason: HoldReason, why: str) -> None:
+        was = self.latch.reason
+        if self.latch.fault(reason, why):
+            self._entered_hold(t, was)
+
     def _leave_hold(self, t: float, why: str) -> None:
         self.events.append((t, f"SAFE_HOLD ends: {why}"))
         log.info("slave t = %.2f s: SAFE_HOLD ends: %s", t, why)
-        self.hold, self.hold_reason = HoldReason.NONE, ""
+        self.latch.clear()
         self._resync = 2 if self._saw_master_safe else 1
         self.ctrl.reset()
-        self.queue.clear()
-        self._ahead = 0
-        self.command = StreamCommand(kind=CommandKind.HOLD)
+        self.commands.clear(StreamCommand(kind=CommandKind.HOLD))
 
     def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
         """Take the redundant joints the master sent (-1: keep the arm's), e.g. the ones
@@ -308,13 +309,13 @@ class SlaveStation:
             self.started = True
             if isinstance(msg, StreamCommand):
                 if self.hold is HoldReason.NONE and self._resync == 0:
-                    self.queue.append(msg)
+                    self.commands.push(msg)
             elif isinstance(msg, ExecutePath):
                 self._use_joints(t, msg.redundant_joints)
                 self.follow = PathFollower(np.array(msg.times), np.array(msg.joints), 1.0, cfg.track_gain)
                 self.follow_id, self._follow_tau = msg.msg_id, 0.0
             elif isinstance(msg, Resume):
-                if self.hold is HoldReason.LINK:
+                if self.latch.resume():
                     self._leave_hold(t, "the operator resumed")
             elif isinstance(msg, EndSession):
                 self.ended = True
@@ -330,37 +331,14 @@ class SlaveStation:
         tau = self._tau(t)
         if self.started and not self.ended and self.link.last_valid is not None and \
                 t - self.link.last_valid > cfg.timeout + 1e-9:
-            self._enter_hold(t, HoldReason.LINK,
-                             f"no valid master message for {t - self.link.last_valid:.2f} s "
+            self._fault(t, HoldReason.LINK,
+                        f"no valid master message for {t - self.link.last_valid:.2f} s "
                              f"(timeout {cfg.timeout:g} s)")
 
         # the command of this tick: one stream command per tick, in order
         if self._resync:
-            self.command = StreamCommand(kind=CommandKind.HOLD)
-        following = self.hold is HoldReason.NONE and self._resync == 0
-        if following and self.queue:
-            while len(self.queue) > self.max_backlog:  # far behind: merge, keeping the total motion
-                a = self.queue.popleft()
-                b = self.queue[0]
-                if a.kind is b.kind and a.kind in (CommandKind.COOPERATIVE, CommandKind.RATES):
-                    self.queue[0] = replace(b, twist=tuple(np.add(a.twist, b.twist)),
-                                            rates=tuple(np.add(a.rates, b.rates)))
-            while self.queue and self._ahead and self.queue[0].kind is self.command.kind and \
-                    self._played - self._ahead < self.queue[0].tick <= self._played:
-                self.queue.popleft()  # late: its tick was already played ahead
-        if following and self.queue:
-            self.command = self.queue.popleft()
-            self._played, self._ahead = self.command.tick, 0
-            fresh = True
-        elif following and self.command.kind in (CommandKind.COOPERATIVE, CommandKind.RATES) \
-                and self._ahead < self.max_extrapolation:
-            fresh = True  # late or lost: the last twist or rates once more (see max_extrapolation)
-            self._played += 1
-            self._ahead += 1
-            self.extrapolated += 1
-        else:
-            fresh = False
-        cmd = self.command
+            self.commands.command = StreamCommand(kind=CommandKind.HOLD)
+        cmd, fresh = self.commands.next(following=self.hold is HoldReason.NONE and self._resync == 0)
         slave = self.slave
         if cmd.release and getattr(slave, "fixture_active", False):
             slave.release()
@@ -423,13 +401,9 @@ class SlaveStation:
                                                f_a if released and scale >= 1.0 else None,
                                                None if weight is None else weight * 9.81,
                                                force_controlled=self._modes[0] == "force", t=t)
-        if bad:
-            self._sensor_bad = True
-            self._enter_hold(t, HoldReason.SENSOR, bad)
-            self._good_since = None
-        elif self._sensor_bad:
-            self._sensor_bad = False
-            self._good_since = t
+        was = self.latch.reason
+        if self.latch.reading(t, bad or ""):
+            self._entered_hold(t, was)
         # the controller command
         wrenches: np.ndarray | None = None if bad or self.hold is HoldReason.SENSOR else w
         if self.hold is not HoldReason.NONE:
@@ -457,21 +431,18 @@ class SlaveStation:
         else:
             tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command,
                                   wrenches)
+        was = self.latch.reason
+        if self.latch.tick(t, tick is not None, why):
+            self._entered_hold(t, was)
         if tick is None:
-            if why:
-                self._enter_hold(t, HoldReason.CONTROLLER, why)
-                self._good_since = None
             qdot = np.zeros(self.robot.nq)
             status = 3
         else:
             qdot = tick.qdot
             status = {Status.OK: 0, Status.DEGRADED: 1, Status.FAILED: 2}[tick.status]
-            if self.hold is HoldReason.CONTROLLER and self._good_since is None:
-                self._good_since = t
-        if self.hold in (HoldReason.SENSOR, HoldReason.CONTROLLER) and self._good_since is not None \
-                and not self._sensor_bad and t - self._good_since >= self.monitor.limits.recover_time - 1e-9:
-            self._leave_hold(t, f"readings and ticks good for {self.monitor.limits.recover_time:g} s")
-            self._good_since = None
+        recovered = self.latch.recovered(t)
+        if recovered:
+            self._leave_hold(t, recovered)
         slave.command(qdot)
 
         # ground truth and the report
@@ -486,25 +457,14 @@ class SlaveStation:
         qd = slave.qdot() if hasattr(slave, "qdot") else np.zeros(self.robot.nq)
         echo_seq, echo_t, echo_rx = self._echo
         tick_time = tick.timings.total if tick is not None and tick.timings else math.nan
-        L = self.log
-        L["t"].append(t)
-        L["q_slave"].append(q.copy())
-        L["qdot_slave"].append(qd)
-        L["w_slave"].append(w_slave)
-        L["h_r"].append(h_r)
-        L["h_r_true"].append(h_true)
-        L["h_r_des"].append(h_des)
-        L["object_slave"].append(T_obj)
-        L["flange_slave"].append(flanges)
-        L["status_slave"].append(status)
-        L["safe_hold"].append(self.hold.name)
-        L["tick_time"].append(tick_time)
-        L["command"].append(cmd.kind.name)
-        L["qdot_cmd"].append(np.array(qdot, dtype=float))
-        L["h_a"].append(h_a)
-        L["master_age"].append(math.nan if self.link.last_valid is None else t - self.link.last_valid)
-        # which relative axes (bit i: Sigma_a axis i) were held by position, not by force
-        L["position_axes"].append(sum(1 << i for i, m in enumerate(self._modes) if m == "position"))
+        self.log.append(SlaveTick(
+            t=t, q_slave=q.copy(), qdot_slave=qd, w_slave=w_slave, h_r=h_r, h_r_true=h_true,
+            h_r_des=h_des, object_slave=T_obj, flange_slave=flanges, status_slave=STATUS_NAMES[status],
+            safe_hold=self.hold.name, tick_time=tick_time, command_slave=cmd.kind.name,
+            master_age=math.nan if self.link.last_valid is None else t - self.link.last_valid,
+            qdot_cmd=np.array(qdot, dtype=float), h_a=h_a,
+            # which relative axes (bit i: Sigma_a axis i) were held by position, not by force
+            position_axes=sum(1 << i for i, m in enumerate(self._modes) if m == "position")))
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
                            safe_hold=self.hold, status=status, done_id=self.done_id,
@@ -527,7 +487,7 @@ class SlaveStation:
                         else np.clip(np.zeros(self.robot.nq), self.robot.lower, self.robot.upper))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {k: np.asarray(v) for k, v in self.log.items()}
+        out = self.log.arrays()
         out["joint_names"] = np.array(self.robot.joint_names)
         return out
 
