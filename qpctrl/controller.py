@@ -50,6 +50,7 @@ from .qp.tasks import CooperativeTask, RedundantRateTask
 from .robot import DualArm, joint_shares
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
+           "BindingJoint",
            "Tick", "Status", "TickTimings", "SolverStats", "RedundantAuthority", "RELATIVE_MODES",
            "redundant_authority"]
 
@@ -155,18 +156,55 @@ class RedundantAuthority:
     joints_with_authority: tuple[str, ...]
 
 
+LEVEL_WHAT = {"1a": "relative rows: the grasp's internal force and relative pose",
+              "1b": "absolute rows: the object's motion", "1": "cooperative rows",
+              "2": "redundant-joint rates"}
+
+
+@dataclass(frozen=True, slots=True)
+class BindingJoint:
+    """A joint at one of its tick bounds in a degraded tick.
+
+    Attributes:
+        index: its index in q (0..2n-1); name: its name (``r_S3``, ``panda_joint3``...).
+        side: ``"upper"`` or ``"lower"``: which bound it is at.
+        limit: what set that bound: ``"position"`` (the distance to the position limit, or the
+            braking bound before it) or ``"velocity"`` (the velocity limit).
+        qdot: its rate [rad/s] (= the bound).
+    """
+
+    index: int
+    name: str
+    side: str
+    limit: str
+    qdot: float
+
+
 @dataclass(slots=True)
 class Tick:
     """The result of one :meth:`Controller.step`.
+
+    The levels (docs/theory.md section 7) are named ``"1a"`` (the relative rows: the grasp's
+    internal force and relative pose), ``"1b"`` (the absolute rows: the object's motion) and
+    ``"2"`` (the redundant-joint rates, redundancy mode); 1a is strictly above 1b.
 
     Attributes:
         qdot: (2n,) joint velocities [rad/s], always finite and within the tick's bounds.
         status: :class:`Status`.
         mode: the mode of the command.
-        degraded_level: the highest-priority level not met (1 cooperative, 2 redundant rates),
-            or None.
+        degraded_level: the level number of the highest-priority level not met (1 for 1a or 1b,
+            2 for the redundant rates), or None.
+        degraded_level_name: that level's name, ``"1a"``, ``"1b"`` or ``"2"``, or None (OK,
+            FAILED).
         residual: ``||A_k qdot - b_k||`` of that level [m/s, rad/s], 0.0 when OK.
-        level_residuals: the residual of every level below the bounds, highest first.
+        level_residuals: the residual of every level below the bounds, highest first, one per
+            name of :attr:`level_names` (e.g. 1a, 1b, 2) [m/s, rad/s].
+        level_names: the names of those levels, e.g. ``("1a", "1b", "2")``.
+        binding_joints: in a DEGRADED tick, every joint at one of its bounds
+            (:class:`BindingJoint`: index, name, which bound, position or velocity limit);
+            empty otherwise. :attr:`binding_joint_names` gives their names.
+        binding_rows: in a DEGRADED tick, the level-0 inequality rows that bind (collision
+            avoidance, e.g. ``"collision: arm 1 r_link3_0 / arm 2 l_link3_0"``); empty otherwise.
         timings: :class:`TickTimings`.
         solver: :class:`SolverStats`.
         h_r: (6,) measured internal wrench in Sigma_a [N, N m], or None without wrenches.
@@ -184,6 +222,10 @@ class Tick:
     degraded_level: int | None = None
     residual: float = 0.0
     level_residuals: tuple[float, ...] = ()
+    degraded_level_name: str | None = None
+    level_names: tuple[str, ...] = ()
+    binding_joints: tuple[BindingJoint, ...] = ()
+    binding_rows: tuple[str, ...] = ()
     timings: TickTimings | None = None
     solver: SolverStats | None = None
     h_r: np.ndarray | None = None
@@ -198,6 +240,44 @@ class Tick:
             src = self._authority_source
             self._weak = () if src is None else redundant_authority(*src)
         return self._weak
+
+    @property
+    def binding_joint_names(self) -> tuple[str, ...]:
+        """The names of :attr:`binding_joints`."""
+        return tuple(b.name for b in self.binding_joints)
+
+    def level_residual(self, name: str) -> float:
+        """The residual of the level named ``name`` (``"1a"``, ``"1b"``, ``"2"``) [m/s, rad/s];
+        0.0 for a level this tick did not have (``"2"`` in cooperative mode)."""
+        for n, r in zip(self.level_names, self.level_residuals, strict=False):
+            if n == name:
+                return r
+        if name not in LEVEL_WHAT:
+            raise InvalidInput(f"unknown level {name!r}; accepted values: 1a, 1b, 2")
+        return 0.0
+
+    def explain(self) -> str:
+        """One line: why this tick is not OK (empty for an OK tick).
+
+        E.g. ``DEGRADED level 1b (absolute rows: the object's motion) residual 0.0123 m/s;
+        1a met (3.1e-16); binding: r_W1 (upper position bound, 0 rad/s)``.
+        """
+        if self.status is Status.OK:
+            return ""
+        if self.status is Status.FAILED:
+            return f"FAILED: {self.message}"
+        name = self.degraded_level_name or str(self.degraded_level)
+        parts = [f"DEGRADED level {name} ({LEVEL_WHAT.get(name, 'level ' + name)}) residual "
+                 f"{self.residual:.3g}"]
+        k = self.level_names.index(name) if name in self.level_names else 0
+        above = [f"{n} met ({r:.1e})" for n, r in zip(self.level_names[:k], self.level_residuals,
+                                                        strict=False)]
+        if above:
+            parts.append(", ".join(above))
+        binds = [f"{b.name} ({b.side} {b.limit} bound, {b.qdot:.3g} rad/s)"
+                 for b in self.binding_joints] + list(self.binding_rows)
+        parts.append("binding: " + (", ".join(binds) if binds else "none at a bound"))
+        return "; ".join(parts)
 
     def describe(self) -> str:
         """One line: status, level, residual, message and any weak redundant joint."""
@@ -401,7 +481,8 @@ class Controller:
         points = () if self.collision is None else self.collision.point_names
         self._state = TickState(robot, self._coop.hand_T_tip, points)
         joint_limits = JointLimits(robot.lower, robot.upper, robot.velocity_limit,
-                                   self._params.dt, self._params.position_gamma)
+                                   self._params.dt, self._params.position_gamma,
+                                   robot.deceleration_limit)
         self._limits: tuple = (joint_limits,) if self.collision is None else \
             (joint_limits, self.collision)
         self._apply_params()
@@ -471,10 +552,12 @@ class Controller:
             self._coop.set_command(S1, self._zero6, wrench)
             self._rates_task.set_rates((0.0, 0.0))
             build_problem(state, tasks, self._limits, scratch)
-        x, res = np.zeros(nq), np.zeros(2)
+        x, res = np.zeros(nq), np.zeros(len(ends))
         kernel.solve_direct(scratch.A, scratch.packed, ends, RANK_TOL, x, res)
         kernel.solve_degraded(scratch.A, scratch.packed, ends, RANK_TOL, np.empty(nq),
                               np.zeros(nq, dtype=np.int8), False, x, res)
+        kernel.level1_optimum(scratch.A, scratch.b, ends, scratch.lb, scratch.ub, np.empty(nq),
+                              np.zeros(nq, dtype=np.int8), False)
         kernel.finish(scratch.A, scratch.packed, ends, x, np.empty(nq), res)
         self._coop.state[:] = saved
         elapsed = time.perf_counter() - t0
@@ -714,23 +797,51 @@ class Controller:
                         h_r=h_r, failure_path=path,
                         message=f"solver {self.solver_name} failed ({result.status}); zero velocity")
         source = None
-        if sel.redundancy_level:
-            source = (prob.A[6:12].copy(), *self._authority_args)
+        if sel.redundancy_level:  # the relative rows [J_t1, -J_t2] (level 1a)
+            source = (prob.A[0:6].copy(), *self._authority_args)
         tol = self._tol
         for k, rk in enumerate(res):
             if rk > tol:
-                level = prob.level_ids[k]
-                what = "cooperative rows" if level == 1 else "redundant-axis rates"
+                level, name = prob.level_ids[k], prob.level_names[k]
+                what = LEVEL_WHAT.get(name, f"level {name}")
+                joints, rows = self._binding(prob, qdot)
                 t4 = time.perf_counter()
                 return Tick(qdot=qdot, status=Status.DEGRADED, mode=mode, degraded_level=level,
                             residual=rk, level_residuals=tuple(res), solver=stats, h_r=h_r,
+                            degraded_level_name=name, level_names=prob.level_names,
+                            binding_joints=joints, binding_rows=rows,
                             timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0),
-                            message=f"level {level} ({what}) met in the least-squares sense only, "
+                            message=f"level {name} ({what}) met in the least-squares sense only, "
                                     f"residual {rk:.3g}", _authority_source=source)
         t4 = time.perf_counter()
         return Tick(qdot=qdot, status=Status.OK, mode=mode, level_residuals=tuple(res),
+                    level_names=prob.level_names,
                     timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), solver=stats,
                     h_r=h_r, _authority_source=source)
+
+    def _binding(self, prob: HierarchyProblem, qdot: np.ndarray
+                 ) -> tuple[tuple[BindingJoint, ...], tuple[str, ...]]:
+        """The joints at a bound and the inequality rows that bind (a degraded tick's why)."""
+        vmax = self.robot.velocity_limit
+        names = self.robot.joint_names
+        out = []
+        for i in range(prob.n):
+            v = float(qdot[i])
+            for side, bound in (("upper", float(prob.ub[i])), ("lower", float(prob.lb[i]))):
+                if abs(v - bound) <= 1e-12 * (1.0 + abs(bound)):
+                    kind = "velocity" if abs(abs(bound) - vmax[i]) <= 1e-12 * vmax[i] else "position"
+                    out.append(BindingJoint(i, names[i], side, kind, v))
+                    break
+        rows: list[str] = []
+        if prob.G.shape[0]:
+            slack = prob.h - prob.G @ qdot
+            active = np.flatnonzero(slack <= 1e-9 * (1.0 + np.abs(prob.h)))
+            if active.size:
+                closest = self.collision.last_pair if self.collision is not None else ""
+                rows = [f"collision row {int(r)}" for r in active]
+                if closest:
+                    rows[0] += f" (closest pair: {closest})"
+        return tuple(out), tuple(rows)
 
     def _save_failure(self, prob, mode, q, status) -> Path | None:
         if self.failure_dir is None:

@@ -38,6 +38,12 @@ __all__ = ["ArmSingularity", "DualArm", "KinematicState", "SingularFamily", "Sin
 JOINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
 PREFIXES = ("r_", "l_")
 FRAMES = ("flange", "ft_frame", "hand")
+# [s] a joint without a spec deceleration (arms[k].limits.deceleration) brakes with
+# velocity_limit / DEFAULT_STOP_TIME: from full speed to rest in 0.2 s, over 0.1 s x its velocity
+# limit [rad] (the Panda's datasheet ratios of velocity to acceleration limit lie in 0.13-0.29 s;
+# the servos of a simulated slave follow a velocity command with a lag of a few ticks, so a
+# stop at a limit spread over 0.2 s = 20 ticks of 10 ms does not overshoot it)
+DEFAULT_STOP_TIME = 0.2
 
 
 def known_models() -> list[str]:
@@ -286,7 +292,10 @@ class DualArm:
     ``nominal_q`` (2n,) [rad] or None, ``world_T_object`` (4, 4) [m] or None, ``object_size``
     (3,) [m] or None, ``urdf_text`` and ``package_dirs`` (for collision and visual geometry),
     ``path`` (the model file for one-file robots, else the spec), ``tool_mass`` [kg] /
-    ``tool_com`` [m] (beyond each wrist sensor, see :meth:`_set_tool`).
+    ``tool_com`` [m] (beyond each wrist sensor, see :meth:`_set_tool`), ``lower``, ``upper``
+    (2n,) [rad], ``velocity_limit`` (2n,) [rad/s], ``deceleration_limit`` (2n,) [rad/s^2] (how
+    hard a joint brakes before a position limit: the spec's ``limits.deceleration``, else
+    ``velocity_limit / DEFAULT_STOP_TIME``, 0.2 s).
     """
 
     arm_dof = 7  # joints per arm (set per instance)
@@ -473,7 +482,15 @@ class DualArm:
             raise ModelError(f"{where}, field {fieldname!r}: joint {n} has limits lower={lo}, "
                              f"upper={hi} [rad], velocity={v} [rad/s]; each joint needs finite "
                              "lower < upper and a positive velocity limit")
-        for arr in (self.lower, self.upper, self.velocity_limit):
+        # the deceleration each joint brakes with near a position limit (qpctrl.qp.limits):
+        # the spec's arms[k].limits.deceleration, else one that stops from the velocity limit
+        # within DEFAULT_STOP_TIME
+        self.deceleration_limit = self.velocity_limit / DEFAULT_STOP_TIME
+        if self.spec is not None:
+            for k, arm in enumerate(self.spec.arms):
+                if "deceleration" in arm.limits:
+                    self.deceleration_limit[self.arm_slice(k)] = arm.limits["deceleration"]
+        for arr in (self.lower, self.upper, self.velocity_limit, self.deceleration_limit):
             arr.flags.writeable = False
         # Arm base poses (the fixed base frames) and the constant hand -> flange / sensor offsets.
         pin.framesForwardKinematics(model, self._data, pin.neutral(model))

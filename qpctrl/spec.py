@@ -206,8 +206,14 @@ def _arm(path: Path, k: int, raw: Any) -> ArmSpec:
     limits_raw = raw.get("limits", {})
     if not isinstance(limits_raw, dict):
         raise _err(path, where + "limits", f"expected a table, found {limits_raw!r}")
-    _unknown(path, where + "limits.", limits_raw, {"lower", "upper", "velocity"})
+    _unknown(path, where + "limits.", limits_raw, {"lower", "upper", "velocity", "deceleration"})
+    decel = limits_raw.get("deceleration")
+    if isinstance(decel, int | float) and not isinstance(decel, bool):  # one value for every joint
+        limits_raw = {**limits_raw, "deceleration": [decel] * len(joints)}
     limits = {key: _floats(path, where + "limits." + key, v, len(joints)) for key, v in limits_raw.items()}
+    if "deceleration" in limits and not np.all(limits["deceleration"] > 0.0):
+        raise _err(path, where + "limits.deceleration", "expected decelerations > 0 [rad/s^2] (one "
+                   f"number, or one per joint), found {limits_raw['deceleration']!r}")
     return ArmSpec(name=str(raw.get("name", ("right", "left")[k])), model=raw["model"], prefix=prefix,
                    joints=tuple(joints), base=base, base_pose=base_pose,
                    flange=_frame(path, where + "flange", raw["flange"]),

@@ -21,7 +21,12 @@ __all__ = ["Task", "Limit", "build_problem", "problem_for"]
 
 
 class Task(Protocol):
-    """Rows ``A x = b`` at one priority level (1 = just below the bounds)."""
+    """Rows ``A x = b`` at one priority level (1 = just below the bounds).
+
+    A task may split its rows into strict sub-levels with a ``sublevels`` attribute, e.g.
+    :class:`~qpctrl.qp.tasks.CooperativeTask`'s ``(("1a", 6), ("1b", 6))``: each one its own
+    priority level of the problem (names and sizes, in order, summing to ``size``).
+    """
 
     level: int
     size: int
@@ -37,16 +42,23 @@ class Limit(Protocol):
 
 
 def problem_for(tasks: Sequence[Task], n: int = 14) -> HierarchyProblem:
-    """A problem with one level per distinct task level, in order, and the tasks' constant rows."""
-    levels: dict[int, int] = {}
+    """A problem with one level per distinct task level (or per sub-level of a task that has
+    ``sublevels``), in order, and the tasks' constant rows."""
+    levels: dict[str, list[int]] = {}  # name -> [level id, rows]
     last = 0
     for task in tasks:
         if task.level < last:
             raise InvalidInput(f"tasks must be given in priority order (level 1 first), got "
                                f"levels {[t.level for t in tasks]}")
         last = task.level
-        levels[task.level] = levels.get(task.level, 0) + task.size
-    problem = HierarchyProblem(tuple(levels.values()), tuple(levels), n)
+        subs = getattr(task, "sublevels", None) or ((str(task.level), task.size),)
+        if sum(size for _, size in subs) != task.size:
+            raise InvalidInput(f"the sublevels {subs} of a task of {task.size} rows do not add up")
+        for name, size in subs:
+            entry = levels.setdefault(name, [task.level, 0])
+            entry[1] += size
+    problem = HierarchyProblem(tuple(v[1] for v in levels.values()),
+                               tuple(v[0] for v in levels.values()), n, tuple(levels))
     row = 0
     for task in tasks:  # rows that never change, written once
         init = getattr(task, "init_rows", None)

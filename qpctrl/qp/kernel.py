@@ -35,7 +35,8 @@ import numpy as np
 from numba import njit
 
 __all__ = ["STATE_SIZE", "PARAMS", "cooperative_rows", "write_bounds", "solve_direct", "solve_degraded",
-           "min_norm", "bounded_lsq", "finish", "log3", "exp3", "tip_wrenches", "is_cached"]
+           "min_norm", "bounded_lsq", "bounded_lsq_eq", "braking_speed", "level1_optimum", "level1_rows",
+           "level1_count", "finish", "log3", "exp3", "tip_wrenches", "is_cached"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 
@@ -184,17 +185,51 @@ def tip_wrenches(h, ft, tips_p, tool_mass, tool_com, sensor_sign, g, out):
 # -- bounds ----------------------------------------------------------------------------------------
 
 @_jit
+def braking_speed(d, a, dt):
+    """The fastest approach [rad/s] to a limit ``d`` [rad] away from which Euler steps of ``dt``
+    [s] can still stop on the limit, slowing by at most ``a dt`` a tick (a [rad/s^2]).
+
+    The exact discrete form of ``sqrt(2 a d)``: the speeds v, v - a dt, v - 2 a dt, ... cover
+    ``dt (v + (v - a dt) + ...)``; with ``D = d / (a dt^2)`` and N the largest integer with
+    ``N (N + 1) / 2 <= D`` the largest v is ``a dt (N / 2 + D / (N + 1))`` (at most
+    ``sqrt(2 a d)``). Following it, the speed falls by exactly ``a dt`` a tick and the last step
+    lands on the limit. 0 for ``d <= 0``; inf for ``a`` = inf (no braking bound).
+    """
+    if not d > 0.0:
+        return 0.0
+    if not a < np.inf:
+        return np.inf
+    step = a * dt
+    D = d / (step * dt)
+    N = math.floor(0.5 * (math.sqrt(1.0 + 8.0 * D) - 1.0))
+    while N > 0 and 0.5 * N * (N + 1) > D:  # (rounding of the square root)
+        N -= 1
+    while 0.5 * (N + 1) * (N + 2) <= D:
+        N += 1
+    return step * (0.5 * N + D / (N + 1))
+
+
+@_jit
 def write_bounds(q, limits, scale, dt, may_cross, out):
     """Level 0 into ``out`` (2, n) = [lb; ub] [rad/s]; see :mod:`qpctrl.qp.limits`.
 
-    limits: (4, n) = [q_min; q_max; -qdot_max; qdot_max] [rad, rad/s], scale = gamma / dt.
-    Within the limits, one Euler step ``q + dt qdot`` of any qdot in the bounds stays within
-    them in floating point too: a bound whose step would round past a limit is pulled back.
+    limits: (4, n) = [q_min; q_max; -qdot_max; qdot_max] [rad, rad/s], or (5, n) with a fifth row
+    of braking decelerations [rad/s^2] (inf: none); scale = gamma / dt. The approach to a position
+    limit is the least of the velocity limit, ``(q_lim - q) gamma / dt`` and, with a fifth row,
+    :func:`braking_speed`. Within the limits, one Euler step ``q + dt qdot`` of any qdot in the
+    bounds stays within them in floating point too: a bound whose step would round past a limit
+    is pulled back.
     """
+    brake = limits.shape[0] > 4
     for i in range(q.shape[0]):
         qmin, qmax = limits[0, i], limits[1, i]
         lo = min(max((qmin - q[i]) * scale, limits[2, i]), limits[3, i])
         hi = min(max((qmax - q[i]) * scale, limits[2, i]), limits[3, i])
+        if brake:
+            if q[i] < qmax:
+                hi = min(hi, braking_speed(qmax - q[i], limits[4, i], dt))
+            if q[i] > qmin:
+                lo = max(lo, -braking_speed(q[i] - qmin, limits[4, i], dt))
         if q[i] <= qmax:
             for _ in range(8):
                 over = (q[i] + dt * hi) - qmax
@@ -282,11 +317,12 @@ def pose_errors(tips, state, M, E, max_p, max_r, tmp, w):
 
 @_jit
 def cooperative_jacobian(J, cols, tips, A):
-    """``J_c`` (12, 2n) into A[:12] from the spatial Jacobian J (6, 2n) and the tip positions.
+    """``J_c``'s rows (12, 2n) into A[:12] from the spatial Jacobian J (6, 2n) and the tip positions.
 
     Arm a's n = A.shape[1] / 2 columns are ``J[:, cols[a]:cols[a] + n]`` (joint twists at the world
-    origin); the tip Jacobian is ``W(p_a) J_a`` with ``W(p) = [[I, -[p]x], [0, I]]``. Rows:
-    absolute ``[J_t1/2  J_t2/2]``, relative ``[J_t1  -J_t2]``.
+    origin); the tip Jacobian is ``W(p_a) J_a`` with ``W(p) = [[I, -[p]x], [0, I]]``. Rows in
+    priority order: level 1a, relative ``[J_t1  -J_t2]`` (rows 0..5), then level 1b, absolute
+    ``[J_t1/2  J_t2/2]`` (rows 6..11): J_c with its two row blocks swapped.
     """
     na = A.shape[1] // 2
     for a in range(2):
@@ -299,10 +335,10 @@ def cooperative_jacobian(J, cols, tips, A):
             t1 = J[1, j] + w2 * p0 - w0 * p2
             t2 = J[2, j] + w0 * p1 - w1 * p0
             k = na * a + c
-            A[0, k], A[1, k], A[2, k] = 0.5 * t0, 0.5 * t1, 0.5 * t2
-            A[3, k], A[4, k], A[5, k] = 0.5 * w0, 0.5 * w1, 0.5 * w2
-            A[6, k], A[7, k], A[8, k] = sign * t0, sign * t1, sign * t2
-            A[9, k], A[10, k], A[11, k] = sign * w0, sign * w1, sign * w2
+            A[0, k], A[1, k], A[2, k] = sign * t0, sign * t1, sign * t2
+            A[3, k], A[4, k], A[5, k] = sign * w0, sign * w1, sign * w2
+            A[6, k], A[7, k], A[8, k] = 0.5 * t0, 0.5 * t1, 0.5 * t2
+            A[9, k], A[10, k], A[11, k] = 0.5 * w0, 0.5 * w1, 0.5 * w2
 
 
 @_jit
@@ -326,6 +362,8 @@ def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, a
                      packed):
     """Level 1's 12 rows and targets, in place; advances the absolute reference by ``S1 twist``.
 
+    Rows 0..5 are level 1a (relative: the grasp), rows 6..11 level 1b (absolute: the object).
+
     Args:
         J: (6, nv) spatial Jacobian of the pass; cols: (2,) int, each arm's first column in J.
         tips, ft: (2, 3, 4) [R | p] of the stick tips and the F/T sensor frames, world.
@@ -334,7 +372,7 @@ def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, a
         params: see :data:`PARAMS`; axes: (3, 6) rows kf, h_r,d, force-axis mask (1.0 / 0.0).
         state: the cooperative task's state buffer (references, the last tick's geometry).
         A: (m, n) rows 0..11 written; packed: (2, n + m) = [lb, b; ub, b], b[0:12] written in
-            both rows.
+            both rows (b[0:6] = R_a u, b[6:12] = S1 v + K_p e_a).
     """
     mats = np.empty((4, 3, 3))  # one allocation for every scratch buffer of the tick
     vecs = np.empty((4, 6))
@@ -363,10 +401,10 @@ def cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, a
         for k in range(6):
             v[i] += S1[i, k] * twist[k]
         drives = drives or v[i] != 0.0
-        b[i] = v[i] + kp * e[i]
+        b[6 + i] = v[i] + kp * e[i]
     for blk in range(2):
         for i in range(3):
-            b[6 + 3 * blk + i] = Ra[i, 0] * u[3 * blk] + Ra[i, 1] * u[3 * blk + 1] + Ra[i, 2] * u[3 * blk + 2]
+            b[3 * blk + i] = Ra[i, 0] * u[3 * blk] + Ra[i, 1] * u[3 * blk + 1] + Ra[i, 2] * u[3 * blk + 2]
     for i in range(12):
         packed[0, n + i] = b[i]
     if drives:  # integrate the commanded twist into the absolute reference
@@ -451,8 +489,10 @@ def min_norm_into(rows, rhs, rank_tol, y, null, Wt, Vt):
 def solve_direct(A, packed, level_ends, rank_tol, x, res):
     """The hierarchy's exact optimum whenever level 1 can be met within the bounds (see the module).
 
-    ``A``, ``packed`` as :func:`assemble` writes them. Everything decouples per arm: with the tip
-    Jacobians ``J_t1 = A[6:12, :7]`` and ``J_t2 = -A[6:12, 7:]`` the 12 cooperative rows say
+    ``A``, ``packed`` as :func:`cooperative_rows` writes them (the relative rows first when level 1
+    is split into 1a and 1b, see :func:`level1_rows`; absolute first in one level of 12 rows).
+    Where both can be met their order does not matter. Everything decouples per arm: with the tip
+    Jacobians ``J_t1 = A_rel[:, :7]`` and ``J_t2 = -A_rel[:, 7:]`` the 12 cooperative rows say
     ``J_t1 x_1 = b_abs + b_rel / 2`` and ``J_t2 x_2 = b_abs - b_rel / 2``; bounds, the rows below
     level 1 (one per arm at most) and ``||x||^2`` are per arm too. Per arm, level 1 is met
     exactly on the self-motion line ``x_i = J_ti^+ c_i + t n_i`` (the paper's eq. 8 form), and
@@ -473,13 +513,14 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
     work = np.empty((4, 6, 7))  # one allocation for the scratch of both arms
     rows, Wt, Vt = work[0], work[1], work[2]
     x0, nv, rhs = work[3, 0], work[3, 1], work[3, 2, :6]
+    rel, ab = level1_rows(level_ends)
     for a in range(2):
         lo = 7 * a
         sign = 1.0 if a == 0 else -1.0
         for i in range(6):
             for c in range(7):
-                rows[i, c] = sign * A[6 + i, lo + c]
-            rhs[i] = b[i] + sign * 0.5 * b[6 + i]
+                rows[i, c] = sign * A[rel + i, lo + c]
+            rhs[i] = b[ab + i] + sign * 0.5 * b[rel + i]
         if not min_norm_into(rows, rhs, rank_tol, x0, nv, Wt, Vt):
             return False
         # the bounds along the self-motion line
@@ -528,10 +569,7 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
         for c in range(7):  # the clip only removes rounding at an active bound
             x[lo + c] = min(max(x0[c] + t * nv[c], lb[lo + c]), ub[lo + c])
     _residuals(A, b, level_ends, x, res)
-    scale = 1.0
-    for r in range(level_ends[0]):
-        scale = max(scale, abs(b[r]))
-    return res[0] <= 1e-10 * scale  # level 1 met (False for NaN)
+    return _level1_met(b, level_ends, res)  # (False for NaN)
 
 
 @_jit
@@ -550,13 +588,14 @@ def solve_direct_wide(A, packed, level_ends, rank_tol, x, res):
     lb, ub = packed[0, :n], packed[1, :n]
     rows, Wt, Vt = np.empty((7, na)), np.empty((7, na)), np.empty((7, na))
     rhs, xa, nv = np.empty(7), np.empty(na), np.empty(na)
+    rel, ab = level1_rows(level_ends)
     for a in range(2):
         lo = na * a
         sign = 1.0 if a == 0 else -1.0
         for i in range(6):
             for c in range(na):
-                rows[i, c] = sign * A[6 + i, lo + c]
-            rhs[i] = b[i] + sign * 0.5 * b[6 + i]
+                rows[i, c] = sign * A[rel + i, lo + c]
+            rhs[i] = b[ab + i] + sign * 0.5 * b[rel + i]
         k = 6
         for r in range(12, m):  # level 2 on this arm, if any: at most one row, its columns only
             mine = other = False
@@ -582,10 +621,40 @@ def solve_direct_wide(A, packed, level_ends, rank_tol, x, res):
                 return False
             x[lo + c] = xa[c]
     _residuals(A, b, level_ends, x, res)
+    return _level1_met(b, level_ends, res)
+
+
+@_jit
+def level1_rows(level_ends):
+    """(first relative row, first absolute row) of the 12 cooperative rows.
+
+    A split level 1 (``level_ends`` starting 6, 12: level 1a = the relative rows, then 1b = the
+    absolute rows, as :class:`qpctrl.qp.tasks.CooperativeTask` writes them) has the relative
+    rows first; one level of 12 rows is the paper's J_c, absolute rows first.
+    """
+    if level_ends.shape[0] >= 2 and level_ends[0] == 6 and level_ends[1] == 12:
+        return 0, 6
+    return 6, 0
+
+
+@_jit
+def level1_count(level_ends):
+    """How many levels the 12 cooperative rows take: 2 (1a, 1b) or 1."""
+    rel, _ = level1_rows(level_ends)
+    return 2 if rel == 0 else 1
+
+
+@_jit
+def _level1_met(b, level_ends, res):
+    """Whether the cooperative rows (both of 1a, 1b) are met to 1e-10 of their largest target."""
+    k = level1_count(level_ends)
     scale = 1.0
-    for r in range(level_ends[0]):
+    for r in range(level_ends[k - 1]):
         scale = max(scale, abs(b[r]))
-    return res[0] <= 1e-10 * scale
+    s = 0.0
+    for lvl in range(k):
+        s += res[lvl] * res[lvl]
+    return math.sqrt(s) <= 1e-10 * scale
 
 
 @_jit
@@ -801,21 +870,227 @@ def _polish(A, b, lb, ub, x, side):
 
 
 @_jit
+def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
+    """The minimiser of ``||A x - b||`` subject to ``E x = e`` and ``lb <= x <= ub``, from a
+    feasible ``x`` (E x = e within the bounds): level 1b inside level 1a's optimal set.
+
+    A primal active-set method on ``||A x - b||^2 + reg ||x||^2`` (``reg`` as in
+    :func:`bounded_lsq`): on each face (the variables at a bound held there) the step is the
+    face's optimum in the null space of the free columns of E (an SVD), so ``E x = e`` holds
+    along every step; a step that meets a bound stops there and holds that variable; at a face's
+    optimum the bound whose multiplier (the gradient plus ``E^T lambda``) has the wrong sign is
+    released. Then a polish without the regulariser on the final face (kept within the bounds).
+    ``side`` (n,) int8 ends as -1 / +1 at the lower / upper bound, 0 free. Returns the number of
+    steps, -1 if it did not converge (``x`` then stays feasible).
+    """
+    m, n = A.shape
+    p = E.shape[0]
+    H = A.T @ A
+    c = A.T @ b
+    trace = 0.0
+    for i in range(n):
+        trace += H[i, i]
+    reg = 1e-10 * trace / n if trace > 0.0 else 1e-10
+    for i in range(n):
+        H[i, i] += reg
+        if lb[i] == ub[i] or x[i] <= lb[i]:
+            x[i], side[i] = lb[i], -1
+        elif x[i] >= ub[i]:
+            x[i], side[i] = ub[i], 1
+        else:
+            side[i] = 0
+    idx = np.empty(n, dtype=np.int64)
+    g = np.empty(n)
+    tol = 1e-13 * (1.0 + trace)
+    steps = 0
+    at_optimum = False  # the last step reached its face's optimum (no bound in the way)
+    for _ in range(20 * n + 20):
+        steps += 1
+        for i in range(n):
+            s = -c[i]
+            for j in range(n):
+                s += H[i, j] * x[j]
+            g[i] = s
+        k = 0
+        for i in range(n):
+            if side[i] == 0:
+                idx[k] = i
+                k += 1
+        d = np.zeros(k)
+        r = 0
+        EF = np.empty((p, k))
+        if k > 0:
+            for a in range(p):
+                for q in range(k):
+                    EF[a, q] = E[a, idx[q]]
+            _, sv, Vt = np.linalg.svd(EF)
+            top = sv[0] if sv.shape[0] > 0 else 0.0
+            for q in range(sv.shape[0]):
+                if sv[q] > 1e-10 * top:
+                    r += 1
+            nz = k - r
+            if nz > 0 and not at_optimum:  # the face's optimum along Z = Vt[r:].T
+                Z = np.ascontiguousarray(Vt[r:].T)
+                HF = np.empty((k, k))
+                gF = np.empty(k)
+                for a in range(k):
+                    gF[a] = g[idx[a]]
+                    for q in range(k):
+                        HF[a, q] = H[idx[a], idx[q]]
+                M = Z.T @ HF @ Z
+                y = np.linalg.solve(M, -(Z.T @ gF))
+                d = Z @ y
+        dn = 0.0
+        xn = 1.0
+        for q in range(k):
+            dn = max(dn, abs(d[q]))
+            xn = max(xn, abs(x[idx[q]]))
+        if dn > 1e-15 * xn:
+            alpha, block = 1.0, -1
+            for q in range(k):
+                i = idx[q]
+                if d[q] < 0.0 and x[i] + d[q] < lb[i]:
+                    a = (lb[i] - x[i]) / d[q]
+                    if a < alpha:
+                        alpha, block = a, q
+                elif d[q] > 0.0 and x[i] + d[q] > ub[i]:
+                    a = (ub[i] - x[i]) / d[q]
+                    if a < alpha:
+                        alpha, block = a, q
+            alpha = max(alpha, 0.0)
+            for q in range(k):
+                x[idx[q]] += alpha * d[q]
+            if block >= 0:
+                i = idx[block]
+                if d[block] < 0.0:
+                    x[i], side[i] = lb[i], -1
+                else:
+                    x[i], side[i] = ub[i], 1
+                continue
+            # the face's optimum (to rounding: M may be as ill-conditioned as the regulariser
+            # allows, so a recomputed step would never be exactly 0): its multipliers next
+            at_optimum = True
+            continue
+        at_optimum = False
+        # the multipliers of E: g_F + E_F^T lam = 0 in the least-squares sense (all of E's
+        # columns when the free ones do not span its rows)
+        if r == p:
+            lam = np.linalg.lstsq(np.ascontiguousarray(EF.T), -_gather(g, idx, k), rcond=1e-12)[0]
+        else:
+            lam = np.linalg.lstsq(np.ascontiguousarray(E.T), -g, rcond=1e-12)[0]
+        worst, release = 0.0, -1
+        for i in range(n):
+            if side[i] == 0 or lb[i] == ub[i]:
+                continue
+            mu = g[i]
+            for a in range(p):
+                mu += E[a, i] * lam[a]
+            if side[i] == -1 and -mu > worst:
+                worst, release = -mu, i
+            elif side[i] == 1 and mu > worst:
+                worst, release = mu, i
+        if release < 0 or worst <= tol:
+            _polish_eq(A, b, E, lb, ub, x, side)
+            return steps
+        side[release] = 0
+    return -1
+
+
+@_jit
+def _gather(v, idx, k):
+    out = np.empty(k)
+    for q in range(k):
+        out[q] = v[idx[q]]
+    return out
+
+
+@_jit
+def _polish_eq(A, b, E, lb, ub, x, side):
+    """The unregularised least-squares step on the free variables within ``E dx = 0``, kept if
+    within the bounds (see :func:`bounded_lsq_eq`)."""
+    m, n = A.shape
+    p = E.shape[0]
+    k = 0
+    for i in range(n):
+        if side[i] == 0:
+            k += 1
+    if k == 0:
+        return
+    AF, EF = np.empty((m, k)), np.empty((p, k))
+    r = b.copy()
+    q = 0
+    for i in range(n):
+        for row in range(m):
+            r[row] -= A[row, i] * x[i]
+        if side[i] == 0:
+            for row in range(m):
+                AF[row, q] = A[row, i]
+            for row in range(p):
+                EF[row, q] = E[row, i]
+            q += 1
+    _, sv, Vt = np.linalg.svd(EF)
+    rank = 0
+    top = sv[0] if sv.shape[0] > 0 else 0.0
+    for j in range(sv.shape[0]):
+        if sv[j] > 1e-10 * top:
+            rank += 1
+    if rank == k:
+        return
+    Z = np.ascontiguousarray(Vt[rank:].T)
+    y = np.linalg.lstsq(AF @ Z, r, rcond=1e-12)[0]
+    step = Z @ y
+    q = 0
+    for i in range(n):
+        if side[i] == 0:
+            v = x[i] + step[q]
+            if v < lb[i] - 1e-12 * (1.0 + abs(x[i])) or v > ub[i] + 1e-12 * (1.0 + abs(x[i])):
+                return
+            q += 1
+    q = 0
+    for i in range(n):
+        if side[i] == 0:
+            x[i] = min(max(x[i] + step[q], lb[i]), ub[i])
+            q += 1
+
+
+@_jit
+def level1_optimum(A, b, level_ends, lb, ub, x1, side, warm):
+    """The cooperative rows' strictly prioritised optimum within the bounds into ``x1``: level
+    1a's (the relative rows) bounded least squares, then level 1b's (the absolute rows) inside
+    1a's optimal set (:func:`bounded_lsq_eq` with ``A_1a x = A_1a x1a``); with one level of 12
+    rows its bounded least squares. ``side`` (n,) int8: 1a's active set (``warm``: start from
+    it). Returns the active-set steps, -1 on failure."""
+    n = A.shape[1]
+    if level1_count(level_ends) == 1:
+        m1 = level_ends[0]
+        return bounded_lsq(A[:m1], b[:m1].copy(), lb, ub, x1, side, warm)
+    steps = bounded_lsq(A[:6], b[:6].copy(), lb, ub, x1, side, warm)
+    if steps < 0:
+        return -1
+    E = np.ascontiguousarray(A[:6])
+    e = E @ x1
+    more = bounded_lsq_eq(np.ascontiguousarray(A[6:12]), b[6:12].copy(), E, e, lb, ub, x1,
+                          np.empty(n, dtype=np.int8))
+    return -1 if more < 0 else steps + more
+
+
+@_jit
 def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res):
     """A tick whose level 1 is out of reach, in two stages, in one call.
 
-    Level 1's optimum ``x1`` within the bounds (:func:`bounded_lsq`), then the whole hierarchy
-    by :func:`solve_direct` with level 1's targets replaced by ``A_1 x1`` (reachable), so that
-    the lower levels are optimised only inside level 1's optimal set; the targets are put back
-    and ``res`` is against them. Returns 1 when ``qdot`` holds that answer; 0 when level 1 is
-    reachable after all (the direct solve declined a singular arm) or the bounded solve failed;
-    -1 when ``x1`` holds level 1's optimum but the second stage needs the back-end: ``packed``
-    then holds the staged targets and ``qdot[:level_ends[0]]`` the original ones.
+    Level 1's optimum ``x1`` within the bounds (:func:`level1_optimum`: 1a, then 1b inside it),
+    then the whole hierarchy by :func:`solve_direct` with level 1's targets replaced by
+    ``A_1 x1`` (reachable), so that the lower levels are optimised only inside level 1's
+    optimal set; the targets are put back and ``res`` is against them. Returns 1 when ``qdot``
+    holds that answer; 0 when level 1 is reachable after all (the direct solve declined a
+    singular arm) or the bounded solve failed; -1 when ``x1`` holds level 1's optimum but the
+    second stage needs the back-end: ``packed`` then holds the staged targets and
+    ``qdot[:m1]`` the original ones (m1 = 12, the cooperative rows).
     """
     m, n = A.shape
-    m1 = level_ends[0]
+    m1 = level_ends[level1_count(level_ends) - 1]
     b = packed[1, n:]
-    steps = bounded_lsq(A[:m1], b[:m1].copy(), packed[0, :n], packed[1, :n], x1, side, warm)
+    steps = level1_optimum(A, b, level_ends, packed[0, :n], packed[1, :n], x1, side, warm)
     if steps < 0:
         return 0
     r2 = 0.0

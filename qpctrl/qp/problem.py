@@ -6,6 +6,10 @@ One tick solves, lexicographically over the decision variable ``x = qdot`` (14,)
     level k = 1..L   minimise ||A_k x - b_k||^2 over the optimal set of the levels above
     last             minimise ||x||^2 over the optimal set of every level
 
+The tick's levels (docs/theory.md section 7): 1a the relative rows (the grasp: internal force
+and relative pose), 1b the absolute rows (the object's motion), 2 the redundant-joint rates;
+``level_names`` names them ("1a", "1b", "2") and ``level_ids`` gives their level number (1, 1, 2).
+
 The rows of all levels are stacked into one preallocated ``A`` (m, 14) and ``b`` (m,);
 ``level_ends`` holds the end row of each level, so level k is ``A[level_ends[k-1]:level_ends[k]]``.
 The controller fills these buffers in place every tick; back-ends read them.
@@ -31,21 +35,24 @@ class HierarchyProblem:
         level_sizes: number of equality rows of each level below the bounds, e.g. (12,) or (12, 2).
         level_ids: the level number (docs/theory.md section 7) of each entry (default 1, 2, ...).
         n: number of variables (14).
+        level_names: each level's name, e.g. ("1a", "1b", "2") (default: its level id as text).
 
     Attributes:
         lb, ub: (n,) bounds [rad/s]; A: (m, n); b: (m,); level_ends: end row of each level.
         key: a hashable structure key; back-ends cache solver objects per key.
     """
 
-    __slots__ = ("n", "m", "lb", "ub", "A", "b", "level_ends", "level_ids", "key", "packed",
-                 "bounds", "synced", "G", "h")
+    __slots__ = ("n", "m", "lb", "ub", "A", "b", "level_ends", "level_ids", "level_names", "key",
+                 "packed", "bounds", "synced", "G", "h")
 
     def __init__(self, level_sizes: tuple[int, ...], level_ids: tuple[int, ...] | None = None,
-                 n: int = 14) -> None:
+                 n: int = 14, level_names: tuple[str, ...] | None = None) -> None:
         self.n = n
         ends = tuple(int(e) for e in np.cumsum(level_sizes))
         self.level_ends = ends
         self.level_ids = tuple(level_ids) if level_ids is not None else tuple(range(1, len(ends) + 1))
+        self.level_names = tuple(level_names) if level_names is not None else \
+            tuple(str(i) for i in self.level_ids)
         m = ends[-1] if ends else 0
         self.m = m  # rows of all levels
         # packed[0] = [lb; b], packed[1] = [ub; b]: DAQP's blower / bupper without copies
@@ -74,7 +81,7 @@ class HierarchyProblem:
 
     def copy(self) -> HierarchyProblem:
         sizes = np.diff((0, *self.level_ends))
-        out = HierarchyProblem(tuple(int(s) for s in sizes), self.level_ids, self.n)
+        out = HierarchyProblem(tuple(int(s) for s in sizes), self.level_ids, self.n, self.level_names)
         out.lb[:], out.ub[:], out.A[:], out.b[:] = self.lb, self.ub, self.A, self.b
         out.sync_packed()
         out.G, out.h = self.G.copy(), self.h.copy()
@@ -117,6 +124,7 @@ def save_problem(path: str | Path, problem: HierarchyProblem, **extra: object) -
     p.parent.mkdir(parents=True, exist_ok=True)
     np.savez(p, lb=problem.lb, ub=problem.ub, A=problem.A, b=problem.b,
              level_ends=np.array(problem.level_ends), level_ids=np.array(problem.level_ids),
+             level_names=np.array(problem.level_names),
              **{k: np.asarray(v) for k, v in extra.items()})  # type: ignore[arg-type]
     return p
 
@@ -129,7 +137,9 @@ def load_problem(path: str | Path) -> HierarchyProblem:
         raise InvalidInput(f"cannot read problem file {str(path)!r}: {err}") from err
     ends = [int(e) for e in data["level_ends"]]
     sizes = tuple(int(s) for s in np.diff([0, *ends]))
-    prob = HierarchyProblem(sizes, tuple(int(i) for i in data["level_ids"]), int(data["A"].shape[1]))
+    names = tuple(str(v) for v in data["level_names"]) if "level_names" in data else None
+    prob = HierarchyProblem(sizes, tuple(int(i) for i in data["level_ids"]), int(data["A"].shape[1]),
+                            names)
     prob.lb[:] = as_finite_array(data["lb"], prob.lb.shape, "lb")
     prob.ub[:] = as_finite_array(data["ub"], prob.ub.shape, "ub")
     prob.A[:] = data["A"]

@@ -5,8 +5,10 @@ The order of attempts (each one exact where it answers):
 1. the direct solve (:func:`qpctrl.qp.kernel.solve_direct`): the hierarchy's optimum whenever
    level 1 can be met within the bounds and no arm is singular;
 2. level 1 out of reach: two stages (:func:`qpctrl.qp.kernel.solve_degraded`), level 1's own
-   optimum within the bounds (:func:`~qpctrl.qp.kernel.bounded_lsq`), then the hierarchy inside
-   it with level 1's targets replaced by ``A_1 x*``, by the direct solve or else the back-end;
+   optimum within the bounds (:func:`~qpctrl.qp.kernel.level1_optimum`: level 1a's, the grasp's
+   relative rows, then level 1b's, the object's absolute rows, inside 1a's optimal set), then the
+   hierarchy inside it with level 1's targets replaced by ``A_1 x*``, by the direct solve or else
+   the back-end (which sees 1a and 1b as two levels of its own hierarchy);
 3. the back-end (a singular arm, or ``direct=False``), within its time budget; an exception, a
    time-out or a non-finite answer is a failed solve, and DAQP's hierarchy and then the compiled
    path answer instead. No external solver is given an entry beyond ``MAX_ENTRY``.
@@ -55,6 +57,26 @@ def _level_residual(A: np.ndarray, b: np.ndarray, m: int, x: np.ndarray) -> floa
     """``||A[:m] x - b[:m]||``."""
     r = A[:m] @ x - b[:m]
     return math.sqrt(float(r @ r))
+
+
+def _level1_end(ends: np.ndarray) -> tuple[int, int]:
+    """(how many levels the cooperative rows take: 2 for 1a, 1b or 1; their end row)."""
+    k1 = 2 if len(ends) >= 2 and ends[0] == 6 and ends[1] == 12 else 1
+    return k1, int(ends[k1 - 1])
+
+
+def _no_worse(A: np.ndarray, b: np.ndarray, ends: np.ndarray, k1: int, x: np.ndarray,
+              ref: np.ndarray) -> bool:
+    """Whether ``x`` meets each of level 1's levels (1a, 1b) as well as ``ref`` does, to rounding."""
+    start = 0
+    for k in range(k1):
+        end = int(ends[k])
+        rx = A[start:end] @ x - b[start:end]
+        rr = A[start:end] @ ref - b[start:end]
+        if math.sqrt(float(rx @ rx)) > (1.0 + 1e-10) * math.sqrt(float(rr @ rr)) + 1e-14:
+            return False
+        start = end
+    return True
 
 
 def _onto_level1(A1: np.ndarray, t1: np.ndarray, lb: np.ndarray, ub: np.ndarray,
@@ -156,15 +178,16 @@ class TickSolver:
         """A tick the direct solve declined (or that it was not asked to solve).
 
         Level 1 out of reach within the bounds is solved in two stages, so that the priorities
-        stay strict: first its own optimum, ``min ||A_1 x - b_1||`` within the bounds
-        (:func:`qpctrl.qp.kernel.bounded_lsq`, exact), then the whole hierarchy with level 1's
+        stay strict: first its own optimum within the bounds, lexicographically: level 1a's
+        ``min ||A_1a x - b_1a||``, then level 1b's inside it
+        (:func:`qpctrl.qp.kernel.level1_optimum`, exact), then the whole hierarchy with level 1's
         targets replaced by ``A_1 x*``, which is reachable, so that the lower levels are optimised
         only inside level 1's optimal set. Every other tick (a singular arm, or
         ``direct_solve=False``) goes to the back-end, which gets the same second stage if its
         answer leaves level 1 unmet. The residuals reported are those of the original targets.
         """
         A, packed, n = prob.A, prob.packed, prob.n
-        m1 = ends[0]
+        k1, m1 = _level1_end(ends)
         direct = self.direct_solve
         staged = None
         if direct:  # both stages in one compiled call when the direct solve takes the second
@@ -186,7 +209,7 @@ class TickSolver:
                 staged, direct = self._level1_optimum(prob, m1), True
                 if staged is None:
                     return result, False
-            elif res[0] <= self.degraded_tol:
+            elif max(res[:k1]) <= self.degraded_tol:
                 return self._polished(prob, ends, result, qdot, res), True
             else:
                 staged = self._level1_optimum(prob, m1)
@@ -204,8 +227,7 @@ class TickSolver:
                 x = None if result.x is None else np.clip(result.x, prob.lb, prob.ub)
                 if x is not None:
                     x = _onto_level1(A[:m1], A[:m1] @ x1, prob.lb, prob.ub, x)
-                if x is not None and _level_residual(A, targets[1], m1, x) > \
-                        (1.0 + 1e-10) * _level_residual(A, targets[1], m1, x1) + 1e-14:
+                if x is not None and not _no_worse(A, targets[1], ends, k1, x, x1):
                     x = None  # the back-end's tolerance lost level 1's optimum: keep x1
                 if x is None:  # level 1's optimum alone: still strictly prioritised, bounds exact
                     result, x = SolveResult(None, result.status, steps, "bounded-lsq"), x1
@@ -222,24 +244,29 @@ class TickSolver:
         levels) moved onto level 1 exactly by the least change of its free variables
         (:func:`_onto_level1`), kept when that stays within the bounds and lowers level 1's
         residual; ``qdot`` and ``res`` are updated in place."""
-        A, packed, n, m1 = prob.A, prob.packed, prob.n, ends[0]
-        if res[0] <= 1e-12 * (1.0 + float(np.max(np.abs(packed[1, n:n + m1])))):
+        A, packed, n = prob.A, prob.packed, prob.n
+        k1, m1 = _level1_end(ends)
+        r1 = math.sqrt(float(res[:k1] @ res[:k1]))
+        if r1 <= 1e-12 * (1.0 + float(np.max(np.abs(packed[1, n:n + m1])))):
             return result
         x = _onto_level1(A[:m1], packed[1, n:n + m1], prob.lb, prob.ub, qdot)
         if x is None:
             return result
         trial, trial_res = np.empty(n), np.empty_like(res)
-        if kernel.finish(A, packed, ends, x, trial, trial_res) and trial_res[0] < res[0]:
+        if kernel.finish(A, packed, ends, x, trial, trial_res) and \
+                math.sqrt(float(trial_res[:k1] @ trial_res[:k1])) < r1:
             qdot[:], res[:] = trial, trial_res
             return SolveResult(result.x, result.status, result.iterations, result.path + "+polish")
         return result
 
     def _level1_optimum(self, prob: HierarchyProblem, m1: int) -> tuple[np.ndarray, int] | None:
-        """Level 1's optimum within the bounds, or None if level 1 is reachable (or no answer)."""
+        """Level 1's optimum within the bounds (1a, then 1b inside it), or None if level 1 is
+        reachable (or no answer)."""
         A1, b1 = prob.A[:m1], prob.b[:m1]
         x1, side = np.empty(prob.n), self._active_set
-        steps = kernel.bounded_lsq(A1, np.ascontiguousarray(b1), prob.lb, prob.ub, x1, side,
-                                   self._warm_active_set)
+        ends = np.array(prob.level_ends, dtype=np.int64)
+        steps = kernel.level1_optimum(prob.A, np.ascontiguousarray(prob.b), ends, prob.lb, prob.ub,
+                                      x1, side, self._warm_active_set)
         self._warm_active_set = steps >= 0
         if steps < 0:
             log.warning("qpctrl: the bounded least-squares stage did not converge")

@@ -1,9 +1,15 @@
 """QP tasks: blocks of equality rows ``A qdot = b`` at one priority level.
 
-Level 1, :class:`CooperativeTask` (12 rows), with stick-tip Jacobians ``J_ti = W(r_i) J_i``:
+Level 1, :class:`CooperativeTask` (12 rows), with stick-tip Jacobians ``J_ti = W(r_i) J_i``, in
+two strict levels, the grasp first:
 
-    [ J_t1/2   J_t2/2 ] qdot = S1 v_master + K_p e_a                 (absolute, world axes)
-    [ J_t1    -J_t2   ] qdot = blockdiag(R_a, R_a) u                  (relative)
+    1a  [ J_t1    -J_t2   ] qdot = blockdiag(R_a, R_a) u                  (relative, rows 0..5)
+    1b  [ J_t1/2   J_t2/2 ] qdot = S1 v_master + K_p e_a                 (absolute, world axes,
+                                                                          rows 6..11)
+
+Where both can be met (every OK tick) their order changes nothing; where the object command is
+out of reach within the bounds, the grasp (internal force and relative pose) is still met exactly
+and the object's motion degrades to its least-squares optimum inside the grasp's.
 
     e_a = [p_a,ref - p_a ; log(R_a,ref R_a^T)]                        pose error of the object
     u_k = K_f,k (h_r,d - h_r)_k        on force axes (in Sigma_a), with wrenches measured
@@ -66,6 +72,7 @@ class CooperativeTask:
 
     level = 1
     size = 12
+    sublevels = (("1a", 6), ("1b", 6))  # relative rows strictly above absolute rows
 
     def __init__(self, grasp: Grasp) -> None:
         self.hand_T_tip = np.tile(np.eye(4), (2, 1, 1))
@@ -110,7 +117,8 @@ class CooperativeTask:
         self._wrench = _NO_WRENCH if wrench is None else wrench
 
     def write(self, state: TickState, problem: HierarchyProblem, row: int = 0) -> None:
-        """Rows 0..11 of ``problem`` (this task is level 1, always first) and their targets."""
+        """Rows 0..11 of ``problem`` (this task is level 1, always first) and their targets:
+        rows 0..5 relative (level 1a), rows 6..11 absolute (level 1b)."""
         if state is not self._views_of:  # the state's views, looked up once per state
             self._views = (state.J_full, state.cols, state.tips, state.ft)
             self._views_of = state
