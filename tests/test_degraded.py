@@ -1,8 +1,9 @@
 """Strict priorities when level 1 is out of reach, bounded back-ends, and ticks that never poison.
 
-The reference for level 1 is an independent bounded least-squares solve (SciPy's BVLS), and for
-the levels below an independent QP (quadprog or DAQP through qpsolvers) restricted to level 1's
-optimal set.
+Level 1 is two strict levels, 1a (the relative rows, rows 0..5) above 1b (the absolute rows,
+rows 6..11). The reference for level 1a is an independent bounded least-squares solve (SciPy's
+BVLS), for level 1b an independent QP (quadprog or DAQP through qpsolvers) with 1a's optimum as
+equality rows, and for the levels below an independent QP restricted to level 1's optimal set.
 """
 
 from __future__ import annotations
@@ -39,10 +40,25 @@ def _oversized_ticks(robot, seed):
             yield q, qpctrl.Command(COOP, rng.normal(0.0, 1.0, 6) * rng.choice([0.5, 2.0, 8.0]))
 
 
+_REF_SOLVER = "quadprog" if "quadprog" in qpsolvers.available_solvers else "daqp"
+
+
+def _level1_optima(prob):
+    """(1a's optimal residual, 1b's optimal residual inside 1a's optimum, A_1 x* (12,))."""
+    A1a, b1a, A1b, b1b = prob.A[:6], prob.b[:6], prob.A[6:12], prob.b[6:12]
+    ref = lsq_linear(A1a, b1a, bounds=(prob.lb, prob.ub), method="bvls", tol=1e-15)
+    t1a = A1a @ ref.x
+    x = qpsolvers.solve_qp(A1b.T @ A1b + 1e-13 * np.eye(14), -(A1b.T @ b1b), A=A1a, b=t1a,
+                           lb=prob.lb, ub=prob.ub, solver=_REF_SOLVER)
+    assert x is not None
+    x = np.clip(x, prob.lb, prob.ub)  # (so that A_1 x is exactly reachable)
+    return (float(np.linalg.norm(t1a - b1a)), float(np.linalg.norm(A1b @ x - b1b)), prob.A[:12] @ x)
+
+
 def _level1_optimum(prob):
-    A1, b1 = prob.A[:12], prob.b[:12]
-    ref = lsq_linear(A1, b1, bounds=(prob.lb, prob.ub), method="bvls", tol=1e-15)
-    return float(np.linalg.norm(A1 @ ref.x - b1)), A1 @ ref.x
+    """The optimal residual of the first level of level 1 that cannot be met, and A_1 x*."""
+    r1a, r1b, targets = _level1_optima(prob)
+    return (r1a if r1a > 1e-9 else r1b), targets
 
 
 def _min_norm_inside(prob, targets):
@@ -67,8 +83,12 @@ def test_degraded_level1_is_the_bounded_least_squares_optimum(robot, solver, dir
         if tick.status is qpctrl.Status.OK:
             continue
         assert tick.status is qpctrl.Status.DEGRADED and tick.degraded_level == 1, tick.describe()
-        r_opt, targets = _level1_optimum(prob)
-        worst = max(worst, abs(tick.level_residuals[0] - r_opt) / r_opt)
+        r1a, r1b, targets = _level1_optima(prob)
+        # the grasp first: 1a at its own optimum (0 here: the relative rows alone are reachable),
+        # then the object's rows at their optimum inside it
+        assert r1a < 1e-9 and tick.level_residuals[0] < 1e-9, (r1a, tick.level_residuals)
+        assert tick.degraded_level_name == "1b"
+        worst = max(worst, abs(tick.level_residuals[1] - r1b) / r1b)
         if degraded % 10 == 0:  # level 3 optimised only inside level 1's optimum
             ref = _min_norm_inside(prob, targets)
             if ref is not None:
@@ -86,7 +106,9 @@ def test_the_issue_example_reaches_the_optimum_on_the_default_path(robot):
     tick = ctrl.step(Q0, qpctrl.Command(COOP, [0.5, 0.5, 0.5, 1, 1, 1]))
     r_opt, _ = _level1_optimum(ctrl.problem(COOP))
     assert tick.solver.path == "direct+bounded-lsq"
-    assert tick.residual == pytest.approx(r_opt, rel=1e-9) and r_opt == pytest.approx(0.2919, abs=1e-4)
+    # (0.2919 when level 1 was one least-squares level: the grasp then gave way too)
+    assert tick.residual == pytest.approx(r_opt, rel=1e-9) and r_opt == pytest.approx(0.3262, abs=1e-4)
+    assert tick.degraded_level_name == "1b" and tick.level_residuals[0] < 1e-12
 
 
 @pytest.mark.parametrize(("case", "solver"), [("proxqp_slow_tick", "proxqp"),

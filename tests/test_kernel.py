@@ -235,7 +235,9 @@ def test_assembled_rows_and_errors_match_the_cooperative_module(robot):
         q = q0 + rng.uniform(-0.004, 0.004, 14)
         ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.0, 0.0)))
         ck = cooperative_kinematics(robot.kinematics(q), ctrl.grasp)
-        np.testing.assert_allclose(ctrl.problem(qpctrl.Mode.REDUNDANCY).A[:12], ck.J_c, atol=1e-13)
+        # the tick's rows are J_c with its blocks in priority order: relative (1a), absolute (1b)
+        np.testing.assert_allclose(ctrl.problem(qpctrl.Mode.REDUNDANCY).A[:12],
+                                   np.vstack([ck.J_c[6:], ck.J_c[:6]]), atol=1e-13)
         coop = ctrl.cooperative_task
         T, T0 = ck.world_T_object, ref.world_T_object
         np.testing.assert_allclose(coop.p_a, T[:3, 3], atol=1e-14)
@@ -251,8 +253,8 @@ def test_assembled_rows_and_errors_match_the_cooperative_module(robot):
                                 T[:3, :3].T @ R2 @ pin.log3(R21_0 @ R1.T @ R2)])
         np.testing.assert_allclose(coop.e_rel, e_rel, atol=1e-13)
         b_rel = np.concatenate([T[:3, :3] @ (10.0 * e_rel[:3]), T[:3, :3] @ (10.0 * e_rel[3:])])
-        np.testing.assert_allclose(ctrl.problem(qpctrl.Mode.REDUNDANCY).b[6:12], b_rel,
-                                   atol=1e-12)  # K_p = 10
+        np.testing.assert_allclose(ctrl.problem(qpctrl.Mode.REDUNDANCY).b[0:6], b_rel,
+                                   atol=1e-12)  # K_p = 10 (level 1a: rows 0..5)
 
 
 def test_the_cache_is_found_once_a_controller_compiled_the_kernels(robot, tmp_path, monkeypatch):
