@@ -8,7 +8,7 @@ axis through the null space without disturbing the object.
 
 from __future__ import annotations
 
-from .controller import Command, Controller, Mode, Status, Tick
+from .controller import BindingJoint, Command, Controller, Mode, Status, Tick
 from .errors import (
     DeviceNotAvailable,
     InvalidInput,
@@ -38,6 +38,7 @@ __all__ = [
     "Mode",
     "Status",
     "Tick",
+    "BindingJoint",
     "available_solvers",
     "DeviceNotAvailable",
     "DualArm",

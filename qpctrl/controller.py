@@ -200,11 +200,14 @@ class Tick:
         level_residuals: the residual of every level below the bounds, highest first, one per
             name of :attr:`level_names` (e.g. 1a, 1b, 2) [m/s, rad/s].
         level_names: the names of those levels, e.g. ``("1a", "1b", "2")``.
-        binding_joints: in a DEGRADED tick, every joint at one of its bounds
+        binding_joints: (property) in a DEGRADED tick, every joint at one of its bounds
             (:class:`BindingJoint`: index, name, which bound, position or velocity limit);
-            empty otherwise. :attr:`binding_joint_names` gives their names.
-        binding_rows: in a DEGRADED tick, the level-0 inequality rows that bind (collision
-            avoidance, e.g. ``"collision: arm 1 r_link3_0 / arm 2 l_link3_0"``); empty otherwise.
+            empty otherwise. :attr:`binding_joint_names` gives their names. Computed on first
+            access (the bounds are kept with the tick), so degraded ticks nobody asks about do
+            not pay for it.
+        binding_rows: (property) in a DEGRADED tick, the level-0 inequality rows that bind
+            (collision avoidance, e.g. ``"collision row 0 (closest pair: arm 1 r_link3_0 /
+            arm 2 l_link3_0)"``); empty otherwise.
         timings: :class:`TickTimings`.
         solver: :class:`SolverStats`.
         h_r: (6,) measured internal wrench in Sigma_a [N, N m], or None without wrenches.
@@ -224,8 +227,6 @@ class Tick:
     level_residuals: tuple[float, ...] = ()
     degraded_level_name: str | None = None
     level_names: tuple[str, ...] = ()
-    binding_joints: tuple[BindingJoint, ...] = ()
-    binding_rows: tuple[str, ...] = ()
     timings: TickTimings | None = None
     solver: SolverStats | None = None
     h_r: np.ndarray | None = None
@@ -233,6 +234,21 @@ class Tick:
     failure_path: Path | None = None
     _authority_source: tuple | None = field(default=None, repr=False, compare=False)
     _weak: tuple[RedundantAuthority, ...] | None = field(default=None, repr=False, compare=False)
+    _binding_source: tuple | None = field(default=None, repr=False, compare=False)
+    _binding: tuple | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def binding_joints(self) -> tuple[BindingJoint, ...]:
+        if self._binding is None:
+            src = self._binding_source
+            self._binding = ((), ()) if src is None else _binding(*src)
+        return self._binding[0]
+
+    @property
+    def binding_rows(self) -> tuple[str, ...]:
+        self.binding_joints  # noqa: B018 (computes both)
+        assert self._binding is not None
+        return self._binding[1]
 
     @property
     def weak_authority(self) -> tuple[RedundantAuthority, ...]:
@@ -291,6 +307,28 @@ class Tick:
 
 
 
+
+
+def _binding(bounds: np.ndarray, qdot: np.ndarray, vmax: np.ndarray, names: tuple[str, ...],
+             G: np.ndarray, h: np.ndarray, closest: str
+             ) -> tuple[tuple[BindingJoint, ...], tuple[str, ...]]:
+    """The joints at a bound and the inequality rows that bind (a degraded tick's why)."""
+    out = []
+    for i in range(qdot.shape[0]):
+        v = float(qdot[i])
+        for side, bound in (("upper", float(bounds[1, i])), ("lower", float(bounds[0, i]))):
+            if abs(v - bound) <= 1e-12 * (1.0 + abs(bound)):
+                kind = "velocity" if abs(abs(bound) - vmax[i]) <= 1e-12 * vmax[i] else "position"
+                out.append(BindingJoint(i, names[i], side, kind, v))
+                break
+    rows: list[str] = []
+    if G.shape[0]:
+        slack = h - G @ qdot
+        active = np.flatnonzero(slack <= 1e-9 * (1.0 + np.abs(h)))
+        rows = [f"collision row {int(r)}" for r in active]
+        if rows and closest:
+            rows[0] += f" (closest pair: {closest})"
+    return tuple(out), tuple(rows)
 
 
 def redundant_authority(J_tip: np.ndarray, joint_index: tuple[int, int],
@@ -555,9 +593,9 @@ class Controller:
         x, res = np.zeros(nq), np.zeros(len(ends))
         kernel.solve_direct(scratch.A, scratch.packed, ends, RANK_TOL, x, res)
         kernel.solve_degraded(scratch.A, scratch.packed, ends, RANK_TOL, np.empty(nq),
-                              np.zeros(nq, dtype=np.int8), False, x, res)
+                              np.zeros((2, nq), dtype=np.int8), False, x, res)
         kernel.level1_optimum(scratch.A, scratch.b, ends, scratch.lb, scratch.ub, np.empty(nq),
-                              np.zeros(nq, dtype=np.int8), False)
+                              np.zeros((2, nq), dtype=np.int8), False)
         kernel.finish(scratch.A, scratch.packed, ends, x, np.empty(nq), res)
         self._coop.state[:] = saved
         elapsed = time.perf_counter() - t0
@@ -804,12 +842,14 @@ class Controller:
             if rk > tol:
                 level, name = prob.level_ids[k], prob.level_names[k]
                 what = LEVEL_WHAT.get(name, f"level {name}")
-                joints, rows = self._binding(prob, qdot)
+                binding = (prob.bounds.copy(), qdot, self.robot.velocity_limit,
+                           self.robot.joint_names, prob.G.copy(), prob.h.copy(),
+                           self.collision.last_pair if prob.G.shape[0] and self.collision else "")
                 t4 = time.perf_counter()
                 return Tick(qdot=qdot, status=Status.DEGRADED, mode=mode, degraded_level=level,
                             residual=rk, level_residuals=tuple(res), solver=stats, h_r=h_r,
                             degraded_level_name=name, level_names=prob.level_names,
-                            binding_joints=joints, binding_rows=rows,
+                            _binding_source=binding,
                             timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0),
                             message=f"level {name} ({what}) met in the least-squares sense only, "
                                     f"residual {rk:.3g}", _authority_source=source)
@@ -819,29 +859,7 @@ class Controller:
                     timings=TickTimings(t1 - t0, t2 - t1, t3 - t2, t4 - t0), solver=stats,
                     h_r=h_r, _authority_source=source)
 
-    def _binding(self, prob: HierarchyProblem, qdot: np.ndarray
-                 ) -> tuple[tuple[BindingJoint, ...], tuple[str, ...]]:
-        """The joints at a bound and the inequality rows that bind (a degraded tick's why)."""
-        vmax = self.robot.velocity_limit
-        names = self.robot.joint_names
-        out = []
-        for i in range(prob.n):
-            v = float(qdot[i])
-            for side, bound in (("upper", float(prob.ub[i])), ("lower", float(prob.lb[i]))):
-                if abs(v - bound) <= 1e-12 * (1.0 + abs(bound)):
-                    kind = "velocity" if abs(abs(bound) - vmax[i]) <= 1e-12 * vmax[i] else "position"
-                    out.append(BindingJoint(i, names[i], side, kind, v))
-                    break
-        rows: list[str] = []
-        if prob.G.shape[0]:
-            slack = prob.h - prob.G @ qdot
-            active = np.flatnonzero(slack <= 1e-9 * (1.0 + np.abs(prob.h)))
-            if active.size:
-                closest = self.collision.last_pair if self.collision is not None else ""
-                rows = [f"collision row {int(r)}" for r in active]
-                if closest:
-                    rows[0] += f" (closest pair: {closest})"
-        return tuple(out), tuple(rows)
+
 
     def _save_failure(self, prob, mode, q, status) -> Path | None:
         if self.failure_dir is None:

@@ -851,8 +851,11 @@ def _polish(A, b, lb, ub, x, side):
     if ok:  # well conditioned enough for the squared system (else the SVD decides)
         for i in range(k):
             ok = ok and L[i, i] * L[i, i] > 1e-10 * scale
-    if not ok:
-        step = np.linalg.lstsq(AF, r, rcond=1e-12)[0]
+    if not ok:  # fewer independent rows than free variables: the minimum-norm step by QR
+        null = np.empty(k)
+        if not (m < k and min_norm_into(AF, r, 1e-10, step, null, np.empty((m, k)),
+                                        np.empty((m, k)))):
+            step = np.linalg.lstsq(AF, r, rcond=1e-12)[0]
     p = 0
     for i in range(n):
         if side[i] == 0:
@@ -870,7 +873,47 @@ def _polish(A, b, lb, ub, x, side):
 
 
 @_jit
-def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
+def _warm_face(E, e, lb, ub, x, side):
+    """Move the feasible ``x`` onto the face of the active set ``side`` (the last degraded tick's):
+    its bound variables at their bounds, ``E x = e`` restored by the least change of the free
+    ones; kept only if that stays within the bounds. Returns True if ``x`` moved there."""
+    p, n = E.shape
+    xt = x.copy()
+    k = 0
+    for i in range(n):
+        if lb[i] == ub[i] or side[i] == -1:
+            xt[i] = lb[i]
+        elif side[i] == 1:
+            xt[i] = ub[i]
+        else:
+            k += 1
+    if k <= p:
+        return False
+    EF = np.empty((p, k))
+    viol = e - E @ xt
+    for a in range(p):
+        q = 0
+        for i in range(n):
+            if not (lb[i] == ub[i] or side[i] != 0):
+                EF[a, q] = E[a, i]
+                q += 1
+    dz, null = np.empty(k), np.empty(k)
+    if not min_norm_into(EF, viol, 1e-10, dz, null, np.empty((p, k)), np.empty((p, k))):
+        return False
+    q = 0
+    for i in range(n):
+        if not (lb[i] == ub[i] or side[i] != 0):
+            v = xt[i] + dz[q]
+            if not (lb[i] < v < ub[i]):
+                return False
+            xt[i] = v
+            q += 1
+    x[:] = xt
+    return True
+
+
+@_jit
+def bounded_lsq_eq(A, b, E, e, lb, ub, x, side, warm=False):
     """The minimiser of ``||A x - b||`` subject to ``E x = e`` and ``lb <= x <= ub``, from a
     feasible ``x`` (E x = e within the bounds): level 1b inside level 1a's optimal set.
 
@@ -880,11 +923,15 @@ def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
     along every step; a step that meets a bound stops there and holds that variable; at a face's
     optimum the bound whose multiplier (the gradient plus ``E^T lambda``) has the wrong sign is
     released. Then a polish without the regulariser on the final face (kept within the bounds).
-    ``side`` (n,) int8 ends as -1 / +1 at the lower / upper bound, 0 free. Returns the number of
-    steps, -1 if it did not converge (``x`` then stays feasible).
+    ``side`` (n,) int8 ends as -1 / +1 at the lower / upper bound, 0 free. ``warm``: first move
+    onto the face of the bounds held in ``side`` (the last degraded tick's active set;
+    :func:`_warm_face`), where the optimum usually is. Returns the number of steps, -1 if it did
+    not converge (``x`` then stays feasible).
     """
     m, n = A.shape
     p = E.shape[0]
+    if warm:
+        _warm_face(E, e, lb, ub, x, side)
     H = A.T @ A
     c = A.T @ b
     trace = 0.0
@@ -901,6 +948,7 @@ def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
             side[i] = 0
     idx = np.empty(n, dtype=np.int64)
     g = np.empty(n)
+    Wq, Vq = np.empty((p, n)), np.empty((p, n))  # the Householder factors of E_F^T
     tol = 1e-13 * (1.0 + trace)
     steps = 0
     at_optimum = False  # the last step reached its face's optimum (no bound in the way)
@@ -919,18 +967,25 @@ def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
         d = np.zeros(k)
         r = 0
         EF = np.empty((p, k))
+        qr = False  # E_F^T = Q R by Householder (cheap, the common face), else an SVD
         if k > 0:
             for a in range(p):
                 for q in range(k):
                     EF[a, q] = E[a, idx[q]]
-            _, sv, Vt = np.linalg.svd(EF)
-            top = sv[0] if sv.shape[0] > 0 else 0.0
-            for q in range(sv.shape[0]):
-                if sv[q] > 1e-10 * top:
-                    r += 1
+            if k >= p and _lq_factor(EF, 1e-10, Wq[:p, :k], Vq[:p, :k]):
+                qr, r = True, p
+            else:
+                _, sv, Vs = np.linalg.svd(EF)
+                top = sv[0] if sv.shape[0] > 0 else 0.0
+                for q in range(sv.shape[0]):
+                    if sv[q] > 1e-10 * top:
+                        r += 1
             nz = k - r
-            if nz > 0 and not at_optimum:  # the face's optimum along Z = Vt[r:].T
-                Z = np.ascontiguousarray(Vt[r:].T)
+            if nz > 0 and not at_optimum:  # the face's optimum along its null space Z
+                if qr:
+                    Z = _lq_null(Vq[:p, :k], p, k)
+                else:
+                    Z = np.ascontiguousarray(Vs[r:].T)
                 HF = np.empty((k, k))
                 gF = np.empty(k)
                 for a in range(k):
@@ -938,7 +993,10 @@ def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
                     for q in range(k):
                         HF[a, q] = H[idx[a], idx[q]]
                 M = Z.T @ HF @ Z
-                y = np.linalg.solve(M, -(Z.T @ gF))
+                rhs = -(Z.T @ gF)
+                y = np.empty(nz)
+                if not _cholesky_solve(M, rhs, np.arange(nz), nz, np.empty((nz, nz)), y):
+                    y = np.linalg.solve(M, rhs)
                 d = Z @ y
         dn = 0.0
         xn = 1.0
@@ -974,7 +1032,9 @@ def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
         at_optimum = False
         # the multipliers of E: g_F + E_F^T lam = 0 in the least-squares sense (all of E's
         # columns when the free ones do not span its rows)
-        if r == p:
+        if qr:
+            lam = _lq_multipliers(Wq[:p, :k], Vq[:p, :k], _gather(g, idx, k), p, k)
+        elif r == p:
             lam = np.linalg.lstsq(np.ascontiguousarray(EF.T), -_gather(g, idx, k), rcond=1e-12)[0]
         else:
             lam = np.linalg.lstsq(np.ascontiguousarray(E.T), -g, rcond=1e-12)[0]
@@ -994,6 +1054,76 @@ def bounded_lsq_eq(A, b, E, e, lb, ub, x, side):
             return steps
         side[release] = 0
     return -1
+
+
+@_jit
+def _lq_factor(rows, rank_tol, Wt, Vt):
+    """Householder QR of ``rows^T`` (rows (p, k), p <= k) into Wt, Vt (p, k), as
+    :func:`min_norm_into` does it; False if a row is within ``rank_tol`` of the span of those
+    above it."""
+    m, n = rows.shape
+    Wt[:, :] = rows
+    for k in range(m):
+        row_norm = 0.0
+        for i in range(n):
+            row_norm += rows[k, i] * rows[k, i]
+        s = 0.0
+        for i in range(k, n):
+            s += Wt[k, i] * Wt[k, i]
+        alpha = -math.copysign(math.sqrt(s), Wt[k, k])
+        if not abs(alpha) > rank_tol * math.sqrt(row_norm):
+            return False
+        vn = math.sqrt(2.0 * (s - alpha * Wt[k, k]))
+        for i in range(k, n):
+            Vt[k, i] = Wt[k, i] / vn
+        Vt[k, k] = (Wt[k, k] - alpha) / vn
+        Wt[k, k] = alpha
+        for j in range(k + 1, m):
+            d = 0.0
+            for i in range(k, n):
+                d += Vt[k, i] * Wt[j, i]
+            d *= 2.0
+            for i in range(k, n):
+                Wt[j, i] -= d * Vt[k, i]
+    return True
+
+
+@_jit
+def _lq_null(Vt, p, k):
+    """(k, k - p) orthonormal basis of the null space of the factored rows: ``Q e_i``, i >= p."""
+    Z = np.zeros((k, k - p))
+    for c in range(k - p):
+        z = Z[:, c]
+        z[p + c] = 1.0
+        for r in range(p - 1, -1, -1):
+            d = 0.0
+            for i in range(r, k):
+                d += Vt[r, i] * z[i]
+            d *= 2.0
+            for i in range(r, k):
+                z[i] -= d * Vt[r, i]
+    return Z
+
+
+@_jit
+def _lq_multipliers(Wt, Vt, gF, p, k):
+    """lambda (p,) with ``rows^T lambda = -gF`` in the least-squares sense, from the factors:
+    ``R lambda = -(Q^T gF)[:p]``."""
+    y = gF.copy()
+    for r in range(p):  # Q^T g = H_{p-1} ... H_0 g
+        d = 0.0
+        for i in range(r, k):
+            d += Vt[r, i] * y[i]
+        d *= 2.0
+        for i in range(r, k):
+            y[i] -= d * Vt[r, i]
+    lam = np.empty(p)
+    for r in range(p - 1, -1, -1):  # R[r, j] = Wt[j, r] (j > r), R[r, r] = Wt[r, r]
+        s = -y[r]
+        for j in range(r + 1, p):
+            s -= Wt[j, r] * lam[j]
+        lam[r] = s / Wt[r, r]
+    return lam
 
 
 @_jit
@@ -1028,15 +1158,19 @@ def _polish_eq(A, b, E, lb, ub, x, side):
             for row in range(p):
                 EF[row, q] = E[row, i]
             q += 1
-    _, sv, Vt = np.linalg.svd(EF)
-    rank = 0
-    top = sv[0] if sv.shape[0] > 0 else 0.0
-    for j in range(sv.shape[0]):
-        if sv[j] > 1e-10 * top:
-            rank += 1
-    if rank == k:
-        return
-    Z = np.ascontiguousarray(Vt[rank:].T)
+    Wq, Vq = np.empty((p, k)), np.empty((p, k))
+    if k > p and _lq_factor(EF, 1e-10, Wq, Vq):
+        Z = _lq_null(Vq, p, k)
+    else:
+        _, sv, Vs = np.linalg.svd(EF)
+        rank = 0
+        top = sv[0] if sv.shape[0] > 0 else 0.0
+        for j in range(sv.shape[0]):
+            if sv[j] > 1e-10 * top:
+                rank += 1
+        if rank == k:
+            return
+        Z = np.ascontiguousarray(Vs[rank:].T)
     y = np.linalg.lstsq(AF @ Z, r, rcond=1e-12)[0]
     step = Z @ y
     q = 0
@@ -1058,19 +1192,18 @@ def level1_optimum(A, b, level_ends, lb, ub, x1, side, warm):
     """The cooperative rows' strictly prioritised optimum within the bounds into ``x1``: level
     1a's (the relative rows) bounded least squares, then level 1b's (the absolute rows) inside
     1a's optimal set (:func:`bounded_lsq_eq` with ``A_1a x = A_1a x1a``); with one level of 12
-    rows its bounded least squares. ``side`` (n,) int8: 1a's active set (``warm``: start from
-    it). Returns the active-set steps, -1 on failure."""
-    n = A.shape[1]
+    rows its bounded least squares. ``side`` (2, n) int8: the active sets of 1a and 1b
+    (``warm``: start from them). Returns the active-set steps, -1 on failure."""
     if level1_count(level_ends) == 1:
         m1 = level_ends[0]
-        return bounded_lsq(A[:m1], b[:m1].copy(), lb, ub, x1, side, warm)
-    steps = bounded_lsq(A[:6], b[:6].copy(), lb, ub, x1, side, warm)
+        return bounded_lsq(A[:m1], b[:m1].copy(), lb, ub, x1, side[0], warm)
+    steps = bounded_lsq(A[:6], b[:6].copy(), lb, ub, x1, side[0], warm)
     if steps < 0:
         return -1
     E = np.ascontiguousarray(A[:6])
     e = E @ x1
     more = bounded_lsq_eq(np.ascontiguousarray(A[6:12]), b[6:12].copy(), E, e, lb, ub, x1,
-                          np.empty(n, dtype=np.int8))
+                          side[1], warm)
     return -1 if more < 0 else steps + more
 
 

@@ -118,7 +118,7 @@ class TickSolver:
         self.name = str(getattr(backend, "name", type(backend).__name__))
         self._fallback: Any = None  # DAQP, built when the back-end first fails
         # the bounds binding at the last degraded tick's level-1 optimum (warm start)
-        self._active_set = np.zeros(14, dtype=np.int8)
+        self._active_set = np.zeros((2, 14), dtype=np.int8)  # levels 1a, 1b
         self._warm_active_set = False
 
     def reset(self) -> None:
@@ -140,8 +140,8 @@ class TickSolver:
         if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot, res):
             result, finite = DIRECT, True
         else:
-            if self._active_set.shape[0] != prob.n:
-                self._active_set = np.zeros(prob.n, dtype=np.int8)
+            if self._active_set.shape[1] != prob.n:
+                self._active_set = np.zeros((2, prob.n), dtype=np.int8)
             result, finite = self._solve_declined(prob, ends, qdot, res)
         if prob.G.shape[0] and (not finite or np.any(prob.G @ qdot > prob.h + 1e-12)):
             # an inequality row binds: the answer without it is not the optimum with it
