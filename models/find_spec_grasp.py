@@ -59,7 +59,7 @@ def solve_arm(robot: qpctrl.DualArm, arm: int, target: np.ndarray, q0: np.ndarra
         dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), e)
         if k > iters // 2 and np.linalg.norm(e) < 1e-6:
             g = robot.manipulability_gradient(q)[arm]
-            N = np.eye(7) - np.linalg.pinv(J) @ J
+            N = np.eye(robot.arm_dof) - np.linalg.pinv(J) @ J
             dq = dq + 0.5 * N @ g
         q[sl] = np.clip(q[sl] + dq, lo, hi)
     T = robot.frame_poses(q, "hand")[arm]
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     robot = qpctrl.load_robot(args.robot)
     targets = hand_targets(robot)
     rng = np.random.default_rng(args.seed)
-    best = np.clip(np.zeros(14), robot.lower + MARGIN, robot.upper - MARGIN)
+    best = np.clip(np.zeros(robot.nq), robot.lower + MARGIN, robot.upper - MARGIN)
     for arm in range(2):
         sl = robot.arm_slice(arm)
         best_w = -1.0

@@ -48,9 +48,17 @@ FRAME_ROLES = ("base", "flange", "hand", "ft_frame")
 _ARM_KEYS = {"name", "model", "prefix", "joints", "base", "base_pose", "flange", "hand", "ft_sensor",
              "redundant_joint", "gripper", "limits"}
 _TOP_KEYS = {"name", "description", "provenance", "license", "arms", "scene", "lock",
-             "manipulability_threshold"}
+             "manipulability_threshold", "sim"}
 _SCENE_KEYS = {"object_size", "object_mass", "object_pose", "nominal_q"}
 _GRIPPER_KEYS = {"finger_length", "pad_size", "opening"}
+# [sim]: the simulated slave's drive and contact settings (qpctrl.sim.from_spec.SpecSimParameters)
+_SIM_POSITIVE = {"omega": "[rad/s]", "zeta": "[-]", "timestep": "[s]", "noslip_tolerance": "[-]",
+                 "plate_thickness": "[m]"}
+_SIM_NONNEGATIVE = {"armature": "[kg m^2]", "plate_share": "[-]"}
+_SIM_URDF_OR_NONNEGATIVE = {"joint_damping": "[N m s/rad]", "joint_friction": "[N m]"}
+_SIM_VECTORS = {"friction": (1, 5), "solref": (2, 2), "solimp": (3, 3), "solreffriction": (2, 2)}
+_SIM_KEYS = (set(_SIM_POSITIVE) | set(_SIM_NONNEGATIVE) | set(_SIM_URDF_OR_NONNEGATIVE)
+             | set(_SIM_VECTORS) | {"condim", "noslip_iterations"})
 
 
 def pose_matrix(xyz: Any, rpy: Any) -> np.ndarray:
@@ -110,6 +118,7 @@ class RobotSpec:
     lock: dict[str, float] = field(default_factory=dict)
     manipulability_threshold: float = 0.1
     license: str = ""
+    sim: dict[str, Any] = field(default_factory=dict)  # the validated [sim] table
 
     @property
     def two_copies(self) -> bool:
@@ -216,6 +225,71 @@ def _arm(path: Path, k: int, raw: Any) -> ArmSpec:
                    redundant_joint=red, gripper=grip, limits=limits)
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _sim_table(path: Path, raw: Any) -> dict[str, Any]:
+    """The ``[sim]`` table, validated: the simulated slave's settings that differ from the defaults.
+
+    Keys (all optional; :class:`qpctrl.sim.from_spec.SpecSimParameters` has the defaults and
+    what each one does): ``omega``, ``zeta``, ``timestep``, ``noslip_tolerance``,
+    ``plate_thickness`` (> 0); ``armature``, ``plate_share`` (>= 0); ``joint_damping``,
+    ``joint_friction`` (>= 0, or ``"urdf"`` for the URDF's ``<dynamics>`` values); ``friction``
+    (1 to 5 numbers >= 0: slide, torsion, roll, MuJoCo's 5-vector, the rest from the default),
+    ``solref``, ``solreffriction`` (2 numbers), ``solimp`` (3 numbers in (0, 1)); ``condim`` (1, 3,
+    4 or 6); ``noslip_iterations`` (an integer >= 0).
+    """
+    if not isinstance(raw, dict):
+        raise _err(path, "sim", f"expected a table, found {raw!r}")
+    _unknown(path, "sim.", raw, _SIM_KEYS)
+    out: dict[str, Any] = {}
+    for key, value in raw.items():
+        where = f"sim.{key}"
+        if key in _SIM_POSITIVE:
+            if not _is_number(value) or not value > 0:
+                raise _err(path, where, f"expected a number > 0 {_SIM_POSITIVE[key]}, found {value!r}")
+            out[key] = float(value)
+        elif key in _SIM_NONNEGATIVE:
+            if not _is_number(value) or value < 0:
+                raise _err(path, where, f"expected a number >= 0 {_SIM_NONNEGATIVE[key]}, found {value!r}")
+            out[key] = float(value)
+        elif key in _SIM_URDF_OR_NONNEGATIVE:
+            if value == "urdf":
+                out[key] = None
+            elif _is_number(value) and value >= 0:
+                out[key] = float(value)
+            else:
+                raise _err(path, where, f"expected \"urdf\" (the URDF's <dynamics> value) or a number "
+                                        f">= 0 {_SIM_URDF_OR_NONNEGATIVE[key]}, found {value!r}")
+        elif key in _SIM_VECTORS:
+            lo, hi = _SIM_VECTORS[key]
+            if not isinstance(value, list) or not lo <= len(value) <= hi:
+                count = f"{lo}" if lo == hi else f"{lo} to {hi}"
+                raise _err(path, where, f"expected a list of {count} numbers, found {value!r}")
+            arr = _floats(path, where, value)
+            if key == "solimp" and not np.all((arr > 0) & (arr < 1)):
+                raise _err(path, where, f"expected 3 numbers in (0, 1) (dmin, dmax, width), found {value!r}")
+            if key == "friction" and np.any(arr < 0):
+                raise _err(path, where, f"expected numbers >= 0 (slide, torsion, roll), found {value!r}")
+            if key in ("solref", "solreffriction") and not arr[0] > 0:
+                raise _err(path, where, f"expected [time constant > 0 [s], damping ratio], found {value!r}")
+            out[key] = tuple(float(v) for v in arr)
+        elif key == "condim":
+            if value not in (1, 3, 4, 6) or isinstance(value, bool):
+                raise _err(path, where, f"expected 1, 3, 4 or 6 (MuJoCo's contact dimension), found {value!r}")
+            out[key] = int(value)
+        elif key == "noslip_iterations":
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise _err(path, where, f"expected an integer >= 0, found {value!r}")
+            out[key] = value
+    if "friction" in out and len(out["friction"]) < 5:  # the rest of MuJoCo's 5-vector: default
+        from .description import SIM
+
+        out["friction"] = out["friction"] + tuple(SIM.friction[len(out["friction"]):])
+    return out
+
+
 def load_spec(path: str | Path) -> RobotSpec:
     """Read and validate a robot spec TOML file (the model itself is built by :func:`build_model`).
 
@@ -283,7 +357,8 @@ def load_spec(path: str | Path) -> RobotSpec:
     return RobotSpec(path=path, name=str(raw.get("name", path.stem)), description=raw.get("description", ""),
                      provenance=raw.get("provenance", ""), arms=arms, scene=scene,
                      lock={str(k): float(v) for k, v in lock.items()},
-                     manipulability_threshold=float(thr), license=raw.get("license", ""))
+                     manipulability_threshold=float(thr), license=raw.get("license", ""),
+                     sim=_sim_table(path, raw.get("sim", {})))
 
 
 # ------------------------------------------------------------------------------------------------

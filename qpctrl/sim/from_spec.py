@@ -34,6 +34,10 @@ Servo gains: per joint ``kp = M_jj omega^2`` and ``kv = 2 zeta M_jj omega`` from
 the joint-space inertia at the nominal grasp (armature included), so every joint of every robot
 gets the same bandwidth (``omega`` 60 rad/s, ``zeta`` 1: the PA10 scene's hand-set gains span
 57-167 rad/s). Joint torques are limited to the URDF's effort limits (gravity compensation counted).
+The arm joints' URDF damping and friction are left out of the plant (the drive compensates them;
+``[sim] joint_damping`` / ``joint_friction`` put them back), and links fixed to their parent whose
+inertia MuJoCo refuses are repaired with a logged note (:func:`_repair_inertias`). Every setting
+here can be changed in the spec's ``[sim]`` table (:class:`SpecSimParameters`).
 
 Sign conventions are the PA10 scene's: the sensors report, in the ``<p>ft_frame`` axes, the wrench
 the arm side exerts on the tool (``sensor_sign = +1``); :func:`tool_inertia` gives the tool's mass
@@ -42,9 +46,10 @@ and centre of mass that the controller compensates.
 
 from __future__ import annotations
 
+import logging
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import mujoco
@@ -64,7 +69,9 @@ from ..spec import (
     tool_inertia,
 )
 
-__all__ = ["SceneBuild", "SpecSimParameters", "build_scene", "scene_urdf"]
+__all__ = ["SceneBuild", "SpecSimParameters", "SPEC_SIM", "build_scene", "scene_urdf", "sim_parameters"]
+
+log = logging.getLogger("qpctrl")
 
 _READABLE_MESHES = (".stl", ".obj", ".msh")
 FT_LINK = "qpctrl_ft"  # the sensor split link, after the arm's frame prefix (r_qpctrl_ft)
@@ -85,6 +92,15 @@ class SpecSimParameters:
         plate_thickness: the object's end plates [m]; plate_share: each plate's share of the
             object's mass [-].
         timestep: physics step [s].
+        joint_damping: viscous damping of every arm joint in the plant [N m s/rad], or None for
+            the URDF's ``<dynamics damping>``; joint_friction: its dry friction (MuJoCo's
+            ``frictionloss``) [N m], or None for the URDF's ``<dynamics friction>``. Default 0:
+            the drive compensates its joints' friction and damping (the servo here is a plain
+            PD on the target, with no integral action, so a URDF's 1 N m of friction, TIAGo++'s,
+            would leave a 2.4-3.3 mrad tracking error on its wrist joints and turn the hands by
+            5.8 mrad in a self-motion; see models/tiago_dual/README.md).
+
+    Every field can be set in a robot spec's ``[sim]`` table (:func:`sim_parameters`).
     """
 
     omega: float = 60.0
@@ -100,9 +116,18 @@ class SpecSimParameters:
     plate_thickness: float = SIM.plate_thickness
     plate_share: float = 0.08
     timestep: float = SIM.timestep
+    joint_damping: float | None = 0.0
+    joint_friction: float | None = 0.0
 
 
 SPEC_SIM = SpecSimParameters()
+
+
+def sim_parameters(spec: RobotSpec | None) -> SpecSimParameters:
+    """The simulator settings of a spec: :data:`SPEC_SIM` with its ``[sim]`` table's values."""
+    if spec is None or not spec.sim:
+        return SPEC_SIM
+    return replace(SPEC_SIM, **spec.sim)
 
 
 @dataclass
@@ -184,6 +209,8 @@ def scene_urdf(robot: DualArm) -> str:
                 j.remove(el)
         j.set("type", "fixed")
         _set_origin(j, T)
+    # 1b. bad inertias of links that do not move relative to their parent (MuJoCo refuses them)
+    _repair_inertias(robot.name, root)
     # 2. the sensor split: <p>qpctrl_ft at the sensor frame; the sensor link's children hang from it
     for k, (arm, p) in enumerate(zip(spec.arms, PREFIXES, strict=True)):
         parent = arm.prefix + arm.ft_sensor.parent
@@ -238,6 +265,77 @@ def scene_urdf(robot: DualArm) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+_REPAIR_DENSITY = 1000.0  # [kg/m^3] of the sphere that replaces a bad inertia (water)
+
+
+def _inertia_problem(inertial: ET.Element) -> tuple[str, float] | None:
+    """What is wrong with a URDF ``<inertial>`` (a reason and the mass [kg]), or None."""
+    mass_el, inertia_el = inertial.find("mass"), inertial.find("inertia")
+    try:
+        mass = float(mass_el.get("value", "0")) if mass_el is not None else 0.0
+        keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+        v = dict.fromkeys(keys, 0.0) if inertia_el is None else \
+            {k: float(inertia_el.get(k, "0")) for k in keys}
+    except ValueError:
+        return "unreadable numbers", 0.0
+    if not math.isfinite(mass) or mass <= 0.0:
+        return f"mass {mass:g} kg", mass
+    inertia = np.array([[v["ixx"], v["ixy"], v["ixz"]], [v["ixy"], v["iyy"], v["iyz"]],
+                        [v["ixz"], v["iyz"], v["izz"]]])
+    if not np.all(np.isfinite(inertia)):
+        return "a non-finite inertia", mass
+    eig = np.linalg.eigvalsh(inertia)
+    if eig[0] <= 1e-12 * max(1.0, float(eig[-1])):
+        return f"inertia eigenvalues {', '.join(f'{e:.3g}' for e in eig)} kg m^2 (not all positive)", mass
+    return None
+
+
+def _repair_inertias(robot_name: str, root: ET.Element) -> list[str]:
+    """Repair the bad ``<inertial>`` of every link fixed to its parent; returns the links repaired.
+
+    Real URDFs carry placeholder inertias on links that never move by themselves (TIAGo++'s
+    antennas: 1e-6 kg, eigenvalues -0; its tool and sensor links: 0.1 kg, no inertia), and MuJoCo
+    refuses to compile them. Such a link's inertia only adds to its moving parent's, so: a link of
+    no mass loses its ``<inertial>`` (a massless body); a link with a mass keeps it and its centre
+    of mass and gets the inertia of a solid sphere of that mass at water's density (the tool's
+    mass, which the controller compensates, is unchanged). Links behind a moving (arm) joint are
+    left alone: their inertia is the robot's dynamics, and MuJoCo's error names them.
+    """
+    parent_joint = {}
+    for j in root.findall("joint"):
+        ch = j.find("child")
+        if ch is not None:
+            parent_joint[ch.get("link", "")] = j
+    repaired = []
+    for link in root.findall("link"):
+        j = parent_joint.get(link.get("name", ""))
+        if j is not None and j.get("type") != "fixed":
+            continue
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        problem = _inertia_problem(inertial)
+        if problem is None:
+            continue
+        reason, mass = problem
+        name = link.get("name", "")
+        if not math.isfinite(mass) or mass <= 0.0:
+            link.remove(inertial)
+            repaired.append(f"{name} ({reason}: made massless)")
+            continue
+        radius = (3.0 * mass / (4.0 * math.pi * _REPAIR_DENSITY)) ** (1.0 / 3.0)
+        i = 0.4 * mass * radius ** 2
+        for el in inertial.findall("inertia"):
+            inertial.remove(el)
+        ET.SubElement(inertial, "inertia", {"ixx": repr(i), "iyy": repr(i), "izz": repr(i),
+                                            "ixy": "0", "ixz": "0", "iyz": "0"})
+        repaired.append(f"{name} ({reason}: a {radius * 1000:.0f} mm sphere of {mass:g} kg)")
+    if repaired:
+        log.info("robot %r: the simulator repaired %d fixed links' inertias that MuJoCo refuses: %s",
+                 robot_name, len(repaired), "; ".join(repaired))
+    return repaired
+
+
 def _locked(robot: DualArm) -> dict[str, float]:
     full, q_locked = robot.full_model()
     return locked_values(full, q_locked, robot.joint_names, robot.name)
@@ -277,14 +375,14 @@ def _subtree(body: mujoco.MjsBody) -> list[mujoco.MjsBody]:
     return out
 
 
-def build_scene(robot: DualArm, sim: SpecSimParameters = SPEC_SIM,
+def build_scene(robot: DualArm, sim: SpecSimParameters | None = None,
                 object_mass: float | None = None) -> SceneBuild:
     """The MuJoCo scene of a spec robot (see the module docstring).
 
     Args:
         robot: a robot loaded from a spec, whose ``[scene]`` has ``object_size``,
             ``object_mass``, ``object_pose`` and ``nominal_q``.
-        sim: drive and contact settings.
+        sim: drive and contact settings; default the spec's (:func:`sim_parameters`).
         object_mass: override the spec's object mass [kg].
 
     Raises:
@@ -292,6 +390,8 @@ def build_scene(robot: DualArm, sim: SpecSimParameters = SPEC_SIM,
             a hand that is not beyond its wrist sensor, or a model MuJoCo cannot compile.
     """
     spec = _spec_of(robot)
+    if sim is None:
+        sim = sim_parameters(spec)
     sc = spec.scene
     missing = [n for n, v in (("object_size", sc.object_size), ("object_mass", sc.object_mass),
                               ("object_pose", sc.world_T_object), ("nominal_q", sc.nominal_q))
@@ -358,6 +458,12 @@ def build_scene(robot: DualArm, sim: SpecSimParameters = SPEC_SIM,
         j = mj.joint(name)
         j.armature = sim.armature
         j.actgravcomp = True
+        if sim.joint_damping is not None:
+            damping = np.zeros_like(np.asarray(j.damping, dtype=float))
+            damping.flat[0] = sim.joint_damping
+            j.damping = damping
+        if sim.joint_friction is not None:
+            j.frictionloss = sim.joint_friction
     _add_object(mj, spec, sc.world_T_object, np.array(sc.object_size, dtype=float), mass, sim)
     # gains from the inertia at the nominal grasp: compile once without actuators
     try:

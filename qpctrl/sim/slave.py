@@ -24,7 +24,9 @@ removes once the pads carry it.
 Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` plus the drive's gravity
 compensation of the arm links (MuJoCo's ``gravcomp``, counted as actuator torque and limited with
 it). :meth:`MujocoSlave.command` sets ``qdot_d``; every physics step integrates it into ``q_d``, so a
-commanded rate is followed without a steady lag. (A pure velocity servo limit-cycled against the
+commanded rate is followed without a steady lag. The targets never leave the joint limits, and
+one nearing a limit slows down first (:meth:`MujocoSlave._limit_target`), so that servo lag does
+not carry a joint past a limit where the controller stops it exactly at the limit. (A pure velocity servo limit-cycled against the
 force loop; this position-plus-velocity drive did not.) The gravity compensation covers the links
 and the sensor body, not the gripper beyond the sensor, so the sensor feels the tool's weight and
 the controller subtracts it, as on the real arm.
@@ -55,6 +57,7 @@ if TYPE_CHECKING:
 __all__ = ["Slave", "MujocoSlave", "LoadedScene", "scene_path"]
 
 JOINT_NAMES = tuple(p + j for p in PREFIXES for j in JOINTS)
+LIMIT_APPROACH = 4.0  # a servo target nears a joint limit at 1/LIMIT_APPROACH of the servo's bandwidth
 
 
 def scene_path(model: str = "dual_pa10") -> Path:
@@ -188,6 +191,17 @@ class MujocoSlave:
         self._pads = tuple(m.geom(p + "pad").id for p in PREFIXES)
         self._plates = tuple(m.geom("object_plate_" + p.rstrip("_")).id for p in PREFIXES)
         self._tools = tuple(m.body(n).id for n in self.scene.tool_bodies)
+        # servo targets stay inside the joint limits (see _limit_target)
+        jids = [m.joint(n).id for n in names]
+        limited = np.array([bool(m.jnt_limited[j]) for j in jids])
+        rng = np.array([m.jnt_range[j] for j in jids], dtype=float).reshape(len(jids), 2)
+        self._lower = np.where(limited, rng[:, 0], -np.inf)
+        self._upper = np.where(limited, rng[:, 1], np.inf)
+        kp = m.actuator_gainprm[[m.actuator(n + "_pos").id for n in names], 0]
+        kv = m.actuator_gainprm[[m.actuator(n + "_vel").id for n in names], 0]
+        # each servo's bandwidth (2 kp / kv = omega for a critically damped servo, less when
+        # overdamped) [rad/s]; a target approaching a limit slows at a quarter of it
+        self._approach = np.where(kv > 0, 2.0 * kp / np.maximum(kv, 1e-12), 0.0) / LIMIT_APPROACH
         self._jac = np.zeros((3, m.nv))
         self.reset(q0)
 
@@ -220,7 +234,7 @@ class MujocoSlave:
         mujoco.mj_resetData(m, d)
         d.qpos[self._qadr] = q
         d.eq_active[self._fixture] = 1
-        self._q_d = q.copy()
+        self._q_d = np.clip(q, self._lower, self._upper)
         self._qdot_d = np.zeros(len(self._qadr))
         # Controls before the first mj_forward, or the first sensor reading is garbage.
         d.ctrl[self._pos_ctrl] = self._q_d
@@ -253,15 +267,33 @@ class MujocoSlave:
         h = m.opt.timestep
         n = max(1, int(round(dt / h)))
         pos, vel = self._pos_ctrl, self._vel_ctrl
-        d.ctrl[vel] = self._qdot_d
         for _ in range(n):
-            self._q_d += self._qdot_d * h
+            rate = self._limit_target(h)
+            d.ctrl[vel] = rate
             d.ctrl[pos] = self._q_d
             if self._tools:
                 self._tool_gravity()
             mujoco.mj_step(m, d)
         # Sensors of the state reached (mj_step evaluates them before integrating).
         mujoco.mj_forward(m, d)
+
+    def _limit_target(self, h: float) -> np.ndarray:
+        """Advance the servo targets by one physics step ``h`` [s]; returns their rates (2n,) [rad/s].
+
+        The targets integrate the commanded rates but never leave the joint limits, and a target
+        nearing a limit slows down, ``|qdot_d| <= lambda (limit - q_d)``, with ``lambda`` a quarter
+        of the servo's bandwidth: it reaches the limit exponentially, never stepping from a rate to
+        rest there. A servo with velocity feedforward overshoots a target that stops abruptly by
+        about ``v / (e omega)`` (0.9 mrad at 0.15 rad/s and 60 rad/s, which a self-motion stopped
+        by the controller exactly at a limit showed); following this approach it does not (a
+        critically damped servo's overshoot is below 1e-9 rad up to 1.5 rad/s). A commanded rate
+        out of a limit is followed at once.
+        """
+        rate = np.minimum(self._qdot_d, self._approach * (self._upper - self._q_d))
+        rate = np.maximum(rate, self._approach * (self._lower - self._q_d))
+        rate = np.where(np.isfinite(rate), rate, self._qdot_d)  # unlimited joints
+        self._q_d = np.clip(self._q_d + rate * h, self._lower, self._upper)
+        return rate
 
     def _tool_gravity(self) -> None:
         """The drive's compensation of each tool's weight, as joint torques (spec scenes).
