@@ -1,10 +1,10 @@
 """Find a nominal grasp configuration for a robot spec numerically and print it as ``nominal_q``.
 
-    python models/find_spec_grasp.py dual_panda [--starts 40] [--seed 0]
+    python models/find_spec_grasp.py dual_panda [--starts 40] [--seed 0] [--margin 0.1]
 
 For each arm: the hand (grip) frame's origin at the centre of the object's end face (arm 1 at
 -x_a, arm 2 at +x_a) with its z axis pointing into the object; the roll about that axis is free.
-From random starts inside the limits (0.1 rad margin) it solves the hand pose by damped least
+From random starts inside the limits (``--margin``, 0.1 rad by default, kept from every limit) it solves the hand pose by damped least
 squares, then climbs w along the self-motion (the gradient of w projected on the null space, the
 pose held by the same correction), and keeps the feasible result with the largest w. Both arms are
 solved independently (they do not interact kinematically). Prints the configuration, each arm's
@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import qpctrl  # noqa: E402
 
-MARGIN = 0.1  # [rad] kept from every joint limit
+MARGIN = 0.1  # [rad] kept from every joint limit (--margin)
 
 
 def hand_targets(robot: qpctrl.DualArm) -> np.ndarray:
@@ -47,10 +47,10 @@ def _error(T: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def solve_arm(robot: qpctrl.DualArm, arm: int, target: np.ndarray, q0: np.ndarray,
-              iters: int = 400) -> tuple[np.ndarray, float, float]:
+              iters: int = 400, margin: float = MARGIN) -> tuple[np.ndarray, float, float]:
     """Pose IK then null-space ascent of w for one arm; returns (q, w, pose error)."""
     sl = robot.arm_slice(arm)
-    lo, hi = robot.lower[sl] + MARGIN, robot.upper[sl] - MARGIN
+    lo, hi = robot.lower[sl] + margin, robot.upper[sl] - margin
     q = q0.copy()
     for k in range(iters):
         T = robot.frame_poses(q, "hand")[arm]
@@ -71,11 +71,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("robot")
     parser.add_argument("--starts", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--margin", type=float, default=MARGIN,
+                        help="distance kept from every joint limit [rad] (default %(default)s)")
     args = parser.parse_args(argv)
+    margin = args.margin
     robot = qpctrl.load_robot(args.robot)
     targets = hand_targets(robot)
     rng = np.random.default_rng(args.seed)
-    best = np.clip(np.zeros(robot.nq), robot.lower + MARGIN, robot.upper - MARGIN)
+    best = np.clip(np.zeros(robot.nq), robot.lower + margin, robot.upper - margin)
     for arm in range(2):
         sl = robot.arm_slice(arm)
         best_w = -1.0
@@ -84,8 +87,8 @@ def main(argv: list[str] | None = None) -> int:
             target[:3, :3] = target[:3, :3] @ pin.rpy.rpyToMatrix(0.0, 0.0, roll)
             for _ in range(args.starts // 8 + 1):
                 q0 = best.copy()
-                q0[sl] = rng.uniform(robot.lower[sl] + MARGIN, robot.upper[sl] - MARGIN)
-                q, w, err = solve_arm(robot, arm, target, q0)
+                q0[sl] = rng.uniform(robot.lower[sl] + margin, robot.upper[sl] - margin)
+                q, w, err = solve_arm(robot, arm, target, q0, margin=margin)
                 if err < 1e-6 and w > best_w:
                     best_w, best[sl] = w, q[sl]
         print(f"arm {arm + 1}: w = {best_w:.4f}", file=sys.stderr)

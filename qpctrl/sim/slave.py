@@ -289,8 +289,9 @@ class MujocoSlave:
         critically damped servo's overshoot is below 1e-9 rad up to 1.5 rad/s). A commanded rate
         out of a limit is followed at once.
         """
-        rate = np.minimum(self._qdot_d, self._approach * (self._upper - self._q_d))
-        rate = np.maximum(rate, self._approach * (self._lower - self._q_d))
+        with np.errstate(invalid="ignore"):  # 0 * inf of a servo without velocity gain
+            rate = np.minimum(self._qdot_d, self._approach * (self._upper - self._q_d))
+            rate = np.maximum(rate, self._approach * (self._lower - self._q_d))
         rate = np.where(np.isfinite(rate), rate, self._qdot_d)  # unlimited joints
         self._q_d = np.clip(self._q_d + rate * h, self._lower, self._upper)
         return rate
