@@ -54,7 +54,7 @@ _GRIPPER_KEYS = {"finger_length", "pad_size", "opening"}
 # [sim]: the simulated slave's drive and contact settings (qpctrl.sim.from_spec.SpecSimParameters)
 _SIM_POSITIVE = {"omega": "[rad/s]", "zeta": "[-]", "timestep": "[s]", "noslip_tolerance": "[-]",
                  "plate_thickness": "[m]"}
-_SIM_NONNEGATIVE = {"armature": "[kg m^2]", "plate_share": "[-]"}
+_SIM_NONNEGATIVE = {"armature": "[kg m^2]", "plate_share": "[-]", "integral": "[-]"}
 _SIM_URDF_OR_NONNEGATIVE = {"joint_damping": "[N m s/rad]", "joint_friction": "[N m]"}
 _SIM_VECTORS = {"friction": (1, 5), "solref": (2, 2), "solimp": (3, 3), "solreffriction": (2, 2)}
 _SIM_KEYS = (set(_SIM_POSITIVE) | set(_SIM_NONNEGATIVE) | set(_SIM_URDF_OR_NONNEGATIVE)
@@ -234,7 +234,7 @@ def _sim_table(path: Path, raw: Any) -> dict[str, Any]:
 
     Keys (all optional; :class:`qpctrl.sim.from_spec.SpecSimParameters` has the defaults and
     what each one does): ``omega``, ``zeta``, ``timestep``, ``noslip_tolerance``,
-    ``plate_thickness`` (> 0); ``armature``, ``plate_share`` (>= 0); ``joint_damping``,
+    ``plate_thickness`` (> 0); ``armature``, ``plate_share``, ``integral`` (>= 0); ``joint_damping``,
     ``joint_friction`` (>= 0, or ``"urdf"`` for the URDF's ``<dynamics>`` values); ``friction``
     (1 to 5 numbers >= 0: slide, torsion, roll, MuJoCo's 5-vector, the rest from the default),
     ``solref``, ``solreffriction`` (2 numbers), ``solimp`` (3 numbers in (0, 1)); ``condim`` (1, 3,

@@ -216,3 +216,21 @@ def test_tiagos_servos_hold_the_hands_in_a_self_motion(tmp_path) -> None:
                     + '\n[sim]\njoint_friction = "urdf"\njoint_damping = "urdf"\n')
     urdf = qpctrl.load_robot(path)
     assert _open_loop_flange_error(urdf, MujocoSlave(model=urdf)) > 3e-3
+
+
+@needs_erd
+@pytest.mark.parametrize("integral", [0.0, 0.1])
+def test_a_spec_scenes_servo_stops_at_the_limit_too(tmp_path, integral) -> None:
+    """The Panda pair's scene built from its spec (its gains from the inertia, and with the
+    optional integral action): panda_joint6 of arm 1 driven into its upper limit at 0.5 rad/s
+    stops at the limit and stays there without creeping over."""
+    from qpctrl._paths import models_dir
+
+    path = tmp_path / "panda.toml"
+    path.write_text((models_dir() / "dual_panda" / "dual_panda.toml").read_text()
+                    + f"\n[sim]\nintegral = {integral}\n")
+    slave = MujocoSlave(model=qpctrl.load_robot(path))
+    assert (slave._int_ctrl is not None) == (integral > 0)
+    worst, worst_target = _drive_into_limit(slave, 5, 0.5, 0.6)
+    assert worst_target <= 0.0 and worst <= 1e-6, (worst, worst_target)
+    assert worst > -2e-4

@@ -100,6 +100,11 @@ class SpecSimParameters:
             would leave a 2.4-3.3 mrad tracking error on its wrist joints and turn the hands by
             5.8 mrad in a self-motion; see models/tiago_dual/README.md).
 
+        integral: an optional integral action of the servos, ``ki = integral kp omega``
+            [N m/(rad s)]; default 0, a PD servo. (0.1 puts the servo's poles at -1.28, -0.59
+            and -0.13 times omega; in TIAGo++'s Sec. V it stiffened the hands against the
+            squeeze and turned the flanges by 2.2 mrad instead of 0.37 mrad, so it is off.)
+
     Every field can be set in a robot spec's ``[sim]`` table (:func:`sim_parameters`).
     """
 
@@ -118,6 +123,7 @@ class SpecSimParameters:
     timestep: float = SIM.timestep
     joint_damping: float | None = 0.0
     joint_friction: float | None = 0.0
+    integral: float = 0.0
 
 
 SPEC_SIM = SpecSimParameters()
@@ -492,6 +498,13 @@ def build_scene(robot: DualArm, sim: SpecSimParameters | None = None,
     for i, name in enumerate(names):
         mj.add_actuator(name=name + "_vel", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT).set_to_velocity(
             kv=float(kv[i]))
+    if sim.integral > 0:  # the integral action: ctrl is the integrated error [rad s], gain ki
+        for i, name in enumerate(names):
+            act = mj.add_actuator(name=name + "_int", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+            act.set_to_motor()
+            gain = np.array(act.gainprm, dtype=float)
+            gain[0] = sim.integral * kp[i] * sim.omega
+            act.gainprm = gain
     try:
         model = mj.compile()
     except ValueError as err:

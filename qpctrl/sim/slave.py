@@ -21,7 +21,8 @@ docs/theory.md section 9). Before the squeeze the object hangs on a temporary fi
 site-to-site weld to the world, the "stand" of the experiment) that :meth:`MujocoSlave.release`
 removes once the pads carry it.
 
-Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` plus the drive's gravity
+Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` (spec scenes add an integral
+action ``ki * integral of (q_d - q)``, :class:`qpctrl.sim.from_spec.SpecSimParameters`) plus the drive's gravity
 compensation of the arm links (MuJoCo's ``gravcomp``, counted as actuator torque and limited with
 it). :meth:`MujocoSlave.command` sets ``qdot_d``; every physics step integrates it into ``q_d``, so a
 commanded rate is followed without a steady lag. The targets never leave the joint limits, and
@@ -202,6 +203,15 @@ class MujocoSlave:
         # each servo's bandwidth (2 kp / kv = omega for a critically damped servo, less when
         # overdamped) [rad/s]; a target approaching a limit slows at a quarter of it
         self._approach = np.where(kv > 0, 2.0 * kp / np.maximum(kv, 1e-12), 0.0) / LIMIT_APPROACH
+        # the servos' integral action (spec scenes: <joint>_int, force = ki * ctrl)
+        self._int_ctrl: np.ndarray | None = None
+        if all(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n + "_int") >= 0 for n in names):
+            ids = [m.actuator(n + "_int").id for n in names]
+            self._int_ctrl = np.array([m.actuator_ctrladr[i] for i in ids])
+            self._ki = m.actuator_gainprm[ids, 0].copy()
+            frc = np.array([m.jnt_actfrcrange[j, 1] if m.jnt_actfrclimited[j] else np.inf for j in jids])
+            # anti-windup: the integral alone never asks for more than the joint's torque limit
+            self._int_max = np.where(self._ki > 0, frc / np.maximum(self._ki, 1e-300), 0.0)
         self._jac = np.zeros((3, m.nv))
         self.reset(q0)
 
@@ -236,6 +246,9 @@ class MujocoSlave:
         d.eq_active[self._fixture] = 1
         self._q_d = np.clip(q, self._lower, self._upper)
         self._qdot_d = np.zeros(len(self._qadr))
+        self._err_int = np.zeros(len(self._qadr))  # the servos' integrated error [rad s]
+        if self._int_ctrl is not None:
+            d.ctrl[self._int_ctrl] = 0.0
         # Controls before the first mj_forward, or the first sensor reading is garbage.
         d.ctrl[self._pos_ctrl] = self._q_d
         d.ctrl[self._vel_ctrl] = 0.0
@@ -271,6 +284,10 @@ class MujocoSlave:
             rate = self._limit_target(h)
             d.ctrl[vel] = rate
             d.ctrl[pos] = self._q_d
+            if self._int_ctrl is not None:
+                self._err_int = np.clip(self._err_int + (self._q_d - d.qpos[self._qadr]) * h,
+                                        -self._int_max, self._int_max)
+                d.ctrl[self._int_ctrl] = self._err_int
             if self._tools:
                 self._tool_gravity()
             mujoco.mj_step(m, d)
