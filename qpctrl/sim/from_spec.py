@@ -97,8 +97,8 @@ class SpecSimParameters:
             ``frictionloss``) [N m], or None for the URDF's ``<dynamics friction>``. Default 0:
             the drive compensates its joints' friction and damping (the servo here is a plain
             PD on the target, with no integral action, so a URDF's 1 N m of friction, TIAGo++'s,
-            would leave a 2.4-3.3 mrad tracking error on its wrist joints and turn the hands by
-            5.8 mrad in a self-motion; see models/tiago_dual/README.md).
+            would leave a 2.5-3.6 mrad tracking error on its wrist joints and turn the hands by
+            3.9 mrad in a self-motion; see models/tiago_dual/README.md).
 
         integral: an optional integral action of the servos, ``ki = integral kp omega``
             [N m/(rad s)]; default 0, a PD servo. (0.1 puts the servo's poles at -1.28, -0.59
