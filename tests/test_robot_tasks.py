@@ -45,7 +45,7 @@ def _check_sec5(s: dict, task) -> None:  # noqa: ANN001
     assert min(s["min_manipulability"]) > task.thresholds.manipulability
 
 
-@pytest.mark.parametrize("robot", ["baxter", "dual_panda_rail"])
+@pytest.mark.parametrize("robot", ["baxter", "dual_panda_rail", "tiago_dual"])
 def test_redundancy_experiment_passes(robot: str) -> None:
     """(The Panda's Sec. V file runs through the CLI below.)"""
     task = load_task(tasks_dir() / robot / "redundancy_experiment.toml")

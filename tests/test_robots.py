@@ -22,7 +22,8 @@ H = 1e-6  # central-difference step [rad]
 HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())
 needs_erd = pytest.mark.skipif(not HAVE_ERD, reason="needs the robots extra (example-robot-data)")
 ROBOTS = ["dual_pa10", pytest.param("dual_panda", marks=needs_erd),
-          pytest.param("baxter", marks=needs_erd), pytest.param("dual_panda_rail", marks=needs_erd)]
+          pytest.param("baxter", marks=needs_erd), pytest.param("dual_panda_rail", marks=needs_erd),
+          pytest.param("tiago_dual", marks=needs_erd)]
 
 
 @pytest.fixture(scope="module", params=ROBOTS)
@@ -229,7 +230,8 @@ def test_tick_state_kinematic_copy_matches_the_robot(any_robot):
         np.testing.assert_allclose(state.world_T(state.flanges), kin.world_T_flange, atol=1e-12)
         np.testing.assert_allclose(state.world_T(state.ft), kin.world_T_ft, atol=1e-12)
         np.testing.assert_allclose(state.tips, ck.world_T_tip[:, :3], atol=1e-12)
-        np.testing.assert_allclose(state.manipulability(), kin.manipulability, rtol=1e-10)
+        # atol: a near-singular draw (TIAGo++: w 6.5e-5) loses digits in det(J J^T) either way
+        np.testing.assert_allclose(state.manipulability(), kin.manipulability, rtol=1e-10, atol=1e-12)
         for a in range(2):  # spatial Jacobian (world origin) -> hand-origin Jacobian
             p = kin.world_T_hand[a, :3, 3]
             J = state.J[a].copy()

@@ -26,7 +26,7 @@ from qpctrl.spec import package_roots
 HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())
 needs_erd = pytest.mark.skipif(not HAVE_ERD, reason="needs the robots extra (example-robot-data)")
 SPEC_ROBOTS = [pytest.param("dual_panda", marks=needs_erd), pytest.param("baxter", marks=needs_erd),
-               pytest.param("dual_panda_rail", marks=needs_erd)]
+               pytest.param("dual_panda_rail", marks=needs_erd), pytest.param("tiago_dual", marks=needs_erd)]
 G = 9.81
 
 
