@@ -4,10 +4,10 @@
 
 For each arm: the hand (grip) frame's origin at the centre of the object's end face (arm 1 at
 -x_a, arm 2 at +x_a) with its z axis pointing into the object; the roll about that axis is free.
-From random starts inside the limits (``--margin``, 0.1 rad by default, kept from every limit) it solves the hand pose by damped least
-squares, then climbs w along the self-motion (the gradient of w projected on the null space, the
-pose held by the same correction), and keeps the feasible result with the largest w. Both arms are
-solved independently (they do not interact kinematically). Prints the configuration, each arm's
+From random starts inside the limits (``--margin``, 0.1 rad by default, kept from every limit) it
+solves the hand pose by damped least squares, then climbs w along the self-motion (the gradient of
+w projected on the null space, the pose held by the same correction), and keeps the feasible
+result with the largest w. Both arms are solved independently (they do not interact kinematically). Prints the configuration, each arm's
 w and the pose error; paste the list into the spec's ``[scene]`` table.
 """
 

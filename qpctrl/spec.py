@@ -252,7 +252,8 @@ def _sim_table(path: Path, raw: Any) -> dict[str, Any]:
             out[key] = float(value)
         elif key in _SIM_NONNEGATIVE:
             if not _is_number(value) or value < 0:
-                raise _err(path, where, f"expected a number >= 0 {_SIM_NONNEGATIVE[key]}, found {value!r}")
+                raise _err(path, where, f"expected a number >= 0 {_SIM_NONNEGATIVE[key]}, "
+                                        f"found {value!r}")
             out[key] = float(value)
         elif key in _SIM_URDF_OR_NONNEGATIVE:
             if value == "urdf":
@@ -277,7 +278,8 @@ def _sim_table(path: Path, raw: Any) -> dict[str, Any]:
             out[key] = tuple(float(v) for v in arr)
         elif key == "condim":
             if value not in (1, 3, 4, 6) or isinstance(value, bool):
-                raise _err(path, where, f"expected 1, 3, 4 or 6 (MuJoCo's contact dimension), found {value!r}")
+                raise _err(path, where, f"expected 1, 3, 4 or 6 (MuJoCo's contact dimension), "
+                                        f"found {value!r}")
             out[key] = int(value)
         elif key == "noslip_iterations":
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:

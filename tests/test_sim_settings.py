@@ -32,7 +32,8 @@ def _spec_with_sim(tmp_path, table: str):  # noqa: ANN202
     from qpctrl._paths import models_dir
 
     src = (models_dir() / "dual_pa10" / "dual_pa10.toml").read_text()
-    src = src.replace('model = "dual_pa10.urdf"', f'model = "{(models_dir() / "dual_pa10" / "dual_pa10.urdf").as_posix()}"')
+    urdf = (models_dir() / "dual_pa10" / "dual_pa10.urdf").as_posix()
+    src = src.replace('model = "dual_pa10.urdf"', f'model = "{urdf}"')
     path = tmp_path / "robot.toml"
     path.write_text(src + "\n[sim]\n" + table + "\n")
     return path
@@ -89,12 +90,17 @@ def _without_sim(text: str) -> str:
 # inertias
 
 URDF = """<robot name="r">
-  <link name="base"><inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
+  <link name="base"><inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>
+    </inertial></link>
   <link name="antenna"><inertial><origin xyz="0.1 0 0"/><mass value="1e-6"/>
     <inertia ixx="1e-8" ixy="5e-8" ixz="0" iyy="1e-8" iyz="0" izz="1e-8"/></inertial></link>
-  <link name="arm"><inertial><mass value="2"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
-  <link name="sensor"><inertial><mass value="0.1"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>
-  <link name="good"><inertial><mass value="1"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>
+  <link name="arm"><inertial><mass value="2"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>
+    </inertial></link>
+  <link name="sensor"><inertial><mass value="0.1"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>
+    </inertial></link>
+  <link name="good"><inertial><mass value="1"/>
+    <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/>
+    </inertial></link>
   <joint name="a" type="fixed"><parent link="base"/><child link="antenna"/></joint>
   <joint name="j1" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0 1"/>
     <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>

@@ -307,15 +307,15 @@ def _repair_inertias(robot_name: str, root: ET.Element) -> list[str]:
     mass, which the controller compensates, is unchanged). Links behind a moving (arm) joint are
     left alone: their inertia is the robot's dynamics, and MuJoCo's error names them.
     """
-    parent_joint = {}
-    for j in root.findall("joint"):
-        ch = j.find("child")
+    parent_type = {}  # each link's joint to its parent: its type
+    for joint in root.findall("joint"):
+        ch = joint.find("child")
         if ch is not None:
-            parent_joint[ch.get("link", "")] = j
+            parent_type[ch.get("link", "")] = joint.get("type")
     repaired = []
     for link in root.findall("link"):
-        j = parent_joint.get(link.get("name", ""))
-        if j is not None and j.get("type") != "fixed":
+        kind = parent_type.get(link.get("name", ""), "fixed")  # the root link: fixed to the world
+        if kind != "fixed":
             continue
         inertial = link.find("inertial")
         if inertial is None:

@@ -21,13 +21,14 @@ docs/theory.md section 9). Before the squeeze the object hangs on a temporary fi
 site-to-site weld to the world, the "stand" of the experiment) that :meth:`MujocoSlave.release`
 removes once the pads carry it.
 
-Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` (spec scenes add an integral
-action ``ki * integral of (q_d - q)``, :class:`qpctrl.sim.from_spec.SpecSimParameters`) plus the drive's gravity
-compensation of the arm links (MuJoCo's ``gravcomp``, counted as actuator torque and limited with
-it). :meth:`MujocoSlave.command` sets ``qdot_d``; every physics step integrates it into ``q_d``, so a
-commanded rate is followed without a steady lag. The targets never leave the joint limits, and
-one nearing a limit slows down first (:meth:`MujocoSlave._limit_target`), so that servo lag does
-not carry a joint past a limit where the controller stops it exactly at the limit. (A pure velocity servo limit-cycled against the
+Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` (a spec scene can add an
+integral action ``ki * integral of (q_d - q)``, :class:`qpctrl.sim.from_spec.SpecSimParameters`)
+plus the drive's gravity compensation of the arm links (MuJoCo's ``gravcomp``, counted as actuator
+torque and limited with it). :meth:`MujocoSlave.command` sets ``qdot_d``; every physics step
+integrates it into ``q_d``, so a commanded rate is followed without a steady lag. The targets never
+leave the joint limits, and one nearing a limit slows down first
+(:meth:`MujocoSlave._limit_target`), so that servo lag does not carry a joint past a limit where
+the controller stops it exactly at the limit. (A pure velocity servo limit-cycled against the
 force loop; this position-plus-velocity drive did not.) The gravity compensation covers the links
 and the sensor body, not the gripper beyond the sensor, so the sensor feels the tool's weight and
 the controller subtracts it, as on the real arm.
