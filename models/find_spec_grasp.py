@@ -8,7 +8,8 @@ From random starts inside the limits (``--margin``, 0.1 rad by default, kept fro
 solves the hand pose by damped least squares, then climbs w along the self-motion (the gradient of
 w projected on the null space, the pose held by the same correction), and keeps the feasible
 result with the largest w. Both arms are solved independently (they do not interact
-kinematically). Prints the configuration, each arm's w and the pose error; paste the list into the spec's ``[scene]`` table.
+kinematically). Prints the configuration, each arm's w and the pose error; paste the list into
+the spec's ``[scene]`` table.
 """
 
 from __future__ import annotations
