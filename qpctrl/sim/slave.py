@@ -21,10 +21,14 @@ docs/theory.md section 9). Before the squeeze the object hangs on a temporary fi
 site-to-site weld to the world, the "stand" of the experiment) that :meth:`MujocoSlave.release`
 removes once the pads carry it.
 
-Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` plus the drive's gravity
-compensation of the arm links (MuJoCo's ``gravcomp``, counted as actuator torque and limited with
-it). :meth:`MujocoSlave.command` sets ``qdot_d``; every physics step integrates it into ``q_d``, so a
-commanded rate is followed without a steady lag. (A pure velocity servo limit-cycled against the
+Joint servos: per joint ``tau = kp (q_d - q) + kv (qdot_d - qdot)`` (a spec scene can add an
+integral action ``ki * integral of (q_d - q)``, :class:`qpctrl.sim.from_spec.SpecSimParameters`)
+plus the drive's gravity compensation of the arm links (MuJoCo's ``gravcomp``, counted as actuator
+torque and limited with it). :meth:`MujocoSlave.command` sets ``qdot_d``; every physics step
+integrates it into ``q_d``, so a commanded rate is followed without a steady lag. The targets never
+leave the joint limits, and one nearing a limit slows down first
+(:meth:`MujocoSlave._limit_target`), so that servo lag does not carry a joint past a limit where
+the controller stops it exactly at the limit. (A pure velocity servo limit-cycled against the
 force loop; this position-plus-velocity drive did not.) The gravity compensation covers the links
 and the sensor body, not the gripper beyond the sensor, so the sensor feels the tool's weight and
 the controller subtracts it, as on the real arm.
@@ -55,6 +59,7 @@ if TYPE_CHECKING:
 __all__ = ["Slave", "MujocoSlave", "LoadedScene", "scene_path"]
 
 JOINT_NAMES = tuple(p + j for p in PREFIXES for j in JOINTS)
+LIMIT_APPROACH = 4.0  # a servo target nears a joint limit at 1/LIMIT_APPROACH of the servo's bandwidth
 
 
 def scene_path(model: str = "dual_pa10") -> Path:
@@ -188,6 +193,26 @@ class MujocoSlave:
         self._pads = tuple(m.geom(p + "pad").id for p in PREFIXES)
         self._plates = tuple(m.geom("object_plate_" + p.rstrip("_")).id for p in PREFIXES)
         self._tools = tuple(m.body(n).id for n in self.scene.tool_bodies)
+        # servo targets stay inside the joint limits (see _limit_target)
+        jids = [m.joint(n).id for n in names]
+        limited = np.array([bool(m.jnt_limited[j]) for j in jids])
+        rng = np.array([m.jnt_range[j] for j in jids], dtype=float).reshape(len(jids), 2)
+        self._lower = np.where(limited, rng[:, 0], -np.inf)
+        self._upper = np.where(limited, rng[:, 1], np.inf)
+        kp = m.actuator_gainprm[[m.actuator(n + "_pos").id for n in names], 0]
+        kv = m.actuator_gainprm[[m.actuator(n + "_vel").id for n in names], 0]
+        # each servo's bandwidth (2 kp / kv = omega for a critically damped servo, less when
+        # overdamped) [rad/s]; a target approaching a limit slows at a quarter of it
+        self._approach = np.where(kv > 0, 2.0 * kp / np.maximum(kv, 1e-12), 0.0) / LIMIT_APPROACH
+        # the servos' integral action (spec scenes: <joint>_int, force = ki * ctrl)
+        self._int_ctrl: np.ndarray | None = None
+        if all(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n + "_int") >= 0 for n in names):
+            ids = [m.actuator(n + "_int").id for n in names]
+            self._int_ctrl = np.array([m.actuator_ctrladr[i] for i in ids])
+            self._ki = m.actuator_gainprm[ids, 0].copy()
+            frc = np.array([m.jnt_actfrcrange[j, 1] if m.jnt_actfrclimited[j] else np.inf for j in jids])
+            # anti-windup: the integral alone never asks for more than the joint's torque limit
+            self._int_max = np.where(self._ki > 0, frc / np.maximum(self._ki, 1e-300), 0.0)
         self._jac = np.zeros((3, m.nv))
         self.reset(q0)
 
@@ -220,8 +245,11 @@ class MujocoSlave:
         mujoco.mj_resetData(m, d)
         d.qpos[self._qadr] = q
         d.eq_active[self._fixture] = 1
-        self._q_d = q.copy()
+        self._q_d = np.clip(q, self._lower, self._upper)
         self._qdot_d = np.zeros(len(self._qadr))
+        self._err_int = np.zeros(len(self._qadr))  # the servos' integrated error [rad s]
+        if self._int_ctrl is not None:
+            d.ctrl[self._int_ctrl] = 0.0
         # Controls before the first mj_forward, or the first sensor reading is garbage.
         d.ctrl[self._pos_ctrl] = self._q_d
         d.ctrl[self._vel_ctrl] = 0.0
@@ -253,15 +281,38 @@ class MujocoSlave:
         h = m.opt.timestep
         n = max(1, int(round(dt / h)))
         pos, vel = self._pos_ctrl, self._vel_ctrl
-        d.ctrl[vel] = self._qdot_d
         for _ in range(n):
-            self._q_d += self._qdot_d * h
+            rate = self._limit_target(h)
+            d.ctrl[vel] = rate
             d.ctrl[pos] = self._q_d
+            if self._int_ctrl is not None:
+                self._err_int = np.clip(self._err_int + (self._q_d - d.qpos[self._qadr]) * h,
+                                        -self._int_max, self._int_max)
+                d.ctrl[self._int_ctrl] = self._err_int
             if self._tools:
                 self._tool_gravity()
             mujoco.mj_step(m, d)
         # Sensors of the state reached (mj_step evaluates them before integrating).
         mujoco.mj_forward(m, d)
+
+    def _limit_target(self, h: float) -> np.ndarray:
+        """Advance the servo targets by one physics step ``h`` [s]; returns their rates (2n,) [rad/s].
+
+        The targets integrate the commanded rates but never leave the joint limits, and a target
+        nearing a limit slows down, ``|qdot_d| <= lambda (limit - q_d)``, with ``lambda`` a quarter
+        of the servo's bandwidth: it reaches the limit exponentially, never stepping from a rate to
+        rest there. A servo with velocity feedforward overshoots a target that stops abruptly by
+        about ``v / (e omega)`` (0.9 mrad at 0.15 rad/s and 60 rad/s, which a self-motion stopped
+        by the controller exactly at a limit showed); following this approach it does not (a
+        critically damped servo's overshoot is below 1e-9 rad up to 1.5 rad/s). A commanded rate
+        out of a limit is followed at once.
+        """
+        with np.errstate(invalid="ignore"):  # 0 * inf of a servo without velocity gain
+            rate = np.minimum(self._qdot_d, self._approach * (self._upper - self._q_d))
+            rate = np.maximum(rate, self._approach * (self._lower - self._q_d))
+        rate = np.where(np.isfinite(rate), rate, self._qdot_d)  # unlimited joints
+        self._q_d = np.clip(self._q_d + rate * h, self._lower, self._upper)
+        return rate
 
     def _tool_gravity(self) -> None:
         """The drive's compensation of each tool's weight, as joint torques (spec scenes).
