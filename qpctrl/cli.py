@@ -294,6 +294,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
             scene.close()
     log = result.log
     log["solver"] = __import__("numpy").array(task.control.solver)
+    log.update(result.session.slave_station.explanation_columns())  # degraded ticks, SAFE_HOLD causes
     summary = summarize(log, task, result.wall_time)
     files = [write_log(log, out_dir / "log.npz"), write_summary(summary, out_dir / "summary.json")]
     files += write_figures(log, out_dir, summary)

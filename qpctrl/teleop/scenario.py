@@ -26,7 +26,16 @@ from ..io.figures import write_teleop_figures
 from ..io.progress import sim_time_stepper
 from ..io.taskfile import DEFAULTS as D
 from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task, read_faults, robot_defaults
-from ..io.telemetry import flange_drift, write_log
+from ..io.telemetry import (
+    MIN_TRAVEL_FRACTION,
+    _safe_hold_check,
+    _setpoint_reached,
+    degraded_lines,
+    degraded_summary,
+    flange_drift,
+    simulation_stability,
+    write_log,
+)
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
 from .faults import Fault
@@ -310,33 +319,73 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "slave_end_redundant_error_rad": float(np.abs(L["q_slave"][k_end] - target)[session._jidx].max()),
             "w_slave_end": L["w_slave"][k_end].tolist(),
         }
+        # the commanded joint moved: the slave's redundant joints' range during EXECUTION
+        # against the rehearsed path's (the larger arm's)
+        qv = np.array(session._virtual_path.q) if session._virtual_path.q else L["q_virtual"][ex]
+        want = np.ptp(qv[:, session._jidx], axis=0)
+        got = np.ptp(L["q_slave"][ex][:, session._jidx], axis=0)
+        a = int(np.argmax(want))
+        out["execution"].update(rehearsed_travel_rad=float(want[a]), slave_travel_rad=float(got[a]),
+                                redundant_travel_fraction=float(got[a] / want[a]) if want[a] > 1e-3 else 0.0)
     settled = t >= cfg.grasp_duration
     hr = L["h_r"][settled, 0]
-    in_band = bool(np.all(np.abs(hr - cfg.internal_force[0]) <= task.force_band))
-    out["internal_force"] = {"setpoint": cfg.internal_force[0], "min": float(hr.min()),
-                             "max": float(hr.max()), "band": task.force_band, "within_band": in_band}
+    hr_ok = hr[np.isfinite(hr)]
+    in_band = bool(hr_ok.size) and bool(np.all(np.abs(hr - cfg.internal_force[0]) <= task.force_band))
+    out["internal_force"] = {"setpoint": cfg.internal_force[0],
+                             "min": float(hr_ok.min()) if hr_ok.size else None,
+                             "max": float(hr_ok.max()) if hr_ok.size else None,
+                             "band": task.force_band, "within_band": in_band}
     q_all = np.concatenate([L["q_slave"], L["q_virtual"]])
-    out["joint_limits_ok"] = bool(np.all(q_all >= robot.lower) and np.all(q_all <= robot.upper))
+    out["joint_limits_ok"] = bool(len(t)) and bool(np.all(q_all >= robot.lower) and np.all(q_all <= robot.upper))
+    if len(t):
+        margin = np.minimum(L["q_slave"] - robot.lower, robot.upper - L["q_slave"])
+        k, j = np.unravel_index(int(np.argmin(margin)), margin.shape)
+        out["slave_joint_limit_margin"] = {"min_rad": float(margin.min()),
+                                           "joint": robot.joint_names[int(j)], "t": float(t[int(k)])}
     out["min_manipulability"] = {"slave": L["w_slave"].min(axis=0).tolist(),
                                  "virtual": L["w_virtual"].min(axis=0).tolist()}
-    out["max_divergence_mm"] = float(np.max(L["divergence"]) * 1e3)
+    out["max_divergence_mm"] = float(np.max(L["divergence"]) * 1e3) if len(t) else 0.0
     tt = L["tick_time"][np.isfinite(L["tick_time"])] * 1e6
-    out["solver_tick_us"] = {"median": float(np.median(tt)), "p99": float(np.percentile(tt, 99))}
+    out["solver_tick_us"] = {"median": float(np.median(tt)) if tt.size else float("nan"),
+                             "p99": float(np.percentile(tt, 99)) if tt.size else float("nan")}
     out["wall_time_s"] = wall_time
     out.update(_safety_figures(L, cfg, session))
+    if "degraded_level" in L:
+        out["degraded"] = degraded_summary(t, L["degraded_level"], L["degraded_residual"],
+                                           L["degraded_joints"])
+    sp = float(cfg.internal_force[0])
+    weight = 9.81 * float(getattr(getattr(session, "slave", None), "object_mass", None)
+                          or cfg.object_mass or 0.0)
+    stable, why_unstable, peak, f_max = simulation_stability(
+        L["q_slave"], L["qdot_slave"], L.get("h_r_true"), L.get("object_slave"), sp, weight)
+    out["simulation_stable"] = {"ok": stable, "reason": why_unstable, "peak_contact_force": peak,
+                                "limit": f_max}
+    reasons: dict[str, str] = {}
+    if not stable:
+        reasons["simulation_stable"] = why_unstable
     if task.faults:
         # a fault run is judged on surviving it (tasks/README.md): the grip holds, the object
-        # stays in the hands, no arm is driven into the singularity, the session ends normally
+        # stays in the hands, no arm is driven into the singularity, the session ends normally;
+        # the bands scale with the robot (PA10: 50 +/- 10 N, w >= 0.095)
+        band = FAULT_FORCE_BAND * abs(sp)
+        tf = out["true_internal_force"]
+        tf["band"] = band
+        tf["within_band"] = tf["min"] is not None and sp - band <= tf["min"] and tf["max"] <= sp + band
         checks = {
-            "true_internal_force_within_10N": out["true_internal_force"]["within_10N"],
+            "true_internal_force_in_band": tf["within_band"],
             "slip_below_2mm": out["slip_mm"] < 2.0,
-            "no_arm_below_0.095": min(out["min_manipulability"]["slave"]) >= 0.095,
+            "no_arm_below_threshold": min(out["min_manipulability"]["slave"])
+            >= FAULT_W_FRACTION * cfg.threshold,
             "not_stuck": out["final_phase"] in ("COOPERATIVE", "HOLD")
             and not out["ends_in_safe_hold"],
             "joint_limits_ok": out["joint_limits_ok"],
+            "simulation_stable": stable,
         }
+        if tf["min"] is None:
+            reasons["true_internal_force_in_band"] = "not evaluated: no simulator contact force logged"
         out["faults"] = [dict(f.__dict__) for f in task.faults]
     else:
+        ex = out.get("execution")
         checks = {
             "hold_at_threshold": bool(hold) and min(out["hold"]["w_virtual"]) < cfg.threshold,
             "still_during_preview": "preview" in out and out["preview"]["virtual_joint_motion"] == 0.0
@@ -344,21 +393,78 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "slave_held_still": _held_still(out.get("slave_held", {})),
             "rehearsal_within_0.5mm": "rehearsal" in out
             and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
-            "execution_within_1mm": "execution" in out and out["execution"]["slave_flange_drift_mm"] <= 1.0,
-            "slave_at_rehearsed_configuration": "execution" in out
-            and out["execution"]["slave_end_redundant_error_rad"] < 5e-3
-            and out["execution"]["slave_end_error_rad"] < 0.02
-            and min(out["execution"]["w_slave_end"]) >= cfg.threshold,
+            "execution_within_1mm": ex is not None and ex["slave_flange_drift_mm"] <= 1.0,
+            "slave_at_rehearsed_configuration": ex is not None
+            and ex["slave_end_redundant_error_rad"] < 5e-3
+            and ex["slave_end_error_rad"] < 0.02
+            and min(ex["w_slave_end"]) >= cfg.threshold,
+            "redundant_joint_moved": ex is not None and ex["redundant_travel_fraction"] >= MIN_TRAVEL_FRACTION,
             "internal_force_in_band": out["internal_force"]["within_band"],
+            "force_setpoint_reached": False,
+            "no_safe_hold": False,
             "joint_limits_ok": out["joint_limits_ok"],
+            "simulation_stable": stable,
         }
+        reached = _setpoint_reached(hr, L["h_r_true"][settled, 0], sp, task.force_band)
+        checks["force_setpoint_reached"] = reached["ok"]
+        held_c = _safe_hold_check(L["safe_hold"], t, cfg.grasp_duration, False, cfg.dt,
+                                  L.get("safe_hold_cause"))
+        checks["no_safe_hold"] = held_c["ok"]
+        for name, c in (("force_setpoint_reached", reached), ("no_safe_hold", held_c)):
+            if c["reason"]:
+                reasons[name] = c["reason"]
+        reasons.update(_sec6_reasons(out, checks, cfg))
     out["passed"] = all(checks.values())
     out["checks"] = []
     for name, ok in checks.items():
         value = _check_values(name, out)
-        out["checks"].append({"name": name, "passed": bool(ok), **({"value": value} if value else {})})
+        why = "" if ok else reasons.get(name, "")
+        out["checks"].append({"name": name, "passed": bool(ok), **({"value": value} if value else {}),
+                              **({"reason": why} if why else {})})
+    if not out["passed"]:
+        out["failed_because"] = [f"{c['name']}: {c.get('reason', 'out of its limit')}"
+                                 for c in out["checks"] if not c["passed"]]
     out = {"result": "PASSED" if out["passed"] else "FAILED", **out}
     return out
+
+
+#: A fault run's true internal force must stay within this fraction of the setpoint (the PA10's
+#: 50 +/- 10 N), and no slave arm's w below this fraction of the threshold (0.095 of 0.1).
+FAULT_FORCE_BAND = 0.2
+FAULT_W_FRACTION = 0.95
+
+
+def _sec6_reasons(out: dict[str, Any], checks: dict[str, bool], cfg: Any) -> dict[str, str]:
+    """Why each failed Sec. VI check failed; "not evaluated: ..." when the run never got to it."""
+    why: dict[str, str] = {}
+    stop = "the run never stopped at the threshold (no HOLD from COOPERATIVE)"
+    if not checks["hold_at_threshold"]:
+        why["hold_at_threshold"] = ("not evaluated: " + stop) if "hold" not in out else \
+            f"HOLD entered at w = {min(out['hold']['w_virtual']):.4f}, not below {cfg.threshold:g}"
+    for name, key, what in (("still_during_preview", "preview", "PREVIEW"),
+                            ("rehearsal_within_0.5mm", "rehearsal", "REHEARSAL"),
+                            ("execution_within_1mm", "execution", "EXECUTION"),
+                            ("slave_at_rehearsed_configuration", "execution", "EXECUTION"),
+                            ("redundant_joint_moved", "execution", "EXECUTION")):
+        if not checks[name] and key not in out:
+            why[name] = f"not evaluated: the run has no {what} phase"
+    if not checks["slave_held_still"] and not out.get("slave_held"):
+        why["slave_held_still"] = "not evaluated: the slave never executed a HOLD command after the grasp"
+    ex = out.get("execution")
+    if ex is not None and not checks["redundant_joint_moved"]:
+        why["redundant_joint_moved"] = (
+            "the rehearsed path moves no redundant joint" if ex["rehearsed_travel_rad"] <= 1e-3 else
+            f"the slave's redundant joints moved {ex['slave_travel_rad']:.3f} rad of the "
+            f"{ex['rehearsed_travel_rad']:.3f} rad rehearsed")
+    if not checks["internal_force_in_band"]:
+        f = out["internal_force"]
+        why["internal_force_in_band"] = "not evaluated: no finite wrist reading after the grasp" \
+            if f["min"] is None else (f"{f['min']:.2f} .. {f['max']:.2f} N, setpoint {f['setpoint']:g} "
+                                      f"+/- {f['band']:g} N")
+    if not checks["joint_limits_ok"] and "slave_joint_limit_margin" in out:
+        m = out["slave_joint_limit_margin"]
+        why["joint_limits_ok"] = f"{m['joint']} {m['min_rad'] * 1e3:.2f} mrad from its limit at t = {m['t']:.2f} s"
+    return why
 
 
 def _check_values(name: str, out: dict[str, Any]) -> str:
@@ -404,7 +510,7 @@ def _safety_figures(L: dict[str, np.ndarray], cfg: Any, session: Any) -> dict[st
     sp = float(cfg.internal_force[0])
     out["true_internal_force"] = {
         "min": float(hx.min()) if hx.size else None, "max": float(hx.max()) if hx.size else None,
-        "setpoint": sp, "within_10N": bool(hx.size) and bool(np.all(np.abs(hx - sp) <= 10.0))}
+        "setpoint": sp}
     slip = 0.0
     obj, fl = L["object_slave"], L["flange_slave"]
     ok = settled & np.all(np.isfinite(obj.reshape(len(t), -1)), axis=1)
@@ -417,9 +523,12 @@ def _safety_figures(L: dict[str, np.ndarray], cfg: Any, session: Any) -> dict[st
     out["slip_mm"] = slip * 1e3
     spans = []
     sh = L["safe_hold"]
+    cause = L.get("safe_hold_cause")
     for k in range(len(t)):
         if sh[k] != "NONE" and (k == 0 or sh[k] != sh[k - 1]):
             spans.append({"reason": str(sh[k]), "start": float(t[k]), "end": float(t[k])})
+            if cause is not None and len(cause) == len(t) and str(cause[k]):
+                spans[-1]["cause"] = str(cause[k])  # "force excursion" | "bad sensor" | ...
         if sh[k] != "NONE" and spans:
             spans[-1]["end"] = float(t[k] + cfg.dt)
     out["safe_hold"] = spans
@@ -613,8 +722,11 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
                      f"{e['slave_end_error_rad']:.4f} rad (squeezed grasp); "
                      f"w = {e['w_slave_end'][0]:.3f} / {e['w_slave_end'][1]:.3f}"))
     f = s["internal_force"]
-    rows.append(("internal force", f"{f['min']:.2f} .. {f['max']:.2f} N (setpoint {f['setpoint']:g} "
-                 f"+/- {f['band']:g} N)"))
+    if f["min"] is not None:
+        rows.append(("internal force", f"{f['min']:.2f} .. {f['max']:.2f} N (setpoint {f['setpoint']:g} "
+                     f"+/- {f['band']:g} N)"))
+    else:
+        rows.append(("internal force", "no finite wrist reading after the grasp"))
     rows.append(("joint limits", "never exceeded" if s["joint_limits_ok"] else "EXCEEDED"))
     rows.append(("slave tick", f"median {s['solver_tick_us']['median']:.0f} us, "
                  f"p99 {s['solver_tick_us']['p99']:.0f} us"))
@@ -623,14 +735,19 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         rows.append(("true internal force", f"{tf['min']:.2f} .. {tf['max']:.2f} N (simulator contacts)"))
     rows.append(("slip in the hands", f"{s['slip_mm']:.3f} mm"))
     for span in s["safe_hold"]:
-        rows.append(("SAFE_HOLD", f"{span['reason'].lower()} {span['start']:.2f} .. {span['end']:.2f} s"))
+        rows.append(("SAFE_HOLD", f"{span.get('cause', span['reason'].lower())} "
+                     f"{span['start']:.2f} .. {span['end']:.2f} s"))
     rt = s["link"]["round_trip_ms"]
     if rt["median"] is not None:
         rows.append(("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms, "
                      f"loss {100 * s['link'].get('loss', 0.0):.1f} %"))
+    rows.extend(degraded_lines(s.get("degraded", {})))
+    if not s.get("simulation_stable", {"ok": True})["ok"]:
+        rows.append(("simulation", s["simulation_stable"]["reason"]))
     for c in s["checks"]:
         rows.append((f"check {c['name']}", ("pass" if c["passed"] else "FAIL")
-                     + (f" ({c['value']})" if c.get("value") else "")))
+                     + (f" ({c['value']})" if c.get("value") else "")
+                     + (f": {c['reason']}" if c.get("reason") else "")))
     rows.append(("result", s["result"]))
     width = max(len(k) for k, _ in rows)
     return [f"{k:<{width}}  {v}" for k, v in rows]

@@ -73,6 +73,7 @@ from .station_common import (
     _HOLD_NAMES,
     PathFollower,
     _pose7,
+    degraded_explanation,
     make_controller,
     safe_tick,
 )
@@ -122,6 +123,7 @@ class SensorMonitor:
         self._setpoint: float | None = None
         self._setpoint_t = -np.inf
         self.q_good: np.ndarray | None = None  # the last good joint reading [rad]
+        self.real_excursion = False  # the last bad reading was a real force excursion
         self._t_prev = -np.inf  # the time of the previous joint reading [s]
 
     def check_joints(self, q: np.ndarray, t: float, robot: DualArm) -> str:
@@ -151,8 +153,13 @@ class SensorMonitor:
 
     def check(self, w: np.ndarray, h_r: np.ndarray | None, h_r_des: np.ndarray,
               f_a: np.ndarray | None, weight: float | None, force_controlled: bool = True,
-              t: float | None = None) -> str:
+              t: float | None = None, squeeze: np.ndarray | None = None) -> str:
         """The reason the reading ``w`` (2, 6) is bad, or "" when it is good.
+
+        After a call, :attr:`real_excursion` tells the one case that is not a bad sensor: the
+        internal force is out of its band while both sensors and the model agree on it (each
+        hand's squeeze ``squeeze`` the same within ``agreement`` / 2, and the hands' total
+        force the object's weight within ``agreement``): a real squeeze, not a sensor fault.
 
         Args:
             h_r: internal wrench computed from it, Sigma_a [N, N m] (None: not computed).
@@ -162,8 +169,11 @@ class SensorMonitor:
             force_controlled: x_a is under force control (else its force is not compared).
             t: the time [s]; the internal force is compared only once the setpoint has been
                 steady for ``settle_time`` (a new setpoint takes the loop a moment to reach).
+            squeeze: (2,) each hand's force along x_a into the object, from its own sensor [N]
+                (None: the excursion cannot be told real).
         """
         L = self.limits
+        self.real_excursion = False
         if t is not None:
             if self._setpoint is None or abs(h_r_des[0] - self._setpoint) > 1e-9:
                 jump = 0.5 * L.agreement * self.dt
@@ -192,7 +202,21 @@ class SensorMonitor:
                 return f"wrist reading changes too fast ({df:.0f} N/s, {dn:.0f} N m/s)"
         if h_r is not None and force_controlled and steady and h_r_des[0] >= 1.0 and \
                 abs(h_r[0] - h_r_des[0]) > L.agreement:
-            return f"internal force {h_r[0]:.1f} N disagrees with the setpoint {h_r_des[0]:.1f} N"
+            balanced = f_a is not None and weight is not None and \
+                float(np.linalg.norm(f_a - np.array([0.0, 0.0, weight]))) <= L.agreement
+            alike = squeeze is not None and bool(np.all(np.isfinite(squeeze))) and \
+                abs(float(squeeze[0] - squeeze[1])) <= 0.5 * L.agreement
+            if balanced and alike:
+                self.real_excursion = True
+                return (f"real force excursion: internal force {h_r[0]:.1f} N against the setpoint "
+                        f"{h_r_des[0]:.1f} N; both sensors ({squeeze[0]:.1f} N, {squeeze[1]:.1f} N "  # type: ignore[index]
+                        "of squeeze) and the object's weight agree, so the sensors are right")
+            return (f"bad sensor: internal force {h_r[0]:.1f} N disagrees with the setpoint "
+                    f"{h_r_des[0]:.1f} N" + ("" if squeeze is None or not np.all(np.isfinite(squeeze))
+                                               else f" (the sensors read {squeeze[0]:.1f} N and "
+                                                    f"{squeeze[1]:.1f} N of squeeze)")
+                    + ("" if balanced or f_a is None or weight is None else
+                       ", and the hands' total force is off the object's weight"))
         if f_a is not None and weight is not None:
             err = float(np.linalg.norm(f_a - np.array([0.0, 0.0, weight])))
             if err > L.agreement:
@@ -245,6 +269,12 @@ class SlaveStation:
         self.done_id = -1
         self.hold = HoldReason.NONE
         self.hold_reason = ""
+        # what a SENSOR hold is: "bad sensor" (no reading reaches the force loop) or "force
+        # excursion" (the sensors are right: the force loop keeps the squeeze under control)
+        self.hold_cause = ""
+        self._degrading = False  # the last tick was DEGRADED
+        # (t, level, residual, binding joints) of the run's first degraded tick (told once)
+        self.degraded_first: tuple[float, int, float, str] | None = None
         self._good_since: float | None = None
         self._sensor_bad = False
         self._prev_kind = CommandKind.GRASP
@@ -272,15 +302,21 @@ class SlaveStation:
         self.log: dict[str, list[Any]] = {k: [] for k in (
             "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
             "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
-            "qdot_cmd", "h_a", "position_axes")}
+            "qdot_cmd", "h_a", "position_axes", "degraded_level", "degraded_residual",
+            "degraded_joints", "safe_hold_cause")}
 
     # -- safety state ---------------------------------------------------------------------------
 
-    def _enter_hold(self, t: float, reason: HoldReason, why: str) -> None:
+    def _enter_hold(self, t: float, reason: HoldReason, why: str, cause: str = "") -> None:
         if self.hold is HoldReason.LINK and reason is not HoldReason.LINK:
             return  # a link SAFE_HOLD is left only by the operator
         if self.hold is reason:
+            if cause == "bad sensor" and self.hold_cause != cause:  # worse: stop using readings
+                self.hold_cause, self.hold_reason = cause, why
+                self.events.append((t, f"SAFE_HOLD (sensor) is now a bad sensor: {why}"))
+                log.warning("slave t = %.2f s: SAFE_HOLD (sensor) is now a bad sensor: %s", t, why)
             return
+        self.hold_cause = cause or _HOLD_NAMES[reason]
         if self.hold is HoldReason.NONE:
             self._saw_master_safe = False
         self.hold, self.hold_reason = reason, why
@@ -289,14 +325,14 @@ class SlaveStation:
         self.queue.clear()
         self._ahead = 0
         self.follow = None
-        msg = f"SAFE_HOLD ({_HOLD_NAMES[reason]}): {why}"
+        msg = f"SAFE_HOLD ({self.hold_cause}): {why}"
         self.events.append((t, msg))
         log.warning("slave t = %.2f s: %s", t, msg)
 
     def _leave_hold(self, t: float, why: str) -> None:
         self.events.append((t, f"SAFE_HOLD ends: {why}"))
         log.info("slave t = %.2f s: SAFE_HOLD ends: %s", t, why)
-        self.hold, self.hold_reason = HoldReason.NONE, ""
+        self.hold, self.hold_reason, self.hold_cause = HoldReason.NONE, "", ""
         self._resync = 2 if self._saw_master_safe else 1
         self.ctrl.reset()
         self.queue.clear()
@@ -438,6 +474,7 @@ class SlaveStation:
         kin = self.ctrl.state_at(q)
         tip_points = kin.tips[:, :, 3].copy()
         R_obj = object_frame(kin.tips)[:3, :3]
+        squeeze = None
         if np.all(np.isfinite(w)):
             P = self.ctrl.params
             tips = tip_wrenches_from_sensors(w, kin.world_T(kin.ft), tip_points, P.tool_mass,
@@ -445,22 +482,35 @@ class SlaveStation:
             h_r = internal_wrench_in_object(tips, R_obj)
             f_a = tips[0, :3] + tips[1, :3]
             h_a = tips[0] + tips[1]
+            # each hand's own squeeze along x_a (arm 1 to arm 2): what its sensor alone says
+            x_a = R_obj[:, 0]
+            squeeze = np.array([float(tips[0, :3] @ x_a), -float(tips[1, :3] @ x_a)])
+            if h_r[0] * (squeeze[0] + squeeze[1]) < 0.0:  # the squeeze's sign as h_r's
+                squeeze = -squeeze
         else:
             h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
         weight = getattr(slave, "object_mass", None)
         bad = joints_bad or self.monitor.check(w, h_r, h_des,
                                                f_a if released and scale >= 1.0 else None,
                                                None if weight is None else weight * 9.81,
-                                               force_controlled=self._modes[0] == "force", t=t)
+                                               force_controlled=self._modes[0] == "force", t=t,
+                                               squeeze=squeeze)
+        real = bool(bad) and not joints_bad and self.monitor.real_excursion
         if bad:
             self._sensor_bad = True
-            self._enter_hold(t, HoldReason.SENSOR, bad)
+            self._enter_hold(t, HoldReason.SENSOR, bad, "force excursion" if real else "bad sensor")
             self._good_since = None
         elif self._sensor_bad:
             self._sensor_bad = False
             self._good_since = t
         # the controller command
-        wrenches: np.ndarray | None = None if bad or self.hold is HoldReason.SENSOR else w
+        # a bad sensor reaches no force loop; a real excursion (the sensors are right) does, so
+        # the hold brings the squeeze back to its setpoint
+        wrenches: np.ndarray | None = w
+        if bad:
+            wrenches = w if real else None
+        elif self.hold is HoldReason.SENSOR and self.hold_cause != "force excursion":
+            wrenches = None
         if self.hold is not HoldReason.NONE:
             command = Command(Mode.COOPERATIVE)
         elif cmd.kind is CommandKind.COOPERATIVE:
@@ -486,6 +536,15 @@ class SlaveStation:
         else:
             tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command,
                                   wrenches)
+        level, residual, binding = degraded_explanation(tick, self.ctrl)
+        if level and self.degraded_first is None:
+            # the terminal is told once a run, at its first degraded tick
+            self.degraded_first = (t, level, residual, binding)
+            msg = (f"the run starts degrading: level {level} not met (residual {residual:.3g}), "
+                   f"binding joints: {binding.replace(',', ', ') or 'none at a bound'}")
+            self.events.append((t, msg))
+            log.warning("slave t = %.2f s: %s", t, msg)
+        self._degrading = bool(level)
         if tick is None:
             if why:
                 self._enter_hold(t, HoldReason.CONTROLLER, why)
@@ -534,6 +593,10 @@ class SlaveStation:
         L["master_age"].append(math.nan if self.link.last_valid is None else t - self.link.last_valid)
         # which relative axes (bit i: Sigma_a axis i) were held by position, not by force
         L["position_axes"].append(sum(1 << i for i, m in enumerate(self._modes) if m == "position"))
+        L["degraded_level"].append(level)
+        L["degraded_residual"].append(residual)
+        L["degraded_joints"].append(binding)
+        L["safe_hold_cause"].append(self.hold_cause)
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
                            safe_hold=self.hold, status=status, done_id=self.done_id,
@@ -554,6 +617,13 @@ class SlaveStation:
             return np.asarray(target(), dtype=float)
         return np.array(self.robot.nominal_q if self.robot.nominal_q is not None
                         else np.clip(np.zeros(self.robot.nq), self.robot.lower, self.robot.upper))
+
+    def explanation_columns(self) -> dict[str, np.ndarray]:
+        """The log's columns that explain the run (for the Sec. V telemetry): per tick the
+        degraded level (0: not degraded), its residual, the binding joints (comma-separated) and
+        what a SAFE_HOLD is ("force excursion", "bad sensor", "link", "controller"; "" without)."""
+        return {k: np.asarray(self.log[k]) for k in ("degraded_level", "degraded_residual",
+                                                     "degraded_joints", "safe_hold_cause")}
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.asarray(v) for k, v in self.log.items()}

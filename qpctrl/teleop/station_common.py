@@ -21,7 +21,7 @@ from .messages import (
 from .phases import Phase
 
 __all__ = ["STATUS_NAMES", "Transition", "PathFollower", "make_controller", "safe_tick",
-           "pose_from7", "stop_scale", "STOP_TIME", "raised_cosine"]
+           "pose_from7", "stop_scale", "STOP_TIME", "raised_cosine", "degraded_explanation"]
 
 log = logging.getLogger("qpctrl")
 
@@ -95,6 +95,34 @@ def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
     if not np.all(np.isfinite(tick.qdot)):
         return None, "controller tick returned a non-finite velocity"
     return tick, ""
+
+
+def degraded_explanation(tick: Any, ctrl: Controller) -> tuple[int, float, str]:
+    """Why a tick is DEGRADED: ``(level, residual, binding)``; ``(0, 0.0, "")`` for any other tick.
+
+    ``level`` is the highest-priority level not met (1 cooperative, 2 redundant rates),
+    ``residual`` its ``||A_k qdot - b_k||`` [m/s, rad/s] and ``binding`` the comma-separated
+    names of the joints whose velocity sits at a bound of level 0 (the limit that stops the
+    level), "" if none does. The one place the stations read a tick's explanation: where the
+    controller names the binding joints itself (a ``binding_joints`` field of the Tick), that
+    is used; until then they are the joints at their bounds in the tick's own problem
+    (:meth:`~qpctrl.controller.Controller.problem`).
+    """
+    if tick is None or tick.status is not Status.DEGRADED:
+        return 0, 0.0, ""
+    level = int(tick.degraded_level or 0)
+    residual = float(tick.residual)
+    names = getattr(tick, "binding_joints", None)
+    if names is None:
+        try:
+            prob = ctrl.problem(tick.mode)
+            qd = np.asarray(tick.qdot, dtype=float)
+            tol = 1e-9 + 1e-7 * np.maximum(np.abs(prob.lb), np.abs(prob.ub))
+            at = (qd <= prob.lb + tol) | (qd >= prob.ub - tol)
+            names = [ctrl.robot.joint_names[i] for i in np.flatnonzero(at)]
+        except Exception:  # noqa: BLE001 - an explanation never stops a tick
+            names = []
+    return level, residual, ",".join(str(n) for n in names)
 
 
 def _pose7(T: np.ndarray) -> np.ndarray:
