@@ -51,7 +51,7 @@ from .robot import JOINTS, DualArm, SingularFamily, joint_self_motion
 if TYPE_CHECKING:
     from .teleop.safety import SafetyLimits
 
-__all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target",
+__all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target", "self_motion_ends",
            "auto_redundant_joint", "plot_self_motion", "candidate_joints",
            "REDUNDANT_CANDIDATES", "METHODS"]
 
@@ -105,6 +105,8 @@ class SelfMotionMap:
         method: ``"closed_form"`` or ``"continuation"``.
         elapsed: time spent making the map [s].
         joint_limits: the redundant joint's position limits (lower, upper) [rad].
+        limit_blocked: (N,) samples blocked by a joint limit, as the rehearsal check judges it
+            (:attr:`blocked_by_limits`); None: by ``limit_margin`` alone.
     """
 
     arm: int
@@ -124,6 +126,7 @@ class SelfMotionMap:
     method: str = "closed_form"
     elapsed: float = 0.0
     joint_limits: tuple[float, float] = (-math.pi, math.pi)
+    limit_blocked: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.angle)
@@ -137,7 +140,11 @@ class SelfMotionMap:
 
     @property
     def blocked_by_limits(self) -> np.ndarray:
-        """(N,) bool: samples closer to a joint limit than ``limits.joint_margin``."""
+        """(N,) bool: samples the rehearsal check refuses for a joint limit: closer to one than
+        ``limits.joint_margin``, except a joint the stop left closer, which may keep or widen its
+        margin (``limit_blocked``, as the map was made)."""
+        if self.limit_blocked is not None:
+            return self.limit_blocked
         return self.limit_margin < self.limits.joint_margin
 
     @property
@@ -336,6 +343,21 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None, radii: np
 
 def _limit_margins(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     return np.min(np.minimum(qa - lower, upper - qa), axis=-1)
+
+
+def _limit_blocked(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray, q0: np.ndarray,
+                   joint_margin: float) -> np.ndarray:
+    """(N,) bool: samples ``qa`` (N, n) [rad] that the rehearsal check refuses for a joint limit.
+
+    As :func:`qpctrl.teleop.safety.check_path`: every joint needs ``joint_margin`` [rad], except
+    one that starts closer (``q0``, a stop next to a limit), which may keep or widen its margin
+    but not narrow it; so the self-motion away from a limit the stop left a joint at is open.
+    """
+    from .teleop.safety import LIMIT_TOLERANCE
+
+    m = np.minimum(qa - lower, upper - qa)
+    m0 = np.minimum(q0 - lower, upper - q0)
+    return np.any(m < np.minimum(joint_margin, m0) - LIMIT_TOLERANCE, axis=-1)
 
 
 def _reachable(blocked: np.ndarray, index: int) -> np.ndarray:
@@ -768,7 +790,8 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
     if closed:
         qs, w, clearance, index = loop, w_loop, clear_loop, 0
         margin = _limit_margins(qs, lower, upper)
-        blocked = (margin < lim.joint_margin) | (clearance < lim.clearance)
+        by_limit = _limit_blocked(qs, lower, upper, qa, lim.joint_margin)
+        blocked = by_limit | (clearance < lim.clearance)
         others = blocked.copy()
         others[0] = False  # the current sample (index 0) always counts as reachable
         if np.any(others):
@@ -780,7 +803,8 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
         else:
             start = n - n // 2  # the current sample in the middle
         order = np.roll(np.arange(n), -start)
-        qs, w, clearance, margin, blocked = (x[order] for x in (qs, w, clearance, margin, blocked))
+        qs, w, clearance, margin, blocked, by_limit = (x[order] for x in (qs, w, clearance, margin,
+                                                                          blocked, by_limit))
         index = int(np.flatnonzero(order == 0)[0])
     else:
         # A helix: some joints gain 2 pi per turn (typically S3 and E2), so the manifold in joint
@@ -790,7 +814,8 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
         allq = np.concatenate([loop + k * winding for k in tiles])
         allw, allc = np.tile(w_loop, 5), np.tile(clear_loop, 5)
         allm = _limit_margins(allq, lower, upper)
-        allb = (allm < lim.joint_margin) | (allc < lim.clearance)
+        all_lim = _limit_blocked(allq, lower, upper, qa, lim.joint_margin)
+        allb = all_lim | (allc < lim.clearance)
         i0 = 2 * n
         run = np.flatnonzero(_reachable(allb, i0))
         lo, hi = int(run[0]), int(run[-1])
@@ -801,12 +826,14 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
             start, stop = max(lo - 1, 0), min(hi + 2, 5 * n)
         sel = slice(start, stop)
         qs, w, clearance, margin, blocked = allq[sel], allw[sel], allc[sel], allm[sel], allb[sel]
+        by_limit = all_lim[sel]
         index = i0 - start
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
     return SelfMotionMap(arm=a, joint=robot.short_joint_names(a)[j], angle=qs[:, j].copy(), q=qs, w=w,
                          limit_margin=margin, clearance=clearance,
                          reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
-                         q_full=qv.copy(), family=family, limits=lim, method="closed_form")
+                         q_full=qv.copy(), family=family, limits=lim, method="closed_form",
+                         limit_blocked=by_limit)
 
 
 def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> SelfMotionMap:
@@ -818,8 +845,10 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
     def clearance_of(q: np.ndarray) -> float:  # the closed form's skeleton capsules, one sample
         return float(_clearances(robot.skeleton_points(q)[None], T_obj, radii, half)[0])
 
+    q0 = qv[sl].copy()
+
     def blocked_at(q: np.ndarray) -> bool:
-        return bool(_limit_margins(q[sl], lower, upper) < lim.joint_margin
+        return bool(_limit_blocked(q[sl], lower, upper, q0, lim.joint_margin)
                     or clearance_of(q) < lim.clearance)
 
     fwd, closed = _continuation_side(robot, qv, a, j, +1.0, h, max_length, blocked_at)
@@ -833,20 +862,73 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
     w = np.array([robot.manipulability(x)[a] for x in full])
     clearance = np.array([clearance_of(x) for x in full])
     margin = _limit_margins(qs, lower, upper)
-    blocked = (margin < lim.joint_margin) | (clearance < lim.clearance)
+    by_limit = _limit_blocked(qs, lower, upper, q0, lim.joint_margin)
+    blocked = by_limit | (clearance < lim.clearance)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
     return SelfMotionMap(arm=a, joint=robot.short_joint_names(a)[j], angle=qs[:, j].copy(), q=qs, w=w,
                          limit_margin=margin, clearance=clearance,
                          reachable=_reachable(blocked, index), s=s, index=index, closed=closed,
-                         q_full=qv.copy(), family=family, limits=lim, method="continuation")
+                         q_full=qv.copy(), family=family, limits=lim, method="continuation",
+                         limit_blocked=by_limit)
 
 
-def suggest_target(smap: SelfMotionMap, w_goal: float) -> tuple[np.ndarray | None, str]:
+def self_motion_ends(robot: DualArm, smap: SelfMotionMap) -> list[str]:
+    """Why the reachable self-motion ends, each way: the joint and the limit, or the two bodies
+    (the rehearsal's exact geometry), that block the first sample beyond it; or that the map
+    itself ends there (a continuation's length) or is a closed loop (no end).
+
+    Args:
+        robot: the dual-arm model the map was made with.
+        smap: a map from :func:`self_motion_map`.
+    """
+    reach = np.flatnonzero(smap.reachable)
+    if smap.closed and len(reach) == len(smap):
+        return ["the self-motion is a closed loop, free all the way round"]
+    sl = smap._arm_slice
+    lower, upper = robot.lower[sl], robot.upper[sl]
+    q0 = smap.q[smap.index]
+    out = []
+    for step, word in ((+1, "forwards"), (-1, "backwards")):
+        k = int(reach[-1] + 1) if step > 0 else int(reach[0] - 1)
+        name = f"{smap.joint} {word}"
+        if not 0 <= k < len(smap):
+            out.append(f"{name}: the traced self-motion ends at {smap.joint} = "
+                       f"{smap.angle[reach[-1] if step > 0 else reach[0]]:+.3f} rad")
+            continue
+        if smap.blocked_by_limits[k]:
+            m = np.minimum(smap.q[k] - lower, upper - smap.q[k])
+            need = np.minimum(smap.limits.joint_margin, np.minimum(q0 - lower, upper - q0))
+            j = int(np.argmax(need - m))
+            side = "lower" if smap.q[k, j] - lower[j] < upper[j] - smap.q[k, j] else "upper"
+            lim = lower[j] if side == "lower" else upper[j]
+            out.append(f"{name}: joint {robot.arm_joints[smap.arm][j]} reaches its {side} limit "
+                       f"({lim:+.3f} rad, margin {math.degrees(smap.limits.joint_margin):.0f} deg) at "
+                       f"{smap.joint} = {smap.angle[k]:+.3f} rad")
+        else:
+            where = ""
+            try:
+                from .teleop.safety import _clearance
+
+                cfg = smap.configuration(k)
+                T_obj = cooperative_kinematics(robot.kinematics(cfg), nominal_grasp(robot)).world_T_object
+                gap, bodies = _clearance(robot, cfg, T_obj)
+                where = f" between {bodies} (gap {1e3 * gap:.0f} mm)"
+            except Exception:  # noqa: BLE001 - the bodies are a detail of the message
+                pass
+            out.append(f"{name}: a collision{where} at {smap.joint} = {smap.angle[k]:+.3f} rad "
+                       f"(clearance {1e3 * smap.limits.clearance:.0f} mm required)")
+    return out
+
+
+def suggest_target(smap: SelfMotionMap, w_goal: float,
+                   robot: DualArm | None = None) -> tuple[np.ndarray | None, str]:
     """The configuration the ghost should move to, or None and why not.
 
     Args:
         smap: a map from :func:`self_motion_map`.
         w_goal: the manipulability to reach, usually the threshold plus a margin [m, rad].
+        robot: the model the map was made with; with it, a "no" names what ends the self-motion
+            each way (:func:`self_motion_ends`).
 
     Returns:
         ``(q, message)``: q (14,) [rad] of :meth:`SelfMotionMap.best`, or None when no reachable
@@ -870,6 +952,8 @@ def suggest_target(smap: SelfMotionMap, w_goal: float) -> tuple[np.ndarray | Non
     if np.any(smap.blocked_by_collision & ~smap.reachable):
         blocked.append("collisions")
     why = f"; the self-motion is cut by {' and '.join(blocked)}" if blocked else ""
+    if robot is not None:
+        why += "; " + "; ".join(self_motion_ends(robot, smap))
     i0 = smap.index
     if smap.blocked_by_limits[i0] or smap.blocked_by_collision[i0]:
         why += (f"; the current configuration itself is within the margins (joint margin "

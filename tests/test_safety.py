@@ -84,3 +84,65 @@ def test_collision_is_refused(robot) -> None:
 def test_bad_path_shape(robot) -> None:
     with pytest.raises(InvalidInput, match=r"\(N, 14\)"):
         check_path(robot, np.zeros((3, 7)))
+
+
+def _at_limit(robot, path: np.ndarray, k: int, side: str):
+    """A copy of ``robot`` whose joint k has a limit exactly at the path's first sample."""
+    r = robot.copy()
+    r.lower, r.upper = r.lower.copy(), r.upper.copy()
+    if side == "upper":
+        r.upper[k] = path[0, k]
+    else:
+        r.lower[k] = path[0, k]
+    return r
+
+
+def test_a_stop_at_a_limit_can_be_left_but_not_deepened(robot) -> None:
+    """A carry that leaves a joint at its limit (margin 0, under the 2 deg required): the path
+    along which that joint moves away from the limit is accepted, the same path the other way
+    (deeper) is refused, naming the joint and the limit; before, both were refused at sample 0."""
+    path = self_motion_path(robot, 1, 100)  # arm 2's S3 (column 9) rising
+    assert path[-1, 9] - path[0, 9] > 0.05
+    deeper = _at_limit(robot, path, 9, "upper")  # S3 rising goes past the upper limit
+    away = _at_limit(robot, path, 9, "lower")    # S3 rising leaves the lower limit
+    pose = nominal_object_pose()
+    ok = check_path(away, path, pose)
+    assert ok.ok, ok.summary()
+    assert ok.min_joint_margin == pytest.approx(0.0, abs=1e-12)  # the start, still reported
+    bad = check_path(deeper, path, pose)
+    assert not bad.ok
+    (why,) = [r for r in bad.reasons if "limit" in r]
+    assert "l_S3 goes deeper towards its upper limit" in why and "at sample 1" in why, why
+    # a joint already beyond its limit (a servo overshoot, margin < 0) may come back, not go on
+    over = away.copy()
+    over.lower = away.lower.copy()
+    over.lower[9] += 1e-4
+    assert check_path(over, path, pose).ok
+    # a joint that starts clear still needs the full margin
+    far = _at_limit(robot, path, 9, "upper")
+    far.upper[9] = path[0, 9] + np.radians(5.0)  # 5 deg above the start: reached within the path
+    assert path[-1, 9] > far.upper[9] - np.radians(2.0)
+    report = check_path(far, path, pose)
+    assert not report.ok and any("comes within" in r and "l_S3" in r for r in report.reasons)
+
+
+def test_the_self_motion_map_opens_the_way_out_of_a_limit(robot) -> None:
+    """The suggestion's map (qpctrl.selfmotion) judges limits as the rehearsal does: at a stop
+    with arm 2's S3 at its upper limit, the self-motion that lowers S3 is reachable, the one
+    that raises it is not, and a goal it cannot reach is answered with what ends it."""
+    from qpctrl.selfmotion import self_motion_ends, self_motion_map, suggest_target
+
+    q = np.array(DUAL_SCENE.nominal_q)
+    r = robot.copy()
+    r.upper = r.upper.copy()
+    r.upper[9] = q[9]
+    smap = self_motion_map(r, q, 1, "S3")
+    reach = smap.angle[smap.reachable] - smap.angle[smap.index]
+    assert reach.min() < -0.5 and reach.max() <= 1e-9, (reach.min(), reach.max())
+    ends = self_motion_ends(r, smap)
+    assert any("l_S3 reaches its upper limit" in e for e in ends), ends
+    _, message = suggest_target(smap, 10.0, r)  # no w of 10: says why, naming the limit
+    assert "no reachable self-motion" in message and "l_S3 reaches its upper limit" in message
+    # the path to a reachable sample passes the rehearsal check
+    i = int(np.flatnonzero(smap.reachable)[0])
+    assert check_path(r, smap.path_to(i), None).ok

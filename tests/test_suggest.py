@@ -30,7 +30,7 @@ def test_the_shoulder_singularity_is_escaped_with_the_suggestion_alone(tmp_path)
     log = np.load(tmp_path / "out" / "log.npz")
     prev = log["phase"] == "PREVIEW"
     s3 = log["q_ghost"][prev][:, 9]
-    assert np.nanmax(np.abs(np.diff(s3))) <= 0.3 * 0.01 + 1e-9  # walked at 0.3 rad/s, no jump
+    assert np.nanmax(np.abs(np.diff(s3))) <= 0.3 * 0.01 + 1e-9  # walked at 0.3 rad/s (0.15 of 2), no jump
 
 
 def test_no_suggestion_out_of_family_A_and_the_summary_says_why(tmp_path, monkeypatch):
@@ -38,7 +38,7 @@ def test_no_suggestion_out_of_family_A_and_the_summary_says_why(tmp_path, monkey
     so a goal of 0.15 (a 0.05 margin) has no reachable sample."""
     import qpctrl.teleop.master_station as stations
 
-    monkeypatch.setattr(stations, "SUGGEST_MARGIN", 0.05)
+    monkeypatch.setattr(stations, "SUGGEST_MARGIN_FRACTION", 0.5)  # 0.05 above 0.1
     text = (TASKS / "singularity_avoidance.toml").read_text()
     start = text.index("[[master]]                   # push Master Arm 2 down")
     text = text[:start] + "[[master]]\nt = 8.5\nsuggest = true\n"

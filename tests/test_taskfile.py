@@ -157,3 +157,72 @@ def test_robot_task_files_load():
     for robot in ("dual_panda", "baxter"):
         assert load_task(tasks_dir() / robot / "redundancy_experiment.toml").model == robot
         assert load_teleop_task(tasks_dir() / robot / "singularity_avoidance.toml").model == robot
+
+
+def _sec6(tmp_path, control: str, name: str = "j.toml", robot: str = "dual_panda"):
+    from qpctrl.teleop.scenario import load_teleop_task
+
+    return load_teleop_task(_write(tmp_path, f'[task]\nname = "j"\n[robot]\nmodel = "{robot}"\n'
+                                             f'[control]\n{control}\n[teleop]\nduration = 1.0\n'
+                                             '[[master]]\nt = 0.0\n', name))
+
+
+def test_redundant_joint_per_arm_by_name_or_index(tmp_path):
+    """One joint per arm, by the model's own names (with or without the arm's prefix) or by
+    index; a pair naming the same joint collapses to the common name."""
+    same = _sec6(tmp_path, 'redundant_joint = ["r_panda_joint3", "l_panda_joint3"]')
+    assert same.config.redundant_joint == "panda_joint3"
+    assert _sec6(tmp_path, "redundant_joint = 2").config.redundant_joint == 2
+    mixed = _sec6(tmp_path, 'redundant_joint = ["panda_joint3", 4]').config.redundant_joint
+    assert mixed == (2, 4)
+    pa10 = _sec6(tmp_path, 'redundant_joint = ["r_S3", "l_S2"]', robot="dual_pa10").config
+    assert pa10.redundant_joint == (2, 1)
+    for bad, words in (('["l_panda_joint3", "l_panda_joint3"]', "unknown joint 'l_panda_joint3' for arm 1"),
+                       ('["panda_joint3"]', "one joint per arm"), ("9", "out of range 0..6"),
+                       ('["r_S3", "l_E1"]', "E1 cannot be the redundant joint"), ("true", "name or index")):
+        robot = "dual_pa10" if "S3" in bad else "dual_panda"
+        with pytest.raises(TaskFileError, match=r"control.redundant_joint") as err:
+            _sec6(tmp_path, f"redundant_joint = {bad}", "bad.toml", robot=robot)
+        assert words in str(err.value), str(err.value)
+    # the controllers take the pair: arm 1 turns S3, arm 2 S2
+    import qpctrl
+    from qpctrl.teleop.station_common import make_controller
+
+    ctrl = make_controller(qpctrl.load_robot("dual_pa10"), pa10, None)
+    assert ctrl.redundant_joints == ("r_S3", "l_S2")
+    # a Sec. V file turns one joint of both arms: a pair of different joints is refused, clearly
+    text = GOOD.replace("dt = 0.01", 'dt = 0.01\nredundant_joint = ["r_S3", "l_S2"]')
+    with pytest.raises(TaskFileError, match=r"control.redundant_joint.*same joint of both arms"):
+        load_task(_write(tmp_path, text, "sec5.toml"))
+    text = GOOD.replace("dt = 0.01", 'dt = 0.01\nredundant_joint = ["r_S3", "l_S3"]')
+    assert load_task(_write(tmp_path, text, "sec5b.toml")).control.redundant_joint == "S3"
+
+
+def test_model_path_is_relative_to_the_task_file(tmp_path, monkeypatch):
+    """``[robot] model = "../my_robot.toml"`` is found next to the task file, whatever the
+    working directory; the task carries the resolved path (what the run loads)."""
+    import shutil
+    from pathlib import Path
+
+    from qpctrl._paths import models_dir
+    from qpctrl.teleop.scenario import load_teleop_task
+
+    shutil.copy(models_dir() / "baxter" / "baxter.toml", tmp_path / "my_robot.toml")
+    (tmp_path / "tasks").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    text = GOOD.replace("[control]", '[robot]\nmodel = "../my_robot.toml"\n\n[control]')
+    task = load_task(_write(tmp_path / "tasks", text))
+    assert Path(task.model).resolve() == (tmp_path / "my_robot.toml").resolve()
+    assert task.thresholds.manipulability == 0.08  # the spec's, read from the copy
+    sec6 = load_teleop_task(_write(tmp_path / "tasks", '[task]\nname = "b"\n[robot]\nmodel = '
+                                   '"../my_robot.toml"\n[control]\n[teleop]\nduration = 1.0\n'
+                                   "[[master]]\nt = 0.0\n", "b.toml"))
+    assert Path(sec6.model).resolve() == Path(sec6.config.model).resolve() == (tmp_path / "my_robot.toml").resolve()
+
+
+def test_default_force_band_scales_with_the_setpoint(tmp_path):
+    """Without [thresholds] force_band: 10 % of the x_a setpoint (the PA10's 5 N of 50 N)."""
+    assert _sec6(tmp_path, "internal_force = 20.0").force_band == pytest.approx(2.0)
+    text = GOOD.replace("internal_force = [50.0, 0, 0, 0, 0, 0]", "internal_force = [30.0, 0, 0, 0, 0, 0]")
+    assert load_task(_write(tmp_path, text, "f.toml")).thresholds.force_band == pytest.approx(3.0)

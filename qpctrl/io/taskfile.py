@@ -21,7 +21,7 @@ from ..description import DUAL_SCENE, JOINTS
 from ..errors import TaskFileError
 
 __all__ = ["Task", "Segment", "ControlSettings", "GraspSettings", "Thresholds", "load_task", "RobotDefaults",
-           "robot_defaults",
+           "robot_defaults", "read_redundant_joint",
            "find_task", "PHASES", "PROFILES", "RELATIVE_MODES"]
 
 PHASES = ("hold", "redundancy", "cooperative")
@@ -59,6 +59,18 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
+#: ``[thresholds] force_band`` when a file gives none: this fraction of the internal-force
+#: setpoint along x_a (the PA10's 5 N of 50 N) [1].
+FORCE_BAND_FRACTION = 0.1
+
+
+def default_force_band(internal_force: tuple[float, ...]) -> float:
+    """The default force band [N]: :data:`FORCE_BAND_FRACTION` of the setpoint's x_a component,
+    or ``DEFAULTS["thresholds.force_band"]`` (5 N) for a zero setpoint."""
+    sp = abs(float(internal_force[0]))
+    return FORCE_BAND_FRACTION * sp if sp > 0.0 else float(DEFAULTS["thresholds.force_band"])
+
+
 @dataclass(frozen=True)
 class ControlSettings:
     """The ``[control]`` table: controller and simulator rates, gains and per-axis modes."""
@@ -66,7 +78,7 @@ class ControlSettings:
     solver: str = "daqp"
     dt: float = 0.01                    # control tick [s]
     physics_dt: float = 0.001           # simulator step [s]
-    redundant_joint: str = "S3"
+    redundant_joint: str | int = "S3"  # one joint of both arms: a common name or an index
     relative_mode: tuple[str, ...] = ("force",) * 6   # per Sigma_a axis: "force" | "position"
     force_gain: float = 0.001           # K_f [(m/s)/N]
     moment_gain: float = 0.015          # [(rad/s)/(N m)]
@@ -305,8 +317,10 @@ class RobotDefaults:
         object_mass: ``[object] mass`` when the file gives none [kg].
         threshold: ``[thresholds] manipulability`` when the file gives none [m, rad].
         redundant_joint: ``[control] redundant_joint`` when the file gives none.
-        joints: the accepted ``redundant_joint`` values (the joint names without the arm's
-            prefix, common to both arms, plus ``"auto"``).
+        joints: the accepted one-string ``redundant_joint`` values (the joint names without
+            the arm's prefix, common to both arms, plus ``"auto"``).
+        arm_joints: each arm's joint names, as the model names them (``arm_right_3_joint``).
+        arm_short: each arm's joint names without the arm's prefix (``3_joint``).
     """
 
     nominal_q: np.ndarray
@@ -314,6 +328,67 @@ class RobotDefaults:
     threshold: float
     redundant_joint: str
     joints: tuple[str, ...]
+    arm_joints: tuple[tuple[str, ...], ...] = ()
+    arm_short: tuple[tuple[str, ...], ...] = ()
+    model_path: str = ""
+
+
+def read_redundant_joint(r: _Reader, table: dict[str, Any], rd: RobotDefaults,
+                         prefix: str = "control") -> str | int | tuple[str | int, str | int]:
+    """``[control] redundant_joint``: one joint for both arms, or one per arm.
+
+    Accepted: a joint name common to both arms without the arm's prefix (``"S3"``,
+    ``"3_joint"``), ``"auto"``, a joint index 0..n-1 (the same in both arms), or a list of two,
+    arm 1's first, each a name of that arm (with or without its prefix:
+    ``["arm_right_3_joint", "arm_left_3_joint"]``) or an index. Returns the one value or the pair
+    (two that name the same joint index collapse to the common name, or the index).
+    """
+    key = f"{prefix}.redundant_joint"
+    if "redundant_joint" not in table:
+        return rd.redundant_joint
+    v = table["redundant_joint"]
+    n = len(rd.arm_short[0]) if rd.arm_short else 7
+    pa10_e1 = rd.arm_short and rd.arm_short[0] == JOINTS  # the PA10's E1 never moves in a self-motion
+
+    def one(x: Any, arm: int | None) -> int:
+        arms = (0, 1) if arm is None else (arm,)
+        if isinstance(x, bool) or not isinstance(x, int | str):
+            raise r.fail(key, f"must be a joint name or index, got {type(x).__name__} {x!r}; {accepted}")
+        if isinstance(x, int):
+            if not 0 <= x < n:
+                raise r.fail(key, f"joint index {x} is out of range 0..{n - 1}; {accepted}")
+            j = x
+        else:
+            found = {a: (rd.arm_short[a].index(x) if x in rd.arm_short[a] else
+                         rd.arm_joints[a].index(x) if x in rd.arm_joints[a] else None) for a in arms}
+            if any(f is None for f in found.values()) or len(set(found.values())) != 1:
+                who = "both arms" if arm is None else f"arm {arm + 1}"
+                raise r.fail(key, f"unknown joint {x!r} for {who}; {accepted}")
+            j = int(next(iter(found.values())))  # type: ignore[arg-type]
+        if pa10_e1 and j == JOINTS.index("E1"):
+            raise r.fail(key, f"E1 cannot be the redundant joint (the elbow never moves in the PA10's "
+                              f"self-motion); {accepted}")
+        return j
+
+    names = ", ".join(f"arm {a + 1}: {', '.join(rd.arm_joints[a])}" for a in range(len(rd.arm_joints)))
+    accepted = (f"accepted: {', '.join(rd.joints)} (one joint for both arms), a joint index 0..{n - 1}, or a "
+                f"list of two, arm 1's first, each a joint of that arm by name ({names}; with or "
+                f"without the arm's prefix) or index")
+    if v == "auto":
+        return "auto"
+    if isinstance(v, list):
+        if len(v) != 2:
+            raise r.fail(key, f"a list must name one joint per arm (two), got {v!r}; {accepted}")
+        js = (one(v[0], 0), one(v[1], 1))
+        if js[0] != js[1]:
+            return js
+        common = rd.arm_short[0][js[0]]
+        return common if common in rd.arm_short[1] and rd.arm_short[1].index(common) == js[0] else js[0]
+    j = one(v, None)
+    if isinstance(v, int):
+        return j
+    common = rd.arm_short[0][j]
+    return common if common in rd.arm_short[1] else j
 
 
 def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
@@ -325,7 +400,9 @@ def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
     D = DEFAULTS
     if model == D["robot.model"]:
         return RobotDefaults(np.array(DUAL_SCENE.nominal_q), D["object.mass"], D["thresholds.manipulability"],
-                             D["control.redundant_joint"], tuple(j for j in JOINTS if j != "E1") + ("auto",))
+                             D["control.redundant_joint"], tuple(j for j in JOINTS if j != "E1") + ("auto",),
+                             (tuple(f"r_{j}" for j in JOINTS), tuple(f"l_{j}" for j in JOINTS)),
+                             (JOINTS, JOINTS), model)
     from .._paths import models_dir
     from ..errors import ModelError
     from ..robot import _name_prefix, known_models
@@ -358,7 +435,21 @@ def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
         red = shorts[0][list(spec.arms[0].joints).index(red)]
     return RobotDefaults(spec.scene.nominal_q.copy(),
                          spec.scene.object_mass if spec.scene.object_mass is not None else D["object.mass"],
-                         spec.manipulability_threshold, str(red), common + ("auto",))
+                         spec.manipulability_threshold, str(red), common + ("auto",),
+                         tuple(tuple((a.prefix if spec.two_copies else "") + j for j in a.joints)
+                               for a in spec.arms), tuple(tuple(x) for x in shorts),
+                         str(path) if Path(model).suffix == ".toml" else model)
+
+
+def _sec5_joint(r: _Reader, c: dict[str, Any], rd: RobotDefaults) -> Any:
+    """A Sec. V file's redundant joint: as :func:`read_redundant_joint`, but the same joint index
+    in both arms (the telemetry's redundant_index reads one value for both)."""
+    v = read_redundant_joint(r, c, rd)
+    if isinstance(v, tuple):
+        raise r.fail("control.redundant_joint", f"a Sec. V file turns the same joint of both arms; "
+                                                f"got joints {v[0]} and {v[1]} (0-based); a "
+                                                "teleoperation file may name a different joint per arm")
+    return v
 
 
 def find_task(name_or_path: str | Path) -> Path:
@@ -427,8 +518,7 @@ def load_task(path: str | Path) -> Task:
         dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
         physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"],
                               positive=True),
-        redundant_joint=r.string(c, "control", "redundant_joint", default=rd.redundant_joint,
-                                 choices=rd.joints),
+        redundant_joint=_sec5_joint(r, c, rd),
         relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
         force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
         moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"],
@@ -458,7 +548,7 @@ def load_task(path: str | Path) -> Task:
     r.check_keys(th, "thresholds", tuple(Thresholds.__dataclass_fields__))
     thresholds = Thresholds(
         manipulability=r.number(th, "thresholds", "manipulability", default=rd.threshold, positive=True),
-        force_band=r.number(th, "thresholds", "force_band", default=D["thresholds.force_band"],
+        force_band=r.number(th, "thresholds", "force_band", default=default_force_band(control.internal_force),
                             positive=True),
         drift_position=r.number(th, "thresholds", "drift_position", default=D["thresholds.drift_position"],
                                 positive=True),
@@ -470,7 +560,8 @@ def load_task(path: str | Path) -> Task:
     )
 
     timeline = _timeline(r, doc)
-    return Task(path=path, name=name, description=description, model=model, initial_q=initial_q,
+    return Task(path=path, name=name, description=description, model=rd.model_path or model,
+                initial_q=initial_q,
                 object_mass=object_mass, control=control, grasp=grasp, thresholds=thresholds,
                 delay=delay, timeline=timeline, raw=doc, faults=read_faults(r, doc))
 

@@ -397,7 +397,7 @@ class MasterStation:
     def _choose_joints(self) -> tuple[int, int]:
         """``redundant_joint = "auto"``: the stopped arm's redundant joint, from its self-motion
         map (:func:`qpctrl.selfmotion.auto_redundant_joint`: the joint that can drive the
-        self-motion to the best w, or to the threshold plus :data:`SUGGEST_MARGIN` soonest);
+        self-motion to the best w, or to :func:`suggest_goal` soonest);
         the other arm keeps the robot's default. The virtual arm's and the ghost's controllers
         switch now; the slave gets the joints with this phase change (and with the path).
 
@@ -409,7 +409,7 @@ class MasterStation:
         w = self.robot.manipulability(q)
         arm = int(np.argmin(w))
         short = self.robot.short_joint_names(arm)
-        goal = self.cfg.threshold + SUGGEST_MARGIN
+        goal = suggest_goal(self.cfg.threshold)
         joints = list(self._default_joints)
         entry: dict[str, Any] = {"t": self.t, "arm": arm + 1, "w": float(w[arm]), "w_goal": goal}
         try:
@@ -444,17 +444,18 @@ class MasterStation:
 
         The arm is the one with the lowest w at the ghost; its map (:func:`qpctrl.self_motion_map`)
         gives the target and the joint path to it, which the ghost then walks with its redundant
-        joint at :data:`SUGGEST_RATE`. When no reachable configuration gets there, the event log
-        (and the summary) says so, with the nearest singular family and what to try instead.
+        joint at :func:`suggest_rate`. When no reachable configuration gets there, the event log,
+        the terminal (a warning) and the summary say so and why: the best w the self-motion
+        reaches, what ends it each way (a joint's limit, or two bodies), the nearest singular
+        family and what to try instead.
         """
-        from ..robot import JOINTS
         from ..selfmotion import self_motion_map, suggest_target
 
         assert self.q_ghost is not None
-        goal = self.cfg.threshold + SUGGEST_MARGIN
+        goal = suggest_goal(self.cfg.threshold)
         w = self.robot.manipulability(self.q_ghost)
         arm = int(np.argmin(w))
-        joint = JOINTS[self.j[arm]]
+        joint = self.robot.short_joint_names(arm)[self.j[arm]]  # the joint in use, this robot's name
         entry: dict[str, Any] = {"t": self.t, "arm": arm, "joint": joint, "w": float(w[arm]),
                                  "w_goal": goal}
         try:
@@ -464,16 +465,24 @@ class MasterStation:
             entry.update(found=False, message=f"no self-motion map: {err}")
         else:
             i = smap.best(goal)
-            _, message = suggest_target(smap, goal)
+            _, message = suggest_target(smap, goal, self.robot)
             entry.update(found=i is not None, message=message)
             if i is not None:
                 path = smap.path_to(i)
                 entry.update(w_target=float(smap.w[i]), angle=float(smap.angle[i]))
-                self._suggested = _resample(path, self.robot.arm_dof * arm + self.j[arm],
-                                            SUGGEST_RATE * self.cfg.dt)
+                k = self.robot.arm_dof * arm + self.j[arm]
+                self._suggested = _resample(path, k, suggest_rate(self.robot, k) * self.cfg.dt)
+            else:
+                from ..selfmotion import self_motion_ends
+
+                reach = np.flatnonzero(smap.reachable)
+                entry.update(best_w=float(smap.w[reach].max()), ends=self_motion_ends(self.robot, smap))
         self.suggestions.append(entry)
         self.events.append((self.t, "suggest: " + entry["message"]))
-        log.info("master t = %.2f s: suggest: %s", self.t, entry["message"])
+        if entry["found"]:
+            log.info("master t = %.2f s: suggest: %s", self.t, entry["message"])
+        else:  # the operator must know there is no way out along this self-motion, and why
+            log.warning("master t = %.2f s: no escape: %s", self.t, entry["message"])
 
     def finish(self, t: float) -> None:
         """Tell the slave the session is over (must arrive)."""
@@ -552,10 +561,23 @@ class MasterStation:
         return out
 
 
-# the ghost's redundant-joint rate while it walks a suggested self-motion [rad/s], and the margin
-# above the threshold a suggestion aims at [m, rad]
-SUGGEST_RATE = 0.3
-SUGGEST_MARGIN = 0.02
+#: the ghost's redundant-joint rate while it walks a suggested self-motion, as a fraction of that
+#: joint's velocity limit (the PA10's S3: 0.3 of 2 rad/s)
+SUGGEST_RATE_FRACTION = 0.15
+#: the margin above the threshold a suggestion (and "auto") aims at, as a fraction of the
+#: threshold (the PA10's: 0.02 above 0.1)
+SUGGEST_MARGIN_FRACTION = 0.2
+
+
+def suggest_goal(threshold: float) -> float:
+    """The w a suggestion and ``redundant_joint = "auto"`` aim at: the threshold [m, rad] plus
+    :data:`SUGGEST_MARGIN_FRACTION` of it (0.12 for the PA10's 0.1, 0.066 for the Panda's 0.055)."""
+    return float(threshold) * (1.0 + SUGGEST_MARGIN_FRACTION)
+
+
+def suggest_rate(robot: DualArm, k: int) -> float:
+    """The ghost's rate [rad/s] on joint ``k`` (0..2n-1) while it walks a suggestion."""
+    return SUGGEST_RATE_FRACTION * float(robot.velocity_limit[k])
 # the joints redundant_joint = "auto" chooses among; None: every joint with a part in the arm's
 # self-motion (qpctrl.selfmotion.candidate_joints: the PA10's all but E1)
 AUTO_CANDIDATES: tuple[str, ...] | None = None

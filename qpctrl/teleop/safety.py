@@ -28,7 +28,10 @@ from ..robot import DualArm
 __all__ = ["SafetyLimits", "SafetyReport", "check_path", "collision_geometry", "segment_distance",
            "point_box_distance"]
 
-_KINDS = ("arm-arm", "arm-object", "arm-body")  # arm-body: robots other than the PA10 pair
+_KINDS = ("arm-arm", "arm-object", "arm-body")
+#: How far [rad] a joint that starts inside the required margin may go deeper before the path is
+#: refused: rounding only (a self-motion that keeps the joint still moves it by ~1e-12 rad).
+LIMIT_TOLERANCE = 1e-9  # arm-body: robots other than the PA10 pair
 _GEOMETRY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -46,7 +49,9 @@ class SafetyLimits:
     """Thresholds of the rehearsal check.
 
     Attributes:
-        joint_margin: required distance from every position limit [rad].
+        joint_margin: required distance from every position limit [rad]; a joint that starts
+            closer (a stop next to a limit) is held to its own margin at the start instead: a
+            path may move it away from the limit, not deeper (:func:`check_path`).
         clearance: required gap between the two arms' collision bodies, and between an arm and
             the object [m].
         min_manipulability: w both arms must have at the end of the path [m, rad].
@@ -134,16 +139,31 @@ def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | No
     idx = list(range(0, len(path), max(1, stride)))
     if idx[-1] != len(path) - 1:
         idx.append(len(path) - 1)
+    # a joint that starts within the required margin (a stop next to a limit: the carry may
+    # leave a joint at its limit) may stay there or move away, never deeper: its own margin at
+    # the start is what it is held to; every other joint keeps the full margin
+    margin0 = np.minimum(path[0] - robot.lower, robot.upper - path[0])
+    required = np.minimum(lim.joint_margin, margin0) - LIMIT_TOLERANCE
     for k in idx:
         q = path[k]
-        margin = float(np.min(np.minimum(q - robot.lower, robot.upper - q)))
+        per_joint = np.minimum(q - robot.lower, robot.upper - q)
+        margin = float(np.min(per_joint))
         if margin < report.min_joint_margin:
             report.min_joint_margin = margin
-        if margin < lim.joint_margin and "limits" not in reasons:
-            j = int(np.argmin(np.minimum(q - robot.lower, robot.upper - q)))
-            reasons["limits"] = (f"joint {robot.joint_names[j]} comes within "
-                                 f"{np.degrees(margin):.2f} deg of its limit at sample {k} "
-                                 f"(margin required {np.degrees(lim.joint_margin):.1f} deg)")
+        deficit = required - per_joint
+        if deficit.max() > 0.0 and "limits" not in reasons:
+            j = int(np.argmax(deficit))
+            side = "lower" if q[j] - robot.lower[j] < robot.upper[j] - q[j] else "upper"
+            if margin0[j] < lim.joint_margin:
+                reasons["limits"] = (f"joint {robot.joint_names[j]} goes deeper towards its {side} "
+                                     f"limit: {np.degrees(per_joint[j]):.2f} deg from it at sample {k}, "
+                                     f"{np.degrees(margin0[j]):.2f} deg at the start (a path may "
+                                     f"keep or widen a margin under {np.degrees(lim.joint_margin):.1f}"
+                                     f" deg, not narrow it)")
+            else:
+                reasons["limits"] = (f"joint {robot.joint_names[j]} comes within "
+                                     f"{np.degrees(per_joint[j]):.2f} deg of its {side} limit at "
+                                     f"sample {k} (margin required {np.degrees(lim.joint_margin):.1f} deg)")
         gap, where = _clearance(robot, q, world_T_object)
         if gap < report.min_clearance:
             report.min_clearance = gap

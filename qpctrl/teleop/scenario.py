@@ -25,7 +25,15 @@ from ..errors import InvalidInput, TaskFileError
 from ..io.figures import write_teleop_figures
 from ..io.progress import sim_time_stepper
 from ..io.taskfile import DEFAULTS as D
-from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task, read_faults, robot_defaults
+from ..io.taskfile import (
+    KNOWN_SOLVERS,
+    _Reader,
+    default_force_band,
+    find_task,
+    read_faults,
+    read_redundant_joint,
+    robot_defaults,
+)
 from ..io.telemetry import (
     MIN_TRAVEL_FRACTION,
     _safe_hold_check,
@@ -39,6 +47,7 @@ from ..io.telemetry import (
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
 from .faults import Fault
+from .master_station import suggest_goal
 from .phases import Phase
 from .session import TeleopConfig, TeleopSession
 
@@ -128,14 +137,13 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
         physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"], positive=True),
         solver=solver,
-        redundant_joint=r.string(c, "control", "redundant_joint", default=rd.redundant_joint,
-                                 choices=tuple(j for j in rd.joints if j != "E1")),
+        redundant_joint=read_redundant_joint(r, c, rd),
         delay=r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True),
         jitter=r.number(lk, "link", "jitter", default=D["link.jitter"], nonneg=True),
         timeout=r.number(lk, "link", "timeout", default=D["link.timeout"], positive=True),
         loss=_probability(r, lk),
         object_mass=r.number(ob, "object", "mass", default=rd.object_mass, positive=True),
-        model=r.string(rb, "robot", "model", default=D["robot.model"]),
+        model=rd.model_path or r.string(rb, "robot", "model", default=D["robot.model"]),
         threshold=r.number(th, "thresholds", "manipulability", default=rd.threshold, positive=True),
         hysteresis=r.number(th, "thresholds", "hysteresis", default=D["thresholds.hysteresis"], nonneg=True),
         K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
@@ -165,11 +173,12 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         raise r.fail(key, err.detail) from err
     return TeleopTask(path=path, name=r.string(t, "task", "name"),
                       description=r.string(t, "task", "description", default=""),
-                      model=r.string(rb, "robot", "model", default=D["robot.model"]), initial_q=initial_q,
+                      model=rd.model_path or r.string(rb, "robot", "model", default=D["robot.model"]),
+                      initial_q=initial_q,
                       config=config, duration=r.number(tp, "teleop", "duration", positive=True),
                       master=tuple(master), faults=tuple(faults),
-                      force_band=r.number(th, "thresholds", "force_band", default=D["thresholds.force_band"],
-                                          positive=True))
+                      force_band=r.number(th, "thresholds", "force_band",
+                                          default=default_force_band(config.internal_force), positive=True))
 
 
 def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
@@ -244,7 +253,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             spans.append({"phase": str(phase[k]), "start": float(t[k]), "end": float(t[k])})
         spans[-1]["end"] = float(t[k] + cfg.dt)
     out: dict[str, Any] = {"task": task.name, "solver": cfg.solver, "delay": cfg.delay,
-                           "redundant_joint": str(cfg.redundant_joint),
+                           "redundant_joint": _joint_text(cfg.redundant_joint, robot),
                            "phases": spans,
                            "transitions": [{"t": round(x.t, 3), "from": x.old.name, "to": x.new.name,
                                             "reason": x.reason} for x in session.transitions],
@@ -260,7 +269,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             out["hold"]["nearest_family"] = {"arm": arm + 1, "family": report.family.name,
                                              "description": report.family.value,
                                              "distance_rad": report.distance}
-            if cfg.redundant_joint in ("S3", "r_S3", "l_S3", "auto"):
+            if cfg.redundant_joint in ("S3", "r_S3", "l_S3", "auto", "default", 2):
                 out["hold"]["nearest_family"]["s3_escape"] = report.family.s3_escape
         # any arm: sigma_min, its direction, and whether the redundant joint's self-motion raises w
         j = session._jidx
@@ -633,19 +642,30 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
         k = int(np.searchsorted(L["t"], hold["t"]))
         q = L["q_virtual"][min(k, len(L["t"]) - 1)]
         arm = int(np.argmin(L["w_virtual"][min(k, len(L["t"]) - 1)]))
-        joint = str(task.config.redundant_joint).removeprefix("r_").removeprefix("l_")
         auto = summary.get("auto_redundant_joint", {}).get("choices", [])
-        if joint == "auto":  # the joint chosen at the stop (the default before any)
-            joint = auto[0]["joint"] if auto else "default"
-        if joint == "default":
-            joint = session.robot.short_joint_names(arm)[int(session.master_station.j[arm])]
+        if task.config.redundant_joint == "auto" and auto:  # the joint chosen at the stop
+            joint = auto[0]["joint"]
+        else:  # the joint in use at the stop (this robot's name, whatever the file wrote)
+            station = getattr(session, "master_station", session)
+            joint = session.robot.short_joint_names(arm)[int(station._default_joints[arm])]
         smap = self_motion_map(session.robot, q, arm, joint=joint)
-        goal = task.config.threshold + 0.02
+        goal = suggest_goal(task.config.threshold)
         return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",
                                      w_goal=goal, title=f"{task.name}: arm {arm + 1} at the HOLD"))
     except Exception as err:  # noqa: BLE001 - the other outputs stand
         logging.getLogger("qpctrl").warning("no self-motion figure: %s", err)
         return None
+
+
+def _joint_text(joint: Any, robot: Any) -> str:
+    """``redundant_joint`` as the summary writes it: the file's name, or each arm's joint name
+    (an index or a pair: ``"arm_right_3_joint / arm_left_3_joint"``)."""
+    if joint == "default":
+        return " / ".join(robot.default_redundant_joint)
+    if isinstance(joint, str):
+        return joint
+    pair = joint if isinstance(joint, tuple | list) else (joint, joint)
+    return " / ".join(robot.arm_joints[a][robot.redundant_joint_index(j, a)] for a, j in enumerate(pair))
 
 
 def _rounded(v: Any) -> Any:

@@ -41,9 +41,10 @@ class TeleopConfig:
 
     Attributes:
         dt: control tick [s]; physics_dt: simulator step [s].
-        solver: QP back-end; redundant_joint: each arm's redundant axis, or ``"auto"``: the
-            stopped arm's chosen at each stop from its self-motion map
-            (:meth:`~qpctrl.teleop.master_station.MasterStation._choose_joints`).
+        solver: QP back-end; redundant_joint: the redundant axis of both arms (a name common to
+            both, or an index), a pair (one per arm, name or index), ``"default"`` (the robot
+            spec's: the PA10's S3) or ``"auto"``: the stopped arm's chosen at each stop from its
+            self-motion map (:meth:`~qpctrl.teleop.master_station.MasterStation._choose_joints`).
         delay, jitter: one-way link delay and its jitter [s].
         threshold, hysteresis: manipulability switch to HOLD and its release band [m, rad].
         K_a: eq. 6 gain, master z-force to redundant-axis rate [(rad/s)/N].
@@ -71,7 +72,7 @@ class TeleopConfig:
     dt: float = 0.01
     physics_dt: float = 0.001
     solver: str = "daqp"
-    redundant_joint: str = "S3"
+    redundant_joint: str | int | tuple = "default"
     delay: float = 0.5
     jitter: float = 0.0
     threshold: float = 0.1
