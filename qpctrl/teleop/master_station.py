@@ -422,6 +422,16 @@ class MasterStation:
             joints[arm] = short.index(choice.joint)
             entry.update(joint=choice.joint, reason=choice.reason, best_w=choice.best_w,
                          reaches_goal=choice.reaches_goal, travel=choice.travel)
+            if not choice.reaches_goal[choice.joint]:  # no escape: say what ends the self-motion
+                from ..selfmotion import self_motion_ends, self_motion_map
+
+                try:
+                    ends = self_motion_ends(self.robot, self_motion_map(
+                        self.robot, q, arm, choice.joint, world_T_object=self._object_pose(q)))
+                except Exception as err:  # noqa: BLE001 - the reason stands without the ends
+                    ends = [f"(no map: {err})"]
+                entry.update(no_escape=ends, reason=f"{choice.reason}; no escape: {'; '.join(ends)}")
+                log.warning("master t = %.2f s: no escape: %s", self.t, entry["reason"])
         try:
             for ctrl in (self.ctrl_virtual, self.ctrl_ghost):
                 names = ctrl.set_redundant_joint(tuple(joints))
