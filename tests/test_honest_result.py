@@ -169,3 +169,46 @@ def test_a_real_under_squeeze_is_reported_as_a_force_excursion(tmp_path):
     log.update(S.explanation_columns())
     c = _checks(summarize(log, task))
     assert not c["no_safe_hold"]["passed"] and "force excursion" in c["no_safe_hold"]["reason"]
+
+
+def test_degraded_explanation_names_the_level_and_the_binding_joints():
+    """S3 at 3 rad/s: the self-motion needs the shoulder S1 faster than its 1 rad/s limit, so
+    level 2 degrades; the explanation names level 2, its residual and S1 of both arms (at their
+    velocity bound), and no joint that is inside its bounds."""
+    import numpy as np
+
+    import qpctrl
+    from qpctrl.description import DUAL_SCENE
+    from qpctrl.teleop.station_common import degraded_explanation
+
+    robot = qpctrl.load_robot("dual_pa10")
+    ctrl = qpctrl.Controller(robot, redundant_joint="S3")
+    q = np.array(DUAL_SCENE.nominal_q)
+    ok = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.1, -0.1)))
+    assert degraded_explanation(ok, ctrl) == (0, 0.0, "")
+    tick = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(3.0, -3.0)))
+    level, residual, binding = degraded_explanation(tick, ctrl)
+    assert level == 2 and residual == pytest.approx(tick.level_residuals[1]) and residual > 1.0
+    names = binding.split(",")
+    assert set(names) == {"r_S1", "l_S1"}, names
+    at = np.isclose(np.abs(tick.qdot), robot.velocity_limit, rtol=1e-9)
+    assert {robot.joint_names[i] for i in np.flatnonzero(at)} == set(names)
+
+
+def test_the_summary_counts_degraded_ticks_per_level(tmp_path, caplog):
+    """A redundancy sine peaking at 2 rad/s on S3: its middle degrades at level 2 (S1 binds);
+    the summary counts those ticks with the first time and the joints, the terminal is told
+    once (one warning), the table has the row."""
+    import logging
+
+    text = SEC5.replace("redundant_rate = [0.3, 0.3]", "redundant_rate = [2.0, 2.0]")
+    with caplog.at_level(logging.WARNING, logger="qpctrl"):
+        s = _run(tmp_path, text, "fast")
+    d = s["degraded"]
+    assert set(d) == {"2"}, d
+    e = d["2"]
+    assert e["ticks"] > 5 and "S1" in e["first_joints"] and max(e["joints"], key=e["joints"].get).endswith("S1")
+    assert s["status_counts"]["DEGRADED"] == e["ticks"]
+    told = [r for r in caplog.records if "starts degrading" in r.getMessage()]
+    assert len(told) == 1 and "level 2" in told[0].getMessage()
+    assert "degraded level 2" in summary_table(s)
