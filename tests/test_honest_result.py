@@ -38,12 +38,16 @@ duration = 0.2
 """
 
 
+_RUNS: dict = {}  # name -> (task, RunResult): the slave-side test reuses the runs
+
+
 def _run(tmp_path, text: str, name: str) -> dict:
     f = tmp_path / f"{name}.toml"
     f.write_text(text)
     task = load_task(f)
     result = run_task(task, faults=task.faults)
-    log = result.log
+    _RUNS[name] = (task, result)
+    log = dict(result.log)
     log.update(result.session.slave_station.explanation_columns())
     return summarize(log, task, result.wall_time)
 
@@ -212,3 +216,54 @@ def test_the_summary_counts_degraded_ticks_per_level(tmp_path, caplog):
     told = [r for r in caplog.records if "starts degrading" in r.getMessage()]
     assert len(told) == 1 and "level 2" in told[0].getMessage()
     assert "degraded level 2" in summary_table(s)
+
+
+def test_the_two_process_slave_judges_its_own_run(tmp_path):
+    """``qpctrl slave``'s summary (qpctrl.teleop.runtime.slave_summary) from the slave station's
+    own log: the clean run passes, the run whose task was spent in SAFE_HOLD by a bad sensor
+    fails, saying so (runs made by the tests above, or here)."""
+    from qpctrl.teleop.runtime import slave_summary
+    from qpctrl.teleop.scenario import from_timeline_task
+
+    for name, text in (("good", SEC5), ("loose", SEC5.replace(
+            "internal_force = [50.0, 0, 0, 0, 0, 0]", "internal_force = [15.0, 0, 0, 0, 0, 0]\nforce_gain = 1e-6"))):
+        if name not in _RUNS:
+            _run(tmp_path, text, name)
+    task, result = _RUNS["good"]
+    S = result.session.slave_station
+    ss = slave_summary(S, S.arrays(), from_timeline_task(task), "master ended the session")
+    assert ss["result"] == "PASSED", ss["checks"]
+    names = {c["name"] for c in ss["checks"]}
+    assert {"simulation_stable", "force_setpoint_reached", "no_safe_hold"} <= names
+    task, result = _RUNS["loose"]
+    S = result.session.slave_station
+    ss = slave_summary(S, S.arrays(), from_timeline_task(task), "master ended the session")
+    bad = {c["name"]: c for c in ss["checks"] if not c["passed"]}
+    assert ss["result"] == "FAILED" and set(bad) == {"force_setpoint_reached"}, ss["checks"]
+    assert "never settled at the setpoint" in bad["force_setpoint_reached"]["reason"]
+
+
+def test_a_sec6_run_that_never_stops_fails_every_check_it_never_reached(tmp_path):
+    """The demo cut to 2 s of carry: it never reaches the threshold, so HOLD, PREVIEW,
+    REHEARSAL and EXECUTION are never evaluated; each of their checks FAILS saying so, while
+    the checks the run could evaluate (force, limits, stability) pass."""
+    from pathlib import Path
+
+    from qpctrl.teleop.scenario import load_teleop_task, run_teleop_task, summary_lines
+
+    text = (Path(__file__).resolve().parents[1] / "tasks" / "singularity_avoidance.toml").read_text()
+    assert "duration = 50.0" in text
+    f = tmp_path / "short_sec6.toml"
+    f.write_text(text.replace("duration = 50.0", "duration = 2.0"))
+    s = run_teleop_task(load_teleop_task(f), tmp_path / "out", progress=False)
+    c = _checks(s)
+    assert s["result"] == "FAILED"
+    assert c["hold_at_threshold"]["reason"].startswith("not evaluated: the run never stopped"), c
+    for name in ("still_during_preview", "rehearsal_within_0.5mm", "execution_within_1mm",
+                 "slave_at_rehearsed_configuration", "redundant_joint_moved"):
+        assert not c[name]["passed"] and c[name]["reason"].startswith("not evaluated: the run has no"), c[name]
+    for name in ("internal_force_in_band", "force_setpoint_reached", "no_safe_hold", "joint_limits_ok",
+                 "simulation_stable"):
+        assert c[name]["passed"], c[name]
+    lines = "\n".join(summary_lines(s))
+    assert any(ln.startswith("check hold_at_threshold") and "FAIL: not evaluated" in ln for ln in lines.splitlines()), lines

@@ -24,7 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from ..io.telemetry import write_log
+from ..io.telemetry import (
+    _safe_hold_check,
+    _setpoint_reached,
+    degraded_summary,
+    simulation_stability,
+    write_log,
+)
 from ..robot import load_robot
 from ..sim.slave import MujocoSlave
 from .link import Link, ZenohTransport
@@ -81,6 +87,30 @@ def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, re
     hx = L["h_r_true"][:, 0] if len(t) else np.array([])
     hx = hx[np.isfinite(hx)]
     checks = {"outputs_written": True, "ended_by_master": reason == "master ended the session"}
+    reasons = {} if checks["ended_by_master"] else {"ended_by_master": f"stopped: {reason}"}
+    # the slave's own judgement of the run (issue 19: an honest result): the simulation stayed
+    # physical, the grasp reached its setpoint, no SAFE_HOLD (a fault run: not most of it)
+    cfg = station.cfg
+    sp = float(cfg.internal_force[0])
+    weight = 9.81 * float(getattr(station.slave, "object_mass", 0.0) or 0.0)
+    stable, why, _, _ = simulation_stability(L["q_slave"], L["qdot_slave"], L.get("h_r_true"),
+                                             L.get("object_slave"), sp, weight)
+    checks["simulation_stable"] = stable
+    if why:
+        reasons["simulation_stable"] = why
+    t_grasp = (station._grasp_start if station._grasp_start is not None else np.inf) + cfg.grasp_duration
+    after = t >= t_grasp
+    from .scenario import _setpoint_band
+
+    band = _setpoint_band(task)
+    judged = {"force_setpoint_reached": _setpoint_reached(L["h_r"][after, 0], L["h_r_true"][after, 0]
+                                                          if len(t) else None, sp, band),
+              "no_safe_hold": _safe_hold_check(sh, t, t_grasp, bool(task.faults), cfg.dt,
+                                               L.get("safe_hold_cause"))}
+    for name, c in judged.items():
+        checks[name] = bool(c["ok"])
+        if c["reason"]:
+            reasons[name] = c["reason"]
     out = {"result": "PASSED" if all(checks.values()) else "FAILED", "station": "slave",
            "task": task.name, "stopped": reason, "ticks": int(len(t)),
            # ticks whose master command was late or lost, played with the last one again
@@ -90,7 +120,17 @@ def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, re
                                    "max": float(hx.max()) if hx.size else None,
                                    "last": float(hx[-1]) if hx.size else None},
            "link": station.link.stats.as_dict(),
-           "checks": [{"name": k, "passed": v} for k, v in checks.items()]}
+           "checks": [{"name": k, "passed": v, **({"reason": reasons[k]} if k in reasons and not v else {})}
+                      for k, v in checks.items()]}
+    if "degraded_level" in L and len(t):
+        out["degraded"] = degraded_summary(t, L["degraded_level"], L["degraded_residual"],
+                                           L["degraded_joints"])
+    cause = L.get("safe_hold_cause")
+    if cause is not None and len(cause) == len(t):
+        for span in spans:
+            k = int(np.searchsorted(t, span["start"]))
+            if k < len(t) and str(cause[k]):
+                span["cause"] = str(cause[k])
     if len(t) > 2:
         period = np.diff(L["wall"]) if "wall" in L else np.diff(t)
         out["loop_period_ms"] = {"median": float(np.median(period)) * 1e3,

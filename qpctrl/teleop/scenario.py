@@ -668,6 +668,15 @@ def _joint_text(joint: Any, robot: Any) -> str:
     return " / ".join(robot.arm_joints[a][robot.redundant_joint_index(j, a)] for a, j in enumerate(pair))
 
 
+def _setpoint_band(task: Any) -> float:
+    """The force band [N] a task judges its internal force by: a Sec. VI file's, or a Sec. V
+    file's (a :class:`TeleopTask` made from one), else the default for its setpoint."""
+    band = getattr(task, "force_band", None)
+    if band is None and getattr(task, "source", None) is not None:
+        band = task.source.thresholds.force_band
+    return float(band) if band is not None else default_force_band(tuple(task.config.internal_force))
+
+
 def _rounded(v: Any) -> Any:
     """Floats (and a dict's float values) to 4 decimals, for the summary."""
     if isinstance(v, float):
