@@ -211,7 +211,8 @@ def test_the_summary_counts_degraded_ticks_per_level(tmp_path, caplog):
     d = s["degraded"]
     assert set(d) == {"2"}, d
     e = d["2"]
-    assert e["ticks"] > 5 and "S1" in e["first_joints"] and max(e["joints"], key=e["joints"].get).endswith("S1")
+    assert e["ticks"] > 5 and "S1" in e["first_joints"]
+    assert max(e["joints"], key=e["joints"].get).endswith("S1")
     assert s["status_counts"]["DEGRADED"] == e["ticks"]
     told = [r for r in caplog.records if "starts degrading" in r.getMessage()]
     assert len(told) == 1 and "level 2" in told[0].getMessage()
@@ -226,7 +227,8 @@ def test_the_two_process_slave_judges_its_own_run(tmp_path):
     from qpctrl.teleop.scenario import from_timeline_task
 
     for name, text in (("good", SEC5), ("loose", SEC5.replace(
-            "internal_force = [50.0, 0, 0, 0, 0, 0]", "internal_force = [15.0, 0, 0, 0, 0, 0]\nforce_gain = 1e-6"))):
+            "internal_force = [50.0, 0, 0, 0, 0, 0]",
+            "internal_force = [15.0, 0, 0, 0, 0, 0]\nforce_gain = 1e-6"))):
         if name not in _RUNS:
             _run(tmp_path, text, name)
     task, result = _RUNS["good"]
@@ -261,9 +263,11 @@ def test_a_sec6_run_that_never_stops_fails_every_check_it_never_reached(tmp_path
     assert c["hold_at_threshold"]["reason"].startswith("not evaluated: the run never stopped"), c
     for name in ("still_during_preview", "rehearsal_within_0.5mm", "execution_within_1mm",
                  "slave_at_rehearsed_configuration", "redundant_joint_moved"):
-        assert not c[name]["passed"] and c[name]["reason"].startswith("not evaluated: the run has no"), c[name]
+        assert not c[name]["passed"], c[name]
+        assert c[name]["reason"].startswith("not evaluated: the run has no"), c[name]
     for name in ("internal_force_in_band", "force_setpoint_reached", "no_safe_hold", "joint_limits_ok",
                  "simulation_stable"):
         assert c[name]["passed"], c[name]
     lines = "\n".join(summary_lines(s))
-    assert any(ln.startswith("check hold_at_threshold") and "FAIL: not evaluated" in ln for ln in lines.splitlines()), lines
+    assert any(ln.startswith("check hold_at_threshold") and "FAIL: not evaluated" in ln
+               for ln in lines.splitlines()), lines

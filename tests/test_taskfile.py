@@ -218,7 +218,8 @@ def test_model_path_is_relative_to_the_task_file(tmp_path, monkeypatch):
     sec6 = load_teleop_task(_write(tmp_path / "tasks", '[task]\nname = "b"\n[robot]\nmodel = '
                                    '"../my_robot.toml"\n[control]\n[teleop]\nduration = 1.0\n'
                                    "[[master]]\nt = 0.0\n", "b.toml"))
-    assert Path(sec6.model).resolve() == Path(sec6.config.model).resolve() == (tmp_path / "my_robot.toml").resolve()
+    mine = (tmp_path / "my_robot.toml").resolve()
+    assert Path(sec6.model).resolve() == Path(sec6.config.model).resolve() == mine
 
 
 def test_default_force_band_scales_with_the_setpoint(tmp_path):

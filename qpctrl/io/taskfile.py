@@ -548,8 +548,8 @@ def load_task(path: str | Path) -> Task:
     r.check_keys(th, "thresholds", tuple(Thresholds.__dataclass_fields__))
     thresholds = Thresholds(
         manipulability=r.number(th, "thresholds", "manipulability", default=rd.threshold, positive=True),
-        force_band=r.number(th, "thresholds", "force_band", default=default_force_band(control.internal_force),
-                            positive=True),
+        force_band=r.number(th, "thresholds", "force_band",
+                            default=default_force_band(control.internal_force), positive=True),
         drift_position=r.number(th, "thresholds", "drift_position", default=D["thresholds.drift_position"],
                                 positive=True),
         drift_orientation=r.number(th, "thresholds", "drift_orientation",

@@ -345,12 +345,13 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
                              "max": float(hr_ok.max()) if hr_ok.size else None,
                              "band": task.force_band, "within_band": in_band}
     q_all = np.concatenate([L["q_slave"], L["q_virtual"]])
-    out["joint_limits_ok"] = bool(len(t)) and bool(np.all(q_all >= robot.lower) and np.all(q_all <= robot.upper))
+    out["joint_limits_ok"] = bool(len(t)) and bool(np.all(q_all >= robot.lower)
+                                                  and np.all(q_all <= robot.upper))
     if len(t):
         margin = np.minimum(L["q_slave"] - robot.lower, robot.upper - L["q_slave"])
-        k, j = np.unravel_index(int(np.argmin(margin)), margin.shape)
+        kk, jj = np.unravel_index(int(np.argmin(margin)), margin.shape)
         out["slave_joint_limit_margin"] = {"min_rad": float(margin.min()),
-                                           "joint": robot.joint_names[int(j)], "t": float(t[int(k)])}
+                                           "joint": robot.joint_names[int(jj)], "t": float(t[int(kk)])}
     out["min_manipulability"] = {"slave": L["w_slave"].min(axis=0).tolist(),
                                  "virtual": L["w_virtual"].min(axis=0).tolist()}
     out["max_divergence_mm"] = float(np.max(L["divergence"]) * 1e3) if len(t) else 0.0
@@ -394,7 +395,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             reasons["true_internal_force_in_band"] = "not evaluated: no simulator contact force logged"
         out["faults"] = [dict(f.__dict__) for f in task.faults]
     else:
-        ex = out.get("execution")
+        exe = out.get("execution")
         checks = {
             "hold_at_threshold": bool(hold) and min(out["hold"]["w_virtual"]) < cfg.threshold,
             "still_during_preview": "preview" in out and out["preview"]["virtual_joint_motion"] == 0.0
@@ -402,12 +403,13 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
             "slave_held_still": _held_still(out.get("slave_held", {})),
             "rehearsal_within_0.5mm": "rehearsal" in out
             and out["rehearsal"]["virtual_flange_drift_mm"] <= 0.5,
-            "execution_within_1mm": ex is not None and ex["slave_flange_drift_mm"] <= 1.0,
-            "slave_at_rehearsed_configuration": ex is not None
-            and ex["slave_end_redundant_error_rad"] < 5e-3
-            and ex["slave_end_error_rad"] < 0.02
-            and min(ex["w_slave_end"]) >= cfg.threshold,
-            "redundant_joint_moved": ex is not None and ex["redundant_travel_fraction"] >= MIN_TRAVEL_FRACTION,
+            "execution_within_1mm": exe is not None and exe["slave_flange_drift_mm"] <= 1.0,
+            "slave_at_rehearsed_configuration": exe is not None
+            and exe["slave_end_redundant_error_rad"] < 5e-3
+            and exe["slave_end_error_rad"] < 0.02
+            and min(exe["w_slave_end"]) >= cfg.threshold,
+            "redundant_joint_moved": exe is not None
+            and exe["redundant_travel_fraction"] >= MIN_TRAVEL_FRACTION,
             "internal_force_in_band": out["internal_force"]["within_band"],
             "force_setpoint_reached": False,
             "no_safe_hold": False,
@@ -472,7 +474,9 @@ def _sec6_reasons(out: dict[str, Any], checks: dict[str, bool], cfg: Any) -> dic
                                       f"+/- {f['band']:g} N")
     if not checks["joint_limits_ok"] and "slave_joint_limit_margin" in out:
         m = out["slave_joint_limit_margin"]
-        why["joint_limits_ok"] = f"{m['joint']} {m['min_rad'] * 1e3:.2f} mrad from its limit at t = {m['t']:.2f} s"
+        why["joint_limits_ok"] = (f"slave {m['joint']} {-m['min_rad'] * 1e3:.2f} mrad beyond its limit "
+                                  f"at t = {m['t']:.2f} s" if m["min_rad"] < 0
+                                  else "the virtual arm passed a limit")
     return why
 
 
