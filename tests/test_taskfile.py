@@ -227,3 +227,23 @@ def test_default_force_band_scales_with_the_setpoint(tmp_path):
     assert _sec6(tmp_path, "internal_force = 20.0").force_band == pytest.approx(2.0)
     text = GOOD.replace("internal_force = [50.0, 0, 0, 0, 0, 0]", "internal_force = [30.0, 0, 0, 0, 0, 0]")
     assert load_task(_write(tmp_path, text, "f.toml")).thresholds.force_band == pytest.approx(3.0)
+
+
+def test_a_recorded_session_keeps_the_model_path(tmp_path):
+    """``recorded.toml`` (written into the output folder) names a relative spec path in full, so
+    it loads from there as the original did."""
+    import shutil
+    from pathlib import Path
+
+    from qpctrl._paths import models_dir
+    from qpctrl.teleop.recording import write_recorded_task
+    from qpctrl.teleop.scenario import load_teleop_task
+
+    shutil.copy(models_dir() / "baxter" / "baxter.toml", tmp_path / "my_robot.toml")
+    src = _write(tmp_path, '[task]\nname = "b"\n[robot]\nmodel = "my_robot.toml"\n[control]\n'
+                           "[teleop]\nduration = 1.0\n[[master]]\nt = 0.0\n", "b.toml")
+    (tmp_path / "out").mkdir()
+    rec = write_recorded_task(tmp_path / "out" / "recorded.toml", src, [{"t": 0.0}], 2.0)
+    task = load_teleop_task(rec)
+    assert Path(task.model).resolve() == (tmp_path / "my_robot.toml").resolve()
+    assert task.duration == 2.0 and task.config.threshold == 0.08

@@ -71,9 +71,14 @@ def script_from_inputs(inputs: list[tuple[float, MasterInput]], dt: float) -> li
 
 def write_recorded_task(path: Path, source: Path, script: list[dict[str, Any]], duration: float,
                         name: str | None = None) -> Path:
-    """Write ``source``'s tables with ``script`` as its ``[[master]]`` and ``duration`` [s]."""
+    """Write ``source``'s tables with ``script`` as its ``[[master]]`` and ``duration`` [s]
+    (a relative ``[robot] model`` spec path made absolute: it was relative to ``source``)."""
     doc = tomllib.loads(Path(source).read_text())
     doc["master"] = script
+    model = doc.get("robot", {}).get("model")
+    if isinstance(model, str) and model.endswith(".toml") and not Path(model).is_absolute():
+        # a spec path is relative to its task file: the recorded file (elsewhere) names it in full
+        doc["robot"]["model"] = str((Path(source).resolve().parent / model).resolve())
     doc.setdefault("teleop", {})["duration"] = float(duration)
     if name is not None:
         doc.setdefault("task", {})["name"] = name
