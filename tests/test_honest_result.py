@@ -189,10 +189,10 @@ def test_degraded_explanation_names_the_level_and_the_binding_joints():
     ctrl = qpctrl.Controller(robot, redundant_joint="S3")
     q = np.array(DUAL_SCENE.nominal_q)
     ok = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.1, -0.1)))
-    assert degraded_explanation(ok, ctrl) == (0, 0.0, "")
+    assert degraded_explanation(ok, ctrl) == ("", 0.0, "")
     tick = ctrl.step(q, qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(3.0, -3.0)))
     level, residual, binding = degraded_explanation(tick, ctrl)
-    assert level == 2 and residual == pytest.approx(tick.level_residuals[1]) and residual > 1.0
+    assert level == "2" and residual == pytest.approx(tick.level_residuals[-1]) and residual > 1.0
     names = binding.split(",")
     assert set(names) == {"r_S1", "l_S1"}, names
     at = np.isclose(np.abs(tick.qdot), robot.velocity_limit, rtol=1e-9)

@@ -170,18 +170,18 @@ def _not_evaluated(limit: float, unit: str, reason: str) -> dict[str, Any]:
 def degraded_summary(t: np.ndarray, level: np.ndarray, residual: np.ndarray,
                      joints: np.ndarray) -> dict[str, Any]:
     """Degraded ticks per level: ``{"1": {"ticks", "first_t", "first_joints", "max_residual",
-    "joints"}}`` from the slave's per-tick ``degraded_level`` (0: not degraded), its residual
+    "joints"}}`` from the slave's per-tick ``degraded_level`` (its name, "" not degraded), its residual
     [m/s, rad/s] and the binding joints (comma-separated names, "" if none)."""
     out: dict[str, Any] = {}
-    level = np.asarray(level).astype(int)
-    for lv in sorted(int(x) for x in np.unique(level) if x > 0):
+    level = np.asarray(level).astype(str)
+    for lv in sorted(str(x) for x in np.unique(level) if str(x) not in ("", "0")):
         idx = np.flatnonzero(level == lv)
         names: dict[str, int] = {}
         for k in idx:
             for j in str(joints[k]).split(","):
                 if j:
                     names[j] = names.get(j, 0) + 1
-        out[str(lv)] = {"ticks": int(idx.size), "first_t": float(t[idx[0]]),
+        out[lv] = {"ticks": int(idx.size), "first_t": float(t[idx[0]]),
                         "first_joints": str(joints[idx[0]]),
                         "max_residual": float(np.nanmax(residual[idx])),
                         "joints": dict(sorted(names.items(), key=lambda x: -x[1]))}

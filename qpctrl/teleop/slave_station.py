@@ -274,7 +274,7 @@ class SlaveStation:
         self.hold_cause = ""
         self._degrading = False  # the last tick was DEGRADED
         # (t, level, residual, binding joints) of the run's first degraded tick (told once)
-        self.degraded_first: tuple[float, int, float, str] | None = None
+        self.degraded_first: tuple[float, str, float, str] | None = None
         self._good_since: float | None = None
         self._sensor_bad = False
         self._prev_kind = CommandKind.GRASP
@@ -620,7 +620,7 @@ class SlaveStation:
 
     def explanation_columns(self) -> dict[str, np.ndarray]:
         """The log's columns that explain the run (for the Sec. V telemetry): per tick the
-        degraded level (0: not degraded), its residual, the binding joints (comma-separated) and
+        degraded level (its name, "": not degraded), its residual, the binding joints (comma-separated) and
         what a SAFE_HOLD is ("force excursion", "bad sensor", "link", "controller"; "" without)."""
         return {k: np.asarray(self.log[k]) for k in ("degraded_level", "degraded_residual",
                                                      "degraded_joints", "safe_hold_cause")}

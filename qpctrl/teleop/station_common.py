@@ -97,22 +97,22 @@ def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
     return tick, ""
 
 
-def degraded_explanation(tick: Any, ctrl: Controller) -> tuple[int, float, str]:
-    """Why a tick is DEGRADED: ``(level, residual, binding)``; ``(0, 0.0, "")`` for any other tick.
+def degraded_explanation(tick: Any, ctrl: Controller) -> tuple[str, float, str]:
+    """Why a tick is DEGRADED: ``(level, residual, binding)``; ``("", 0.0, "")`` for any other tick.
 
-    ``level`` is the highest-priority level not met (1 cooperative, 2 redundant rates),
-    ``residual`` its ``||A_k qdot - b_k||`` [m/s, rad/s] and ``binding`` the comma-separated
-    names of the joints whose velocity sits at a bound of level 0 (the limit that stops the
-    level), "" if none does. The one place the stations read a tick's explanation: where the
-    controller names the binding joints itself (a ``binding_joints`` field of the Tick), that
-    is used; until then they are the joints at their bounds in the tick's own problem
-    (:meth:`~qpctrl.controller.Controller.problem`).
+    ``level`` names the highest-priority level not met (``"1"``, or ``"1a"`` / ``"1b"`` where the
+    controller splits level 1, ``"2"`` the redundant rates), ``residual`` is its
+    ``||A_k qdot - b_k||`` [m/s, rad/s] and ``binding`` the comma-separated names of the joints
+    at a bound of level 0 (the limits that stop the level), "" if none is. The one place the
+    stations read a tick's explanation: where the Tick names them itself
+    (``degraded_level_name``, ``binding_joint_names``) those are used; else the joints at their
+    bounds in the tick's own problem (:meth:`~qpctrl.controller.Controller.problem`).
     """
     if tick is None or tick.status is not Status.DEGRADED:
-        return 0, 0.0, ""
-    level = int(tick.degraded_level or 0)
+        return "", 0.0, ""
+    level = str(getattr(tick, "degraded_level_name", None) or tick.degraded_level or "")
     residual = float(tick.residual)
-    names = getattr(tick, "binding_joints", None)
+    names = getattr(tick, "binding_joint_names", None)
     if names is None:
         try:
             prob = ctrl.problem(tick.mode)
