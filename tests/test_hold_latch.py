@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from qpctrl.teleop.hold_latch import HoldLatch
+from qpctrl.teleop.hold_latch import HoldChange, HoldLatch
 from qpctrl.teleop.messages import HoldReason
 
 N, S, L, C = HoldReason.NONE, HoldReason.SENSOR, HoldReason.LINK, HoldReason.CONTROLLER
@@ -18,7 +18,7 @@ N, S, L, C = HoldReason.NONE, HoldReason.SENSOR, HoldReason.LINK, HoldReason.CON
 ])
 def test_which_fault_takes_the_latch(before, fault, after, entered):
     latch = HoldLatch(recover_time=0.1, reason=before, why="earlier")
-    assert latch.fault(fault, "now") is entered
+    assert (latch.fault(fault, "now") is HoldChange.ENTERED) is entered
     assert latch.reason is after
     assert latch.why == ("now" if entered else "earlier")
 
@@ -56,7 +56,7 @@ def test_a_controller_hold_ends_after_good_ticks():
 
 def test_a_skipped_tick_without_a_reason_changes_nothing():
     latch = HoldLatch(recover_time=0.02)
-    assert latch.tick(0.0, ok=False, why="") is False and latch.reason is N
+    assert latch.tick(0.0, ok=False, why="") is HoldChange.NONE and latch.reason is N
 
 
 def test_a_link_hold_ends_only_on_resume():
@@ -72,3 +72,23 @@ def test_resume_does_not_end_a_sensor_hold():
     latch = HoldLatch(recover_time=0.01)
     latch.fault(S, "spike")
     assert not latch.resume()
+
+
+def test_a_force_excursion_that_turns_out_a_bad_sensor_is_worse():
+    latch = HoldLatch(recover_time=0.01)
+    assert latch.reading(0.0, "internal force 80 N", "force excursion") is HoldChange.ENTERED
+    assert latch.cause == "force excursion"
+    assert latch.reading(0.01, "internal force 81 N", "force excursion") is HoldChange.NONE
+    assert latch.reading(0.02, "reading frozen", "bad sensor") is HoldChange.WORSE
+    assert (latch.reason, latch.cause, latch.why) == (S, "bad sensor", "reading frozen")
+    # and never back: a bad sensor stays one until the hold ends
+    assert latch.reading(0.03, "internal force 80 N", "force excursion") is HoldChange.NONE
+    assert latch.cause == "bad sensor"
+
+
+def test_the_cause_of_other_holds_is_their_reason():
+    latch = HoldLatch(recover_time=0.01)
+    latch.fault(C, "tick FAILED")
+    assert latch.cause == "controller"
+    latch.clear()
+    assert latch.cause == ""

@@ -8,7 +8,9 @@ the queued commands) and logs the reason.
 
 The rules:
 
-- a fault enters SAFE_HOLD with its reason; a second fault of the same reason changes nothing;
+- a fault enters SAFE_HOLD with its reason; a second fault of the same reason changes nothing,
+  but for a SENSOR hold that was a real force excursion (the sensors and the model agree) and
+  is now a bad sensor: that is worse (no reading may reach the force loop any more);
 - a LINK hold (the master was lost) is left only by the operator (:meth:`HoldLatch.resume`),
   and no other fault replaces it: the operator must see that the link was lost;
 - a SENSOR or CONTROLLER hold ends by itself once the readings and the ticks have been good for
@@ -17,11 +19,23 @@ The rules:
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from .messages import HoldReason
 
-__all__ = ["HoldLatch"]
+__all__ = ["HoldLatch", "HoldChange", "HOLD_NAMES"]
+
+#: each SAFE_HOLD reason's name in the log and the summary
+HOLD_NAMES = {HoldReason.SENSOR: "sensor", HoldReason.LINK: "link", HoldReason.CONTROLLER: "controller"}
+
+
+class HoldChange(enum.Enum):
+    """What a fault did to the latch."""
+
+    NONE = "none"        # nothing: the same hold goes on, or a LINK hold keeps its reason
+    ENTERED = "entered"  # SAFE_HOLD begins, or takes this fault's reason
+    WORSE = "worse"      # a SENSOR hold for a force excursion is now one for a bad sensor
 
 
 @dataclass
@@ -32,6 +46,8 @@ class HoldLatch:
         recover_time: good readings and ticks for this long end a SENSOR or CONTROLLER hold [s].
         reason: why the slave is in SAFE_HOLD (``HoldReason.NONE``: it is not).
         why: the hold's explanation, for the log and the summary.
+        cause: what the hold is: "force excursion" or "bad sensor" for a SENSOR hold, else the
+            reason's name ("link", "controller"); "" when not holding.
         good_since: since when [s] the readings and ticks have been good (None: not yet).
         sensor_bad: the last reading failed validation.
     """
@@ -39,6 +55,7 @@ class HoldLatch:
     recover_time: float
     reason: HoldReason = HoldReason.NONE
     why: str = ""
+    cause: str = ""
     good_since: float | None = None
     sensor_bad: bool = False
 
@@ -46,41 +63,45 @@ class HoldLatch:
     def holding(self) -> bool:
         return self.reason is not HoldReason.NONE
 
-    def fault(self, reason: HoldReason, why: str) -> bool:
-        """A fault of kind ``reason``; True if SAFE_HOLD begins (or takes this reason) now."""
+    def fault(self, reason: HoldReason, why: str, cause: str = "") -> HoldChange:
+        """A fault of kind ``reason`` (``cause``: what a SENSOR fault is, "force excursion" or
+        "bad sensor"); what it does to the latch."""
         if self.reason is HoldReason.LINK and reason is not HoldReason.LINK:
-            return False  # a link SAFE_HOLD is left only by the operator
+            return HoldChange.NONE  # a link SAFE_HOLD is left only by the operator
         if self.reason is reason:
-            return False
+            if cause == "bad sensor" and self.cause != cause:  # worse: stop using readings
+                self.cause, self.why = cause, why
+                return HoldChange.WORSE
+            return HoldChange.NONE
         self.reason, self.why, self.good_since = reason, why, None
-        return True
+        self.cause = cause or HOLD_NAMES[reason]
+        return HoldChange.ENTERED
 
-    def reading(self, t: float, bad: str) -> bool:
+    def reading(self, t: float, bad: str, cause: str = "") -> HoldChange:
         """This tick's validation of the readings at time ``t`` [s] (``bad``: why they failed,
-        ``""``: they passed); True if a SENSOR hold begins now."""
+        ``""``: they passed; ``cause``: what a failure is, see :meth:`fault`)."""
         if bad:
             self.sensor_bad = True
-            entered = self.fault(HoldReason.SENSOR, bad)
+            change = self.fault(HoldReason.SENSOR, bad, cause)
             self.good_since = None
-            return entered
+            return change
         if self.sensor_bad:
             self.sensor_bad = False
             self.good_since = t
-        return False
+        return HoldChange.NONE
 
-    def tick(self, t: float, ok: bool, why: str = "") -> bool:
+    def tick(self, t: float, ok: bool, why: str = "") -> HoldChange:
         """This tick's controller outcome at time ``t`` [s]: ``ok``, or failed with ``why`` (a
-        tick skipped with no reason, on a bad joint reading, changes nothing); True if a
-        CONTROLLER hold begins now."""
+        tick skipped with no reason, on a bad joint reading, changes nothing)."""
         if not ok:
             if not why:
-                return False
-            entered = self.fault(HoldReason.CONTROLLER, why)
+                return HoldChange.NONE
+            change = self.fault(HoldReason.CONTROLLER, why)
             self.good_since = None
-            return entered
+            return change
         if self.reason is HoldReason.CONTROLLER and self.good_since is None:
             self.good_since = t
-        return False
+        return HoldChange.NONE
 
     def recovered(self, t: float) -> str:
         """Why a SENSOR or CONTROLLER hold ends at time ``t`` [s], or ``""`` if it goes on. The
@@ -97,4 +118,4 @@ class HoldLatch:
 
     def clear(self) -> None:
         """SAFE_HOLD ends."""
-        self.reason, self.why, self.good_since = HoldReason.NONE, "", None
+        self.reason, self.why, self.cause, self.good_since = HoldReason.NONE, "", "", None

@@ -40,6 +40,11 @@ class SlaveTick:
         qdot_cmd: (2n,) the joint rates commanded to the robot [rad/s].
         h_a: (6,) measured external wrench on the object [N, N m].
         position_axes: bit i set: Sigma_a axis i held by relative position, not force.
+        degraded_level: the level a DEGRADED tick did not meet ("1a", "1b", "2"; "": not
+            degraded); degraded_residual: its residual [m/s, rad/s]; degraded_joints: the
+            joints at a bound that stop it, comma-separated.
+        safe_hold_cause: what a SAFE_HOLD is ("force excursion", "bad sensor", "link",
+            "controller"; "" when following).
     """
 
     t: float
@@ -59,6 +64,10 @@ class SlaveTick:
     qdot_cmd: np.ndarray
     h_a: np.ndarray
     position_axes: int
+    degraded_level: str
+    degraded_residual: float
+    degraded_joints: str
+    safe_hold_cause: str
 
 
 @dataclass(frozen=True, slots=True)

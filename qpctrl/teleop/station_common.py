@@ -16,18 +16,15 @@ import numpy as np
 from ..controller import Controller, Status
 from ..robot import DualArm
 from .config import TeleopConfig
-from .messages import (
-    HoldReason,
-)
+from .hold_latch import HOLD_NAMES
 from .phases import Phase
 
-__all__ = ["STATUS_NAMES", "Transition", "PathFollower", "make_controller", "safe_tick",
-           "pose_from7", "stop_scale", "STOP_TIME", "raised_cosine"]
+__all__ = ["STATUS_NAMES", "HOLD_NAMES", "Transition", "PathFollower", "make_controller", "safe_tick",
+           "pose_from7", "stop_scale", "STOP_TIME", "raised_cosine", "degraded_explanation"]
 
 log = logging.getLogger("qpctrl")
 
 STATUS_NAMES = ("OK", "DEGRADED", "FAILED", "FAULT")  # SlaveState.status codes
-_HOLD_NAMES = {HoldReason.SENSOR: "sensor", HoldReason.LINK: "link", HoldReason.CONTROLLER: "controller"}
 
 
 @dataclass(frozen=True)
@@ -102,6 +99,34 @@ def raised_cosine(x: float) -> float:
     """0 -> 1 smoothly over x in [0, 1] (clipped outside): 1/2 - cos(pi x)/2."""
     x = min(max(x, 0.0), 1.0)
     return 0.5 - 0.5 * math.cos(math.pi * x)
+
+
+def degraded_explanation(tick: Any, ctrl: Controller) -> tuple[str, float, str]:
+    """Why a tick is DEGRADED: ``(level, residual, binding)``; ``("", 0.0, "")`` for any other tick.
+
+    ``level`` names the highest-priority level not met (``"1"``, or ``"1a"`` / ``"1b"`` where the
+    controller splits level 1, ``"2"`` the redundant rates), ``residual`` is its
+    ``||A_k qdot - b_k||`` [m/s, rad/s] and ``binding`` the comma-separated names of the joints
+    at a bound of level 0 (the limits that stop the level), "" if none is. The one place the
+    stations read a tick's explanation: where the Tick names them itself
+    (``degraded_level_name``, ``binding_joint_names``) those are used; else the joints at their
+    bounds in the tick's own problem (:meth:`~qpctrl.controller.Controller.problem`).
+    """
+    if tick is None or tick.status is not Status.DEGRADED:
+        return "", 0.0, ""
+    level = str(getattr(tick, "degraded_level_name", None) or tick.degraded_level or "")
+    residual = float(tick.residual)
+    names = getattr(tick, "binding_joint_names", None)
+    if names is None:
+        try:
+            prob = ctrl.problem(tick.mode)
+            qd = np.asarray(tick.qdot, dtype=float)
+            tol = 1e-9 + 1e-7 * np.maximum(np.abs(prob.lb), np.abs(prob.ub))
+            at = (qd <= prob.lb + tol) | (qd >= prob.ub - tol)
+            names = [ctrl.robot.joint_names[i] for i in np.flatnonzero(at)]
+        except Exception:  # noqa: BLE001 - an explanation never stops a tick
+            names = []
+    return level, residual, ",".join(str(n) for n in names)
 
 
 def _pose7(T: np.ndarray) -> np.ndarray:
