@@ -38,14 +38,58 @@ import pinocchio as pin
 
 from ._validate import as_finite_array
 from .errors import InvalidInput, ModelError
-from .qp.collision_limit import Capsule
 from .robot import DualArm
 
-__all__ = ["Clearance", "CollisionGeometry", "PAIR_KINDS"]
+__all__ = ["Capsule", "Clearance", "CollisionGeometry", "PAIR_KINDS"]
 
 log = logging.getLogger("qpctrl")
 
 PAIR_KINDS = ("arm-arm", "arm-object", "arm-body")
+
+
+# the arm joints' short names: a capsule on joint k of any arm is carried by the frame of
+# TickState point joint_point(k) (the origin of that arm's k-th joint): the PA10's names for the
+# first seven, then joint8, joint9, ...
+_JOINT_POINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
+MAX_JOINT = 32  # a capsule's joint index is below this
+
+
+def joint_point(k: int) -> str:
+    """The TickState point carrying a capsule on joint k (0-based) of an arm."""
+    return _JOINT_POINTS[k] if k < len(_JOINT_POINTS) else f"joint{k + 1}"
+
+
+class Capsule:
+    """A capsule on one arm: the segment [a, b] in the frame of the arm's joint ``joint``
+    (0..n-1, which moves it together with the joints before it), and ``radius`` [m].
+
+    ``near_hand``: moved by the arm's last joint (no arm–object pair, no pair with the other
+    hand's); ``first_link``: moved by the first joint only (no pair with the other first link).
+    """
+
+    __slots__ = ("name", "arm", "joint", "a", "b", "radius", "near_hand", "first_link")
+
+    def __init__(self, name: str, arm: int, joint: int, a: object, b: object, radius: float, *,
+                 near_hand: bool = False, first_link: bool = False) -> None:
+        if arm not in (0, 1) or not 0 <= int(joint) < MAX_JOINT:
+            raise InvalidInput(f"capsule {name!r}: arm must be 0 or 1 and joint 0..{MAX_JOINT - 1}, "
+                               f"got arm {arm}, joint {joint}")
+        if not float(radius) >= 0.0:
+            raise InvalidInput(f"capsule {name!r}: radius must be >= 0 [m], got {radius}")
+        self.name, self.arm, self.joint = name, int(arm), int(joint)
+        self.a = as_finite_array(a, (3,), f"capsule {name!r} end a")
+        self.b = as_finite_array(b, (3,), f"capsule {name!r} end b")
+        self.radius = float(radius)
+        self.near_hand, self.first_link = bool(near_hand), bool(first_link)
+
+    @property
+    def moved_by(self) -> int:
+        """How many of the arm's first joints move it."""
+        return self.joint + 1
+
+    def __repr__(self) -> str:
+        return (f"Capsule({self.name!r}, arm {self.arm + 1}, joint {self.joint}, "
+                f"radius {self.radius:.3f} m, length {np.linalg.norm(self.b - self.a):.3f} m)")
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
+from ._geometry import SKELETON, skeleton_clearances
 from ._validate import as_finite_array, check_choice, positive_float
 from .cooperative import cooperative_kinematics, nominal_grasp
 from .description import OBJECT
@@ -234,7 +235,7 @@ def _object_half_sizes(robot: DualArm) -> np.ndarray:
 # the collision bodies of the arm joints _SEGMENT_JOINTS[k] (its radius is the largest of their
 # capsules fitted to the model, qpctrl.qp.collision_limit.model_capsules). The hand capsule (3)
 # is left out of the arm-object gaps and of hand-hand pairs (they hold the object).
-_SKELETON = ((0, 1), (1, 2), (2, 3), (3, 5))
+_SKELETON = SKELETON  # the compiled clearance's own
 _SEGMENT_JOINTS = ((0,), (1, 2), (3, 4), (5, 6))
 
 
@@ -248,41 +249,12 @@ def skeleton_radii(robot: DualArm) -> np.ndarray:
                           default=0.0) for joints in _SEGMENT_JOINTS] for a in range(2)])
 
 
-def _segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    """Shortest distances between segments [p0, p1] and [q0, q1], batched over the first axis.
-
-    All arguments broadcast to (N, 3); returns (N,) [m]. Closest points by clamping the
-    unconstrained line-line solution to the segments and re-projecting (exact for segments).
-    """
-    p0, p1, q0, q1 = np.broadcast_arrays(p0, p1, q0, q1)
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    b = np.einsum("ij,ij->i", d1, d2)
-    c = np.einsum("ij,ij->i", d1, r)
-    f = np.einsum("ij,ij->i", d2, r)
-    eps = 1e-12
-    safe_a, safe_e = np.where(a > eps, a, 1.0), np.where(e > eps, e, 1.0)
-    denom = a * e - b * b
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0, 1), 0.0)
-    t = (b * s + f) / safe_e
-    low, high = t < 0.0, t > 1.0
-    s = np.where(low, np.clip(-c / safe_a, 0, 1), np.where(high, np.clip((b - c) / safe_a, 0, 1), s))
-    t = np.clip(t, 0.0, 1.0)
-    # degenerate segments (points)
-    s = np.where(a <= eps, 0.0, s)
-    t = np.where(a <= eps, np.clip(f / safe_e, 0, 1), t)
-    t = np.where(e <= eps, 0.0, t)
-    s = np.where((e <= eps) & (a > eps), np.clip(-c / safe_a, 0, 1), s)
-    gap = p0 + d1 * s[:, None] - (q0 + d2 * t[:, None])
-    return np.sqrt(np.einsum("ij,ij->i", gap, gap))
-
-
 def _clearances(points: np.ndarray, world_T_object: np.ndarray | None, radii: np.ndarray,
                 half: np.ndarray, moving_arm: int | None = None) -> np.ndarray:
     """The smallest skeleton-capsule gap for a batch of skeletons (the map's clearance, both
     methods: conservative against the rehearsal check's exact one, the capsules enclosing the
-    model's bodies; the tests compare the two).
+    model's bodies; the tests compare the two). Compiled: :func:`qpctrl._geometry.skeleton_clearances`
+    (exact capsule gaps arm-arm, the box's signed distance at 12 points of each capsule arm-object).
 
     Args:
         points: (N, 2, 6, 3) skeleton points of both arms (:meth:`DualArm.skeleton_points`) [m].
@@ -295,43 +267,16 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None, radii: np
     Returns:
         (N,) gap [m].
     """
-    point_box_distance = _safety().point_box_distance
-    n = points.shape[0]
+    out = np.empty(points.shape[0])
+    T = _NO_OBJECT if world_T_object is None else np.ascontiguousarray(world_T_object, dtype=float)
+    skeleton_clearances(np.ascontiguousarray(points, dtype=float), T, world_T_object is not None,
+                        np.ascontiguousarray(radii, dtype=float),
+                        np.ascontiguousarray(half, dtype=float),
+                        -1 if moving_arm is None else int(moving_arm), out)
+    return out
 
-    def moves(arm: int, capsule: int) -> bool:
-        return moving_arm is None or (arm == moving_arm and capsule in (1, 2))
 
-    # capsule pairs: those that change along the samples (N rows each), and the others (1 row)
-    groups: dict[bool, list[tuple[np.ndarray, ...]]] = {True: [], False: []}
-    for i, (a0, a1) in enumerate(_SKELETON):
-        for j, (b0, b1) in enumerate(_SKELETON):
-            if i == 3 and j == 3:  # both grippers hold the same object apart
-                continue
-            m = moves(0, i) or moves(1, j)
-            pts = points if m else points[:1]
-            groups[m].append((pts[:, 0, a0], pts[:, 0, a1], pts[:, 1, b0], pts[:, 1, b1],
-                              np.full(len(pts), radii[0, i] + radii[1, j])))
-    best = np.full(n, np.inf)
-    for pairs in groups.values():
-        if pairs:
-            p0, p1, q0, q1, rad = (np.concatenate(x) for x in zip(*pairs, strict=True))
-            gap = (_segment_distances(p0, p1, q0, q1) - rad).reshape(len(pairs), -1).min(axis=0)
-            np.minimum(best, gap, out=best)
-    if world_T_object is not None:
-        s = np.linspace(0.0, 1.0, 12)[None, :, None]
-        for m in (True, False):
-            caps = [(arm, i) for arm in range(2) for i in range(3) if moves(arm, i) == m]
-            if not caps:  # the hand segment (3) holds the object and is not tested
-                continue
-            pts = points if m else points[:1]
-            segs = [pts[:, arm, _SKELETON[i][0]][:, None] + s * (pts[:, arm, _SKELETON[i][1]]
-                                                                 - pts[:, arm, _SKELETON[i][0]])[:, None]
-                    for arm, i in caps]
-            d = point_box_distance(np.concatenate(segs).reshape(-1, 3), world_T_object, half)
-            d = d.reshape(len(caps), len(pts), 12).min(axis=2)
-            d -= np.array([radii[arm, i] for arm, i in caps])[:, None]
-            np.minimum(best, d.min(axis=0), out=best)
-    return best
+_NO_OBJECT = np.eye(4)
 
 
 def _limit_margins(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:

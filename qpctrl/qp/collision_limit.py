@@ -30,9 +30,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .._geometry import collision_rows, segment_closest
 from .._validate import as_finite_array
+from ..collision import Capsule, CollisionGeometry, joint_point
 from ..errors import InvalidInput
-from . import kernel
 from .problem import HierarchyProblem
 
 if TYPE_CHECKING:
@@ -41,50 +42,6 @@ if TYPE_CHECKING:
 
 __all__ = ["CollisionAvoidance", "Capsule", "closest_points", "model_capsules"]
 
-# the arm joints' short names: a capsule on joint k of any arm is carried by the frame of
-# TickState point _joint_point(k) (the origin of that arm's k-th joint): the PA10's names for the
-# first seven, then joint8, joint9, ...
-_JOINT_POINTS = ("S1", "S2", "S3", "E1", "E2", "W1", "W2")
-MAX_JOINT = 32  # a capsule's joint index is below this
-
-
-def _joint_point(k: int) -> str:
-    return _JOINT_POINTS[k] if k < len(_JOINT_POINTS) else f"joint{k + 1}"
-
-
-class Capsule:
-    """A capsule on one arm: the segment [a, b] in the frame of the arm's joint ``joint``
-    (0..n-1, which moves it together with the joints before it), and ``radius`` [m].
-
-    ``near_hand``: moved by the arm's last joint (no arm–object pair, no pair with the other
-    hand's); ``first_link``: moved by the first joint only (no pair with the other first link).
-    """
-
-    __slots__ = ("name", "arm", "joint", "a", "b", "radius", "near_hand", "first_link")
-
-    def __init__(self, name: str, arm: int, joint: int, a: object, b: object, radius: float, *,
-                 near_hand: bool = False, first_link: bool = False) -> None:
-        if arm not in (0, 1) or not 0 <= int(joint) < MAX_JOINT:
-            raise InvalidInput(f"capsule {name!r}: arm must be 0 or 1 and joint 0..{MAX_JOINT - 1}, "
-                               f"got arm {arm}, joint {joint}")
-        if not float(radius) >= 0.0:
-            raise InvalidInput(f"capsule {name!r}: radius must be >= 0 [m], got {radius}")
-        self.name, self.arm, self.joint = name, int(arm), int(joint)
-        self.a = as_finite_array(a, (3,), f"capsule {name!r} end a")
-        self.b = as_finite_array(b, (3,), f"capsule {name!r} end b")
-        self.radius = float(radius)
-        self.near_hand, self.first_link = bool(near_hand), bool(first_link)
-
-    @property
-    def moved_by(self) -> int:
-        """How many of the arm's first joints move it."""
-        return self.joint + 1
-
-    def __repr__(self) -> str:
-        return (f"Capsule({self.name!r}, arm {self.arm + 1}, joint {self.joint}, "
-                f"radius {self.radius:.3f} m, length {np.linalg.norm(self.b - self.a):.3f} m)")
-
-
 _FITTED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
@@ -92,38 +49,20 @@ def model_capsules(robot: DualArm) -> tuple[Capsule, ...]:
     """The capsules fitted to ``robot``'s collision geometry (computed once per robot)."""
     found = _FITTED.get(robot)
     if found is None:
-        from ..collision import CollisionGeometry
-
         found = _FITTED[robot] = CollisionGeometry(robot, kinds=("arm-arm",)).capsules()
     return found
 
 
 def closest_points(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """The closest points of segments [p0, p1] and [q0, q1] (3-D), one on each (the rehearsal's
-    :func:`qpctrl.teleop.safety.segment_distance` uses it; the compiled rows have their own,
-    :func:`qpctrl.qp.kernel.collision_rows`, tested against this one)."""
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a, e, f = float(d1 @ d1), float(d2 @ d2), float(d2 @ r)
-    eps = 1e-12
-    if a <= eps and e <= eps:
-        return p0.copy(), q0.copy()
-    if a <= eps:
-        s, t = 0.0, min(max(f / e, 0.0), 1.0)
-    else:
-        c = float(d1 @ r)
-        if e <= eps:
-            s, t = min(max(-c / a, 0.0), 1.0), 0.0
-        else:
-            b = float(d1 @ d2)
-            denom = a * e - b * b
-            s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > eps else 0.0
-            t = (b * s + f) / e
-            if t < 0.0:
-                s, t = min(max(-c / a, 0.0), 1.0), 0.0
-            elif t > 1.0:
-                s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
-    return p0 + s * d1, q0 + t * d2
+    """The closest points (3,) of segments [p0, p1] and [q0, q1] (3-D) [m], one on each: the
+    compiled :func:`qpctrl._geometry.segment_closest`, which the collision rows use (the
+    rehearsal's :func:`qpctrl.teleop.safety.segment_distance` calls this)."""
+    c1, c2 = np.empty(3), np.empty(3)
+    segment_closest(np.ascontiguousarray(p0, dtype=float), np.ascontiguousarray(p1, dtype=float),
+                    np.ascontiguousarray(q0, dtype=float), np.ascontiguousarray(q1, dtype=float),
+                    c1, c2)
+    return c1, c2
 
 
 class CollisionAvoidance:
@@ -174,7 +113,7 @@ class CollisionAvoidance:
         if any(c.joint >= nq // 2 for c in self.capsules):
             raise InvalidInput(f"a capsule's joint index is beyond the arm's {nq // 2} joints")
         used = sorted({c.joint for c in self.capsules})
-        self.point_names = tuple(_joint_point(k) for k in used)
+        self.point_names = tuple(joint_point(k) for k in used)
         index = {k: i for i, k in enumerate(used)}
         self._cap_i = np.array([[c.arm, index[c.joint], c.moved_by] for c in self.capsules],
                                dtype=np.int64)
@@ -225,7 +164,7 @@ class CollisionAvoidance:
         if state.point_names != self.point_names:
             raise InvalidInput(f"the tick state carries the points {state.point_names}; this "
                                f"limit needs {self.point_names} (TickState(..., points=...))")
-        k = kernel.collision_rows(state.points_view, state.J, state.tips, self._ints,
+        k = collision_rows(state.points_view, state.J, state.tips, self._ints,
                                   self._floats, self._ends, self._G, self._h, self._closest)
         if k == 0:
             return self._empty

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from .._geometry import point_box_distances
 from ..collision import CollisionGeometry
 from ..qp.collision_limit import closest_points
 from ..robot import DualArm
@@ -91,12 +92,13 @@ def segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndar
 
 def point_box_distance(points: np.ndarray, world_T_box: np.ndarray,
                        half_sizes: np.ndarray) -> np.ndarray:
-    """Signed distance of points (k, 3) to a box (negative inside) [m]."""
-    local = (points - world_T_box[:3, 3]) @ world_T_box[:3, :3]
-    d = np.abs(local) - half_sizes
-    outside = np.linalg.norm(np.maximum(d, 0.0), axis=1)
-    inside = np.minimum(d.max(axis=1), 0.0)
-    return outside + inside
+    """Signed distance of points (k, 3) to a box (negative inside) [m] (the compiled
+    :func:`qpctrl._geometry.box_sdf`, the collision rows' own)."""
+    pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+    out = np.empty(len(pts))
+    point_box_distances(pts, np.ascontiguousarray(world_T_box, dtype=float),
+                        np.ascontiguousarray(half_sizes, dtype=float), out)
+    return out
 
 
 def _clearance(robot: DualArm, q: np.ndarray, world_T_object: np.ndarray | None) -> tuple[float, str]:
