@@ -27,6 +27,7 @@ from typing import cast
 import numpy as np
 import pinocchio as pin
 
+from ._kinematics import compiled_pass, hand_pass
 from ._paths import models_dir
 from ._validate import as_finite_array, check_choice
 from .errors import InvalidInput, ModelError
@@ -485,6 +486,10 @@ class DualArm:
         # (2, 4, 4) each arm's own constant offsets (the tools may differ)
         self._hand_T_flange = np.stack([h["flange"] for h in hand_T])
         self._hand_T_ft = np.stack([h["ft_frame"] for h in hand_T])
+        # the compiled pass (qpctrl._kinematics): both hands' frames; Pinocchio's for a joint it
+        # does not handle
+        self._kin = compiled_pass(model, self._hand_ids, self.name, self._to_pin)
+        self._hands = np.array([[a, self._arm_cols[a].start] for a in range(2)], dtype=np.int64)
         self._bind_scratch()
         # W(p_hand) of both arms, flattened, is linear in world_T_hand (its [3, 3] entries give
         # the identity part): W.ravel() = _W_of_T @ world_T_hand.ravel().
@@ -500,6 +505,8 @@ class DualArm:
         self._hand_Rp = frame_pose_view(self._data, self._hand_ids)
         self._W = np.empty((2, 6, 6))
         self._W_flat = self._W.reshape(72)
+        if self._kin is not None:  # its own output buffers (the model's arrays are shared)
+            self._kin = self._kin.copy_buffers()
 
     def copy(self) -> DualArm:
         """An independent copy for another thread: the same (immutable) model and limits, its own
@@ -549,6 +556,11 @@ class DualArm:
         model, data = self._model, self._data
         s.q[:] = qv
         s._cache.clear()
+        if self._kin is not None:  # one compiled call: the pass, the hands' poses and Jacobians
+            k = self._kin
+            hand_pass(s.q, k._ints, k._floats, k.nj, k.placements, k.J, self._hands, s._T_rows,
+                      s.J_hand)
+            return s
         pin.computeJointJacobians(model, data, self._pin_q(qv))
         pin.updateFramePlacements(model, data)
         s._T_rows[:] = self._hand_Rp
@@ -601,8 +613,9 @@ class DualArm:
         extra = self.arm_dof - 7
         for a in range(2):
             for k, jj in enumerate((extra, extra + 1, extra + 3, extra + 5)):
-                joint = self.arm_joints[a][jj]
-                out[a, k] = self._data.oMi[self._model.getJointId(joint)].translation
+                jid = self._model.getJointId(self.arm_joints[a][jj])
+                out[a, k] = self._data.oMi[jid].translation if self._kin is None \
+                    else self._kin.joint_translation(jid)
             out[a, 4] = s.world_T_flange[a, :3, 3]
             out[a, 5] = s.world_T_hand[a, :3, 3]
         return out

@@ -3,7 +3,8 @@
 Like mink's ``Configuration``: the controller keeps its own copy of the robot's Pinocchio model,
 with one extra frame per arm, the stick tip (the grasp's object frame as carried by that hand),
 and its data. One ``computeJointJacobians`` + ``updateFramePlacements`` per tick gives everything
-the tick's tasks and limits read, with no per-tick wrappers or copies:
+the tick's tasks and limits read, with no per-tick wrappers or copies (the pass itself is
+the compiled one of :mod:`qpctrl._kinematics`, Pinocchio's for a joint it does not handle):
 
     q      (14,)      the configuration of the pass [rad], arm 1 first
     J      (2, 6, 7)  spatial Jacobian of each arm (joint twists at the world origin), arm 1 first
@@ -20,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from .._kinematics import compiled_pass
 from ..errors import ModelError
 from ..robot import JOINTS, PREFIXES, DualArm, arm_jacobian_view, frame_pose_view, pin_q_writer
 
@@ -66,22 +68,36 @@ class TickState:
         self._model = model
         self._data = model.createData()
         self.point_names = tuple(points)
-        self.points_view = _even_frames_view(self._data, [new_id[f] for f in point_ids],
-                                             len(points))
         self._pin_q = pin_q_writer(robot._arm_cols)
         self.q = np.zeros(robot.nq)
         self._passed = False
-        self.J_full = self._data.J
         self.cols = np.array([c.start for c in robot._arm_cols], dtype=np.int64)
+        # the compiled pass (qpctrl._kinematics), its frames in the order tips, F/T sensors,
+        # flanges, points; Pinocchio's where the model has a joint it does not handle
+        self._kin = compiled_pass(model, [new_id[f] for f in tip_ids + ft_ids + flange_ids + point_ids],
+                                  robot.name, robot._to_pin)
+        if self._kin is not None:
+            kin = self._kin
+            self.J_full = kin.J
+            self.tips, self.ft, self.flanges = kin.frames(0, 2), kin.frames(2, 2), kin.frames(4, 2)
+            self.points_view = kin.frames(6, 2 * len(points), group=2) if points \
+                else np.zeros((0, 2, 3, 4))
+        else:
+            self.J_full = self._data.J
+            self.tips = frame_pose_view(self._data, [new_id[f] for f in tip_ids])
+            self.ft = frame_pose_view(self._data, [new_id[f] for f in ft_ids])
+            self.flanges = frame_pose_view(self._data, [new_id[f] for f in flange_ids])
+            self.points_view = _even_frames_view(self._data, [new_id[f] for f in point_ids],
+                                                 len(points))
         self.J = arm_jacobian_view(self.J_full, robot._arm_cols)
-        self.tips = frame_pose_view(self._data, [new_id[f] for f in tip_ids])
-        self.ft = frame_pose_view(self._data, [new_id[f] for f in ft_ids])
-        self.flanges = frame_pose_view(self._data, [new_id[f] for f in flange_ids])
 
     def update(self, q: np.ndarray) -> None:
         """One pass at ``q`` (14,) [rad], arm 1 first (validated by the caller)."""
         self._passed = True
         self.q[:] = q
+        if self._kin is not None:
+            self._kin.update(self.q)  # (reads q in our order)
+            return
         model, data = self._model, self._data
         pin.computeJointJacobians(model, data, self._pin_q(q))
         pin.updateFramePlacements(model, data)
