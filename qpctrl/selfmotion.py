@@ -43,6 +43,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._geometry import SKELETON, skeleton_clearances
+from ._selfmotion_kernel import srs_manipulability, swivel_joints
 from ._validate import as_finite_array, check_choice, positive_float
 from .cooperative import cooperative_kinematics, nominal_grasp
 from .description import OBJECT
@@ -377,11 +378,6 @@ def _srs_fk(arm: _SRSArm, qa: np.ndarray):
     return R, sh, elbow, wrist
 
 
-def _det3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """det([a b c]) of batched 3-vectors (N, 3) -> (N,)."""
-    return np.einsum("ij,ij->i", a, np.cross(b, c))
-
-
 def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
     """w of a batch of arm configurations (N, 7) [m, rad], from the Jacobian's block structure.
 
@@ -391,22 +387,10 @@ def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
     vector c (``|c|^2 = det(A A^T)``, Cauchy-Binet):
     ``w^2 = |c|^2 det(C)^2 + |adj(C) B c|^2``.
     """
-    R, sh, elbow, wrist = _srs_fk(arm, qa)
-    n = qa.shape[0]
-    ez = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (n, 3))
-    axes = [ez, R[:, 0, :, 1], R[:, 1, :, 2], R[:, 2, :, 1], R[:, 3, :, 2], R[:, 4, :, 1],
-            R[:, 5, :, 2]]
-    r_sh, r_el = wrist - sh, wrist - elbow
-    A = [np.cross(axes[0], r_sh), np.cross(axes[1], r_sh), np.cross(axes[2], r_sh),
-         np.cross(axes[3], r_el)]
-    c = np.stack([_det3(A[1], A[2], A[3]), -_det3(A[0], A[2], A[3]), _det3(A[0], A[1], A[3]),
-                  -_det3(A[0], A[1], A[2])], axis=1)
-    u = axes[0] * c[:, 0:1] + axes[1] * c[:, 1:2] + axes[2] * c[:, 2:3] + axes[3] * c[:, 3:4]  # B c
-    c0, c1, c2 = axes[4], axes[5], axes[6]
-    det_c = _det3(c0, c1, c2)
-    adj_u = np.stack([_det3(u, c1, c2), _det3(c0, u, c2), _det3(c0, c1, u)], axis=1)
-    w2 = np.einsum("ij,ij->i", c, c) * det_c ** 2 + np.einsum("ij,ij->i", adj_u, adj_u)
-    return np.sqrt(np.maximum(w2, 0.0))
+    out = np.empty(qa.shape[0])
+    srs_manipulability(np.ascontiguousarray(qa, dtype=float), arm.d_shoulder, arm.upper, arm.fore,
+                       out)  # compiled (qpctrl._selfmotion_kernel), per sample
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -611,43 +595,21 @@ class _SwivelSolver:
         self.sgn_e1 = 1.0 if math.sin(qa[3]) >= 0 else -1.0
         self.sgn_w1 = 1.0 if qa[5] >= 0 else -1.0
         self.q0 = qa.copy()
+        self._params = np.concatenate([self.centre, [self.radius], self.v1, self.v2, self.sh,
+                                       self.wc, [arm.upper, arm.fore, self.sgn_s2, self.sgn_e1,
+                                                 self.sgn_w1, self.e1], self.R_wrist.reshape(9)])
         q_psi0, _ = self.wrapped(np.zeros(1))
         self.offset = self.q0 - q_psi0[0]  # 2 pi k per joint when the closed form reproduces q
 
     def wrapped(self, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Joint values (N, 7) in (-pi, pi] and elbow positions (N, 3) at swivel angles psi [rad]."""
-        arm = self.arm
-        cp, sp = np.cos(psi)[:, None], np.sin(psi)[:, None]
-        e = self.centre + self.radius * (cp * self.v1 + sp * self.v2)
-        d = (e - self.sh) * (1.0 / arm.upper)
-        f = (self.wc - e) * (1.0 / arm.fore)
-        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        g2 = self.sgn_s2
-        rho = np.hypot(dx, dy)
-        s2 = np.arctan2(g2 * rho, dz)
-        s1 = np.arctan2(g2 * dy, g2 * dx)
-        c1, n1, c2, n2 = np.cos(s1), np.sin(s1), np.cos(s2), np.sin(s2)
-        # columns of Rz(S1) Ry(S2): a = (c1 c2, n1 c2, -n2), b = (-n1, c1, 0), d
-        flx = c1 * c2 * fx + n1 * c2 * fy - n2 * fz
-        fly = -n1 * fx + c1 * fy
-        g = self.sgn_e1
-        s3 = np.arctan2(g * fly, g * flx)
-        c3, n3 = np.cos(s3), np.sin(s3)
-        ce, se = math.cos(self.e1), math.sin(self.e1)
-        xw, yw, zw = self.R_wrist[:, 0], self.R_wrist[:, 1], self.R_wrist[:, 2]
-        a_z = c1 * c2 * zw[0] + n1 * c2 * zw[1] - n2 * zw[2]  # a . z_w
-        b_z = -n1 * zw[0] + c1 * zw[1]
-        d_z = d @ zw
-        # R_04 = Rz(S1) Ry(S2) Rz(S3) Ry(E1): x4 = ce (c3 a + n3 b) - se d, y4 = -n3 a + c3 b, z4 = f
-        r02 = ce * (c3 * a_z + n3 * b_z) - se * d_z
-        r12 = -n3 * a_z + c3 * b_z
-        r20, r21, r22 = f @ xw, f @ yw, f @ zw
-        h = self.sgn_w1
-        w1 = np.arctan2(h * np.hypot(r02, r12), r22)
-        e2 = np.arctan2(h * r12, h * r02)
-        w2 = np.arctan2(h * r21, -h * r20)
-        q = np.stack([s1, s2, s3, np.full_like(psi, self.e1), e2, w1, w2], axis=1)
+        """Joint values (N, 7) in (-pi, pi] and elbow positions (N, 3) at swivel angles psi [rad]
+        (compiled: :func:`qpctrl._selfmotion_kernel.swivel_joints`). The elbow lies on the circle;
+        S1, S2 point the upper arm at it, S3 turns the forearm to the wrist centre (in the frame
+        after S2), E1 is constant and E2, W1, W2 are the ZYZ angles of the rest of the hand
+        rotation, each on the branch of the configuration the solver was built at."""
+        psi = np.ascontiguousarray(psi, dtype=float)
+        q, e = np.empty((psi.shape[0], 7)), np.empty((psi.shape[0], 3))
+        swivel_joints(psi, self._params, q, e)
         return q, e
 
     def turn(self, step: float) -> tuple[np.ndarray, np.ndarray]:
