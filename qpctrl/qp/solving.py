@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from . import kernel
+from . import kernel, rows_kernel
 from .problem import HierarchyProblem, SolveResult
 from .solvers import make_backend
 
@@ -38,6 +38,7 @@ MAX_ENTRY = 1e12
 # the outcome of a tick the direct solve answered (one shared instance: the common tick)
 DIRECT = SolveResult(None, "ok", 0, "direct")
 _DEGRADED_DIRECT = SolveResult(None, "ok", 0, "direct+bounded-lsq")
+_ROWS_DIRECT = SolveResult(None, "ok", 0, "inequality-rows")  # rows_kernel answered
 
 
 class Solution(NamedTuple):
@@ -128,7 +129,11 @@ class TickSolver:
 
     def _solve_with_rows(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
                          res: np.ndarray) -> tuple[SolveResult, bool]:
-        """DAQP's hierarchy with the inequality rows hard beside the bounds (level 0)."""
+        """The inequality rows hard beside the bounds (level 0): exactly on the self-motion
+        lines (:func:`qpctrl.qp.rows_kernel.solve_with_rows`), else DAQP's hierarchy."""
+        if rows_kernel.solve_with_rows(prob.A, prob.packed, ends, prob.G, prob.h, RANK_TOL, qdot,
+                                       res):
+            return _ROWS_DIRECT, True
         import daqp
 
         n, k = prob.n, prob.G.shape[0]
