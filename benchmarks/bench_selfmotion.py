@@ -61,7 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--random", type=int, default=5, help="random configurations per arm")
     parser.add_argument("--step-deg", type=float, default=1.0, help="sample spacing [deg]")
     parser.add_argument("--json", type=Path, default=ROOT / "out" / "bench_selfmotion.json")
+    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                        help="time each map by the wall clock (default) or by this thread's CPU "
+                             "time (steadier on a shared machine: a map of several ms is "
+                             "often preempted)")
     args = parser.parse_args(argv)
+    clock = time.perf_counter if args.clock == "wall" else time.thread_time
     robot = qpctrl.load_robot("dual_pa10")
     step = math.radians(args.step_deg)
     rows = []
@@ -70,9 +75,9 @@ def main(argv: list[str] | None = None) -> int:
         qpctrl.self_motion_map(robot, q, arm, step=step)  # warm-up (model cache)
         times = []
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0 = clock()
             m = qpctrl.self_motion_map(robot, q, arm, step=step)
-            times.append(time.perf_counter() - t0)
+            times.append(clock() - t0)
         t0 = time.perf_counter()
         ref = qpctrl.self_motion_map(robot, q, arm, step=step, method="continuation")
         t_cont = time.perf_counter() - t0
@@ -90,12 +95,13 @@ def main(argv: list[str] | None = None) -> int:
     overall = {"median_ms": 1e3 * float(np.median(all_times)),
                "p90_ms": 1e3 * float(np.percentile(all_times, 90))}
     print(f"all cases: median {overall['median_ms']:.2f} ms, p90 {overall['p90_ms']:.2f} ms "
-          f"per map ({args.step_deg:g} deg spacing)")
+          f"per map ({args.step_deg:g} deg spacing, {args.clock} clock)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
         "command": "python benchmarks/bench_selfmotion.py " + " ".join(argv or sys.argv[1:]),
-        "step_deg": args.step_deg, "repeat": args.repeat, "overall": overall, "cases": rows},
+        "step_deg": args.step_deg, "repeat": args.repeat, "clock": args.clock, "overall": overall,
+        "cases": rows},
         indent=2) + "\n")
     print(f"wrote {args.json}")
     return 0

@@ -847,10 +847,8 @@ def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res):
 
 # -- collision avoidance rows (level 0 inequalities): the compiled geometry's, re-exported ---------
 
-from .._geometry import (  # noqa: E402
-    box_sdf as _box_sdf,
-    capsule_ends,
-    collision_rows,
-    segment_box as _segment_box,
-    segment_closest as _segment_closest,
-)
+# (re-exported for the callers and tests of before; the module's own functions do not call them)
+from .._geometry import box_sdf as _box_sdf  # noqa: E402, F401
+from .._geometry import capsule_ends, collision_rows  # noqa: E402, F401
+from .._geometry import segment_box as _segment_box  # noqa: E402, F401
+from .._geometry import segment_closest as _segment_closest  # noqa: E402, F401
