@@ -3,7 +3,8 @@
 * :func:`srs_manipulability`: w of a batch of configurations of an offset-free S-R-S arm, from
   its Jacobian's block structure (``selfmotion._srs_manipulability`` documents the formula);
 * :func:`swivel_joints`: the joint values and elbow positions along the swivel angle
-  (``selfmotion._SwivelSolver.wrapped`` documents the closed form).
+  (``selfmotion._SwivelSolver.wrapped`` documents the closed form);
+* :func:`swivel_turn`: one turn of it, sampled evenly in joint-space arc length.
 
 Per sample, scalars only, no allocation in the loops; the same formulas as the numpy forms
 they replace, so the map's figures agree to rounding. Lengths in metres, angles in radians.
@@ -18,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["srs_manipulability", "swivel_joints", "SWIVEL_PARAMS"]
+__all__ = ["srs_manipulability", "swivel_joints", "swivel_turn", "SWIVEL_PARAMS"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 
@@ -149,3 +150,98 @@ def swivel_joints(psi, p, q, e):
         q[k, 5] = math.atan2(h * math.hypot(r02, r12), r22)
         q[k, 6] = math.atan2(h * r21, -h * r20)
         e[k, 0], e[k, 1], e[k, 2] = ex, ey, ez
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+@_jit
+def _wrap(d):
+    """``remainder(d + pi, 2 pi) - pi``, bit for bit, without the division where d + pi is
+    already in [0, 2 pi) (remainder returns it unchanged there)."""
+    x = d + math.pi
+    if not 0.0 <= x < _TWO_PI:
+        x = np.remainder(x, _TWO_PI)
+    return x - math.pi
+
+
+@_jit
+def _wrap_diff(qw, out):
+    """``out[i] = remainder(qw[i + 1] - qw[i] + pi, 2 pi) - pi`` (the joints' steps wrapped to
+    [-pi, pi)), and returns their norms (n - 1,)."""
+    n = qw.shape[0] - 1
+    seg = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(7):
+            d = _wrap(qw[i + 1, j] - qw[i, j])
+            out[i, j] = d
+            s += d * d
+        seg[i] = math.sqrt(s)
+    return seg
+
+
+@_jit
+def swivel_turn(p, q0, step):
+    """One full turn of the swivel angle from ``q0`` (7,) [rad], unwrapped (continuous from q0),
+    spaced evenly by at most ``step`` of joint-space arc length [rad]; ``p`` as
+    :func:`swivel_joints`. Returns (q (N + 1, 7), elbow (N + 1, 3)) (see
+    ``selfmotion._SwivelSolver.turn``): 257 angles, intervals coarser than step / 2 in joint
+    space subdivided (at most 8 rounds, 64 parts each), the arc length integrated over them and
+    the samples placed evenly along it."""
+    t = np.linspace(0.0, _TWO_PI, 257)
+    qw = np.empty((257, 7))
+    swivel_joints(t, p, qw, np.empty((257, 3)))
+    fine = 0.5 * step
+    for _ in range(8):  # subdivide the intervals that are coarse in joint space
+        dq = np.empty((qw.shape[0] - 1, 7))
+        seg = _wrap_diff(qw, dq)
+        total = 0
+        for i in range(seg.shape[0]):
+            if seg[i] > fine:
+                total += min(int(math.ceil(seg[i] / fine)), 64) - 1
+        if total == 0:
+            break
+        new_t = np.empty(total)
+        r = 0
+        for i in range(seg.shape[0]):
+            if seg[i] > fine:
+                k = min(int(math.ceil(seg[i] / fine)), 64)
+                for m in range(1, k):
+                    new_t[r] = t[i] + (m / k) * (t[i + 1] - t[i])
+                    r += 1
+        new_q = np.empty((total, 7))
+        swivel_joints(new_t, p, new_q, np.empty((total, 3)))
+        all_t = np.concatenate((t, new_t))
+        order = np.argsort(all_t, kind="mergesort")  # stable
+        all_q = np.concatenate((qw, new_q))
+        t = all_t[order]
+        qw = np.empty((order.shape[0], 7))
+        for i in range(order.shape[0]):
+            qw[i] = all_q[order[i]]
+    dq = np.empty((qw.shape[0] - 1, 7))
+    seg = _wrap_diff(qw, dq)
+    q_fine = np.empty_like(qw)
+    acc = np.zeros(7)
+    q_fine[0] = q0
+    for i in range(dq.shape[0]):
+        for j in range(7):
+            acc[j] += dq[i, j]
+            q_fine[i + 1, j] = q0[j] + acc[j]
+    s = np.empty(seg.shape[0] + 1)
+    s[0] = 0.0
+    for i in range(seg.shape[0]):
+        s[i + 1] = s[i] + seg[i]
+    n = max(int(math.ceil(s[-1] / step)), 4)
+    t_s = np.interp(np.linspace(0.0, s[-1], n + 1), s, t)
+    t_s[0], t_s[-1] = 0.0, _TWO_PI
+    q_s, elbow = np.empty((n + 1, 7)), np.empty((n + 1, 3))
+    swivel_joints(t_s, p, q_s, elbow)
+    left = np.searchsorted(t, t_s, side="right") - 1
+    for i in range(n + 1):
+        k = min(max(left[i], 0), t.shape[0] - 1)
+        for j in range(7):
+            jump = _wrap(q_s[i, j] - qw[k, j])
+            q_s[i, j] = q_fine[k, j] + jump
+    q_s[0] = q0
+    return q_s, elbow

@@ -43,7 +43,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._geometry import SKELETON, skeleton_clearances
-from ._selfmotion_kernel import srs_manipulability, swivel_joints
+from ._selfmotion_kernel import srs_manipulability, swivel_joints, swivel_turn
 from ._validate import as_finite_array, check_choice, positive_float
 from .cooperative import cooperative_kinematics, nominal_grasp
 from .description import OBJECT
@@ -620,38 +620,9 @@ class _SwivelSolver:
             (q (n + 1, 7), elbow (n + 1, 3)); the last sample is psi = 2 pi (the first again, up
             to the joints' winding by multiples of 2 pi).
         """
-        t = np.linspace(0.0, _TWO_PI, 257)
-        qw, _ = self.wrapped(t)
-        fine = 0.5 * step
-        for _ in range(8):  # subdivide the intervals that are coarse in joint space
-            dq = np.remainder(np.diff(qw, axis=0) + math.pi, _TWO_PI) - math.pi
-            seg = np.sqrt(np.einsum("ij,ij->i", dq, dq))
-            coarse = np.flatnonzero(seg > fine)
-            if len(coarse) == 0:
-                break
-            k = np.minimum(np.ceil(seg[coarse] / fine).astype(int), 64)
-            rep = np.repeat(coarse, k - 1)
-            first = np.repeat(np.cumsum(k - 1) - (k - 1), k - 1)  # start of each run in rep
-            frac = (np.arange(len(rep)) - first + 1) / np.repeat(k, k - 1)
-            new_t = t[rep] + frac * (t[rep + 1] - t[rep])
-            new_q, _ = self.wrapped(new_t)
-            t = np.concatenate([t, new_t])
-            order = np.argsort(t, kind="stable")
-            t, qw = t[order], np.concatenate([qw, new_q])[order]
-        dq = np.remainder(np.diff(qw, axis=0) + math.pi, _TWO_PI) - math.pi
-        q_fine = np.empty_like(qw)
-        q_fine[0] = self.q0
-        q_fine[1:] = self.q0 + np.cumsum(dq, axis=0)
-        s = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", dq, dq)))])
-        n = max(int(math.ceil(s[-1] / step)), 4)
-        t_s = np.interp(np.linspace(0.0, s[-1], n + 1), s, t)
-        t_s[0], t_s[-1] = 0.0, _TWO_PI
-        q_s, elbow = self.wrapped(t_s)
-        left = np.clip(np.searchsorted(t, t_s, side="right") - 1, 0, len(t) - 1)
-        jump = np.remainder(q_s - qw[left] + math.pi, _TWO_PI) - math.pi
-        q_s = q_fine[left] + jump
-        q_s[0] = self.q0
-        return q_s, elbow
+        # compiled (qpctrl._selfmotion_kernel.swivel_turn): 257 angles, the intervals coarse in
+        # joint space subdivided, the samples placed evenly along the joint-space arc length
+        return swivel_turn(self._params, np.ascontiguousarray(self.q0, dtype=float), float(step))
 
 
 def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMotionMap | None:
