@@ -491,6 +491,8 @@ class DualArm:
         self._kin = compiled_pass(model, self._hand_ids, self.name, self._to_pin)
         self._hands = np.array([[a, self._arm_cols[a].start] for a in range(2)], dtype=np.int64)
         self._bind_scratch()
+        if self._kin is not None:  # compiled (or loaded from Numba's cache) now
+            self.kinematics(np.zeros(self.nq), validate=False)
         # W(p_hand) of both arms, flattened, is linear in world_T_hand (its [3, 3] entries give
         # the identity part): W.ravel() = _W_of_T @ world_T_hand.ravel().
         self._W_of_T = _point_transform_map()

@@ -34,6 +34,7 @@ from .._geometry import collision_rows, segment_closest
 from .._validate import as_finite_array
 from ..collision import Capsule, CollisionGeometry, joint_point
 from ..errors import InvalidInput
+from . import rows_kernel
 from .problem import HierarchyProblem
 
 if TYPE_CHECKING:
@@ -153,6 +154,7 @@ class CollisionAvoidance:
         self._G, self._h = np.zeros((k, nq)), np.zeros(k)
         self._empty = np.zeros((0, nq)), np.zeros(0)
         self._closest = np.array([np.inf, -1.0])
+        rows_kernel.warm_up()  # the binding tick's compiled solve, compiled now, not in a tick
 
     @property
     def n_pairs(self) -> tuple[int, int]:

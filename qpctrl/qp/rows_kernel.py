@@ -223,3 +223,18 @@ def solve_with_rows(A: np.ndarray, packed: np.ndarray, level_ends: np.ndarray, G
             return False  # a singular arm
     return bool(solve_lines(A, packed, level_ends, w.x0, w.nv, np.ascontiguousarray(G),
                             np.ascontiguousarray(h), rank_tol, x, res))
+
+
+def warm_up() -> None:
+    """Compile (or load from Numba's cache) the functions a binding tick calls, with the tick's
+    argument types, so that no tick ever waits for the compiler (called when a
+    :class:`~qpctrl.qp.CollisionAvoidance` is built)."""
+    A = np.zeros((14, 14))
+    A[6:12, :6] = np.eye(6)
+    A[6:12, 7:13] = -np.eye(6)
+    A[12, 6], A[13, 13] = 1.0, 1.0
+    packed = np.zeros((2, 28))
+    packed[0, :14], packed[1, :14] = -1.0, 1.0
+    x, res = np.empty(14), np.empty(2)
+    solve_with_rows(A, packed, np.array([12, 14], dtype=np.int64), np.ones((1, 14)),
+                    np.zeros(1), 1e-9, x, res)

@@ -90,6 +90,8 @@ class TickState:
             self.points_view = _even_frames_view(self._data, [new_id[f] for f in point_ids],
                                                  len(points))
         self.J = arm_jacobian_view(self.J_full, robot._arm_cols)
+        if self._kin is not None:
+            self._kin.update(self.q)  # compiled (or loaded from Numba's cache) now, not in a tick
 
     def update(self, q: np.ndarray) -> None:
         """One pass at ``q`` (14,) [rad], arm 1 first (validated by the caller)."""
