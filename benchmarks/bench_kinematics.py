@@ -4,8 +4,9 @@ Run with ``python benchmarks/bench_kinematics.py [--samples N] [--json PATH]``. 
 robot (the ones whose models are installed), at N random configurations inside the limits, the
 largest deviation of the compiled pass from Pinocchio's (``computeJointJacobians`` +
 ``updateFramePlacements`` + ``getFrameJacobian``): the hands' poses, their Jacobians in world
-axes, the spatial Jacobians, w and its exact gradient (the same formula fed by each pass), the
-tick state's frames and Jacobian; then the median time of one pass each way (the robot's own:
+axes, the spatial Jacobians, w and its exact gradient (``DualArm.manipulability`` and
+``manipulability_gradient`` fed by each pass), the tick state's frames and Jacobian; then the
+median time of one pass each way (the robot's own:
 ``DualArm.kinematics``; the tick's: ``TickState.update``). Writes JSON (default
 ``out/bench_kinematics.json``).
 """
@@ -26,7 +27,6 @@ sys.path.insert(0, str(ROOT))
 
 import qpctrl  # noqa: E402
 from qpctrl.qp import CollisionAvoidance, TickState  # noqa: E402
-from qpctrl.robot import manipulability_gradient  # noqa: E402
 
 ROBOTS = ("dual_pa10", "dual_panda", "baxter", "dual_panda_rail")
 
@@ -53,6 +53,7 @@ def _robot(name: str, samples: int) -> dict | None:
     rng = np.random.default_rng(0)
     dev = {k: 0.0 for k in ("hand poses", "hand Jacobians", "spatial Jacobians", "w",
                             "w gradient", "tick state frames", "tick state Jacobian")}
+    grad_dev: list[float] = []
     ctrl = qpctrl.Controller(robot)
     limit = CollisionAvoidance(0.001, robot)
     state = TickState(robot, ctrl.cooperative_task.hand_T_tip, limit.point_names)
@@ -68,14 +69,17 @@ def _robot(name: str, samples: int) -> dict | None:
             cols = robot._to_pin[robot.arm_slice(a)]
             J_s = data.J[:, cols]
             J_h = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:, cols]
-            w = float(np.sqrt(np.linalg.det(J_s @ J_s.T)))
             for key, got, want in (
                     ("hand poses", k.world_T_hand[a], data.oMf[fid].homogeneous),
-                    ("hand Jacobians", k.J_hand[a], J_h), ("spatial Jacobians", k.J_spatial[a], J_s),
-                    ("w", k.manipulability[a], w),
-                    ("w gradient", manipulability_gradient(k.J_spatial[a]),
-                     manipulability_gradient(J_s))):
+                    ("hand Jacobians", k.J_hand[a], J_h), ("spatial Jacobians", k.J_spatial[a], J_s)):
                 dev[key] = max(dev[key], float(np.max(np.abs(np.asarray(got) - want))))
+        # w and its gradient: the robot's own formulas fed by each pass (Pinocchio's: the copy)
+        # (near a singularity their conditioning amplifies the passes' last-bit differences)
+        w, w_ref = robot.manipulability(q), ref.manipulability(q)
+        g, g_ref = robot.manipulability_gradient(q), ref.manipulability_gradient(q)
+        dev["w"] = max(dev["w"], float(np.abs(w - w_ref).max()))
+        dev["w gradient"] = max(dev["w gradient"], float(np.abs(g - g_ref).max()))
+        grad_dev.append(float(np.abs(g - g_ref).max()))
         state.update(q)
         pin.computeJointJacobians(smodel, sdata, qp)
         pin.updateFramePlacements(smodel, sdata)
@@ -96,6 +100,7 @@ def _robot(name: str, samples: int) -> dict | None:
     kin, state._kin = state._kin, None
     times["TickState.update, Pinocchio"] = _median_us(lambda: state.update(q))
     state._kin = kin
+    dev["w gradient, median over the samples"] = float(np.median(grad_dev))
     return {"samples": samples, "max_abs_deviation": dev, "median_us": times,
             "compiled": robot._kin is not None}
 
