@@ -42,6 +42,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
+from ._geometry import SKELETON, skeleton_clearances
+from ._selfmotion_kernel import srs_manipulability, swivel_joints, swivel_turn
 from ._validate import as_finite_array, check_choice, positive_float
 from .cooperative import cooperative_kinematics, nominal_grasp
 from .description import OBJECT
@@ -241,7 +243,7 @@ def _object_half_sizes(robot: DualArm) -> np.ndarray:
 # the collision bodies of the arm joints _SEGMENT_JOINTS[k] (its radius is the largest of their
 # capsules fitted to the model, qpctrl.qp.collision_limit.model_capsules). The hand capsule (3)
 # is left out of the arm-object gaps and of hand-hand pairs (they hold the object).
-_SKELETON = ((0, 1), (1, 2), (2, 3), (3, 5))
+_SKELETON = SKELETON  # the compiled clearance's own
 _SEGMENT_JOINTS = ((0,), (1, 2), (3, 4), (5, 6))
 
 
@@ -255,41 +257,12 @@ def skeleton_radii(robot: DualArm) -> np.ndarray:
                           default=0.0) for joints in _SEGMENT_JOINTS] for a in range(2)])
 
 
-def _segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    """Shortest distances between segments [p0, p1] and [q0, q1], batched over the first axis.
-
-    All arguments broadcast to (N, 3); returns (N,) [m]. Closest points by clamping the
-    unconstrained line-line solution to the segments and re-projecting (exact for segments).
-    """
-    p0, p1, q0, q1 = np.broadcast_arrays(p0, p1, q0, q1)
-    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
-    a = np.einsum("ij,ij->i", d1, d1)
-    e = np.einsum("ij,ij->i", d2, d2)
-    b = np.einsum("ij,ij->i", d1, d2)
-    c = np.einsum("ij,ij->i", d1, r)
-    f = np.einsum("ij,ij->i", d2, r)
-    eps = 1e-12
-    safe_a, safe_e = np.where(a > eps, a, 1.0), np.where(e > eps, e, 1.0)
-    denom = a * e - b * b
-    s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0, 1), 0.0)
-    t = (b * s + f) / safe_e
-    low, high = t < 0.0, t > 1.0
-    s = np.where(low, np.clip(-c / safe_a, 0, 1), np.where(high, np.clip((b - c) / safe_a, 0, 1), s))
-    t = np.clip(t, 0.0, 1.0)
-    # degenerate segments (points)
-    s = np.where(a <= eps, 0.0, s)
-    t = np.where(a <= eps, np.clip(f / safe_e, 0, 1), t)
-    t = np.where(e <= eps, 0.0, t)
-    s = np.where((e <= eps) & (a > eps), np.clip(-c / safe_a, 0, 1), s)
-    gap = p0 + d1 * s[:, None] - (q0 + d2 * t[:, None])
-    return np.sqrt(np.einsum("ij,ij->i", gap, gap))
-
-
 def _clearances(points: np.ndarray, world_T_object: np.ndarray | None, radii: np.ndarray,
                 half: np.ndarray, moving_arm: int | None = None) -> np.ndarray:
     """The smallest skeleton-capsule gap for a batch of skeletons (the map's clearance, both
     methods: conservative against the rehearsal check's exact one, the capsules enclosing the
-    model's bodies; the tests compare the two).
+    model's bodies; the tests compare the two). Compiled: :func:`qpctrl._geometry.skeleton_clearances`
+    (exact capsule gaps arm-arm, the box's signed distance at 12 points of each capsule arm-object).
 
     Args:
         points: (N, 2, 6, 3) skeleton points of both arms (:meth:`DualArm.skeleton_points`) [m].
@@ -302,43 +275,16 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None, radii: np
     Returns:
         (N,) gap [m].
     """
-    point_box_distance = _safety().point_box_distance
-    n = points.shape[0]
+    out = np.empty(points.shape[0])
+    T = _NO_OBJECT if world_T_object is None else np.ascontiguousarray(world_T_object, dtype=float)
+    skeleton_clearances(np.ascontiguousarray(points, dtype=float), T, world_T_object is not None,
+                        np.ascontiguousarray(radii, dtype=float),
+                        np.ascontiguousarray(half, dtype=float),
+                        -1 if moving_arm is None else int(moving_arm), out)
+    return out
 
-    def moves(arm: int, capsule: int) -> bool:
-        return moving_arm is None or (arm == moving_arm and capsule in (1, 2))
 
-    # capsule pairs: those that change along the samples (N rows each), and the others (1 row)
-    groups: dict[bool, list[tuple[np.ndarray, ...]]] = {True: [], False: []}
-    for i, (a0, a1) in enumerate(_SKELETON):
-        for j, (b0, b1) in enumerate(_SKELETON):
-            if i == 3 and j == 3:  # both grippers hold the same object apart
-                continue
-            m = moves(0, i) or moves(1, j)
-            pts = points if m else points[:1]
-            groups[m].append((pts[:, 0, a0], pts[:, 0, a1], pts[:, 1, b0], pts[:, 1, b1],
-                              np.full(len(pts), radii[0, i] + radii[1, j])))
-    best = np.full(n, np.inf)
-    for pairs in groups.values():
-        if pairs:
-            p0, p1, q0, q1, rad = (np.concatenate(x) for x in zip(*pairs, strict=True))
-            gap = (_segment_distances(p0, p1, q0, q1) - rad).reshape(len(pairs), -1).min(axis=0)
-            np.minimum(best, gap, out=best)
-    if world_T_object is not None:
-        s = np.linspace(0.0, 1.0, 12)[None, :, None]
-        for m in (True, False):
-            caps = [(arm, i) for arm in range(2) for i in range(3) if moves(arm, i) == m]
-            if not caps:  # the hand segment (3) holds the object and is not tested
-                continue
-            pts = points if m else points[:1]
-            segs = [pts[:, arm, _SKELETON[i][0]][:, None] + s * (pts[:, arm, _SKELETON[i][1]]
-                                                                 - pts[:, arm, _SKELETON[i][0]])[:, None]
-                    for arm, i in caps]
-            d = point_box_distance(np.concatenate(segs).reshape(-1, 3), world_T_object, half)
-            d = d.reshape(len(caps), len(pts), 12).min(axis=2)
-            d -= np.array([radii[arm, i] for arm, i in caps])[:, None]
-            np.minimum(best, d.min(axis=0), out=best)
-    return best
+_NO_OBJECT = np.eye(4)
 
 
 def _limit_margins(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -454,11 +400,6 @@ def _srs_fk(arm: _SRSArm, qa: np.ndarray):
     return R, sh, elbow, wrist
 
 
-def _det3(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """det([a b c]) of batched 3-vectors (N, 3) -> (N,)."""
-    return np.einsum("ij,ij->i", a, np.cross(b, c))
-
-
 def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
     """w of a batch of arm configurations (N, 7) [m, rad], from the Jacobian's block structure.
 
@@ -468,22 +409,10 @@ def _srs_manipulability(arm: _SRSArm, qa: np.ndarray) -> np.ndarray:
     vector c (``|c|^2 = det(A A^T)``, Cauchy-Binet):
     ``w^2 = |c|^2 det(C)^2 + |adj(C) B c|^2``.
     """
-    R, sh, elbow, wrist = _srs_fk(arm, qa)
-    n = qa.shape[0]
-    ez = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (n, 3))
-    axes = [ez, R[:, 0, :, 1], R[:, 1, :, 2], R[:, 2, :, 1], R[:, 3, :, 2], R[:, 4, :, 1],
-            R[:, 5, :, 2]]
-    r_sh, r_el = wrist - sh, wrist - elbow
-    A = [np.cross(axes[0], r_sh), np.cross(axes[1], r_sh), np.cross(axes[2], r_sh),
-         np.cross(axes[3], r_el)]
-    c = np.stack([_det3(A[1], A[2], A[3]), -_det3(A[0], A[2], A[3]), _det3(A[0], A[1], A[3]),
-                  -_det3(A[0], A[1], A[2])], axis=1)
-    u = axes[0] * c[:, 0:1] + axes[1] * c[:, 1:2] + axes[2] * c[:, 2:3] + axes[3] * c[:, 3:4]  # B c
-    c0, c1, c2 = axes[4], axes[5], axes[6]
-    det_c = _det3(c0, c1, c2)
-    adj_u = np.stack([_det3(u, c1, c2), _det3(c0, u, c2), _det3(c0, c1, u)], axis=1)
-    w2 = np.einsum("ij,ij->i", c, c) * det_c ** 2 + np.einsum("ij,ij->i", adj_u, adj_u)
-    return np.sqrt(np.maximum(w2, 0.0))
+    out = np.empty(qa.shape[0])
+    srs_manipulability(np.ascontiguousarray(qa, dtype=float), arm.d_shoulder, arm.upper, arm.fore,
+                       out)  # compiled (qpctrl._selfmotion_kernel), per sample
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -689,43 +618,21 @@ class _SwivelSolver:
         self.sgn_e1 = 1.0 if math.sin(qa[3]) >= 0 else -1.0
         self.sgn_w1 = 1.0 if qa[5] >= 0 else -1.0
         self.q0 = qa.copy()
+        self._params = np.concatenate([self.centre, [self.radius], self.v1, self.v2, self.sh,
+                                       self.wc, [arm.upper, arm.fore, self.sgn_s2, self.sgn_e1,
+                                                 self.sgn_w1, self.e1], self.R_wrist.reshape(9)])
         q_psi0, _ = self.wrapped(np.zeros(1))
         self.offset = self.q0 - q_psi0[0]  # 2 pi k per joint when the closed form reproduces q
 
     def wrapped(self, psi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Joint values (N, 7) in (-pi, pi] and elbow positions (N, 3) at swivel angles psi [rad]."""
-        arm = self.arm
-        cp, sp = np.cos(psi)[:, None], np.sin(psi)[:, None]
-        e = self.centre + self.radius * (cp * self.v1 + sp * self.v2)
-        d = (e - self.sh) * (1.0 / arm.upper)
-        f = (self.wc - e) * (1.0 / arm.fore)
-        dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-        fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-        g2 = self.sgn_s2
-        rho = np.hypot(dx, dy)
-        s2 = np.arctan2(g2 * rho, dz)
-        s1 = np.arctan2(g2 * dy, g2 * dx)
-        c1, n1, c2, n2 = np.cos(s1), np.sin(s1), np.cos(s2), np.sin(s2)
-        # columns of Rz(S1) Ry(S2): a = (c1 c2, n1 c2, -n2), b = (-n1, c1, 0), d
-        flx = c1 * c2 * fx + n1 * c2 * fy - n2 * fz
-        fly = -n1 * fx + c1 * fy
-        g = self.sgn_e1
-        s3 = np.arctan2(g * fly, g * flx)
-        c3, n3 = np.cos(s3), np.sin(s3)
-        ce, se = math.cos(self.e1), math.sin(self.e1)
-        xw, yw, zw = self.R_wrist[:, 0], self.R_wrist[:, 1], self.R_wrist[:, 2]
-        a_z = c1 * c2 * zw[0] + n1 * c2 * zw[1] - n2 * zw[2]  # a . z_w
-        b_z = -n1 * zw[0] + c1 * zw[1]
-        d_z = d @ zw
-        # R_04 = Rz(S1) Ry(S2) Rz(S3) Ry(E1): x4 = ce (c3 a + n3 b) - se d, y4 = -n3 a + c3 b, z4 = f
-        r02 = ce * (c3 * a_z + n3 * b_z) - se * d_z
-        r12 = -n3 * a_z + c3 * b_z
-        r20, r21, r22 = f @ xw, f @ yw, f @ zw
-        h = self.sgn_w1
-        w1 = np.arctan2(h * np.hypot(r02, r12), r22)
-        e2 = np.arctan2(h * r12, h * r02)
-        w2 = np.arctan2(h * r21, -h * r20)
-        q = np.stack([s1, s2, s3, np.full_like(psi, self.e1), e2, w1, w2], axis=1)
+        """Joint values (N, 7) in (-pi, pi] and elbow positions (N, 3) at swivel angles psi [rad]
+        (compiled: :func:`qpctrl._selfmotion_kernel.swivel_joints`). The elbow lies on the circle;
+        S1, S2 point the upper arm at it, S3 turns the forearm to the wrist centre (in the frame
+        after S2), E1 is constant and E2, W1, W2 are the ZYZ angles of the rest of the hand
+        rotation, each on the branch of the configuration the solver was built at."""
+        psi = np.ascontiguousarray(psi, dtype=float)
+        q, e = np.empty((psi.shape[0], 7)), np.empty((psi.shape[0], 3))
+        swivel_joints(psi, self._params, q, e)
         return q, e
 
     def turn(self, step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -736,38 +643,9 @@ class _SwivelSolver:
             (q (n + 1, 7), elbow (n + 1, 3)); the last sample is psi = 2 pi (the first again, up
             to the joints' winding by multiples of 2 pi).
         """
-        t = np.linspace(0.0, _TWO_PI, 257)
-        qw, _ = self.wrapped(t)
-        fine = 0.5 * step
-        for _ in range(8):  # subdivide the intervals that are coarse in joint space
-            dq = np.remainder(np.diff(qw, axis=0) + math.pi, _TWO_PI) - math.pi
-            seg = np.sqrt(np.einsum("ij,ij->i", dq, dq))
-            coarse = np.flatnonzero(seg > fine)
-            if len(coarse) == 0:
-                break
-            k = np.minimum(np.ceil(seg[coarse] / fine).astype(int), 64)
-            rep = np.repeat(coarse, k - 1)
-            first = np.repeat(np.cumsum(k - 1) - (k - 1), k - 1)  # start of each run in rep
-            frac = (np.arange(len(rep)) - first + 1) / np.repeat(k, k - 1)
-            new_t = t[rep] + frac * (t[rep + 1] - t[rep])
-            new_q, _ = self.wrapped(new_t)
-            t = np.concatenate([t, new_t])
-            order = np.argsort(t, kind="stable")
-            t, qw = t[order], np.concatenate([qw, new_q])[order]
-        dq = np.remainder(np.diff(qw, axis=0) + math.pi, _TWO_PI) - math.pi
-        q_fine = np.empty_like(qw)
-        q_fine[0] = self.q0
-        q_fine[1:] = self.q0 + np.cumsum(dq, axis=0)
-        s = np.concatenate([[0.0], np.cumsum(np.sqrt(np.einsum("ij,ij->i", dq, dq)))])
-        n = max(int(math.ceil(s[-1] / step)), 4)
-        t_s = np.interp(np.linspace(0.0, s[-1], n + 1), s, t)
-        t_s[0], t_s[-1] = 0.0, _TWO_PI
-        q_s, elbow = self.wrapped(t_s)
-        left = np.clip(np.searchsorted(t, t_s, side="right") - 1, 0, len(t) - 1)
-        jump = np.remainder(q_s - qw[left] + math.pi, _TWO_PI) - math.pi
-        q_s = q_fine[left] + jump
-        q_s[0] = self.q0
-        return q_s, elbow
+        # compiled (qpctrl._selfmotion_kernel.swivel_turn): 257 angles, the intervals coarse in
+        # joint space subdivided, the samples placed evenly along the joint-space arc length
+        return swivel_turn(self._params, np.ascontiguousarray(self.q0, dtype=float), float(step))
 
 
 def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMotionMap | None:
