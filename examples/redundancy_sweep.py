@@ -19,7 +19,7 @@ import numpy as np
 import qpctrl
 from qpctrl.cooperative import nominal_object_pose
 from qpctrl.description import DUAL_SCENE
-from qpctrl.teleop.safety import SafetyLimits, check_path
+from qpctrl.safety import SafetyLimits, check_path
 
 RATE = 0.2   # S3 rate along the sweep [rad/s]
 DT = 0.02    # integration step [s]: 0.004 rad of S3 per step

@@ -1,10 +1,10 @@
 """The compiled geometry (Numba), one implementation of each routine, for every caller.
 
 * :func:`segment_closest`: the closest points of two 3-D segments (the collision rows', the
-  rehearsal's :func:`qpctrl.teleop.safety.segment_distance` through
+  rehearsal's :func:`qpctrl.safety.segment_distance` through
   :func:`qpctrl.qp.collision_limit.closest_points`, the self-motion map's capsule gaps);
 * :func:`box_sdf`: a point's signed distance to a box (the rows' segment-box distance, the
-  rehearsal's :func:`qpctrl.teleop.safety.point_box_distance`, the map's arm-object gaps);
+  rehearsal's :func:`qpctrl.safety.point_box_distance`, the map's arm-object gaps);
 * :func:`segment_box`: a segment's signed distance to a box, exact outside;
 * :func:`collision_rows`: the velocity-damper rows of :class:`qpctrl.qp.CollisionAvoidance`;
 * batched forms for numpy callers: :func:`segment_distances`, :func:`point_box_distances` and

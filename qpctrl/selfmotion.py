@@ -5,7 +5,7 @@ A 7-DOF arm holding its hand pose fixed has a one-dimensional set of configurati
 and for every sample gives the redundant joint's value, the manipulability w, the distance to the
 joint limits and the clearance to the other arm and the object (capsules on the arms' skeletons
 that enclose the model's collision bodies: a fast, conservative stand-in for the rehearsal check's
-exact geometry, :mod:`qpctrl.teleop.safety`, so that what the map calls clear the rehearsal
+exact geometry, :mod:`qpctrl.safety`, so that what the map calls clear the rehearsal
 passes). The samples that can be reached from the current
 configuration without crossing a joint limit or a collision are marked; :meth:`SelfMotionMap.best`
 picks the nearest of them with a required w.
@@ -51,7 +51,7 @@ from .errors import InvalidInput
 from .robot import JOINTS, DualArm, SingularFamily, joint_self_motion
 
 if TYPE_CHECKING:
-    from .teleop.safety import SafetyLimits
+    from .safety import SafetyLimits
 
 __all__ = ["SelfMotionMap", "JointChoice", "self_motion_map", "suggest_target", "self_motion_ends",
            "auto_redundant_joint", "plot_self_motion", "candidate_joints",
@@ -65,9 +65,9 @@ _TWO_PI = 2.0 * math.pi
 
 
 def _safety():
-    """The rehearsal check's module, :mod:`qpctrl.teleop.safety`, imported on first use so that
-    the teleoperation package may import this module without an import cycle."""
-    from .teleop import safety
+    """The rehearsal check's module, :mod:`qpctrl.safety` (imported on first use: the map's
+    callers that never check a path do not load its geometry)."""
+    from . import safety
 
     return safety
 
@@ -295,11 +295,11 @@ def _limit_blocked(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray, q0: np.
                    joint_margin: float) -> np.ndarray:
     """(N,) bool: samples ``qa`` (N, n) [rad] that the rehearsal check refuses for a joint limit.
 
-    As :func:`qpctrl.teleop.safety.check_path`: every joint needs ``joint_margin`` [rad], except
+    As :func:`qpctrl.safety.check_path`: every joint needs ``joint_margin`` [rad], except
     one that starts closer (``q0``, a stop next to a limit), which may keep or widen its margin
     but not narrow it; so the self-motion away from a limit the stop left a joint at is open.
     """
-    from .teleop.safety import LIMIT_TOLERANCE
+    from .safety import LIMIT_TOLERANCE
 
     m = np.minimum(qa - lower, upper - qa)
     m0 = np.minimum(q0 - lower, upper - q0)
@@ -524,7 +524,7 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
             grasp as carried at ``q`` (what the rehearsal check uses).
         check_object: include the arm-object gaps in ``clearance``.
         limits: thresholds that block a sample (default: the rehearsal's
-            :class:`~qpctrl.teleop.safety.SafetyLimits`: 2 deg of joint margin, 10 mm clearance).
+            :class:`~qpctrl.safety.SafetyLimits`: 2 deg of joint margin, 10 mm clearance).
         method: ``"auto"`` (closed form where the arm is an offset-free S-R-S chain, such as the
             PA10, else continuation), ``"closed_form"`` or ``"continuation"``.
         max_length: continuation only: longest arc traced each way [rad].
@@ -786,7 +786,7 @@ def self_motion_ends(robot: DualArm, smap: SelfMotionMap) -> list[str]:
         else:
             where = ""
             try:
-                from .teleop.safety import _clearance
+                from .safety import _clearance
 
                 cfg = smap.configuration(k)
                 T_obj = cooperative_kinematics(robot.kinematics(cfg), nominal_grasp(robot)).world_T_object

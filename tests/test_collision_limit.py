@@ -199,7 +199,7 @@ def test_segment_box_distance_against_dense_sampling():
     """The compiled segment-box signed distance (exact outside, golden-section inside) against
     the box's signed distance sampled densely along the segment, outside, touching and through."""
     from qpctrl.qp import kernel
-    from qpctrl.teleop.safety import point_box_distance
+    from qpctrl.safety import point_box_distance
 
     rng = np.random.default_rng(7)
     half = np.array([0.295, 0.1, 0.1])

@@ -6,10 +6,10 @@ commanded joint never moving), a force setpoint never reached."""
 from __future__ import annotations
 
 import pytest
-from qpctrl.sim.experiment import run_task
 
 from qpctrl.io import load_task
 from qpctrl.io.telemetry import summarize, summary_table
+from qpctrl.teleop.redundancy_experiment import run_task
 
 SEC5 = """
 [task]

@@ -8,7 +8,7 @@ import pytest
 from qpctrl import InvalidInput
 from qpctrl.cooperative import nominal_object_pose
 from qpctrl.description import DUAL_SCENE
-from qpctrl.teleop.safety import check_path, point_box_distance, segment_distance
+from qpctrl.safety import check_path, point_box_distance, segment_distance
 
 
 def self_motion_path(robot, arm: int, steps: int, step: float = 0.002) -> np.ndarray:

@@ -13,6 +13,7 @@ import qpctrl
 from qpctrl import InvalidInput, SingularFamily
 from qpctrl.cooperative import cooperative_kinematics, nominal_grasp
 from qpctrl.description import DUAL_SCENE
+from qpctrl.safety import SafetyLimits, check_path
 from qpctrl.selfmotion import (
     _SKELETON,
     REDUNDANT_CANDIDATES,
@@ -20,7 +21,6 @@ from qpctrl.selfmotion import (
     _object_half_sizes,
     skeleton_radii,
 )
-from qpctrl.teleop.safety import SafetyLimits, check_path
 
 # The stop configurations (both arms, r_S1..r_W2 then l_S1..l_W2 [rad]): the row of out/<task>/log.npz
 # where `phase` first turns from COOPERATIVE to HOLD, column `q_virtual`. Obtained by running the

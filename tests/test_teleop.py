@@ -10,9 +10,9 @@ import pytest
 
 from qpctrl import TaskFileError
 from qpctrl.description import DUAL_SCENE
+from qpctrl.safety import SafetyLimits
 from qpctrl.teleop.devices.scripted import ScriptedMaster
 from qpctrl.teleop.phases import Phase
-from qpctrl.teleop.safety import SafetyLimits
 from qpctrl.teleop.scenario import load_teleop_task, run_teleop_task
 from qpctrl.teleop.session import TeleopConfig, TeleopSession
 

@@ -58,7 +58,7 @@ def closest_points(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarra
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The closest points (3,) of segments [p0, p1] and [q0, q1] (3-D) [m], one on each: the
     compiled :func:`qpctrl._geometry.segment_closest`, which the collision rows use (the
-    rehearsal's :func:`qpctrl.teleop.safety.segment_distance` calls this)."""
+    rehearsal's :func:`qpctrl.safety.segment_distance` calls this)."""
     c1, c2 = np.empty(3), np.empty(3)
     segment_closest(np.ascontiguousarray(p0, dtype=float), np.ascontiguousarray(p1, dtype=float),
                     np.ascontiguousarray(q0, dtype=float), np.ascontiguousarray(q1, dtype=float),

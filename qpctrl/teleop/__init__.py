@@ -6,9 +6,9 @@ PREVIEW; the slave receives the same commands through a delayed link (docs/theor
 
 from __future__ import annotations
 
+from ..safety import SafetyLimits, SafetyReport, check_path
 from .master import MasterDevice, MasterInput, redundant_rates_from_forces
 from .phases import PHASES, Phase, PhaseSpec, RehearsalOutcome, Signals, next_phase, update_held
-from .safety import SafetyLimits, SafetyReport, check_path
 
 __all__ = [
     "PHASES",

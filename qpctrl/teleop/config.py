@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .safety import SafetyLimits
+from ..safety import SafetyLimits
 
 __all__ = ["TeleopConfig", "SensorLimits"]
 

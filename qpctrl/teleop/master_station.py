@@ -26,6 +26,7 @@ from ..cooperative import (
 )
 from ..errors import InvalidInput
 from ..robot import DualArm
+from ..safety import SafetyLimits, SafetyReport, check_path
 from .config import TeleopConfig
 from .faults import (
     Fault,
@@ -45,7 +46,6 @@ from .messages import (
 )
 from .phases import PHASES, Phase, RehearsalOutcome, Signals, next_phase, update_held
 from .records import MasterTick, TickRecords
-from .safety import SafetyLimits, SafetyReport, check_path
 from .station_common import (
     HOLD_NAMES,
     STATUS_NAMES,

@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .._geometry import point_box_distances
-from ..collision import CollisionGeometry
-from ..qp.collision_limit import closest_points
-from ..robot import DualArm
+from ._geometry import point_box_distances
+from .collision import CollisionGeometry
+from .qp.collision_limit import closest_points
+from .robot import DualArm
 
 __all__ = ["SafetyLimits", "SafetyReport", "check_path", "collision_geometry", "segment_distance",
            "point_box_distance"]
