@@ -39,10 +39,21 @@ def test_a_signal_ends_the_loop_after_its_tick():
             os.kill(os.getpid(), signal.SIGTERM)
         return None
 
-    r = drive(step, 0.01, max_ticks=50)
+    with StopFlag() as flag:
+        r = drive(step, 0.01, max_ticks=50, stop=flag)
     assert (r.ticks, r.reason, r.signal) == (3, "signal SIGTERM", signal.SIGTERM)
     # the handler is restored: the default SIGTERM handler is back
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_without_a_flag_ctrl_c_raises_out_of_the_loop():
+    def step(k):
+        if k == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+        return None
+
+    with pytest.raises(KeyboardInterrupt):
+        drive(step, 0.01, max_ticks=50)
 
 
 def test_a_flag_of_the_caller_is_used_and_left_installed():

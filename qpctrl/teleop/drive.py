@@ -83,14 +83,13 @@ def drive(step: Callable[[int], str | None], dt: float, *, realtime: bool = Fals
             not made up by skipping: the loop runs late and says so once in the log).
         max_ticks: stop after this many ticks with ``limit_reason`` (None: no limit).
         progress: called with ``dt`` after each tick (a progress bar).
-        stop: a :class:`StopFlag` already installed by the caller (one is installed for the
-            loop otherwise); a signal ends the loop after the tick it arrives in.
+        stop: a :class:`StopFlag` installed by the caller: a SIGINT or SIGTERM then ends the
+            loop after the tick it arrives in, with its reason. Without one, a signal acts as
+            Python's default (Ctrl-C raises KeyboardInterrupt out of the loop).
         clock: the wall clock [s] (tests pass a fake one).
     """
     if not dt > 0.0:
         raise ValueError(f"dt must be positive, got {dt!r}")
-    own = stop is None
-    flag = StopFlag() if stop is None else stop
     rate = None
     if realtime:
         from loop_rate_limiters import RateLimiter
@@ -99,33 +98,27 @@ def drive(step: Callable[[int], str | None], dt: float, *, realtime: bool = Fals
     result = DriveResult(ticks=0, reason=limit_reason)
     warned = False
     t0 = clock()
-    if own:
-        flag.__enter__()
-    try:
-        k = 0
-        while max_ticks is None or k < max_ticks:
-            now = clock() - t0
-            result.wall.append(now)
-            if rate is not None:
-                lag = now - k * dt
-                result.behind = max(result.behind, lag)
-                if lag > 5 * dt and not warned:
-                    warned = True
-                    log.info("the loop runs %.3f s behind real time at tick %d", lag, k)
-            why = step(k)
-            k += 1
-            result.ticks = k
-            if progress is not None:
-                progress(dt)
-            if why:
-                result.reason = why
-                break
-            if flag:
-                result.reason, result.signal = f"signal {flag.name}", flag.signal
-                break
-            if rate is not None:
-                rate.sleep()
-    finally:
-        if own:
-            flag.__exit__()
+    k = 0
+    while max_ticks is None or k < max_ticks:
+        now = clock() - t0
+        result.wall.append(now)
+        if rate is not None:
+            lag = now - k * dt
+            result.behind = max(result.behind, lag)
+            if lag > 5 * dt and not warned:
+                warned = True
+                log.info("the loop runs %.3f s behind real time at tick %d", lag, k)
+        why = step(k)
+        k += 1
+        result.ticks = k
+        if progress is not None:
+            progress(dt)
+        if why:
+            result.reason = why
+            break
+        if stop:
+            result.reason, result.signal = f"signal {stop.name}", stop.signal
+            break
+        if rate is not None:
+            rate.sleep()
     return result

@@ -22,6 +22,7 @@ import pinocchio as pin
 
 from ..io.taskfile import Task
 from ..robot import DualArm, load_robot
+from .drive import drive
 
 __all__ = ["run_task", "RunResult", "teleop_config", "experiment_log"]
 
@@ -87,15 +88,16 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
                             faults=tuple(faults))
     n = int(round(task.duration / cfg.dt))
     t0 = time.perf_counter()
+
+    def tick(k: int) -> None:
+        session.step()
+        if on_tick is not None:
+            last = session.slave_station.log[-1]
+            on_tick(session.master_station.t - cfg.dt, session.phase.name, session.q_virtual,
+                    last.q_slave, last.object_slave, last.w_slave)
+
     try:
-        for _ in range(n):
-            session.step()
-            if on_tick is not None:
-                last = session.slave_station.log[-1]
-                on_tick(session.master_station.t - cfg.dt, session.phase.name, session.q_virtual,
-                        last.q_slave, last.object_slave, last.w_slave)
-            if progress is not None:
-                progress(cfg.dt)
+        drive(tick, cfg.dt, max_ticks=n, progress=progress)
     except BaseException:
         if crash_log is not None:
             from ..io.telemetry import write_log

@@ -18,6 +18,7 @@ import numpy as np
 from ..robot import DualArm
 from ..sim.slave import MujocoSlave
 from .config import TeleopConfig
+from .drive import drive
 from .faults import Fault
 from .link import Link, in_process_pair
 from .master import MasterDevice
@@ -124,13 +125,16 @@ class TeleopSession:
         if self.on_tick is not None:
             self.on_tick(self)
 
-    def run(self, duration: float, progress: Callable[[float], None] | None = None) -> dict[str, np.ndarray]:
-        """Run ``duration`` seconds of master time after the grasp; return the master's log as arrays."""
+    def run(self, duration: float, progress: Callable[[float], None] | None = None,
+            realtime: bool = False) -> dict[str, np.ndarray]:
+        """Run ``duration`` seconds of master time after the grasp (paced on the wall clock when
+        ``realtime``); return the master's log as arrays."""
         n = int(round((self.cfg.grasp_duration + duration) / self.cfg.dt))
-        for _ in range(n):
+
+        def tick(k: int) -> None:
             self.step()
-            if progress is not None:
-                progress(self.cfg.dt)
+
+        drive(tick, self.cfg.dt, realtime=realtime, max_ticks=n, progress=progress)
         return self.arrays()
 
     def arrays(self) -> dict[str, np.ndarray]:
