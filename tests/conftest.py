@@ -1,4 +1,5 @@
-"""Shared fixtures: the robot model loaded once per session, seeded random configurations."""
+"""Shared fixtures: the robot model loaded once per session, seeded random configurations; the
+fast tier's marks."""
 
 from __future__ import annotations
 
@@ -6,6 +7,35 @@ import numpy as np
 import pytest
 
 import qpctrl
+
+#: The modules the fast tier (``make test-fast``: ``pytest -m "not slow"``) leaves out, and why:
+#: they run in real time, drive a browser, start processes or simulate whole task files.
+SLOW_MODULES = {
+    "test_two_stations": "two real-time processes over Zenoh",
+    "test_security": "real-time processes over mutual TLS and an impaired link",
+    "test_examples": "every example as a subprocess",
+    "test_readme": "the README's command blocks as processes",
+    "test_viz": "a browser on live runs",
+    "test_dial": "a browser",
+    "test_cli": "the command line as processes, with simulated runs",
+    "test_sim": "whole simulated Sec. V task files",
+    "test_sim_spec": "simulated robots built from their specs",
+    "test_robot_tasks": "every robot's simulated task files",
+    "test_faults": "every fault task file, simulated",
+    "test_teleop": "simulated teleoperation sessions",
+    "test_teleop_auto": "simulated Sec. VI sessions",
+    "test_suggest": "simulated Sec. VI sessions",
+    "test_stations": "simulated sessions over lossy links",
+    "test_honest_result": "simulated runs that must fail",
+    "test_authoring": "robots written from URDFs and their generated task files, simulated",
+}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        module = item.module.__name__.rpartition(".")[2] if item.module is not None else ""
+        if module in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
