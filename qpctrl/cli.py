@@ -5,6 +5,9 @@
     qpctrl master TASKFILE --connect tcp/127.0.0.1:PORT [--out DIR] [--device keyboard|gamepad|spacemouse]
     qpctrl demo [--out DIR]
     qpctrl tasks
+    qpctrl robot new NAME --urdf MODEL [--arms TIP1,TIP2] [--base FRAME]
+    qpctrl robot check NAME
+    qpctrl task new NAME --kind redundancy|singularity [--out FILE]
     qpctrl --version
 
 ``run`` runs both stations in one process over the simulated link; ``slave`` and ``master`` run
@@ -74,7 +77,111 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--no-progress", action="store_true", help="no progress bar")
     tasks = sub.add_parser("tasks", help="list the shipped task files")
     tasks.add_argument("--no-progress", action="store_true", help="accepted (nothing to show)")
+    _authoring_parsers(sub)
     return p
+
+
+def _authoring_parsers(sub: argparse._SubParsersAction) -> None:
+    """``qpctrl robot new|check`` and ``qpctrl task new`` (qpctrl.authoring)."""
+    robot = sub.add_parser("robot", help="bring your own robot: write a spec from a URDF, check a spec")
+    rsub = robot.add_subparsers(dest="robot_command", required=True, metavar="ACTION")
+    new = rsub.add_parser("new", help="write models/NAME/NAME.toml and a README from a URDF")
+    new.add_argument("name", help="the robot's name (letters, digits, _ and -)")
+    new.add_argument("--urdf", required=True, help="a URDF path or a package:// URL (example-robot-data)")
+    new.add_argument("--arms", default=None, help="TIP1,TIP2: the arms' tip links (default: the two "
+                                                  "longest chains)")
+    new.add_argument("--base", default=None, help="a link the arms hang below (joints above it are locked)")
+    new.add_argument("--lock", action="append", default=[], metavar="JOINT=VALUE",
+                     help="a value for a joint outside the arms [rad or m]; repeatable")
+    new.add_argument("--object-size", default=None, help="LX,LY,LZ of the box [m] (default 0.4,0.1,0.1)")
+    new.add_argument("--spacing", type=float, default=0.7,
+                     help="a single-arm URDF: the two copies' bases this far apart along y [m]")
+    new.add_argument("--models-dir", type=Path, default=None,
+                     help="where to write NAME/ (default: the models folder qpctrl loads by name)")
+    new.add_argument("--force", action="store_true", help="overwrite an existing spec")
+    check = rsub.add_parser("check", help="what to know about a robot before a run; exit 1 if it cannot "
+                                          "do the paper's tasks")
+    check.add_argument("name", help="a robot name (models/NAME/NAME.toml) or a spec path")
+    check.add_argument("--no-sim", action="store_true", help="skip building the simulated slave")
+    task = sub.add_parser("task", help="write a task file tuned to a robot on its kinematic twin")
+    tsub = task.add_subparsers(dest="task_command", required=True, metavar="ACTION")
+    tnew = tsub.add_parser("new", help="write the Sec. V (redundancy) or Sec. VI (singularity) task")
+    tnew.add_argument("name", help="a robot name or a spec path")
+    tnew.add_argument("--kind", required=True, choices=("redundancy", "singularity"))
+    tnew.add_argument("--out", type=Path, default=None,
+                      help="the task file (default tasks/NAME/redundancy_experiment.toml or "
+                           "singularity_avoidance.toml)")
+    tnew.add_argument("--force", action="store_true", help="overwrite an existing file")
+
+
+def _authoring(args: argparse.Namespace) -> int:
+    from .errors import InvalidInput
+    from .robot import load_robot
+
+    if args.command == "robot" and args.robot_command == "new":
+        from ._paths import models_dir
+        from .authoring.spec_writer import DEFAULT_OBJECT_SIZE, new_robot
+
+        tips = None
+        if args.arms is not None:
+            parts = [p.strip() for p in args.arms.split(",")]
+            if len(parts) != 2 or not all(parts):
+                raise InvalidInput(f"--arms takes TIP1,TIP2 (two link names), got {args.arms!r}")
+            tips = (parts[0], parts[1])
+        lock = {}
+        for item in args.lock:
+            name, sep, value = item.partition("=")
+            try:
+                lock[name.strip()] = float(value)
+            except ValueError:
+                raise InvalidInput(f"--lock takes JOINT=VALUE [rad or m], got {item!r}") from None
+            if not sep:
+                raise InvalidInput(f"--lock takes JOINT=VALUE [rad or m], got {item!r}")
+        size = DEFAULT_OBJECT_SIZE
+        if args.object_size is not None:
+            try:
+                size = tuple(float(v) for v in args.object_size.split(","))  # type: ignore[assignment]
+            except ValueError:
+                size = ()  # type: ignore[assignment]
+            if len(size) != 3 or min(size) <= 0:
+                raise InvalidInput(f"--object-size takes LX,LY,LZ > 0 [m], got {args.object_size!r}")
+        out = new_robot(args.name, args.urdf, args.models_dir or models_dir(), tips=tips, base=args.base,
+                        lock=lock, object_size=size, spacing=args.spacing, force=args.force)
+        for line in out.choices:
+            print(line)
+        print(f"wrote {out.spec_path} and {out.readme_path}")
+        return 0
+    if args.command == "robot":
+        from .authoring.check import check_robot
+
+        report = check_robot(load_robot(_robot_ref(args.name)), simulate=not args.no_sim)
+        print("\n".join(report.lines))
+        return 0 if report.ok else 1
+    from ._paths import tasks_dir
+    from .authoring.task_writer import write_redundancy_task, write_singularity_task
+
+    robot = load_robot(_robot_ref(args.name))
+    stem = "redundancy_experiment" if args.kind == "redundancy" else "singularity_avoidance"
+    out = args.out if args.out is not None else tasks_dir() / robot.name / f"{stem}.toml"
+    if out.exists() and not args.force:
+        raise InvalidInput(f"{out} exists; pass --force to overwrite it, or --out FILE")
+    writer = write_redundancy_task if args.kind == "redundancy" else write_singularity_task
+    try:
+        lines = writer(robot, out)
+    except InvalidInput as err:
+        print(f"qpctrl: no {args.kind} task written: {err}", file=sys.stderr)
+        return 1
+    print("\n".join(lines))
+    print(f"wrote {out}; run it with: qpctrl run {out}")
+    return 0
+
+
+def _robot_ref(name: str) -> str:
+    """A robot name, or a spec path (a folder holding NAME.toml counts too)."""
+    p = Path(name)
+    if p.is_dir() and (p / f"{p.name}.toml").is_file():
+        return str(p / f"{p.name}.toml")
+    return name
 
 
 def check_out_dir(out: Path) -> None:
@@ -242,6 +349,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     if not is_cached():
         print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",
               file=sys.stderr)
+    _preflight(taskfile)
     if is_teleop_task(taskfile):
         return _run_teleop(taskfile, out, solver, viz, delay, progress)
     task = load_task(taskfile)
@@ -303,6 +411,16 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     print(summary_table(summary))
     print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files))
     return 0 if summary["passed"] else 1
+
+
+def _preflight(taskfile: str) -> None:
+    """Warn before the simulation when the planned motion reaches a joint limit or the wrong
+    arm's threshold (qpctrl.authoring.preflight, on the kinematic twin)."""
+    from .authoring.preflight import preflight
+    from .io.taskfile import find_task
+
+    for warning in preflight(find_task(taskfile)):
+        print(f"qpctrl: warning: {warning}", file=sys.stderr)
 
 
 def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
@@ -439,6 +557,8 @@ def _main(args: argparse.Namespace) -> int:
                   "(tasks/singularity_avoidance.toml), headless")
             return _run("singularity_avoidance", args.out, args.solver, False, None,
                         progress=not args.no_progress)
+        if args.command in ("robot", "task"):
+            return _authoring(args)
         if args.command == "tasks":
             from ._paths import tasks_dir
 

@@ -1,0 +1,469 @@
+"""``qpctrl task new``: the paper's two task files tuned to a robot on its kinematic twin.
+
+* **Sec. V** (``--kind redundancy``): the redundant joints of both arms turn plus, minus and back
+  (half-sine rates over 3, 6 and 3 s) while the hands hold the box at 20 N. Each arm's travel is
+  at most ``RANGE_SHARE`` (80 %) of its reachable self-motion range each way at the grasp (the
+  self-motion map) and at most ``MAX_TRAVEL``; the twin then plays the timeline and the travel
+  shrinks until every joint rate stays within ``RATE_SHARE`` of its velocity limit, every tick is
+  OK, no joint comes within ``LIMIT_MARGIN`` of a limit and w stays above the threshold.
+* **Sec. VI** (``--kind singularity``): from the grasp (then from starts moved along either arm's
+  self-motion) the twin carries the box at ``SPEED`` along each of 18 directions (the axes and the
+  diagonals between two of them). A direction is kept when exactly one arm reaches the threshold
+  within ``MAX_STOP_TIME`` while the other stays ``OTHER_MARGIN`` (20 %) above it, no joint comes
+  within ``LIMIT_MARGIN`` (5 deg) of a limit, and the stopped arm's self-motion map has a
+  reachable configuration with w >= threshold + 0.02 (what *suggest* walks to). The escape is the
+  *suggest* input; cooperation then goes on in the opposite direction, checked on the twin too.
+  When no direction passes, :class:`~qpctrl.errors.InvalidInput` says why for each.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..controller import Command, Mode
+from ..errors import InvalidInput
+from ..robot import DualArm
+from .check import reachable_interval, redundant_name
+from .preflight import TwinRun, twin_run
+
+__all__ = ["write_redundancy_task", "write_singularity_task", "Carry", "directions",
+           "RANGE_SHARE", "MAX_TRAVEL", "RATE_SHARE", "LIMIT_MARGIN", "SPEED", "MAX_STOP_TIME",
+           "OTHER_MARGIN"]
+
+RANGE_SHARE = 0.8  # of the reachable redundant-joint range, each way (Sec. V)
+MAX_TRAVEL = 0.29  # [rad] the PA10 file's travel (0.15 rad/s peak over 3 s)
+RATE_SHARE = 0.5  # of each joint's velocity limit the twin's rates may reach
+LIMIT_MARGIN = math.radians(5.0)  # [rad]
+SPEED = 0.05  # [m/s] the carry (the PA10 file's)
+MAX_STOP_TIME = 15.0  # [s]
+OTHER_MARGIN = 1.2  # the other arm stays this many times the threshold
+SUGGEST_MARGIN = 0.02  # the master's suggest goes to w >= threshold + this
+SUGGEST_RATE = 0.3  # [rad/s] the ghost's walk along the suggestion
+DT = 0.01  # [s]
+T_SEG = 3.0  # [s] the Sec. V plus segment (minus: 2 T_SEG)
+
+
+def _model_ref(robot: DualArm, out: Path) -> str:
+    from .._paths import models_dir
+
+    assert robot.spec is not None
+    spec = robot.spec.path.resolve()
+    shipped = (models_dir() / robot.name / f"{robot.name}.toml").resolve()
+    if spec == shipped:
+        return robot.name
+    return str(spec)  # absolute: the runners load [robot] model as given
+
+
+def _joint(robot: DualArm) -> str:
+    names = {redundant_name(robot, a) for a in range(2)}
+    if len(names) != 1:
+        raise InvalidInput(f"the arms' redundant joints have different short names {sorted(names)}; a task "
+                           "file names one for both (rename them in the spec's redundant_joint)")
+    return names.pop()
+
+
+def _q_list(q: np.ndarray) -> str:
+    return "[" + ", ".join(repr(round(float(v), 10)) for v in q) + "]"
+
+
+def _common(robot: DualArm, model: str, joint: str, delay: float) -> str:
+    return f'''[object]
+mass = {robot.object_mass}                   # [kg] the spec's box
+
+[control]
+solver = "daqp"
+dt = {DT}                    # control tick [s] (100 Hz)
+physics_dt = 0.001           # simulator step [s]
+redundant_joint = "{joint}"
+# x_a internal-force controlled, the other five hold the grasp's relative pose (as the shipped
+# Panda and Baxter files: with all six by force small pads let the box creep)
+relative_mode = ["force", "position", "position", "position", "position", "position"]
+internal_force = [20.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # h_r,d in Sigma_a [N, N m]: 20 N, as the Panda files
+force_gain = 0.001           # K_f [(m/s)/N]
+moment_gain = 0.01           # [(rad/s)/(N m)]
+pose_gain = 5.0              # K_p of the pose feedback [1/s]
+
+[grasp]
+squeeze_time = 1.5           # contact -> 20 N, smooth ramp [s]
+settle_time = 1.0            # at 20 N before the fixture lets go [s]
+after_release = 1.0          # [s]
+
+[link]
+delay = {delay}                  # master -> slave [s]
+'''
+
+
+def _sec5_run(robot: DualArm, q0: np.ndarray, joint: str, rates: np.ndarray) -> TwinRun:
+    def command(t: float) -> Command:
+        for start, dur, sign in ((1.0, T_SEG, 1.0), (1.0 + T_SEG, 2 * T_SEG, -1.0),
+                                 (1.0 + 3 * T_SEG, T_SEG, 1.0)):
+            if start <= t < start + dur:
+                x = math.sin(math.pi * (t - start) / dur)
+                return Command(Mode.REDUNDANCY, redundant_rates=tuple(sign * x * rates))
+        return Command(Mode.COOPERATIVE, object_twist=np.zeros(6))
+
+    return twin_run(robot, q0, command, 2.0 + 4 * T_SEG, dt=DT, redundant_joint=joint,
+                    threshold=robot.manipulability_threshold)
+
+
+def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
+    """Write the Sec. V task file for ``robot`` to ``out``; returns the lines that say why.
+
+    Raises:
+        InvalidInput: no travel passes the twin (the message gives the last run's numbers).
+    """
+    from ..selfmotion import self_motion_map
+
+    if robot.nominal_q is None:
+        raise InvalidInput(f"robot {robot.name!r} has no [scene] nominal_q (qpctrl robot new writes one)")
+    joint = _joint(robot)
+    q0 = robot.nominal_q
+    room = np.zeros(2)
+    ranges = []
+    for a in range(2):
+        m = self_motion_map(robot, q0, a, joint=joint)
+        lo_i, hi_i = reachable_interval(m)
+        seg = m.angle[lo_i:hi_i + 1]
+        a0 = float(m.angle[m.index])
+        ranges.append((float(seg.min()), a0, float(seg.max())))
+        room[a] = min(a0 - seg.min(), seg.max() - a0)
+    travel = np.minimum(RANGE_SHARE * room, MAX_TRAVEL)
+    why = []
+    run = None
+    for _ in range(6):
+        rates = travel * math.pi / (2 * T_SEG)  # sine: travel = 2 peak T / pi
+        run = _sec5_run(robot, q0, joint, rates)
+        m, mj = run.margin_joint(robot)
+        problems = []
+        if run.rate_ratio > RATE_SHARE:
+            problems.append(f"a joint rate reaches {100 * run.rate_ratio:.0f} % of its limit")
+        if run.bad_ticks:
+            problems.append(f"{run.bad_ticks} ticks not OK")
+        if m < LIMIT_MARGIN:
+            problems.append(f"{mj} {math.degrees(m):.1f} deg from its limit")
+        if run.stop >= 0:
+            problems.append(f"arm {run.stop_arm + 1} reaches the threshold")
+        if not problems:
+            break
+        why.append(f"travel {np.round(travel, 3).tolist()} rad: {'; '.join(problems)}; shrunk to 70 %")
+        travel = 0.7 * travel
+    else:
+        raise InvalidInput(f"no redundant-joint travel passes the kinematic twin for {robot.name}: "
+                           + " / ".join(why))
+    if float(travel.min()) < 0.02:
+        raise InvalidInput(f"{robot.name}: the redundant joint {joint} can travel only "
+                           f"{np.round(travel, 3).tolist()} rad each way at the grasp (reachable ranges "
+                           f"{[tuple(round(x, 3) for x in r) for r in ranges]}); move the grasp in the spec")
+    assert run is not None
+    m, mj = run.margin_joint(robot)
+    model = _model_ref(robot, out)
+    name = f"{robot.name}_redundancy_experiment"
+    notes = [
+        f"# Sec. V of the seed paper (Hayakawa et al.) on {robot.name}, written by `qpctrl task new "
+        f"{robot.name} --kind redundancy`:",
+        "# the hands hold the spec's box at 20 N along x_a while the operator turns each arm's redundant",
+        f"# joint {joint} plus, minus and back; the force should stay at 20 N and the hands still.",
+        "#",
+        f"#   qpctrl run {out}",
+        "#",
+        "# How the numbers were chosen (on the kinematic twin: the Controller on the robot model):",
+    ]
+    for a in range(2):
+        lo, a0, hi = ranges[a]
+        notes.append(f"# * arm {a + 1}: {joint} at {a0:+.3f} rad, reachable along the self-motion at the "
+                     f"grasp {lo:+.3f} .. {hi:+.3f} rad (the self-motion map);")
+        notes.append(f"#   travel +/- {travel[a]:.3f} rad = min({RANGE_SHARE:.0%} of the nearer end "
+                     f"{room[a]:.3f} rad, {MAX_TRAVEL} rad), peak rate {rates[a]:.3f} rad/s "
+                     f"(half sine over {T_SEG:g} s: travel = 2 peak T / pi).")
+    notes += [f"# * {w}" for w in why]
+    notes.append(f"# * the twin: peak joint rate {100 * run.rate_ratio:.0f} % of its limit (<= "
+                 f"{RATE_SHARE:.0%}), every tick OK, nearest limit {math.degrees(m):.0f} deg ({mj}), lowest w "
+                 f"{run.w.min(axis=0).round(4).tolist()} (threshold {robot.manipulability_threshold:g}).")
+    body = f'''[task]
+name = "{name}"
+description = "Sec. V on {robot.name}: {joint} null-space motion while holding the box at 20 N"
+
+[robot]
+model = "{model}"
+initial_q = "nominal"        # the spec's grasp: pads touching the box, no force yet
+
+{_common(robot, model, joint, 0.0)}
+[thresholds]
+manipulability = {robot.manipulability_threshold:g}       # the spec's threshold: 60 % of w at the grasp [m, rad]
+force_band = 3.0             # [N] around the setpoint during the timeline
+drift_position = 0.001       # [m] flange drift allowed during the motion
+drift_orientation = 0.001    # [rad]
+# the internal moments are held by relative position (relative_mode), not controlled to 0: they
+# keep the object's weight shared by the pads, so the limit allows that (as the Panda files)
+moment = 0.75                # [N m]
+
+[[timeline]]
+phase = "hold"
+duration = 1.0
+
+[[timeline]]                 # plus: {joint} of arm 1 +{travel[0]:.3f} rad, arm 2 +{travel[1]:.3f} rad
+phase = "redundancy"
+duration = {T_SEG}
+profile = "sine"
+redundant_rate = [{rates[0]:.4f}, {rates[1]:.4f}]     # peak [rad/s], arm 1, arm 2
+
+[[timeline]]                 # minus: back through the start to the other side
+phase = "redundancy"
+duration = {2 * T_SEG}
+profile = "sine"
+redundant_rate = [{-rates[0]:.4f}, {-rates[1]:.4f}]
+
+[[timeline]]                 # plus again: back to the start
+phase = "redundancy"
+duration = {T_SEG}
+profile = "sine"
+redundant_rate = [{rates[0]:.4f}, {rates[1]:.4f}]
+
+[[timeline]]
+phase = "hold"
+duration = 1.0
+'''
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(notes) + "\n\n" + body)
+    return [n[2:] for n in notes[7:]]
+
+
+def directions() -> list[np.ndarray]:
+    """The 18 carry directions: the six axes and the twelve diagonals between two of them."""
+    out = [s * np.eye(3)[k] for k in range(3) for s in (1.0, -1.0)]
+    for i in range(3):
+        for j in range(i + 1, 3):
+            for si in (1.0, -1.0):
+                for sj in (1.0, -1.0):
+                    v = np.zeros(3)
+                    v[i], v[j] = si, sj
+                    out.append(v / math.sqrt(2))
+    return out
+
+
+@dataclass
+class Carry:
+    """One carry tried on the twin: direction (3,), start, the run and the verdict."""
+
+    direction: np.ndarray
+    start_label: str
+    q0: np.ndarray
+    run: TwinRun
+    ok: bool
+    reason: str
+    t_stop: float = 0.0
+    escape: tuple[float, float, float] | None = None  # (joint travel [rad], path [rad], w)
+    margin: float = 0.0
+
+
+def _name(d: np.ndarray) -> str:
+    parts = [f"{'+' if v > 0 else '-'}{ax}" for v, ax in zip(d, "xyz", strict=True) if abs(v) > 1e-9]
+    return "".join(parts)
+
+
+def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) -> Carry:
+    from ..selfmotion import self_motion_map
+
+    thr = robot.manipulability_threshold
+    twist = np.concatenate([SPEED * d, np.zeros(3)])
+
+    def command(t: float) -> Command:
+        return Command(Mode.COOPERATIVE, object_twist=twist)
+
+    run = twin_run(robot, q0, command, MAX_STOP_TIME, dt=DT, redundant_joint=joint, threshold=thr,
+                   stop_on_threshold=True)
+    c = Carry(d, label, q0, run, False, "")
+    end = run.stop if run.stop >= 0 else len(run.t) - 1
+    m, mj = run.margin_joint(robot, end)
+    c.margin = m
+    if run.bad_ticks:
+        c.reason = f"{run.bad_ticks} ticks not OK (the carry leaves the arms' reach)"
+        return c
+    if m < LIMIT_MARGIN:
+        i = int(np.argmin(run.margin[:end + 1]))
+        c.reason = f"{mj} comes {math.degrees(m):.1f} deg from its limit at t = {run.t[i]:.1f} s"
+        return c
+    if run.stop < 0:
+        c.reason = f"no arm reaches the threshold in {MAX_STOP_TIME:g} s (w {run.w[-1].round(3).tolist()})"
+        return c
+    c.t_stop = float(run.t[run.stop])
+    other = 1 - run.stop_arm
+    w_other = float(run.w[:run.stop + 1, other].min())
+    if w_other < OTHER_MARGIN * thr:
+        c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s but arm {other + 1}'s w is "
+                    f"{w_other:.4f} < {OTHER_MARGIN:g} x threshold")
+        return c
+    if c.t_stop < 2.0:
+        c.reason = f"arm {run.stop_arm + 1} stops after only {c.t_stop:.1f} s"
+        return c
+    q_stop = run.q[run.stop]
+    smap = self_motion_map(robot, q_stop, run.stop_arm, joint=joint)
+    i = smap.best(thr + SUGGEST_MARGIN)
+    if i is None:
+        reach = smap.w[smap.reachable]
+        c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s, but no reachable self-motion "
+                    f"gets w to {thr + SUGGEST_MARGIN:.4f} (best {reach.max():.4f})")
+        return c
+    travel = float(smap.angle[i] - smap.angle[smap.index])
+    # the ghost walks at SUGGEST_RATE of the redundant joint: its total turning on the way counts
+    ang = smap.path_to(i)[:, robot.arm_dof * run.stop_arm + robot.redundant_joint_index(joint, run.stop_arm)]
+    turning = float(np.sum(np.abs(np.diff(ang))))
+    c.escape = (travel, turning, float(smap.w[i]))
+    c.ok = True
+    c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s (arm {other + 1}'s w >= "
+                f"{w_other:.4f}); suggest: {joint} {travel:+.3f} rad to w {smap.w[i]:.4f}")
+    return c
+
+
+def _starts(robot: DualArm, joint: str) -> list[tuple[str, np.ndarray]]:
+    """The grasp, then each arm moved +/- 0.5 and 1.0 rad of its redundant joint along its
+    self-motion (reachable samples with 10 deg of joint margin; the hands where they were)."""
+    from ..selfmotion import self_motion_map
+
+    assert robot.nominal_q is not None
+    out = [("the spec's grasp", robot.nominal_q.copy())]
+    for a in range(2):
+        m = self_motion_map(robot, robot.nominal_q, a, joint=joint)
+        a0 = m.angle[m.index]
+        ok = m.reachable & (m.limit_margin > math.radians(10))
+        for off in (0.5, -0.5, 1.0, -1.0):
+            cand = np.flatnonzero(ok & (np.abs(m.angle - (a0 + off)) < 0.05))
+            if len(cand):
+                i = int(cand[np.argmin(np.abs(m.path_length()[cand]))])
+                out.append((f"the grasp with arm {a + 1}'s {joint} moved {off:+.1f} rad along its "
+                            "self-motion (same hand poses)", m.configuration(i)))
+    return out
+
+
+def write_singularity_task(robot: DualArm, out: Path) -> list[str]:
+    """Write the Sec. VI task file for ``robot`` to ``out``; returns the lines that say why.
+
+    Raises:
+        InvalidInput: no carry direction gives a stop that the self-motion can leave (the message
+            says why for each direction of the grasp start).
+    """
+    if robot.nominal_q is None:
+        raise InvalidInput(f"robot {robot.name!r} has no [scene] nominal_q (qpctrl robot new writes one)")
+    joint = _joint(robot)
+    thr = robot.manipulability_threshold
+    tried: list[Carry] = []
+    chosen = None
+    for label, q0 in _starts(robot, joint):
+        carries = [_try(robot, joint, q0, label, d) for d in directions()]
+        tried += carries
+        good = [c for c in carries if c.ok]
+        if good:  # the most joint margin, then the earlier stop
+            chosen = max(good, key=lambda c: (round(math.degrees(c.margin) / 5), -c.t_stop))
+            break
+    if chosen is None:
+        first = [c for c in tried if c.start_label == "the spec's grasp"]
+        raise InvalidInput(f"{robot.name}: no carry direction takes exactly one arm to the threshold "
+                           f"{thr:g} with an escape along its self-motion, from the grasp or from "
+                           f"{len({c.start_label for c in tried}) - 1} starts along the self-motions. From "
+                           "the grasp: " + "; ".join(f"{_name(c.direction)}: {c.reason}" for c in first))
+    c = chosen
+    assert c.escape is not None
+    run = c.run
+    arm = run.stop_arm
+    travel, path, w_goal = c.escape
+    t_stop = c.t_stop
+    t_lever = round(t_stop + 1.0, 1)
+    t_suggest = round(t_lever + 0.5, 1)
+    walk = path / SUGGEST_RATE
+    t_select = round(t_suggest + walk + 2.5, 1)
+    t_down = round(t_select + 2 * walk + 11.0, 1)
+    t_back = round(t_down + 2.5, 1)
+    t_back_end = round(t_back + 3.5, 1)
+    duration = round(t_back_end + 3.0, 1)
+    d = c.direction
+    v = np.round(SPEED * d, 6)
+    vb = np.round(-0.6 * SPEED * d, 6)
+    model = _model_ref(robot, out)
+    m_deg = math.degrees(c.margin)
+    rejected = [x for x in tried if not x.ok and x.start_label == c.start_label]
+    notes = [
+        f"# Sec. VI of the seed paper (Hayakawa et al.) on {robot.name}, written by `qpctrl task new "
+        f"{robot.name} --kind singularity`:",
+        f"# during cooperative carrying arm {arm + 1} is led towards a singularity; at w < {thr:g} (the "
+        "spec's threshold) both arms stop (HOLD). Lever up -> PREVIEW; suggest walks the ghost along",
+        f"# arm {arm + 1}'s self-motion to the map's choice; select -> REHEARSAL -> EXECUTION; lever "
+        "down -> cooperation resumes.",
+        "#",
+        f"#   qpctrl run {out}",
+        "#",
+        "# How the numbers were chosen (on the kinematic twin: the Controller on the robot model):",
+        f"# * the start: {c.start_label}.",
+        f"# * the carry: {_name(d)} at {SPEED} m/s, searched over {len(directions())} directions (axes "
+        "and diagonals): arm "
+        f"{arm + 1}'s w reaches {thr:g} at t = {t_stop:.1f} s (<= {MAX_STOP_TIME:g} s) while arm {2 - arm}'s "
+        f"stays >= {OTHER_MARGIN:g} x threshold,",
+        f"#   every joint >= {m_deg:.0f} deg from its limits (>= {math.degrees(LIMIT_MARGIN):.0f}), every "
+        "tick OK.",
+        f"# * the escape: at that stop the self-motion map of arm {arm + 1}'s {joint} has w "
+        f">= {thr + SUGGEST_MARGIN:.4f} after {travel:+.3f} rad ({path:.2f} rad of turning on the way, w "
+        f"{w_goal:.4f}):",
+        f"#   the operator presses suggest (the master walks the ghost there at {SUGGEST_RATE} rad/s), "
+        f"then select {t_select - t_suggest:.1f} s later.",
+        f"# * afterwards the box goes back ({_name(-d)}) at {0.6 * SPEED:.2f} m/s for 3.5 s.",
+        "# * other directions from this start: " + "; ".join(
+            f"{_name(x.direction)} {x.reason}" for x in rejected[:6])
+        + (f"; ... ({len(rejected) - 6} more)" if len(rejected) > 6 else ""),
+        "# * 20 N internal force (as the Panda and Baxter files), force band 5 N as the PA10 file.",
+    ]
+    initial = ('"nominal"' if c.start_label == "the spec's grasp" else _q_list(c.q0))
+    body = f'''[task]
+name = "{robot.name}_singularity_avoidance"
+description = "Sec. VI on {robot.name}: singularity stop, suggested escape, rehearsal and execution over a 0.5 s link"
+
+[robot]
+model = "{model}"
+initial_q = {initial}
+
+{_common(robot, model, joint, 0.5)}jitter = 0.0
+
+[thresholds]
+manipulability = {thr:g}       # HOLD below this: the spec's threshold [m, rad]
+hysteresis = 0.005           # cooperation resumes at w >= {thr + 0.005:g}
+force_band = 5.0             # [N] around the setpoint once the grasp has settled
+
+[teleop]
+duration = {duration}              # master time after the grasp [s]
+ghost = true
+K_a = 0.01                   # eq. 6: master z-force -> {joint} rate [(rad/s)/N]
+rehearsal_speed = 1.0
+divergence_tolerance = 0.01  # [m]
+
+# The operator's script (master time, from the end of the grasp).
+[[master]]                   # carry the box {_name(d)}: arm {arm + 1}'s w falls to {thr:g} near t = {t_stop:.1f} s
+t = 0.0
+until = {round(t_stop + 1.5, 1)}
+object_twist = [{v[0]}, {v[1]}, {v[2]}, 0.0, 0.0, 0.0]
+
+[[master]]                   # lever up: the wire-frame ghost appears
+t = {t_lever}
+lever = "up"
+
+[[master]]                   # suggest: the ghost walks arm {arm + 1}'s self-motion to the map's choice
+t = {t_suggest}
+suggest = true
+
+[[master]]                   # this configuration: rehearse it
+t = {t_select}
+select = true
+
+[[master]]                   # after the slave has followed: lever down
+t = {t_down}
+lever = "down"
+
+[[master]]                   # cooperation goes on: the box back, away from the singularity
+t = {t_back}
+until = {t_back_end}
+object_twist = [{vb[0]}, {vb[1]}, {vb[2]}, 0.0, 0.0, 0.0]
+'''
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(notes) + "\n\n" + body)
+    return [n[2:] for n in notes[7:]]
