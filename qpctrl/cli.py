@@ -91,6 +91,8 @@ def _authoring_parsers(sub: argparse._SubParsersAction) -> None:
     new.add_argument("--arms", default=None, help="TIP1,TIP2: the arms' tip links (default: the two "
                                                   "longest chains)")
     new.add_argument("--base", default=None, help="a link the arms hang below (joints above it are locked)")
+    new.add_argument("--hand", default=None, help="HAND1,HAND2: the arms' grip links (default: a "
+                                                  "tool/TCP/grasp link below each flange)")
     new.add_argument("--lock", action="append", default=[], metavar="JOINT=VALUE",
                      help="a value for a joint outside the arms [rad or m]; repeatable")
     new.add_argument("--object-size", default=None, help="LX,LY,LZ of the box [m] (default 0.4,0.1,0.1)")
@@ -128,6 +130,12 @@ def _authoring(args: argparse.Namespace) -> int:
             if len(parts) != 2 or not all(parts):
                 raise InvalidInput(f"--arms takes TIP1,TIP2 (two link names), got {args.arms!r}")
             tips = (parts[0], parts[1])
+        hands = None
+        if args.hand is not None:
+            parts = [p.strip() for p in args.hand.split(",")]
+            if len(parts) != 2 or not all(parts):
+                raise InvalidInput(f"--hand takes HAND1,HAND2 (two link names), got {args.hand!r}")
+            hands = (parts[0], parts[1])
         lock = {}
         for item in args.lock:
             name, sep, value = item.partition("=")
@@ -146,7 +154,7 @@ def _authoring(args: argparse.Namespace) -> int:
             if len(size) != 3 or min(size) <= 0:
                 raise InvalidInput(f"--object-size takes LX,LY,LZ > 0 [m], got {args.object_size!r}")
         out = new_robot(args.name, args.urdf, args.models_dir or models_dir(), tips=tips, base=args.base,
-                        lock=lock, object_size=size, spacing=args.spacing, force=args.force)
+                        hands=hands, lock=lock, object_size=size, spacing=args.spacing, force=args.force)
         for line in out.choices:
             print(line)
         print(f"wrote {out.spec_path} and {out.readme_path}")

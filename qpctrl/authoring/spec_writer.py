@@ -221,7 +221,7 @@ def _roomiest(robot: object, g: object, T: np.ndarray, geometry: object) -> tupl
 
 
 def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | None = None,
-              base: str | None = None, lock: dict[str, float] | None = None,
+              base: str | None = None, hands: tuple[str, str] | None = None, lock: dict[str, float] | None = None,
               object_size: tuple[float, float, float] = DEFAULT_OBJECT_SIZE, object_mass: float = 0.5,
               spacing: float = DEFAULT_SPACING, force: bool = False, starts: int = 16,
               seed: int = 0) -> NewRobot:
@@ -233,6 +233,7 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
         out_dir: the models folder to write into.
         tips: the two arms' tip links, else found (:func:`~qpctrl.authoring.urdf_chains.find_arms`).
         base: a link the arms must hang below; the joints above it are locked.
+        hands: the two arms' hand (grip) links, else found below each flange.
         lock: values of joints outside the arms [rad or m].
         object_size: the box [m]; object_mass [kg]; spacing: bases of two copies apart [m].
         force: overwrite an existing spec.
@@ -252,7 +253,7 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
     folder.mkdir(parents=True, exist_ok=True)
     model_field, file = _model_field(model, folder)
     tree = UrdfTree.read(file)
-    arms, shared, how = find_arms(file, tips)
+    arms, shared, how = find_arms(file, tips, hands)
     if base is not None:
         if base not in tree.links:
             raise InvalidInput(f"--base {base!r} is not a link of {str(file)!r}")
@@ -296,6 +297,7 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
         y = robot.frame_poses(q0, "hand")[:, 1, 3]
         if y[0] > y[1]:
             draft.arms = arms = [arms[1], arms[0]]
+            draft.redundant = [a.joints[2] for a in arms]
             spec_path.write_text(_spec_text(draft))
             robot = DualArm(spec=load_spec(spec_path))
         choices.append(f"arm 1 (right) = the chain to {arms[0].tip!r}: its hand is on the negative-y "

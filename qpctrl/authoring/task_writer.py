@@ -11,8 +11,9 @@
   diagonals between two of them). A direction is kept when exactly one arm reaches the threshold
   within ``MAX_STOP_TIME`` while the other stays ``OTHER_MARGIN`` (20 %) above it, no joint comes
   within ``LIMIT_MARGIN`` (5 deg) of a limit, and the stopped arm's self-motion map has a
-  reachable configuration with w >= threshold + 0.02 (what *suggest* walks to). The escape is the
-  *suggest* input; cooperation then goes on in the opposite direction, checked on the twin too.
+  reachable configuration with w >= threshold + 0.02 that turning the redundant joint one way
+  reaches (:func:`escape_along`). The escape is a master force on the stopped arm (eq. 6);
+  cooperation then goes on in the opposite direction.
   When no direction passes, :class:`~qpctrl.errors.InvalidInput` says why for each.
 """
 
@@ -42,7 +43,9 @@ SPEED = 0.05  # [m/s] the carry (the PA10 file's)
 MAX_STOP_TIME = 15.0  # [s]
 OTHER_MARGIN = 1.2  # the other arm stays this many times the threshold
 SUGGEST_MARGIN = 0.02  # the master's suggest goes to w >= threshold + this
-SUGGEST_RATE = 0.3  # [rad/s] the ghost's walk along the suggestion
+ESCAPE_RATE = 0.15  # [rad/s] the ghost's redundant joint under the operator's push (the Panda file's)
+OVERSHOOT = 0.15  # of the escape travel past the first sample at the goal
+K_A = 0.01  # eq. 6: master z-force -> redundant-joint rate [(rad/s)/N]
 DT = 0.01  # [s]
 T_SEG = 3.0  # [s] the Sec. V plus segment (minus: 2 T_SEG)
 
@@ -256,7 +259,7 @@ class Carry:
     ok: bool
     reason: str
     t_stop: float = 0.0
-    escape: tuple[float, float, float] | None = None  # (joint travel [rad], path [rad], w)
+    escape: tuple[float, float, float] | None = None  # (joint travel [rad], rate [rad/s], w on the twin)
     margin: float = 0.0
 
 
@@ -302,21 +305,84 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
         return c
     q_stop = run.q[run.stop]
     smap = self_motion_map(robot, q_stop, run.stop_arm, joint=joint)
-    i = smap.best(thr + SUGGEST_MARGIN)
-    if i is None:
+    esc = escape_along(smap, thr + SUGGEST_MARGIN, robot.velocity_limit[robot.arm_slice(run.stop_arm)])
+    if esc is None:
         reach = smap.w[smap.reachable]
-        c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s, but no reachable self-motion "
-                    f"gets w to {thr + SUGGEST_MARGIN:.4f} (best {reach.max():.4f})")
+        c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s, but turning its {joint} either "
+                    f"way (up to a turning point or a block) never gets w to {thr + SUGGEST_MARGIN:.4f} "
+                    f"(best reachable {reach.max():.4f})")
         return c
-    travel = float(smap.angle[i] - smap.angle[smap.index])
-    # the ghost walks at SUGGEST_RATE of the redundant joint: its total turning on the way counts
-    ang = smap.path_to(i)[:, robot.arm_dof * run.stop_arm + robot.redundant_joint_index(joint, run.stop_arm)]
-    turning = float(np.sum(np.abs(np.diff(ang))))
-    c.escape = (travel, turning, float(smap.w[i]))
+    travel, w_end, rate = esc
+    # the ghost's push, played on the twin: the joint turned at ``rate`` for travel / rate
+    arm = run.stop_arm
+    rates = np.zeros(2)
+    rates[arm] = math.copysign(rate, travel)
+    push = abs(travel) / rate
+
+    def turn(t: float) -> Command:
+        return Command(Mode.REDUNDANCY, redundant_rates=tuple(rates if t < push else 0.0 * rates))
+
+    ghost = twin_run(robot, q_stop, turn, push + 0.2, dt=DT, redundant_joint=joint)
+    gm, gj = ghost.margin_joint(robot)
+    if ghost.bad_ticks or gm < LIMIT_MARGIN or ghost.w[-1, arm] < thr + 0.5 * SUGGEST_MARGIN:
+        c.reason = (f"arm {arm + 1} stops at t = {c.t_stop:.1f} s; turning its {joint} {travel:+.3f} rad at "
+                    f"{rate:.3f} rad/s on the twin: {ghost.bad_ticks} ticks not OK, {gj} "
+                    f"{math.degrees(gm):.1f} deg from its limit, w {ghost.w[-1, arm]:.4f}")
+        return c
+    c.escape = (travel, rate, float(ghost.w[-1, arm]))
     c.ok = True
     c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s (arm {other + 1}'s w >= "
-                f"{w_other:.4f}); suggest: {joint} {travel:+.3f} rad to w {smap.w[i]:.4f}")
+                f"{w_other:.4f}); escape: {joint} {travel:+.3f} rad to w {w_end:.4f}")
     return c
+
+
+def escape_along(smap: object, w_goal: float, vmax: np.ndarray) -> tuple[float, float, float] | None:
+    """The redundant-joint travel [rad] that a master force on the stopped arm should make, and
+    the w it reaches: turning the joint one way (the ghost follows the self-motion only while
+    the joint keeps turning that way, so up to the first turning point or block), the first
+    sample with w >= ``w_goal``, then ``OVERSHOOT`` further while w stays >= ``w_goal``; every
+    sample on the way keeps ``LIMIT_MARGIN`` from the joint limits and 20 mm of clearance (the
+    ghost's tick bends its path near a limit bound, and the rehearsal refuses a path that drifts
+    or comes within 2 deg of one). The rate [rad/s]: at most ``ESCAPE_RATE``, and slow enough that
+    every joint of the arm stays within ``RATE_SHARE`` of its velocity limit (``vmax``) along the
+    map. Returns (travel, w there, rate) of the quicker way, or None when neither gets there."""
+    m = smap
+    best = None
+    for step in (1, -1):
+        i0 = m.index  # type: ignore[attr-defined]
+        idx = []
+        i = i0
+        sign = 0.0
+        while 0 <= i + step < len(m.angle) and m.reachable[i + step] \
+                and m.limit_margin[i + step] >= LIMIT_MARGIN and m.clearance[i + step] >= 0.02:  # type: ignore[attr-defined]
+            da = m.angle[i + step] - m.angle[i]  # type: ignore[attr-defined]
+            if sign == 0.0 and abs(da) > 1e-9:
+                sign = float(np.sign(da))
+            if sign != 0.0 and da * sign < -1e-9:
+                break  # a turning point: the joint would have to reverse
+            i += step
+            idx.append(i)
+        hits = [k for k in idx if m.w[k] >= w_goal]  # type: ignore[attr-defined]
+        if not hits:
+            continue
+        k = hits[0]
+        a0 = m.angle[i0]  # type: ignore[attr-defined]
+        target = a0 + (1.0 + OVERSHOOT) * (m.angle[k] - a0)  # type: ignore[attr-defined]
+        for j in idx[idx.index(k):]:
+            if m.w[j] < w_goal or (m.angle[j] - target) * sign > 0:  # type: ignore[attr-defined]
+                break
+            k = j
+        travel = float(m.angle[k] - a0)  # type: ignore[attr-defined]
+        # the rate the other joints can follow: RATE_SHARE of each one's limit along the way
+        seg = sorted([i0, k])
+        dq = np.diff(m.q[seg[0]:seg[1] + 1], axis=0)  # type: ignore[attr-defined]
+        da = np.abs(np.diff(m.angle[seg[0]:seg[1] + 1]))  # type: ignore[attr-defined]
+        ok = da > 1e-9
+        slope = np.max(np.abs(dq[ok]) / da[ok, None], axis=0) if ok.any() else np.ones(dq.shape[1])
+        rate = float(min(ESCAPE_RATE, RATE_SHARE * np.min(vmax / np.maximum(slope, 1e-9))))
+        if best is None or abs(travel) / rate < abs(best[0]) / best[2]:
+            best = (travel, float(m.w[k]), rate)  # type: ignore[attr-defined]
+    return best
 
 
 def _starts(robot: DualArm, joint: str) -> list[tuple[str, np.ndarray]]:
@@ -369,12 +435,13 @@ def write_singularity_task(robot: DualArm, out: Path) -> list[str]:
     assert c.escape is not None
     run = c.run
     arm = run.stop_arm
-    travel, path, w_goal = c.escape
+    travel, rate, w_goal = c.escape
     t_stop = c.t_stop
     t_lever = round(t_stop + 1.0, 1)
     t_suggest = round(t_lever + 0.5, 1)
-    walk = path / SUGGEST_RATE
-    t_select = round(t_suggest + walk + 2.5, 1)
+    walk = round(abs(travel) / rate, 2)
+    force = round(math.copysign(rate / K_A, travel), 3)
+    t_select = round(t_suggest + walk + 1.0, 1)
     t_down = round(t_select + 2 * walk + 11.0, 1)
     t_back = round(t_down + 2.5, 1)
     t_back_end = round(t_back + 3.5, 1)
@@ -389,9 +456,9 @@ def write_singularity_task(robot: DualArm, out: Path) -> list[str]:
         f"# Sec. VI of the seed paper (Hayakawa et al.) on {robot.name}, written by `qpctrl task new "
         f"{robot.name} --kind singularity`:",
         f"# during cooperative carrying arm {arm + 1} is led towards a singularity; at w < {thr:g} (the "
-        "spec's threshold) both arms stop (HOLD). Lever up -> PREVIEW; suggest walks the ghost along",
-        f"# arm {arm + 1}'s self-motion to the map's choice; select -> REHEARSAL -> EXECUTION; lever "
-        "down -> cooperation resumes.",
+        "spec's threshold) both arms stop (HOLD). Lever up -> PREVIEW; the operator turns arm",
+        f"# {arm + 1}'s {joint} on the ghost (Master Arm {arm + 1}'s z-force); select -> REHEARSAL -> "
+        "EXECUTION; lever down -> cooperation resumes.",
         "#",
         f"#   qpctrl run {out}",
         "#",
@@ -403,11 +470,11 @@ def write_singularity_task(robot: DualArm, out: Path) -> list[str]:
         f"stays >= {OTHER_MARGIN:g} x threshold,",
         f"#   every joint >= {m_deg:.0f} deg from its limits (>= {math.degrees(LIMIT_MARGIN):.0f}), every "
         "tick OK.",
-        f"# * the escape: at that stop the self-motion map of arm {arm + 1}'s {joint} has w "
-        f">= {thr + SUGGEST_MARGIN:.4f} after {travel:+.3f} rad ({path:.2f} rad of turning on the way, w "
-        f"{w_goal:.4f}):",
-        f"#   the operator presses suggest (the master walks the ghost there at {SUGGEST_RATE} rad/s), "
-        f"then select {t_select - t_suggest:.1f} s later.",
+        f"# * the escape: at that stop the self-motion map of arm {arm + 1}'s {joint} reaches w "
+        f">= {thr + SUGGEST_MARGIN:.4f} turning it {travel:+.3f} rad one way (no turning point on the way; "
+        f"every joint {math.degrees(LIMIT_MARGIN):.0f} deg from its limits; {OVERSHOOT:.0%} past the first such",
+        f"#   sample; w {w_goal:.4f} on the twin; the rate keeps every joint within {RATE_SHARE:.0%} of its speed limit): the operator pushes Master Arm {arm + 1} with {force:+.1f} N "
+        f"(x K_a {K_A} = {force * K_A:+.3f} rad/s) for {walk} s, then selects.",
         f"# * afterwards the box goes back ({_name(-d)}) at {0.6 * SPEED:.2f} m/s for 3.5 s.",
         "# * other directions from this start: " + "; ".join(
             f"{_name(x.direction)} {x.reason}" for x in rejected[:6])
@@ -417,7 +484,7 @@ def write_singularity_task(robot: DualArm, out: Path) -> list[str]:
     initial = ('"nominal"' if c.start_label == "the spec's grasp" else _q_list(c.q0))
     body = f'''[task]
 name = "{robot.name}_singularity_avoidance"
-description = "Sec. VI on {robot.name}: singularity stop, suggested escape, rehearsal and execution over a 0.5 s link"
+description = "Sec. VI on {robot.name}: singularity stop, ghost preview, rehearsal and execution over a 0.5 s link"
 
 [robot]
 model = "{model}"
@@ -433,7 +500,7 @@ force_band = 5.0             # [N] around the setpoint once the grasp has settle
 [teleop]
 duration = {duration}              # master time after the grasp [s]
 ghost = true
-K_a = 0.01                   # eq. 6: master z-force -> {joint} rate [(rad/s)/N]
+K_a = {K_A}                   # eq. 6: master z-force -> {joint} rate [(rad/s)/N]
 rehearsal_speed = 1.0
 divergence_tolerance = 0.01  # [m]
 
@@ -447,9 +514,10 @@ object_twist = [{v[0]}, {v[1]}, {v[2]}, 0.0, 0.0, 0.0]
 t = {t_lever}
 lever = "up"
 
-[[master]]                   # suggest: the ghost walks arm {arm + 1}'s self-motion to the map's choice
+[[master]]                   # push Master Arm {arm + 1}: the ghost's {joint} turns at {force * K_A:+.3f} rad/s for {walk} s
 t = {t_suggest}
-suggest = true
+duration = {walk}
+force_z = [{force if arm == 0 else 0.0}, {force if arm == 1 else 0.0}]
 
 [[master]]                   # this configuration: rehearse it
 t = {t_select}

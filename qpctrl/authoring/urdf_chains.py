@@ -30,7 +30,7 @@ FINGER_WORDS = ("finger", "gripper", "thumb", "index", "middle", "ring", "little
                 "pinky", "palm")
 _MOVING = ("revolute", "continuous", "prismatic")
 _HAND_WORDS = (("tcp", "TCP"), ("grasp", "grasp"), ("tool", "tool"), ("eef", "end effector"),
-               ("end_effector", "end effector"))
+               ("end_effector", "end effector"), ("gripper", "gripper"), ("hand", "hand"))
 _FT_RE = re.compile(r"(^|_)(ft|fts)(_|$)|force|wrench", re.IGNORECASE)
 
 
@@ -141,7 +141,8 @@ def _chains(tree: UrdfTree) -> dict[str, list[str]]:
 def _hand_below(tree: UrdfTree, flange: str) -> tuple[str | None, str]:
     below = tree.subtree(flange, fixed_only=True)
     for word, label in _HAND_WORDS:
-        hits = [(lk, T) for lk, T in below if word in lk.lower()]
+        hits = [(lk, T) for lk, T in below if word in lk.lower() and not _FT_RE.search(lk)
+                and not any(f in lk.lower() for f in FINGER_WORDS if f != "gripper")]
         if hits:  # the farthest from the flange: the tool point, not the tool's mount
             lk, _ = max(hits, key=lambda h: (float(np.linalg.norm(h[1][:3, 3])), h[0]))
             return lk, f"the {label} frame {lk!r} below the flange (fixed to it)"
@@ -180,7 +181,8 @@ def _fingers(tree: UrdfTree, flange: str) -> tuple[list[str], np.ndarray | None,
     return names, axis, float(np.max(P @ axis)), 2 * travel
 
 
-def find_arms(path: Path, tips: tuple[str, str] | None = None) -> tuple[list[ArmChain], list[str], str]:
+def find_arms(path: Path, tips: tuple[str, str] | None = None, hands: tuple[str, str] | None = None
+              ) -> tuple[list[ArmChain], list[str], str]:
     """The arms of the URDF at ``path``.
 
     Returns:
@@ -216,7 +218,7 @@ def find_arms(path: Path, tips: tuple[str, str] | None = None) -> tuple[list[Arm
             by_end.setdefault(chains[lf][-1], lf)
         ends = list(by_end.values())
         if len(ends) == 1:
-            arm = _arm(tree, ends[0], chains[ends[0]], tree.root_link)
+            arm = _arm(tree, ends[0], chains[ends[0]], tree.root_link, None if hands is None else hands[0])
             return [arm], [], (f"one chain of {len(arm.joints)} moving joints (to {ends[0]!r}): a "
                                "single arm, used as two copies")
         picked = ends[:2]
@@ -233,7 +235,7 @@ def find_arms(path: Path, tips: tuple[str, str] | None = None) -> tuple[list[Arm
     common = [x for x, y in zip(pa, pb, strict=False) if x == y]
     base = common[-1]
     arms = []
-    for t, ch in zip(picked, (a, b), strict=True):
+    for k, (t, ch) in enumerate(zip(picked, (a, b), strict=True)):
         own = ch[len(shared):]
         if len(own) < 7:
             raise ModelError(f"the chain to {t!r} has {len(own)} moving joints of its own after the "
@@ -242,7 +244,7 @@ def find_arms(path: Path, tips: tuple[str, str] | None = None) -> tuple[list[Arm
         # the arm's base: the link its first own joint hangs from, where the two paths part
         first = tree.joints[own[0]]
         parent = first.find("parent").get("link", "")  # type: ignore[union-attr]
-        arm = _arm(tree, t, own, parent)
+        arm = _arm(tree, t, own, parent, None if hands is None else _hand_for(tree, hands, t))
         if parent != base:
             arm.notes.append(f"its first joint hangs from {parent!r}, below {base!r} where the "
                              "chains part")
@@ -250,10 +252,23 @@ def find_arms(path: Path, tips: tuple[str, str] | None = None) -> tuple[list[Arm
     return arms, shared, how
 
 
-def _arm(tree: UrdfTree, tip: str, joints: list[str], base: str) -> ArmChain:
+def _hand_for(tree: UrdfTree, hands: tuple[str, str], tip: str) -> str:
+    """Of the two --hand links, the one whose path from the root shares most with this tip's."""
+    path = set(tree.link_path(tip))
+    return max(hands, key=lambda h: len(set(tree.link_path(h)) & path))
+
+
+def _arm(tree: UrdfTree, tip: str, joints: list[str], base: str, hand_given: str | None = None
+         ) -> ArmChain:
     last = tree.joints[joints[-1]]
     flange = last.find("child").get("link", "")  # type: ignore[union-attr]
-    hand, hand_reason = _hand_below(tree, flange)
+    if hand_given is not None:
+        if hand_given not in {lk for lk, _ in tree.subtree(flange, fixed_only=True)} | {flange}:
+            raise ModelError(f"--hand {hand_given!r} is not a link fixed below the flange {flange!r} of "
+                             f"the arm to {tip!r}")
+        hand, hand_reason = hand_given, f"{hand_given!r}, given with --hand"
+    else:
+        hand, hand_reason = _hand_below(tree, flange)
     fingers, axis, length, opening = _fingers(tree, flange)
     offset = None
     if hand is None:

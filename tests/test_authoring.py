@@ -1,0 +1,138 @@
+"""qpctrl.authoring: arms found in URDFs, robot new / check, task new on the twin, the preflight."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from qpctrl.errors import InvalidInput, ModelError
+from qpctrl.spec import package_roots
+
+ERD = "package://example-robot-data/robots/"
+
+
+def _urdf(rel: str) -> Path:
+    for root in package_roots():
+        p = root / "example-robot-data" / "robots" / rel
+        if p.is_file():
+            return p
+    pytest.skip(f"example-robot-data ({rel}) is not installed (the robots extra)")
+    raise AssertionError  # unreachable
+
+
+def test_find_arms_dual_urdfs() -> None:
+    from qpctrl.authoring.urdf_chains import find_arms
+
+    arms, shared, _ = find_arms(_urdf("baxter_description/urdf/baxter.urdf"))
+    assert shared == []
+    by_side = {a.joints[0].split("_")[0]: a for a in arms}
+    assert by_side["right"].joints == ["right_s0", "right_s1", "right_e0", "right_e1", "right_w0",
+                                       "right_w1", "right_w2"]
+    assert by_side["right"].base == "right_arm_mount"
+    assert by_side["right"].hand == "right_gripper"  # the gripper's tool point, not a finger
+    arms, shared, _ = find_arms(_urdf("tiago_description/robots/tiago_dual.urdf"))
+    assert shared == ["torso_lift_joint"]  # both chains run through the torso: locked
+    assert {a.base for a in arms} == {"torso_lift_link"}
+    for a in arms:
+        assert len(a.joints) == 7 and not any("hand" in j for j in a.joints)  # fingers not counted
+        assert "grasping_frame" in (a.hand or "") and "ft" in (a.ft or "")
+
+
+def test_find_arms_single_arm_and_errors() -> None:
+    from qpctrl.authoring.urdf_chains import find_arms
+
+    arms, shared, how = find_arms(_urdf("panda_description/urdf/panda.urdf"))
+    assert len(arms) == 1 and "two copies" in how and arms[0].hand == "panda_hand_tcp"
+    with pytest.raises(ModelError, match=r"6 moving joints.*--arms TIP1,TIP2"):
+        find_arms(_urdf("centauro_description/urdf/centauro.urdf"))  # 6-joint arms
+    with pytest.raises(ModelError, match="'nope' is not a link"):
+        find_arms(_urdf("baxter_description/urdf/baxter.urdf"), ("nope", "left_gripper"))
+
+
+def test_robot_new_refuses_continuous_arm_joints(tmp_path: Path) -> None:
+    from qpctrl.authoring.spec_writer import new_robot
+
+    _urdf("pr2_description/urdf/pr2.urdf")
+    with pytest.raises(ModelError, match="forearm_roll_joint' is continuous"):
+        new_robot("pr2", ERD + "pr2_description/urdf/pr2.urdf", tmp_path)
+
+
+def test_preflight_warns_before_the_run(tmp_path: Path) -> None:
+    from qpctrl._paths import tasks_dir
+    from qpctrl.authoring.preflight import preflight
+
+    _urdf("panda_description/urdf/panda.urdf")
+    src = tasks_dir() / "dual_panda"
+    assert preflight(src / "singularity_avoidance.toml") == []  # arm 2 stops, arm 2 is pushed
+    text = (src / "singularity_avoidance.toml").read_text().replace("force_z = [0.0, -15.0]",
+                                                                    "force_z = [-15.0, 0.0]")
+    (tmp_path / "wrong_arm.toml").write_text(text)
+    warnings = preflight(tmp_path / "wrong_arm.toml")
+    assert any(re.search(r"arm 2 reaches the threshold first.*moves arm 1", w) for w in warnings)
+    # a Sec. V file whose joint-3 travel (5 x 0.29 rad) runs arm 1 into a limit
+    text = (src / "redundancy_experiment.toml").read_text().replace("0.15", "0.75")
+    (tmp_path / "far.toml").write_text(text)
+    warnings = preflight(tmp_path / "far.toml")
+    assert any("from its limit" in w for w in warnings), warnings
+
+
+@pytest.fixture(scope="module")
+def talos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A spec written by robot new for TALOS (example-robot-data, not shipped): torso shared."""
+    from qpctrl.authoring.spec_writer import new_robot
+
+    _urdf("talos_data/robots/talos_reduced.urdf")
+    root = tmp_path_factory.mktemp("models")
+    made = new_robot("talos", ERD + "talos_data/robots/talos_reduced.urdf", root, starts=8)
+    return made.spec_path
+
+
+def test_robot_new_writes_a_spec_that_explains_itself(talos: Path) -> None:
+    import qpctrl
+    from qpctrl.authoring.spec_writer import THRESHOLD_RATIO
+
+    text = talos.read_text()
+    raw = tomllib.loads(text)
+    right, left = raw["arms"]
+    assert right["joints"][0] == "arm_right_1_joint" and left["joints"][0] == "arm_left_1_joint"
+    assert {"torso_1_joint", "torso_2_joint"} <= set(text.split("shared by both arms (locked): ")[1]
+                                                     .split("\n")[0].split(", "))
+    for key in ("redundant_joint:", "hand:", "ft_sensor:", "60 % of the smaller w", "nominal_q: the grasp"):
+        assert key in text  # every choice has its comment
+    robot = qpctrl.load_robot(talos)
+    w = robot.manipulability(robot.nominal_q)
+    assert robot.manipulability_threshold == pytest.approx(THRESHOLD_RATIO * w.min(), rel=2e-3)
+    hands = robot.frame_poses(robot.nominal_q, "hand")
+    assert hands[0, 1, 3] < hands[1, 1, 3]  # arm 1 is the right arm (negative y)
+    gap = np.linalg.norm(hands[0, :3, 3] - hands[1, :3, 3])
+    assert gap == pytest.approx(robot.object_size[0], abs=1e-5)  # hands on the box's end faces
+
+
+def test_robot_new_bad_input(tmp_path: Path) -> None:
+    from qpctrl.authoring.spec_writer import new_robot
+
+    with pytest.raises(InvalidInput, match="--urdf"):
+        new_robot("x", str(tmp_path / "missing.urdf"), tmp_path)
+    with pytest.raises(InvalidInput, match="robot name"):
+        new_robot("a b", ERD + "panda_description/urdf/panda.urdf", tmp_path)
+
+
+@pytest.mark.slow
+def test_talos_from_urdf_to_passed(talos: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """robot check, then both task files written on the twin and run in MuJoCo to PASSED."""
+    from qpctrl.cli import main
+
+    assert main(["robot", "check", str(talos)]) == 0
+    report = capsys.readouterr().out
+    assert "simulated slave           builds" in report and "reachable" in report
+    for kind, stem in (("redundancy", "sec5"), ("singularity", "sec6")):
+        task = tmp_path / f"{stem}.toml"
+        assert main(["task", "new", str(talos), "--kind", kind, "--out", str(task)]) == 0
+        assert main(["run", str(task), "--out", str(tmp_path / stem), "--no-progress"]) == 0, \
+            capsys.readouterr().out[-3000:]
+        out = capsys.readouterr()
+        assert "warning" not in out.err  # the preflight agrees with the writer
