@@ -153,11 +153,11 @@ def _authoring(args: argparse.Namespace) -> int:
                 size = ()  # type: ignore[assignment]
             if len(size) != 3 or min(size) <= 0:
                 raise InvalidInput(f"--object-size takes LX,LY,LZ > 0 [m], got {args.object_size!r}")
-        out = new_robot(args.name, args.urdf, args.models_dir or models_dir(), tips=tips, base=args.base,
+        made = new_robot(args.name, args.urdf, args.models_dir or models_dir(), tips=tips, base=args.base,
                         hands=hands, lock=lock, object_size=size, spacing=args.spacing, force=args.force)
-        for line in out.choices:
+        for line in made.choices:
             print(line)
-        print(f"wrote {out.spec_path} and {out.readme_path}")
+        print(f"wrote {made.spec_path} and {made.readme_path}")
         return 0
     if args.command == "robot":
         from .authoring.check import check_robot

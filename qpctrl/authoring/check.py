@@ -87,7 +87,8 @@ def check_robot(robot: DualArm, *, simulate: bool = True) -> RobotCheck:
 
     out = RobotCheck()
     L = out.lines
-    L.append(f"robot {robot.name}: {robot.arm_dof} joints per arm, spec {robot.spec.path if robot.spec else robot.path}")
+    where = robot.spec.path if robot.spec else robot.path
+    L.append(f"robot {robot.name}: {robot.arm_dof} joints per arm, spec {where}")
     if robot.nominal_q is None or robot.world_T_object is None:
         out.problems.append("the spec has no [scene] object_pose / nominal_q: no grasp to check "
                             "(qpctrl robot new writes one)")
@@ -154,7 +155,8 @@ def check_robot(robot: DualArm, *, simulate: bool = True) -> RobotCheck:
                                 f"along its self-motion at the grasp (the Sec. V task needs "
                                 f"{MIN_RANGE / 2:.2f} each way)")
     off = float(getattr(robot, "tool_com_offaxis", 0.0))
-    L.append(f"tool seen by the sensors  {robot.tool_mass:.3f} kg, centre of mass {1e3 * robot.tool_com:.0f} mm "
+    L.append(f"tool seen by the sensors  {robot.tool_mass:.3f} kg, centre of mass "
+             f"{1e3 * robot.tool_com:.0f} mm "
              f"along the sensor z ({1e3 * off:.0f} mm off that axis: its moment is not compensated)")
     if off > 0.02:
         out.problems.append(f"the tool's centre of mass is {1e3 * off:.0f} mm off the sensor's z axis "
@@ -165,9 +167,9 @@ def check_robot(robot: DualArm, *, simulate: bool = True) -> RobotCheck:
 
             slave = MujocoSlave(model=robot)
             qs = slave.read()[0]
-            err = float(np.max(np.abs(qs - q)))
+            gap = float(np.max(np.abs(qs - q)))
             L.append(f"simulated slave           builds (MuJoCo, {slave.model.nbody} bodies; joints at the "
-                     f"grasp to {err:.1e} rad)")
+                     f"grasp to {gap:.1e} rad)")
         except ImportError as err:
             L.append(f"simulated slave           not checked ({err}; install the sim extra)")
         except Exception as err:  # noqa: BLE001 - any build failure is the report's answer

@@ -4,7 +4,8 @@ For each arm the hand (grip) frame's origin goes to the centre of one end face o
 at -x_a, arm 2 at +x_a) with its z axis into the box; the roll about that axis is free. From
 random starts inside the limits (``MARGIN`` from each) the hand pose is solved by damped least
 squares, then w climbs along the self-motion (the gradient of w, plus a push away from any limit
-closer than ``GOOD_MARGIN``, projected on the null space; the pose held by the same correction), for arms of any n >= 7 joints. Each arm keeps its best few
+closer than ``GOOD_MARGIN``, projected on the null space; the pose held by the same correction),
+for arms of any n >= 7 joints. Each arm keeps its best few
 results; among the pairs whose model collision geometry (Pinocchio + coal: arm-arm, arm-body,
 arm-object) keeps at least ``min_clearance``, those with every joint ``GOOD_MARGIN`` from its
 limits come first, then the largest min(w).
@@ -58,7 +59,7 @@ def _error(T: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.concatenate([target[:3, 3] - T[:3, 3], pin.log3(target[:3, :3] @ T[:3, :3].T)])
 
 
-def solve_arm(robot: DualArm, arm: int, target: np.ndarray, q0: np.ndarray, iters: int = 300
+def solve_arm(robot: DualArm, arm: int, target: np.ndarray, q0: np.ndarray, iters: int = 400
               ) -> tuple[np.ndarray, float, float]:
     """Pose IK then null-space ascent of w for one arm; returns (q, w, pose error [m, rad])."""
     sl = robot.arm_slice(arm)
@@ -71,7 +72,7 @@ def solve_arm(robot: DualArm, arm: int, target: np.ndarray, q0: np.ndarray, iter
         T = kin.world_T_hand[arm]
         e = _error(T, target)
         err = float(np.linalg.norm(e))
-        if k == iters // 3 and err > 0.05:
+        if k == iters // 3 and err > 0.1:
             break  # not converging from this start
         J = robot.jacobians(q, "hand")[arm]
         dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), e)
@@ -92,7 +93,7 @@ def solve_arm(robot: DualArm, arm: int, target: np.ndarray, q0: np.ndarray, iter
 
 
 def find_grasp(robot: DualArm, world_T_object: np.ndarray, length: float, *, starts: int = 16,
-               seed: int = 0, rolls: int = 8, keep: int = 6, min_clearance: float = 0.02,
+               seed: int = 0, rolls: int = 8, keep: int = 6, min_clearance: float = 0.012,
                geometry: object | None = None, q_seed: np.ndarray | None = None) -> GraspResult:
     """The grasp of the box of ``length`` along its x at ``world_T_object`` (see the module doc).
 

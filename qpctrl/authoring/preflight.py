@@ -52,11 +52,12 @@ class TwinRun:
 
 def twin_run(robot: DualArm, q0: np.ndarray, command: Callable[[float], Command], duration: float,
              *, dt: float = 0.01, redundant_joint: object = "default", threshold: float | None = None,
-             stop_on_threshold: bool = False) -> TwinRun:
+             stop_on_threshold: bool = False, give_up: float | None = None) -> TwinRun:
     """Play ``command(t)`` on the kinematic twin from ``q0`` for ``duration`` [s].
 
     With ``threshold`` the first sample where an arm's w falls below it is ``stop``; with
-    ``stop_on_threshold`` the run ends there.
+    ``stop_on_threshold`` the run ends there. With ``give_up`` [rad] the run ends at the first tick
+    that is not OK or that leaves a joint closer than that to a limit (a search's early out).
     """
     ctrl = Controller(robot, solver="daqp", dt=dt, redundant_joint=redundant_joint)
     n = int(round(duration / dt))
@@ -69,7 +70,7 @@ def twin_run(robot: DualArm, q0: np.ndarray, command: Callable[[float], Command]
         tick = ctrl.step(q, command(t))
         if tick.status is not Status.OK:
             bad += 1
-        if tick.status is Status.FAILED:
+        if tick.status is Status.FAILED or (give_up is not None and bad):
             break
         ratio = max(ratio, float(np.max(np.abs(tick.qdot) / vmax)))
         q = q + dt * tick.qdot
@@ -77,6 +78,8 @@ def twin_run(robot: DualArm, q0: np.ndarray, command: Callable[[float], Command]
         ts.append(t + dt)
         qs.append(q.copy())
         ws.append(w)
+        if give_up is not None and float(np.min(np.minimum(q - robot.lower, robot.upper - q))) < give_up:
+            break
         if threshold is not None and stop < 0 and float(w.min()) < threshold:
             stop, arm = len(ts) - 1, int(np.argmin(w))
             if stop_on_threshold:
@@ -149,11 +152,11 @@ def preflight(taskfile: str | Path) -> list[str]:
                 escape_arm = nz[0]
     horizon = min(tt.duration, 60.0)
 
-    def command(t: float) -> Command:
+    def carry(t: float) -> Command:
         return Command(Mode.COOPERATIVE, object_twist=script.read(t).object_twist)
 
     joint = "default" if cfg.redundant_joint == "auto" else cfg.redundant_joint
-    run = twin_run(robot, tt.initial_q, command, horizon, dt=cfg.dt, redundant_joint=joint,
+    run = twin_run(robot, tt.initial_q, carry, horizon, dt=cfg.dt, redundant_joint=joint,
                    threshold=cfg.threshold, stop_on_threshold=True)
     upto = run.stop if run.stop >= 0 else None
     m, jname = run.margin_joint(robot, upto)

@@ -13,14 +13,16 @@ import dataclasses
 import logging
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..errors import InvalidInput, ModelError
 from ..spec import SceneSpec, load_spec, pose_matrix, resolve_model_path
-from .grasp import find_grasp
+from .grasp import GraspResult, find_grasp
 from .urdf_chains import ArmChain, UrdfTree, find_arms
 
 __all__ = ["NewRobot", "new_robot", "THRESHOLD_RATIO", "DEFAULT_OBJECT_SIZE"]
@@ -98,12 +100,15 @@ def _spec_text(d: _Draft) -> str:
         else:
             out.append(f'base = "{arm.base}"')
         out.append(f'flange = "{arm.flange}"')
-        if arm.hand is not None:
+        rpy = _list(arm.hand_rpy) if arm.hand_rpy is not None else "[0.0, 0.0, 0.0]"
+        if arm.hand is not None and arm.hand_rpy is None:
             out.append(f'hand = "{arm.hand}"')
+        elif arm.hand is not None:
+            out.append(f'hand = {{ parent = "{arm.hand}", xyz = [0.0, 0.0, 0.0], rpy = {rpy} }}')
         else:
             assert arm.hand_offset is not None
-            out.append(f'hand = {{ parent = "{arm.flange}", xyz = {_list(arm.hand_offset)}, '
-                       "rpy = [0.0, 0.0, 0.0] }")
+            parent = arm.hand_parent or arm.flange
+            out.append(f'hand = {{ parent = "{parent}", xyz = {_list(arm.hand_offset)}, rpy = {rpy} }}')
         ft = arm.ft or arm.flange
         out.append(f'ft_sensor = {{ parent = "{ft}", xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }}')
         out.append(f'redundant_joint = "{d.redundant[k]}"')
@@ -169,6 +174,26 @@ def _pick_redundant(robot: object, arm: int, names: list[str], tree: UrdfTree) -
                       f"joint {names[k3]} has {shares[k3]:.2f} < 0.3)")
 
 
+def _own_frames(tree: UrdfTree, arms: list[ArmChain]) -> bool:
+    """A URDF written for qpctrl (the PA10 pair's) has the frames under qpctrl's own names
+    (``r_base``, ``r_flange``, ``r_hand``, ``r_ft_frame``): use them. True when one changed."""
+    renamed = False
+    for k, p in enumerate(("r_", "l_")):
+        for role in ("base", "flange", "hand", "ft_frame"):
+            if p + role not in tree.links:
+                continue
+            attr = "ft" if role == "ft_frame" else role
+            if getattr(arms[k], attr) == p + role:
+                continue
+            setattr(arms[k], attr, p + role)
+            renamed = True
+            if role == "hand":
+                arms[k].hand_reason = f"the model's own {p + role!r} (qpctrl's frame name)"
+                arms[k].hand_offset, arms[k].hand_rpy = None, None
+            arms[k].notes.append(f"{role}: the model's own {p + role!r} (qpctrl's frame name)")
+    return renamed
+
+
 def _rank(g: object) -> tuple[bool, float]:
     from .grasp import GOOD_MARGIN
 
@@ -178,7 +203,7 @@ def _rank(g: object) -> tuple[bool, float]:
 ROOM = 0.3  # [rad] of redundant-joint self-motion each way a grasp should leave (Sec. V)
 
 
-def _roomiest(robot: object, g: object, T: np.ndarray, geometry: object) -> tuple[object, str]:
+def _roomiest(robot: Any, g: Any, T: np.ndarray, geometry: Any) -> tuple[Any, str]:
     """Slide each arm of the grasp (and of its alternatives) along its redundant joint's
     self-motion (the map; the hands stay put) to the sample of most w that leaves ``ROOM`` rad
     of reachable travel each way (else the sample with the most room); the first candidate
@@ -203,7 +228,7 @@ def _roomiest(robot: object, g: object, T: np.ndarray, geometry: object) -> tupl
             room = min(room, float(rooms[i - lo_i]))
             q[robot.arm_slice(a)] = m.q[i]  # type: ignore[attr-defined]
         c = geometry.clearance(q, T)  # type: ignore[attr-defined]
-        if c.distance < 0.02:
+        if c.distance < 0.012:  # the grasp finder's minimum (the rehearsal's 10 mm and a little)
             continue
         moved = dataclasses.replace(cand, q=q, w=robot.manipulability(q),  # type: ignore[attr-defined]
                                     clearance=float(c.distance), pair=c.pair, alternatives=[])
@@ -221,7 +246,8 @@ def _roomiest(robot: object, g: object, T: np.ndarray, geometry: object) -> tupl
 
 
 def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | None = None,
-              base: str | None = None, hands: tuple[str, str] | None = None, lock: dict[str, float] | None = None,
+              base: str | None = None, hands: tuple[str, str] | None = None,
+              lock: dict[str, float] | None = None,
               object_size: tuple[float, float, float] = DEFAULT_OBJECT_SIZE, object_mass: float = 0.5,
               spacing: float = DEFAULT_SPACING, force: bool = False, starts: int = 16,
               seed: int = 0) -> NewRobot:
@@ -268,6 +294,9 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
                 raise InvalidInput(f"--base {base!r} leaves the arm to {a.tip!r} {len(a.joints)} "
                                    "joints; a redundant arm needs 7")
     two = len(arms) == 1
+    if not two:  # a first guess from the names (checked below by where the hands are)
+        arms.sort(key=lambda a: 0 if re.search(r"(^|_)(r|right)(_|$)|right|^R[A-Z]", a.joints[0]) else 1)
+        _own_frames(tree, arms)
     notes: dict[str, list[str]] = {}
     choices = [f"arms: {how}"]
     for j in (tree.joints[n] for a in arms for n in a.joints):
@@ -302,13 +331,17 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
             robot = DualArm(spec=load_spec(spec_path))
         choices.append(f"arm 1 (right) = the chain to {arms[0].tip!r}: its hand is on the negative-y "
                        "side at the zero posture")
+        if _own_frames(tree, arms):
+            spec_path.write_text(_spec_text(draft))
+            robot = DualArm(spec=load_spec(spec_path))
     for k in range(2):
-        red, why = _pick_redundant(robot, k, arms[k].joints, tree)
-        draft.redundant[k] = red
+        joint, why = _pick_redundant(robot, k, arms[k].joints, tree)
+        draft.redundant[k] = joint
         side = ("arm 1 (right)", "arm 2 (left)")[k]
         notes[f"arm{k}"] = [
             f"{side}: joints {arms[k].joints[0]} .. {arms[k].joints[-1]} ({len(arms[k].joints)})",
-            f"base: {'the root link, placed at base_pose' if two else repr(arms[k].base) + ' (the link its first joint hangs from)'}",
+            "base: " + ("the root link, placed at base_pose" if two else
+                        repr(arms[k].base) + " (the link its first joint hangs from)"),
             f"flange: {arms[k].flange!r}, the child link of the last arm joint",
             f"hand: {arms[k].hand_reason}",
             "ft_sensor: " + (f"the link {arms[k].ft!r} (its name says force/torque)" if arms[k].ft else
@@ -324,12 +357,12 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
     # the box: in front of the arms (world +x), between them in y, x_a = world +y, z up
     import pinocchio as pin
 
-    model = robot._model  # the reduced model (read only): where the arm bases are
-    data = model.createData()
-    pin.framesForwardKinematics(model, data, pin.neutral(model))
+    red: pin.Model = robot._model  # the reduced model (read only)
+    data = red.createData()
+    pin.framesForwardKinematics(red, data, pin.neutral(red))
     # the shoulders (each arm's second joint) and the arms' reach from them: the 95th percentile
     # of the shoulder-hand distance over random postures
-    shoulders = np.array([data.oMi[model.getJointId(robot.arm_joints[a][1])].translation
+    shoulders = np.array([data.oMi[red.getJointId(robot.arm_joints[a][1])].translation
                           for a in range(2)])
     rng = np.random.default_rng(seed)
     dist = [np.linalg.norm(robot.frame_poses(rng.uniform(robot.lower, robot.upper), "hand")[:, :3, 3]
@@ -361,8 +394,9 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
                    geometry=geometry)
     if g.q is None:
         g = best[1]
-    g, room_note = _roomiest(robot, g, T, geometry)
-    assert g.q is not None
+    moved, room_note = _roomiest(robot, g, T, geometry)
+    assert isinstance(moved, GraspResult) and moved.q is not None
+    g = moved
     w_min = float(min(g.w))
     thr = float(f"{THRESHOLD_RATIO * w_min:.3g}")
     draft.threshold = thr
@@ -372,15 +406,17 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
                       for fx, fz, w, _ in scored)
     notes["scene"] = [
         f"the box {object_size} m, {object_mass} kg, x_a (its x) along world +y from arm 1 to arm 2;",
-        f"placed in front of the arms where both reach it with the most manipulability: centre",
-        f"x = shoulder x + fx * {reach:.3f} m (the arms' reach), z = shoulder z + fz * reach; min(w) per (fx, fz):",
-        f"{cells}",
+        "placed in front of the arms where both reach it with the most manipulability: centre",
+        f"x = shoulder x + fx * {reach:.3f} m (the arms' reach), z = shoulder z + fz * reach;",
+        f"min(w) per (fx, fz): {cells}",
         f"nominal_q: the grasp finder (qpctrl.authoring.grasp, {starts} starts per arm): hands on the end",
-        f"faces, z into the box, the most w; clearance {1e3 * g.clearance:.0f} mm ({g.pair[0]} - {g.pair[1]}),",
+        f"faces, z into the box, the most w; clearance {1e3 * g.clearance:.0f} mm "
+        f"({g.pair[0]} - {g.pair[1]}),",
         f"least joint margin {math.degrees(g.margin):.0f} deg; {room_note}",
     ]
     draft.scene = (f"object_size = {_list(object_size)}\nobject_mass = {_fmt(object_mass)}\n"
-                   f"object_pose = {_pose(T)}\nnominal_q = [{', '.join(repr(round(float(v), 10)) for v in g.q)}]")
+                   f"object_pose = {_pose(T)}\n"
+                   f"nominal_q = [{', '.join(repr(round(float(v), 10)) for v in np.asarray(g.q))}]")
     spec_path.write_text(_spec_text(draft))
     robot = DualArm(spec=load_spec(spec_path))  # the final spec loads
     assert isinstance(robot.spec.scene, SceneSpec)  # type: ignore[union-attr]

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -128,10 +129,10 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
     room = np.zeros(2)
     ranges = []
     for a in range(2):
-        m = self_motion_map(robot, q0, a, joint=joint)
-        lo_i, hi_i = reachable_interval(m)
-        seg = m.angle[lo_i:hi_i + 1]
-        a0 = float(m.angle[m.index])
+        smap = self_motion_map(robot, q0, a, joint=joint)
+        lo_i, hi_i = reachable_interval(smap)
+        seg = smap.angle[lo_i:hi_i + 1]
+        a0 = float(smap.angle[smap.index])
         ranges.append((float(seg.min()), a0, float(seg.max())))
         room[a] = min(a0 - seg.min(), seg.max() - a0)
     travel = np.minimum(RANGE_SHARE * room, MAX_TRAVEL)
@@ -140,14 +141,14 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
     for _ in range(6):
         rates = travel * math.pi / (2 * T_SEG)  # sine: travel = 2 peak T / pi
         run = _sec5_run(robot, q0, joint, rates)
-        m, mj = run.margin_joint(robot)
+        lm, lj = run.margin_joint(robot)
         problems = []
         if run.rate_ratio > RATE_SHARE:
             problems.append(f"a joint rate reaches {100 * run.rate_ratio:.0f} % of its limit")
         if run.bad_ticks:
             problems.append(f"{run.bad_ticks} ticks not OK")
-        if m < LIMIT_MARGIN:
-            problems.append(f"{mj} {math.degrees(m):.1f} deg from its limit")
+        if lm < LIMIT_MARGIN:
+            problems.append(f"{lj} {math.degrees(lm):.1f} deg from its limit")
         if run.stop >= 0:
             problems.append(f"arm {run.stop_arm + 1} reaches the threshold")
         if not problems:
@@ -162,7 +163,7 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
                            f"{np.round(travel, 3).tolist()} rad each way at the grasp (reachable ranges "
                            f"{[tuple(round(x, 3) for x in r) for r in ranges]}); move the grasp in the spec")
     assert run is not None
-    m, mj = run.margin_joint(robot)
+    lm, lj = run.margin_joint(robot)
     model = _model_ref(robot, out)
     name = f"{robot.name}_redundancy_experiment"
     notes = [
@@ -184,7 +185,7 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
                      f"(half sine over {T_SEG:g} s: travel = 2 peak T / pi).")
     notes += [f"# * {w}" for w in why]
     notes.append(f"# * the twin: peak joint rate {100 * run.rate_ratio:.0f} % of its limit (<= "
-                 f"{RATE_SHARE:.0%}), every tick OK, nearest limit {math.degrees(m):.0f} deg ({mj}), lowest w "
+                 f"{RATE_SHARE:.0%}), every tick OK, nearest limit {math.degrees(lm):.0f} deg ({lj}), lowest w "
                  f"{run.w.min(axis=0).round(4).tolist()} (threshold {robot.manipulability_threshold:g}).")
     body = f'''[task]
 name = "{name}"
@@ -278,13 +279,13 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
         return Command(Mode.COOPERATIVE, object_twist=twist)
 
     run = twin_run(robot, q0, command, MAX_STOP_TIME, dt=DT, redundant_joint=joint, threshold=thr,
-                   stop_on_threshold=True)
+                   stop_on_threshold=True, give_up=0.9 * LIMIT_MARGIN)
     c = Carry(d, label, q0, run, False, "")
     end = run.stop if run.stop >= 0 else len(run.t) - 1
     m, mj = run.margin_joint(robot, end)
     c.margin = m
     if run.bad_ticks:
-        c.reason = f"{run.bad_ticks} ticks not OK (the carry leaves the arms' reach)"
+        c.reason = f"a tick is not OK at t = {run.t[-1]:.1f} s (the carry leaves the arms' reach)"
         return c
     if m < LIMIT_MARGIN:
         i = int(np.argmin(run.margin[:end + 1]))
@@ -336,7 +337,7 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
     return c
 
 
-def escape_along(smap: object, w_goal: float, vmax: np.ndarray) -> tuple[float, float, float] | None:
+def escape_along(smap: Any, w_goal: float, vmax: np.ndarray) -> tuple[float, float, float] | None:
     """The redundant-joint travel [rad] that a master force on the stopped arm should make, and
     the w it reaches: turning the joint one way (the ghost follows the self-motion only while
     the joint keeps turning that way, so up to the first turning point or block), the first

@@ -53,7 +53,8 @@ class UrdfTree:
         except (OSError, ET.ParseError) as err:
             raise ModelError(f"cannot read URDF {str(path)!r}: {err}") from err
         joints = {j.get("name", ""): j for j in root.findall("joint")}
-        by_child, children = {}, {}
+        by_child: dict[str, ET.Element] = {}
+        children: dict[str, list[ET.Element]] = {}
         for j in joints.values():
             par, ch = j.find("parent"), j.find("child")
             if par is None or ch is None:
@@ -124,6 +125,8 @@ class ArmChain:
     finger_length: float  # [m] along the approach axis, flange to fingertips
     opening: float  # [m] largest finger travel
     notes: list[str] = field(default_factory=list)
+    hand_rpy: np.ndarray | None = None  # (3,) a turn of the hand frame so that its z is the approach [rad]
+    hand_parent: str | None = None  # the link the offset hand hangs from (default the flange)
 
 
 def _chains(tree: UrdfTree) -> dict[str, list[str]]:
@@ -141,8 +144,11 @@ def _chains(tree: UrdfTree) -> dict[str, list[str]]:
 def _hand_below(tree: UrdfTree, flange: str) -> tuple[str | None, str]:
     below = tree.subtree(flange, fixed_only=True)
     for word, label in _HAND_WORDS:
+        # "gripper" and "hand" name whole tools and their parts alike: only a link named after
+        # the tool itself (right_gripper, l_hand) counts
         hits = [(lk, T) for lk, T in below if word in lk.lower() and not _FT_RE.search(lk)
-                and not any(f in lk.lower() for f in FINGER_WORDS if f != "gripper")]
+                and not any(f in lk.lower() for f in FINGER_WORDS if f != "gripper")
+                and (word not in ("gripper", "hand") or lk.lower().endswith(word))]
         if hits:  # the farthest from the flange: the tool point, not the tool's mount
             lk, _ = max(hits, key=lambda h: (float(np.linalg.norm(h[1][:3, 3])), h[0]))
             return lk, f"the {label} frame {lk!r} below the flange (fixed to it)"
@@ -235,7 +241,7 @@ def find_arms(path: Path, tips: tuple[str, str] | None = None, hands: tuple[str,
     common = [x for x, y in zip(pa, pb, strict=False) if x == y]
     base = common[-1]
     arms = []
-    for k, (t, ch) in enumerate(zip(picked, (a, b), strict=True)):
+    for t, ch in zip(picked, (a, b), strict=True):
         own = ch[len(shared):]
         if len(own) < 7:
             raise ModelError(f"the chain to {t!r} has {len(own)} moving joints of its own after the "
@@ -252,6 +258,18 @@ def find_arms(path: Path, tips: tuple[str, str] | None = None, hands: tuple[str,
     return arms, shared, how
 
 
+def _rpy_z_to(a: np.ndarray) -> np.ndarray:
+    """URDF roll-pitch-yaw of a rotation whose z axis is the unit vector ``a`` (x kept as near
+    the frame's x as it can be)."""
+    import pinocchio as pin
+
+    z = a / np.linalg.norm(a)
+    x0 = np.eye(3)[0] if abs(z[0]) < 0.9 else np.eye(3)[1]
+    x = x0 - (x0 @ z) * z
+    x /= np.linalg.norm(x)
+    return np.asarray(pin.rpy.matrixToRpy(np.column_stack([x, np.cross(z, x), z])))
+
+
 def _hand_for(tree: UrdfTree, hands: tuple[str, str], tip: str) -> str:
     """Of the two --hand links, the one whose path from the root shares most with this tip's."""
     path = set(tree.link_path(tip))
@@ -266,7 +284,8 @@ def _arm(tree: UrdfTree, tip: str, joints: list[str], base: str, hand_given: str
         if hand_given not in {lk for lk, _ in tree.subtree(flange, fixed_only=True)} | {flange}:
             raise ModelError(f"--hand {hand_given!r} is not a link fixed below the flange {flange!r} of "
                              f"the arm to {tip!r}")
-        hand, hand_reason = hand_given, f"{hand_given!r}, given with --hand"
+        hand: str | None = hand_given
+        hand_reason = f"{hand_given!r}, given with --hand"
     else:
         hand, hand_reason = _hand_below(tree, flange)
     fingers, axis, length, opening = _fingers(tree, flange)
@@ -280,11 +299,40 @@ def _arm(tree: UrdfTree, tip: str, joints: list[str], base: str, hand_given: str
         hand_reason = (f"no tool/TCP/grasp frame below the flange: the flange plus the fingers' "
                        f"length {length:.4f} m along the approach axis {np.round(axis, 3).tolist()} "
                        "(flange frame; from the finger links)")
+    rpy = None
+    if axis is not None:  # the grasp finder puts the hand's z into the box: make z the approach
+        R = np.eye(3)
+        if hand is not None:
+            R = dict(tree.subtree(flange, fixed_only=True)).get(hand, np.eye(4))[:3, :3]
+        a_h = R.T @ axis
+        if a_h[2] < np.cos(np.radians(30)):
+            rpy = _rpy_z_to(a_h)
+            hand_reason += (f"; turned (rpy {np.round(rpy, 4).tolist()}) so that its z is the approach "
+                            "axis found from the finger links")
     ft = None
     for lk, _ in [(flange, None)] + [(lk, T) for lk, T in tree.subtree(flange, fixed_only=True)]:
         if _FT_RE.search(lk):
             ft = lk
             break
+    hand_parent = None
+    if hand is None and ft is not None:
+        # the simulated sensor must carry the hand: hang the new frame from a link beyond it
+        fixed = dict(tree.subtree(flange, fixed_only=True))
+        beyond = [lk for lk, _ in tree.subtree(ft, fixed_only=True)]
+        if beyond:
+            hand_parent = beyond[0]
+            T_fc = fixed[hand_parent]
+            H = np.eye(4)
+            H[:3, 3] = offset if offset is not None else 0.0
+            if rpy is not None:
+                import pinocchio as pin
+
+                H[:3, :3] = pin.rpy.rpyToMatrix(rpy)
+            C = np.linalg.inv(T_fc) @ H
+            import pinocchio as pin
+
+            offset, rpy = C[:3, 3], np.asarray(pin.rpy.matrixToRpy(C[:3, :3]))
+            hand_reason += f"; hung from {hand_parent!r}, beyond the wrist sensor"
     return ArmChain(joints=joints, base=base, tip=tip, flange=flange, hand=hand,
-                    hand_reason=hand_reason, hand_offset=offset, ft=ft, finger_joints=fingers,
+                    hand_reason=hand_reason, hand_offset=offset, hand_rpy=rpy, hand_parent=hand_parent, ft=ft, finger_joints=fingers,
                     finger_length=length, opening=opening)
