@@ -43,11 +43,13 @@ LIMIT_MARGIN = math.radians(5.0)  # [rad]
 SPEED = 0.05  # [m/s] the carry (the PA10 file's)
 MAX_STOP_TIME = 15.0  # [s]
 OTHER_MARGIN = 1.2  # the other arm stays this many times the threshold
-SUGGEST_MARGIN = 0.02  # the master's suggest goes to w >= threshold + this
+GOAL_RATIO = 1.1  # the escape must reach w >= this x threshold (the PA10's 0.11; above the 0.005 hysteresis)
 ESCAPE_RATE = 0.15  # [rad/s] the ghost's redundant joint under the operator's push (the Panda file's)
 OVERSHOOT = 0.15  # of the escape travel past the first sample at the goal
 K_A = 0.01  # eq. 6: master z-force -> redundant-joint rate [(rad/s)/N]
-DT = 0.01  # [s]
+DT = 0.01  # [s] the task's tick, and the twin's for the Sec. V timeline and the escape
+SEARCH_DT = 0.02  # [s] the twin's tick in the direction search (18 directions x starts)
+START_ROOM = 0.15  # [rad] an arm with less redundant-joint room at the grasp starts further along
 T_SEG = 3.0  # [s] the Sec. V plus segment (minus: 2 T_SEG)
 
 
@@ -125,16 +127,30 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
     if robot.nominal_q is None:
         raise InvalidInput(f"robot {robot.name!r} has no [scene] nominal_q (qpctrl robot new writes one)")
     joint = _joint(robot)
-    q0 = robot.nominal_q
+    q0 = robot.nominal_q.copy()
     room = np.zeros(2)
     ranges = []
+    moved = []
     for a in range(2):
         smap = self_motion_map(robot, q0, a, joint=joint)
         lo_i, hi_i = reachable_interval(smap)
         seg = smap.angle[lo_i:hi_i + 1]
         a0 = float(smap.angle[smap.index])
-        ranges.append((float(seg.min()), a0, float(seg.max())))
         room[a] = min(a0 - seg.min(), seg.max() - a0)
+        if room[a] < START_ROOM:  # start this arm further along its self-motion (same hand pose)
+            idx = np.arange(lo_i, hi_i + 1)
+            rooms = np.minimum(seg - seg.min(), seg.max() - seg)
+            ok = rooms >= min(2 * START_ROOM, 0.45 * (seg.max() - seg.min()))
+            dist = np.abs(smap.path_length()[idx])
+            i = int(idx[np.argmin(np.where(ok, dist, np.inf))]) if ok.any() \
+                else int(idx[np.argmax(rooms)])
+            q0[robot.arm_slice(a)] = smap.q[i]
+            moved.append(f"arm {a + 1} starts {float(smap.angle[i]) - a0:+.3f} rad of {joint} along its "
+                         f"self-motion from the spec's grasp (same hand pose): there it had only "
+                         f"{room[a]:.3f} rad to the nearer end")
+            a0 = float(smap.angle[i])
+            room[a] = min(a0 - seg.min(), seg.max() - a0)
+        ranges.append((float(seg.min()), a0, float(seg.max())))
     travel = np.minimum(RANGE_SHARE * room, MAX_TRAVEL)
     why = []
     run = None
@@ -165,6 +181,8 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
     assert run is not None
     lm, lj = run.margin_joint(robot)
     model = _model_ref(robot, out)
+    initial = ('"nominal"        # the spec\'s grasp: pads touching the box, no force yet' if not moved
+               else _q_list(q0) + "  # see the comments above")
     name = f"{robot.name}_redundancy_experiment"
     notes = [
         f"# Sec. V of the seed paper (Hayakawa et al.) on {robot.name}, written by `qpctrl task new "
@@ -183,9 +201,10 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
         notes.append(f"#   travel +/- {travel[a]:.3f} rad = min({RANGE_SHARE:.0%} of the nearer end "
                      f"{room[a]:.3f} rad, {MAX_TRAVEL} rad), peak rate {rates[a]:.3f} rad/s "
                      f"(half sine over {T_SEG:g} s: travel = 2 peak T / pi).")
-    notes += [f"# * {w}" for w in why]
+    notes += [f"# * {w}" for w in moved + why]
     notes.append(f"# * the twin: peak joint rate {100 * run.rate_ratio:.0f} % of its limit (<= "
-                 f"{RATE_SHARE:.0%}), every tick OK, nearest limit {math.degrees(lm):.0f} deg ({lj}), lowest w "
+                 f"{RATE_SHARE:.0%}), every tick OK, nearest limit {math.degrees(lm):.0f} deg ({lj}), "
+                 "lowest w "
                  f"{run.w.min(axis=0).round(4).tolist()} (threshold {robot.manipulability_threshold:g}).")
     body = f'''[task]
 name = "{name}"
@@ -193,11 +212,11 @@ description = "Sec. V on {robot.name}: {joint} null-space motion while holding t
 
 [robot]
 model = "{model}"
-initial_q = "nominal"        # the spec's grasp: pads touching the box, no force yet
+initial_q = {initial}
 
 {_common(robot, model, joint, 0.0)}
 [thresholds]
-manipulability = {robot.manipulability_threshold:g}       # the spec's threshold: 60 % of w at the grasp [m, rad]
+manipulability = {robot.manipulability_threshold:g}       # the spec's threshold [m, rad]
 force_band = 3.0             # [N] around the setpoint during the timeline
 drift_position = 0.001       # [m] flange drift allowed during the motion
 drift_orientation = 0.001    # [rad]
@@ -278,7 +297,7 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
     def command(t: float) -> Command:
         return Command(Mode.COOPERATIVE, object_twist=twist)
 
-    run = twin_run(robot, q0, command, MAX_STOP_TIME, dt=DT, redundant_joint=joint, threshold=thr,
+    run = twin_run(robot, q0, command, MAX_STOP_TIME, dt=SEARCH_DT, redundant_joint=joint, threshold=thr,
                    stop_on_threshold=True, give_up=0.9 * LIMIT_MARGIN)
     c = Carry(d, label, q0, run, False, "")
     end = run.stop if run.stop >= 0 else len(run.t) - 1
@@ -306,11 +325,11 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
         return c
     q_stop = run.q[run.stop]
     smap = self_motion_map(robot, q_stop, run.stop_arm, joint=joint)
-    esc = escape_along(smap, thr + SUGGEST_MARGIN, robot.velocity_limit[robot.arm_slice(run.stop_arm)])
+    esc = escape_along(smap, GOAL_RATIO * thr, robot.velocity_limit[robot.arm_slice(run.stop_arm)])
     if esc is None:
         reach = smap.w[smap.reachable]
         c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s, but turning its {joint} either "
-                    f"way (up to a turning point or a block) never gets w to {thr + SUGGEST_MARGIN:.4f} "
+                    f"way (up to a turning point or a block) never gets w to {GOAL_RATIO * thr:.4f} "
                     f"(best reachable {reach.max():.4f})")
         return c
     travel, w_end, rate = esc
@@ -325,7 +344,7 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
 
     ghost = twin_run(robot, q_stop, turn, push + 0.2, dt=DT, redundant_joint=joint)
     gm, gj = ghost.margin_joint(robot)
-    if ghost.bad_ticks or gm < LIMIT_MARGIN or ghost.w[-1, arm] < thr + 0.5 * SUGGEST_MARGIN:
+    if ghost.bad_ticks or gm < LIMIT_MARGIN or ghost.w[-1, arm] < thr + 0.5 * (GOAL_RATIO - 1.0) * thr:
         c.reason = (f"arm {arm + 1} stops at t = {c.t_stop:.1f} s; turning its {joint} {travel:+.3f} rad at "
                     f"{rate:.3f} rad/s on the twin: {ghost.bad_ticks} ticks not OK, {gj} "
                     f"{math.degrees(gm):.1f} deg from its limit, w {ghost.w[-1, arm]:.4f}")
@@ -472,20 +491,21 @@ def write_singularity_task(robot: DualArm, out: Path) -> list[str]:
         f"#   every joint >= {m_deg:.0f} deg from its limits (>= {math.degrees(LIMIT_MARGIN):.0f}), every "
         "tick OK.",
         f"# * the escape: at that stop the self-motion map of arm {arm + 1}'s {joint} reaches w "
-        f">= {thr + SUGGEST_MARGIN:.4f} turning it {travel:+.3f} rad one way (no turning point on the way; "
-        f"every joint {math.degrees(LIMIT_MARGIN):.0f} deg from its limits; {OVERSHOOT:.0%} past the first such",
-        f"#   sample; w {w_goal:.4f} on the twin; the rate keeps every joint within {RATE_SHARE:.0%} of its speed limit): the operator pushes Master Arm {arm + 1} with {force:+.1f} N "
+        f">= {GOAL_RATIO * thr:.4f} turning it {travel:+.3f} rad one way (no turning point on the way; "
+        f"every joint {math.degrees(LIMIT_MARGIN):.0f} deg from its limits;",
+        f"#   {OVERSHOOT:.0%} past the first such sample; w {w_goal:.4f} on the twin; the rate keeps "
+        f"every joint within {RATE_SHARE:.0%} of its speed limit):",
+        f"#   the operator pushes Master Arm {arm + 1} with {force:+.1f} N "
         f"(x K_a {K_A} = {force * K_A:+.3f} rad/s) for {walk} s, then selects.",
         f"# * afterwards the box goes back ({_name(-d)}) at {0.6 * SPEED:.2f} m/s for 3.5 s.",
-        "# * other directions from this start: " + "; ".join(
-            f"{_name(x.direction)} {x.reason}" for x in rejected[:6])
-        + (f"; ... ({len(rejected) - 6} more)" if len(rejected) > 6 else ""),
+        "# * the other directions from this start:",
+        *[f"#   {_name(x.direction)}: {x.reason}" for x in rejected],
         "# * 20 N internal force (as the Panda and Baxter files), force band 5 N as the PA10 file.",
     ]
     initial = ('"nominal"' if c.start_label == "the spec's grasp" else _q_list(c.q0))
     body = f'''[task]
 name = "{robot.name}_singularity_avoidance"
-description = "Sec. VI on {robot.name}: singularity stop, ghost preview, rehearsal and execution over a 0.5 s link"
+description = "Sec. VI on {robot.name}: singularity stop, ghost preview, rehearsal, execution"
 
 [robot]
 model = "{model}"
@@ -506,7 +526,7 @@ rehearsal_speed = 1.0
 divergence_tolerance = 0.01  # [m]
 
 # The operator's script (master time, from the end of the grasp).
-[[master]]                   # carry the box {_name(d)}: arm {arm + 1}'s w falls to {thr:g} near t = {t_stop:.1f} s
+[[master]]                   # carry {_name(d)}: arm {arm + 1}'s w falls to {thr:g} near {t_stop:.1f} s
 t = 0.0
 until = {round(t_stop + 1.5, 1)}
 object_twist = [{v[0]}, {v[1]}, {v[2]}, 0.0, 0.0, 0.0]
@@ -515,7 +535,7 @@ object_twist = [{v[0]}, {v[1]}, {v[2]}, 0.0, 0.0, 0.0]
 t = {t_lever}
 lever = "up"
 
-[[master]]                   # push Master Arm {arm + 1}: the ghost's {joint} turns at {force * K_A:+.3f} rad/s for {walk} s
+[[master]]                   # push Master Arm {arm + 1}: the ghost's {joint} at {force * K_A:+.3f} rad/s
 t = {t_suggest}
 duration = {walk}
 force_z = [{force if arm == 0 else 0.0}, {force if arm == 1 else 0.0}]

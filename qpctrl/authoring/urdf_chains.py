@@ -334,5 +334,6 @@ def _arm(tree: UrdfTree, tip: str, joints: list[str], base: str, hand_given: str
             offset, rpy = C[:3, 3], np.asarray(pin.rpy.matrixToRpy(C[:3, :3]))
             hand_reason += f"; hung from {hand_parent!r}, beyond the wrist sensor"
     return ArmChain(joints=joints, base=base, tip=tip, flange=flange, hand=hand,
-                    hand_reason=hand_reason, hand_offset=offset, hand_rpy=rpy, hand_parent=hand_parent, ft=ft, finger_joints=fingers,
+                    hand_reason=hand_reason, hand_offset=offset, hand_rpy=rpy,
+                    hand_parent=hand_parent, ft=ft, finger_joints=fingers,
                     finger_length=length, opening=opening)
