@@ -73,43 +73,56 @@ def test_preflight_warns_before_the_run(tmp_path: Path) -> None:
     (tmp_path / "wrong_arm.toml").write_text(text)
     warnings = preflight(tmp_path / "wrong_arm.toml")
     assert any(re.search(r"arm 2 reaches the threshold first.*moves arm 1", w) for w in warnings)
-    # a Sec. V file whose joint-3 travel (5 x 0.29 rad) runs arm 1 into a limit
-    text = (src / "redundancy_experiment.toml").read_text().replace("0.15", "0.75")
+    # a Sec. V file whose joint-3 travel (10 x 0.29 rad) runs joint 3 into its +/- 2.9 rad limit
+    text = (src / "redundancy_experiment.toml").read_text().replace("0.15", "1.5")
     (tmp_path / "far.toml").write_text(text)
     warnings = preflight(tmp_path / "far.toml")
     assert any("from its limit" in w for w in warnings), warnings
 
 
+def test_find_arms_torso_shared_and_hand_from_fingers() -> None:
+    from qpctrl.authoring.urdf_chains import find_arms
+
+    arms, shared, _ = find_arms(_urdf("talos_data/robots/talos_reduced.urdf"))
+    assert shared == ["torso_1_joint", "torso_2_joint"]  # legs (6 joints) and head left out
+    for a in arms:
+        assert a.hand is None and a.hand_offset is not None  # no TCP frame: from the fingers
+        assert a.hand_parent is not None and "ft" in a.hand_parent  # beyond the wrist sensor
+        assert a.hand_rpy is not None and abs(abs(a.hand_rpy[0]) - np.pi) < 1e-6  # z = approach
+
+
 @pytest.fixture(scope="module")
-def talos(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A spec written by robot new for TALOS (example-robot-data, not shipped): torso shared."""
+def xarm(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A spec written by robot new for two xArm7s (example-robot-data, not shipped)."""
     from qpctrl.authoring.spec_writer import new_robot
 
-    _urdf("talos_data/robots/talos_reduced.urdf")
+    _urdf("xarm_description/urdf/xarm7.urdf")
     root = tmp_path_factory.mktemp("models")
-    made = new_robot("talos", ERD + "talos_data/robots/talos_reduced.urdf", root, starts=8)
+    made = new_robot("dual_xarm", ERD + "xarm_description/urdf/xarm7.urdf", root, starts=8)
     return made.spec_path
 
 
-def test_robot_new_writes_a_spec_that_explains_itself(talos: Path) -> None:
+def test_robot_new_writes_a_spec_that_explains_itself(xarm: Path) -> None:
     import qpctrl
     from qpctrl.authoring.spec_writer import THRESHOLD_RATIO
 
-    text = talos.read_text()
+    text = xarm.read_text()
     raw = tomllib.loads(text)
     right, left = raw["arms"]
-    assert right["joints"][0] == "arm_right_1_joint" and left["joints"][0] == "arm_left_1_joint"
-    assert {"torso_1_joint", "torso_2_joint"} <= set(text.split("shared by both arms (locked): ")[1]
-                                                     .split("\n")[0].split(", "))
+    assert (right["prefix"], left["prefix"]) == ("r_", "l_")
+    assert right["base_pose"]["xyz"][1] < 0 < left["base_pose"]["xyz"][1]  # arm 1 on the right
     for key in ("redundant_joint:", "hand:", "ft_sensor:", "60 % of the smaller w", "nominal_q: the grasp"):
         assert key in text  # every choice has its comment
-    robot = qpctrl.load_robot(talos)
+    robot = qpctrl.load_robot(xarm)
     w = robot.manipulability(robot.nominal_q)
     assert robot.manipulability_threshold == pytest.approx(THRESHOLD_RATIO * w.min(), rel=2e-3)
     hands = robot.frame_poses(robot.nominal_q, "hand")
-    assert hands[0, 1, 3] < hands[1, 1, 3]  # arm 1 is the right arm (negative y)
+    assert hands[0, 1, 3] < hands[1, 1, 3]
     gap = np.linalg.norm(hands[0, :3, 3] - hands[1, :3, 3])
     assert gap == pytest.approx(robot.object_size[0], abs=1e-5)  # hands on the box's end faces
+    # each hand's z points into the box (the grasp finder's target)
+    into = robot.world_T_object[:3, 3] - hands[:, :3, 3]
+    assert all(hands[a, :3, 2] @ into[a] / np.linalg.norm(into[a]) > 0.999 for a in range(2))
 
 
 def test_robot_new_bad_input(tmp_path: Path) -> None:
@@ -122,16 +135,16 @@ def test_robot_new_bad_input(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_talos_from_urdf_to_passed(talos: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_xarm_from_urdf_to_passed(xarm: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """robot check, then both task files written on the twin and run in MuJoCo to PASSED."""
     from qpctrl.cli import main
 
-    assert main(["robot", "check", str(talos)]) == 0
+    assert main(["robot", "check", str(xarm)]) == 0
     report = capsys.readouterr().out
     assert "simulated slave           builds" in report and "reachable" in report
     for kind, stem in (("redundancy", "sec5"), ("singularity", "sec6")):
         task = tmp_path / f"{stem}.toml"
-        assert main(["task", "new", str(talos), "--kind", kind, "--out", str(task)]) == 0
+        assert main(["task", "new", str(xarm), "--kind", kind, "--out", str(task)]) == 0
         assert main(["run", str(task), "--out", str(tmp_path / stem), "--no-progress"]) == 0, \
             capsys.readouterr().out[-3000:]
         out = capsys.readouterr()
