@@ -93,12 +93,14 @@ def test_find_arms_torso_shared_and_hand_from_fingers() -> None:
 
 @pytest.fixture(scope="module")
 def xarm(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A spec written by robot new for two xArm7s (example-robot-data, not shipped)."""
+    """A spec written by robot new from example-robot-data's single-arm Panda URDF (two copies,
+    its own box, grasp and threshold: not the shipped dual_panda spec). The dual-arm URDFs of
+    example-robot-data do not get through yet (README "Your own robot")."""
     from qpctrl.authoring.spec_writer import new_robot
 
-    _urdf("xarm_description/urdf/xarm7.urdf")
+    _urdf("panda_description/urdf/panda.urdf")
     root = tmp_path_factory.mktemp("models")
-    made = new_robot("dual_xarm", ERD + "xarm_description/urdf/xarm7.urdf", root, starts=8)
+    made = new_robot("my_pandas", ERD + "panda_description/urdf/panda.urdf", root, starts=8)
     return made.spec_path
 
 
@@ -135,7 +137,7 @@ def test_robot_new_bad_input(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_xarm_from_urdf_to_passed(xarm: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_pandas_from_urdf_to_passed(xarm: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """robot check, then both task files written on the twin and run in MuJoCo to PASSED."""
     from qpctrl.cli import main
 

@@ -110,7 +110,10 @@ def _spec_text(d: _Draft) -> str:
             parent = arm.hand_parent or arm.flange
             out.append(f'hand = {{ parent = "{parent}", xyz = {_list(arm.hand_offset)}, rpy = {rpy} }}')
         ft = arm.ft or arm.flange
-        out.append(f'ft_sensor = {{ parent = "{ft}", xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }}')
+        if ft == p + "ft_frame":  # qpctrl's own name: the frame itself (a new one would clash)
+            out.append(f'ft_sensor = "{ft}"')
+        else:
+            out.append(f'ft_sensor = {{ parent = "{ft}", xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }}')
         out.append(f'redundant_joint = "{d.redundant[k]}"')
         out.append(f"gripper = {{ finger_length = {_fmt(arm.finger_length)}, pad_size = "
                    f"{_list(PAD_SIZE)}, opening = {_fmt(arm.opening)} }}")

@@ -184,6 +184,9 @@ def write_redundancy_task(robot: DualArm, out: Path) -> list[str]:
     initial = ('"nominal"        # the spec\'s grasp: pads touching the box, no force yet' if not moved
                else _q_list(q0) + "  # see the comments above")
     name = f"{robot.name}_redundancy_experiment"
+    length = float(robot.object_size[0]) if robot.object_size is not None else 0.4
+    moment_share = float(robot.object_mass or 0.5) * 9.81 * length / 4
+    moment_limit = max(0.5, 1.5 * moment_share)
     notes = [
         f"# Sec. V of the seed paper (Hayakawa et al.) on {robot.name}, written by `qpctrl task new "
         f"{robot.name} --kind redundancy`:",
@@ -221,8 +224,9 @@ force_band = 3.0             # [N] around the setpoint during the timeline
 drift_position = 0.001       # [m] flange drift allowed during the motion
 drift_orientation = 0.001    # [rad]
 # the internal moments are held by relative position (relative_mode), not controlled to 0: they
-# keep the object's weight shared by the pads, so the limit allows that (as the Panda files)
-moment = 0.75                # [N m]
+# keep the object's weight shared by the pads, m g L / 4 = {moment_share:.2f} N m for this box
+# (0.49 N m measured on the Panda files' box); the limit is 1.5 times that, at least 0.5 N m
+moment = {moment_limit:.2f}                # [N m]
 
 [[timeline]]
 phase = "hold"
