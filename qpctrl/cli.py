@@ -357,7 +357,6 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     if not is_cached():
         print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",
               file=sys.stderr)
-    _preflight(taskfile)
     if is_teleop_task(taskfile):
         return _run_teleop(taskfile, out, solver, viz, delay, progress)
     task = load_task(taskfile)
@@ -370,6 +369,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
         task = dataclasses.replace(task, control=dataclasses.replace(task.control, solver=solver))
     out_dir = Path(out) if out is not None else Path("out") / task.name
     check_out_dir(out_dir)
+    _preflight(taskfile)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     scene = None
@@ -427,7 +427,14 @@ def _preflight(taskfile: str) -> None:
     from .authoring.preflight import preflight
     from .io.taskfile import find_task
 
-    for warning in preflight(find_task(taskfile)):
+    try:
+        warnings = preflight(find_task(taskfile))
+    except QpctrlError:
+        raise  # a bad task file: the run would refuse it too
+    except Exception as err:  # noqa: BLE001 - the preflight never stops a run on its own fault
+        print(f"qpctrl: warning: preflight skipped ({type(err).__name__}: {err})", file=sys.stderr)
+        return
+    for warning in warnings:
         print(f"qpctrl: warning: {warning}", file=sys.stderr)
 
 
@@ -445,6 +452,7 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
         task = dataclasses.replace(task, config=dataclasses.replace(task.config, delay=delay))
     out_dir = Path(out) if out is not None else Path("out") / task.name
     check_out_dir(out_dir)
+    _preflight(taskfile)
     robot = load_robot(task.model)
     scene, on_tick = None, None
     if viz:
