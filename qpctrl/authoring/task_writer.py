@@ -11,7 +11,8 @@
   diagonals between two of them). A direction is kept when exactly one arm reaches the threshold
   within ``MAX_STOP_TIME`` while the other stays ``OTHER_MARGIN`` (20 %) above it, no joint comes
   within ``LIMIT_MARGIN`` (5 deg) of a limit, and the stopped arm's self-motion map has a
-  reachable configuration with w >= threshold + 0.02 that turning the redundant joint one way
+  reachable configuration with w >= 1.1 x threshold (and threshold + 0.01) that turning the
+  redundant joint one way
   reaches (:func:`escape_along`). The escape is a master force on the stopped arm (eq. 6);
   cooperation then goes on in the opposite direction.
   When no direction passes, :class:`~qpctrl.errors.InvalidInput` says why for each.
@@ -43,7 +44,8 @@ LIMIT_MARGIN = math.radians(5.0)  # [rad]
 SPEED = 0.05  # [m/s] the carry (the PA10 file's)
 MAX_STOP_TIME = 15.0  # [s]
 OTHER_MARGIN = 1.2  # the other arm stays this many times the threshold
-GOAL_RATIO = 1.1  # the escape must reach w >= this x threshold (the PA10's 0.11; above the 0.005 hysteresis)
+GOAL_RATIO = 1.1  # the escape must reach w >= this x threshold (the PA10's 0.11) ...
+HYSTERESIS = 0.005  # ... and 2 x the files' hysteresis above it, so that cooperation resumes
 ESCAPE_RATE = 0.15  # [rad/s] the ghost's redundant joint under the operator's push (the Panda file's)
 OVERSHOOT = 0.15  # of the escape travel past the first sample at the goal
 K_A = 0.01  # eq. 6: master z-force -> redundant-joint rate [(rad/s)/N]
@@ -259,6 +261,11 @@ duration = 1.0
     return [n[2:] for n in notes[7:]]
 
 
+def _goal(thr: float) -> float:
+    """The w an escape must reach [m, rad]: 1.1 x threshold, at least threshold + 2 x hysteresis."""
+    return max(GOAL_RATIO * thr, thr + 2 * HYSTERESIS)
+
+
 def directions() -> list[np.ndarray]:
     """The 18 carry directions: the six axes and the twelve diagonals between two of them."""
     out = [s * np.eye(3)[k] for k in range(3) for s in (1.0, -1.0)]
@@ -329,11 +336,11 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
         return c
     q_stop = run.q[run.stop]
     smap = self_motion_map(robot, q_stop, run.stop_arm, joint=joint)
-    esc = escape_along(smap, GOAL_RATIO * thr, robot.velocity_limit[robot.arm_slice(run.stop_arm)])
+    esc = escape_along(smap, _goal(thr), robot.velocity_limit[robot.arm_slice(run.stop_arm)])
     if esc is None:
         reach = smap.w[smap.reachable]
         c.reason = (f"arm {run.stop_arm + 1} stops at t = {c.t_stop:.1f} s, but turning its {joint} either "
-                    f"way (up to a turning point or a block) never gets w to {GOAL_RATIO * thr:.4f} "
+                    f"way (up to a turning point or a block) never gets w to {_goal(thr):.4f} "
                     f"(best reachable {reach.max():.4f})")
         return c
     travel, w_end, rate = esc
@@ -348,7 +355,7 @@ def _try(robot: DualArm, joint: str, q0: np.ndarray, label: str, d: np.ndarray) 
 
     ghost = twin_run(robot, q_stop, turn, push + 0.2, dt=DT, redundant_joint=joint)
     gm, gj = ghost.margin_joint(robot)
-    if ghost.bad_ticks or gm < LIMIT_MARGIN or ghost.w[-1, arm] < thr + 0.5 * (GOAL_RATIO - 1.0) * thr:
+    if ghost.bad_ticks or gm < LIMIT_MARGIN or ghost.w[-1, arm] < thr + 1.5 * HYSTERESIS:
         c.reason = (f"arm {arm + 1} stops at t = {c.t_stop:.1f} s; turning its {joint} {travel:+.3f} rad at "
                     f"{rate:.3f} rad/s on the twin: {ghost.bad_ticks} ticks not OK, {gj} "
                     f"{math.degrees(gm):.1f} deg from its limit, w {ghost.w[-1, arm]:.4f}")
@@ -495,7 +502,7 @@ def write_singularity_task(robot: DualArm, out: Path) -> list[str]:
         f"#   every joint >= {m_deg:.0f} deg from its limits (>= {math.degrees(LIMIT_MARGIN):.0f}), every "
         "tick OK.",
         f"# * the escape: at that stop the self-motion map of arm {arm + 1}'s {joint} reaches w "
-        f">= {GOAL_RATIO * thr:.4f} turning it {travel:+.3f} rad one way (no turning point on the way; "
+        f">= {_goal(thr):.4f} turning it {travel:+.3f} rad one way (no turning point on the way; "
         f"every joint {math.degrees(LIMIT_MARGIN):.0f} deg from its limits;",
         f"#   {OVERSHOOT:.0%} past the first such sample; w {w_goal:.4f} on the twin; the rate keeps "
         f"every joint within {RATE_SHARE:.0%} of its speed limit):",
