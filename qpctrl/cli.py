@@ -1,6 +1,6 @@
 """The ``qpctrl`` command: run task files against the simulated slave.
 
-    qpctrl run TASKFILE [--out DIR] [--solver NAME] [--viz | --no-viz] [--delay S]
+    qpctrl run TASKFILE [--out DIR] [--solver NAME] [--viz [--fast] [--viz-close]] [--delay S] [--foxglove]
     qpctrl slave TASKFILE --listen tcp/127.0.0.1:PORT [--out DIR]
     qpctrl master TASKFILE --connect tcp/127.0.0.1:PORT [--out DIR] [--device keyboard|gamepad|spacemouse]
     qpctrl demo [--out DIR]
@@ -11,8 +11,10 @@
 them as two real-time processes over Zenoh (start the slave first). Every command accepts
 ``--no-progress``; ``--out`` must be a folder (checked before anything runs).
 
-``run`` shows a progress bar, prints a summary table and writes ``log.npz``, ``summary.json``, the
-PNG figures and ``replay.html`` to ``DIR`` (default ``out/<task name>/``). Exit status: 0 when every
+``run`` shows a progress bar, prints a summary table and writes ``log.npz``, ``session.mcap``,
+``summary.json``, the PNG figures and ``replay.html`` to ``DIR`` (default ``out/<task name>/``).
+With ``--viz`` it runs in real time (``--fast``: as fast as it can) and keeps the viewer open
+after the run until Ctrl-C (``--viz-close``: close it with the run). Exit status: 0 when every
 check of the summary passed, 1 when one failed, 2 for a bad task file or argument.
 """
 
@@ -66,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="show the session in a Meshcat viewer (127.0.0.1 only)")
     teleop.add_argument("--max-time", type=float, default=None,
                         help="stop after this long after the grasp [s] (default: until the operator quits)")
+    teleop.add_argument("--viz-close", action="store_true",
+                        help="close the viewer when the session ends (default: keep it open "
+                             "until Ctrl-C)")
     teleop.add_argument("--no-progress", action="store_true", help="no status line")
     demo = sub.add_parser("demo", help="run the paper's Sec. VI scenario headless "
                                        "(tasks/singularity_avoidance.toml)")
@@ -125,48 +130,48 @@ def _teleop(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("out") / f"{task.name}-live"
     check_out_dir(out)
     device = open_device(args.device)
-    if args.device == "keyboard":
-        from .teleop.devices.keyboard import KeyboardMaster
+    if hasattr(device, "key_help"):
+        print("keys (this terminal must keep the focus):\n" + device.key_help(), flush=True)
+    from .robot import load_robot
+    from .teleop.live import status_line
 
-        print("keys:\n" + (KeyboardMaster.__doc__ or "").split("=========  ", 1)[1].split("\n\n")[0]
-              .split("\n", 1)[1].rsplit("\n", 1)[0], flush=True)
-    scene, on_tick = None, None
+    scene = None
     if args.viz:
-        try:
-            from .viz import Scene
-        except ImportError as err:
-            print(f"qpctrl: no viewer ({err}); running without it", file=sys.stderr)
-        else:
-            from .robot import load_robot
+        scene = _open_scene(load_robot(task.model), task.config.threshold,
+                            force_setpoint=float(task.config.internal_force[0]),
+                            force_band=task.force_band)
+    view = _session_tick(scene, None, task.config.threshold)
+    shown = [-1.0]
 
-            scene = Scene(load_robot(task.model), live=True, threshold=task.config.threshold)
-            print(f"viewer: {scene.url}", flush=True)
-            dial = _preview_dial(scene, task.config.threshold)
+    def on_tick(s) -> None:  # noqa: ANN001
+        if view is not None:
+            view(s)
+        if not args.no_progress and s.t - shown[0] >= 0.2:  # the status line, 5 times a second
+            shown[0] = s.t
+            import shutil
 
-            def on_tick(s) -> None:  # noqa: ANN001
-                scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
-                             s.slave.object_pose(), s.log["w_virtual"][-1])
-                if dial is not None:
-                    dial.update(s)
+            width = shutil.get_terminal_size((160, 24)).columns - 1
+            print("\r\x1b[2K" + status_line(s, args.device)[:width], end="", file=sys.stderr, flush=True)
 
-    def status(s) -> None:  # noqa: ANN001
-        if not args.no_progress:
-            w = s.log["w_virtual"][-1]
-            print(f"\rt = {s.t:6.1f} s  {s.phase.name:<12} w = {w[0]:.3f} / {w[1]:.3f}", end="",
-                  file=sys.stderr, flush=True)
-
+    status = None
     try:
         summary = run_teleop_live(task, device, out, max_time=args.max_time, on_tick=on_tick,
                                   status=status)
+    except BaseException:
+        _close(scene)
+        raise
     finally:
         device.close()
-        if scene is not None:
-            scene.close()
-    print(file=sys.stderr)
-    summary.pop("_session")
-    _replay_teleop(summary, task, out)
-    print("\n".join(summary_lines(summary)))
-    print(f"outputs in {out}/ (replay the session: qpctrl run {summary['recorded_script']})")
+    try:
+        print(file=sys.stderr)
+        summary.pop("_session")
+        _replay_teleop(summary, task, out)
+        print("\n".join(summary_lines(summary)))
+        print(f"outputs in {out}/ (replay the session: qpctrl run {summary['recorded_script']})",
+              flush=True)
+        _keep_viewer_open(scene, args.viz_close)
+    finally:
+        _close(scene)
     return 0
 
 
@@ -220,30 +225,102 @@ def _common(p: argparse.ArgumentParser) -> None:
                         "clarabel, piqp)")
     p.add_argument("--viz", action=argparse.BooleanOptionalAction, default=False,
                    help="show the run live in a Meshcat viewer (127.0.0.1 only)")
+    p.add_argument("--fast", action="store_true",
+                   help="with --viz: run as fast as possible (default: real time, to watch)")
+    p.add_argument("--viz-close", action="store_true",
+                   help="with --viz: close the viewer when the run ends (default: keep it open "
+                        "until Ctrl-C)")
+    p.add_argument("--foxglove", action="store_true",
+                   help="stream the run live to Foxglove over a WebSocket on 127.0.0.1:8765 "
+                        "(needs the foxglove extra)")
     p.add_argument("--delay", type=float, default=None, help="link delay [s], overriding the task file")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+class _Pacer:
+    """Holds a run to real time: each tick waits until the wall clock has reached its simulated
+    time (a run slower than real time just runs)."""
+
+    def __init__(self, on: bool) -> None:
+        self.on = on
+        self._t0: float | None = None
+
+    def __call__(self, t: float) -> None:
+        if not self.on:
+            return
+        import time
+
+        now = time.monotonic()
+        if self._t0 is None:
+            self._t0 = now - t
+            return
+        ahead = self._t0 + t - now
+        if ahead > 0:
+            time.sleep(ahead)
+
+
+def _open_scene(robot, threshold: float, **kwargs):  # noqa: ANN001, ANN202
+    """The live viewer, or None (with a one-line message naming the extra) without meshcat."""
+    try:
+        from .viz import Scene
+    except ImportError as err:
+        print(f"qpctrl: --viz needs the viz extra (pip install 'qpctrl[viz]'): {err}; "
+              "running without the viewer", file=sys.stderr)
+        return None
+    scene = Scene(robot, live=True, threshold=threshold, **kwargs)
+    print(f"viewer: {scene.url}", flush=True)
+    return scene
+
+
+def _open_foxglove(robot):  # noqa: ANN001, ANN202
+    from .io.foxglove_live import FoxgloveStream
+
+    try:
+        stream = FoxgloveStream(joint_names=tuple(robot.joint_names))
+    except ImportError as err:
+        print(f"qpctrl: {err}; running without it", file=sys.stderr)
+        return None
+    print(f"foxglove: {stream.url} (Foxglove WebSocket connection, 127.0.0.1 only)", flush=True)
+    return stream
+
+
+def _keep_viewer_open(scene, close: bool) -> None:  # noqa: ANN001
+    """After a run: keep the page (showing the last frame) until Ctrl-C, unless ``close``."""
+    if scene is None or close:
+        return
+    import time
+
+    print(f"viewer still open at {scene.url} (the run's last frame); Ctrl-C to close it",
+          file=sys.stderr, flush=True)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print(file=sys.stderr)
+
+
 def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: float | None,
-         progress: bool = True) -> int:
+         progress: bool = True, fast: bool = False, viz_close: bool = False,
+         foxglove: bool = False) -> int:
     from .io.figures import write_figures
     from .io.progress import sim_time_stepper
     from .io.taskfile import KNOWN_SOLVERS, load_task
     from .io.telemetry import summarize, summary_table, write_log, write_summary
-    from .sim.experiment import run_task
     from .teleop.scenario import is_teleop_task
 
     if solver is not None and solver not in KNOWN_SOLVERS:
         print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
               file=sys.stderr)
         return 2
+    from .sim.experiment import run_task  # needs the sim extra: named by main() if missing
+
     from .qp.kernel import is_cached
 
     if not is_cached():
         print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",
               file=sys.stderr)
     if is_teleop_task(taskfile):
-        return _run_teleop(taskfile, out, solver, viz, delay, progress)
+        return _run_teleop(taskfile, out, solver, viz, delay, progress, fast, viz_close, foxglove)
     task = load_task(taskfile)
     if delay is not None:
         if delay < 0:
@@ -256,24 +333,22 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     check_out_dir(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    scene = None
+    from .robot import load_robot
+
+    robot = load_robot(task.model)
+    scene = _open_scene(robot, task.thresholds.manipulability,
+                        force_setpoint=float(task.control.internal_force[0]),
+                        force_band=task.thresholds.force_band) if viz else None
+    stream = _open_foxglove(robot) if foxglove else None
+    pace = _Pacer((scene is not None or stream is not None) and not fast)
     on_tick = None
-    if viz:
-        try:
-            from .viz import Scene
-        except ImportError as err:
-            print(f"qpctrl: --viz needs the Meshcat viewer (qpctrl.viz), which cannot be imported "
-                  f"here ({err}); running without it. Install meshcat, or run with --no-viz.",
-                  file=sys.stderr)
-        else:
-            from .robot import load_robot
-
-            scene = Scene(load_robot(task.model), live=True,
-                          threshold=task.thresholds.manipulability)
-            print(f"viewer: {scene.url}")
-
-            def on_tick(t, phase, q_v, q_s, obj, w):  # noqa: ANN001
+    if scene is not None or stream is not None:
+        def on_tick(t, phase, q_v, q_s, obj, w):  # noqa: ANN001
+            if scene is not None:
                 scene.update(t, _viz_phase(phase), q_v, q_s, object_pose=obj, manipulability=w)
+            if stream is not None:
+                stream.publish(t, phase, w_virtual=None, w_slave=w, q_virtual=q_v, q_slave=q_s)
+            pace(t)
 
     bar = None
     if progress:
@@ -286,27 +361,43 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
         result = run_task(task, solver=task.control.solver, faults=task.faults,
                           crash_log=out_dir / "log.npz",
                           progress=sim_time_stepper(bar) if bar is not None else None, on_tick=on_tick)
+    except BaseException:
+        _close(scene, stream)
+        raise
     finally:
         if bar is not None:
             bar.update(max(bar.total - bar.n, 0.0))
             bar.close()
-        if scene is not None:
-            scene.close()
-    log = result.log
-    log["solver"] = __import__("numpy").array(task.control.solver)
-    summary = summarize(log, task, result.wall_time)
-    files = [write_log(log, out_dir / "log.npz"), write_summary(summary, out_dir / "summary.json")]
-    files += write_figures(log, out_dir, summary)
-    replay = _replay(log, task, out_dir)
-    if replay is not None:
-        files.append(replay)
-    print(summary_table(summary))
-    print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files))
+    try:
+        log = result.log
+        log["solver"] = __import__("numpy").array(task.control.solver)
+        summary = summarize(log, task, result.wall_time)
+        session_log = result.session.arrays() if result.session is not None else None
+        files = [write_log(log, out_dir / "log.npz", session_log=session_log),
+                 write_summary(summary, out_dir / "summary.json")]
+        if (out_dir / "session.mcap").exists():
+            files.insert(1, out_dir / "session.mcap")
+        files += write_figures(log, out_dir, summary)
+        replay = _replay(log, task, out_dir)
+        if replay is not None:
+            files.append(replay)
+        print(summary_table(summary))
+        print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files), flush=True)
+        _keep_viewer_open(scene, viz_close)
+    finally:
+        _close(scene, stream)
     return 0 if summary["passed"] else 1
 
 
+def _close(*things) -> None:  # noqa: ANN002
+    for x in things:
+        if x is not None:
+            x.close()
+
+
 def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
-                delay: float | None, progress: bool) -> int:
+                delay: float | None, progress: bool, fast: bool = False, viz_close: bool = False,
+                foxglove: bool = False) -> int:
     """A teleoperation task file (``[teleop]``, the paper's Sec. VI): the whole phase machine."""
     from .robot import load_robot
     from .teleop.scenario import load_teleop_task, run_teleop_task, summary_lines
@@ -320,37 +411,57 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
     out_dir = Path(out) if out is not None else Path("out") / task.name
     check_out_dir(out_dir)
     robot = load_robot(task.model)
-    scene, on_tick = None, None
-    if viz:
-        try:
-            from .viz import Scene
-        except ImportError as err:
-            print(f"qpctrl: --viz needs qpctrl.viz ({err}); running without it.", file=sys.stderr)
-        else:
-            scene = Scene(robot, live=True, threshold=task.config.threshold)
-            print(f"viewer: {scene.url}")
-            dial = _preview_dial(scene, task.config.threshold)
-
-            def on_tick(s) -> None:  # noqa: ANN001
-                if dial is not None:
-                    dial.update(s)
-                scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
-                             s.slave.object_pose(), s.log["w_virtual"][-1])
+    scene = _open_scene(robot, task.config.threshold, force_setpoint=float(task.config.internal_force[0]),
+                        force_band=task.force_band) if viz else None
+    stream = _open_foxglove(robot) if foxglove else None
+    on_tick = _session_tick(scene, stream, task.config.threshold, _Pacer(not fast))
     try:
         summary = run_teleop_task(task, out_dir, solver=solver, progress=progress, on_tick=on_tick)
+    except BaseException:
+        _close(scene, stream)
+        raise
+    try:
+        log = summary.pop("_log")
+        summary.pop("_session")
+        files = [out_dir / "log.npz", out_dir / "summary.json"] + [Path(f) for f in summary["figures"]]
+        if (out_dir / "session.mcap").exists():
+            files.insert(1, out_dir / "session.mcap")
+        summary["_log"] = log
+        replay = _replay_teleop(summary, task, out_dir)
+        if replay is not None:
+            files.append(replay)
+        print("\n".join(summary_lines(summary)))
+        print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files), flush=True)
+        _keep_viewer_open(scene, viz_close)
     finally:
-        if scene is not None:
-            scene.close()
-    log = summary.pop("_log")
-    summary.pop("_session")
-    files = [out_dir / "log.npz", out_dir / "summary.json"] + [Path(f) for f in summary["figures"]]
-    summary["_log"] = log
-    replay = _replay_teleop(summary, task, out_dir)
-    if replay is not None:
-        files.append(replay)
-    print("\n".join(summary_lines(summary)))
-    print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files))
+        _close(scene, stream)
     return 0 if summary["passed"] else 1
+
+
+def _session_tick(scene, stream, threshold: float, pace=None):  # noqa: ANN001, ANN202
+    """The per-tick hook of a session (``TeleopSession.on_tick``): the viewer with its numbers,
+    the self-motion dial in PREVIEW, the Foxglove stream, the pacing; None if nothing to do."""
+    if scene is None and stream is None:
+        return None
+    dial = _preview_dial(scene, threshold) if scene is not None else None
+
+    def on_tick(s) -> None:  # noqa: ANN001
+        L = s.log
+        h_r = L["h_r"][-1] if L.get("h_r") else None
+        fx = float(h_r[0]) if h_r is not None else None
+        if scene is not None:
+            if dial is not None:
+                dial.update(s)
+            scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
+                         s.slave.object_pose(), L["w_virtual"][-1], internal_force=fx,
+                         redundant_joints=s._jidx)
+        if stream is not None:
+            stream.publish(s.t, s.phase.name, L["w_virtual"][-1], L["w_slave"][-1] if L.get("w_slave")
+                           else None, fx, s.q_virtual, None, s.q_ghost)
+        if pace is not None:
+            pace(s.t)
+
+    return on_tick
 
 
 def _preview_dial(scene, threshold: float):  # noqa: ANN001, ANN202
@@ -377,16 +488,18 @@ def _replay_teleop(summary: dict, task, out_dir: Path) -> Path | None:  # noqa: 
 
         with np.load(out_dir / "log.npz") as z:
             log = {k: z[k] for k in z.files}
-    return _write_replay(log, task.model, task.config.threshold, f"qpctrl replay: {task.name}", out_dir)
+    return _write_replay(log, task.model, task.config.threshold, f"qpctrl replay: {task.name}", out_dir,
+                         float(task.config.internal_force[0]), float(task.force_band))
 
 
 def _replay(log: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
     """replay.html of a Sec. V run."""
     return _write_replay(log, task.model, task.thresholds.manipulability, f"qpctrl replay: {task.name}",
-                         out_dir)
+                         out_dir, float(task.control.internal_force[0]), float(task.thresholds.force_band))
 
 
-def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: Path) -> Path | None:
+def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: Path,
+                  force_setpoint: float = 50.0, force_band: float = 5.0) -> Path | None:
     """The one replay writer: a self-contained replay.html of any run's log."""
     import numpy as np
 
@@ -399,11 +512,18 @@ def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: 
     from .robot import load_robot
 
     obj = log["object_slave"]
-    return write_replay(out_dir / "replay.html", load_robot(model), log["t"],
+    robot = load_robot(model)
+    rj = log.get("redundant_joints")
+    if rj is None and "redundant_index" in log:  # a Sec. V log: one joint per arm for the run
+        idx = np.asarray(log["redundant_index"]) - np.array([0, robot.arm_dof])
+        rj = np.tile(idx, (len(log["t"]), 1))
+    return write_replay(out_dir / "replay.html", robot, log["t"],
                         [_viz_phase(str(p)) for p in log["phase"]], log["q_virtual"],
                         q_slave=log["q_slave"], q_ghost=log.get("q_ghost"),
                         object_pose=obj if np.all(np.isfinite(obj)) else None,
-                        manipulability=log["w_virtual"], title=title, threshold=threshold)
+                        manipulability=log["w_virtual"], title=title, threshold=threshold,
+                        internal_force=log["h_r"][:, 0] if "h_r" in log else None,
+                        redundant_joints=rj, force_setpoint=force_setpoint, force_band=force_band)
 
 
 def _sigterm_as_interrupt(signum: int, frame: object) -> None:
@@ -433,22 +553,62 @@ def _main(args: argparse.Namespace) -> int:
             return _teleop(args)
         if args.command == "run":
             return _run(args.taskfile, args.out, args.solver, args.viz, args.delay,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, fast=args.fast, viz_close=args.viz_close,
+                        foxglove=args.foxglove)
         if args.command == "demo":
             print("qpctrl demo: the paper's Sec. VI singularity avoidance "
                   "(tasks/singularity_avoidance.toml), headless")
             return _run("singularity_avoidance", args.out, args.solver, False, None,
                         progress=not args.no_progress)
         if args.command == "tasks":
-            from ._paths import tasks_dir
-
-            for p in sorted(tasks_dir().glob("*.toml")):
-                print(p)
+            print(tasks_listing())
             return 0
     except QpctrlError as err:
         print(f"qpctrl: {err}", file=sys.stderr)
         return 2
+    except ModuleNotFoundError as err:
+        extra = missing_extra(err.name or "")
+        if extra is None:
+            raise
+        print(f"qpctrl {args.command}: needs the {extra} extra (No module named {err.name!r}): "
+              f"pip install 'qpctrl[{extra}]'", file=sys.stderr)
+        return 2
     return 2
+
+
+#: The extra that brings each optional top-level module (pyproject.toml's optional-dependencies).
+EXTRA_OF_MODULE = {
+    "mujoco": "sim", "meshcat": "viz", "PIL": "viz", "umsgpack": "viz", "zmq": "viz", "tornado": "viz",
+    "proxsuite": "solvers", "osqp": "solvers", "clarabel": "solvers", "piqp": "solvers",
+    "mink": "bench", "pygame": "devices", "pyspacemouse": "devices", "zenoh": "net",
+    "example_robot_data": "robots", "quadprog": "quadprog", "mcap": "mcap", "mcap_ros2": "mcap",
+    "foxglove": "foxglove",
+}
+
+
+def missing_extra(module: str) -> str | None:
+    """The extra to install for a missing module (``mujoco`` -> ``sim``), or None if none has it."""
+    return EXTRA_OF_MODULE.get(module.split(".")[0])
+
+
+def tasks_listing() -> str:
+    """Every shipped task file (recursively under tasks/), relative path and its description."""
+    import tomllib
+
+    from ._paths import tasks_dir
+
+    root = tasks_dir()
+    rows = []
+    for p in sorted(root.rglob("*.toml")):
+        try:
+            desc = str(tomllib.loads(p.read_text()).get("task", {}).get("description", ""))
+        except (OSError, tomllib.TOMLDecodeError) as err:
+            desc = f"(unreadable: {err})"
+        rows.append((p.relative_to(root).as_posix(), desc))
+    width = max((len(r) for r, _ in rows), default=0)
+    lines = [f"{r:<{width}}  {d}" for r, d in rows]
+    return "\n".join([f"{len(rows)} task files under {root} (qpctrl run {root}/<file>; "
+                      "one at the top level also by its name):", *lines])
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
@@ -37,12 +38,31 @@ import pinocchio as pin
 __all__ = ["summarize", "write_log", "write_summary", "summary_table", "phase_spans", "flange_drift"]
 
 GRAVITY = 9.81
+_log = logging.getLogger("qpctrl")
 
 
-def write_log(log: dict[str, np.ndarray], path: Path) -> Path:
+def write_log(log: dict[str, np.ndarray], path: Path, mcap: bool = True,
+              session_log: dict[str, np.ndarray] | None = None) -> Path:
+    """Write ``log`` as ``path`` (``log.npz``) and, with ``mcap``, ``session.mcap`` beside it.
+
+    Args:
+        log: the run's columns (the table above).
+        path: the ``.npz`` file.
+        mcap: also write ``session.mcap`` (ROS 2 messages, :mod:`qpctrl.io.mcap_writer`) when the
+            ``mcap`` extra is installed; without it only ``log.npz`` is written (logged at INFO).
+        session_log: more columns for ``session.mcap`` only (a Sec. V run's station log: the
+            wrist sensors, the ghost), under those of ``log``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **log)  # type: ignore[arg-type]
+    if mcap:
+        try:
+            from .mcap_writer import write_session_mcap
+
+            write_session_mcap({**(session_log or {}), **log}, path.with_name("session.mcap"))
+        except ImportError as err:
+            _log.info("session.mcap not written: %s", err)
     return path
 
 

@@ -20,13 +20,75 @@ from ..robot import load_robot
 from .master import MasterDevice
 from .session import TeleopConfig, TeleopSession
 
-__all__ = ["run_live", "example_arguments", "HELP"]
+__all__ = ["run_live", "example_arguments", "HELP", "status_line", "next_input"]
 
 log = logging.getLogger("qpctrl")
 
 HELP = """Phases: COOPERATIVE (carry the object) -> HOLD when an arm's w < 0.1 -> lever up: PREVIEW
 (turn arm S3 on the wire-frame ghost) -> select: REHEARSAL (checked, then the virtual arm runs the
 path) -> EXECUTION (the slave follows, 0.5 s away) -> lever down: COOPERATIVE again."""
+
+
+# What the operator can do next, per device and phase ("{j}": the redundant joint's name).
+_NEXT = {
+    "keyboard": {
+        "GRASP": "wait: the arms close on the object",
+        "COOPERATIVE": "carry: w/s a/d r/f move, i/k j/l u/o turn (v: lever up, q: quit)",
+        "HOLD": "v: lever up to preview a {j} motion on the ghost",
+        "PREVIEW": "1/2 (arm 1), 3/4 (arm 2): turn the ghost's {j}; m: suggest; space: select",
+        "REHEARSAL": "wait: the virtual arm rehearses the path",
+        "EXECUTION": "wait for the slave; then v: lever down to carry on",
+        "REDUNDANCY": "1/2, 3/4: turn {j}; v: lever down to carry on",
+        "SAFE_HOLD": "g: resume once the link is back",
+    },
+    "other": {
+        "GRASP": "wait: the arms close on the object",
+        "COOPERATIVE": "carry the object (lever up: redundancy)",
+        "HOLD": "lever up to preview a {j} motion on the ghost",
+        "PREVIEW": "z-force on a master arm turns the ghost's {j}; suggest; select",
+        "REHEARSAL": "wait: the virtual arm rehearses the path",
+        "EXECUTION": "wait for the slave; then lever down to carry on",
+        "REDUNDANCY": "z-force turns {j}; lever down to carry on",
+        "SAFE_HOLD": "resume once the link is back",
+    },
+}
+
+
+def next_input(phase: str, device: str = "keyboard", joint: str = "S3", grasping: bool = False,
+               lever_up: bool = False) -> str:
+    """The operator's next possible input in ``phase`` (a :class:`Phase` name), as text."""
+    table = _NEXT["keyboard" if device == "keyboard" else "other"]
+    key = "GRASP" if grasping else phase.upper()
+    if key == "EXECUTION" and not lever_up:
+        key = "COOPERATIVE"
+    return table.get(key, "").format(j=joint)
+
+
+def status_line(session: TeleopSession, device: str = "keyboard") -> str:
+    """One line for the terminal: time, phase, w of both arms against the threshold, the internal
+    force against its band, the ghost's redundant-joint angle and w (PREVIEW), the next input."""
+    s = session
+    L = s.log
+    thr = s.cfg.threshold
+    w = L["w_virtual"][-1] if L.get("w_virtual") else (np.nan, np.nan)
+    marks = ["<" if not wa >= thr else " " for wa in w]
+    parts = [f"t {s.t:6.1f} s", f"{s.phase.name:<11}",
+             f"w {w[0]:.3f}{marks[0]} {w[1]:.3f}{marks[1]} (thr {thr:g})"]
+    h = L["h_r"][-1] if L.get("h_r") else None
+    if h is not None and np.isfinite(h[0]):
+        parts.append(f"F {h[0]:5.1f} N ({s.cfg.internal_force[0]:g})")
+    names = s.robot.joint_names
+    jidx = s._jidx
+    short = names[jidx[0]][len(s.robot.arm_prefixes[0]):]
+    qg = s.q_ghost
+    if s.phase.name == "PREVIEW" and qg is not None:
+        wg = s.robot.manipulability(qg)
+        parts.append("ghost " + " ".join(
+            f"{a + 1}:{np.degrees(qg[j]):+.1f}deg w{wg[a]:.3f}" for a, j in enumerate(jidx)))
+    grasping = s.t < s.cfg.grasp_duration
+    lever = bool(getattr(s.last_input, "lever_up", False))
+    parts.append("next: " + next_input(s.phase.name, device, short, grasping, lever))
+    return " | ".join(parts)
 
 
 def example_arguments(doc: str) -> argparse.Namespace:

@@ -27,7 +27,7 @@ from .slave_station import SensorLimits, SlaveStation
 from .station_common import STATUS_NAMES, Transition
 
 SLAVE_COLUMNS = ("q_slave", "qdot_slave", "w_slave", "flange_slave", "h_r", "h_r_true", "h_r_des",
-                 "object_slave", "safe_hold", "tick_time", "h_a", "position_axes")
+                 "object_slave", "safe_hold", "tick_time", "h_a", "position_axes", "wrench_sensor")
 
 __all__ = ["TeleopConfig", "TeleopSession", "Transition"]
 

@@ -272,7 +272,7 @@ class SlaveStation:
         self.log: dict[str, list[Any]] = {k: [] for k in (
             "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
             "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
-            "qdot_cmd", "h_a", "position_axes")}
+            "qdot_cmd", "h_a", "position_axes", "wrench_sensor")}
 
     # -- safety state ---------------------------------------------------------------------------
 
@@ -531,6 +531,7 @@ class SlaveStation:
         L["command"].append(cmd.kind.name)
         L["qdot_cmd"].append(np.array(qdot, dtype=float))
         L["h_a"].append(h_a)
+        L["wrench_sensor"].append(np.array(w, dtype=float).reshape(2, 6))  # as read (session.mcap)
         L["master_age"].append(math.nan if self.link.last_valid is None else t - self.link.last_valid)
         # which relative axes (bit i: Sigma_a axis i) were held by position, not by force
         L["position_axes"].append(sum(1 << i for i, m in enumerate(self._modes) if m == "position"))

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..errors import QpctrlError
 
-__all__ = ["BrowserError", "find_chromium", "screenshot", "CHROMIUM_FLAGS", "OFFLINE_FLAGS",
+__all__ = ["BrowserError", "find_chromium", "screenshot", "evaluate", "CHROMIUM_FLAGS", "OFFLINE_FLAGS",
            "READY_MESHCAT"]
 
 _log = logging.getLogger("qpctrl")
@@ -53,23 +53,26 @@ def find_chromium() -> str | None:
     return None
 
 
-# A Meshcat page is ready when the viewer exists, every inline command has been applied
-# (qpctrl replays set window.qpctrl_ready) or, for a live page, the web socket is open and no new
-# message arrived for 0.5 s.
+# A Meshcat page is ready when the viewer exists and either qpctrl's page says so
+# (window.qpctrl_ready: a replay has applied its inline commands, a live page has drawn the
+# server's scene), or, for meshcat's own page, the web socket is open and messages have come and
+# either paused for 0.5 s or kept coming for 2 s (a live run never pauses: waiting for a pause
+# never ended).
 READY_MESHCAT = """(() => {
   if (typeof viewer === "undefined") return false;
   if (window.qpctrl_ready === true) return true;
   if (!viewer.connection || viewer.connection.readyState !== 1) return false;
   const n = viewer.num_messages_received || 0, now = performance.now();
   if (n === 0) return false;
-  if (window.__qpctrl_n !== n) { window.__qpctrl_n = n; window.__qpctrl_t = now; return false; }
-  return now - window.__qpctrl_t > 500;
+  if (window.__qpctrl_t0 === undefined) window.__qpctrl_t0 = now;
+  if (window.__qpctrl_n !== n) { window.__qpctrl_n = n; window.__qpctrl_t = now; }
+  return now - window.__qpctrl_t > 500 || now - window.__qpctrl_t0 > 2000;
 })()"""
 
 
 def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 768),
                ready: str = READY_MESHCAT, settle: float = 1.0, timeout: float = 30.0,
-               offline: bool = False) -> Path:
+               offline: bool = False, before: str | None = None) -> Path:
     """Render ``url`` in headless Chromium and save a PNG.
 
     Chromium is driven through the DevTools protocol on a pipe (no port is opened): the page is
@@ -86,16 +89,39 @@ def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 
         settle: extra wait after ``ready`` [s] (lets an animation play, or the renderer catch up).
         timeout: wall-clock limit [s].
         offline: block all network access (see :data:`OFFLINE_FLAGS`).
+        before: JavaScript run once the page is ready, before the settle wait (e.g. seek a
+            replay: ``qpctrl_seek(28.0)``).
 
     Raises:
         BrowserError: no Chromium, or no screenshot within ``timeout``.
     """
+    out, _ = _drive(url, Path(png), size, ready, settle, timeout, offline, before, None)
+    assert out is not None
+    return out
+
+
+def evaluate(url: str, expression: str, png: str | os.PathLike | None = None,
+             size: tuple[int, int] = (1024, 768), ready: str = READY_MESHCAT, settle: float = 1.0,
+             timeout: float = 30.0, offline: bool = False, before: str | None = None) -> object:
+    """Load ``url`` as :func:`screenshot` does and return the value of the JavaScript
+    ``expression`` (JSON-like) after the settle wait, with a screenshot to ``png`` if given, taken
+    at the same moment (what the page shows and what it reports agree)."""
+    _, value = _drive(url, None if png is None else Path(png), size, ready, settle, timeout, offline,
+                      before, expression)
+    return value
+
+
+def _drive(url: str, png: Path | None, size: tuple[int, int], ready: str, settle: float,
+           timeout: float, offline: bool, before: str | None,
+           read: str | None) -> tuple[Path | None, object]:
     exe = find_chromium()
     if exe is None:
         raise BrowserError("chromium is not installed (Debian: apt-get install chromium; "
                            "or set QPCTRL_CHROMIUM)")
-    out = Path(png).resolve()
-    out.parent.mkdir(parents=True, exist_ok=True)
+    out = None if png is None else png.resolve()
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    value: object = None
     deadline = time.monotonic() + timeout
     with tempfile.TemporaryDirectory(prefix="qpctrl-chromium-") as profile:
         to_child_r, to_child_w = os.pipe()
@@ -141,9 +167,15 @@ def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 
                 if time.monotonic() > deadline - settle:
                     raise BrowserError(f"{url} was not ready ({ready!r}) within {timeout} s")
                 time.sleep(0.1)
+            if before is not None:
+                cdp.call("Runtime.evaluate", {"expression": before}, sid)
             time.sleep(settle)
-            data = cdp.call("Page.captureScreenshot", {"format": "png"}, sid)["data"]
-            out.write_bytes(base64.b64decode(data))
+            if read is not None:
+                value = cdp.call("Runtime.evaluate", {"expression": read, "returnByValue": True},
+                                 sid).get("result", {}).get("value")
+            if out is not None:
+                data = cdp.call("Page.captureScreenshot", {"format": "png"}, sid)["data"]
+                out.write_bytes(base64.b64decode(data))
             with contextlib.suppress(BrowserError, OSError):
                 cdp.send("Browser.close", {})
         finally:
@@ -153,7 +185,7 @@ def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)  # the group of the chromium we started
                 proc.wait()
-    return out
+    return out, value
 
 
 class _Cdp:

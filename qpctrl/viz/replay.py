@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import logging
 import os
 from pathlib import Path
@@ -44,9 +45,17 @@ def _viewer_js() -> str:
     return path.read_text(encoding="utf-8")
 
 
-def static_html(commands: list[dict], title: str = "qpctrl replay") -> str:
+def static_html(commands: list[dict], title: str = "qpctrl replay",
+                statuses: list[dict] | None = None) -> str:
     """One self-contained HTML page that replays lowered Meshcat commands (like meshcat's
-    ``Visualizer.static_html()``, without a server)."""
+    ``Visualizer.static_html()``, without a server).
+
+    ``statuses``: the numbers panel's record of every animation frame (each with its ``t``
+    [s], in order); the page then shows the panel at the animation's time, and a time slider
+    and a play/pause button under the scene.
+    """
+    from .page import PANEL_CSS, PANEL_HTML, panel_js
+
     js = _viewer_js().replace("</script", "<\\/script")
     # Everything is inline (base64 strings decoded in place): nothing is fetched, not even a
     # data: URL, and the commands are applied in order, the animation last.
@@ -55,19 +64,68 @@ def static_html(commands: list[dict], title: str = "qpctrl replay") -> str:
     calls = ("function _b64(s) { const b = atob(s), a = new Uint8Array(b.length);\n"
              "  for (let i = 0; i < b.length; i++) a[i] = b.charCodeAt(i);\n  return a; }\n"
              + calls + "window.qpctrl_ready = true;\n")
+    panel, controls, timeline = "", "", ""
+    if statuses:
+        panel = PANEL_HTML
+        controls = ('<div id="qpctrl-controls"><button id="qpctrl-play">pause</button>'
+                    '<input type="range" id="qpctrl-slider" step="0.01">'
+                    '<span id="qpctrl-slider-t" style="font-family: monospace"></span></div>')
+        series = json.dumps(statuses, separators=(",", ":")).replace("</", "<\\/")
+        timeline = _TIMELINE_JS.replace("__STATUSES__", series)
     return f"""<!DOCTYPE html>
 <html>
 <head><meta charset="utf-8"><title>{html.escape(title)}</title>
-<style>body {{ margin: 0; }} #meshcat-pane {{ width: 100vw; height: 100vh; overflow: hidden; }}
-</style></head>
+<style>{PANEL_CSS}</style></head>
 <body>
 <div id="meshcat-pane"></div>
+{panel}{controls}
 <script>{js}</script>
+<script>{panel_js()}</script>
 <script>
 var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));
-{calls}</script>
+qpctrl_hook(viewer);
+{calls}{timeline}</script>
 </body>
 </html>
+"""
+
+
+# The replay's clock: the panel shows the status of the frame at the animation's time; the slider
+# seeks (and pauses), the button plays and pauses.
+_TIMELINE_JS = """
+(function () {
+  const S = __STATUSES__;
+  const t0 = S[0].t, t1 = S[S.length - 1].t;
+  const slider = document.getElementById("qpctrl-slider");
+  const label = document.getElementById("qpctrl-slider-t");
+  const button = document.getElementById("qpctrl-play");
+  slider.min = t0; slider.max = t1; slider.value = t0;
+  function at(t) {  // the last frame at or before t
+    let lo = 0, hi = S.length - 1;
+    while (lo < hi) { const mid = (lo + hi + 1) >> 1; if (S[mid].t <= t + 1e-9) lo = mid; else hi = mid - 1; }
+    return S[lo];
+  }
+  function show(t) {
+    qpctrl_show(at(t));
+    slider.value = t;
+    label.textContent = t.toFixed(2) + " / " + t1.toFixed(2) + " s";
+  }
+  window.qpctrl_seek = function (t) {
+    viewer.animator.pause(); button.textContent = "play";
+    viewer.animator.seek(t - t0); show(t);
+  };
+  slider.addEventListener("input", () => window.qpctrl_seek(parseFloat(slider.value)));
+  button.addEventListener("click", () => {
+    if (viewer.animator.playing) { viewer.animator.pause(); button.textContent = "play"; }
+    else { viewer.animator.play(); button.textContent = "pause"; }
+  });
+  function tick() {
+    if (viewer.animator.playing) show(t0 + viewer.animator.time);
+    requestAnimationFrame(tick);
+  }
+  show(t0);
+  requestAnimationFrame(tick);
+})();
 """
 
 
@@ -90,13 +148,14 @@ def _quats(mats: np.ndarray) -> np.ndarray:
     sz = np.sqrt(np.maximum(1.0 - d0 - d1 + d2, 1e-300)) * 2  # 4 z
     r21, r12, r02, r20, r10, r01 = (R[:, 2, 1], R[:, 1, 2], R[:, 0, 2], R[:, 2, 0], R[:, 1, 0],
                                     R[:, 0, 1])
-    branches = [
-        np.stack([(r21 - r12) / sw, (r02 - r20) / sw, (r10 - r01) / sw, sw / 4], axis=1),
-        np.stack([sx / 4, (r01 + r10) / sx, (r02 + r20) / sx, (r21 - r12) / sx], axis=1),
-        np.stack([(r01 + r10) / sy, sy / 4, (r12 + r21) / sy, (r02 - r20) / sy], axis=1),
-        np.stack([(r02 + r20) / sz, (r12 + r21) / sz, sz / 4, (r10 - r01) / sz], axis=1),
-    ]
-    for k, b in enumerate(branches):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        branches = [
+            np.stack([(r21 - r12) / sw, (r02 - r20) / sw, (r10 - r01) / sw, sw / 4], axis=1),
+            np.stack([sx / 4, (r01 + r10) / sx, (r02 + r20) / sx, (r21 - r12) / sx], axis=1),
+            np.stack([(r01 + r10) / sy, sy / 4, (r12 + r21) / sy, (r02 - r20) / sy], axis=1),
+            np.stack([(r02 + r20) / sz, (r12 + r21) / sz, sz / 4, (r10 - r01) / sz], axis=1),
+        ]
+    for k, b in enumerate(branches):  # (each branch divides by zero only where it is not used)
         q[case == k] = b[case == k]
     # Keep the sign continuous so that interpolation takes the short way.
     flips = np.r_[False, np.einsum("ij,ij->i", q[1:], q[:-1]) < 0]
@@ -135,6 +194,7 @@ class Recorder:
         self._times: list[float] = []
         self._phases: list[str] = []
         self._tracks: dict[tuple[str, str], dict[int, object]] = {}
+        self._statuses: list[dict | None] = []
 
     def __len__(self) -> int:
         return len(self._times)
@@ -146,7 +206,8 @@ class Recorder:
 
     def add(self, t: float, phase: object, q_virtual: object, q_slave: object | None = None,
             q_ghost: object | None = None, object_pose: object | None = None,
-            manipulability: object | None = None) -> bool:
+            manipulability: object | None = None, *, internal_force: float | None = None,
+            redundant_joints: object | None = None) -> bool:
         """Record one instant (arguments as :meth:`Scene.frame_state`); True if kept."""
         t = float(t)
         name = phase_name(phase)
@@ -156,7 +217,8 @@ class Recorder:
             if name == self._phases[-1] and t - self._times[-1] < 1.0 / self.fps - 1e-9:
                 return False
         st = self.scene.frame_state(name, q_virtual, q_slave, q_ghost, object_pose,
-                                    manipulability)
+                                    manipulability, t=t, internal_force=internal_force,
+                                    redundant_joints=redundant_joints)
         self._append(t, name, st)
         return True
 
@@ -164,6 +226,7 @@ class Recorder:
         i = len(self._times)
         self._times.append(t)
         self._phases.append(name)
+        self._statuses.append(st.status)
         for path, T in st.transforms.items():
             self._tracks.setdefault((path, "transform"), {})[i] = T
         for path, vis in st.visible.items():
@@ -247,7 +310,9 @@ class Recorder:
         if step > 1:
             _log.info("replay: %d of %d frames kept (every %d-th) to stay under %d bytes",
                       len(frames), len(phases), step, self.max_bytes)
-        return static_html(base + [command], title)
+        statuses = [self._statuses[i] for i in frames]
+        return static_html(base + [command], title,
+                           statuses=statuses if all(x is not None for x in statuses) else None)
 
     def write(self, path: str | os.PathLike, title: str = "qpctrl replay") -> Path:
         """Write the replay page to ``path`` (parent folders are created); returns the path."""
@@ -260,6 +325,7 @@ class Recorder:
 def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: object,
                  q_virtual: object, q_slave: object | None = None, q_ghost: object | None = None,
                  object_pose: object | None = None, manipulability: object | None = None, *,
+                 internal_force: object | None = None, redundant_joints: object | None = None,
                  fps: float = DEFAULT_FPS, max_bytes: int = DEFAULT_MAX_BYTES,
                  title: str = "qpctrl replay", **scene_kwargs: object) -> Path:
     """Write ``replay.html`` from logged arrays of a run.
@@ -275,6 +341,10 @@ def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: obje
             rows with NaN hide the ghost.
         object_pose: (N, 4, 4) world_T_object, or None (carried by virtual arm 1's stick).
         manipulability: (N, 2) w shown by the colours [m, rad], or None (the virtual arms').
+        internal_force: (N,) the measured internal force along x_a [N] for the numbers panel
+            (NaN rows show none), or None.
+        redundant_joints: (N, 2) each arm's redundant joint as an index within the arm (the
+            log's ``redundant_joints``), or None (the scene's default).
         fps: replay frame rate; max_bytes: file size bound (the frame rate drops to fit).
         scene_kwargs: passed to :class:`Scene`.
 
@@ -299,12 +369,26 @@ def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: obje
     To = None if object_pose is None else as_finite_array(object_pose, (n, 4, 4), "object_pose")
     w = None if manipulability is None else as_finite_array(manipulability, (n, 2),
                                                             "manipulability")
+    fx = None
+    if internal_force is not None:
+        fx = np.asarray(internal_force, dtype=float)
+        fx = fx[:, 0] if fx.ndim == 2 else fx
+        if fx.shape != (n,):
+            raise InvalidInput(f"internal_force must have shape ({n},) or ({n}, 6), got {fx.shape}")
+    rj = None
+    if redundant_joints is not None:
+        rj = np.asarray(redundant_joints, dtype=int)
+        if rj.shape != (n, 2):
+            raise InvalidInput(f"redundant_joints must have shape ({n}, 2), got {rj.shape}")
+        rj = rj + np.array([0, robot.arm_dof])
     rec = Recorder(robot, fps=fps, max_bytes=max_bytes, **scene_kwargs)
     for i in range(n):
         g = None
         if qg is not None and np.all(np.isfinite(qg[i])):
             g = qg[i]
         rec.add(tt[i], phases[i], qv[i], None if qs is None else qs[i], g,
-                None if To is None else To[i], None if w is None else w[i])
+                None if To is None else To[i], None if w is None else w[i],
+                internal_force=None if fx is None or not np.isfinite(fx[i]) else float(fx[i]),
+                redundant_joints=None if rj is None else rj[i])
     return rec.write(path, title)
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import io
+import json
 import logging
 import threading
 from dataclasses import dataclass, field
@@ -94,6 +95,12 @@ _GAUGE_Y0, _GAUGE_H, _GAUGE_W = -0.60, 0.45, 0.07
 _GAUGE_FULL = 0.25  # w shown as a full bar (w_max of the PA10 is about 0.233) [m, rad]
 
 
+def _num(x: object) -> float | None:
+    """A finite float for the panel's JSON, or None."""
+    v = float(x)  # type: ignore[arg-type]
+    return v if np.isfinite(v) else None
+
+
 def phase_name(phase: object) -> str:
     """The phase as one of :data:`PHASES` (accepts strings, any case, or an enum member)."""
     name = phase.name if isinstance(phase, enum.Enum) else phase
@@ -120,11 +127,15 @@ class FrameState:
         transforms: path -> (4, 4) node pose (may carry a scale, for the HUD bars).
         visible: path -> bool.
         colors: path -> RGB of the mesh at that path.
+        status: the numbers panel's record (:mod:`qpctrl.viz.page`): ``t`` [s], ``phase``,
+            ``threshold``, per arm ``w``, ``w_ghost``, ``joint`` and ``ghost_angle_deg``, and
+            ``force`` (``value``, ``setpoint``, ``band`` [N]) or None.
     """
 
     transforms: dict[str, np.ndarray] = field(default_factory=dict)
     visible: dict[str, bool] = field(default_factory=dict)
     colors: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    status: dict[str, Any] | None = None
 
 
 class Sink(Protocol):
@@ -219,6 +230,10 @@ class Scene:
             behind the arms, (-1.30, -0.50, 0.80); in front for a robot with a torso).
         max_rate: in live mode, at most this many updates per second reach the browser [Hz];
             a change of phase always goes through.
+        redundant_joints: (2,) indices into q of each arm's redundant joint, whose ghost angle
+            the numbers panel shows (default: the robot spec's default joint of each arm).
+        force_setpoint, force_band: the internal force's setpoint along x_a and its band [N]
+            that the panel draws the measured force against.
 
     Attributes:
         url: the viewer page (``http://127.0.0.1:<port>/static/``), or ``None`` if not live.
@@ -229,7 +244,9 @@ class Scene:
                  ghost_phases: tuple[str, ...] = ("PREVIEW",),
                  view_centre: tuple[float, float, float] | None = None,
                  camera_offset: tuple[float, float, float] | None = None,
-                 max_rate: float = 30.0, _sink: Sink | None = None) -> None:
+                 max_rate: float = 30.0, redundant_joints: tuple[int, int] | None = None,
+                 force_setpoint: float = 50.0, force_band: float = 5.0,
+                 _sink: Sink | None = None) -> None:
         if not isinstance(robot, DualArm):
             raise InvalidInput(f"robot must be a qpctrl.DualArm, got {type(robot).__name__}")
         self.robot = robot
@@ -249,6 +266,15 @@ class Scene:
         self.view_centre = as_finite_array(view_centre, (3,), "view_centre")
         self.camera_offset = as_finite_array(camera_offset, (3,), "camera_offset")
         self.max_rate = positive_float(max_rate, "max_rate")
+        if redundant_joints is None:
+            try:
+                redundant_joints = tuple(a * robot.arm_dof + robot.redundant_joint_index("default", a)
+                                         for a in range(2))  # type: ignore[assignment]
+            except Exception:  # noqa: BLE001 - a model without a default: the third joint
+                redundant_joints = (2, robot.arm_dof + 2)
+        self.redundant_joints = tuple(int(j) for j in redundant_joints)  # type: ignore[union-attr]
+        self.force_setpoint = float(force_setpoint)
+        self.force_band = positive_float(force_band, "force_band")
         self._slave_on = bool(show_slave)
         self._server = None
         self.url: str | None = None
@@ -426,7 +452,7 @@ class Scene:
         s = self._sink
         hud = dict(depthTest=False, depthWrite=False)
         for name in PHASES:
-            png = text_png([(name, 110), (PHASE_CAPTIONS[name], 44)],
+            png = text_png([(name, 110), (self.caption(name), 44)],
                            PHASE_COLORS[name] + (0.88,))
             path = f"{HUD}/phase/{name}"
             s.set_object(path, textured_plane(png, 0.80, 0.20, **hud))
@@ -473,13 +499,19 @@ class Scene:
         Tg = np.eye(4)
         Tg[:3, 3] = [(_GAUGE_X[0] + _GAUGE_X[1]) / 2, _GAUGE_Y0 + _GAUGE_H + 0.05, _HUD_Z]
         s.set_transform(f"{HUD}/gauge/legend", Tg)
+        # The pages' HTML panel (qpctrl.viz.page) shows the phase and w with their numbers, so
+        # the 3-D label and bars stay built (for frame_state and its tests) but hidden.
+        s.set_property(f"{HUD}/phase", "visible", False)
+        s.set_property(f"{HUD}/gauge", "visible", False)
 
     # ------------------------------------------------------------------------------------------
     # per-frame state
 
     def frame_state(self, phase: object, q_virtual: object, q_slave: object | None = None,
                     q_ghost: object | None = None, object_pose: object | None = None,
-                    manipulability: object | None = None) -> FrameState:
+                    manipulability: object | None = None, *, t: float | None = None,
+                    internal_force: float | None = None,
+                    redundant_joints: object | None = None) -> FrameState:
         """The node poses, visibilities and colours of one frame (nothing is sent).
 
         Args:
@@ -490,6 +522,10 @@ class Scene:
             object_pose: (4, 4) world_T_object; default carried by the virtual arm 1's stick.
             manipulability: (2,) w of the arms that the colours show [m, rad]; default the
                 virtual arms' w.
+            t: the time the numbers panel shows [s].
+            internal_force: the measured internal force along x_a [N] for the panel, or None.
+            redundant_joints: (2,) indices into q of the redundant joints now (default the
+                scene's ``redundant_joints``).
         """
         name = phase_name(phase)
         qv = self.robot.check_q(q_virtual, "q_virtual")
@@ -536,7 +572,35 @@ class Scene:
                 st.transforms[f"{HUD}/gauge/{p}/ghost"] = Tg
         for other in PHASES:
             st.visible[f"{HUD}/phase/{other}"] = other == name
+        joints = self.redundant_joints if redundant_joints is None else \
+            tuple(int(j) for j in np.asarray(redundant_joints).reshape(2))
+        names = self.robot.joint_names
+        arms = []
+        for a in range(2):
+            j = joints[a]
+            short = names[j][len(self.robot.arm_prefixes[a]):] if 0 <= j < len(names) else str(j)
+            arms.append({"w": _num(w[a]), "w_ghost": None if w_ghost is None else _num(w_ghost[a]),
+                         "joint": short,
+                         "ghost_angle_deg": None if q_ghost is None or not 0 <= j < len(names)
+                         else _num(np.degrees(qg[j]))})
+        force = internal_force if internal_force is None or np.isfinite(internal_force) else None
+        st.status = {"t": None if t is None else _num(t), "phase": name,
+                     "caption": self.caption(name),
+                     "threshold": self.threshold, "w_full": _GAUGE_FULL if self.robot.is_pa10
+                     else max(2.5 * self.threshold, float(np.max(w)) * 1.2),
+                     "ghost_shown": bool(ghost_visible), "arms": arms,
+                     "force": None if force is None else {"value": float(force),
+                                                          "setpoint": self.force_setpoint,
+                                                          "band": self.force_band}}
         return st
+
+    def caption(self, phase: object) -> str:
+        """The phase's caption, naming this robot's redundant joint (``S3`` on the PA10,
+        ``panda_joint3`` on a Panda; "the redundant joint" when the arms' differ)."""
+        text = PHASE_CAPTIONS[phase_name(phase)]
+        names = [self.robot.joint_names[j][len(self.robot.arm_prefixes[a]):]
+                 for a, j in enumerate(self.redundant_joints)]
+        return text.replace("S3", names[0] if names[0] == names[1] else "redundant joint")
 
     def _layer_state(self, st: FrameState, layer: str, q: np.ndarray) -> None:
         poses = self._carrier_poses(q)
@@ -548,8 +612,10 @@ class Scene:
 
     def update(self, t: float, phase: object, q_virtual: object, q_slave: object | None = None,
                q_ghost: object | None = None, object_pose: object | None = None,
-               manipulability: object | None = None) -> bool:
-        """Show one instant. Arguments as in :meth:`frame_state`; ``t`` is the time [s].
+               manipulability: object | None = None, *, internal_force: float | None = None,
+               redundant_joints: object | None = None, force: bool = False) -> bool:
+        """Show one instant. Arguments as in :meth:`frame_state`; ``t`` is the time [s];
+        ``force`` sends the frame even if rate-limited (the last frame of a run).
 
         In live mode, updates closer than ``1 / max_rate`` to the previous one are dropped
         unless the phase changed. Only what changed is sent.
@@ -559,10 +625,11 @@ class Scene:
         """
         name = phase_name(phase)
         t = float(t)
-        if (self._live and self._last_live_t is not None and name == self._last_phase
+        if (self._live and not force and self._last_live_t is not None and name == self._last_phase
                 and 0.0 <= t - self._last_live_t < 1.0 / self.max_rate):
             return False
-        st = self.frame_state(name, q_virtual, q_slave, q_ghost, object_pose, manipulability)
+        st = self.frame_state(name, q_virtual, q_slave, q_ghost, object_pose, manipulability, t=t,
+                              internal_force=internal_force, redundant_joints=redundant_joints)
         self.apply(st)
         self._last_live_t, self._last_phase = t, name
         return True
@@ -576,11 +643,13 @@ class Scene:
         with self._cond:
             if self._pending is None:
                 self._pending = FrameState(dict(st.transforms), dict(st.visible),
-                                           dict(st.colors))
+                                           dict(st.colors), st.status)
             else:  # merge: the newest value of each node wins
                 self._pending.transforms.update(st.transforms)
                 self._pending.visible.update(st.visible)
                 self._pending.colors.update(st.colors)
+                if st.status is not None:
+                    self._pending.status = st.status
             self._cond.notify_all()
 
     def flush(self, timeout: float = 10.0) -> bool:
@@ -620,6 +689,11 @@ class Scene:
             if sent.colors.get(path) != color:
                 s.set_property(path, "color", [*color, self._alpha.get(path, 1.0)])
                 sent.colors[path] = color
+        if st.status is not None and st.status != sent.status:
+            from .page import STATUS_KEY, STATUS_PATH
+
+            s.set_property(STATUS_PATH, STATUS_KEY, json.dumps(st.status))
+            sent.status = st.status
 
     def show_slave(self, on: bool = True) -> None:
         """Show or hide the slave overlay (it also stays hidden while no q_slave is given)."""

@@ -66,12 +66,65 @@ def _bridge_class() -> type:
             self.fileserver_port = int(self.bound[0][1])
             self.web_url = f"http://{HOST}:{self.fileserver_port}/static/"
 
-        def make_app(self):  # meshcat's two routes, on the loopback application
+        def make_app(self):  # meshcat's two routes, on the loopback application, and qpctrl's page
+            bridge = self
+
+            class Page(tornado.web.RequestHandler):
+                def get(self) -> None:
+                    from .page import live_page
+
+                    self.set_header("Content-Type", "text/html; charset=utf-8")
+                    self.set_header("Cache-Control", "no-store")
+                    self.write(live_page())
+
+            class Snapshot(tornado.web.RequestHandler):
+                def get(self) -> None:  # the scene tree now, as u32-length-prefixed commands
+                    self.set_header("Content-Type", "application/octet-stream")
+                    self.set_header("Cache-Control", "no-store")
+                    self.write(bridge.snapshot())
+
             return _LoopbackApplication([
+                (r"/static/", Page),
+                (r"/static/qpctrl\.html", Page),
+                (r"/qpctrl/scene", Snapshot),
                 (r"/static/(.*)", zmqserver.StaticFileHandlerNoCache,
                  {"path": zmqserver.VIEWER_ROOT, "default_filename": zmqserver.VIEWER_HTML}),
                 (r"/", zmqserver.WebSocketHandler, {"bridge": self}),
             ])
+
+        def snapshot(self) -> bytes:
+            """Every node's object, properties (the last of each key) and transform, in tree
+            order, each command as a little-endian u32 length and its msgpack bytes."""
+            import struct
+
+            import umsgpack
+            from meshcat.servers.tree import walk
+
+            out = bytearray()
+            for node in walk(self.tree):
+                props: dict[str, bytes] = {}
+                for p in node.properties:
+                    props[str(umsgpack.unpackb(p).get("property"))] = p
+                for data in ([node.object] if node.object is not None else []) + list(props.values()) \
+                        + ([node.transform] if node.transform is not None else []):
+                    out += struct.pack("<I", len(data)) + data
+            return bytes(out)
+
+        def handle_zmq(self, frames):  # noqa: ANN001, ANN202
+            super().handle_zmq(frames)
+            # meshcat appends every set_property to its tree: keep the last of each key, so that
+            # a long live run does not grow the tree (and what a new page is sent) without end
+            if len(frames) == 3 and frames[0] == b"set_property":
+                import umsgpack
+                from meshcat.servers.tree import find_node
+
+                path = [p for p in frames[1].decode("utf-8").split("/") if p]
+                node = find_node(self.tree, path)
+                if len(node.properties) > 4:
+                    last: dict[str, bytes] = {}
+                    for p in node.properties:
+                        last[str(umsgpack.unpackb(p).get("property"))] = p
+                    node.properties = list(last.values())
 
         def setup_zmq(self, url: str):
             socket, stream, _ = super().setup_zmq(url)

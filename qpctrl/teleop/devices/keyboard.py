@@ -52,7 +52,7 @@ class KeyboardMaster:
     Key map (case-insensitive; arrow and other escape-sequence keys are ignored):
 
     =========  ===========================================================
-    w / s      object +x / -x at ``linear_speed`` [m/s]
+    w / s      object +x / -x at ``linear_speed`` [m/s] (default 0.05)
     a / d      object +y / -y
     r / f      object +z / -z
     i / k      object rotation +/- about x at ``angular_speed`` [rad/s]
@@ -92,7 +92,32 @@ class KeyboardMaster:
         DeviceNotAvailable: ``stream`` is not a TTY (a pipe, a file, a test runner's stdin).
     """
 
-    def __init__(self, linear_speed: float = 0.02, angular_speed: float = 0.1, force: float = 10.0,
+    def key_help(self) -> str:
+        """The key map as plain text, with this device's speeds and what a tap and a hold do."""
+        v, om, f = self.linear_speed, self.angular_speed, self.force
+        tap = max(self.initial_hold, self.hold)
+        rows = [
+            ("w / s", f"object +x / -x at {v:g} m/s"),
+            ("a / d", f"object +y / -y at {v:g} m/s"),
+            ("r / f", f"object +z / -z at {v:g} m/s"),
+            ("i / k", f"turn the object +/- about x at {om:g} rad/s"),
+            ("j / l", f"turn the object +/- about y at {om:g} rad/s"),
+            ("u / o", f"turn the object +/- about z at {om:g} rad/s"),
+            ("1 / 2", f"+/- {f:g} N z-force on Master Arm 1: turns arm 1's redundant joint"),
+            ("3 / 4", f"+/- {f:g} N z-force on Master Arm 2: turns arm 2's redundant joint"),
+            ("v", "lever up / down (starts down: carry; up: preview on the ghost or redundancy)"),
+            ("space", "select: accept the ghost's configuration (rehearse, then execute)"),
+            ("m", "suggest: in PREVIEW the ghost goes where the self-motion map points"),
+            ("g", "resume after a lost link (SAFE_HOLD)"),
+            ("x", "stop every motion at once"),
+            ("q", "quit (the outputs are written)"),
+        ]
+        lines = [f"  {k:<6} {what}" for k, what in rows]
+        lines.append(f"  a tap of a motion key moves for {self.initial_hold:g} s ({v * self.initial_hold * 100:.1f} cm "
+                     f"at {v:g} m/s); holding it moves steadily and stops within {tap:g} s of release")
+        return "\n".join(lines)
+
+    def __init__(self, linear_speed: float = 0.05, angular_speed: float = 0.1, force: float = 10.0,
                  hold: float = 0.15, initial_hold: float = 0.6, stream: IO[str] | int | None = None,
                  require_device: bool = True):
         self.linear_speed = gain(linear_speed, "linear_speed", "m/s")
