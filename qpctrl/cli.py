@@ -515,8 +515,7 @@ def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: 
     robot = load_robot(model)
     rj = log.get("redundant_joints")
     if rj is None and "redundant_index" in log:  # a Sec. V log: one joint per arm for the run
-        idx = np.asarray(log["redundant_index"]) - np.array([0, robot.arm_dof])
-        rj = np.tile(idx, (len(log["t"]), 1))
+        rj = np.tile(np.asarray(log["redundant_index"]), (len(log["t"]), 1))
     return write_replay(out_dir / "replay.html", robot, log["t"],
                         [_viz_phase(str(p)) for p in log["phase"]], log["q_virtual"],
                         q_slave=log["q_slave"], q_ghost=log.get("q_ghost"),

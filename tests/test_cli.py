@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -49,7 +50,8 @@ def test_short_sec5_run(tmp_path, capsys):
     out = tmp_path / "out"
     code = main(["run", str(task), "--out", str(out), "--no-progress", "--no-viz"])
     printed = capsys.readouterr().out
-    assert "ALL CHECKS PASSED" in printed and str(out) in printed
+    assert re.search(r"^result +PASSED \((\d+) of \1 checks passed\)$", printed, flags=re.M), printed
+    assert str(out) in printed
     assert code == 0
     log = np.load(out / "log.npz")
     n = log["t"].size
@@ -68,6 +70,19 @@ def test_short_sec5_run(tmp_path, capsys):
     for fig in ("fig8_redundant_rate.png", "fig9_internal_force.png", "fig10_hand_pose.png",
                 "phase_timeline.png"):
         assert (out / fig).stat().st_size > 10_000
+    assert re.search(r"^link +in process, simulated delay 500 ms each way", printed, flags=re.M), printed
+    assert "round trip" not in printed  # nothing was measured in one process
+    # session.mcap beside log.npz, read back with the mcap reader: the same slave angles and
+    # internal force, and the wrist sensors from the station's own log
+    reader = pytest.importorskip("mcap_ros2.reader")
+    got: dict[str, list] = {}
+    for m in reader.read_ros2_messages(str(out / "session.mcap")):
+        got.setdefault(m.channel.topic, []).append(m.ros_msg)
+    np.testing.assert_array_equal([m.position for m in got["/slave/joint_states"]], log["q_slave"])
+    np.testing.assert_array_equal([m.wrench.force.x for m in got["/slave/internal_force"]],
+                                  log["h_r"][:, 0][np.isfinite(log["h_r"]).all(axis=1)])
+    assert [m.data for m in got["/phase"]] == [str(p) for p in log["phase"]]
+    assert len(got["/slave/wrist/arm1"]) > 0.9 * n and len(got["/tf"]) == n
 
 
 def test_module_entry_point_reports_bad_task_file(tmp_path):

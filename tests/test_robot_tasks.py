@@ -11,6 +11,8 @@ robots come from the ``robots`` extra (example-robot-data); without it the tests
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -113,7 +115,7 @@ def test_the_cli_runs_the_panda_redundancy_experiment_with_its_replay(tmp_path, 
     out = tmp_path / "p5"
     code = main(["run", str(path), "--out", str(out), "--no-viz", "--no-progress"])
     assert code == 0, capsys.readouterr()
-    assert "ALL CHECKS PASSED" in capsys.readouterr().out
+    assert re.search(r"^result +PASSED", capsys.readouterr().out, flags=re.M)
     _check_sec5(json.loads((out / "summary.json").read_text()), task)
     html = (out / "replay.html").read_text()
     assert len(html) > 100_000  # the meshes are embedded

@@ -18,10 +18,21 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["write_teleop_figures", "write_figures"]
+__all__ = ["write_teleop_figures", "write_figures", "PHASE_COLOURS", "phase_labels"]
 
-_PHASE_COLOURS = {"HOLD": "#dddddd", "REDUNDANCY": "#b9dcf2", "COOPERATIVE": "#c8e6c0",
-                  "SAFE_HOLD": "#f6c6c6"}
+#: One phase vocabulary for every figure: GRASP (the squeeze before the operator starts, which
+#: runs in HOLD) and the :class:`~qpctrl.teleop.phases.Phase` names, each with one colour.
+PHASE_COLOURS = {"GRASP": "#e4e4e4", "COOPERATIVE": "#cfe8cf", "HOLD": "#f6c6c6",
+                 "REDUNDANCY": "#d9d2f0", "PREVIEW": "#fde3b0", "REHEARSAL": "#c9e0f5",
+                 "EXECUTION": "#b9ebe6", "SAFE_HOLD": "#ff9c9c"}
+_PHASE_COLOURS = PHASE_COLOURS
+W_LABEL = "manipulability w [m³]"  # rows in m/s and rad/s: w scales with length³ (docs/theory.md)
+
+
+def phase_labels(t: np.ndarray, phase: np.ndarray, grasp_end: float) -> np.ndarray:
+    """The figures' phase of every tick: GRASP before ``grasp_end`` [s], else the phase name."""
+    return np.where(np.asarray(t) < grasp_end - 1e-9, "GRASP",
+                    np.char.upper(np.asarray(phase).astype(str)))
 _ARM = ("arm 1 (right)", "arm 2 (left)")
 _ARM_COLOURS = ("#1f5fa8", "#c0392b")
 
@@ -139,8 +150,9 @@ def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, 
     # phase timeline ------------------------------------------------------------------------
     fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True,
                                         gridspec_kw={"height_ratios": [0.6, 1.2, 1]})
+    grasp_end = float(log["grasp_duration"]) if "grasp_duration" in log else 0.0
     for lane, key in ((1, "phase"), (0, "phase_slave")):
-        for s in _spans(t, log[key], float(log["dt"])):
+        for s in _spans(t, phase_labels(t, log[key], grasp_end), float(log["dt"])):
             ax0.barh(lane, s[2] - s[1], left=s[1], color=_PHASE_COLOURS.get(s[0], "#eeeeee"),
                      edgecolor="k", lw=0.5)
             if s[2] - s[1] > 0.04 * (t[-1] - t[0]):
@@ -155,7 +167,7 @@ def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, 
         ax2.plot(t, log["w_slave"][:, a], color=_ARM_COLOURS[a], lw=1.6, label=_ARM[a])
     ax1.set_ylabel(f"{joint} [rad]")
     ax1.legend(loc="upper right", fontsize=8, ncol=2)
-    ax2.set_ylabel("manipulability w")
+    ax2.set_ylabel(W_LABEL)
     ax2.set_xlabel("time [s]")
     ax2.legend(loc="lower right", fontsize=8)
     fig.suptitle("Phase timeline")
@@ -199,15 +211,20 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"COOPERATIVE": "#cfe8cf", "HOLD": "#f6c6c6", "REDUNDANCY": "#d9d2f0",
-               "PREVIEW": "#fde3b0", "REHEARSAL": "#c9e0f5", "EXECUTION": "#b9ebe6",
-               "SAFE_HOLD": "#ff9c9c"}
+    colours = PHASE_COLOURS
     t, phase = L["t"], L["phase"]
     paths = []
-
-    colours["GRASP"] = "#e4e4e4"
-    grasp_end = config.grasp_duration
-    labels = np.where(t < grasp_end, "GRASP", phase)  # the grasp runs in HOLD: show it apart
+    labels = phase_labels(t, phase, config.grasp_duration)  # the grasp runs in HOLD: shown apart
+    names = [str(n) for n in L["joint_names"]]
+    if "redundant_joints" in L:  # the joints used at the end (redundant_joint = "auto": chosen)
+        j = [int(x) for x in L["redundant_joints"][-1]]
+    else:
+        j = [_joint_column(names, a, str(config.redundant_joint)) for a in range(2)]
+    # the arm whose redundant joint the ghost moved (arm 2 in the PA10 files)
+    ghost = L["q_ghost"][:, j]
+    travel = [float(np.nanmax(ghost[:, a]) - np.nanmin(ghost[:, a])) if np.isfinite(ghost[:, a]).any()
+              else 0.0 for a in range(2)]
+    a = 0 if travel[0] > travel[1] else 1
 
     def shade(ax: Any) -> None:
         start = 0
@@ -222,10 +239,10 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     shade(ax)
     ax.plot(t, L["w_virtual"][:, 0], color="tab:blue", label="arm 1 (virtual)")
     ax.plot(t, L["w_virtual"][:, 1], color="tab:red", label="arm 2 (virtual)")
-    ax.plot(t, L["w_slave"][:, 1], color="tab:red", ls=":", label="arm 2 (slave)")
-    ax.plot(t, L["w_ghost"][:, 1], color="tab:orange", lw=2, label="arm 2 (ghost)")
+    ax.plot(t, L["w_slave"][:, a], color=("tab:blue", "tab:red")[a], ls=":", label=f"arm {a + 1} (slave)")
+    ax.plot(t, L["w_ghost"][:, a], color="tab:orange", lw=2, label=f"arm {a + 1} (ghost)")
     ax.axhline(config.threshold, color="k", ls="--", lw=1, label="threshold")
-    ax.set_ylabel("manipulability w")
+    ax.set_ylabel(W_LABEL)
     ax.legend(loc="upper right", ncol=5, fontsize=8, framealpha=0.9)
     ax.set_ylim(0.9 * config.threshold, 1.15 * np.nanmax(L["w_virtual"]))
     ax.set_title(f"{name}: phases and manipulability (link delay {config.delay} s)")
@@ -235,16 +252,6 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     ax.figure.legend(handles, shown, loc="upper center", ncol=len(shown), fontsize=9, frameon=False)
     ax = axes[1]
     shade(ax)
-    names = [str(n) for n in L["joint_names"]]
-    if "redundant_joints" in L:  # the joints used at the end (redundant_joint = "auto": chosen)
-        j = [int(x) for x in L["redundant_joints"][-1]]
-    else:
-        j = [_joint_column(names, a, str(config.redundant_joint)) for a in range(2)]
-    # the arm whose redundant joint the ghost moved (arm 2 in the PA10 files)
-    ghost = L["q_ghost"][:, j]
-    travel = [float(np.nanmax(ghost[:, a]) - np.nanmin(ghost[:, a])) if np.isfinite(ghost[:, a]).any()
-              else 0.0 for a in range(2)]
-    a = 0 if travel[0] > travel[1] else 1
     label = names[j[a]]
     for prefix in ("r_", "l_"):
         label = label.removeprefix(prefix)
@@ -259,7 +266,7 @@ def write_teleop_figures(L: dict[str, np.ndarray], out: Path, name: str, config:
     shade(ax)
     ax.plot(t, L["h_r"][:, 0], color="k", label="internal force along x_a (slave)")
     ax.plot(t, L["h_r_des"][:, 0], color="tab:green", ls="--", label="setpoint")
-    ax.set_ylabel("[h_r]_x [N]")
+    ax.set_ylabel("internal force [h_r]_x [N]")
     ax.set_xlabel("time [s]")
     ax.set_ylim(0, 1.3 * config.internal_force[0])
     ax.legend(loc="lower right", fontsize=8)

@@ -35,7 +35,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["summarize", "write_log", "write_summary", "summary_table", "phase_spans", "flange_drift"]
+__all__ = ["summarize", "write_log", "write_summary", "summary_table", "format_summary", "link_row", "phase_spans",
+           "flange_drift"]
 
 GRAVITY = 9.81
 _log = logging.getLogger("qpctrl")
@@ -225,16 +226,57 @@ def summary_table(s: dict[str, Any]) -> str:
     rows.append((f"tick time ({sv['name']}) [us]", f"{sv['tick_us_median']:.0f}",
                  f"p99 {sv['tick_us_p99']:.0f}, max {sv['tick_us_max']:.0f}"))
     rows.append(("status", ", ".join(f"{k} {v}" for k, v in s["status_counts"].items()), ""))
-    for c in s["checks"]:
-        name, c = c["name"], dict(c, ok=c["passed"])
-        rows.append((f"check {name}", "PASS" if c["ok"] else "FAIL",
-                     f"{c['value']:.4g} vs limit {c['limit']:.4g} {c['unit']}"))
-    w0 = max(len(a) for a, _, _ in rows)
-    w1 = max(len(b) for _, b, _ in rows)
-    lines = [f"{a:<{w0}}  {b:<{w1}}  {c}".rstrip() for a, b, c in rows]
-    rule = "-" * max(len(x) for x in lines)
+    if "link" in s or "link_delay" in s:
+        rows.append((*link_row(s), ""))
     head = f"{s['task']}: {s['simulated_time']:.2f} s simulated"
     if "wall_time" in s:
         head += f" in {s['wall_time']:.1f} s"
-    verdict = "ALL CHECKS PASSED" if s["passed"] else "SOME CHECKS FAILED"
-    return "\n".join([head, rule, *lines, rule, verdict])
+    return format_summary([(a, f"{b}  {c}".rstrip()) for a, b, c in rows], s["checks"], s["result"],
+                          head=head)
+
+
+def link_row(s: dict[str, Any]) -> tuple[str, str]:
+    """The summary's link line: over a network the round trip measured between the stations'
+    loops; in one process the simulated delay (``[link].delay``), which is not a measurement."""
+    link = s.get("link", {})
+    loss = 100 * float(link.get("loss", 0.0) or 0.0)
+    rt = link.get("round_trip_ms", {})
+    if s.get("transport", {}).get("kind") not in (None, "in-process"):
+        return ("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms "
+                f"(measured between the stations' loops), loss {loss:.1f} %")
+    delay = s.get("delay", s.get("link_delay"))
+    text = "in process" if delay is None else f"in process, simulated delay {1e3 * float(delay):.0f} ms each way"
+    return ("link", text + f", loss {loss:.1f} %")
+
+
+def _check_detail(c: dict[str, Any]) -> str:
+    v = c.get("value")
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and "limit" in c:
+        return f"{v:.4g} vs limit {c['limit']:.4g} {c.get('unit', '')}".rstrip()
+    return str(v) if v not in (None, "", False, True) else ""
+
+
+def format_summary(rows: list[tuple[str, str]], checks: list[dict[str, Any]], result: str,
+                   head: str | None = None) -> str:
+    """The one summary printer of every task file (Sec. V and Sec. VI alike).
+
+    Args:
+        rows: (label, text) of the run's figures, in order.
+        checks: the summary's ``checks`` (``name``, ``passed``, and ``value`` with ``limit`` and
+            ``unit``, or a ``value`` text), one line each: ``check NAME  pass`` or ``FAIL``.
+        result: ``"PASSED"`` or ``"FAILED"``, the last line with the count of checks passed.
+        head: a first line (the task and its times), or None.
+
+    Returns:
+        The table as text, two columns aligned.
+    """
+    lines = list(rows)
+    for c in checks:
+        detail = _check_detail(c)
+        lines.append((f"check {c['name']}", ("pass" if c["passed"] else "FAIL")
+                      + (f" ({detail})" if detail else "")))
+    n_ok = sum(bool(c["passed"]) for c in checks)
+    lines.append(("result", f"{result} ({n_ok} of {len(checks)} checks passed)"))
+    width = max(len(k) for k, _ in lines)
+    out = [f"{k:<{width}}  {v}".rstrip() for k, v in lines]
+    return "\n".join(([head] if head else []) + out)

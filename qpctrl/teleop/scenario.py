@@ -26,7 +26,7 @@ from ..io.figures import write_teleop_figures
 from ..io.progress import sim_time_stepper
 from ..io.taskfile import DEFAULTS as D
 from ..io.taskfile import KNOWN_SOLVERS, _Reader, find_task, read_faults, robot_defaults
-from ..io.telemetry import flange_drift, write_log
+from ..io.telemetry import flange_drift, format_summary, link_row, write_log
 from ..robot import load_robot
 from .devices.scripted import ScriptedMaster, TimelineError
 from .faults import Fault
@@ -626,11 +626,5 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
         rows.append(("SAFE_HOLD", f"{span['reason'].lower()} {span['start']:.2f} .. {span['end']:.2f} s"))
     rt = s["link"]["round_trip_ms"]
     if rt["median"] is not None:
-        rows.append(("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms, "
-                     f"loss {100 * s['link'].get('loss', 0.0):.1f} %"))
-    for c in s["checks"]:
-        rows.append((f"check {c['name']}", ("pass" if c["passed"] else "FAIL")
-                     + (f" ({c['value']})" if c.get("value") else "")))
-    rows.append(("result", s["result"]))
-    width = max(len(k) for k, _ in rows)
-    return [f"{k:<{width}}  {v}" for k, v in rows]
+        rows.append(link_row(s))
+    return format_summary(rows, s["checks"], s["result"]).splitlines()

@@ -67,7 +67,7 @@ function qpctrl_show(s) {
     $("qpctrl-w" + a).textContent = qpctrl_fmt(arm.w, 4) + (low ? " < thr" : "      ");
     const fill = $("qpctrl-wfill" + a);
     fill.style.width = Math.max(0, Math.min(1, arm.w / full)) * 100 + "%%";
-    fill.style.background = low ? "#eb2a1f" : (arm.w < 1.5 * s.threshold ? "#ffa01a" : "#dcdee6");
+    fill.style.background = "rgb(" + arm.color.map((v) => Math.round(255 * v)).join(",") + ")";
     $("qpctrl-wthr" + a).style.left = Math.min(1, s.threshold / full) * 100 + "%%";
     const g = $("qpctrl-wghost" + a);
     g.style.display = (s.ghost_shown && arm.w_ghost !== null) ? "block" : "none";

@@ -343,8 +343,8 @@ def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: obje
         manipulability: (N, 2) w shown by the colours [m, rad], or None (the virtual arms').
         internal_force: (N,) the measured internal force along x_a [N] for the numbers panel
             (NaN rows show none), or None.
-        redundant_joints: (N, 2) each arm's redundant joint as an index within the arm (the
-            log's ``redundant_joints``), or None (the scene's default).
+        redundant_joints: (N, 2) each arm's redundant joint as an index into q (the log's
+            ``redundant_joints``), or None (the scene's default).
         fps: replay frame rate; max_bytes: file size bound (the frame rate drops to fit).
         scene_kwargs: passed to :class:`Scene`.
 
@@ -380,7 +380,6 @@ def write_replay(path: str | os.PathLike, robot: DualArm, t: object, phase: obje
         rj = np.asarray(redundant_joints, dtype=int)
         if rj.shape != (n, 2):
             raise InvalidInput(f"redundant_joints must have shape ({n}, 2), got {rj.shape}")
-        rj = rj + np.array([0, robot.arm_dof])
     rec = Recorder(robot, fps=fps, max_bytes=max_bytes, **scene_kwargs)
     for i in range(n):
         g = None

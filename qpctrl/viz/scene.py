@@ -579,7 +579,8 @@ class Scene:
         for a in range(2):
             j = joints[a]
             short = names[j][len(self.robot.arm_prefixes[a]):] if 0 <= j < len(names) else str(j)
-            arms.append({"w": _num(w[a]), "w_ghost": None if w_ghost is None else _num(w_ghost[a]),
+            arms.append({"w": _num(w[a]), "color": list(manipulability_color(float(w[a]), self.threshold)),
+                         "w_ghost": None if w_ghost is None else _num(w_ghost[a]),
                          "joint": short,
                          "ghost_angle_deg": None if q_ghost is None or not 0 <= j < len(names)
                          else _num(np.degrees(qg[j]))})
