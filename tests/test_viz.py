@@ -256,8 +256,10 @@ def _image(path):
 
 
 def _ghost_pixels(img: np.ndarray) -> int:
-    """Pixels near the ghost's magenta in the 3-D view (the HUD label and gauges excluded)."""
-    view = img[130:, 200:]
+    """Pixels near the ghost's magenta in the 3-D view (the numbers panel, top left, and the HUD
+    excluded)."""
+    view = img[130:, 200:].copy()
+    view[: 240 - 130, : 450 - 200] = 0  # the panel's box, whose ghost line is magenta too
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
     near = (r > 150) & (b > 110) & (g < 0.6 * r) & (np.abs(r - b) < 110)
     return int(near.sum())
