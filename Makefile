@@ -11,7 +11,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices,sim,viz,solvers,bench,net,robots]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices,sim,viz,solvers,bench,net,robots,mcap,foxglove]'
 	touch $(STAMP)
 
 test: $(STAMP)

@@ -11,8 +11,18 @@ from __future__ import annotations
 
 import os
 import pkgutil
+import re
 import sys
 from pathlib import Path
+
+# Sphinx cross-reference roles, which pdoc does not read (it showed ":class:`~x.y`" with its "~"):
+# each becomes a code span of the dotted name, which pdoc turns into a link.
+_ROLE = re.compile(r":(?:py:)?(?:class|func|meth|mod|data|attr|exc|obj|const|term):`~?([^`<>]+?)`")
+
+
+def sphinx_roles_to_markdown(text: str) -> str:
+    """``:class:`~qpctrl.x.Y``` -> ```qpctrl.x.Y```, for every Sphinx role in a docstring."""
+    return _ROLE.sub(lambda m: f"`{m.group(1).strip()}`", text)
 
 
 def public_modules() -> list[str]:
@@ -31,9 +41,18 @@ def build(out: Path) -> Path:
     # MuJoCo's viewer dependency (glfw) runs a subprocess at import, which pdoc blocks by default.
     os.environ.setdefault("PDOC_ALLOW_EXEC", "1")
     import pdoc
+    import pdoc.docstrings
     import pdoc.render
 
     import qpctrl
+
+    convert = pdoc.docstrings.convert
+    if not getattr(convert, "_qpctrl_roles", False):
+        def convert_roles(docstring: str, docformat: str, source_file: Path | None) -> str:
+            return convert(sphinx_roles_to_markdown(docstring), docformat, source_file)
+
+        convert_roles._qpctrl_roles = True  # type: ignore[attr-defined]
+        pdoc.docstrings.convert = convert_roles
 
     pdoc.render.configure(docformat="google", footer_text=f"qpctrl {qpctrl.__version__}",
                           show_source=True)

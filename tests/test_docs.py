@@ -101,6 +101,16 @@ def test_api_reference_builds(tmp_path: Path) -> None:
     page = (tmp_path / "docs/qpctrl/controller.html").read_text()
     assert 'id="Controller.step"' in page  # a documented method
     assert "strictly by priority" in page  # the module docstring
+    # no Sphinx role left as text (":class:`~x`" showed a stray "~"), and the roles became links
+    stray = {}
+    for html in (tmp_path / "docs").rglob("*.html"):
+        text = re.sub(r"<pre>.*?</pre>", "", html.read_text(), flags=re.S)  # not the source views
+        found = re.findall(r":(?:class|func|meth|mod|data|attr):`|<code>~", text)
+        if found:
+            stray[html.name] = len(found)
+    assert not stray, stray
+    session = (tmp_path / "docs/qpctrl/teleop/session.html").read_text()
+    assert 'href="master_station.html#MasterStation"' in session  # from :class:`~...MasterStation`
 
 
 def test_logs_are_loaded_without_pickle() -> None:
