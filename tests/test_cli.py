@@ -152,3 +152,73 @@ def test_ctrl_c_leaves_a_log_and_no_traceback(tmp_path, sig):
     assert p.returncode == 130
     log = np.load(out / "log.npz")
     assert log["t"].size > 10
+
+
+def test_a_missing_extra_is_one_line_naming_it(tmp_path):
+    """`qpctrl demo` with MuJoCo unimportable (the core alone): one line naming the sim extra."""
+    code = ("import sys, importlib.abc\n"
+            "class Block(importlib.abc.MetaPathFinder):\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name.split('.')[0] == 'mujoco':\n"
+            "            raise ModuleNotFoundError(\"No module named 'mujoco'\", name='mujoco')\n"
+            "sys.meta_path.insert(0, Block())\n"
+            "from qpctrl.cli import main\n"
+            f"sys.exit(main(['demo', '--no-progress', '--out', {str(tmp_path / 'o')!r}]))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    err = [x for x in proc.stderr.splitlines() if x.strip()]
+    assert err == ["qpctrl demo: needs the sim extra (No module named 'mujoco'): pip install 'qpctrl[sim]'"], err
+
+
+def test_missing_extra_names_the_extra_of_each_optional_module():
+    import tomllib
+    from pathlib import Path
+
+    from qpctrl.cli import EXTRA_OF_MODULE, missing_extra
+
+    extras = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())[
+        "project"]["optional-dependencies"]
+    assert set(EXTRA_OF_MODULE.values()) <= set(extras)
+    assert missing_extra("mujoco") == "sim" and missing_extra("zenoh.ext") == "net"
+    assert missing_extra("example_robot_data") == "robots" and missing_extra("numpy") is None
+    # `all` has every extra but the GPL back-end and the test tools
+    assert set(extras["all"][0].split("[")[1].rstrip("]").split(",")) == set(extras) - {"all", "dev", "quadprog"}
+
+
+def test_tasks_lists_every_shipped_file_with_its_description(capsys):
+    from qpctrl._paths import tasks_dir
+
+    assert main(["tasks"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    files = sorted(p.relative_to(tasks_dir()).as_posix() for p in tasks_dir().rglob("*.toml"))
+    assert len(files) >= 21 and out[0].startswith(f"{len(files)} task files under")
+    assert [row.split()[0] for row in out[1:]] == files
+    row = next(r for r in out if r.startswith("faults/link_loss.toml"))
+    assert "Sec. VI with a link_loss fault" in row
+
+
+def test_viz_flags_parse():
+    from qpctrl.cli import _parser
+
+    a = _parser().parse_args(["run", "x.toml", "--viz", "--fast", "--viz-close", "--foxglove"])
+    assert a.viz and a.fast and a.viz_close and a.foxglove
+    b = _parser().parse_args(["run", "x.toml", "--viz"])
+    assert not b.fast and not b.viz_close  # real time, page kept open: the defaults
+    assert _parser().parse_args(["teleop", "x.toml", "--viz-close"]).viz_close
+
+
+def test_the_pacer_holds_a_run_to_real_time():
+    import time
+
+    from qpctrl.cli import _Pacer
+
+    pace = _Pacer(True)
+    t0 = time.monotonic()
+    for k in range(21):
+        pace(k * 0.01)  # 0.2 s of simulated time
+    assert 0.19 <= time.monotonic() - t0 < 0.6
+    fast = _Pacer(False)
+    t0 = time.monotonic()
+    for k in range(21):
+        fast(k * 0.01)
+    assert time.monotonic() - t0 < 0.05

@@ -75,8 +75,8 @@ def status_line(session: TeleopSession, device: str = "keyboard") -> str:
     parts = [f"t {s.t:6.1f} s", f"{s.phase.name:<11}",
              f"w {w[0]:.3f}{marks[0]} {w[1]:.3f}{marks[1]} (thr {thr:g})"]
     h = L["h_r"][-1] if L.get("h_r") else None
-    if h is not None and np.isfinite(h[0]):
-        parts.append(f"F {h[0]:5.1f} N ({s.cfg.internal_force[0]:g})")
+    fx = f"{h[0]:5.1f}" if h is not None and np.isfinite(h[0]) else "  -  "  # no reading yet
+    parts.append(f"F {fx} N ({s.cfg.internal_force[0]:g})")
     names = s.robot.joint_names
     jidx = s._jidx
     short = names[jidx[0]][len(s.robot.arm_prefixes[0]):]
