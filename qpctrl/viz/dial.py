@@ -307,6 +307,29 @@ def _radial_pose(angle: float, r: float, z: float) -> np.ndarray:
     return T
 
 
+def dial_record(smap: SelfMotionMap, threshold: float, w_goal: float, samples: int = 160) -> dict:
+    """The map as the numbers panel draws it (a flat 2-D dial that no camera angle can hide):
+    per sample its joint angle [deg], its place along the self-motion (0..1, the spiral's radius)
+    and its colour (:func:`dial_color` where reachable, grey beyond), the current value and the
+    target ``best(w_goal)``."""
+    n = len(smap)
+    idx = np.unique(np.linspace(0, n - 1, min(n, samples)).round().astype(int))
+    frac = (smap.s - smap.s[0]) / max(float(smap.s[-1] - smap.s[0]), 1e-12)
+
+    def hexc(c: tuple[float, ...]) -> str:
+        return "#" + "".join(f"{int(round(255 * v)):02x}" for v in c[:3])
+
+    pts = [[round(float(np.degrees(smap.angle[i])), 2), round(float(frac[i]), 4),
+            hexc(dial_color(float(smap.w[i]), threshold)) if smap.reachable[i] else "#808088"]
+           for i in idx]
+    best = smap.best(w_goal)
+    return {"arm": int(smap.arm) + 1, "joint": smap.joint, "samples": pts,
+            "current": float(np.degrees(smap.angle[smap.index])), "current_frac": float(frac[smap.index]),
+            "target": None if best is None else float(np.degrees(smap.angle[best])),
+            "target_frac": None if best is None else float(frac[best]),
+            "w_target": None if best is None else float(smap.w[best]), "w_goal": float(w_goal)}
+
+
 class PreviewDial:
     """The dial of the stopped arm, shown while the master is in PREVIEW (the live viewer's).
 
@@ -341,6 +364,7 @@ class PreviewDial:
             if self.shown_at is not None:
                 self.dial.hide()
                 self.shown_at, self.geometry = None, None
+                self.dial.scene.dial_status = None
             return None
         t = float(station.t)
         if self.shown_at is not None and t - self.shown_at < self.period:
@@ -353,5 +377,6 @@ class PreviewDial:
         except Exception:  # noqa: BLE001 - a map that cannot be traced leaves the dial as it was
             return self.geometry
         self.geometry = self.dial.show(smap, self.threshold, w_goal=self.goal)
+        self.dial.scene.dial_status = dial_record(smap, self.threshold, self.goal)
         self.shown_at = t
         return self.geometry

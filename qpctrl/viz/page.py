@@ -89,6 +89,7 @@ function qpctrl_show(s) {
   } else {
     frow.style.display = "none";
   }
+  qpctrl_dial(s.dial);
   const gh = $("qpctrl-ghost");
   if (s.ghost_shown) {
     gh.style.display = "block";
@@ -97,6 +98,32 @@ function qpctrl_show(s) {
   } else {
     gh.style.display = "none";
   }
+}
+function qpctrl_dial(d) {  // the stopped arm's self-motion map as a flat spiral ring
+  const box = document.getElementById("qpctrl-dial");
+  if (!d) { box.style.display = "none"; return; }
+  box.style.display = "flex";
+  const c = document.getElementById("qpctrl-dial-canvas"), g = c.getContext("2d");
+  const W = c.width, cx = W / 2, cy = W / 2, r0 = 0.30 * W, dr = 0.16 * W;
+  g.clearRect(0, 0, W, W);
+  const xy = (deg, f) => { const a = deg * Math.PI / 180, r = r0 + dr * f;
+    return [cx + r * Math.cos(a), cy - r * Math.sin(a)]; };
+  g.lineWidth = 7; g.lineCap = "round";
+  for (let i = 1; i < d.samples.length; i++) {
+    const p = d.samples[i - 1], q = d.samples[i];
+    if (Math.abs(q[0] - p[0]) > 30) continue;  // a wrap of the joint: no chord across the dial
+    g.strokeStyle = q[2]; g.beginPath(); g.moveTo(...xy(p[0], p[1])); g.lineTo(...xy(q[0], q[1])); g.stroke();
+  }
+  const dot = (deg, f, col) => { const [x, y] = xy(deg, f);
+    g.strokeStyle = col; g.lineWidth = 2; g.beginPath(); g.moveTo(cx, cy); g.lineTo(x, y); g.stroke();
+    g.fillStyle = col; g.beginPath(); g.arc(x, y, 6, 0, 2 * Math.PI); g.fill(); };
+  if (d.target !== null) dot(d.target, d.target_frac, "#ff40d9");
+  dot(d.current, d.current_frac, "#ffffff");
+  document.getElementById("qpctrl-dial-text").textContent =
+      "arm " + d.arm + " " + d.joint + " self-motion\\nnow " + qpctrl_fmt(d.current, 1) + " deg\\n" +
+      (d.target === null ? "no reachable w >= " + qpctrl_fmt(d.w_goal, 3)
+       : "target " + qpctrl_fmt(d.target, 1) + " deg\\n(w " + qpctrl_fmt(d.w_target, 3) + ")") +
+      "\\nring: w red < amber\\n(threshold) < green";
 }
 function qpctrl_hook(viewer) {
   const handle = viewer.handle_command.bind(viewer);
@@ -124,6 +151,8 @@ PANEL_HTML = """<div id="qpctrl-panel">
   <div class="band" id="qpctrl-fband"></div><div class="mark" id="qpctrl-fmark"></div></div>
   <span class="v" id="qpctrl-force"></span></div>
  <div class="v" id="qpctrl-ghost" style="display:none"></div>
+ <div class="row" id="qpctrl-dial" style="display:none"><canvas id="qpctrl-dial-canvas" width="150" height="150"></canvas>
+  <span class="v" id="qpctrl-dial-text" style="font-size:12px"></span></div>
 </div>"""
 
 

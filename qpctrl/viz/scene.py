@@ -301,6 +301,9 @@ class Scene:
         self._alpha: dict[str, float] = {}  # opacity kept by "color" (which also sets it)
         self._last_live_t: float | None = None
         self._last_phase: str | None = None
+        #: the stopped arm's self-motion map for the numbers panel's 2-D dial, set by
+        #: :class:`qpctrl.viz.dial.PreviewDial` in PREVIEW (None: no dial)
+        self.dial_status: dict | None = None
         self._load_kinematics()
         self._build()
         if self._live:
@@ -592,7 +595,8 @@ class Scene:
                      "ghost_shown": bool(ghost_visible), "arms": arms,
                      "force": None if force is None else {"value": float(force),
                                                           "setpoint": self.force_setpoint,
-                                                          "band": self.force_band}}
+                                                          "band": self.force_band},
+                     "dial": self.dial_status if ghost_visible else None}
         return st
 
     def caption(self, phase: object) -> str:
