@@ -279,11 +279,12 @@ def write_session_mcap(log: dict[str, np.ndarray], path: str | os.PathLike) -> P
         writer.start(profile="ros2", library="qpctrl")
         schema = {name: writer.register_schema(name, "ros2msg", text.encode("utf-8"))
                   for name, text in MSGDEFS.items()}
-        channel = {topic: writer.register_channel(topic, "cdr", schema[kind])
-                   for topic, kind in TOPICS.items()}
+        channel: dict[str, int] = {}  # registered at a topic's first message: no empty topics
         seq = dict.fromkeys(TOPICS, 0)
 
         def put(topic: str, data: bytes, ns: int) -> None:
+            if topic not in channel:
+                channel[topic] = writer.register_channel(topic, "cdr", schema[TOPICS[topic]])
             writer.add_message(channel[topic], log_time=ns, data=data, publish_time=ns,
                                sequence=seq[topic])
             seq[topic] += 1
