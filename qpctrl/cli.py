@@ -312,9 +312,8 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
         print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
               file=sys.stderr)
         return 2
-    from .sim.experiment import run_task  # needs the sim extra: named by main() if missing
-
     from .qp.kernel import is_cached
+    from .sim.experiment import run_task  # needs the sim extra: named by main() if missing
 
     if not is_cached():
         print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",

@@ -167,7 +167,8 @@ def test_a_missing_extra_is_one_line_naming_it(tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
     err = [x for x in proc.stderr.splitlines() if x.strip()]
-    assert err == ["qpctrl demo: needs the sim extra (No module named 'mujoco'): pip install 'qpctrl[sim]'"], err
+    assert err == ["qpctrl demo: needs the sim extra (No module named 'mujoco'): "
+                   "pip install 'qpctrl[sim]'"], err
 
 
 def test_missing_extra_names_the_extra_of_each_optional_module():
@@ -182,7 +183,8 @@ def test_missing_extra_names_the_extra_of_each_optional_module():
     assert missing_extra("mujoco") == "sim" and missing_extra("zenoh.ext") == "net"
     assert missing_extra("example_robot_data") == "robots" and missing_extra("numpy") is None
     # `all` has every extra but the GPL back-end and the test tools
-    assert set(extras["all"][0].split("[")[1].rstrip("]").split(",")) == set(extras) - {"all", "dev", "quadprog"}
+    in_all = set(extras["all"][0].split("[")[1].rstrip("]").split(","))
+    assert in_all == set(extras) - {"all", "dev", "quadprog"}
 
 
 def test_tasks_lists_every_shipped_file_with_its_description(capsys):

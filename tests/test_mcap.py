@@ -37,7 +37,8 @@ def _log() -> dict[str, np.ndarray]:
     return {"t": t, "phase": phase, "phase_slave": np.roll(phase, 3), "joint_names": np.array(NAMES),
             "q_virtual": rng.normal(size=(N, 14)), "q_slave": rng.normal(size=(N, 14)),
             "qdot_slave": rng.normal(size=(N, 14)), "q_ghost": q_ghost, "wrench_sensor": sensor,
-            "h_r": rng.normal(size=(N, 6)) + [50, 0, 0, 0, 0, 0], "h_r_des": np.tile([50.0, 0, 0, 0, 0, 0], (N, 1)),
+            "h_r": rng.normal(size=(N, 6)) + [50, 0, 0, 0, 0, 0],
+            "h_r_des": np.tile([50.0, 0, 0, 0, 0, 0], (N, 1)),
             "flange_slave": flanges, "flange_virtual": flanges[:, ::-1], "object_slave": obj,
             "w_virtual": rng.uniform(0.05, 0.2, (N, 2)), "w_slave": rng.uniform(0.05, 0.2, (N, 2)),
             "w_ghost": np.where(np.isfinite(q_ghost[:, :2]), 0.12, np.nan)}
@@ -105,8 +106,8 @@ def test_tf_poses_match_the_log(session) -> None:
         frames = {x.child_frame_id: x for x in m.transforms}
         assert set(frames) == {"arm1_flange", "arm2_flange", "virtual/arm1_flange", "virtual/arm2_flange",
                                "object"}
-        for child, T in (("arm1_flange", log["flange_slave"][i, 0]), ("arm2_flange", log["flange_slave"][i, 1]),
-                         ("object", log["object_slave"][i])):
+        for child, T in (("arm1_flange", log["flange_slave"][i, 0]),
+                         ("arm2_flange", log["flange_slave"][i, 1]), ("object", log["object_slave"][i])):
             x = frames[child]
             assert x.header.frame_id == "world"
             tr, r = x.transform.translation, x.transform.rotation

@@ -34,7 +34,8 @@ def test_the_next_input_follows_the_phase() -> None:
     assert next_input("SAFE_HOLD").startswith("g: resume")
     assert next_input("COOPERATIVE", grasping=True).startswith("wait")
     assert "lever down" in next_input("EXECUTION", lever_up=True)
-    assert "lever" in next_input("HOLD", device="gamepad") and "v:" not in next_input("HOLD", device="gamepad")
+    pad = next_input("HOLD", device="gamepad")
+    assert "lever" in pad and "v:" not in pad
 
 
 @pytest.fixture(scope="module")

@@ -129,7 +129,8 @@ def test_the_live_page_during_preview_shows_the_numbers_and_the_ghost(live_run) 
     assert f"t = {status['t']:.2f} s" in text
     assert re.search(r"arm 2\n0\.0\d{3} < thr", text), text
     assert "threshold 0.100" in text and re.search(r"internal force\n\d\d\.\d\d N \(50 \+/- 5\)", text), text
-    assert re.search(rf"ghost arm 2: S3 = {arm2['ghost_angle_deg']:.1f} deg, w = {arm2['w_ghost']:.4f}", text), text
+    ghost = f"ghost arm 2: S3 = {arm2['ghost_angle_deg']:.1f} deg, w = {arm2['w_ghost']:.4f}"
+    assert ghost in text, text
     # and what the 3-D view draws: the magenta wire-frame ghost
     assert _magenta(_image(tmp / "preview.png")) > 400
 

@@ -43,7 +43,7 @@ class FoxgloveStream:
             raise ImportError("--foxglove needs the foxglove extra: pip install 'qpctrl[foxglove]' "
                               f"(foxglove-sdk): {err}") from err
         self._fx = foxglove
-        self._server = foxglove.start_server(name="qpctrl", host="127.0.0.1", port=int(port))
+        self._server: Any = foxglove.start_server(name="qpctrl", host="127.0.0.1", port=int(port))
         self.port = int(self._server.port)
         self.url = f"ws://127.0.0.1:{self.port}"
         self.names = [str(n) for n in joint_names]

@@ -13,7 +13,7 @@ topic                               type                            from ``log.n
 ``/virtual/joint_states``           ``sensor_msgs/msg/JointState``  ``q_virtual`` [rad], ``joint_names``
 ``/slave/joint_states``             ``sensor_msgs/msg/JointState``  ``q_slave`` [rad], ``qdot_slave`` [rad/s]
 ``/ghost/joint_states``             ``sensor_msgs/msg/JointState``  ``q_ghost`` [rad] (PREVIEW rows)
-``/slave/wrist/arm1``, ``.../arm2``  ``geometry_msgs/msg/WrenchStamped``  ``wrench_sensor`` [N, N m], sensor axes
+``/slave/wrist/arm1``, ``arm2``     ``geometry_msgs/msg/WrenchStamped``  ``wrench_sensor`` [N, N m]
 ``/slave/internal_force``           ``geometry_msgs/msg/WrenchStamped``  ``h_r`` in Sigma_a (frame ``object``)
 ``/slave/internal_force_setpoint``  ``geometry_msgs/msg/WrenchStamped``  ``h_r_des``
 ``/tf``                             ``tf2_msgs/msg/TFMessage``      ``flange_slave`` (``arm1_flange``,
@@ -37,7 +37,6 @@ import logging
 import os
 import struct
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -271,9 +270,9 @@ def write_session_mcap(log: dict[str, np.ndarray], path: str | os.PathLike) -> P
         frames.append((child, pq, ok))
     finite = {id(a): np.isfinite(a.reshape(n, -1)).all(axis=1) for _, a in joints + wrenches}
     names_block = _names_block(names)
-    strings = [("/" + k, rows(k, ())) for k in ("phase", "phase_slave") if rows(k, ()) is not None]
-    ws = [("/manipulability/" + k.removeprefix("w_"), rows(k, (2,)))
-          for k in ("w_virtual", "w_slave", "w_ghost") if rows(k, (2,)) is not None]
+    strings = [(f"/{k}", col) for k in ("phase", "phase_slave") if (col := rows(k, ())) is not None]
+    ws = [(f"/manipulability/{k.removeprefix('w_')}", col) for k in ("w_virtual", "w_slave", "w_ghost")
+          if (col := rows(k, (2,))) is not None]
     with open(out, "wb") as f:
         writer = Writer(f, compression=CompressionType.LZ4)
         writer.start(profile="ros2", library="qpctrl")
@@ -298,7 +297,8 @@ def write_session_mcap(log: dict[str, np.ndarray], path: str | os.PathLike) -> P
             if sensor is not None:
                 for a in range(2):
                     if np.all(np.isfinite(sensor[i, a])):
-                        put(f"/slave/wrist/arm{a + 1}", _wrench(ns, f"arm{a + 1}_ft_sensor", sensor[i, a]), ns)
+                        put(f"/slave/wrist/arm{a + 1}",
+                            _wrench(ns, f"arm{a + 1}_ft_sensor", sensor[i, a]), ns)
             for topic, h in wrenches:
                 if finite[id(h)][i]:
                     put(topic, _wrench(ns, "object", h[i]), ns)

@@ -35,8 +35,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["summarize", "write_log", "write_summary", "summary_table", "format_summary", "link_row", "phase_spans",
-           "flange_drift"]
+__all__ = ["summarize", "write_log", "write_summary", "summary_table", "format_summary", "link_row",
+           "phase_spans", "flange_drift"]
 
 GRAVITY = 9.81
 _log = logging.getLogger("qpctrl")
@@ -245,7 +245,8 @@ def link_row(s: dict[str, Any]) -> tuple[str, str]:
         return ("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms "
                 f"(measured between the stations' loops), loss {loss:.1f} %")
     delay = s.get("delay", s.get("link_delay"))
-    text = "in process" if delay is None else f"in process, simulated delay {1e3 * float(delay):.0f} ms each way"
+    text = "in process" if delay is None else \
+        f"in process, simulated delay {1e3 * float(delay):.0f} ms each way"
     return ("link", text + f", loss {loss:.1f} %")
 
 

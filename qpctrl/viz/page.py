@@ -138,20 +138,24 @@ function qpctrl_hook(viewer) {
 """
 
 PANEL_HTML = """<div id="qpctrl-panel">
- <div class="row"><span id="qpctrl-phase">waiting for the run</span><span class="v" id="qpctrl-t"></span></div>
+ <div class="row"><span id="qpctrl-phase">waiting for the run</span>
+  <span class="v" id="qpctrl-t"></span></div>
  <div class="row"><span id="qpctrl-caption" style="color:#ccd"></span></div>
  <div class="row"><span class="k">w (m, rad)</span><span class="v" id="qpctrl-thr"></span></div>
  <div class="row"><span class="k">arm 1</span><div class="bar"><div class="fill" id="qpctrl-wfill0"></div>
   <div class="mark" id="qpctrl-wthr0" style="background:#ff3b30"></div>
-  <div class="mark" id="qpctrl-wghost0" style="background:#ff40d9"></div></div><span class="v" id="qpctrl-w0"></span></div>
+  <div class="mark" id="qpctrl-wghost0" style="background:#ff40d9"></div></div>
+  <span class="v" id="qpctrl-w0"></span></div>
  <div class="row"><span class="k">arm 2</span><div class="bar"><div class="fill" id="qpctrl-wfill1"></div>
   <div class="mark" id="qpctrl-wthr1" style="background:#ff3b30"></div>
-  <div class="mark" id="qpctrl-wghost1" style="background:#ff40d9"></div></div><span class="v" id="qpctrl-w1"></span></div>
+  <div class="mark" id="qpctrl-wghost1" style="background:#ff40d9"></div></div>
+  <span class="v" id="qpctrl-w1"></span></div>
  <div class="row" id="qpctrl-force-row"><span class="k">internal force</span><div class="bar">
   <div class="band" id="qpctrl-fband"></div><div class="mark" id="qpctrl-fmark"></div></div>
   <span class="v" id="qpctrl-force"></span></div>
  <div class="v" id="qpctrl-ghost" style="display:none"></div>
- <div class="row" id="qpctrl-dial" style="display:none"><canvas id="qpctrl-dial-canvas" width="150" height="150"></canvas>
+ <div class="row" id="qpctrl-dial" style="display:none">
+  <canvas id="qpctrl-dial-canvas" width="150" height="150"></canvas>
   <span class="v" id="qpctrl-dial-text" style="font-size:12px"></span></div>
 </div>"""
 

@@ -310,9 +310,9 @@ class Recorder:
         if step > 1:
             _log.info("replay: %d of %d frames kept (every %d-th) to stay under %d bytes",
                       len(frames), len(phases), step, self.max_bytes)
-        statuses = [self._statuses[i] for i in frames]
+        statuses = [x for x in (self._statuses[i] for i in frames) if x is not None]
         return static_html(base + [command], title,
-                           statuses=statuses if all(x is not None for x in statuses) else None)
+                           statuses=statuses if len(statuses) == len(frames) else None)
 
     def write(self, path: str | os.PathLike, title: str = "qpctrl replay") -> Path:
         """Write the replay page to ``path`` (parent folders are created); returns the path."""

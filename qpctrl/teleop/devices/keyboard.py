@@ -113,7 +113,8 @@ class KeyboardMaster:
             ("q", "quit (the outputs are written)"),
         ]
         lines = [f"  {k:<6} {what}" for k, what in rows]
-        lines.append(f"  a tap of a motion key moves for {self.initial_hold:g} s ({v * self.initial_hold * 100:.1f} cm "
+        cm = v * self.initial_hold * 100
+        lines.append(f"  a tap of a motion key moves for {self.initial_hold:g} s ({cm:.1f} cm "
                      f"at {v:g} m/s); holding it moves steadily and stops within {tap:g} s of release")
         return "\n".join(lines)
 
