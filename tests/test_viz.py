@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import json
 import re
 import socket
 import urllib.request
@@ -119,7 +120,9 @@ def test_update_sends_only_changes_and_slave_toggle(robot):
     first = len(sent)
     sent.clear()
     s.update(0.1, "COOPERATIVE", Q0, q_slave=Q0)
-    assert first > 30 and sent == []  # nothing changed, nothing sent
+    # nothing in the scene changed, nothing of it sent; only the numbers panel's record (new t)
+    assert first > 30 and [x for x in sent if x[0] != "qpctrl_status"] == []
+    assert [json.loads(x[2])["t"] for x in sent] == [0.1]
     s.show_slave(False)
     assert ("visible", f"{ROOT}/slave", False) in sent and not s.slave_shown
     sent.clear()

@@ -71,7 +71,7 @@ READY_MESHCAT = """(() => {
 
 
 def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 768),
-               ready: str = READY_MESHCAT, settle: float = 1.0, timeout: float = 30.0,
+               ready: str = READY_MESHCAT, settle: float = 1.0, timeout: float = 60.0,
                offline: bool = False, before: str | None = None) -> Path:
     """Render ``url`` in headless Chromium and save a PNG.
 
@@ -87,7 +87,8 @@ def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 
             the default waits until a Meshcat viewer has applied its commands and received
             no new message for half a second.
         settle: extra wait after ``ready`` [s] (lets an animation play, or the renderer catch up).
-        timeout: wall-clock limit [s].
+        timeout: wall-clock limit [s] (chromium alone can take half a minute to start on a
+            loaded machine).
         offline: block all network access (see :data:`OFFLINE_FLAGS`).
         before: JavaScript run once the page is ready, before the settle wait (e.g. seek a
             replay: ``qpctrl_seek(28.0)``).
