@@ -137,6 +137,8 @@ def run_live(master: MasterDevice, steps: int | None = None, viz: bool = True, s
     rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     next_status = 0.0
     print(HELP, flush=True)
+    if hasattr(master, "key_help"):
+        print("keys:\n" + master.key_help(), flush=True)
     k = 0
     try:
         while steps is None or k < steps:
@@ -145,10 +147,8 @@ def run_live(master: MasterDevice, steps: int | None = None, viz: bool = True, s
             if session.last_input is not None and session.last_input.quit:
                 break
             if session.t >= next_status:
-                w = robot.manipulability(session.q_virtual)
-                print(f"\rt = {session.t:6.1f} s  {session.phase.name:<12} w = {w[0]:.3f} / {w[1]:.3f}"
-                      f"  h_r,x = {session.log['h_r'][-1][0]:5.1f} N", end="", file=sys.stderr,
-                      flush=True)
+                print("\r\x1b[2K" + status_line(session, "keyboard" if hasattr(master, "key_help")
+                                                  else "other"), end="", file=sys.stderr, flush=True)
                 next_status += status_every
             if realtime:
                 rate.sleep()

@@ -103,7 +103,7 @@ def screenshot(url: str, png: str | os.PathLike, size: tuple[int, int] = (1024, 
 
 def evaluate(url: str, expression: str, png: str | os.PathLike | None = None,
              size: tuple[int, int] = (1024, 768), ready: str = READY_MESHCAT, settle: float = 1.0,
-             timeout: float = 30.0, offline: bool = False, before: str | None = None) -> object:
+             timeout: float = 60.0, offline: bool = False, before: str | None = None) -> object:
     """Load ``url`` as :func:`screenshot` does and return the value of the JavaScript
     ``expression`` (JSON-like) after the settle wait, with a screenshot to ``png`` if given, taken
     at the same moment (what the page shows and what it reports agree)."""
