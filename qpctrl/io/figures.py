@@ -151,8 +151,10 @@ def write_figures(log: dict[str, np.ndarray], out_dir: Path, summary: dict[str, 
     fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True,
                                         gridspec_kw={"height_ratios": [0.6, 1.2, 1]})
     grasp_end = float(log["grasp_duration"]) if "grasp_duration" in log else 0.0
-    for lane, key in ((1, "phase"), (0, "phase_slave")):
-        for s in _spans(t, phase_labels(t, log[key], grasp_end), float(log["dt"])):
+    delay = float(log["delay"]) if "delay" in log else 0.0
+    for lane, key, end in ((1, "phase", grasp_end), (0, "phase_slave", grasp_end + delay)):
+        # the slave runs the grasp's commands one link delay later
+        for s in _spans(t, phase_labels(t, log[key], end), float(log["dt"])):
             ax0.barh(lane, s[2] - s[1], left=s[1], color=_PHASE_COLOURS.get(s[0], "#eeeeee"),
                      edgecolor="k", lw=0.5)
             if s[2] - s[1] > 0.04 * (t[-1] - t[0]):
