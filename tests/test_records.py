@@ -14,7 +14,8 @@ def slave_tick(t: float, n: int = 14) -> SlaveTick:
                      h_r_true=z(6), h_r_des=z(6), object_slave=np.eye(4), flange_slave=z((2, 4, 4)),
                      status_slave="OK", safe_hold="NONE", tick_time=1e-5, command_slave="HOLD",
                      master_age=0.0, qdot_cmd=z(n), h_a=z(6), position_axes=0, degraded_level="",
-                     degraded_residual=0.0, degraded_joints="", safe_hold_cause="")
+                     degraded_residual=0.0, degraded_joints="", safe_hold_cause="",
+                     wrench_sensor=z((2, 6)))
 
 
 def test_the_columns_are_the_record_fields_in_order():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import json
 import re
 import socket
 import urllib.request
@@ -119,7 +120,9 @@ def test_update_sends_only_changes_and_slave_toggle(robot):
     first = len(sent)
     sent.clear()
     s.update(0.1, "COOPERATIVE", Q0, q_slave=Q0)
-    assert first > 30 and sent == []  # nothing changed, nothing sent
+    # nothing in the scene changed, nothing of it sent; only the numbers panel's record (new t)
+    assert first > 30 and [x for x in sent if x[0] != "qpctrl_status"] == []
+    assert [json.loads(x[2])["t"] for x in sent] == [0.1]
     s.show_slave(False)
     assert ("visible", f"{ROOT}/slave", False) in sent and not s.slave_shown
     sent.clear()
@@ -256,8 +259,10 @@ def _image(path):
 
 
 def _ghost_pixels(img: np.ndarray) -> int:
-    """Pixels near the ghost's magenta in the 3-D view (the HUD label and gauges excluded)."""
-    view = img[130:, 200:]
+    """Pixels near the ghost's magenta in the 3-D view (the numbers panel, top left, and the HUD
+    excluded)."""
+    view = img[130:, 200:].copy()
+    view[: 240 - 130, : 450 - 200] = 0  # the panel's box, whose ghost line is magenta too
     r, g, b = view[..., 0], view[..., 1], view[..., 2]
     near = (r > 150) & (b > 110) & (g < 0.6 * r) & (np.abs(r - b) < 110)
     return int(near.sum())

@@ -155,8 +155,8 @@ def preflight(taskfile: str | Path) -> list[str]:
     def carry(t: float) -> Command:
         return Command(Mode.COOPERATIVE, object_twist=script.read(t).object_twist)
 
-    joint = "default" if cfg.redundant_joint == "auto" else cfg.redundant_joint
-    run = twin_run(robot, tt.initial_q, carry, horizon, dt=cfg.dt, redundant_joint=joint,
+    rj: str | int | tuple = "default" if cfg.redundant_joint == "auto" else cfg.redundant_joint
+    run = twin_run(robot, tt.initial_q, carry, horizon, dt=cfg.dt, redundant_joint=rj,
                    threshold=cfg.threshold, stop_on_threshold=True)
     upto = run.stop if run.stop >= 0 else None
     m, jname = run.margin_joint(robot, upto)

@@ -28,22 +28,42 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
-__all__ = ["summarize", "write_log", "write_summary", "summary_table", "phase_spans", "flange_drift",
-           "simulation_stability", "degraded_summary", "degraded_lines"]
+__all__ = ["summarize", "write_log", "write_summary", "summary_table", "format_summary", "link_row",
+           "phase_spans", "flange_drift", "simulation_stability", "degraded_summary", "degraded_lines"]
 
 GRAVITY = 9.81
+_log = logging.getLogger("qpctrl")
 
 
-def write_log(log: dict[str, np.ndarray], path: Path) -> Path:
+def write_log(log: dict[str, np.ndarray], path: Path, mcap: bool = True,
+              session_log: dict[str, np.ndarray] | None = None) -> Path:
+    """Write ``log`` as ``path`` (``log.npz``) and, with ``mcap``, ``session.mcap`` beside it.
+
+    Args:
+        log: the run's columns (the table above).
+        path: the ``.npz`` file.
+        mcap: also write ``session.mcap`` (ROS 2 messages, :mod:`qpctrl.io.mcap_writer`) when the
+            ``mcap`` extra is installed; without it only ``log.npz`` is written (logged at INFO).
+        session_log: more columns for ``session.mcap`` only (a Sec. V run's station log: the
+            wrist sensors, the ghost), under those of ``log``.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(path, **log)  # type: ignore[arg-type]
+    if mcap:
+        try:
+            from .mcap_writer import write_session_mcap
+
+            write_session_mcap({**(session_log or {}), **log}, path.with_name("session.mcap"))
+        except ImportError as err:
+            _log.info("session.mcap not written: %s", err)
     return path
 
 
@@ -424,19 +444,63 @@ def summary_table(s: dict[str, Any]) -> str:
     rows.append(("status", ", ".join(f"{k} {v}" for k, v in s["status_counts"].items()), ""))
     for label, text in degraded_lines(s.get("degraded", {})):
         rows.append((label, text, ""))
-    for c in s["checks"]:
-        name, c = c["name"], dict(c, ok=c["passed"])
-        figure = "" if not np.isfinite(c["value"]) else \
-            f"{c['value']:.4g} vs limit {c['limit']:.4g} {c['unit']}".rstrip()
-        if c.get("reason"):
-            figure = f"{figure}: {c['reason']}" if figure else c["reason"]
-        rows.append((f"check {name}", "PASS" if c["ok"] else "FAIL", figure))
-    w0 = max(len(a) for a, _, _ in rows)
-    w1 = max(len(b) for _, b, _ in rows)
-    lines = [f"{a:<{w0}}  {b:<{w1}}  {c}".rstrip() for a, b, c in rows]
-    rule = "-" * max(len(x) for x in lines)
+    if "link" in s or "link_delay" in s:
+        rows.append((*link_row(s), ""))
     head = f"{s['task']}: {s['simulated_time']:.2f} s simulated"
     if "wall_time" in s:
         head += f" in {s['wall_time']:.1f} s"
-    verdict = "ALL CHECKS PASSED" if s["passed"] else "SOME CHECKS FAILED"
-    return "\n".join([head, rule, *lines, rule, verdict])
+    return format_summary([(a, f"{b}  {c}".rstrip()) for a, b, c in rows], s["checks"], s["result"],
+                          head=head)
+
+
+def link_row(s: dict[str, Any]) -> tuple[str, str]:
+    """The summary's link line: over a network the round trip measured between the stations'
+    loops; in one process the simulated delay (``[link].delay``), which is not a measurement."""
+    link = s.get("link", {})
+    loss = 100 * float(link.get("loss", 0.0) or 0.0)
+    rt = link.get("round_trip_ms", {})
+    if s.get("transport", {}).get("kind") not in (None, "in-process"):
+        return ("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms "
+                f"(measured between the stations' loops), loss {loss:.1f} %")
+    delay = s.get("delay", s.get("link_delay"))
+    text = "in process" if delay is None else \
+        f"in process, simulated delay {1e3 * float(delay):.0f} ms each way"
+    return ("link", text + f", loss {loss:.1f} %")
+
+
+def _check_detail(c: dict[str, Any]) -> str:
+    """A check's figure against its limit, and the reason it failed or could not be judged."""
+    v = c.get("value")
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and "limit" in c:
+        figure = (f"{v:.4g} vs limit {c['limit']:.4g} {c.get('unit', '')}".rstrip()
+                  if np.isfinite(v) else "")
+    else:
+        figure = str(v) if v not in (None, "", False, True) else ""
+    reason = c.get("reason") or ""
+    return f"{figure}: {reason}" if figure and reason else figure or reason
+
+
+def format_summary(rows: list[tuple[str, str]], checks: list[dict[str, Any]], result: str,
+                   head: str | None = None) -> str:
+    """The one summary printer of every task file (Sec. V and Sec. VI alike).
+
+    Args:
+        rows: (label, text) of the run's figures, in order.
+        checks: the summary's ``checks`` (``name``, ``passed``, and ``value`` with ``limit`` and
+            ``unit``, or a ``value`` text), one line each: ``check NAME  pass`` or ``FAIL``.
+        result: ``"PASSED"`` or ``"FAILED"``, the last line with the count of checks passed.
+        head: a first line (the task and its times), or None.
+
+    Returns:
+        The table as text, two columns aligned.
+    """
+    lines = list(rows)
+    for c in checks:
+        detail = _check_detail(c)
+        lines.append((f"check {c['name']}", ("pass" if c["passed"] else "FAIL")
+                      + (f" ({detail})" if detail else "")))
+    n_ok = sum(bool(c["passed"]) for c in checks)
+    lines.append(("result", f"{result} ({n_ok} of {len(checks)} checks passed)"))
+    width = max(len(k) for k, _ in lines)
+    out = [f"{k:<{width}}  {v}".rstrip() for k, v in lines]
+    return "\n".join(([head] if head else []) + out)

@@ -45,6 +45,7 @@ class SlaveTick:
             joints at a bound that stop it, comma-separated.
         safe_hold_cause: what a SAFE_HOLD is ("force excursion", "bad sensor", "link",
             "controller"; "" when following).
+        wrench_sensor: (2, 6) each wrist sensor's raw reading, as read [N, N m].
     """
 
     t: float
@@ -68,6 +69,7 @@ class SlaveTick:
     degraded_residual: float
     degraded_joints: str
     safe_hold_cause: str
+    wrench_sensor: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)

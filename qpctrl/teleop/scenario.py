@@ -41,6 +41,8 @@ from ..io.telemetry import (
     degraded_lines,
     degraded_summary,
     flange_drift,
+    format_summary,
+    link_row,
     simulation_stability,
     write_log,
 )
@@ -772,15 +774,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
                      f"{span['start']:.2f} .. {span['end']:.2f} s"))
     rt = s["link"]["round_trip_ms"]
     if rt["median"] is not None:
-        rows.append(("link round trip", f"median {rt['median']:.2f} ms, p99 {rt['p99']:.2f} ms, "
-                     f"loss {100 * s['link'].get('loss', 0.0):.1f} %"))
+        rows.append(link_row(s))
     rows.extend(degraded_lines(s.get("degraded", {})))
     if not s.get("simulation_stable", {"ok": True})["ok"]:
         rows.append(("simulation", s["simulation_stable"]["reason"]))
-    for c in s["checks"]:
-        rows.append((f"check {c['name']}", ("pass" if c["passed"] else "FAIL")
-                     + (f" ({c['value']})" if c.get("value") else "")
-                     + (f": {c['reason']}" if c.get("reason") else "")))
-    rows.append(("result", s["result"]))
-    width = max(len(k) for k, _ in rows)
-    return [f"{k:<{width}}  {v}" for k, v in rows]
+    return format_summary(rows, s["checks"], s["result"]).splitlines()

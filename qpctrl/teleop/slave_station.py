@@ -526,7 +526,8 @@ class SlaveStation:
             # which relative axes (bit i: Sigma_a axis i) were held by position, not by force
             position_axes=sum(1 << i for i, m in enumerate(self._modes) if m == "position"),
             degraded_level=level, degraded_residual=residual, degraded_joints=binding,
-            safe_hold_cause=self.hold_cause))
+            safe_hold_cause=self.hold_cause,
+            wrench_sensor=np.array(w, dtype=float).reshape(2, 6)))  # as read (session.mcap)
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
                            safe_hold=self.hold, status=status, done_id=self.done_id,
