@@ -81,7 +81,8 @@ def test_no_motion_fails_the_checks_it_cannot_evaluate(tmp_path):
     assert "SOME CHECKS FAILED" in table and "not evaluated: no motion" in table
 
 
-def test_an_unstable_simulation_fails(tmp_path):
+def test_an_unstable_simulation_fails(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     text = SEC5.replace("dt = 0.01\nphysics_dt = 0.001", "dt = 0.05\nphysics_dt = 0.05")
     s = _run(tmp_path, text, "unstable")
     c = _checks(s)
