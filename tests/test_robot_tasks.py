@@ -1,11 +1,11 @@
 """The shipped robots' task files end to end: tasks/<robot>/redundancy_experiment.toml (Sec. V) and
-tasks/<robot>/singularity_avoidance.toml (Sec. VI) for the Panda pair, the Baxter and the Pandas on
-linear axes (8 joints per arm).
+tasks/<robot>/singularity_avoidance.toml (Sec. VI) for the Panda pair, the Baxter, the Pandas on
+linear axes (8 joints per arm) and TIAGo++.
 
 Each runs in full, on the slave simulated from the robot's own model (qpctrl.sim.from_spec); its
 summary's result must be PASSED, and a few figures behind the checks are asserted directly (the
-Panda's Sec. V file through the ``qpctrl run`` command, with its replay). The six runs take about
-three minutes of wall time on an idle machine. The
+Panda's Sec. V file through the ``qpctrl run`` command, with its replay). The eight runs take about
+four and a half minutes of wall time on an idle machine. The
 robots come from the ``robots`` extra (example-robot-data); without it the tests skip.
 """
 
@@ -24,7 +24,7 @@ from qpctrl.teleop.scenario import load_teleop_task, run_teleop_task
 
 HAVE_ERD = any((root / "example-robot-data").is_dir() for root in package_roots())
 pytestmark = pytest.mark.skipif(not HAVE_ERD, reason="needs the robots extra (example-robot-data)")
-ROBOTS = ("dual_panda", "baxter", "dual_panda_rail")
+ROBOTS = ("dual_panda", "baxter", "dual_panda_rail", "tiago_dual")
 
 
 def _threshold(robot: str) -> float:

@@ -2,7 +2,8 @@
 
 The model's (Pinocchio's) forward kinematics against the simulator's, the wrist sensors against
 gravity, the tool's weight compensation, and the grasp holding the object at the internal force.
-The Panda and Baxter come from the ``robots`` extra (example-robot-data); without it they skip.
+The Panda, Baxter, the Pandas on rails and TIAGo++ come from the ``robots`` extra
+(example-robot-data); without it they skip.
 """
 
 from __future__ import annotations
