@@ -184,6 +184,7 @@ def _break_everything(monkeypatch, ctrl):
     monkeypatch.setattr(qpctrl.qp.solving, "make_backend", lambda *a, **k: Broken())
     monkeypatch.setattr(kernel, "solve_direct", lambda *a: False)
     monkeypatch.setattr(kernel, "bounded_lsq", lambda *a: -1)
+    monkeypatch.setattr(kernel, "level1_optimum", lambda *a: -1)
     monkeypatch.setattr(kernel, "solve_degraded", lambda *a: 0)
 
 

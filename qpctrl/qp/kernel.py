@@ -1171,7 +1171,20 @@ def _polish_eq(A, b, E, lb, ub, x, side):
         if rank == k:
             return
         Z = np.ascontiguousarray(Vs[rank:].T)
-    y = np.linalg.lstsq(AF @ Z, r, rcond=1e-12)[0]
+    AZ = AF @ Z
+    nz = Z.shape[1]
+    G = AZ.T @ AZ  # the normal equations when well conditioned (the common face), else an SVD
+    y = np.empty(nz)
+    L = np.empty((nz, nz))
+    ok = _cholesky_solve(G, AZ.T @ r, np.arange(nz), nz, L, y)
+    if ok:
+        big = 0.0
+        for i in range(nz):
+            big = max(big, G[i, i])
+        for i in range(nz):
+            ok = ok and L[i, i] * L[i, i] > 1e-10 * big
+    if not ok:
+        y = np.linalg.lstsq(AZ, r, rcond=1e-12)[0]
     step = Z @ y
     q = 0
     for i in range(n):
@@ -1197,10 +1210,18 @@ def level1_optimum(A, b, level_ends, lb, ub, x1, side, warm):
     if level1_count(level_ends) == 1:
         m1 = level_ends[0]
         return bounded_lsq(A[:m1], b[:m1].copy(), lb, ub, x1, side[0], warm)
+    E = np.ascontiguousarray(A[:6])
+    if warm:  # the last degraded tick's face, where 1a usually is met exactly: no 1a stage
+        for i in range(x1.shape[0]):
+            x1[i] = min(max(0.0, lb[i]), ub[i])
+        if _warm_face(E, b[:6].copy(), lb, ub, x1, side[1]):
+            more = bounded_lsq_eq(np.ascontiguousarray(A[6:12]), b[6:12].copy(), E,
+                                  b[:6].copy(), lb, ub, x1, side[1], False)
+            if more >= 0:
+                return more
     steps = bounded_lsq(A[:6], b[:6].copy(), lb, ub, x1, side[0], warm)
     if steps < 0:
         return -1
-    E = np.ascontiguousarray(A[:6])
     e = E @ x1
     more = bounded_lsq_eq(np.ascontiguousarray(A[6:12]), b[6:12].copy(), E, e, lb, ub, x1,
                           side[1], warm)
