@@ -812,7 +812,7 @@ class DualArm:
                 check_choice(short, usable + ("auto",), f"redundant_joint of arm {arm + 1}")
             j = short_names.index(short)
         if shares[j] < 1e-6:
-            who = f"{self.name}'s"
+            who = "the PA10's" if self.capabilities.generated_model else f"{self.name}'s"
             raise InvalidInput(
                 f"redundant_joint {names[j]} is not allowed: {short_names[j]} never takes part in {who} "
                 f"self-motion (its null-vector component is 0 in every sampled configuration), so it "

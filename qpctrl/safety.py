@@ -132,7 +132,7 @@ def check_path(robot: DualArm, path: np.ndarray, world_T_object: np.ndarray | No
     lim = limits or SafetyLimits()
     path = np.asarray(path, dtype=float)
     if path.ndim != 2 or path.shape[1] != robot.nq or len(path) == 0:
-        from ..errors import InvalidInput
+        from .errors import InvalidInput
 
         raise InvalidInput(f"path must have shape (N, {robot.nq}) with N >= 1, got {path.shape}")
     report = SafetyReport(ok=True)

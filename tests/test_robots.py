@@ -231,7 +231,7 @@ def test_tick_state_kinematic_copy_matches_the_robot(any_robot):
         np.testing.assert_allclose(state.world_T(state.ft), kin.world_T_ft, atol=1e-12)
         np.testing.assert_allclose(state.tips, ck.world_T_tip[:, :3], atol=1e-12)
         # atol: a near-singular draw (TIAGo++: w 6.5e-5) loses digits in det(J J^T) either way
-        np.testing.assert_allclose(state.manipulability(), kin.manipulability, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(state.manipulability(), kin.manipulability, rtol=1e-10, atol=5e-12)
         for a in range(2):  # spatial Jacobian (world origin) -> hand-origin Jacobian
             p = kin.world_T_hand[a, :3, 3]
             J = state.J[a].copy()

@@ -64,7 +64,7 @@ def test_random_rows_against_daqp(robot, monkeypatch, seed):
     # another point of the self-motion lines within the bounds: free moved along each arm's null
     # vector (the lines' direction, from the direct solve's own per-arm split)
     rows, rhs = np.empty((2, 6, 7)), np.empty((2, 6))
-    rows_kernel.arm_rows(prob.A, prob.packed, rows, rhs)
+    rows_kernel.arm_rows(prob.A, prob.packed, ends, rows, rhs)
     x0, nv = np.empty((2, 7)), np.empty((2, 7))
     point = free.copy()
     for a, step in ((0, 0.05), (1, -0.03)):

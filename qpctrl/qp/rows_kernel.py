@@ -173,24 +173,24 @@ def solve_lines(A, packed, level_ends, x0, nv, G, h, rank_tol, x, res):
             s += d * d
         res[lvl] = math.sqrt(s)
         start = level_ends[lvl]
-    scale = 1.0
-    for r in range(level_ends[0]):
-        scale = max(scale, abs(b[r]))
-    return res[0] <= 1e-10 * scale  # level 1 met (False for NaN)
+    return kernel._level1_met(b, level_ends, res)  # level 1 met, 1a and 1b (False for NaN)
 
 
 @_jit
-def arm_rows(A, packed, rows, rhs):
+def arm_rows(A, packed, level_ends, rows, rhs):
     """Each arm's level-1 rows (the direct solve's split), rows (2, 6, 7) and rhs (2, 6):
-    ``J_t1 x_1 = b_abs + b_rel / 2`` and ``J_t2 x_2 = b_abs - b_rel / 2``, ``J_t2 = -A[6:12, 7:]``."""
+    ``J_t1 x_1 = b_abs + b_rel / 2`` and ``J_t2 x_2 = b_abs - b_rel / 2``, with ``J_t1`` and
+    ``-J_t2`` the relative rows (first when level 1 is split into 1a and 1b, else rows 6..11:
+    :func:`qpctrl.qp.kernel.level1_rows`)."""
     n = A.shape[1]
+    rel, ab = kernel.level1_rows(level_ends)
     for i in range(6):
-        half = 0.5 * packed[1, n + 6 + i]
-        rhs[0, i] = packed[1, n + i] + half
-        rhs[1, i] = packed[1, n + i] - half
+        half = 0.5 * packed[1, n + rel + i]
+        rhs[0, i] = packed[1, n + ab + i] + half
+        rhs[1, i] = packed[1, n + ab + i] - half
         for c in range(7):
-            rows[0, i, c] = A[6 + i, c]
-            rows[1, i, c] = -A[6 + i, 7 + c]
+            rows[0, i, c] = A[rel + i, c]
+            rows[1, i, c] = -A[rel + i, 7 + c]
 
 
 class _Scratch(threading.local):
@@ -217,7 +217,7 @@ def solve_with_rows(A: np.ndarray, packed: np.ndarray, level_ends: np.ndarray, G
     if A.shape[1] != 14 or G.shape[0] == 0:
         return False
     w = _SCRATCH
-    arm_rows(A, packed, w.rows, w.rhs)
+    arm_rows(A, packed, level_ends, w.rows, w.rhs)
     for rows, rhs, x0, nv in w.arms:  # (the direct solve's per-arm line)
         if not kernel.min_norm_into(rows, rhs, rank_tol, x0, nv, w.Wt, w.Vt):
             return False  # a singular arm
