@@ -352,28 +352,6 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-class _Pacer:
-    """Holds a run to real time: each tick waits until the wall clock has reached its simulated
-    time (a run slower than real time just runs)."""
-
-    def __init__(self, on: bool) -> None:
-        self.on = on
-        self._t0: float | None = None
-
-    def __call__(self, t: float) -> None:
-        if not self.on:
-            return
-        import time
-
-        now = time.monotonic()
-        if self._t0 is None:
-            self._t0 = now - t
-            return
-        ahead = self._t0 + t - now
-        if ahead > 0:
-            time.sleep(ahead)
-
-
 def _open_scene(robot, threshold: float, **kwargs):  # noqa: ANN001, ANN202
     """The live viewer, or None (with a one-line message naming the extra) without meshcat."""
     try:
@@ -455,7 +433,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
                         force_setpoint=float(task.control.internal_force[0]),
                         force_band=task.thresholds.force_band) if viz else None
     stream = _open_foxglove(robot) if foxglove else None
-    pace = _Pacer((scene is not None or stream is not None) and not fast)
+    realtime = (scene is not None or stream is not None) and not fast  # a run to watch
     on_tick = None
     if scene is not None or stream is not None:
         def on_tick(t, phase, q_v, q_s, obj, w):  # noqa: ANN001
@@ -463,7 +441,6 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
                 scene.update(t, _viz_phase(phase), q_v, q_s, object_pose=obj, manipulability=w)
             if stream is not None:
                 stream.publish(t, phase, w_virtual=None, w_slave=w, q_virtual=q_v, q_slave=q_s)
-            pace(t)
 
     bar = None
     if progress:
@@ -475,7 +452,8 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     try:
         result = run_task(task, solver=task.control.solver, faults=task.faults,
                           crash_log=out_dir / "log.npz",
-                          progress=sim_time_stepper(bar) if bar is not None else None, on_tick=on_tick)
+                          progress=sim_time_stepper(bar) if bar is not None else None, on_tick=on_tick,
+                          realtime=realtime)
     except BaseException:
         _close(scene, stream)
         raise
@@ -549,9 +527,11 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
     scene = _open_scene(robot, task.config.threshold, force_setpoint=float(task.config.internal_force[0]),
                         force_band=task.force_band) if viz else None
     stream = _open_foxglove(robot) if foxglove else None
-    on_tick = _session_tick(scene, stream, task.config.threshold, _Pacer(not fast))
+    on_tick = _session_tick(scene, stream, task.config.threshold)
     try:
-        summary = run_teleop_task(task, out_dir, solver=solver, progress=progress, on_tick=on_tick)
+        # a run to watch is paced in real time (drive(realtime=True)); --fast: as fast as possible
+        summary = run_teleop_task(task, out_dir, solver=solver, progress=progress, on_tick=on_tick,
+                                  realtime=on_tick is not None and not fast)
     except BaseException:
         _close(scene, stream)
         raise
@@ -573,28 +553,26 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
     return 0 if summary["passed"] else 1
 
 
-def _session_tick(scene, stream, threshold: float, pace=None):  # noqa: ANN001, ANN202
+def _session_tick(scene, stream, threshold: float):  # noqa: ANN001, ANN202
     """The per-tick hook of a session (``TeleopSession.on_tick``): the viewer with its numbers,
-    the self-motion dial in PREVIEW, the Foxglove stream, the pacing; None if nothing to do."""
+    the self-motion dial in PREVIEW, the Foxglove stream; None if nothing to do."""
     if scene is None and stream is None:
         return None
     dial = _preview_dial(scene, threshold) if scene is not None else None
 
     def on_tick(s) -> None:  # noqa: ANN001
-        L = s.log
-        h_r = L["h_r"][-1] if L.get("h_r") else None
-        fx = float(h_r[0]) if h_r is not None else None
+        last = s.log[-1] if len(s.log) else None
+        fx = float(last.h_r[0]) if last is not None else None
         if scene is not None:
             if dial is not None:
                 dial.update(s)
             scene.update(s.t, _viz_phase(s.phase.name), s.q_virtual, s.slave.read()[0], s.q_ghost,
-                         s.slave.object_pose(), L["w_virtual"][-1], internal_force=fx,
+                         s.slave.object_pose(), last.w_virtual if last is not None else None,
+                         internal_force=fx,
                          redundant_joints=s._jidx)
         if stream is not None:
-            stream.publish(s.t, s.phase.name, L["w_virtual"][-1], L["w_slave"][-1] if L.get("w_slave")
-                           else None, fx, s.q_virtual, None, s.q_ghost)
-        if pace is not None:
-            pace(s.t)
+            stream.publish(s.t, s.phase.name, last.w_virtual if last is not None else None,
+                           last.w_slave if last is not None else None, fx, s.q_virtual, None, s.q_ghost)
 
     return on_tick
 

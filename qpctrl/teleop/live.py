@@ -17,6 +17,7 @@ import numpy as np
 
 from ..description import DUAL_SCENE
 from ..robot import load_robot
+from .drive import drive
 from .master import MasterDevice
 from .session import TeleopConfig, TeleopSession
 
@@ -118,8 +119,6 @@ def run_live(master: MasterDevice, steps: int | None = None, viz: bool = True, s
     Returns:
         The session log as arrays (see :meth:`TeleopSession.arrays`).
     """
-    from loop_rate_limiters import RateLimiter
-
     robot = load_robot("dual_pa10")
     cfg = replace(config or TeleopConfig(), solver=solver)
     scene: Any = None
@@ -135,24 +134,23 @@ def run_live(master: MasterDevice, steps: int | None = None, viz: bool = True, s
                          s.slave.object_pose(), robot.manipulability(s.q_virtual))
 
     session = TeleopSession(robot, master, cfg, np.array(DUAL_SCENE.nominal_q), on_tick=show)
-    rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
-    next_status = 0.0
+    next_status = [0.0]
     print(HELP, flush=True)
     if hasattr(master, "key_help"):
         print("keys:\n" + master.key_help(), flush=True)
-    k = 0
+
+    def tick(k: int) -> str | None:
+        session.step()
+        if session.last_input is not None and session.last_input.quit:
+            return "operator quit"
+        if session.t >= next_status[0]:
+            print("\r\x1b[2K" + status_line(session, "keyboard" if hasattr(master, "key_help")
+                                              else "other"), end="", file=sys.stderr, flush=True)
+            next_status[0] += status_every
+        return None
+
     try:
-        while steps is None or k < steps:
-            session.step()
-            k += 1
-            if session.last_input is not None and session.last_input.quit:
-                break
-            if session.t >= next_status:
-                print("\r\x1b[2K" + status_line(session, "keyboard" if hasattr(master, "key_help")
-                                                  else "other"), end="", file=sys.stderr, flush=True)
-                next_status += status_every
-            if realtime:
-                rate.sleep()
+        drive(tick, cfg.dt, realtime=realtime, max_ticks=steps)
     finally:
         print(file=sys.stderr)
         master.close()

@@ -59,7 +59,7 @@ _SLAVE_PHASE = {"GRASP": "HOLD", "HOLD": "HOLD", "COOPERATIVE": "COOPERATIVE", "
 
 def run_task(task: Task, solver: str | None = None, progress: Callable[[float], None] | None = None,
              on_tick: Callable[..., None] | None = None, faults: tuple = (),
-             crash_log: Any = None) -> RunResult:
+             crash_log: Any = None, realtime: bool = False) -> RunResult:
     """Run a Sec. V task file through the two stations (one process) and return its telemetry.
 
     The timeline is played by :class:`~qpctrl.teleop.devices.timeline.TimelineMaster` on the
@@ -74,6 +74,8 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
         faults: injected faults (:class:`qpctrl.teleop.faults.Fault`).
         crash_log: a path: if the run stops on an exception (or Ctrl-C), the ticks run so far
             are written there as ``log.npz`` before the exception goes on.
+        realtime: pace the ticks on the wall clock (a run someone watches); else as fast as
+            possible.
 
     Returns:
         a :class:`RunResult`; its log has the master's ``phase`` and the slave's ``phase_slave``
@@ -97,7 +99,7 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
                     last.q_slave, last.object_slave, last.w_slave)
 
     try:
-        drive(tick, cfg.dt, max_ticks=n, progress=progress)
+        drive(tick, cfg.dt, realtime=realtime, max_ticks=n, progress=progress)
     except BaseException:
         if crash_log is not None:
             from ..io.telemetry import write_log

@@ -564,9 +564,12 @@ def _link_of(session: Any) -> Any:
 
 
 def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
-                    progress: bool = True, on_tick: Any = None) -> dict[str, Any]:
+                    progress: bool = True, on_tick: Any = None,
+                    realtime: bool = False) -> dict[str, Any]:
     """Run a teleoperation task headless, both stations in one process; write the outputs.
 
+    ``on_tick(session)`` is called after every tick (a live viewer); ``realtime`` paces the ticks
+    on the wall clock (a run someone watches), else they run as fast as possible.
     ``log.npz`` is written even when the run stops on an exception or Ctrl-C (the ticks run so
     far), and the exception is raised again after it.
     """
@@ -591,7 +594,7 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
     try:
         with tqdm(total=round(total, 2), unit="sim s", disable=not progress,
                   bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]") as bar:
-            L = session.run(task.duration, progress=sim_time_stepper(bar))
+            L = session.run(task.duration, progress=sim_time_stepper(bar), realtime=realtime)
     except BaseException:
         write_log(session.arrays(), out_dir / "log.npz")
         raise
