@@ -55,3 +55,10 @@ def test_the_one_process_log_takes_every_slave_column_but_time():
     assert "t" not in shared and "q_slave" in shared and "command_slave" in shared
     # a slave column the master also logs (as reported) has the same name on both records
     assert {"q_slave", "h_r", "safe_hold", "status_slave"} <= set(columns(MasterTick)) & set(shared)
+
+
+def test_a_column_name_as_an_index_says_how_to_read_it():
+    log = TickRecords(SlaveTick)
+    log.append(slave_tick(0.0))
+    with pytest.raises(TypeError, match=r"log\[-1\]\.h_r.*log\.column\('h_r'\)"):
+        log["h_r"]  # type: ignore[index]

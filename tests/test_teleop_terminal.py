@@ -53,11 +53,11 @@ def session(robot):
 
 def test_the_status_line_of_a_real_session(session) -> None:
     line = status_line(session)
-    w = session.log["w_virtual"][-1]
+    w = session.log[-1].w_virtual
     assert "\n" not in line
     assert line.startswith(f"t {session.t:6.1f} s | HOLD")  # the grasp runs in HOLD
     assert f"w {w[0]:.3f}  {w[1]:.3f}  (thr 0.1)" in line  # no "<": both above the threshold
-    f = session.log["h_r"][-1][0]
+    f = session.log[-1].h_r[0]
     assert (f"F {f:5.1f} N (50)" if np.isfinite(f) else "F   -   N (50)") in line
     assert line.endswith("next: wait: the arms close on the object")
     assert "ghost" not in line  # only in PREVIEW

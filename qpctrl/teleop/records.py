@@ -162,6 +162,9 @@ class TickRecords(Generic[R]):
         return len(self.rows)
 
     def __getitem__(self, k: int) -> R:
+        if isinstance(k, str):
+            raise TypeError(f"a {self.kind.__name__} log is indexed by tick (log[-1].{k}); a whole "
+                            f"column is log.column({k!r})")
         return self.rows[k]
 
     def __iter__(self) -> Iterator[R]:
