@@ -1,8 +1,11 @@
 """The ``qpctrl`` command: run task files against the simulated slave.
 
     qpctrl run TASKFILE [--out DIR] [--solver NAME] [--viz | --no-viz] [--delay S]
-    qpctrl slave TASKFILE --listen tcp/127.0.0.1:PORT [--out DIR]
+    qpctrl slave TASKFILE --listen tcp/127.0.0.1:PORT [--out DIR] [--tls KEYDIR | --insecure]
     qpctrl master TASKFILE --connect tcp/127.0.0.1:PORT [--out DIR] [--device keyboard|gamepad|spacemouse]
+                  [--tls KEYDIR | --insecure]
+    qpctrl keys new KEYDIR [--host NAME ...]      (a CA, and a certificate and key per station)
+    qpctrl keys add KEYDIR NAME                   (one more station, e.g. master-2)
     qpctrl demo [--out DIR]
     qpctrl tasks
     qpctrl --version
@@ -13,7 +16,10 @@ them as two real-time processes over Zenoh (start the slave first). Every comman
 
 ``run`` shows a progress bar, prints a summary table and writes ``log.npz``, ``summary.json``, the
 PNG figures and ``replay.html`` to ``DIR`` (default ``out/<task name>/``). Exit status: 0 when every
-check of the summary passed, 1 when one failed, 2 for a bad task file or argument.
+check of the summary passed, 1 when one failed, 2 for a bad task file or argument (or an
+endpoint that cannot be opened, or unusable keys); an interrupted ``run``, ``master`` or
+``teleop`` writes its outputs and exits 130 (SIGINT) or 143 (SIGTERM). ``slave`` is a service:
+SIGTERM or SIGINT is its clean stop (exit 0).
 """
 
 from __future__ import annotations
@@ -48,6 +54,7 @@ def _parser() -> argparse.ArgumentParser:
     slave.add_argument("--out", type=Path, default=None, help="output folder (default out/<task>-slave/)")
     slave.add_argument("--max-time", type=float, default=None, help="stop after this long [s]")
     slave.add_argument("--no-progress", action="store_true", help="no progress output")
+    _link_options(slave)
     master = sub.add_parser("master", help="run the master station (the operator) in real time over Zenoh")
     master.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
     master.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the slave's Zenoh endpoint")
@@ -57,6 +64,19 @@ def _parser() -> argparse.ArgumentParser:
                         help="a live device instead of the task's [[master]] script")
     master.add_argument("--wait", type=float, default=30.0, help="wait this long for the slave [s]")
     master.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _link_options(master)
+    keys = sub.add_parser("keys", help="make the stations' keys for a mutual-TLS link (--tls)")
+    ksub = keys.add_subparsers(dest="keys_command", required=True, metavar="ACTION")
+    knew = ksub.add_parser("new", help="a new CA, and a certificate and key for the slave and the master")
+    knew.add_argument("keydir", type=Path, help="the folder to write (copy it to both stations)")
+    knew.add_argument("--host", action="append", default=[],
+                      help="a station's host name or IP address to put in the certificates (repeatable)")
+    kadd = ksub.add_parser("add", help="sign a certificate for one more station with the folder's CA")
+    kadd.add_argument("keydir", type=Path)
+    kadd.add_argument("name", help="the station's name, e.g. master-2 (a master's starts with master)")
+    kadd.add_argument("--host", action="append", default=[])
+    for k in (knew, kadd):
+        k.add_argument("--no-progress", action="store_true", help="accepted (nothing to show)")
     teleop = sub.add_parser("teleop", help="a live session with a device, both stations in one process; "
                                            "records the input as a [[master]] script")
     teleop.add_argument("taskfile", help="a task file (.toml), or the name of one shipped in tasks/")
@@ -75,6 +95,26 @@ def _parser() -> argparse.ArgumentParser:
     tasks = sub.add_parser("tasks", help="list the shipped task files")
     tasks.add_argument("--no-progress", action="store_true", help="accepted (nothing to show)")
     return p
+
+
+def _link_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--tls", type=Path, default=None, metavar="KEYDIR",
+                   help="mutual TLS with the keys of `qpctrl keys new KEYDIR` (endpoint tls/HOST:PORT)")
+    g.add_argument("--insecure", action="store_true",
+                   help="allow a cleartext tcp/ endpoint off loopback (recorded in the summary)")
+
+
+def _keys(args: argparse.Namespace) -> int:
+    from .teleop.security import add_station, make_keys
+
+    if args.keys_command == "new":
+        files = make_keys(args.keydir, tuple(args.host))
+    else:
+        files = add_station(args.keydir, args.name, tuple(args.host))
+    print(f"wrote {', '.join(f.name for f in files)} in {args.keydir}/ (copy the folder to the "
+          "stations; keep ca.key off them)")
+    return 0
 
 
 def check_out_dir(out: Path) -> None:
@@ -110,9 +150,11 @@ def _slave(args: argparse.Namespace) -> int:
     check_out_dir(out)
     if not args.no_progress:
         print(f"qpctrl slave: {task.name}, listening on {args.listen}; Ctrl-C to stop", file=sys.stderr)
-    s = run_slave(task, args.listen, out, key=args.key, max_time=args.max_time)
+    s = run_slave(task, args.listen, out, key=args.key, max_time=args.max_time, tls=args.tls,
+                  insecure=args.insecure)
     print(f"slave stopped ({s['stopped']}) after {s['ticks']} ticks; SAFE_HOLD spans: "
-          f"{len(s['safe_hold'])}; outputs in {out}/: log.npz, summary.json")
+          f"{len(s['safe_hold'])}; refused messages: {s['refused']['total']}; outputs in {out}/: "
+          "log.npz, summary.json")
     return 0
 
 
@@ -167,7 +209,7 @@ def _teleop(args: argparse.Namespace) -> int:
     _replay_teleop(summary, task, out)
     print("\n".join(summary_lines(summary)))
     print(f"outputs in {out}/ (replay the session: qpctrl run {summary['recorded_script']})")
-    return 0
+    return _signal_exit(summary.get("stopped", ""), 0)
 
 
 def _master(args: argparse.Namespace) -> int:
@@ -191,9 +233,16 @@ def _master(args: argparse.Namespace) -> int:
         bar = tqdm(total=round(task.config.grasp_duration + task.duration, 2), unit="s",
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
         stepper = sim_time_stepper(bar)
+    from .teleop.runtime import Interrupted
+
+    interrupted = None
     try:
         s = run_master(task, args.connect, out, device=device, key=args.key, wait=args.wait,
-                       progress=stepper)
+                       progress=stepper, tls=args.tls, insecure=args.insecure)
+    except Interrupted as err:
+        if err.summary is None:
+            raise
+        s, interrupted = err.summary, err
     finally:
         if bar is not None:
             bar.close()
@@ -208,9 +257,18 @@ def _master(args: argparse.Namespace) -> int:
     else:
         print("\n".join(summary_lines(s)))
     print(f"outputs in {out}/")
-    if str(s.get("stopped", "")).startswith("signal"):
-        return 0  # stopped on purpose, outputs written
+    if interrupted is not None:
+        return 128 + interrupted.signum  # interrupted, outputs written
     return 0 if s["passed"] else 1
+
+
+def _signal_exit(stopped: str, code: int) -> int:
+    """128 + the signal's number when ``stopped`` names one ("signal SIGTERM"), else ``code``."""
+    import signal
+
+    if str(stopped).startswith("signal "):
+        return 128 + int(getattr(signal, str(stopped).split()[1], signal.SIGINT))
+    return code
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -406,7 +464,11 @@ def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: 
                         manipulability=log["w_virtual"], title=title, threshold=threshold)
 
 
+_SIGNAL: list[int] = []  # the signal that interrupted a one-process run
+
+
 def _sigterm_as_interrupt(signum: int, frame: object) -> None:
+    _SIGNAL.append(signum)
     raise KeyboardInterrupt
 
 
@@ -416,11 +478,16 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command in ("run", "demo"):  # SIGTERM ends a one-process run like Ctrl-C
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    from .teleop.runtime import Interrupted
+
     try:
         return _main(args)
     except KeyboardInterrupt:
         print("qpctrl: interrupted (the ticks run so far are in log.npz)", file=sys.stderr)
-        return 130
+        return 128 + (_SIGNAL[-1] if _SIGNAL else signal.SIGINT)
+    except Interrupted as err:  # before the session began: nothing but the log to write
+        print(f"qpctrl: interrupted by {err} (the ticks run so far are in log.npz)", file=sys.stderr)
+        return 128 + err.signum
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -439,6 +506,8 @@ def _main(args: argparse.Namespace) -> int:
                   "(tasks/singularity_avoidance.toml), headless")
             return _run("singularity_avoidance", args.out, args.solver, False, None,
                         progress=not args.no_progress)
+        if args.command == "keys":
+            return _keys(args)
         if args.command == "tasks":
             from ._paths import tasks_dir
 

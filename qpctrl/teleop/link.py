@@ -13,7 +13,11 @@ Three layers:
   it (:mod:`qpctrl.teleop.messages`), and decodes what arrives, dropping and counting what is
   malformed or stale (a sequence number not newer than the last one accepted), never raising into
   the station. Must-arrive messages are re-sent until acknowledged (:meth:`Link.send_reliable`,
-  :meth:`Link.acknowledge`).
+  :meth:`Link.acknowledge`). Between two processes the master's link seals what it sends
+  (``sealer``, :mod:`qpctrl.teleop.security`) and asks for the slave with a
+  :class:`~qpctrl.teleop.messages.Hello` while the slave reports no owner; the slave's link lets
+  in only what its ``gate`` (:class:`~qpctrl.teleop.admission.Gatekeeper`) admits, counting the
+  rest by reason.
 
 Semantics of :class:`DelayLine`:
 
@@ -42,10 +46,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from .._validate import finite_time, nonnegative_float
-from ..errors import InvalidInput
+from ..errors import InvalidInput, QpctrlError
 
 __all__ = ["Message", "Received", "Channel", "DelayLine", "Link", "LinkStats", "in_process_pair",
-           "ZenohTransport", "zenoh_config"]
+           "ZenohTransport", "zenoh_config", "LinkError", "check_endpoint"]
 
 log = logging.getLogger("qpctrl")
 
@@ -236,12 +240,51 @@ def in_process_pair(delay: float = 0.0, jitter: float = 0.0, loss: float = 0.0,
     return _InProcessEnd(to_slave, to_master), _InProcessEnd(to_master, to_slave)
 
 
-def zenoh_config(listen: str | None = None, connect: str | None = None) -> Any:
+class LinkError(QpctrlError):
+    """The network link cannot be opened (bad, busy or refused endpoint; unusable keys)."""
+
+
+_LOOPBACK = ("127.", "localhost", "[::1]", "::1")
+
+
+def check_endpoint(name: str, ep: str, tls: bool, insecure: bool = False) -> tuple[str, str, bool]:
+    """Parse a Zenoh endpoint ``PROTO/HOST:PORT`` and apply the link's rules.
+
+    Returns ``(proto, host, loopback)``. Raises :class:`~qpctrl.errors.InvalidInput` for a
+    malformed one, for ``tls/`` without keys, ``tcp/`` with keys, and for a ``tcp/`` endpoint
+    off the loopback interface without ``insecure`` (cleartext across a network: anyone on it
+    could read and drive the robot).
+    """
+    hint = ("make keys with `qpctrl keys new KEYDIR`, copy KEYDIR to both stations and give "
+            "`--tls KEYDIR` with a tls/HOST:PORT endpoint")
+    if not isinstance(ep, str) or "/" not in ep:
+        raise InvalidInput(f"--{name} endpoint must look like tcp/HOST:PORT or tls/HOST:PORT, got {ep!r}")
+    proto, addr = ep.split("/", 1)
+    host, sep, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not sep or not host or not port.isdigit() or \
+            not 0 <= int(port) <= 65535:
+        raise InvalidInput(f"--{name} endpoint must look like tcp/HOST:PORT or tls/HOST:PORT "
+                           f"(PORT 0..65535), got {ep!r}")
+    loopback = host.startswith(_LOOPBACK)
+    if proto == "tls" and not tls:
+        raise InvalidInput(f"--{name} {ep}: a tls/ endpoint needs the stations' keys; {hint}")
+    if proto == "tcp" and tls:
+        raise InvalidInput(f"--{name} {ep}: with --tls the endpoint is tls/{addr}")
+    if proto == "tcp" and not loopback and not insecure:
+        raise InvalidInput(f"--{name} {ep}: refused: a plain tcp/ link off this machine is cleartext "
+                           f"that anyone on the network can read and use; {hint} "
+                           "(or pass --insecure on a network you trust entirely)")
+    return proto, host, loopback
+
+
+def zenoh_config(listen: str | None = None, connect: str | None = None, tls: Any = None) -> Any:
     """A Zenoh configuration: peer mode, multicast and gossip scouting off, explicit endpoints.
 
     Args:
         listen: an endpoint to listen on, e.g. ``tcp/127.0.0.1:7447`` (the slave).
         connect: an endpoint to connect to (the master).
+        tls: a :class:`~qpctrl.teleop.security.KeyDir`: mutual TLS (``tls/`` endpoints) with
+            this station's certificate; only peers with a certificate of the same CA get in.
     """
     import json
 
@@ -261,6 +304,10 @@ def zenoh_config(listen: str | None = None, connect: str | None = None) -> Any:
     cfg.insert_json5("scouting/gossip/enabled", "false")
     cfg.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
     cfg.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    if tls is not None:
+        from .security import tls_config
+
+        cfg.insert_json5("transport/link/tls", json.dumps(tls_config(tls)))
     return cfg
 
 
@@ -274,10 +321,15 @@ class ZenohTransport:
         key: the key-expression prefix shared by both stations.
         capacity: messages buffered on reception; the oldest are dropped beyond it (a slow
             station never blocks the network thread).
+        tls: a :class:`~qpctrl.teleop.security.KeyDir` for mutual TLS (see :func:`zenoh_config`).
+
+    Raises:
+        LinkError: Zenoh cannot open the endpoint (in use, not an address of this machine,
+            unreadable keys), in one line.
     """
 
     def __init__(self, role: str, listen: str | None = None, connect: str | None = None,
-                 key: str = "qpctrl", capacity: int = 4096) -> None:
+                 key: str = "qpctrl", capacity: int = 4096, tls: Any = None) -> None:
         import zenoh
 
         if role not in ("slave", "master"):
@@ -290,7 +342,13 @@ class ZenohTransport:
         self._inbox: deque[tuple[float, bytes]] = deque()
         self.overflow = 0
         self.last_arrivals: list[float] = []
-        self.session = zenoh.open(zenoh_config(listen, connect))
+        try:
+            self.session = zenoh.open(zenoh_config(listen, connect, tls))
+        except zenoh.ZError as err:
+            what = " ".join(str(err).split())  # Zenoh's multi-line error as one line
+            ep = listen or connect
+            raise LinkError(f"cannot open the link on {ep}: {what[:300]} (is the port in use, "
+                            "the address this machine's, the keys readable?)") from None
         self._pub = self.session.declare_publisher(out_key, express=True,
                                                    congestion_control=zenoh.CongestionControl.DROP)
         self._sub = self.session.declare_subscriber(in_key, self._on_sample)
@@ -342,7 +400,8 @@ class LinkStats:
             must-arrive messages received again (acknowledged, not acted on twice);
         lost: sequence numbers skipped (the receiver's view of loss); blocked: messages dropped
             by an injected link fault (either direction); sessions: how many times the other
-            end restarted (a new session id).
+            end restarted (a new session id); refused: payloads the gate did not admit
+            (by reason in ``Link.gate.refused``).
     """
 
     sent: int = 0
@@ -354,6 +413,7 @@ class LinkStats:
     lost: int = 0
     blocked: int = 0
     sessions: int = 0
+    refused: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -369,14 +429,25 @@ class Link:
             link fault: the bytes are dropped on the floor).
         clock: optional ``f() -> float`` [s] that stamps ``t_sent`` and arrivals (a network
             transport's wall clock, for round-trip times); default: the station time passed in.
+        sealer: the master's :class:`~qpctrl.teleop.security.Sealer`: every message is sealed
+            for the slave's challenge, and a Hello is sent (at most every ``resend_after``)
+            while the slave reports no owner.
+        gate: the slave's :class:`~qpctrl.teleop.admission.Gatekeeper`: only what it admits
+            is received (and feeds :attr:`last_valid`, the watchdog's clock); each SlaveState
+            sent carries its owner and challenge.
 
     Attributes:
         stats: :class:`LinkStats`.
         last_valid: the time [s] of the last valid message received (None: none yet).
+        owner: (master side) the owner the slave last reported (None: no report yet).
+        gaps: arrivals more than ``gap`` [s] after the previous one: (when [s, link clock],
+            how long [s]) — the link's stalls as this end saw them.
     """
 
+    gap = 0.1  # [s] a silence longer than this between two arrivals is a stall
+
     def __init__(self, transport: Transport, resend_after: float = 0.1,
-                 blocked: Any = None, clock: Any = None) -> None:
+                 blocked: Any = None, clock: Any = None, sealer: Any = None, gate: Any = None) -> None:
         from . import messages as m
 
         self._m = m
@@ -395,6 +466,14 @@ class Link:
         self._next_id = 0
         self._pending: dict[int, tuple[Any, float]] = {}
         self._seen_ids: set[int] = set()
+        self.sealer, self.gate = sealer, gate
+        self.peer_challenge = bytes(m.CHALLENGE_SIZE)
+        self.owner: int | None = None
+        self._hello_t = -math.inf
+        self._last_arrival: float | None = None
+        self.gaps: list[tuple[float, float]] = []
+        self.bound = False  # (master side) the slave has named this link its owner
+        self.reports_not_owned = 0  # slave reports since then naming another owner, or none
 
     def now(self, t: float) -> float:
         """The link's clock: ``clock()`` if one was given, else the station time ``t`` [s]."""
@@ -408,13 +487,23 @@ class Link:
         from dataclasses import replace
 
         stamped = replace(msg, seq=self._seq, t_sent=self.now(t), session=self.session)
+        if self.gate is not None and isinstance(stamped, self._m.SlaveState):
+            stamped = replace(stamped, owner=self.gate.owner, challenge=self.gate.challenge)
         self._seq += 1
         self.stats.sent += 1
         if self._blocked(t):
             self.stats.blocked += 1
             return stamped
-        self.transport.send(t, self._m.encode(stamped))
+        data = self._m.encode(stamped)
+        if self.sealer is not None:
+            data = self.sealer.seal(self.peer_challenge, data)
+        self.transport.send(t, data)
         return stamped
+
+    @property
+    def owns_peer(self) -> bool:
+        """(master side) the slave's last report names this link's session as its owner."""
+        return self.owner == self.session
 
     def send_reliable(self, t: float, msg: Any) -> int:
         """Send a must-arrive message with a new ``msg_id``; re-sent by :meth:`service` until acked."""
@@ -456,7 +545,14 @@ class Link:
             arrivals = [self.now(t)] * len(raw)
         out = []
         for data, arrived in zip(raw, arrivals, strict=True):
-            msg, why = m.decode(data)
+            if self.gate is not None:
+                msg, why = self.gate.check(data)
+                if msg is None and not why.startswith("malformed"):
+                    self.stats.refused += 1
+                    log.debug("link: refused a message: %s", why)
+                    continue
+            else:
+                msg, why = m.decode(data)
             if msg is None:
                 self.stats.malformed += 1
                 log.debug("link: dropped a message: %s", why)
@@ -477,7 +573,22 @@ class Link:
             self._last_seq = msg.seq
             self.stats.received += 1
             self.last_valid = t
+            if self._last_arrival is not None and arrived - self._last_arrival > self.gap:
+                self.gaps.append((self._last_arrival, arrived - self._last_arrival))
+            self._last_arrival = arrived
             self.last_received, self.last_received_t = msg, arrived
+            if self.sealer is not None and isinstance(msg, m.SlaveState):
+                self.peer_challenge, self.owner = msg.challenge, msg.owner
+                if msg.owner == self.session:
+                    self.bound = True
+                elif self.bound:
+                    if self.reports_not_owned == 0:
+                        log.warning("link: the slave no longer follows this master (its owner: %08x)",
+                                    msg.owner)
+                    self.reports_not_owned += 1
+                if msg.owner == 0 and t - self._hello_t >= self.resend_after - _TIME_TOL:
+                    self._hello_t = t  # the slave is free: ask for it
+                    self.send(t, m.Hello(credential=self.sealer.credential))
             if isinstance(msg, m.Ack):
                 self._pending.pop(msg.msg_id, None)
                 continue

@@ -16,6 +16,9 @@ Master -> slave:
 - :class:`StreamCommand`, once per master tick: what the slave should do this tick (grasp ramp,
   hold, cooperative twist, redundant-axis rates, or follow the path it was given). Loss-tolerant:
   the next one replaces it.
+- :class:`Hello`: the master asks for the slave (its credential: a certificate or a public key);
+  sent until the slave reports the master's session as its owner
+  (:mod:`qpctrl.teleop.admission`).
 - :class:`ExecutePath`, :class:`PhaseChange`, :class:`Resume`, :class:`EndSession`: must arrive.
   Each carries an ``msg_id``; the slave acknowledges it (:class:`Ack`) and the master re-sends it
   until acknowledged; the slave acts on an ``msg_id`` once.
@@ -38,16 +41,20 @@ from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["VERSION", "MAX_ARM_JOINTS", "CommandKind", "HoldReason", "Message", "StreamCommand",
+__all__ = ["VERSION", "MAX_ARM_JOINTS", "CommandKind", "HoldReason", "Message", "StreamCommand", "Hello",
            "ExecutePath", "PhaseChange", "Resume", "EndSession", "Ack", "SlaveState", "encode", "decode",
            "MUST_ARRIVE", "MAX_PATH_SAMPLES"]
 
-VERSION = 3  # 2: PhaseChange and ExecutePath carry the redundant joints; 3: SlaveState its joint count
+# 2: PhaseChange and ExecutePath carry the redundant joints; 3: SlaveState its joint count;
+# 4: Hello, and SlaveState carries the session's owner and the slave's challenge
+VERSION = 4
 #: the most joints per arm a message carries (a redundant joint index is below it)
 MAX_ARM_JOINTS = 32
 _MAGIC = b"QP"
 _HEADER = struct.Struct("<2sBBIId")
 MAX_PATH_SAMPLES = 100_000  # an ExecutePath longer than this is malformed (1000 s at 10 ms)
+MAX_CREDENTIAL = 4096  # bytes: a Hello's certificate or public key (DER)
+CHALLENGE_SIZE = 16  # bytes
 
 
 class CommandKind(enum.IntEnum):
@@ -190,6 +197,9 @@ class SlaveState(Message):
         command: the :class:`CommandKind` the slave executed this tick.
         h_a: (6,) the hands' total wrench on the object from the sensors, world axes [N, N m]
             (NaN if invalid).
+        owner: the link session id of the master that owns the slave (0: none; a master that
+            reads another's id here is told the slave is taken).
+        challenge: (16 bytes) the slave's random challenge; the master seals its messages for it.
     """
 
     KIND: ClassVar[int] = 7
@@ -209,6 +219,22 @@ class SlaveState(Message):
     tick_time: float = math.nan
     command: CommandKind = CommandKind.HOLD
     h_a: tuple[float, ...] = (math.nan,) * 6
+    owner: int = 0
+    challenge: bytes = bytes(CHALLENGE_SIZE)
+
+
+@dataclass(frozen=True)
+class Hello(Message):
+    """The master asks to own the slave's session.
+
+    Attributes:
+        credential: DER bytes: the master's certificate (``--tls``: signed by the CA) or, on
+            loopback without keys, the public key it made for this session; every master message
+            is sealed by the matching private key (:mod:`qpctrl.teleop.security`).
+    """
+
+    KIND: ClassVar[int] = 8
+    credential: bytes = b""
 
 
 MUST_ARRIVE = (ExecutePath, PhaseChange, Resume, EndSession)
@@ -224,8 +250,9 @@ _BODY: dict[type[Message], struct.Struct] = {
     EndSession: struct.Struct("<i"),
     Ack: struct.Struct("<i"),
     SlaveState: struct.Struct("<dB"),  # t_slave, n; then q, qdot (2n each) and _SLAVE_REST
+    Hello: struct.Struct("<H"),  # the credential's length, then the credential
 }
-_SLAVE_REST = struct.Struct("<6d6d6d7dBBiidddB6d")
+_SLAVE_REST = struct.Struct(f"<6d6d6d7dBBiidddB6dI{CHALLENGE_SIZE}s")
 _BY_KIND: dict[int, type[Message]] = {cls.KIND: cls for cls in _BODY}
 _PATH_SAMPLE = struct.Struct("<3d")
 
@@ -255,6 +282,10 @@ def encode(msg: Message) -> bytes:
                                 *msg.redundant_joints)
     if isinstance(msg, Resume | EndSession | Ack):
         return head + body.pack(msg.msg_id)
+    if isinstance(msg, Hello):
+        if len(msg.credential) > MAX_CREDENTIAL:
+            raise ValueError(f"Hello: credential of {len(msg.credential)} bytes, at most {MAX_CREDENTIAL}")
+        return head + body.pack(len(msg.credential)) + bytes(msg.credential)
     assert isinstance(msg, SlaveState)
     nq = len(msg.q)
     if nq != len(msg.qdot) or nq % 2 or not 0 < nq <= 2 * MAX_ARM_JOINTS:
@@ -263,7 +294,8 @@ def encode(msg: Message) -> bytes:
     return head + body.pack(msg.t_slave, nq // 2) + struct.pack(f"<{2 * nq}d", *msg.q, *msg.qdot) \
         + _SLAVE_REST.pack(*msg.h_r, *msg.h_r_true, *msg.h_r_des, *msg.object_pose,
                            int(msg.safe_hold), int(msg.status), msg.done_id, msg.echo_seq,
-                           msg.echo_t, msg.echo_age, msg.tick_time, int(msg.command), *msg.h_a)
+                           msg.echo_t, msg.echo_age, msg.tick_time, int(msg.command), *msg.h_a,
+                           msg.owner & 0xFFFFFFFF, bytes(msg.challenge))
 
 
 def _finite(values: tuple[float, ...]) -> bool:
@@ -315,6 +347,13 @@ def _decode(data: bytes) -> tuple[Message | None, str]:
                            tuple(map(tuple, arr[:, 1:].tolist())), (j0, j1)), ""
     if cls is SlaveState:
         return _decode_slave_state(seq, t_sent, rest)
+    if cls is Hello:
+        if len(rest) < body.size:
+            return None, "Hello: truncated"
+        (n_cred,) = body.unpack_from(rest)
+        if n_cred > MAX_CREDENTIAL or len(rest) != body.size + n_cred:
+            return None, f"Hello: a {n_cred}-byte credential does not match {len(rest)} bytes"
+        return Hello(seq, t_sent, bytes(rest[body.size:])), ""
     if len(rest) != body.size:
         return None, f"{cls.__name__}: {len(rest)} body bytes, expected {body.size}"
     v = body.unpack(rest)
@@ -356,6 +395,7 @@ def _decode_slave_state(seq: int, t_sent: float, rest: bytes) -> tuple[Message |
     h_r, h_true, h_des, pose = v[0:6], v[6:12], v[12:18], v[18:25]
     hold, status, done_id, echo_seq, echo_t, echo_age, tick_time, command = v[25:33]
     h_a = v[33:39]
+    owner, challenge = v[39], v[40]
     if command not in CommandKind._value2member_map_:
         return None, f"SlaveState: bad command kind {command}"
     if not (_finite((t_slave, *q, *qdot, *h_des, echo_age)) and math.isfinite(t_slave)):
@@ -364,7 +404,8 @@ def _decode_slave_state(seq: int, t_sent: float, rest: bytes) -> tuple[Message |
         return None, f"SlaveState: bad SAFE_HOLD reason {hold} or status {status}"
     return SlaveState(seq, t_sent, t_slave, tuple(q), tuple(qdot), tuple(h_r), tuple(h_true),
                       tuple(h_des), tuple(pose), HoldReason(hold), status, done_id, echo_seq,
-                      echo_t, echo_age, tick_time, CommandKind(command), tuple(h_a)), ""
+                      echo_t, echo_age, tick_time, CommandKind(command), tuple(h_a), owner=owner,
+                      challenge=challenge), ""
 
 
 def field_names(cls: type[Message]) -> tuple[str, ...]:

@@ -10,6 +10,11 @@ a live device), tells the slave when the script is over, and writes the same out
 
 Over a network the link's delay is the network's own: ``[link].delay`` and ``jitter`` simulate a
 link in one process only and are set to zero here.
+
+The link: with ``tls`` (a key folder of ``qpctrl keys new``) the stations use Zenoh's mutual TLS,
+and the master's Hello carries its certificate; without, the endpoints must be on loopback (or
+``insecure``, recorded in the summaries). Either way the slave admits only the messages of the
+one master that owns its session (:mod:`qpctrl.teleop.admission`) and counts the rest by reason.
 """
 
 from __future__ import annotations
@@ -27,11 +32,11 @@ import numpy as np
 from ..io.telemetry import write_log
 from ..robot import load_robot
 from ..sim.slave import MujocoSlave
-from .link import Link, ZenohTransport
+from .link import Link, LinkError, ZenohTransport, check_endpoint
 from .master_station import MasterStation
 from .slave_station import SlaveStation
 
-__all__ = ["run_slave", "run_master", "StopFlag", "slave_summary"]
+__all__ = ["run_slave", "run_master", "StopFlag", "slave_summary", "Interrupted", "open_keys"]
 
 log = logging.getLogger("qpctrl")
 
@@ -64,6 +69,34 @@ class StopFlag:
             signal.signal(s, h)
 
 
+class Interrupted(Exception):
+    """A run stopped by a signal once its outputs are written (``signum``: which); the command
+    exits 128 + signum."""
+
+    def __init__(self, signum: int, summary: dict[str, Any] | None = None) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum, self.summary = signum, summary
+
+
+def open_keys(tls: Any, station: str, endpoints: tuple[tuple[str, str | None], ...],
+              insecure: bool) -> Any:
+    """Check the endpoints against the link's rules (:func:`~qpctrl.teleop.link.check_endpoint`)
+    and load ``station``'s keys from the folder ``tls`` (None: no keys)."""
+    for name, ep in endpoints:
+        if ep is not None:
+            check_endpoint(name, ep, tls is not None, insecure)
+    if tls is None:
+        return None
+    from .security import load_key_dir
+
+    return load_key_dir(tls, station)
+
+
+def _link_security(keys: Any, insecure: bool) -> dict[str, Any]:
+    return {"tls": keys is not None, "ca": str(keys.ca) if keys is not None else None,
+            "insecure": bool(insecure)}
+
+
 def _network_config(cfg: Any) -> Any:
     return replace(cfg, delay=0.0, jitter=0.0, loss=0.0)
 
@@ -80,7 +113,10 @@ def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, re
             spans[-1]["end"] = float(t[k])
     hx = L["h_r_true"][:, 0] if len(t) else np.array([])
     hx = hx[np.isfinite(hx)]
-    checks = {"outputs_written": True, "ended_by_master": reason == "master ended the session"}
+    # a service: the master's end of the session, a signal or the time limit is a clean stop
+    clean = reason == "master ended the session" or reason.startswith("signal") or reason == "time limit"
+    checks = {"outputs_written": True, "stopped_cleanly": clean}
+    gate = getattr(station.link, "gate", None)
     out = {"result": "PASSED" if all(checks.values()) else "FAILED", "station": "slave",
            "task": task.name, "stopped": reason, "ticks": int(len(t)),
            # ticks whose master command was late or lost, played with the last one again
@@ -90,6 +126,13 @@ def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, re
                                    "max": float(hx.max()) if hx.size else None,
                                    "last": float(hx[-1]) if hx.size else None},
            "link": station.link.stats.as_dict(),
+           # every message not let in, by reason: by the link's admission (owner, seal, order)
+           # and by the station's check of the values (qpctrl.teleop.admission)
+           "refused": {"admission": dict(gate.refused) if gate is not None else {},
+                       "values": dict(station.refused),
+                       "total": (sum(gate.refused.values()) if gate is not None else 0)
+                       + sum(station.refused.values())},
+           "masters_bound": gate.binds if gate is not None else None,
            "checks": [{"name": k, "passed": v} for k, v in checks.items()]}
     if len(t) > 2:
         period = np.diff(L["wall"]) if "wall" in L else np.diff(t)
@@ -100,7 +143,7 @@ def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, re
 
 
 def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
-              max_time: float | None = None) -> dict[str, Any]:
+              max_time: float | None = None, tls: Any = None, insecure: bool = False) -> dict[str, Any]:
     """Run the slave station in real time until the master ends the session, or SIGTERM/SIGINT.
 
     Args:
@@ -108,15 +151,24 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
         listen: the Zenoh endpoint to listen on, ``tcp/127.0.0.1:PORT``.
         out_dir: where log.npz and summary.json go.
         max_time: stop after this long on the slave's clock [s] (None: no limit).
+        tls: the key folder (``qpctrl keys new``): mutual TLS, and only a master certificate of
+            its CA may own the session; None: loopback only (or ``insecure``).
+        insecure: allow a plain tcp/ endpoint off loopback (recorded in the summary).
+
+    Raises:
+        InvalidInput: an endpoint the rules refuse; LinkError: Zenoh cannot open it.
     """
     from loop_rate_limiters import RateLimiter
 
+    from .admission import Gatekeeper
+
+    keys = open_keys(tls, "slave", (("listen", listen),), insecure)
     cfg = _network_config(task.config)
     robot = load_robot(task.model)
     slave = MujocoSlave(task.initial_q, model=task.model, timestep=cfg.physics_dt,
                         object_mass=cfg.object_mass)
-    link = Link(ZenohTransport("slave", listen=listen, key=key), cfg.resend_after,
-                clock=ZenohTransport.clock)
+    link = Link(ZenohTransport("slave", listen=listen, key=key, tls=keys), cfg.resend_after,
+                clock=ZenohTransport.clock, gate=Gatekeeper(keys.ca if keys is not None else None))
     station = SlaveStation(robot, slave, cfg, link, task.faults, cfg.sensors)
     rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     reason = "stopped"
@@ -148,13 +200,15 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
         out_dir.mkdir(parents=True, exist_ok=True)
         write_log(L, out_dir / "log.npz")
         summary = slave_summary(station, L, task, reason)
+        summary["link_security"] = _link_security(keys, insecure)
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         link.close()
     return summary
 
 
 def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: str = "qpctrl",
-               wait: float = 30.0, progress: Any = None) -> dict[str, Any]:
+               wait: float = 30.0, progress: Any = None, tls: Any = None,
+               insecure: bool = False) -> dict[str, Any]:
     """Run the master station in real time against a slave over Zenoh; write the outputs.
 
     Args:
@@ -164,15 +218,20 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
         device: a master device (default: the task's ``[[master]]`` script).
         wait: give up when no slave has reported after this long [s].
         progress: optional ``f(dt)`` called every tick.
+        tls: the key folder (``qpctrl keys new``); None: loopback only (or ``insecure``).
 
     Raises:
-        QpctrlError: no slave answered within ``wait``.
+        QpctrlError: no slave answered within ``wait``, or the slave is taken by another master.
+        Interrupted: SIGINT or SIGTERM; the outputs are written first.
     """
     from loop_rate_limiters import RateLimiter
 
     from ..errors import QpctrlError
     from .devices.scripted import ScriptedMaster
     from .scenario import write_teleop_outputs
+    from .security import Sealer
+
+    keys = open_keys(tls, "master", (("connect", connect),), insecure)
 
     cfg = _network_config(task.config)
     robot = load_robot(task.model)
@@ -190,8 +249,8 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
     def blocked(t: float) -> bool:
         return any(f.active(t - grasp_end) for f in losses)
 
-    link = Link(ZenohTransport("master", connect=connect, key=key), cfg.resend_after,
-                blocked=blocked if losses else None, clock=ZenohTransport.clock)
+    link = Link(ZenohTransport("master", connect=connect, key=key, tls=keys), cfg.resend_after,
+                blocked=blocked if losses else None, clock=ZenohTransport.clock, sealer=Sealer(keys))
     station = MasterStation(robot, master, cfg, task.initial_q, link, task.faults, background=True)
     rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     reason = "script finished"
@@ -199,13 +258,22 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
     try:
         with StopFlag() as stop:
             t_wait = time.monotonic()
-            while station.link.last_valid is None:  # wait for the slave's first report
-                station.link.receive(time.monotonic() - t_wait)
-                if time.monotonic() - t_wait > wait:
+            taken_since: float | None = None
+            # wait for the slave's report naming this master its owner (the link sends the Hello)
+            while not station.link.owns_peer:
+                now = time.monotonic() - t_wait
+                station.link.receive(now)
+                if station.link.owner not in (None, 0, station.link.session):
+                    taken_since = now if taken_since is None else taken_since
+                    if now - taken_since > 1.0:
+                        raise QpctrlError(f"the slave on {connect} is taken: another master "
+                                          f"(session {station.link.owner:08x}) owns its session")
+                if now > wait:
                     raise QpctrlError(f"no slave answered on {connect} within {wait:g} s "
-                                      "(start `qpctrl slave TASK --listen ...` first)")
+                                      "(start `qpctrl slave TASK --listen ...` first"
+                                      + (", with keys of the same CA" if keys is not None else "") + ")")
                 if stop:
-                    raise KeyboardInterrupt
+                    raise Interrupted(stop.signal or signal.SIGINT)
                 time.sleep(0.01)
             station.link.last_valid = None
             t0 = time.monotonic()
@@ -245,13 +313,45 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
         raise
     station.close()
     L = station.arrays()
-    extra = {"transport": {"kind": "zenoh", "connect": connect, "key": key}, "stopped": reason}
+    extra = {"transport": {"kind": "zenoh", "connect": connect, "key": key,
+                           **_link_security(keys, insecure)}, "stopped": reason}
     try:
         if task.source is not None:
-            return _write_timeline_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
-        return write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
+            summary = _write_timeline_outputs(station, L, task, out_dir, time.perf_counter() - t_start,
+                                              extra)
+        else:
+            summary = write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
     finally:
         link.close()
+    _finish_master_summary(summary, station.link, out_dir)
+    if stop.signal is not None:
+        raise Interrupted(stop.signal, summary)
+    return summary
+
+
+def _finish_master_summary(summary: dict[str, Any], link: Link, out_dir: Path) -> None:
+    """Add the link's stalls and the check that the slave followed this master (it named this
+    master its owner in every report after the handshake); rewrite summary.json."""
+    gaps = [g for _, g in link.gaps]
+    summary["link_stalls"] = {"count": len(gaps), "longest_ms": max(gaps) * 1e3 if gaps else 0.0,
+                              "total_ms": sum(gaps) * 1e3, "threshold_ms": link.gap * 1e3}
+    ok = link.bound and link.reports_not_owned == 0
+    summary.setdefault("checks", []).append(
+        {"name": "slave_followed_this_master", "passed": ok,
+         "value": f"{link.reports_not_owned} slave reports named another owner or none"
+         if link.bound else "the slave never accepted this master"})
+    summary["passed"] = all(c["passed"] for c in summary["checks"])
+    summary["result"] = "PASSED" if summary["passed"] else "FAILED"
+    public = {k: v for k, v in summary.items() if not k.startswith("_")}
+    (out_dir / "summary.json").write_text(json.dumps(public, indent=2, default=_json_default))
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
 
 
 def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], task: Any, out_dir: Path,

@@ -269,6 +269,10 @@ class SlaveStation:
         self.t = 0.0
         self.events: list[tuple[float, str]] = []
         self._echo: tuple[int, float, float] = (-1, math.nan, 0.0)
+        # every command is vetted against what this robot can do (qpctrl.teleop.admission.vet);
+        # refusals by reason (the value named), the last few in the events
+        self.refused: dict[str, int] = {}
+        self.limits = None  # CommandLimits, made at the first command (the reading's configuration)
         self.log: dict[str, list[Any]] = {k: [] for k in (
             "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
             "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
@@ -289,6 +293,8 @@ class SlaveStation:
         self.queue.clear()
         self._ahead = 0
         self.follow = None
+        if reason is HoldReason.LINK and getattr(self.link, "gate", None) is not None:
+            self.link.gate.release()  # the owner fell silent: the next master may take over
         msg = f"SAFE_HOLD ({_HOLD_NAMES[reason]}): {why}"
         self.events.append((t, msg))
         log.warning("slave t = %.2f s: %s", t, msg)
@@ -302,6 +308,35 @@ class SlaveStation:
         self.queue.clear()
         self._ahead = 0
         self.command = StreamCommand(kind=CommandKind.HOLD)
+
+    def _refuse(self, t: float, msg: Any, why: str) -> None:
+        """A command this robot cannot do: counted, logged, and a safe tick instead (the last
+        accepted command held still; never a clamped version of the refused one)."""
+        key = f"{type(msg).__name__}: {' '.join(why.split()[:2]).rstrip(':')}"  # e.g. "object twist"
+        self.refused[key] = self.refused.get(key, 0) + 1
+        if self.refused[key] <= 3:
+            self.events.append((t, f"refused {type(msg).__name__}: {why}"))
+            log.warning("slave t = %.2f s: refused %s: %s", t, type(msg).__name__, why)
+        if isinstance(msg, StreamCommand):
+            last = self.queue[-1] if self.queue else self.command
+            zero = dict(twist=(0.0,) * 6, rates=(0.0, 0.0))
+            safe = replace(last, tick=msg.tick, **zero) if last.kind is CommandKind.GRASP else \
+                replace(last, kind=CommandKind.HOLD, tick=msg.tick, **zero)
+            if self.hold is HoldReason.NONE and self._resync == 0:
+                self.queue.append(safe)
+
+    def _vet(self, t: float, msg: Any) -> str:
+        from .admission import limits_for, vet
+
+        if self.limits is None:
+            q = self.monitor.q_good if self.monitor.q_good is not None else self.slave.read()[0]
+            self.limits = limits_for(self.robot, self.cfg, np.asarray(q, dtype=float),
+                                     tuple(self.ctrl.joint_index))
+        if isinstance(msg, StreamCommand) and msg.kind is CommandKind.RATES:
+            j = self.ctrl.joint_index  # the rates of the joints in use now
+            v = self.robot.velocity_limit
+            self.limits = replace(self.limits, rates=(float(v[j[0]]), float(v[self.robot.arm_dof + j[1]])))
+        return vet(self.limits, msg, self.monitor.q_good, tuple(self.ctrl.joint_index))
 
     def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
         """Take the redundant joints the master sent (-1: keep the arm's), e.g. the ones
@@ -332,9 +367,15 @@ class SlaveStation:
         self.t = t
         for msg in self.link.receive(t):
             self._echo = (msg.seq, msg.t_sent, self.link.last_received_t)
+            if type(msg).__name__ == "Hello":
+                continue  # the link's gate bound the session; no command
             if self._grasp_start is None:
                 self._grasp_start = t - cfg.delay  # the master started one link delay ago
             self.started = True
+            refused = self._vet(t, msg)
+            if refused:
+                self._refuse(t, msg, refused)
+                continue
             if isinstance(msg, StreamCommand):
                 if self.hold is HoldReason.NONE and self._resync == 0:
                     self.queue.append(msg)
@@ -448,10 +489,14 @@ class SlaveStation:
         else:
             h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
         weight = getattr(slave, "object_mass", None)
-        bad = joints_bad or self.monitor.check(w, h_r, h_des,
-                                               f_a if released and scale >= 1.0 else None,
-                                               None if weight is None else weight * 9.81,
-                                               force_controlled=self._modes[0] == "force", t=t)
+        # before any master: the servos hold still, and readings steady because nothing moves
+        # are no sensor fault (no frozen-reading hold, no squeeze on the slave's own)
+        waiting = not self.started
+        bad = joints_bad
+        if not bad and not waiting:
+            bad = self.monitor.check(w, h_r, h_des, f_a if released and scale >= 1.0 else None,
+                                     None if weight is None else weight * 9.81,
+                                     force_controlled=self._modes[0] == "force", t=t)
         if bad:
             self._sensor_bad = True
             self._enter_hold(t, HoldReason.SENSOR, bad)
@@ -481,8 +526,8 @@ class SlaveStation:
             self.ctrl.reset()  # cooperation resumes from the configuration reached
         self._prev_kind = cmd.kind
         w_slave, flanges = kin.manipulability(), kin.world_T(kin.flanges)  # (before the tick)
-        if joints_bad:  # no tick on a stale configuration: zero rates, the servos hold their targets
-            tick, why = None, ""
+        if joints_bad or waiting:  # no tick on a stale configuration / before a master: zero
+            tick, why = None, ""      # rates, the servos hold their targets
         else:
             tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command,
                                   wrenches)
@@ -491,7 +536,7 @@ class SlaveStation:
                 self._enter_hold(t, HoldReason.CONTROLLER, why)
                 self._good_since = None
             qdot = np.zeros(self.robot.nq)
-            status = 3
+            status = 0 if waiting and not joints_bad else 3
         else:
             qdot = tick.qdot
             status = {Status.OK: 0, Status.DEGRADED: 1, Status.FAILED: 2}[tick.status]
