@@ -85,30 +85,29 @@ _MASTER_KINDS = {"StreamCommand", "ExecutePath", "PhaseChange", "Resume", "EndSe
 def admit(session: Session, msg: Incoming) -> tuple[Decision, str]:
     """Whether ``msg`` may reach the slave (see the module docstring); the reason names the rule.
 
-    The rules, in order: not a master's kind -> "not a master message"; a Hello whose credential
-    is refused -> "credential refused"; no valid seal -> "unsealed"; a Hello: the session free ->
-    BIND, the owner again -> ACCEPT if newer, another session -> "slave taken"; any other message:
-    no owner -> "no session", another session -> "not the owner", another key -> "unsealed", a
-    sequence number not above the last admitted -> "replayed"; else ACCEPT.
+    The rules, in order: not a master's kind -> "not a master message"; a Hello: its credential
+    refused -> "credential refused", no valid seal by that credential's key -> "unsealed", the
+    session free -> BIND, another session owns it -> "slave taken"; any other message: no owner
+    -> "no session", another session -> "not the owner", not sealed by the owner's key for this
+    challenge -> "unsealed"; then (both) a sequence number not above the last admitted ->
+    "replayed"; else ACCEPT.
     """
     if msg.kind not in _MASTER_KINDS:
         return Decision.REFUSE, "not a master message"
-    if msg.kind == "Hello" and msg.credential_error:
-        return Decision.REFUSE, "credential refused"
-    if not msg.sealed_by:
-        return Decision.REFUSE, "unsealed"
     if msg.kind == "Hello":
+        if msg.credential_error:
+            return Decision.REFUSE, "credential refused"
+        if not msg.sealed_by:
+            return Decision.REFUSE, "unsealed"
         if session.owner is None:
             return Decision.BIND, "bound"
         if session.owner != msg.session:
             return Decision.REFUSE, "slave taken"
-        if msg.sealed_by != session.key_id:
-            return Decision.REFUSE, "unsealed"
     elif session.owner is None:
         return Decision.REFUSE, "no session"
     elif msg.session != session.owner:
         return Decision.REFUSE, "not the owner"
-    elif msg.sealed_by != session.key_id:
+    if msg.sealed_by != session.key_id:
         return Decision.REFUSE, "unsealed"
     if msg.seq <= session.last_seq:
         return Decision.REFUSE, "replayed"
@@ -317,9 +316,10 @@ def vet(limits: CommandLimits, msg: m.Message, q: np.ndarray | None,
         if not 0.0 <= msg.scale <= 1.0:
             return f"grasp scale {msg.scale:.4g} outside [0, 1]"
         tw = np.asarray(msg.twist, dtype=float)
-        if np.linalg.norm(tw[:3]) > limits.speed or np.linalg.norm(tw[3:]) > limits.spin:
-            return (f"object twist |v| = {np.linalg.norm(tw[:3]):.4g} m/s, |w| = "
-                    f"{np.linalg.norm(tw[3:]):.4g} rad/s beyond what the arms reach "
+        with np.errstate(over="ignore"):  # |1e300| squared is inf: refused all the same
+            v, w = float(np.linalg.norm(tw[:3])), float(np.linalg.norm(tw[3:]))
+        if v > limits.speed or w > limits.spin:
+            return (f"object twist |v| = {v:.4g} m/s, |w| = {w:.4g} rad/s beyond what the arms reach "
                     f"({limits.speed:.3g} m/s, {limits.spin:.3g} rad/s)")
         for a in range(2):
             if abs(msg.rates[a]) > limits.rates[a]:
