@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -158,7 +159,7 @@ def test_killed_master_leaves_the_slave_holding(tmp_path):
             stop(master)
         stop(slave)
     ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
-    assert ss["stopped"] == "signal SIGTERM"
+    assert ss["stopped"] == "signal SIGTERM" and ss["result"] == "PASSED"  # a service's clean stop
     assert ss["link"]["malformed"] >= 20
     L = log_of(tmp_path / "slave")
     hold = L["safe_hold"] == "LINK"
@@ -247,7 +248,7 @@ def test_sigterm_on_the_master_writes_its_outputs_and_ends_the_slave(tmp_path):
         time.sleep(5.0)
         master.send_signal(signal.SIGTERM)
         out, _ = master.communicate(timeout=60)
-        assert master.returncode == 0, out[-2000:]
+        assert master.returncode == 143, out[-2000:]  # interrupted (128 + SIGTERM), outputs written
         s_out, _ = slave.communicate(timeout=30)
         assert slave.returncode == 0, s_out[-2000:]
     finally:
@@ -296,3 +297,128 @@ def test_eight_joint_robot_over_zenoh(tmp_path):
     assert master_log["q_slave"].shape[1] == slave_log["q_slave"].shape[1] == 16
     # what the master logged as reported is what the slave measured (the codec's 16 joints)
     np.testing.assert_allclose(master_log["q_slave"][-1], slave_log["q_slave"][-1], atol=1e-3)
+
+
+# ---- the link's security (issue 20) ------------------------------------------------------------
+
+SHORT = CARRY.replace("duration = 30.0", "duration = 6.0").replace("until = 30.0", "until = 6.0")
+
+
+def test_over_mtls_strangers_cannot_read_or_drive_and_a_second_master_is_told(tmp_path):
+    """One slave on tls/, one master carrying: a peer without a certificate of the CA reads
+    nothing and its commands never arrive; a peer with a certificate but not the owner is
+    refused (counted by reason); a second `qpctrl master` is told the slave is taken (exit 2);
+    the object stays held and is not lifted; the session ends PASSED."""
+    import zenoh
+
+    from qpctrl.teleop import messages as m
+    from qpctrl.teleop.link import zenoh_config
+    from qpctrl.teleop.security import Sealer, load_key_dir, make_keys
+
+    keys, other = tmp_path / "keys", tmp_path / "other"
+    made = subprocess.run([sys.executable, "-m", "qpctrl.cli", "keys", "new", str(keys)], env=ENV,
+                          capture_output=True, text=True, timeout=60)
+    assert made.returncode == 0 and (keys / "master.key").is_file(), made.stderr
+    make_keys(other)  # a stranger's CA
+    task = tmp_path / "short.toml"
+    task.write_text(SHORT)
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    slave = qpctrl("slave", str(task), "--listen", ep, "--tls", str(keys), "--out", str(tmp_path / "slave"),
+                   "--no-progress")
+    master = second = None
+    peers = []
+    seen = {"plain": 0, "stranger": 0, "insider": 0}
+    owner = []  # the owner each SlaveState names, as the insider reads them
+
+    def on_state(sample, name):  # noqa: ANN001, ANN202
+        seen[name] += 1
+        msg, _ = m.decode(sample.payload.to_bytes())
+        if isinstance(msg, m.SlaveState):
+            owner.append(msg.owner)
+    try:
+        time.sleep(1.5)
+        master = qpctrl("master", str(task), "--connect", ep, "--tls", str(keys), "--out",
+                        str(tmp_path / "master"), "--no-progress")
+        for name, cfg in (("plain", zenoh_config(connect=f"tcp/127.0.0.1:{port}")),
+                          ("stranger", zenoh_config(connect=ep, tls=load_key_dir(other, "master"))),
+                          ("insider", zenoh_config(connect=ep, tls=load_key_dir(keys, "master")))):
+            z = zenoh.open(cfg)
+            z.declare_subscriber("qpctrl/s2m", lambda s, n=name: on_state(s, n))
+            peers.append((name, z))
+        deadline = time.monotonic() + 60
+        while not (owner and owner[-1]) and time.monotonic() < deadline:
+            time.sleep(0.05)  # until the master owns the slave
+        assert owner and owner[-1], "the master never bound the slave"
+        second = qpctrl("master", str(task), "--connect", ep, "--tls", str(keys), "--out",
+                        str(tmp_path / "second"), "--no-progress", "--wait", "10")
+        time.sleep(2.5)  # the grasp is over, the carry under way
+        own = Sealer(load_key_dir(keys, "master"))  # the insider's own seal (not the owner's)
+        up = m.StreamCommand(kind=m.CommandKind.COOPERATIVE, twist=(0.0, 0.0, 0.05, 0.0, 0.0, 0.0),
+                             session=0xBAD)
+        for k in range(100):  # 1 s of +5 cm/s in z from everyone who is not the owner
+            for name, z in peers:
+                cmd = m.encode(replace(up, seq=k, tick=k))
+                z.put("qpctrl/m2s", cmd)
+                z.put("qpctrl/m2s", own.seal(bytes(16), cmd))
+                z.put("qpctrl/m2s", m.encode(m.EndSession(seq=k, msg_id=k, session=0xBAD)))
+            time.sleep(0.01)
+        out2, _ = second.communicate(timeout=60)
+        assert second.returncode == 2, out2[-2000:]
+        assert "taken" in out2 and "Traceback" not in out2, out2[-2000:]
+        out, _ = master.communicate(timeout=120)
+        s_out, _ = slave.communicate(timeout=30)
+        assert slave.returncode == 0, s_out[-2000:]
+    finally:
+        for _, z in peers:
+            z.close()
+        for p in (master, second, slave):
+            if p is not None:
+                stop(p)
+    ss = json.loads((tmp_path / "slave" / "summary.json").read_text())
+    assert ss["result"] == "PASSED" and ss["stopped"] == "master ended the session", ss["checks"]
+    assert ss["link_security"]["tls"] and ss["masters_bound"] == 1
+    # strangers read nothing; the insider (a certificate of the CA) reads the state, and only that
+    assert seen["plain"] == 0 and seen["stranger"] == 0 and seen["insider"] > 100
+    refused = ss["refused"]["admission"]
+    # the insider's three messages a tick, all refused and counted (Zenoh may drop a few under
+    # congestion); the strangers' never arrived; the second master, told by the slave's reports
+    # that another owns it, never sent a Hello
+    assert 250 <= refused.get("not the owner", 0) <= 300 and set(refused) == {"not the owner"}, refused
+    L = log_of(tmp_path / "slave")
+    carry = L["t"] >= L["t"][0] + 4.0
+    assert np.all(np.abs(L["h_r_true"][carry, 0] - 50.0) <= 10.0)
+    z = L["object_slave"][:, 2, 3]
+    assert np.ptp(z[carry]) < 2e-3  # nobody's +z got through
+    ms = json.loads((tmp_path / "master" / "summary.json").read_text())
+    assert {c["name"]: c["passed"] for c in ms["checks"]}["slave_followed_this_master"]
+
+
+def test_endpoints_and_keys_are_refused_in_one_line(tmp_path):
+    """Cleartext off loopback, tls/ without keys, a busy port and missing keys: one line, exit 2."""
+    task = tmp_path / "short.toml"
+    task.write_text(SHORT)
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen()
+    cases = [
+        (["slave", str(task), "--listen", "tcp/0.0.0.0:7447"], "qpctrl keys new"),
+        (["master", str(task), "--connect", "tcp/192.0.2.1:7447"], "qpctrl keys new"),
+        (["slave", str(task), "--listen", "tls/127.0.0.1:7447"], "needs the stations' keys"),
+        (["slave", str(task), "--listen", f"tls/127.0.0.1:{free_port()}", "--tls", str(tmp_path / "none")],
+         "ca.pem is missing"),
+        (["slave", str(task), "--listen", f"tcp/127.0.0.1:{busy.getsockname()[1]}", "--max-time", "1"],
+         "cannot open the link"),
+    ]
+    procs = [(qpctrl(*args, "--out", str(tmp_path / f"o{k}"), "--no-progress"), want)
+             for k, (args, want) in enumerate(cases)]
+    try:
+        for p, want in procs:
+            out, _ = p.communicate(timeout=120)
+            lines = [x for x in out.splitlines() if x.strip()]
+            assert p.returncode == 2, out[-2000:]
+            assert want in lines[-1] and lines[-1].startswith("qpctrl: ") and "Traceback" not in out, out
+    finally:
+        busy.close()
+        for p, _ in procs:
+            stop(p)

@@ -164,11 +164,16 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
 
     keys = open_keys(tls, "slave", (("listen", listen),), insecure)
     cfg = _network_config(task.config)
-    robot = load_robot(task.model)
-    slave = MujocoSlave(task.initial_q, model=task.model, timestep=cfg.physics_dt,
-                        object_mass=cfg.object_mass)
+    # the endpoint first: a busy or foreign one fails before the robot is loaded
     link = Link(ZenohTransport("slave", listen=listen, key=key, tls=keys), cfg.resend_after,
                 clock=ZenohTransport.clock, gate=Gatekeeper(keys.ca if keys is not None else None))
+    try:
+        robot = load_robot(task.model)
+        slave = MujocoSlave(task.initial_q, model=task.model, timestep=cfg.physics_dt,
+                            object_mass=cfg.object_mass)
+    except BaseException:
+        link.close()
+        raise
     station = SlaveStation(robot, slave, cfg, link, task.faults, cfg.sensors)
     rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     reason = "stopped"
