@@ -132,7 +132,8 @@ def test_gatekeeper_binds_one_master_and_refuses_the_rest(keys):
     gate = Gatekeeper(keys / "ca.pem")
     owner, other = Sealer(load_key_dir(keys, "master")), Sealer(load_key_dir(keys, "master"))
     ch = gate.challenge
-    assert gate.check(sealed(owner, ch, m.Hello(seq=0, credential=owner.credential, session=5)))[0] is not None
+    hello = m.Hello(seq=0, credential=owner.credential, session=5)
+    assert gate.check(sealed(owner, ch, hello))[0] is not None
     assert gate.owner == 5
     cmd = m.StreamCommand(seq=1, session=5, kind=m.CommandKind.COOPERATIVE)
     got = gate.check(sealed(owner, ch, cmd))[0]
@@ -147,7 +148,8 @@ def test_gatekeeper_binds_one_master_and_refuses_the_rest(keys):
     assert gate.check(b"\x00" * 30)[1].startswith("malformed")
     assert dict(gate.refused) == {"replayed": 1, "unsealed": 2, "slave taken": 1, "not the owner": 1}
     gate.release()  # the owner fell silent: the other master may take over
-    assert gate.check(sealed(other, ch, m.Hello(seq=1, credential=other.credential, session=6)))[0] is not None
+    hello = m.Hello(seq=1, credential=other.credential, session=6)
+    assert gate.check(sealed(other, ch, hello))[0] is not None
     assert gate.owner == 6 and gate.binds == 2
 
 

@@ -92,7 +92,8 @@ class Recorder:
 def make_slave(robot, task, tap):  # noqa: ANN001, ANN201
     cfg = task.config
     link = Link(tap, cfg.resend_after, gate=Gatekeeper())
-    sim = MujocoSlave(task.initial_q, model=task.model, timestep=cfg.physics_dt, object_mass=cfg.object_mass)
+    sim = MujocoSlave(task.initial_q, model=task.model, timestep=cfg.physics_dt,
+                      object_mass=cfg.object_mass)
     return SlaveStation(robot, sim, cfg, link, (), cfg.sensors), sim
 
 
@@ -138,7 +139,8 @@ def attacked(tmp_path_factory):
             link2.send(t, replace(up, session=0))
             tap.injected.extend(x.payload for x in end2_m.out.receive(t))
             # the session's own messages of a second ago, again
-            tap.injected.extend(d for _, d in rec.sent[replay_from + (2 * k) % 50:replay_from + (2 * k) % 50 + 2])
+            old = replay_from + (2 * k) % 50
+            tap.injected.extend(d for _, d in rec.sent[old:old + 2])
             if abs(t - 3.5) < dt / 2:  # the owner's link sends absurd values (a broken master)
                 owner_before = slave.link.gate.owner
                 for bad in (m.StreamCommand(kind=m.CommandKind.COOPERATIVE, tick=k, twist=(1e300,) * 6),
@@ -203,7 +205,8 @@ def test_absurd_values_are_refused_without_a_squeeze(attacked):
     assert vals.get("ExecutePath: path refused") == 1
     assert r["slave"].follow is None and tuple(r["slave"].ctrl.joint_index) == (2, 2)
     after = window(r, 3.5, MASTER_DIES)
-    assert np.all(np.abs(r["force"][after] - 50.0) <= 10.0), (r["force"][after].min(), r["force"][after].max())
+    f = r["force"][after]
+    assert np.all(np.abs(f - 50.0) <= 10.0), (f.min(), f.max())
     assert np.all(np.array(r["slave"].log["h_r_des"])[:, 0] <= 50.0 + 1e-9)  # never applied
 
 

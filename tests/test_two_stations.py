@@ -357,7 +357,7 @@ def test_over_mtls_strangers_cannot_read_or_drive_and_a_second_master_is_told(tm
         up = m.StreamCommand(kind=m.CommandKind.COOPERATIVE, twist=(0.0, 0.0, 0.05, 0.0, 0.0, 0.0),
                              session=0xBAD)
         for k in range(100):  # 1 s of +5 cm/s in z from everyone who is not the owner
-            for name, z in peers:
+            for _, z in peers:
                 cmd = m.encode(replace(up, seq=k, tick=k))
                 z.put("qpctrl/m2s", cmd)
                 z.put("qpctrl/m2s", own.seal(bytes(16), cmd))

@@ -32,7 +32,7 @@ import numpy as np
 from ..io.telemetry import write_log
 from ..robot import load_robot
 from ..sim.slave import MujocoSlave
-from .link import Link, LinkError, ZenohTransport, check_endpoint
+from .link import Link, ZenohTransport, check_endpoint
 from .master_station import MasterStation
 from .slave_station import SlaveStation
 

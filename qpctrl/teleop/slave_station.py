@@ -272,7 +272,7 @@ class SlaveStation:
         # every command is vetted against what this robot can do (qpctrl.teleop.admission.vet);
         # refusals by reason (the value named), the last few in the events
         self.refused: dict[str, int] = {}
-        self.limits = None  # CommandLimits, made at the first command (the reading's configuration)
+        self.limits: Any = None  # CommandLimits, made at the first command (at the reading's q)
         self.log: dict[str, list[Any]] = {k: [] for k in (
             "t", "q_slave", "qdot_slave", "w_slave", "h_r", "h_r_true", "h_r_des", "object_slave",
             "flange_slave", "status_slave", "safe_hold", "tick_time", "command", "master_age",
@@ -319,9 +319,9 @@ class SlaveStation:
             log.warning("slave t = %.2f s: refused %s: %s", t, type(msg).__name__, why)
         if isinstance(msg, StreamCommand):
             last = self.queue[-1] if self.queue else self.command
-            zero = dict(twist=(0.0,) * 6, rates=(0.0, 0.0))
-            safe = replace(last, tick=msg.tick, **zero) if last.kind is CommandKind.GRASP else \
-                replace(last, kind=CommandKind.HOLD, tick=msg.tick, **zero)
+            safe = replace(last, tick=msg.tick, twist=(0.0,) * 6, rates=(0.0, 0.0))
+            if safe.kind is not CommandKind.GRASP:
+                safe = replace(safe, kind=CommandKind.HOLD)
             if self.hold is HoldReason.NONE and self._resync == 0:
                 self.queue.append(safe)
 
@@ -330,13 +330,14 @@ class SlaveStation:
 
         if self.limits is None:
             q = self.monitor.q_good if self.monitor.q_good is not None else self.slave.read()[0]
-            self.limits = limits_for(self.robot, self.cfg, np.asarray(q, dtype=float),
-                                     tuple(self.ctrl.joint_index))
+            j0, j1 = self.ctrl.joint_index
+            self.limits = limits_for(self.robot, self.cfg, np.asarray(q, dtype=float), (j0, j1))
         if isinstance(msg, StreamCommand) and msg.kind is CommandKind.RATES:
             j = self.ctrl.joint_index  # the rates of the joints in use now
             v = self.robot.velocity_limit
             self.limits = replace(self.limits, rates=(float(v[j[0]]), float(v[self.robot.arm_dof + j[1]])))
-        return vet(self.limits, msg, self.monitor.q_good, tuple(self.ctrl.joint_index))
+        j0, j1 = self.ctrl.joint_index
+        return vet(self.limits, msg, self.monitor.q_good, (j0, j1))
 
     def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
         """Take the redundant joints the master sent (-1: keep the arm's), e.g. the ones
