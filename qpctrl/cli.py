@@ -476,13 +476,18 @@ def main(argv: list[str] | None = None) -> int:
     import signal
 
     args = _parser().parse_args(argv)
-    if args.command in ("run", "demo"):  # SIGTERM ends a one-process run like Ctrl-C
+    # SIGTERM ends a run like Ctrl-C; the stations' loops take it over with their own handler
+    # (outputs written), this one covers their start-up (loading, opening the link)
+    if args.command in ("run", "demo", "slave", "master", "teleop"):
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     from .teleop.runtime import Interrupted
 
     try:
         return _main(args)
     except KeyboardInterrupt:
+        if args.command == "slave":  # a service: stopped before its loop began, a clean stop
+            print("qpctrl slave: stopped while starting", file=sys.stderr)
+            return 0
         print("qpctrl: interrupted (the ticks run so far are in log.npz)", file=sys.stderr)
         return 128 + (_SIGNAL[-1] if _SIGNAL else signal.SIGINT)
     except Interrupted as err:  # before the session began: nothing but the log to write

@@ -59,6 +59,40 @@ def stop(p: subprocess.Popen) -> None:
         p.wait(10)
 
 
+class Watch:
+    """A peer on the slave's endpoint reading its SlaveState reports (loopback, no keys), so a
+    test waits for what the stations do rather than for a fixed time (start-up is slow on a
+    busy machine)."""
+
+    def __init__(self, ep: str) -> None:
+        import zenoh
+
+        from qpctrl.teleop import messages as m
+        from qpctrl.teleop.link import zenoh_config
+
+        self.m, self.last = m, None
+        self.session = zenoh.open(zenoh_config(connect=ep))
+        self.session.declare_subscriber("qpctrl/s2m", self._on)
+
+    def _on(self, sample) -> None:  # noqa: ANN001
+        msg, _ = self.m.decode(sample.payload.to_bytes())
+        if isinstance(msg, self.m.SlaveState):
+            self.last = msg
+
+    def until(self, pred, timeout: float = 90.0) -> None:  # noqa: ANN001
+        deadline = time.monotonic() + timeout
+        while not (self.last is not None and pred(self.last)):
+            assert time.monotonic() < deadline, f"timed out; last report: {self.last}"
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def carrying(s) -> bool:  # noqa: ANN001
+    return s.command.name == "COOPERATIVE"
+
+
 def log_of(path: Path) -> dict:
     return dict(np.load(path / "log.npz"))
 
@@ -135,6 +169,7 @@ def test_killed_master_leaves_the_slave_holding(tmp_path):
     ep = f"tcp/127.0.0.1:{port}"
     slave = qpctrl("slave", str(task), "--listen", ep, "--out", str(tmp_path / "slave"), "--no-progress")
     master = None
+    watch = Watch(ep)
     try:
         time.sleep(1.0)
         master = qpctrl("master", str(task), "--connect", ep, "--out", str(tmp_path / "master"),
@@ -142,7 +177,8 @@ def test_killed_master_leaves_the_slave_holding(tmp_path):
         # garbage on the slave's key, from a third peer, while the master carries
         session = zenoh.open(zenoh_config(connect=ep))
         try:
-            time.sleep(4.0)  # grasp (2 s) then carrying
+            watch.until(carrying)  # grasp (2 s) then carrying
+            time.sleep(0.5)
             for k in range(20):
                 session.put("qpctrl/m2s", bytes([k]) * (k + 3))
             time.sleep(1.0)
@@ -155,6 +191,7 @@ def test_killed_master_leaves_the_slave_holding(tmp_path):
         out, _ = slave.communicate(timeout=30)
         assert slave.returncode == 0, out[-2000:]
     finally:
+        watch.close()
         if master is not None:
             stop(master)
         stop(slave)
@@ -204,20 +241,23 @@ def test_a_new_master_takes_over_a_holding_slave(tmp_path):
     slave = qpctrl("slave", str(tmp_path / "carry.toml"), "--listen", ep, "--out", str(tmp_path / "slave"),
                    "--no-progress")
     first = second = None
+    watch = Watch(ep)
     try:
         time.sleep(1.0)
         first = qpctrl("master", str(tmp_path / "carry.toml"), "--connect", ep, "--out",
                        str(tmp_path / "m1"), "--no-progress")
-        time.sleep(5.0)
+        watch.until(carrying)
+        time.sleep(1.0)
         first.kill()
         first.wait(10)
-        time.sleep(1.0)
+        watch.until(lambda s: s.safe_hold.name == "LINK" and s.owner == 0)  # free for the next
         second = qpctrl("master", str(tmp_path / "again.toml"), "--connect", ep, "--out",
                         str(tmp_path / "m2"), "--no-progress")
         out2, _ = second.communicate(timeout=120)
         s_out, _ = slave.communicate(timeout=30)
         assert slave.returncode == 0, s_out[-2000:]
     finally:
+        watch.close()
         for p in (first, second, slave):
             if p is not None:
                 stop(p)
@@ -241,17 +281,20 @@ def test_sigterm_on_the_master_writes_its_outputs_and_ends_the_slave(tmp_path):
     slave = qpctrl("slave", str(tmp_path / "carry.toml"), "--listen", ep, "--out", str(tmp_path / "slave"),
                    "--no-progress")
     master = None
+    watch = Watch(ep)
     try:
         time.sleep(1.0)
         master = qpctrl("master", str(tmp_path / "carry.toml"), "--connect", ep, "--out",
                         str(tmp_path / "master"), "--no-progress")
-        time.sleep(5.0)
+        watch.until(carrying)
+        time.sleep(1.0)
         master.send_signal(signal.SIGTERM)
         out, _ = master.communicate(timeout=60)
         assert master.returncode == 143, out[-2000:]  # interrupted (128 + SIGTERM), outputs written
         s_out, _ = slave.communicate(timeout=30)
         assert slave.returncode == 0, s_out[-2000:]
     finally:
+        watch.close()
         for p in (master, slave):
             if p is not None:
                 stop(p)
