@@ -469,14 +469,14 @@ def test_endpoints_and_keys_are_refused_in_one_line(tmp_path):
 
 def test_an_interrupted_run_exits_128_plus_the_signal_with_its_log(tmp_path):
     task = tmp_path / "carry.toml"
-    task.write_text(CARRY)
+    task.write_text(CARRY.replace("30.0", "600.0"))  # still running when the signal comes
     for sig, code in ((signal.SIGTERM, 143),):  # (SIGINT: 130, Python's own KeyboardInterrupt)
         out = tmp_path / sig.name
         p = qpctrl("run", str(task), "--out", str(out), "--no-progress")
         try:
             deadline = time.monotonic() + 120
-            while not (out.is_dir() and any(out.iterdir())) and time.monotonic() < deadline:
-                time.sleep(0.2)  # the run has begun (its output folder exists)
+            while not out.is_dir() and time.monotonic() < deadline:
+                time.sleep(0.2)  # the run has begun (it makes its output folder as it starts)
             time.sleep(2.0)
             p.send_signal(sig)
             text, _ = p.communicate(timeout=60)
