@@ -341,10 +341,15 @@ def _finish_master_summary(summary: dict[str, Any], link: Link, out_dir: Path) -
     summary["link_stalls"] = {"count": len(gaps), "longest_ms": max(gaps) * 1e3 if gaps else 0.0,
                               "total_ms": sum(gaps) * 1e3, "threshold_ms": link.gap * 1e3}
     ok = link.bound and link.reports_not_owned == 0
-    summary.setdefault("checks", []).append(
-        {"name": "slave_followed_this_master", "passed": ok,
-         "value": f"{link.reports_not_owned} slave reports named another owner or none"
-         if link.bound else "the slave never accepted this master"})
+    checks = summary.setdefault("checks", [])
+    if checks and "limit" in checks[0]:  # a Sec. V summary: numbers against a limit
+        checks.append({"name": "slave_followed_this_master", "passed": ok,
+                       "value": float(link.reports_not_owned if link.bound else -1), "limit": 0.0,
+                       "unit": "slave reports naming another owner (-1: never accepted)"})
+    else:
+        checks.append({"name": "slave_followed_this_master", "passed": ok,
+                       "value": f"{link.reports_not_owned} slave reports named another owner or none"
+                       if link.bound else "the slave never accepted this master"})
     summary["passed"] = all(c["passed"] for c in summary["checks"])
     summary["result"] = "PASSED" if summary["passed"] else "FAILED"
     public = {k: v for k, v in summary.items() if not k.startswith("_")}
