@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import replace
 from functools import partial
 from typing import Any
 
@@ -253,6 +254,10 @@ class SlaveStation:
         self.t = 0.0
         self.events: list[tuple[float, str]] = []
         self._echo: tuple[int, float, float] = (-1, math.nan, 0.0)
+        # every command is vetted against what this robot can do (qpctrl.teleop.admission.vet);
+        # refusals by reason (the value named), the last few in the events
+        self.refused: dict[str, int] = {}
+        self.limits: Any = None  # CommandLimits, made at the first command (at the reading's q)
         self.log: TickRecords[SlaveTick] = TickRecords(SlaveTick)
 
     # -- safety state ---------------------------------------------------------------------------
@@ -298,6 +303,8 @@ class SlaveStation:
         self.ctrl.reset()  # hold the pose reached, and the grasp's relative pose as it is now
         self.commands.clear()
         self.follow = None
+        if self.latch.reason is HoldReason.LINK and getattr(self.link, "gate", None) is not None:
+            self.link.gate.release()  # the owner fell silent: the next master may take over
         msg = f"SAFE_HOLD ({self.hold_cause}): {why}"
         self.events.append((t, msg))
         log.warning("slave t = %.2f s: %s", t, msg)
@@ -313,6 +320,37 @@ class SlaveStation:
         self._resync = 2 if self._saw_master_safe else 1
         self.ctrl.reset()
         self.commands.clear(StreamCommand(kind=CommandKind.HOLD))
+
+    def _refuse(self, t: float, msg: Any, why: str) -> None:
+        """A command this robot cannot do: counted, logged, and a safe tick instead (the last
+        accepted command held still; never a clamped version of the refused one)."""
+        key = f"{type(msg).__name__}: {' '.join(why.split()[:2]).rstrip(':')}"  # e.g. "object twist"
+        self.refused[key] = self.refused.get(key, 0) + 1
+        if self.refused[key] <= 3:
+            self.events.append((t, f"refused {type(msg).__name__}: {why}"))
+            log.warning("slave t = %.2f s: refused %s: %s", t, type(msg).__name__, why)
+        if isinstance(msg, StreamCommand):
+            q = self.commands.pending
+            last = q[-1] if q else self.commands.command
+            safe = replace(last, tick=msg.tick, twist=(0.0,) * 6, rates=(0.0, 0.0))
+            if safe.kind is not CommandKind.GRASP:
+                safe = replace(safe, kind=CommandKind.HOLD)
+            if self.hold is HoldReason.NONE and self._resync == 0:
+                self.commands.push(safe)
+
+    def _vet(self, t: float, msg: Any) -> str:
+        from .admission import limits_for, vet
+
+        if self.limits is None:
+            q = self.monitor.q_good if self.monitor.q_good is not None else self.slave.read()[0]
+            j0, j1 = self.ctrl.joint_index
+            self.limits = limits_for(self.robot, self.cfg, np.asarray(q, dtype=float), (j0, j1))
+        if isinstance(msg, StreamCommand) and msg.kind is CommandKind.RATES:
+            j = self.ctrl.joint_index  # the rates of the joints in use now
+            v = self.robot.velocity_limit
+            self.limits = replace(self.limits, rates=(float(v[j[0]]), float(v[self.robot.arm_dof + j[1]])))
+        j0, j1 = self.ctrl.joint_index
+        return vet(self.limits, msg, self.monitor.q_good, (j0, j1))
 
     def _use_joints(self, t: float, joints: tuple[int, int]) -> None:
         """Take the redundant joints the master sent (-1: keep the arm's), e.g. the ones
@@ -343,9 +381,15 @@ class SlaveStation:
         self.t = t
         for msg in self.link.receive(t):
             self._echo = (msg.seq, msg.t_sent, self.link.last_received_t)
+            if type(msg).__name__ == "Hello":
+                continue  # the link's gate bound the session; no command
             if self._grasp_start is None:
                 self._grasp_start = t - cfg.delay  # the master started one link delay ago
             self.started = True
+            refused = self._vet(t, msg)
+            if refused:
+                self._refuse(t, msg, refused)
+                continue
             if isinstance(msg, StreamCommand):
                 if self.hold is HoldReason.NONE and self._resync == 0:
                     self.commands.push(msg)
@@ -442,11 +486,15 @@ class SlaveStation:
         else:
             h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
         weight = getattr(slave, "object_mass", None)
-        bad = joints_bad or self.monitor.check(w, h_r, h_des,
-                                               f_a if released and scale >= 1.0 else None,
-                                               None if weight is None else weight * 9.81,
-                                               force_controlled=self._modes[0] == "force", t=t,
-                                               squeeze=squeeze)
+        # before any master: the servos hold still, and readings steady because nothing moves
+        # are no sensor fault (no frozen-reading hold, no squeeze on the slave's own)
+        waiting = not self.started
+        bad = joints_bad
+        if not bad and not waiting:
+            bad = self.monitor.check(w, h_r, h_des, f_a if released and scale >= 1.0 else None,
+                                     None if weight is None else weight * 9.81,
+                                     force_controlled=self._modes[0] == "force", t=t,
+                                     squeeze=squeeze)
         real = bool(bad) and not joints_bad and self.monitor.real_excursion
         was = self.latch.reason
         self._on_latch(t, was, self.latch.reading(t, bad or "", "force excursion" if real else "bad sensor"))
@@ -478,8 +526,8 @@ class SlaveStation:
             self.ctrl.reset()  # cooperation resumes from the configuration reached
         self._prev_kind = cmd.kind
         w_slave, flanges = kin.manipulability(), kin.world_T(kin.flanges)  # (before the tick)
-        if joints_bad:  # no tick on a stale configuration: zero rates, the servos hold their targets
-            tick, why = None, ""
+        if joints_bad or waiting:  # no tick on a stale configuration / before a master: zero
+            tick, why = None, ""      # rates, the servos hold their targets
         else:
             tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command,
                                   wrenches)
@@ -496,7 +544,7 @@ class SlaveStation:
         self._degrading = bool(level)
         if tick is None:
             qdot = np.zeros(self.robot.nq)
-            status = 3
+            status = 0 if waiting and not joints_bad else 3
         else:
             qdot = tick.qdot
             status = {Status.OK: 0, Status.DEGRADED: 1, Status.FAILED: 2}[tick.status]
