@@ -39,6 +39,7 @@ from ..io.telemetry import (
 from ..robot import load_robot
 from ..sim.slave import MujocoSlave
 from .config import TeleopConfig
+from .drive import StopFlag, drive
 from .link import Link, ZenohTransport, check_endpoint
 from .master_station import MasterStation
 from .slave_station import SlaveStation
@@ -46,34 +47,6 @@ from .slave_station import SlaveStation
 __all__ = ["run_slave", "run_master", "StopFlag", "slave_summary", "Interrupted", "open_keys"]
 
 log = logging.getLogger("qpctrl")
-
-
-class StopFlag:
-    """Set by SIGTERM or SIGINT while installed (``with StopFlag() as stop: ... if stop: ...``)."""
-
-    def __init__(self) -> None:
-        self.signal: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def __bool__(self) -> bool:
-        return self.signal is not None
-
-    @property
-    def name(self) -> str:
-        """The signal's name (``SIGTERM``), or "" when none arrived."""
-        return signal.Signals(self.signal).name if self.signal is not None else ""
-
-    def _set(self, signum: int, frame: Any) -> None:
-        self.signal = signum
-
-    def __enter__(self) -> StopFlag:
-        for s in (signal.SIGTERM, signal.SIGINT):
-            self._old[s] = signal.signal(s, self._set)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for s, h in self._old.items():
-            signal.signal(s, h)
 
 
 class Interrupted(Exception):
@@ -199,8 +172,6 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
     Raises:
         InvalidInput: an endpoint the rules refuse; LinkError: Zenoh cannot open it.
     """
-    from loop_rate_limiters import RateLimiter
-
     from .admission import Gatekeeper
 
     keys = open_keys(tls, "slave", (("listen", listen),), insecure)
@@ -216,30 +187,27 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
         link.close()
         raise
     station = SlaveStation(robot, slave, cfg, link, task.faults, cfg.sensors)
-    rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     reason = "stopped"
     walls: list[float] = []
     log.info("slave listening on %s (key %s)", listen, key)
     t0 = time.monotonic()
-    ended_at: float | None = None
+    ended_at: list[float] = []
+
+    def tick(k: int) -> str | None:
+        t = time.monotonic() - t0  # the slave's clock is the wall clock
+        walls.append(t)
+        station.step(t)
+        if station.ended and not ended_at:
+            ended_at.append(t)
+        if ended_at and t - ended_at[0] > 0.3:  # let the acks get out
+            return "master ended the session"
+        if max_time is not None and t >= max_time:
+            return "time limit"
+        return None
+
     try:
         with StopFlag() as stop:
-            while True:
-                t = time.monotonic() - t0
-                walls.append(t)
-                station.step(t)
-                if station.ended and ended_at is None:
-                    ended_at = t
-                if ended_at is not None and t - ended_at > 0.3:  # let the acks get out
-                    reason = "master ended the session"
-                    break
-                if stop:
-                    reason = f"signal {stop.name}"
-                    break
-                if max_time is not None and t >= max_time:
-                    reason = "time limit"
-                    break
-                rate.sleep()
+            reason = drive(tick, cfg.dt, realtime=True, stop=stop).reason
     finally:
         L = station.arrays()
         L["wall"] = np.array(walls[:len(L["t"])])
@@ -270,8 +238,6 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
         QpctrlError: no slave answered within ``wait``, or the slave is taken by another master.
         Interrupted: SIGINT or SIGTERM; the outputs are written first.
     """
-    from loop_rate_limiters import RateLimiter
-
     from ..errors import QpctrlError
     from .devices.scripted import ScriptedMaster
     from .scenario import write_teleop_outputs
@@ -298,7 +264,6 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
     link = Link(ZenohTransport("master", connect=connect, key=key, tls=keys), cfg.resend_after,
                 blocked=blocked if losses else None, clock=ZenohTransport.clock, sealer=Sealer(keys))
     station = MasterStation(robot, master, cfg, task.initial_q, link, task.faults, background=True)
-    rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     reason = "script finished"
     t_start = time.perf_counter()
     try:
@@ -324,26 +289,18 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
             station.link.last_valid = None
             t0 = time.monotonic()
             n = int(round((grasp_end + task.duration) / cfg.dt))
-            k = 0
-            while k < n:
-                t = k * cfg.dt
-                station.step(t)
-                k += 1
-                if progress is not None:
-                    progress(cfg.dt)
+
+            def tick(k: int) -> str | None:
+                station.step(k * cfg.dt)  # real time: tick k runs at t0 + k dt on the wall clock
                 if station.last_input is not None and station.last_input.quit:
-                    reason = "operator quit"
-                    break
-                if stop:
-                    reason = f"signal {stop.name}"
-                    break
-                # real time: the station's tick k runs at t0 + k dt on the wall clock
-                rate.sleep()
-                lag = time.monotonic() - t0 - k * cfg.dt
-                if lag > 5 * cfg.dt:
-                    log.debug("master %.3f s behind real time", lag)
+                    return "operator quit"
+                return None
+
+            run = drive(tick, cfg.dt, realtime=True, max_ticks=n, limit_reason="script finished",
+                        progress=progress, stop=stop)
+            reason = run.reason
             # tell the slave; wait (bounded) for the acknowledgement
-            t_end = k * cfg.dt
+            t_end = run.ticks * cfg.dt
             station.finish(t_end)
             deadline = time.monotonic() + 2.0
             while station.link.unacknowledged and time.monotonic() < deadline:
@@ -448,37 +405,31 @@ def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True
         on_tick: called with the session after every tick (the live viewer).
         status: called with the session about once a second (a status line).
     """
-    from loop_rate_limiters import RateLimiter
-
     from .scenario import write_teleop_outputs
     from .session import TeleopSession
 
     cfg = task.config
     robot = load_robot(task.model)
     session = TeleopSession(robot, device, cfg, task.initial_q, on_tick=on_tick, faults=task.faults)
-    rate = RateLimiter(frequency=1.0 / cfg.dt, warn=False)
     t_start = time.perf_counter()
     reason = "time limit"
-    next_status = 0.0
+    next_status = [0.0]
     out_dir.mkdir(parents=True, exist_ok=True)
+
+    def tick(k: int) -> str | None:
+        session.step()
+        if session.last_input is not None and session.last_input.quit:
+            return "operator quit"
+        if max_time is not None and session.t - cfg.grasp_duration >= max_time - 1e-9:
+            return "time limit"
+        if status is not None and session.t >= next_status[0]:
+            status(session)
+            next_status[0] += 1.0
+        return None
+
     try:
         with StopFlag() as stop:
-            while True:
-                session.step()
-                tau = session.t - cfg.grasp_duration
-                if session.last_input is not None and session.last_input.quit:
-                    reason = "operator quit"
-                    break
-                if stop:
-                    reason = f"signal {stop.name}"
-                    break
-                if max_time is not None and tau >= max_time - 1e-9:
-                    break
-                if status is not None and session.t >= next_status:
-                    status(session)
-                    next_status += 1.0
-                if realtime:
-                    rate.sleep()
+            reason = drive(tick, cfg.dt, realtime=realtime, stop=stop).reason
     except BaseException:
         write_log(session.arrays(), out_dir / "log.npz")
         raise
