@@ -315,3 +315,17 @@ def test_safe_hold_has_its_own_label(robot):
     st = scene.frame_state(Phase.SAFE_HOLD, np.array(DUAL_SCENE.nominal_q))
     shown = {path for path, on in st.visible.items() if on and "phase" in path.lower()}
     assert any("SAFE_HOLD" in path for path in shown), shown  # its label is the one shown
+
+
+def test_replay_quaternions_of_unknown_poses_are_nan_without_a_warning():
+    """A tick whose pose is not known (NaN, or a zero matrix before the first report) gives a NaN
+    quaternion, and no 'invalid value encountered in divide' in a normal run."""
+    import warnings
+
+    from qpctrl.viz.replay import _quats
+
+    mats = np.stack([np.eye(4), np.zeros((4, 4)), np.full((4, 4), np.nan)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        q = _quats(mats)
+    assert np.allclose(q[0], [0.0, 0.0, 0.0, 1.0]) and np.isnan(q[1:]).all()

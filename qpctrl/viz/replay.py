@@ -135,7 +135,9 @@ def _f32(values: np.ndarray) -> umsgpack.Ext:
 
 def _quats(mats: np.ndarray) -> np.ndarray:
     """three.js (x, y, z, w) quaternions of a stack of poses (k, 4, 4) (scale removed)."""
-    R = mats[:, :3, :3] / np.linalg.norm(mats[:, :3, :3], axis=1, keepdims=True)
+    norms = np.linalg.norm(mats[:, :3, :3], axis=1, keepdims=True)
+    # a pose not known at a tick (NaN, or a zero matrix) gives a NaN quaternion, without a warning
+    R = np.divide(mats[:, :3, :3], norms, out=np.full_like(mats[:, :3, :3], np.nan), where=norms > 0)
     # Shepperd's method, branch chosen per row by the largest of trace and diagonal (robust at
     # 180-degree rotations).
     d0, d1, d2 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
