@@ -495,9 +495,10 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     realtime = (scene is not None or stream is not None) and not fast  # a run to watch
     on_tick = None
     if scene is not None or stream is not None:
-        def on_tick(t, phase, q_v, q_s, obj, w):  # noqa: ANN001
+        def on_tick(t, phase, q_v, q_s, obj, w, internal_force=None):  # noqa: ANN001
             if scene is not None:
-                scene.update(t, _viz_phase(phase), q_v, q_s, object_pose=obj, manipulability=w)
+                scene.update(t, _viz_phase(phase), q_v, q_s, object_pose=obj, manipulability=w,
+                             internal_force=internal_force)
             if stream is not None:
                 stream.publish(t, phase, w_virtual=None, w_slave=w, q_virtual=q_v, q_slave=q_s)
 

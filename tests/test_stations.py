@@ -296,7 +296,7 @@ def test_a_crash_still_leaves_the_log(robot, tmp_path):
                     "duration = 2.0\n")
     calls = []
 
-    def boom(*args):
+    def boom(*args, **kwargs):
         calls.append(1)
         if len(calls) == 50:
             raise RuntimeError("viewer died")

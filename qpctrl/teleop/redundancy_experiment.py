@@ -69,8 +69,8 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
         task: a loaded task file.
         solver: override ``task.control.solver``.
         progress: called with the simulated time advanced by each tick [s].
-        on_tick: called each tick as ``on_tick(t, phase, q_virtual, q_slave, object_pose, w)``
-            (a live viewer).
+        on_tick: called each tick as ``on_tick(t, phase, q_virtual, q_slave, object_pose, w,
+            internal_force=h_r,x)`` (a live viewer; the force [N], NaN on a bad reading).
         faults: injected faults (:class:`qpctrl.teleop.faults.Fault`).
         crash_log: a path: if the run stops on an exception (or Ctrl-C), the ticks run so far
             are written there as ``log.npz`` before the exception goes on.
@@ -96,7 +96,7 @@ def run_task(task: Task, solver: str | None = None, progress: Callable[[float], 
         if on_tick is not None:
             last = session.slave_station.log[-1]
             on_tick(session.master_station.t - cfg.dt, session.phase.name, session.q_virtual,
-                    last.q_slave, last.object_slave, last.w_slave)
+                    last.q_slave, last.object_slave, last.w_slave, internal_force=float(last.h_r[0]))
 
     try:
         drive(tick, cfg.dt, realtime=realtime, max_ticks=n, progress=progress)

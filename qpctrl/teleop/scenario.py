@@ -248,7 +248,9 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
                      wall_time: float) -> dict[str, Any]:
     """The figures the Sec. VI run must show (issue 5), as a JSON-ready dict."""
     cfg, robot = task.config, session.robot
-    t, phase = L["t"], L["phase"]
+    t = L["t"]
+    # the figures' vocabulary: the grasp before the operator starts is GRASP (the master holds)
+    phase = np.where((t < cfg.grasp_duration - 1e-9) & (L["phase"] == "HOLD"), "GRASP", L["phase"])
     spans = []
     for k in range(len(t)):
         if k == 0 or phase[k] != phase[k - 1]:
