@@ -100,12 +100,10 @@ def test_hysteresis_latch() -> None:
 
 
 def test_phase_data() -> None:
-    """S1/S2 and what moves, per docs/theory.md section 8."""
-    assert PHASES[C].S1 == (1.0,) * 6 and not PHASES[C].S2
-    assert PHASES[H].moves == frozenset()
+    """S1/S2 per docs/theory.md section 8: the master drives the object (S1 = I, S2 = 0) in
+    COOPERATIVE, HOLD and SAFE_HOLD, the redundant axes (S1 = 0, S2 = I) in the other four."""
+    for ph in (C, H, Phase.SAFE_HOLD):
+        assert PHASES[ph].S1 == (1.0,) * 6 and not PHASES[ph].S2 and not PHASES[ph].redundancy
     for ph in (R, P, RH, E):
-        assert PHASES[ph].S1 == (0.0,) * 6 and PHASES[ph].S2
-    assert PHASES[P].moves == {"ghost"}
-    assert PHASES[RH].moves == {"virtual"}
-    assert PHASES[E].moves == {"slave"}
-    assert PHASES[C].input_to == "object" and PHASES[P].input_to == "ghost"
+        assert PHASES[ph].S1 == (0.0,) * 6 and PHASES[ph].S2 and PHASES[ph].redundancy
+    assert set(PHASES) == set(Phase)

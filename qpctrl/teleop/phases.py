@@ -1,7 +1,8 @@
 """The teleoperation state machine (docs/theory.md section 8) as data and one pure transition function.
 
-Each :class:`Phase` maps to a :class:`PhaseSpec` (the paper's S1 and S2, what moves, where the
-master input goes, which controller mode runs); :func:`next_phase` takes the phase and this tick's
+Each :class:`Phase` maps to a :class:`PhaseSpec` (the paper's S1 and S2, which say where the
+master input goes and which controller mode runs; what each phase moves is the master station's
+step, docs/theory.md section 8); :func:`next_phase` takes the phase and this tick's
 :class:`Signals` and returns the next phase with the reason, so every transition can be logged.
 
     COOPERATIVE --w < threshold--> HOLD --lever up--> PREVIEW --select--> REHEARSAL
@@ -54,15 +55,11 @@ class PhaseSpec:
     Attributes:
         S1: diagonal of the paper's 6 x 6 master selection (1 = the master drives the object).
         S2: the paper's null-space switch (True = I_14, the redundant-axis rates are on).
-        moves: which kinematic instances move: subset of {"virtual", "slave", "ghost"}.
-        input_to: where the master input goes: "object", "redundant_axes", "ghost" or None.
         redundancy: the controller runs in redundancy mode (S1 = 0, S2 = I).
     """
 
     S1: tuple[float, ...]
     S2: bool
-    moves: frozenset[str]
-    input_to: str | None
 
     @property
     def redundancy(self) -> bool:
@@ -76,13 +73,13 @@ _I6 = (1.0,) * 6
 _O6 = (0.0,) * 6
 
 PHASES: dict[Phase, PhaseSpec] = {
-    Phase.COOPERATIVE: PhaseSpec(_I6, False, frozenset({"virtual", "slave"}), "object"),
-    Phase.HOLD: PhaseSpec(_I6, False, frozenset(), None),
-    Phase.REDUNDANCY: PhaseSpec(_O6, True, frozenset({"virtual", "slave"}), "redundant_axes"),
-    Phase.PREVIEW: PhaseSpec(_O6, True, frozenset({"ghost"}), "ghost"),
-    Phase.REHEARSAL: PhaseSpec(_O6, True, frozenset({"virtual"}), None),
-    Phase.EXECUTION: PhaseSpec(_O6, True, frozenset({"slave"}), None),
-    Phase.SAFE_HOLD: PhaseSpec(_I6, False, frozenset(), None),
+    Phase.COOPERATIVE: PhaseSpec(_I6, False),
+    Phase.HOLD: PhaseSpec(_I6, False),
+    Phase.REDUNDANCY: PhaseSpec(_O6, True),
+    Phase.PREVIEW: PhaseSpec(_O6, True),
+    Phase.REHEARSAL: PhaseSpec(_O6, True),
+    Phase.EXECUTION: PhaseSpec(_O6, True),
+    Phase.SAFE_HOLD: PhaseSpec(_I6, False),
 }
 
 
