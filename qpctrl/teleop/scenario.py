@@ -248,13 +248,13 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
                      wall_time: float) -> dict[str, Any]:
     """The figures the Sec. VI run must show (issue 5), as a JSON-ready dict."""
     cfg, robot = task.config, session.robot
-    t = L["t"]
+    t, phase = L["t"], L["phase"]
     # the figures' vocabulary: the grasp before the operator starts is GRASP (the master holds)
-    phase = np.where((t < cfg.grasp_duration - 1e-9) & (L["phase"] == "HOLD"), "GRASP", L["phase"])
+    label = np.where((t < cfg.grasp_duration - 1e-9) & (phase == "HOLD"), "GRASP", phase)
     spans = []
     for k in range(len(t)):
-        if k == 0 or phase[k] != phase[k - 1]:
-            spans.append({"phase": str(phase[k]), "start": float(t[k]), "end": float(t[k])})
+        if k == 0 or label[k] != label[k - 1]:
+            spans.append({"phase": str(label[k]), "start": float(t[k]), "end": float(t[k])})
         spans[-1]["end"] = float(t[k] + cfg.dt)
     out: dict[str, Any] = {"task": task.name, "solver": cfg.solver, "delay": cfg.delay,
                            "redundant_joint": _joint_text(cfg.redundant_joint, robot),
