@@ -27,6 +27,7 @@ from ..cooperative import (
 from ..errors import InvalidInput
 from ..robot import DualArm
 from ..safety import SafetyLimits, SafetyReport, check_path
+from .choices import JointChoice, Suggestion
 from .config import TeleopConfig
 from .faults import (
     Fault,
@@ -108,7 +109,7 @@ class MasterStation:
         # redundant_joint = "auto": chosen per arm at each stop (_choose_joints), from these
         self.auto_joint = config.redundant_joint == "auto"
         self._default_joints = tuple(self.j)
-        self.joint_choices: list[dict[str, Any]] = []  # every auto choice: arm, joint, why
+        self.joint_choices: list[JointChoice] = []  # every auto choice: arm, joint, why
         self.faults = tuple(faults)
         self.t = 0.0
         self.k = 0
@@ -129,7 +130,7 @@ class MasterStation:
         self._rehearsal: PathFollower | None = None
         self._suggested: list[np.ndarray] = []  # the ghost's steps to the map's suggestion
         self._stop: tuple[float, np.ndarray] | None = None  # (start, twist) of a smooth stop
-        self.suggestions: list[dict[str, Any]] = []  # every suggest press: arm, joint, outcome
+        self.suggestions: list[Suggestion] = []  # every suggest press: arm, joint, outcome
         self._rehearsal_t0 = 0.0
         self._rehearsal_outcome = RehearsalOutcome.RUNNING
         self._virtual_flange0: np.ndarray | None = None
@@ -440,7 +441,7 @@ class MasterStation:
         self.j = self.ctrl_virtual.joint_index
         self._jidx = np.array([self.j[0], self.robot.arm_dof + self.j[1]])
         entry["joints"] = list(names)
-        self.joint_choices.append(entry)
+        self.joint_choices.append(JointChoice(**entry))
         self.events.append((self.t, f"auto redundant joint: {entry['reason']}"))
         log.info("master t = %.2f s: auto redundant joint: %s", self.t, entry["reason"])
         return int(self.j[0]), int(self.j[1])
@@ -484,7 +485,7 @@ class MasterStation:
 
                 reach = np.flatnonzero(smap.reachable)
                 entry.update(best_w=float(smap.w[reach].max()), ends=self_motion_ends(self.robot, smap))
-        self.suggestions.append(entry)
+        self.suggestions.append(Suggestion(**entry))
         self.events.append((self.t, "suggest: " + entry["message"]))
         if entry["found"]:
             log.info("master t = %.2f s: suggest: %s", self.t, entry["message"])

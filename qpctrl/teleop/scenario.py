@@ -287,7 +287,7 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
     if cfg.redundant_joint == "auto":  # which joint each stop chose, and why (w per candidate)
         choices = getattr(getattr(session, "master_station", None), "joint_choices", [])
         out["auto_redundant_joint"] = {"choices": [
-            {k: _rounded(v) for k, v in e.items()} for e in choices]}
+            {k: _rounded(v) for k, v in e.as_dict().items()} for e in choices]}
 
     def mask(name: str) -> np.ndarray:
         return phase == name
@@ -313,8 +313,8 @@ def summarize_teleop(session: TeleopSession, L: dict[str, np.ndarray], task: Tel
         out["slave_held"] = held
     suggestions = getattr(session, "suggestions", [])
     if suggestions:  # the operator's "suggest" presses in PREVIEW and what the map answered
-        out["suggestions"] = [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in e.items()}
-                              for e in suggestions]
+        out["suggestions"] = [{k: (round(v, 4) if isinstance(v, float) else v)
+                               for k, v in e.as_dict().items()} for e in suggestions]
     reh = mask("REHEARSAL")
     if reh.any():
         dp, dr = _max_drift(L["flange_virtual"][reh])

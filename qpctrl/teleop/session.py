@@ -17,6 +17,7 @@ import numpy as np
 
 from ..robot import DualArm
 from ..sim.slave import MujocoSlave
+from .choices import Suggestion
 from .config import TeleopConfig
 from .drive import drive
 from .faults import Fault
@@ -95,7 +96,7 @@ class TeleopSession:
                       key=lambda x: x[0])
 
     @property
-    def suggestions(self) -> list[dict]:
+    def suggestions(self) -> list[Suggestion]:
         """The operator's "suggest" presses in PREVIEW: arm, joint, the map's answer."""
         return self.master_station.suggestions
 
