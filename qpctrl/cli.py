@@ -354,7 +354,7 @@ def _master(args: argparse.Namespace) -> int:
         bar = tqdm(total=round(task.config.grasp_duration + task.duration, 2), unit="s",
                    bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]")
         stepper = sim_time_stepper(bar)
-    from .teleop.runtime import Interrupted
+    from .teleop.drive import Interrupted
 
     interrupted = None
     try:
@@ -714,7 +714,7 @@ def main(argv: list[str] | None = None) -> int:
     # (outputs written), this one covers their start-up (loading, opening the link)
     if args.command in ("run", "demo", "slave", "master", "teleop"):
         signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
-    from .teleop.runtime import Interrupted
+    from .teleop.drive import Interrupted
 
     try:
         return _main(args)

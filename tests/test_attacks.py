@@ -156,7 +156,7 @@ def attacked(tmp_path_factory):
             ack = m.encode(m.Ack(seq=k, msg_id=1, session=rogue_session))
             tap.injected += [ack, rogue_key.seal(slave.link.gate.challenge, ack)]
         slave.step(t)
-        force.append(slave.log["h_r_true"][-1][0])
+        force.append(slave.log[-1].h_r_true[0])
         y.append(sim.object_pose()[1, 3])
         hold.append(slave.hold.name)
         k += 1
@@ -187,7 +187,7 @@ def test_the_object_is_kept_and_carried_only_by_its_owner(attacked):
     during = window(r, ATTACK[0], ATTACK[1])
     assert np.all(np.abs(r["force"][during] - 50.0) <= 10.0), r["force"][during].min()
     # the rogue's +z never reached the robot; the owner's +y carry went on (1 cm/s)
-    z = attacked["slave"].log["object_slave"]
+    z = attacked["slave"].log.column("object_slave")
     dz = np.ptp(np.array([T[2, 3] for T in np.asarray(z)[1:][during]]))
     assert dz < 2e-3
     dy = r["y"][during][-1] - r["y"][during][0]
@@ -207,7 +207,7 @@ def test_absurd_values_are_refused_without_a_squeeze(attacked):
     after = window(r, 3.5, MASTER_DIES)
     f = r["force"][after]
     assert np.all(np.abs(f - 50.0) <= 10.0), (f.min(), f.max())
-    assert np.all(np.array(r["slave"].log["h_r_des"])[:, 0] <= 50.0 + 1e-9)  # never applied
+    assert np.all(np.array(r["slave"].log.column("h_r_des"))[:, 0] <= 50.0 + 1e-9)  # never applied
 
 
 def test_a_third_peers_acks_do_not_keep_the_watchdog_quiet(attacked):
@@ -240,5 +240,5 @@ def test_a_recorded_session_replayed_to_a_fresh_slave_is_refused(attacked):
     assert set(gate.refused) <= {"unsealed", "no session"}
     # nothing moved, and the slave did not squeeze on its own (no hold raised while waiting)
     assert np.linalg.norm(sim.object_pose()[:3, 3] - T0[:3, 3]) < 1e-3  # (the fixture settles 0.4 mm)
-    assert np.nanmax(np.abs(np.array(slave.log["h_r_true"])[:, 0])) < 1.0
-    assert set(slave.log["safe_hold"]) == {"NONE"}
+    assert np.nanmax(np.abs(np.array(slave.log.column("h_r_true"))[:, 0])) < 1.0
+    assert set(slave.log.column("safe_hold")) == {"NONE"}

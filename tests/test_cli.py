@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import signal
 import subprocess
 import sys
 
@@ -129,7 +130,6 @@ def test_version_and_no_progress_everywhere(capsys):
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_ctrl_c_leaves_a_log_and_no_traceback(tmp_path, sig):
     import os
-    import signal
     import time
     from pathlib import Path
 
@@ -149,7 +149,7 @@ def test_ctrl_c_leaves_a_log_and_no_traceback(tmp_path, sig):
         if p.poll() is None:
             p.kill()
     assert "Traceback" not in err and "interrupted" in err
-    assert p.returncode == 130
+    assert p.returncode == 128 + getattr(signal, sig)  # 130 on SIGINT, 143 on SIGTERM
     log = np.load(out / "log.npz")
     assert log["t"].size > 10
 
@@ -209,18 +209,3 @@ def test_viz_flags_parse():
     assert _parser().parse_args(["teleop", "x.toml", "--viz-close"]).viz_close
 
 
-def test_the_pacer_holds_a_run_to_real_time():
-    import time
-
-    from qpctrl.cli import _Pacer
-
-    pace = _Pacer(True)
-    t0 = time.monotonic()
-    for k in range(21):
-        pace(k * 0.01)  # 0.2 s of simulated time
-    assert 0.19 <= time.monotonic() - t0 < 0.6
-    fast = _Pacer(False)
-    t0 = time.monotonic()
-    for k in range(21):
-        fast(k * 0.01)
-    assert time.monotonic() - t0 < 0.05

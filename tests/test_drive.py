@@ -39,11 +39,12 @@ def test_a_signal_ends_the_loop_after_its_tick():
             os.kill(os.getpid(), signal.SIGTERM)
         return None
 
+    before = signal.getsignal(signal.SIGTERM)
     with StopFlag() as flag:
         r = drive(step, 0.01, max_ticks=50, stop=flag)
     assert (r.ticks, r.reason, r.signal) == (3, "signal SIGTERM", signal.SIGTERM)
-    # the handler is restored: the default SIGTERM handler is back
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    # the handler is restored: the one before the flag is back
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
 def test_without_a_flag_ctrl_c_raises_out_of_the_loop():

@@ -5,6 +5,8 @@ commanded joint never moving), a force setpoint never reached."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from qpctrl.io import load_task
@@ -64,7 +66,8 @@ def test_the_short_run_passes_every_check(tmp_path):
                  "flange_position_drift", "internal_force_band"):
         assert c[name]["passed"], (name, c[name])
     assert c["redundant_joint_moved"]["value"] > 0.9  # of the commanded travel
-    assert "ALL CHECKS PASSED" in summary_table(s)
+    n = len(s["checks"])
+    assert f"PASSED ({n} of {n} checks passed)" in summary_table(s)
 
 
 def test_no_motion_fails_the_checks_it_cannot_evaluate(tmp_path):
@@ -78,7 +81,8 @@ def test_no_motion_fails_the_checks_it_cannot_evaluate(tmp_path):
     assert "not evaluated" in c["redundant_joint_moved"]["reason"]
     assert c["joint_limits"]["passed"] and c["simulation_stable"]["passed"]  # what could be, was
     table = summary_table(s)
-    assert "SOME CHECKS FAILED" in table and "not evaluated: no motion" in table
+    assert re.search(r"result\s+FAILED \(\d+ of \d+ checks passed\)", table)
+    assert "not evaluated: no motion" in table
 
 
 def test_an_unstable_simulation_fails(tmp_path, monkeypatch):

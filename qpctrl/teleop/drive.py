@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["StopFlag", "DriveResult", "drive"]
+__all__ = ["StopFlag", "Interrupted", "DriveResult", "drive"]
 
 log = logging.getLogger("qpctrl")
 
@@ -47,6 +47,15 @@ class StopFlag:
         for s, h in self._old.items():
             signal.signal(s, h)
         self._old.clear()
+
+
+class Interrupted(Exception):
+    """A run stopped by a signal once its outputs are written (``signum``: which); the command
+    exits 128 + signum."""
+
+    def __init__(self, signum: int, summary: dict[str, Any] | None = None) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum, self.summary = signum, summary
 
 
 @dataclass

@@ -39,7 +39,7 @@ from ..io.telemetry import (
 from ..robot import load_robot
 from ..sim.slave import MujocoSlave
 from .config import TeleopConfig
-from .drive import StopFlag, drive
+from .drive import Interrupted, StopFlag, drive
 from .link import Link, ZenohTransport, check_endpoint
 from .master_station import MasterStation
 from .slave_station import SlaveStation
@@ -47,15 +47,6 @@ from .slave_station import SlaveStation
 __all__ = ["run_slave", "run_master", "StopFlag", "slave_summary", "Interrupted", "open_keys"]
 
 log = logging.getLogger("qpctrl")
-
-
-class Interrupted(Exception):
-    """A run stopped by a signal once its outputs are written (``signum``: which); the command
-    exits 128 + signum."""
-
-    def __init__(self, signum: int, summary: dict[str, Any] | None = None) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum, self.summary = signum, summary
 
 
 def open_keys(tls: Any, station: str, endpoints: tuple[tuple[str, str | None], ...],

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
 
@@ -84,6 +84,24 @@ from .station_common import (
 __all__ = ["SlaveStation", "SensorMonitor", "SensorLimits"]
 
 log = logging.getLogger("qpctrl")
+
+
+@dataclass(slots=True)
+class _Reading:
+    """One tick's reading of the robot and what it says (see :meth:`SlaveStation._read_robot`)."""
+
+    q: np.ndarray          # (2n,) joints [rad] (the last good reading while the reading is bad)
+    w: np.ndarray          # (2, 6) wrist wrenches as read [N, N m]
+    joints_bad: str        # why the joint reading is bad ("" when good)
+    released: bool         # the hands alone carry the object (no fixture)
+    # what it says (SlaveStation._measure)
+    kin: Any = None                   # the controller's TickState at q
+    tip_points: Any = None            # (2, 3) stick tips [m]
+    R_obj: Any = None                 # (3, 3) world_R_object
+    h_r: Any = None                   # (6,) internal wrench in Sigma_a [N, N m] (NaN: bad reading)
+    f_a: np.ndarray | None = None     # (3,) the hands' total force [N]
+    h_a: Any = None                   # (6,) external wrench [N, N m]
+    squeeze: np.ndarray | None = None  # (2,) each hand's own squeeze along x_a [N]
 
 
 class SensorMonitor:
@@ -229,6 +247,7 @@ class SlaveStation:
         self._follow_tau = 0.0
         self.done_id = -1
         self.latch = HoldLatch(recover_time=self.monitor.limits.recover_time)
+        self._scale = 0.0  # this tick's share of the squeeze (the grasp ramp)
         self._degrading = False  # the last tick was DEGRADED
         # (t, level, residual, binding joints) of the run's first degraded tick (told once)
         self.degraded_first: tuple[float, str, float, str] | None = None
@@ -376,9 +395,35 @@ class SlaveStation:
         return t - self._grasp_start - self.cfg.grasp_duration
 
     def step(self, t: float) -> SlaveState:
-        """One slave tick at slave time ``t`` [s]: messages, safety, controller, robot, report."""
-        cfg, dt = self.cfg, self.cfg.dt
+        """One slave tick at slave time ``t`` [s]: read, decide, command, record.
+
+        Read the master's messages and the robot (joints, wrist sensors); decide this tick's
+        stream command (:class:`~qpctrl.teleop.command_queue.CommandQueue`), whether the readings
+        are good and whether SAFE_HOLD begins or ends (:class:`~qpctrl.teleop.hold_latch.HoldLatch`)
+        and the controller's command; command the joint rates the tick gives; record the tick
+        (:class:`~qpctrl.teleop.records.SlaveTick`) and report it to the master.
+        """
         self.t = t
+        self._take_messages(t)
+        tau = self._tau(t)
+        self._watch_link(t)
+        # the command of this tick: one stream command per tick, in order
+        if self._resync:
+            self.commands.command = StreamCommand(kind=CommandKind.HOLD)
+        cmd, fresh = self.commands.next(following=self.hold is HoldReason.NONE and self._resync == 0)
+        r = self._read_robot(t, tau, cmd)
+        h_des = self._grasp_settings(cmd, r.released)
+        self._measure(r)
+        wrenches = self._validate(t, r, h_des)
+        command = self._controller_command(cmd, fresh, r.q)
+        tick, qdot, status, explained = self._command(t, tau, r, command, wrenches)
+        return self._record(t, r, cmd, h_des, tick, qdot, status, explained)
+
+    # -- read -----------------------------------------------------------------------------------
+
+    def _take_messages(self, t: float) -> None:
+        """The master's messages: admitted by the link, vetted here, then acted on."""
+        cfg = self.cfg
         for msg in self.link.receive(t):
             self._echo = (msg.seq, msg.t_sent, self.link.last_received_t)
             if type(msg).__name__ == "Hello":
@@ -411,17 +456,19 @@ class SlaveStation:
                 elif self._resync == 2:
                     self._resync = 0  # the master has restarted its twin here: follow it again
         self.link.service(t)
-        tau = self._tau(t)
+
+    def _watch_link(self, t: float) -> None:
+        """The link watchdog: no admitted master message for ``timeout`` is a lost link."""
+        cfg = self.cfg
         if self.started and not self.ended and self.link.last_valid is not None and \
                 t - self.link.last_valid > cfg.timeout + 1e-9:
             self._fault(t, HoldReason.LINK,
                         f"no valid master message for {t - self.link.last_valid:.2f} s "
-                             f"(timeout {cfg.timeout:g} s)")
+                        f"(timeout {cfg.timeout:g} s)")
 
-        # the command of this tick: one stream command per tick, in order
-        if self._resync:
-            self.commands.command = StreamCommand(kind=CommandKind.HOLD)
-        cmd, fresh = self.commands.next(following=self.hold is HoldReason.NONE and self._resync == 0)
+    def _read_robot(self, t: float, tau: float, cmd: StreamCommand) -> _Reading:
+        """The robot's joints and wrist sensors (faults injected; a bad joint reading replaced by
+        the last good one)."""
         slave = self.slave
         if cmd.release and getattr(slave, "fixture_active", False):
             slave.release()
@@ -438,13 +485,47 @@ class SlaveStation:
         else:
             self._frozen = raw.copy()
             w = raw
-        released = not getattr(slave, "fixture_active", False)
+        return _Reading(q=q, w=w, joints_bad=joints_bad,
+                        released=not getattr(slave, "fixture_active", False))
+
+    def _measure(self, r: _Reading) -> None:
+        """What the reading says, at the controller's own kinematics pass at q (read here, once
+        the grasp settings are in, and reused by its tick): the internal and external wrench
+        and each hand's squeeze."""
+        q, w = r.q, r.w
+        kin = self.ctrl.state_at(q)
+        tip_points = kin.tips[:, :, 3].copy()
+        R_obj = object_frame(kin.tips)[:3, :3]
+        squeeze = None
+        if np.all(np.isfinite(w)):
+            P = self.ctrl.params
+            tips = tip_wrenches_from_sensors(w, kin.world_T(kin.ft), tip_points, P.tool_mass,
+                                             P.tool_com, P.sensor_sign)
+            h_r = internal_wrench_in_object(tips, R_obj)
+            f_a = tips[0, :3] + tips[1, :3]
+            h_a = tips[0] + tips[1]
+            # each hand's own squeeze along x_a (arm 1 to arm 2): what its sensor alone says
+            x_a = R_obj[:, 0]
+            squeeze = np.array([float(tips[0, :3] @ x_a), -float(tips[1, :3] @ x_a)])
+            if h_r[0] * (squeeze[0] + squeeze[1]) < 0.0:  # the squeeze's sign as h_r's
+                squeeze = -squeeze
+        else:
+            h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
+        r.kin, r.tip_points, r.R_obj = kin, tip_points, R_obj
+        r.h_r, r.f_a, r.h_a, r.squeeze = h_r, f_a, h_a, squeeze
+
+    # -- decide ---------------------------------------------------------------------------------
+
+    def _grasp_settings(self, cmd: StreamCommand, released: bool) -> np.ndarray:
+        """The command's squeeze and relative modes into the controller; the setpoint h_r,d
+        (6,) [N, N m]."""
         # once the hands alone carry the object, no command may loosen the grip (a master that
         # restarts begins with its grasp ramp: the slave keeps the full squeeze)
         scale = cmd.scale if cmd.kind is CommandKind.GRASP and not released else 1.0
+        self._scale = scale
         base = np.asarray(cmd.internal_force, dtype=float)
         if not np.all(np.isfinite(base)):
-            base = np.asarray(cfg.internal_force, dtype=float)
+            base = np.asarray(self.cfg.internal_force, dtype=float)
         h_des = scale * base
         self.ctrl.set_internal_force(h_des)
         modes = self._default_modes if cmd.position_mask == 255 else \
@@ -466,46 +547,36 @@ class SlaveStation:
             self._modes = modes
         if recapture:
             self.ctrl.reset(keep_warm_start=True)
-        # the controller's own kinematics pass at q, read here and reused by its tick
-        kin = self.ctrl.state_at(q)
-        tip_points = kin.tips[:, :, 3].copy()
-        R_obj = object_frame(kin.tips)[:3, :3]
-        squeeze = None
-        if np.all(np.isfinite(w)):
-            P = self.ctrl.params
-            tips = tip_wrenches_from_sensors(w, kin.world_T(kin.ft), tip_points, P.tool_mass,
-                                             P.tool_com, P.sensor_sign)
-            h_r = internal_wrench_in_object(tips, R_obj)
-            f_a = tips[0, :3] + tips[1, :3]
-            h_a = tips[0] + tips[1]
-            # each hand's own squeeze along x_a (arm 1 to arm 2): what its sensor alone says
-            x_a = R_obj[:, 0]
-            squeeze = np.array([float(tips[0, :3] @ x_a), -float(tips[1, :3] @ x_a)])
-            if h_r[0] * (squeeze[0] + squeeze[1]) < 0.0:  # the squeeze's sign as h_r's
-                squeeze = -squeeze
-        else:
-            h_r, f_a, h_a = np.full(6, np.nan), None, np.full(6, np.nan)
-        weight = getattr(slave, "object_mass", None)
+        return h_des
+
+    def _validate(self, t: float, r: _Reading, h_des: np.ndarray) -> np.ndarray | None:
+        """Whether the readings are good (the latch takes a bad one), and the wrenches the force
+        loop may use: None where no reading may reach it."""
+        weight = getattr(self.slave, "object_mass", None)
         # before any master: the servos hold still, and readings steady because nothing moves
         # are no sensor fault (no frozen-reading hold, no squeeze on the slave's own)
-        waiting = not self.started
-        bad = joints_bad
-        if not bad and not waiting:
-            bad = self.monitor.check(w, h_r, h_des, f_a if released and scale >= 1.0 else None,
+        bad = r.joints_bad
+        if not bad and self.started:
+            bad = self.monitor.check(r.w, r.h_r, h_des,
+                                     r.f_a if r.released and self._scale >= 1.0 else None,
                                      None if weight is None else weight * 9.81,
                                      force_controlled=self._modes[0] == "force", t=t,
-                                     squeeze=squeeze)
-        real = bool(bad) and not joints_bad and self.monitor.real_excursion
+                                     squeeze=r.squeeze)
+        real = bool(bad) and not r.joints_bad and self.monitor.real_excursion
         was = self.latch.reason
         self._on_latch(t, was, self.latch.reading(t, bad or "", "force excursion" if real else "bad sensor"))
-        # the controller command
         # a bad sensor reaches no force loop; a real excursion (the sensors are right) does, so
         # the hold brings the squeeze back to its setpoint
-        wrenches: np.ndarray | None = w
         if bad:
-            wrenches = w if real else None
-        elif self.hold is HoldReason.SENSOR and self.hold_cause != "force excursion":
-            wrenches = None
+            return r.w if real else None
+        if self.hold is HoldReason.SENSOR and self.hold_cause != "force excursion":
+            return None
+        return r.w
+
+    def _controller_command(self, cmd: StreamCommand, fresh: bool, q: np.ndarray) -> Command:
+        """The controller's command for the stream command (a stale one moves nothing; SAFE_HOLD
+        holds the object still)."""
+        cfg, dt = self.cfg, self.cfg.dt
         if self.hold is not HoldReason.NONE:
             command = Command(Mode.COOPERATIVE)
         elif cmd.kind is CommandKind.COOPERATIVE:
@@ -525,11 +596,20 @@ class SlaveStation:
         if cmd.kind is CommandKind.COOPERATIVE and self._prev_kind in (CommandKind.FOLLOW, CommandKind.RATES):
             self.ctrl.reset()  # cooperation resumes from the configuration reached
         self._prev_kind = cmd.kind
-        w_slave, flanges = kin.manipulability(), kin.world_T(kin.flanges)  # (before the tick)
-        if joints_bad or waiting:  # no tick on a stale configuration / before a master: zero
+        return command
+
+    # -- command --------------------------------------------------------------------------------
+
+    def _command(self, t: float, tau: float, r: _Reading, command: Command,
+                 wrenches: np.ndarray | None) -> tuple[Any, np.ndarray, int, tuple[str, float, str]]:
+        """The controller's tick (guarded: a fault holds the servos), the latch told, and the
+        joint rates commanded to the robot. Returns (tick or None, qdot, status code, the
+        degraded tick's explanation)."""
+        waiting = not self.started
+        if r.joints_bad or waiting:  # no tick on a stale configuration / before a master: zero
             tick, why = None, ""      # rates, the servos hold their targets
         else:
-            tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, q, command,
+            tick, why = safe_tick(partial(self._call.step, reuse_state=True), tau, r.q, command,
                                   wrenches)
         was = self.latch.reason
         self._on_latch(t, was, self.latch.tick(t, tick is not None, why))
@@ -544,19 +624,27 @@ class SlaveStation:
         self._degrading = bool(level)
         if tick is None:
             qdot = np.zeros(self.robot.nq)
-            status = 0 if waiting and not joints_bad else 3
+            status = 0 if waiting and not r.joints_bad else 3
         else:
             qdot = tick.qdot
             status = {Status.OK: 0, Status.DEGRADED: 1, Status.FAILED: 2}[tick.status]
         recovered = self.latch.recovered(t)
         if recovered:
             self._leave_hold(t, recovered)
-        slave.command(qdot)
+        self.slave.command(qdot)
+        return tick, qdot, status, (level, residual, binding)
 
-        # ground truth and the report
-        h_true = np.full(6, np.nan)
+    # -- record ---------------------------------------------------------------------------------
+
+    def _record(self, t: float, r: _Reading, cmd: StreamCommand, h_des: np.ndarray, tick: Any,
+                qdot: np.ndarray, status: int, explained: tuple[str, float, str]) -> SlaveState:
+        """The tick's record, the report to the master, and the robot's step."""
+        slave = self.slave
+        level, residual, binding = explained
+        w_slave, flanges = r.kin.manipulability(), r.kin.world_T(r.kin.flanges)  # (before the tick)
+        h_true = np.full(6, np.nan)  # the simulator's truth (a real robot has none)
         if hasattr(slave, "contact_wrenches"):
-            h_true = internal_wrench_in_object(slave.contact_wrenches(tip_points), R_obj)
+            h_true = internal_wrench_in_object(slave.contact_wrenches(r.tip_points), r.R_obj)
         pose7 = np.full(7, np.nan)
         T_obj = np.full((4, 4), np.nan)
         if hasattr(slave, "object_pose"):
@@ -565,6 +653,7 @@ class SlaveStation:
         qd = slave.qdot() if hasattr(slave, "qdot") else np.zeros(self.robot.nq)
         echo_seq, echo_t, echo_rx = self._echo
         tick_time = tick.timings.total if tick is not None and tick.timings else math.nan
+        q, h_r, h_a = r.q, r.h_r, r.h_a
         self.log.append(SlaveTick(
             t=t, q_slave=q.copy(), qdot_slave=qd, w_slave=w_slave, h_r=h_r, h_r_true=h_true,
             h_r_des=h_des, object_slave=T_obj, flange_slave=flanges, status_slave=STATUS_NAMES[status],
@@ -575,7 +664,7 @@ class SlaveStation:
             position_axes=sum(1 << i for i, m in enumerate(self._modes) if m == "position"),
             degraded_level=level, degraded_residual=residual, degraded_joints=binding,
             safe_hold_cause=self.hold_cause,
-            wrench_sensor=np.array(w, dtype=float).reshape(2, 6)))  # as read (session.mcap)
+            wrench_sensor=np.array(r.w, dtype=float).reshape(2, 6)))  # as read (session.mcap)
         state = SlaveState(t_slave=t, q=tuple(q), qdot=tuple(qd), h_r=tuple(h_r),
                            h_r_true=tuple(h_true), h_r_des=tuple(h_des), object_pose=tuple(pose7),
                            safe_hold=self.hold, status=status, done_id=self.done_id,
@@ -583,7 +672,7 @@ class SlaveStation:
                            echo_age=self.link.now(t) - echo_rx if echo_seq >= 0 else 0.0,
                            tick_time=tick_time, command=cmd.kind, h_a=tuple(h_a))
         self.link.send(t, state)
-        slave.step(dt)
+        slave.step(self.cfg.dt)
         return state
 
     def _last_good_q(self, slave: Any) -> np.ndarray:
