@@ -241,7 +241,9 @@ def write_session_mcap(log: dict[str, np.ndarray], path: str | os.PathLike) -> P
             return None
         return np.asarray(a) if a.dtype.kind in "US" else np.asarray(a, dtype=float)
 
-    nq = np.shape(log["q_virtual"])[1] if "q_virtual" in log else np.shape(log.get("q_slave", (0, 0)))[-1]
+    # the joint count: a log of no tick has 1-D empty columns, so the robot's names tell it
+    shape = np.shape(log["q_virtual"] if "q_virtual" in log else log.get("q_slave", np.zeros((0, 0))))
+    nq = shape[1] if len(shape) == 2 else len(log.get("joint_names", ()))
     names = [str(x) for x in log["joint_names"]] if "joint_names" in log and \
         len(log["joint_names"]) == nq else [f"joint{k + 1}" for k in range(nq)]
     joints = [(topic, q) for topic, q in (("/virtual/joint_states", rows("q_virtual", (nq,))),

@@ -64,6 +64,8 @@ def write_log(log: dict[str, np.ndarray], path: Path, mcap: bool = True,
             write_session_mcap({**(session_log or {}), **log}, path.with_name("session.mcap"))
         except ImportError as err:
             _log.info("session.mcap not written: %s", err)
+        except Exception as err:  # noqa: BLE001 - the second format never costs the first
+            _log.warning("session.mcap not written (%s: %s); log.npz is", type(err).__name__, err)
     return path
 
 

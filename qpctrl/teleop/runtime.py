@@ -106,7 +106,10 @@ def slave_summary(station: SlaveStation, L: dict[str, np.ndarray], task: Any, re
     band = _setpoint_band(task)
     judged = {"force_setpoint_reached": _setpoint_reached(L["h_r"][after, 0], L["h_r_true"][after, 0]
                                                           if len(t) else None, sp, band),
-              "no_safe_hold": _safe_hold_check(sh, t, t_grasp, bool(task.faults), cfg.dt,
+              # the slave's own faults: a LINK hold is its master's absence (a killed or lost
+              # master), its designed response, listed in the spans and judged on the master
+              "no_safe_hold": _safe_hold_check(np.where(np.asarray(sh) == "LINK", "NONE", sh), t,
+                                               t_grasp, bool(task.faults), cfg.dt,
                                                L.get("safe_hold_cause"))}
     for name, c in judged.items():
         checks[name] = bool(c["ok"])
@@ -300,10 +303,12 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
                 station.link.service(now)
                 time.sleep(cfg.dt)
     except BaseException:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        write_log(station.arrays(), out_dir / "log.npz")
-        station.close()
-        link.close()
+        try:  # the log of the ticks run so far; the link closed whatever happens (or Zenoh's
+            out_dir.mkdir(parents=True, exist_ok=True)  # threads keep the process alive)
+            write_log(station.arrays(), out_dir / "log.npz")
+        finally:
+            station.close()
+            link.close()
         raise
     station.close()
     L = station.arrays()
