@@ -429,7 +429,7 @@ def test_over_mtls_strangers_cannot_read_or_drive_and_a_second_master_is_told(tm
     # that another owns it, never sent a Hello
     assert 250 <= refused.get("not the owner", 0) <= 300 and set(refused) == {"not the owner"}, refused
     L = log_of(tmp_path / "slave")
-    carry = np.arange(len(L["t"])) >= np.flatnonzero(L["command"] == "COOPERATIVE")[0]  # grasp done
+    carry = np.arange(len(L["t"])) >= np.flatnonzero(L["command_slave"] == "COOPERATIVE")[0]  # grasp done
     assert np.all(np.abs(L["h_r_true"][carry, 0] - 50.0) <= 10.0)
     z = L["object_slave"][:, 2, 3]
     assert np.ptp(z[carry]) < 2e-3  # nobody's +z got through
