@@ -274,5 +274,5 @@ def test_a_sec6_run_that_never_stops_fails_every_check_it_never_reached(tmp_path
                  "simulation_stable"):
         assert c[name]["passed"], c[name]
     lines = "\n".join(summary_lines(s))
-    assert any(ln.startswith("check hold_at_threshold") and "FAIL: not evaluated" in ln
+    assert any(ln.startswith("check hold_at_threshold") and "FAIL (not evaluated" in ln
                for ln in lines.splitlines()), lines
