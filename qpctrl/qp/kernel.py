@@ -435,33 +435,8 @@ def min_norm_into(rows, rhs, rank_tol, y, null, Wt, Vt):
     span of the rows above it.
     """
     m, n = rows.shape
-    # stored transposed so that every loop runs along a row: row k of Wt is column k of rows^T;
-    # after step k, Wt[j, k] (j > k) is R[k, j] and Wt[k, k] is R[k, k]. Wt and Vt (m, n) are
-    # scratch; reflector k is I - 2 v v^T with v = Vt[k, k:] (unit)
-    Wt[:, :] = rows
-    for k in range(m):
-        row_norm = 0.0
-        for i in range(n):
-            row_norm += rows[k, i] * rows[k, i]
-        s = 0.0
-        for i in range(k, n):
-            s += Wt[k, i] * Wt[k, i]
-        alpha = -math.copysign(math.sqrt(s), Wt[k, k])
-        # |R_kk| = distance of row k from the span of the rows above it
-        if not abs(alpha) > rank_tol * math.sqrt(row_norm):
-            return False
-        vn = math.sqrt(2.0 * (s - alpha * Wt[k, k]))  # |Wt[k, k:] - alpha e_k|
-        for i in range(k, n):
-            Vt[k, i] = Wt[k, i] / vn
-        Vt[k, k] = (Wt[k, k] - alpha) / vn
-        Wt[k, k] = alpha
-        for j in range(k + 1, m):
-            d = 0.0
-            for i in range(k, n):
-                d += Vt[k, i] * Wt[j, i]
-            d *= 2.0
-            for i in range(k, n):
-                Wt[j, i] -= d * Vt[k, i]
+    if not _lq_factor(rows, rank_tol, Wt, Vt):
+        return False
     # R^T z = rhs (forward substitution), then y = Q [z; 0] = H_0 ... H_{m-1} [z; 0]
     for i in range(n):
         y[i] = 0.0
@@ -1058,10 +1033,13 @@ def bounded_lsq_eq(A, b, E, e, lb, ub, x, side, warm=False):
 
 @_jit
 def _lq_factor(rows, rank_tol, Wt, Vt):
-    """Householder QR of ``rows^T`` (rows (p, k), p <= k) into Wt, Vt (p, k), as
-    :func:`min_norm_into` does it; False if a row is within ``rank_tol`` of the span of those
-    above it."""
+    """Householder QR of ``rows^T`` (rows (p, k), p <= k) into Wt, Vt (p, k) (the factor of
+    :func:`min_norm_into` and of the degraded level's null spaces); False if a row is within
+    ``rank_tol`` of the span of those above it."""
     m, n = rows.shape
+    # stored transposed so that every loop runs along a row: row k of Wt is column k of rows^T;
+    # after step k, Wt[j, k] (j > k) is R[k, j] and Wt[k, k] is R[k, k]. Wt and Vt (m, n) are
+    # scratch; reflector k is I - 2 v v^T with v = Vt[k, k:] (unit)
     Wt[:, :] = rows
     for k in range(m):
         row_norm = 0.0
@@ -1071,9 +1049,10 @@ def _lq_factor(rows, rank_tol, Wt, Vt):
         for i in range(k, n):
             s += Wt[k, i] * Wt[k, i]
         alpha = -math.copysign(math.sqrt(s), Wt[k, k])
+        # |R_kk| = distance of row k from the span of the rows above it
         if not abs(alpha) > rank_tol * math.sqrt(row_norm):
             return False
-        vn = math.sqrt(2.0 * (s - alpha * Wt[k, k]))
+        vn = math.sqrt(2.0 * (s - alpha * Wt[k, k]))  # |Wt[k, k:] - alpha e_k|
         for i in range(k, n):
             Vt[k, i] = Wt[k, i] / vn
         Vt[k, k] = (Wt[k, k] - alpha) / vn
