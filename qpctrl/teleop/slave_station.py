@@ -247,7 +247,6 @@ class SlaveStation:
         self._follow_tau = 0.0
         self.done_id = -1
         self.latch = HoldLatch(recover_time=self.monitor.limits.recover_time)
-        self._scale = 0.0  # this tick's share of the squeeze (the grasp ramp)
         self._degrading = False  # the last tick was DEGRADED
         # (t, level, residual, binding joints) of the run's first degraded tick (told once)
         self.degraded_first: tuple[float, str, float, str] | None = None
@@ -412,9 +411,9 @@ class SlaveStation:
             self.commands.command = StreamCommand(kind=CommandKind.HOLD)
         cmd, fresh = self.commands.next(following=self.hold is HoldReason.NONE and self._resync == 0)
         r = self._read_robot(t, tau, cmd)
-        h_des = self._grasp_settings(cmd, r.released)
+        h_des, scale = self._grasp_settings(cmd, r.released)
         self._measure(r)
-        wrenches = self._validate(t, r, h_des)
+        wrenches = self._validate(t, r, h_des, scale)
         command = self._controller_command(cmd, fresh, r.q)
         tick, qdot, status, explained = self._command(t, tau, r, command, wrenches)
         return self._record(t, r, cmd, h_des, tick, qdot, status, explained)
@@ -516,13 +515,12 @@ class SlaveStation:
 
     # -- decide ---------------------------------------------------------------------------------
 
-    def _grasp_settings(self, cmd: StreamCommand, released: bool) -> np.ndarray:
+    def _grasp_settings(self, cmd: StreamCommand, released: bool) -> tuple[np.ndarray, float]:
         """The command's squeeze and relative modes into the controller; the setpoint h_r,d
-        (6,) [N, N m]."""
+        (6,) [N, N m] and the share of the full squeeze it is (the grasp ramp)."""
         # once the hands alone carry the object, no command may loosen the grip (a master that
         # restarts begins with its grasp ramp: the slave keeps the full squeeze)
         scale = cmd.scale if cmd.kind is CommandKind.GRASP and not released else 1.0
-        self._scale = scale
         base = np.asarray(cmd.internal_force, dtype=float)
         if not np.all(np.isfinite(base)):
             base = np.asarray(self.cfg.internal_force, dtype=float)
@@ -547,9 +545,9 @@ class SlaveStation:
             self._modes = modes
         if recapture:
             self.ctrl.reset(keep_warm_start=True)
-        return h_des
+        return h_des, scale
 
-    def _validate(self, t: float, r: _Reading, h_des: np.ndarray) -> np.ndarray | None:
+    def _validate(self, t: float, r: _Reading, h_des: np.ndarray, scale: float) -> np.ndarray | None:
         """Whether the readings are good (the latch takes a bad one), and the wrenches the force
         loop may use: None where no reading may reach it."""
         weight = getattr(self.slave, "object_mass", None)
@@ -558,7 +556,7 @@ class SlaveStation:
         bad = r.joints_bad
         if not bad and self.started:
             bad = self.monitor.check(r.w, r.h_r, h_des,
-                                     r.f_a if r.released and self._scale >= 1.0 else None,
+                                     r.f_a if r.released and scale >= 1.0 else None,
                                      None if weight is None else weight * 9.81,
                                      force_controlled=self._modes[0] == "force", t=t,
                                      squeeze=r.squeeze)
