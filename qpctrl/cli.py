@@ -250,16 +250,9 @@ def check_out_dir(out: Path) -> None:
 
 def _two_process_task(taskfile: str, live: bool = False):  # noqa: ANN202
     """Any task file as the stations' task (a Sec. V file: its timeline plays the operator)."""
-    from .errors import InvalidInput
-    from .io.taskfile import load_task
-    from .teleop.scenario import from_timeline_task, is_teleop_task, load_teleop_task
+    from .teleop.scenario import stations_task
 
-    if is_teleop_task(taskfile):
-        return load_teleop_task(taskfile)
-    if live:
-        raise InvalidInput(f"{taskfile}: a [[timeline]] (Sec. V) file has no operator to replace; "
-                           "qpctrl teleop takes teleoperation files ([teleop] and [[master]])")
-    return from_timeline_task(load_task(taskfile))
+    return stations_task(taskfile, live=live)
 
 
 def _slave(args: argparse.Namespace) -> int:
@@ -456,9 +449,8 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
          foxglove: bool = False) -> int:
     from .io.figures import write_figures
     from .io.progress import sim_time_stepper
-    from .io.taskfile import KNOWN_SOLVERS, load_task
+    from .io.taskfile import KNOWN_SOLVERS, TELEOP, read_task
     from .io.telemetry import summarize, summary_table, write_log, write_summary
-    from .teleop.scenario import is_teleop_task
 
     if solver is not None and solver not in KNOWN_SOLVERS:
         print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
@@ -470,9 +462,10 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
     if not is_cached():
         print("qpctrl: compiling the control kernels (first run after an install, ~15 s)",
               file=sys.stderr)
-    if is_teleop_task(taskfile):
-        return _run_teleop(taskfile, out, solver, viz, delay, progress, fast, viz_close, foxglove)
-    task = load_task(taskfile)
+    tf = read_task(taskfile)  # the one reader; the kinds of task are views of what it read
+    if tf.kind == TELEOP:
+        return _run_teleop(tf, out, solver, viz, delay, progress, fast, viz_close, foxglove)
+    task = tf.experiment()
     if delay is not None:
         if delay < 0:
             print(f"qpctrl: --delay must be >= 0 [s], got {delay}", file=sys.stderr)
@@ -482,7 +475,7 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
         task = dataclasses.replace(task, control=dataclasses.replace(task.control, solver=solver))
     out_dir = Path(out) if out is not None else Path("out") / task.name
     check_out_dir(out_dir)
-    _preflight(taskfile)
+    _preflight(tf)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     from .robot import load_robot
@@ -550,14 +543,14 @@ def _close(*things) -> None:  # noqa: ANN002
             x.close()
 
 
-def _preflight(taskfile: str) -> None:
+def _preflight(tf) -> None:  # noqa: ANN001
     """Warn before the simulation when the planned motion reaches a joint limit or the wrong
-    arm's threshold (qpctrl.authoring.preflight, on the kinematic twin)."""
+    arm's threshold (qpctrl.authoring.preflight, on the kinematic twin). ``tf``: the
+    :class:`~qpctrl.io.taskfile.TaskFile` the run read."""
     from .authoring.preflight import preflight
-    from .io.taskfile import find_task
 
     try:
-        warnings = preflight(find_task(taskfile))
+        warnings = preflight(tf)
     except QpctrlError:
         raise  # a bad task file: the run would refuse it too
     except Exception as err:  # noqa: BLE001 - the preflight never stops a run on its own fault
@@ -567,14 +560,14 @@ def _preflight(taskfile: str) -> None:
         print(f"qpctrl: warning: {warning}", file=sys.stderr)
 
 
-def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
+def _run_teleop(tf, out: Path | None, solver: str | None, viz: bool,  # noqa: ANN001
                 delay: float | None, progress: bool, fast: bool = False, viz_close: bool = False,
                 foxglove: bool = False) -> int:
     """A teleoperation task file (``[teleop]``, the paper's Sec. VI): the whole phase machine."""
     from .robot import load_robot
-    from .teleop.scenario import load_teleop_task, run_teleop_task, summary_lines
+    from .teleop.scenario import run_teleop_task, summary_lines, teleop_task
 
-    task = load_teleop_task(taskfile)
+    task = teleop_task(tf)
     if delay is not None:
         if delay < 0:
             print(f"qpctrl: --delay must be >= 0 [s], got {delay}", file=sys.stderr)
@@ -582,7 +575,7 @@ def _run_teleop(taskfile: str, out: Path | None, solver: str | None, viz: bool,
         task = dataclasses.replace(task, config=dataclasses.replace(task.config, delay=delay))
     out_dir = Path(out) if out is not None else Path("out") / task.name
     check_out_dir(out_dir)
-    _preflight(taskfile)
+    _preflight(tf)
     robot = load_robot(task.model)
     scene = _open_scene(robot, task.config.threshold, force_setpoint=float(task.config.internal_force[0]),
                         force_band=task.force_band) if viz else None

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..controller import Command, Controller, Mode, Status
+from ..io.taskfile import TaskFile
 from ..robot import DualArm
 
 __all__ = ["TwinRun", "twin_run", "preflight", "LIMIT_WARN"]
@@ -109,20 +110,21 @@ def _timeline_command(task: object) -> tuple[Callable[[float], Command], float]:
     return command, float(starts[-1])
 
 
-def preflight(taskfile: str | Path) -> list[str]:
+def preflight(taskfile: str | Path | TaskFile) -> list[str]:
     """Warnings about a task file's planned motion, played on the kinematic twin (empty: none).
 
     Sec. V (``[[timeline]]``): a joint within ``LIMIT_WARN`` of a limit, or an arm below the
     threshold. Sec. VI (``[teleop]``): the same for the carry before the first stop, and the
     stopping arm when the script's escape (``force_z`` on one arm) is meant for the other.
     """
-    from ..io.taskfile import load_task
+    from ..io.taskfile import TELEOP, read_task
     from ..robot import load_robot
-    from ..teleop.scenario import is_teleop_task, load_teleop_task
+    from ..teleop.scenario import teleop_task
 
     out: list[str] = []
-    if not is_teleop_task(taskfile):
-        task = load_task(taskfile)
+    tf = taskfile if isinstance(taskfile, TaskFile) else read_task(taskfile)  # a path, or the file read
+    if tf.kind != TELEOP:
+        task = tf.experiment()
         robot = load_robot(_model_path(task))
         command, duration = _timeline_command(task)
         thr = task.thresholds.manipulability
@@ -139,7 +141,7 @@ def preflight(taskfile: str | Path) -> list[str]:
         return out
     from ..teleop.devices.scripted import ScriptedMaster
 
-    tt = load_teleop_task(taskfile)
+    tt = teleop_task(tf)
     robot = load_robot(_model_path(tt))
     script = ScriptedMaster(list(tt.master))
     cfg = tt.config

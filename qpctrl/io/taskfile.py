@@ -1,8 +1,12 @@
 """Task files: a teleoperation scenario in TOML (format documented in tasks/README.md).
 
-:func:`load_task` reads and validates a file and returns a :class:`Task`. Every mistake raises
-:class:`qpctrl.TaskFileError` naming the file, the key (dotted, e.g. ``timeline[2].duration``) and
-the line, and saying what is accepted.
+:func:`read_task` is the one reader of every kind of task file (a Sec. V ``[[timeline]]`` file
+and a teleoperation ``[teleop]`` file): it validates the file against :data:`SCHEMA`, the one
+description of every table's keys (type, unit, default, the kinds of file that accept it), and
+returns a :class:`TaskFile`. The kinds of task are views of it: :meth:`TaskFile.experiment` (a
+:class:`Task`, also :func:`load_task`) and :func:`qpctrl.teleop.scenario.stations_task`. Every
+mistake raises :class:`qpctrl.TaskFileError` naming the file, the key (dotted, e.g.
+``timeline[2].duration``) and the line, what it got and what is accepted.
 """
 
 from __future__ import annotations
@@ -20,44 +24,15 @@ from .._paths import tasks_dir
 from ..description import DUAL_SCENE, JOINTS
 from ..errors import TaskFileError
 
-__all__ = ["Task", "Segment", "ControlSettings", "GraspSettings", "Thresholds", "load_task", "RobotDefaults",
-           "robot_defaults", "read_redundant_joint",
-           "find_task", "PHASES", "PROFILES", "RELATIVE_MODES"]
+__all__ = ["Task", "TaskFile", "Segment", "ControlSettings", "GraspSettings", "Thresholds", "read_task",
+           "load_task", "RobotDefaults", "robot_defaults", "read_redundant_joint", "find_task", "Key",
+           "SCHEMA", "SEGMENT_SCHEMA", "DEFAULTS", "TIMELINE", "TELEOP", "PHASES", "PROFILES",
+           "RELATIVE_MODES"]
 
 PHASES = ("hold", "redundancy", "cooperative")
 PROFILES = ("constant", "sine", "trapezoid")
 RELATIVE_MODES = ("force", "position")
 KNOWN_SOLVERS = ("daqp", "proxqp", "osqp", "quadprog", "clarabel", "piqp")
-
-#: The one set of defaults of every task file (Sec. V ``[[timeline]]`` files and teleoperation
-#: ``[teleop]`` files alike), by dotted key. Units: s, N, N m, m, rad, kg.
-DEFAULTS: dict[str, Any] = {
-    "robot.model": "dual_pa10",
-    "object.mass": 1.23,
-    "control.solver": "daqp",
-    "control.dt": 0.01,
-    "control.physics_dt": 0.001,
-    "control.redundant_joint": "S3",
-    "control.internal_force": (50.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-    "control.force_gain": 0.001,
-    "control.moment_gain": 0.015,
-    "control.pose_gain": 5.0,
-    "grasp.squeeze_time": 1.5,
-    "grasp.settle_time": 1.0,
-    "grasp.after_release": 1.0,
-    "link.delay": 0.5,
-    "link.jitter": 0.0,
-    "link.loss": 0.0,
-    "link.timeout": 0.2,
-    "thresholds.manipulability": 0.1,
-    "thresholds.hysteresis": 0.005,
-    "thresholds.force_band": 5.0,
-    "thresholds.drift_position": 1e-3,
-    "thresholds.drift_orientation": 1e-3,
-    "thresholds.other_force": 1.0,
-    "thresholds.moment": 0.5,
-}
-
 
 #: ``[thresholds] force_band`` when a file gives none: this fraction of the internal-force
 #: setpoint along x_a (the PA10's 5 N of 50 N) [1].
@@ -182,6 +157,158 @@ class Task:
 
 
 # ------------------------------------------------------------------------------------------------
+# the schema: every key of every table, once, with its type, unit, default and the kinds of file
+# that accept it; the reader validates against it and its error says what was accepted
+
+#: The two kinds of task file: a Sec. V experiment (``[[timeline]]``) and a teleoperation
+#: session (``[teleop]`` and ``[[master]]``).
+TIMELINE, TELEOP = "timeline", "teleop"
+BOTH = frozenset((TIMELINE, TELEOP))
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key of a task-file table.
+
+    Attributes:
+        name: the key within its table.
+        type: "number" | "string" | "bool" | "vector" (``n`` numbers) | "force" (6 numbers, or
+            one: the x_a component) | "modes" (one of RELATIVE_MODES or 6 of them) | "joint"
+            (the redundant joint, :func:`read_redundant_joint`) | "q" (``"nominal"`` or one angle
+            per joint of both arms).
+        unit: its unit, as the docs and the errors write it ("" for none).
+        default: the value when the file leaves it out; ``REQUIRED`` if it must be given. For
+            ``robot_default`` keys this is the PA10 pair's and another robot's spec gives its own.
+        check: "positive" (> 0), "nonneg" (>= 0), "probability" (in [0, 1)) or "".
+        choices: the accepted strings of a "string" key.
+        n: the length of a "vector" key.
+        kinds: which kinds of file accept it.
+        noun: how an unknown value is named ("solver": "unknown solver 'gurobi'").
+        robot_default: the default comes from ``[robot] model`` (:class:`RobotDefaults`).
+    """
+
+    name: str
+    type: str
+    unit: str = ""
+    default: Any = None
+    check: str = ""
+    choices: tuple[str, ...] = ()
+    n: int = 0
+    kinds: frozenset[str] = BOTH
+    noun: str = "value"
+    robot_default: bool = False
+
+    def accepted(self) -> str:
+        """What the key accepts, in words (the errors' "accepted: ...")."""
+        unit = f" [{self.unit}]" if self.unit else ""
+        bound = {"positive": " > 0", "nonneg": " >= 0", "probability": " in [0, 1)"}.get(self.check, "")
+        what = {"number": f"a number{bound}{unit}",
+                "string": ", ".join(self.choices) if self.choices else "a string",
+                "bool": "true or false",
+                "vector": f"a list of {self.n} finite numbers{unit}",
+                "force": f"a list of 6 finite numbers{unit} (or one number: the x_a component)",
+                "modes": f"{' or '.join(RELATIVE_MODES)}, or a list of 6 of them",
+                "joint": "a joint name, an index or a list of two",
+                "q": f"\"nominal\" or one angle per joint of both arms{unit}"}[self.type]
+        if self.default is REQUIRED:
+            return f"{what} (required)"
+        if self.default is None:
+            return what
+        default = self.default if not isinstance(self.default, tuple) else list(self.default)
+        robot = ", or the robot spec's" if self.robot_default else ""
+        return f"{what} (default {default!r}{robot})"
+
+
+class _Required:
+    def __repr__(self) -> str:
+        return "REQUIRED"
+
+
+#: ``Key.default`` of a key the file must give.
+REQUIRED: Any = _Required()
+
+T, V = frozenset((TIMELINE,)), frozenset((TELEOP,))
+
+#: Every table's keys (units: s, N, N m, m, rad, kg). The one description of the format: the
+#: reader validates by it, its errors quote it, tasks/README.md describes it.
+SCHEMA: dict[str, tuple[Key, ...]] = {
+    "task": (Key("name", "string", default=REQUIRED),
+             Key("description", "string", default="")),
+    "robot": (Key("model", "string", default="dual_pa10"),
+              Key("initial_q", "q", "rad", default="nominal", robot_default=True)),
+    "object": (Key("mass", "number", "kg", 1.23, "positive", robot_default=True),),
+    "control": (Key("solver", "string", default="daqp", choices=KNOWN_SOLVERS, noun="solver"),
+                Key("dt", "number", "s", 0.01, "positive"),
+                Key("physics_dt", "number", "s", 0.001, "positive"),
+                Key("redundant_joint", "joint", default="S3", robot_default=True),
+                Key("relative_mode", "modes", default=("force",) * 6),
+                Key("force_gain", "number", "(m/s)/N", 0.001, "positive"),
+                Key("moment_gain", "number", "(rad/s)/(N m)", 0.015, "positive"),
+                # a Sec. V file may switch the pose feedback off; the stations keep some
+                Key("pose_gain", "number", "1/s", 5.0, "nonneg", kinds=T),
+                Key("pose_gain", "number", "1/s", 5.0, "positive", kinds=V),
+                Key("internal_force", "force", "N, N m", (50.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+                Key("collision", "bool", default=True, kinds=V)),
+    "grasp": (Key("squeeze_time", "number", "s", 1.5, "positive"),
+              Key("settle_time", "number", "s", 1.0, "nonneg"),
+              Key("after_release", "number", "s", 1.0, "nonneg")),
+    "link": (Key("delay", "number", "s", 0.5, "nonneg"),
+             Key("jitter", "number", "s", 0.0, "nonneg", kinds=V),
+             Key("timeout", "number", "s", 0.2, "positive", kinds=V),
+             Key("loss", "number", "", 0.0, "probability", kinds=V)),
+    "thresholds": (Key("manipulability", "number", "m, rad", 0.1, "positive", robot_default=True),
+                   Key("hysteresis", "number", "m, rad", 0.005, "nonneg", kinds=V),
+                   # default: FORCE_BAND_FRACTION of the setpoint (default_force_band)
+                   Key("force_band", "number", "N", 5.0, "positive"),
+                   Key("drift_position", "number", "m", 1e-3, "positive", kinds=T),
+                   Key("drift_orientation", "number", "rad", 1e-3, "positive", kinds=T),
+                   Key("other_force", "number", "N", 1.0, "positive", kinds=T),
+                   Key("moment", "number", "N m", 0.5, "positive", kinds=T)),
+    "teleop": (Key("duration", "number", "s", REQUIRED, "positive", kinds=V),
+               Key("ghost", "bool", default=True, kinds=V),
+               Key("K_a", "number", "(rad/s)/N", 0.01, "positive", kinds=V),
+               Key("rehearsal_speed", "number", "", 1.0, "positive", kinds=V),
+               Key("track_gain", "number", "1/s", 2.0, "positive", kinds=V),
+               Key("divergence_tolerance", "number", "m", 0.01, "positive", kinds=V)),
+}
+
+#: One ``[[timeline]]`` entry's keys (a Sec. V file's operator; :class:`Segment`).
+SEGMENT_SCHEMA: tuple[Key, ...] = (
+    Key("phase", "string", default=REQUIRED, choices=PHASES),
+    Key("duration", "number", "s", REQUIRED, "positive"),
+    Key("redundant_rate", "vector", "rad/s", None, n=2),  # a "redundancy" entry only, required there
+    Key("object_twist", "vector", "m/s, rad/s", (0.0,) * 6, n=6),  # a "cooperative" entry only
+    Key("profile", "string", default="constant", choices=PROFILES),
+    Key("internal_force", "force", "N, N m", None),  # None: keep the setpoint
+    Key("force_ramp", "number", "s", 0.0, "nonneg"),
+    Key("relative_mode", "modes", default=None),  # None: keep the modes
+)
+
+#: The tables (and arrays of tables) each kind of file accepts, and those it must have.
+#: ``[[master]]`` entries are read by :class:`qpctrl.teleop.devices.ScriptedMaster` (its
+#: ``SEGMENT_KEYS``), ``[[faults]]`` by :func:`qpctrl.teleop.faults.parse_fault`.
+TABLES: dict[str, tuple[str, ...]] = {
+    TIMELINE: ("task", "robot", "object", "control", "grasp", "link", "thresholds", "timeline", "faults"),
+    TELEOP: ("task", "robot", "object", "control", "grasp", "link", "thresholds", "teleop", "master",
+             "faults"),
+}
+REQUIRED_TABLES: dict[str, tuple[str, ...]] = {TIMELINE: ("task", "control"),
+                                               TELEOP: ("task", "control", "teleop")}
+
+
+def keys_of(table: str, kind: str) -> tuple[Key, ...]:
+    """The keys ``table`` accepts in a file of ``kind``."""
+    return tuple(k for k in SCHEMA.get(table, ()) if kind in k.kinds)
+
+
+#: The one set of defaults of every task file (Sec. V ``[[timeline]]`` files and teleoperation
+#: ``[teleop]`` files alike), by dotted key, read off :data:`SCHEMA` (the PA10 pair's where a
+#: robot spec gives its own). Units: s, N, N m, m, rad, kg.
+DEFAULTS: dict[str, Any] = {f"{t}.{k.name}": k.default for t, keys in SCHEMA.items() for k in keys
+                            if k.default is not REQUIRED and k.type not in ("q", "modes")}
+
+
+# ------------------------------------------------------------------------------------------------
 # line lookup: tomllib gives no positions, so scan the text for table headers and keys
 
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
@@ -216,8 +343,9 @@ class _Lines:
         return None
 
 
-class _Reader:
-    """Typed access to the parsed document, raising TaskFileError with file, key and line."""
+class Reader:
+    """Typed access to a parsed document by :data:`SCHEMA`, raising TaskFileError with file, key
+    and line."""
 
     def __init__(self, path: Path, text: str, doc: dict[str, Any]) -> None:
         self.path, self.doc, self.lines = path, doc, _Lines(text)
@@ -243,69 +371,68 @@ class _Reader:
                 raise self.fail(f"{prefix}.{k}" if prefix else k,
                                 f"unknown key; accepted keys here: {', '.join(allowed)}")
 
-    def number(self, table: dict[str, Any], prefix: str, key: str, default: float | None = None,
-               positive: bool = False, nonneg: bool = False) -> float:
-        full = f"{prefix}.{key}"
-        if key not in table:
-            if default is None:
-                raise self.fail(full, "missing required key (a number)")
-            return default
-        v = table[key]
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.fail(full, f"must be a number, got {type(v).__name__} {v!r}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise self.fail(full, f"must be finite, got {v!r}")
-        if positive and v <= 0.0:
-            raise self.fail(full, f"must be > 0, got {v!r}")
-        if nonneg and v < 0.0:
-            raise self.fail(full, f"must be >= 0, got {v!r}")
-        return v
+    def value(self, key: Key, table: dict[str, Any], prefix: str) -> Any:
+        """``table[key.name]`` validated by ``key`` (its default if absent; None for a key
+        without a constant default: the caller supplies it)."""
+        full = f"{prefix}.{key.name}" if prefix else key.name
+        if key.name not in table:
+            if key.default is REQUIRED:
+                noun = {"number": "a number", "string": "a string"}.get(key.type, key.accepted())
+                raise self.fail(full, f"missing required key ({noun}); accepted: {key.accepted()}")
+            return key.default
+        v = table[key.name]
 
-    def string(self, table: dict[str, Any], prefix: str, key: str, default: str | None = None,
-               choices: tuple[str, ...] | None = None) -> str:
-        full = f"{prefix}.{key}" if prefix else key
-        if key not in table:
-            if default is None:
-                raise self.fail(full, "missing required key (a string)")
-            return default
-        v = table[key]
-        if not isinstance(v, str):
-            raise self.fail(full, f"must be a string, got {type(v).__name__} {v!r}")
-        if choices is not None and v not in choices:
-            raise self.fail(full, f"unknown value {v!r}; accepted: {', '.join(choices)}")
-        return v
+        def bad(what: str) -> TaskFileError:
+            return self.fail(full, f"{what}; accepted: {key.accepted()}")
+
+        if key.type == "number":
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise bad(f"must be a number, got {type(v).__name__} {v!r}")
+            x = float(v)
+            if not math.isfinite(x):
+                raise bad(f"must be finite, got {x!r}")
+            if key.check == "positive" and x <= 0.0:
+                raise bad(f"must be > 0, got {x!r}")
+            if key.check in ("nonneg", "probability") and x < 0.0:
+                raise bad(f"must be >= 0, got {x!r}")
+            if key.check == "probability" and x >= 1.0:
+                raise bad(f"must be a probability in [0, 1), got {x}")
+            return x
+        if key.type == "string":
+            if not isinstance(v, str):
+                raise bad(f"must be a string, got {type(v).__name__} {v!r}")
+            if key.choices and v not in key.choices:
+                raise self.fail(full, f"unknown {key.noun} {v!r}; accepted: {', '.join(key.choices)}")
+            return v
+        if key.type == "bool":
+            if not isinstance(v, bool):
+                raise bad(f"must be true or false, got {v!r}")
+            return v
+        if key.type in ("vector", "force"):
+            n = key.n or 6
+            if key.type == "force" and isinstance(v, int | float) and not isinstance(v, bool):
+                v = [v, 0.0, 0.0, 0.0, 0.0, 0.0]  # the x_a component alone
+            if (not isinstance(v, list) or len(v) != n
+                    or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)):
+                raise bad(f"must be a list of {n} numbers, got {v!r}")
+            out = tuple(float(x) for x in v)
+            if not all(math.isfinite(x) for x in out):
+                raise bad(f"must be finite, got {v!r}")
+            return out
+        if key.type == "modes":
+            if isinstance(v, str):
+                v = [v] * 6
+            if not isinstance(v, list) or len(v) != 6 or any(x not in RELATIVE_MODES for x in v):
+                raise self.fail(full, "must be \"force\", \"position\" or a list of 6 of them "
+                                      f"(one per Sigma_a axis x, y, z, rx, ry, rz), got {v!r}")
+            return tuple(v)
+        raise AssertionError(f"{full}: the type {key.type!r} is read by its own function")
 
     def vector(self, table: dict[str, Any], prefix: str, key: str, n: int,
                default: tuple[float, ...] | None = None) -> tuple[float, ...]:
-        full = f"{prefix}.{key}"
-        if key not in table:
-            if default is None:
-                raise self.fail(full, f"missing required key (a list of {n} numbers)")
-            return default
-        v = table[key]
-        if isinstance(v, int | float) and not isinstance(v, bool) and n == 6 and key == "internal_force":
-            return (float(v), 0.0, 0.0, 0.0, 0.0, 0.0)  # the x_a component alone
-        if (not isinstance(v, list) or len(v) != n
-                or any(isinstance(x, bool) or not isinstance(x, int | float) for x in v)):
-            raise self.fail(full, f"must be a list of {n} numbers, got {v!r}")
-        out = tuple(float(x) for x in v)
-        if not all(math.isfinite(x) for x in out):
-            raise self.fail(full, f"must be finite, got {v!r}")
-        return out
-
-    def modes(self, table: dict[str, Any], prefix: str, key: str,
-              default: tuple[str, ...] | None) -> tuple[str, ...] | None:
-        full = f"{prefix}.{key}"
-        if key not in table:
-            return default
-        v = table[key]
-        if isinstance(v, str):
-            v = [v] * 6
-        if not isinstance(v, list) or len(v) != 6 or any(x not in RELATIVE_MODES for x in v):
-            raise self.fail(full, "must be \"force\", \"position\" or a list of 6 of them "
-                                  f"(one per Sigma_a axis x, y, z, rx, ry, rz), got {v!r}")
-        return tuple(v)
+        """A list of ``n`` finite numbers (``default`` if absent; required without one)."""
+        return self.value(Key(key, "vector", n=n, default=REQUIRED if default is None else default),
+                          table, prefix)
 
 
 @dataclass(frozen=True)
@@ -333,7 +460,7 @@ class RobotDefaults:
     model_path: str = ""
 
 
-def read_redundant_joint(r: _Reader, table: dict[str, Any], rd: RobotDefaults,
+def read_redundant_joint(r: Reader, table: dict[str, Any], rd: RobotDefaults,
                          prefix: str = "control") -> str | int | tuple[str | int, str | int]:
     """``[control] redundant_joint``: one joint for both arms, or one per arm.
 
@@ -391,7 +518,7 @@ def read_redundant_joint(r: _Reader, table: dict[str, Any], rd: RobotDefaults,
     return common if common in rd.arm_short[1] else j
 
 
-def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
+def robot_defaults(r: Reader, model: str) -> RobotDefaults:
     """The defaults of ``[robot] model``: the PA10 pair's, or a robot spec's (its ``[scene]``).
 
     A spec robot is read from its spec file only (no model is built): ``models/<model>/<model>.toml``
@@ -441,17 +568,6 @@ def robot_defaults(r: _Reader, model: str) -> RobotDefaults:
                          str(path) if Path(model).suffix == ".toml" else model)
 
 
-def _sec5_joint(r: _Reader, c: dict[str, Any], rd: RobotDefaults) -> Any:
-    """A Sec. V file's redundant joint: as :func:`read_redundant_joint`, but the same joint index
-    in both arms (the telemetry's redundant_index reads one value for both)."""
-    v = read_redundant_joint(r, c, rd)
-    if isinstance(v, tuple):
-        raise r.fail("control.redundant_joint", f"a Sec. V file turns the same joint of both arms; "
-                                                f"got joints {v[0]} and {v[1]} (0-based); a "
-                                                "teleoperation file may name a different joint per arm")
-    return v
-
-
 def find_task(name_or_path: str | Path) -> Path:
     """A task file path: an existing path, or a name (with or without .toml) under tasks/."""
     p = Path(name_or_path)
@@ -464,15 +580,87 @@ def find_task(name_or_path: str | Path) -> Path:
     raise TaskFileError(f"{p}: no such task file; shipped tasks: {', '.join(known)}")
 
 
-def load_task(path: str | Path) -> Task:
-    """Read and validate a task file.
+@dataclass(frozen=True)
+class TaskFile:
+    """A task file as read and validated against :data:`SCHEMA`: what every command starts from.
+
+    The kinds of task are views of it: :meth:`experiment` (a Sec. V file as a :class:`Task`) and
+    :func:`qpctrl.teleop.scenario.stations_task` (either kind as the stations' task).
+
+    Attributes:
+        path: the file.
+        kind: :data:`TIMELINE` (a ``[[timeline]]`` file) or :data:`TELEOP` (``[teleop]``).
+        values: every key this kind accepts, by dotted name (``"control.dt"``), the file's value
+            or the default (the robot's, for ``robot_default`` keys); units as :data:`SCHEMA`.
+        robot: what ``[robot] model`` gives the rest of the file.
+        model: the model to load (a folder under models/, or a spec path).
+        initial_q: (2n,) the grasp configuration [rad].
+        timeline: the ``[[timeline]]`` entries (a Sec. V file; else empty).
+        master: the ``[[master]]`` entries as written (a teleoperation file; validated by its view).
+        faults: the ``[[faults]]`` (:class:`qpctrl.teleop.faults.Fault`).
+        raw: the parsed TOML.
+    """
+
+    path: Path
+    kind: str
+    values: dict[str, Any]
+    robot: RobotDefaults
+    model: str
+    initial_q: np.ndarray
+    timeline: tuple[Segment, ...]
+    master: tuple[dict[str, Any], ...]
+    faults: tuple[Any, ...]
+    raw: dict[str, Any] = field(repr=False, default_factory=dict)
+    reader: Reader | None = field(repr=False, default=None, compare=False)
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    def fail(self, key: str, message: str) -> TaskFileError:
+        """A TaskFileError naming this file, ``key`` and its line."""
+        assert self.reader is not None
+        return self.reader.fail(key, message)
+
+    @property
+    def name(self) -> str:
+        return str(self.values["task.name"])
+
+    @property
+    def grasp_duration(self) -> float:
+        """The grasp before the operator starts: squeeze, settle, after the release [s]."""
+        v = self.values
+        return float(v["grasp.squeeze_time"] + v["grasp.settle_time"] + v["grasp.after_release"])
+
+    def experiment(self) -> Task:
+        """This file as a Sec. V experiment (:class:`Task`); a teleoperation file is refused."""
+        if self.kind != TIMELINE:
+            raise self.fail("teleop", "this is a teleoperation task file (it has a [teleop] table); "
+                                      "read it with qpctrl.teleop.scenario.stations_task")
+        v = self.values
+        control = ControlSettings(
+            solver=v["control.solver"], dt=v["control.dt"], physics_dt=v["control.physics_dt"],
+            redundant_joint=v["control.redundant_joint"], relative_mode=v["control.relative_mode"],
+            force_gain=v["control.force_gain"], moment_gain=v["control.moment_gain"],
+            pose_gain=v["control.pose_gain"], internal_force=v["control.internal_force"])
+        grasp = GraspSettings(**{k: v[f"grasp.{k}"] for k in GraspSettings.__dataclass_fields__})
+        thresholds = Thresholds(**{k: v[f"thresholds.{k}"] for k in Thresholds.__dataclass_fields__})
+        return Task(path=self.path, name=self.name, description=v["task.description"], model=self.model,
+                    initial_q=self.initial_q, object_mass=v["object.mass"], control=control, grasp=grasp,
+                    thresholds=thresholds, delay=v["link.delay"], timeline=self.timeline, raw=self.raw,
+                    faults=self.faults)
+
+
+def read_task(path: str | Path) -> TaskFile:
+    """Read and validate any task file: the one reader every command uses.
+
+    ``path``: a file, or the name of one shipped in tasks/ (:func:`find_task`).
 
     Raises:
-        TaskFileError: unreadable file, TOML syntax error, missing key, wrong type or value,
-            unknown solver / phase / profile, or an inconsistent timeline; the message names the
-            file, the key and the line.
+        TaskFileError: unreadable file, TOML syntax error, unknown table or key, missing key,
+            wrong type or value, unknown solver / phase / profile / joint / robot, or an
+            inconsistent timeline; the message names the file, the key and the line, and what is
+            accepted there.
     """
-    D = DEFAULTS
     path = find_task(path)
     try:
         text = path.read_text()
@@ -482,91 +670,67 @@ def load_task(path: str | Path) -> Task:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise TaskFileError(f"{path}: not valid TOML: {err}") from err
-    r = _Reader(path, text, doc)
-    if "teleop" in doc:
-        raise r.fail("teleop", "this is a teleoperation task file (it has a [teleop] table); load it "
-                               "with qpctrl.teleop.scenario.load_teleop_task")
-    r.check_keys(doc, "", ("task", "robot", "object", "control", "grasp", "link", "thresholds",
-                           "timeline", "faults"))
+    r = Reader(path, text, doc)
+    kind = TELEOP if "teleop" in doc else TIMELINE
+    r.check_keys(doc, "", TABLES[kind])
+    tables = {name: r.table(name, required=name in REQUIRED_TABLES[kind])
+              for name in SCHEMA if name in TABLES[kind]}
+    for name, table in tables.items():
+        r.check_keys(table, name, tuple(dict.fromkeys(k.name for k in keys_of(name, kind))))
+    v: dict[str, Any] = {}
+    # [robot] first: its model gives the defaults of the rest
+    v["robot.model"] = r.value(keys_of("robot", kind)[0], tables["robot"], "robot")
+    rd = robot_defaults(r, v["robot.model"])
+    for name, table in tables.items():
+        for key in keys_of(name, kind):
+            full = f"{name}.{key.name}"
+            if full in v:
+                continue
+            if key.type == "joint":
+                v[full] = read_redundant_joint(r, table, rd)
+            elif key.type == "q":
+                given = table.get("initial_q", "nominal")
+                v[full] = (rd.nominal_q if given == "nominal"
+                           else np.array(r.vector(table, "robot", "initial_q", len(rd.nominal_q))))
+            else:
+                v[full] = r.value(key, table, name)
+    for full, own in (("object.mass", rd.object_mass), ("thresholds.manipulability", rd.threshold)):
+        if full.rpartition(".")[2] not in tables[full.partition(".")[0]]:
+            v[full] = own
+    if "force_band" not in tables["thresholds"]:
+        v["thresholds.force_band"] = default_force_band(v["control.internal_force"])
+    _check_rules(r, kind, v)
+    return TaskFile(path=path, kind=kind, values=v, robot=rd, model=rd.model_path or v["robot.model"],
+                    initial_q=v["robot.initial_q"],
+                    timeline=_timeline(r, doc) if kind == TIMELINE else (),
+                    master=_master(r, doc) if kind == TELEOP else (),
+                    faults=read_faults(r, doc), raw=doc, reader=r)
 
-    t = r.table("task", required=True)
-    r.check_keys(t, "task", ("name", "description"))
-    name = r.string(t, "task", "name")
-    description = r.string(t, "task", "description", default="")
 
-    rb = r.table("robot")
-    r.check_keys(rb, "robot", ("model", "initial_q"))
-    model = r.string(rb, "robot", "model", default=D["robot.model"])
-    rd = robot_defaults(r, model)
-    if "initial_q" in rb and rb["initial_q"] != "nominal":
-        initial_q = np.array(r.vector(rb, "robot", "initial_q", len(rd.nominal_q)))
-    else:
-        initial_q = rd.nominal_q
-
-    ob = r.table("object")
-    r.check_keys(ob, "object", ("mass",))
-    object_mass = r.number(ob, "object", "mass", default=rd.object_mass, positive=True)
-
-    c = r.table("control", required=True)
-    fields = ControlSettings.__dataclass_fields__
-    r.check_keys(c, "control", tuple(fields))
-    solver = r.string(c, "control", "solver", default=D["control.solver"])
-    if solver not in KNOWN_SOLVERS:
-        raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
-    control = ControlSettings(
-        solver=solver,
-        dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
-        physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"],
-                              positive=True),
-        redundant_joint=_sec5_joint(r, c, rd),
-        relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
-        force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
-        moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"],
-                                positive=True),
-        pose_gain=r.number(c, "control", "pose_gain", default=D["control.pose_gain"], nonneg=True),
-        internal_force=r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]),
-    )
-    ratio = control.dt / control.physics_dt
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+def _check_rules(r: Reader, kind: str, v: dict[str, Any]) -> None:
+    """The rules between keys (the schema checks each key alone)."""
+    ratio = v["control.dt"] / v["control.physics_dt"]
+    if kind == TIMELINE and (abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1):
         raise r.fail("control.dt", f"must be a whole multiple of control.physics_dt "
-                                   f"({control.physics_dt} s), got {control.dt} s")
-
-    g = r.table("grasp")
-    r.check_keys(g, "grasp", tuple(GraspSettings.__dataclass_fields__))
-    grasp = GraspSettings(
-        squeeze_time=r.number(g, "grasp", "squeeze_time", default=D["grasp.squeeze_time"], positive=True),
-        settle_time=r.number(g, "grasp", "settle_time", default=D["grasp.settle_time"], nonneg=True),
-        after_release=r.number(g, "grasp", "after_release", default=D["grasp.after_release"],
-                                  nonneg=True),
-    )
-
-    lk = r.table("link")
-    r.check_keys(lk, "link", ("delay",))
-    delay = r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True)
-
-    th = r.table("thresholds")
-    r.check_keys(th, "thresholds", tuple(Thresholds.__dataclass_fields__))
-    thresholds = Thresholds(
-        manipulability=r.number(th, "thresholds", "manipulability", default=rd.threshold, positive=True),
-        force_band=r.number(th, "thresholds", "force_band",
-                            default=default_force_band(control.internal_force), positive=True),
-        drift_position=r.number(th, "thresholds", "drift_position", default=D["thresholds.drift_position"],
-                                positive=True),
-        drift_orientation=r.number(th, "thresholds", "drift_orientation",
-                                   default=D["thresholds.drift_orientation"], positive=True),
-        other_force=r.number(th, "thresholds", "other_force", default=D["thresholds.other_force"],
-                             positive=True),
-        moment=r.number(th, "thresholds", "moment", default=D["thresholds.moment"], positive=True),
-    )
-
-    timeline = _timeline(r, doc)
-    return Task(path=path, name=name, description=description, model=rd.model_path or model,
-                initial_q=initial_q,
-                object_mass=object_mass, control=control, grasp=grasp, thresholds=thresholds,
-                delay=delay, timeline=timeline, raw=doc, faults=read_faults(r, doc))
+                                   f"({v['control.physics_dt']} s), got {v['control.dt']} s")
+    joint = v["control.redundant_joint"]
+    if kind == TIMELINE and isinstance(joint, tuple):
+        # the telemetry's redundant_index reads one value for both arms
+        raise r.fail("control.redundant_joint", f"a Sec. V file turns the same joint of both arms; "
+                                                f"got joints {joint[0]} and {joint[1]} (0-based); a "
+                                                "teleoperation file may name a different joint per arm")
 
 
-def read_faults(r: _Reader, doc: dict[str, Any]) -> tuple[Any, ...]:
+def load_task(path: str | Path) -> Task:
+    """A Sec. V task file as a :class:`Task`: ``read_task(path).experiment()``.
+
+    Raises:
+        TaskFileError: as :func:`read_task`, and for a teleoperation file.
+    """
+    return read_task(path).experiment()
+
+
+def read_faults(r: Reader, doc: dict[str, Any]) -> tuple[Any, ...]:
     """The ``[[faults]]`` tables of a task file (see :mod:`qpctrl.teleop.faults`)."""
     from ..errors import InvalidInput
     from ..teleop.faults import parse_fault
@@ -584,22 +748,27 @@ def read_faults(r: _Reader, doc: dict[str, Any]) -> tuple[Any, ...]:
     return tuple(faults)
 
 
-_SEGMENT_KEYS = ("phase", "duration", "redundant_rate", "object_twist", "profile", "internal_force",
-                 "force_ramp", "relative_mode")
+def _master(r: Reader, doc: dict[str, Any]) -> tuple[dict[str, Any], ...]:
+    """The ``[[master]]`` entries as written (their keys are read by the script's view)."""
+    master = doc.get("master")
+    if not isinstance(master, list) or not master:
+        raise r.fail("master", "missing: the operator's script, as [[master]] entries")
+    return tuple(master)
 
 
-def _timeline(r: _Reader, doc: dict[str, Any]) -> tuple[Segment, ...]:
+def _timeline(r: Reader, doc: dict[str, Any]) -> tuple[Segment, ...]:
     items = doc.get("timeline")
     if items is None:
         raise r.fail("timeline", "missing: the operator's input, as [[timeline]] entries")
     if not isinstance(items, list) or not items or not all(isinstance(x, dict) for x in items):
         raise r.fail("timeline", "must be one or more [[timeline]] tables")
+    keys = {k.name: k for k in SEGMENT_SCHEMA}
     out = []
     for i, s in enumerate(items, start=1):
         pre = f"timeline[{i}]"
-        r.check_keys(s, pre, _SEGMENT_KEYS)
-        phase = r.string(s, pre, "phase", choices=PHASES)
-        duration = r.number(s, pre, "duration", positive=True)
+        r.check_keys(s, pre, tuple(keys))
+        phase = r.value(keys["phase"], s, pre)
+        duration = r.value(keys["duration"], s, pre)
         if phase != "redundancy" and "redundant_rate" in s:
             raise r.fail(f"{pre}.redundant_rate", f"only a \"redundancy\" entry takes a redundant-axis "
                                                   f"rate; this entry's phase is {phase!r}")
@@ -607,15 +776,14 @@ def _timeline(r: _Reader, doc: dict[str, Any]) -> tuple[Segment, ...]:
             raise r.fail(f"{pre}.object_twist", f"only a \"cooperative\" entry takes an object twist; "
                                                 f"this entry's phase is {phase!r}")
         rate = (r.vector(s, pre, "redundant_rate", 2) if phase == "redundancy" else (0.0, 0.0))
-        twist = r.vector(s, pre, "object_twist", 6, default=(0.0,) * 6)
-        profile = r.string(s, pre, "profile", default="constant", choices=PROFILES)
-        force = r.vector(s, pre, "internal_force", 6, default=None) if "internal_force" in s else None
-        ramp = r.number(s, pre, "force_ramp", default=0.0, nonneg=True)
+        ramp = r.value(keys["force_ramp"], s, pre)
         if ramp > duration:
             raise r.fail(f"{pre}.force_ramp", f"must not exceed the entry's duration ({duration} s), "
                                               f"got {ramp} s")
-        modes = r.modes(s, pre, "relative_mode", None)
         out.append(Segment(phase=phase, duration=duration, redundant_rate=rate,  # type: ignore[arg-type]
-                           object_twist=twist, profile=profile, internal_force=force, force_ramp=ramp,
-                           relative_mode=modes, line=r.lines.line(pre) or 0))
+                           object_twist=r.value(keys["object_twist"], s, pre),
+                           profile=r.value(keys["profile"], s, pre),
+                           internal_force=r.value(keys["internal_force"], s, pre),
+                           force_ramp=ramp, relative_mode=r.value(keys["relative_mode"], s, pre),
+                           line=r.lines.line(pre) or 0))
     return tuple(out)

@@ -24,16 +24,7 @@ import numpy as np
 from ..errors import InvalidInput, TaskFileError
 from ..io.figures import write_teleop_figures
 from ..io.progress import sim_time_stepper
-from ..io.taskfile import DEFAULTS as D
-from ..io.taskfile import (
-    KNOWN_SOLVERS,
-    _Reader,
-    default_force_band,
-    find_task,
-    read_faults,
-    read_redundant_joint,
-    robot_defaults,
-)
+from ..io.taskfile import KNOWN_SOLVERS, TELEOP, TaskFile, default_force_band, find_task, read_task
 from ..io.telemetry import (
     MIN_TRAVEL_FRACTION,
     _safe_hold_check,
@@ -53,7 +44,8 @@ from .master_station import suggest_goal
 from .phases import Phase
 from .session import TeleopConfig, TeleopSession
 
-__all__ = ["TeleopTask", "from_timeline_task", "is_teleop_task", "load_teleop_task", "run_teleop_task",
+__all__ = ["TeleopTask", "from_timeline_task", "is_teleop_task", "load_teleop_task", "stations_task",
+           "teleop_task", "run_teleop_task",
            "summarize_teleop", "summary_lines", "write_teleop_outputs"]
 
 
@@ -82,105 +74,64 @@ def from_timeline_task(task: Any) -> TeleopTask:
                       force_band=task.thresholds.force_band, faults=task.faults, source=task)
 
 
-def _probability(r: _Reader, lk: dict[str, Any]) -> float:
-    p = r.number(lk, "link", "loss", default=D["link.loss"], nonneg=True)
-    if p >= 1.0:
-        raise r.fail("link.loss", f"must be a probability in [0, 1), got {p}")
-    return p
-
-
 def is_teleop_task(path: str | Path) -> bool:
     """True if the task file has a ``[teleop]`` table (else it is a redundancy-experiment file)."""
     try:
         return "teleop" in tomllib.loads(find_task(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError):
+    except (OSError, tomllib.TOMLDecodeError, TaskFileError):
         return False
 
 
-def load_teleop_task(path: str | Path) -> TeleopTask:
-    """Read and validate a teleoperation task file; errors name the file, the key and the line."""
-    path = find_task(path)
-    text = path.read_text()
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise TaskFileError(f"{path}: not valid TOML: {err}") from err
-    r = _Reader(path, text, doc)
-    r.check_keys(doc, "", ("task", "robot", "object", "control", "grasp", "link", "thresholds",
-                           "teleop", "master", "faults"))
-    ob = r.table("object")
-    r.check_keys(ob, "object", ("mass",))
-    t = r.table("task", required=True)
-    r.check_keys(t, "task", ("name", "description"))
-    rb = r.table("robot")
-    r.check_keys(rb, "robot", ("model", "initial_q"))
-    rd = robot_defaults(r, r.string(rb, "robot", "model", default=D["robot.model"]))
-    initial_q = (rd.nominal_q if rb.get("initial_q", "nominal") == "nominal"
-                 else np.array(r.vector(rb, "robot", "initial_q", len(rd.nominal_q))))
-    c = r.table("control", required=True)
-    r.check_keys(c, "control", ("solver", "dt", "physics_dt", "redundant_joint", "internal_force",
-                                "force_gain", "moment_gain", "pose_gain", "relative_mode", "collision"))
-    solver = r.string(c, "control", "solver", default=D["control.solver"])
-    if solver not in KNOWN_SOLVERS:
-        raise r.fail("control.solver", f"unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}")
-    g = r.table("grasp")
-    r.check_keys(g, "grasp", ("squeeze_time", "settle_time", "after_release"))
-    lk = r.table("link")
-    r.check_keys(lk, "link", ("delay", "jitter", "timeout", "loss"))
-    th = r.table("thresholds")
-    r.check_keys(th, "thresholds", ("manipulability", "hysteresis", "force_band"))
-    tp = r.table("teleop", required=True)
-    r.check_keys(tp, "teleop", ("duration", "ghost", "K_a", "rehearsal_speed", "track_gain",
-                                "divergence_tolerance"))
-    ghost = tp.get("ghost", True)
-    if not isinstance(ghost, bool):
-        raise r.fail("teleop.ghost", f"must be true or false, got {ghost!r}")
+def stations_task(source: str | Path | TaskFile, live: bool = False) -> TeleopTask:
+    """Any task file as the stations' task: the view every station command takes of what
+    :func:`qpctrl.io.taskfile.read_task` read.
+
+    A teleoperation file gives its own (:func:`teleop_task`); a Sec. V file its experiment, whose
+    timeline plays the operator (:func:`from_timeline_task`), unless ``live`` (a live device
+    replaces the operator, and a Sec. V file has none to replace).
+    """
+    tf = source if isinstance(source, TaskFile) else read_task(source)
+    if tf.kind == TELEOP:
+        return teleop_task(tf)
+    if live:
+        raise InvalidInput(f"{tf.path}: a [[timeline]] (Sec. V) file has no operator to replace; "
+                           "qpctrl teleop takes teleoperation files ([teleop] and [[master]])")
+    return from_timeline_task(tf.experiment())
+
+
+def teleop_task(tf: TaskFile) -> TeleopTask:
+    """A teleoperation file (``[teleop]``) as the stations' task; its ``[[master]]`` script is
+    validated here, by the script's own reader (its errors name the entry and the line)."""
+    if tf.kind != TELEOP:
+        raise tf.fail("timeline", "this is a Sec. V task file ([[timeline]]); its stations' task is "
+                                  "stations_task(path)")
+    v = tf.values
     config = TeleopConfig(
-        dt=r.number(c, "control", "dt", default=D["control.dt"], positive=True),
-        physics_dt=r.number(c, "control", "physics_dt", default=D["control.physics_dt"], positive=True),
-        solver=solver,
-        redundant_joint=read_redundant_joint(r, c, rd),
-        delay=r.number(lk, "link", "delay", default=D["link.delay"], nonneg=True),
-        jitter=r.number(lk, "link", "jitter", default=D["link.jitter"], nonneg=True),
-        timeout=r.number(lk, "link", "timeout", default=D["link.timeout"], positive=True),
-        loss=_probability(r, lk),
-        object_mass=r.number(ob, "object", "mass", default=rd.object_mass, positive=True),
-        model=rd.model_path or r.string(rb, "robot", "model", default=D["robot.model"]),
-        threshold=r.number(th, "thresholds", "manipulability", default=rd.threshold, positive=True),
-        hysteresis=r.number(th, "thresholds", "hysteresis", default=D["thresholds.hysteresis"], nonneg=True),
-        K_a=r.number(tp, "teleop", "K_a", default=0.01, positive=True),
-        internal_force=r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]),
-        relative_mode=r.modes(c, "control", "relative_mode", ("force",) * 6) or ("force",) * 6,
-        collision=_flag(r, c, "collision", True),
-        force_gain=r.number(c, "control", "force_gain", default=D["control.force_gain"], positive=True),
-        moment_gain=r.number(c, "control", "moment_gain", default=D["control.moment_gain"], positive=True),
-        pose_gain=r.number(c, "control", "pose_gain", default=D["control.pose_gain"], positive=True),
-        squeeze_time=r.number(g, "grasp", "squeeze_time", default=D["grasp.squeeze_time"], positive=True),
-        settle_time=r.number(g, "grasp", "settle_time", default=D["grasp.settle_time"], nonneg=True),
-        after_release=r.number(g, "grasp", "after_release", default=D["grasp.after_release"], nonneg=True),
-        ghost=ghost,
-        rehearsal_speed=r.number(tp, "teleop", "rehearsal_speed", default=1.0, positive=True),
-        track_gain=r.number(tp, "teleop", "track_gain", default=2.0, positive=True),
-        divergence_tolerance=r.number(tp, "teleop", "divergence_tolerance", default=0.01,
-                                      positive=True),
-    )
-    faults = read_faults(r, doc)
-    master = doc.get("master")
-    if not isinstance(master, list) or not master:
-        raise r.fail("master", "missing: the operator's script, as [[master]] entries")
+        dt=v["control.dt"], physics_dt=v["control.physics_dt"], solver=v["control.solver"],
+        redundant_joint=v["control.redundant_joint"], delay=v["link.delay"], jitter=v["link.jitter"],
+        timeout=v["link.timeout"], loss=v["link.loss"], object_mass=v["object.mass"], model=tf.model,
+        threshold=v["thresholds.manipulability"], hysteresis=v["thresholds.hysteresis"],
+        K_a=v["teleop.K_a"], internal_force=v["control.internal_force"],
+        relative_mode=v["control.relative_mode"], collision=v["control.collision"],
+        force_gain=v["control.force_gain"], moment_gain=v["control.moment_gain"],
+        pose_gain=v["control.pose_gain"], squeeze_time=v["grasp.squeeze_time"],
+        settle_time=v["grasp.settle_time"], after_release=v["grasp.after_release"],
+        ghost=v["teleop.ghost"], rehearsal_speed=v["teleop.rehearsal_speed"],
+        track_gain=v["teleop.track_gain"], divergence_tolerance=v["teleop.divergence_tolerance"])
     try:
-        ScriptedMaster(master)
+        ScriptedMaster(list(tf.master))
     except TimelineError as err:
         key = f"master[{err.index + 1}]" + (f".{err.key}" if err.key else "")
-        raise r.fail(key, err.detail) from err
-    return TeleopTask(path=path, name=r.string(t, "task", "name"),
-                      description=r.string(t, "task", "description", default=""),
-                      model=rd.model_path or r.string(rb, "robot", "model", default=D["robot.model"]),
-                      initial_q=initial_q,
-                      config=config, duration=r.number(tp, "teleop", "duration", positive=True),
-                      master=tuple(master), faults=tuple(faults),
-                      force_band=r.number(th, "thresholds", "force_band",
-                                          default=default_force_band(config.internal_force), positive=True))
+        raise tf.fail(key, err.detail) from err
+    return TeleopTask(path=tf.path, name=tf.name, description=v["task.description"], model=tf.model,
+                      initial_q=tf.initial_q, config=config, duration=v["teleop.duration"],
+                      master=tf.master, faults=tf.faults, force_band=v["thresholds.force_band"])
+
+
+def load_teleop_task(path: str | Path) -> TeleopTask:
+    """A teleoperation task file as the stations' task: ``teleop_task(read_task(path))``;
+    errors name the file, the key and the line."""
+    return teleop_task(read_task(path))
 
 
 def _max_drift(flanges: np.ndarray) -> tuple[float, float]:
@@ -695,13 +646,6 @@ def _rounded(v: Any) -> Any:
     if isinstance(v, dict):
         return {k: _rounded(x) for k, x in v.items()}
     return v
-
-
-def _flag(r: Any, table: dict[str, Any], key: str, default: bool) -> bool:
-    value = table.get(key, default)
-    if not isinstance(value, bool):
-        raise r.fail(f"control.{key}", f"must be true or false, got {value!r}")
-    return value
 
 
 def _json_default(x: Any) -> Any:
