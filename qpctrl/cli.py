@@ -315,10 +315,10 @@ def _teleop(args: argparse.Namespace) -> int:
     try:
         print(file=sys.stderr)
         summary.pop("_session")
-        _replay_teleop(summary, task, out)
+        summary.pop("_log", None)
         print("\n".join(summary_lines(summary)))
-        print(f"outputs in {out}/ (replay the session: qpctrl run {summary['recorded_script']})",
-              flush=True)
+        _print_outputs(summary.pop("_outputs"))
+        print(f"replay the session: qpctrl run {summary['recorded_script']}", flush=True)
         if not summary.get("stopped", "").startswith("signal"):
             _keep_viewer_open(scene, args.viz_close)
     finally:
@@ -363,14 +363,14 @@ def _master(args: argparse.Namespace) -> int:
         if device is not None:
             device.close()
     s.pop("_session")
-    _replay_teleop(s, task, out)
+    s.pop("_log", None)
     if task.source is not None:  # a Sec. V file: its own summary
         from .io.telemetry import summary_table
 
         print(summary_table(s))
     else:
         print("\n".join(summary_lines(s)))
-    print(f"outputs in {out}/")
+    _print_outputs(s.pop("_outputs"))
     if interrupted is not None:
         return 128 + interrupted.signum  # interrupted, outputs written
     return 0 if s["passed"] else 1
@@ -448,9 +448,10 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
          progress: bool = True, fast: bool = False, viz_close: bool = False,
          foxglove: bool = False) -> int:
     from .io.figures import write_figures
+    from .io.outputs import Output, replay_output, write_run_outputs
     from .io.progress import sim_time_stepper
     from .io.taskfile import KNOWN_SOLVERS, TELEOP, read_task
-    from .io.telemetry import summarize, summary_table, write_log, write_summary
+    from .io.telemetry import summarize, summary_table
 
     if solver is not None and solver not in KNOWN_SOLVERS:
         print(f"qpctrl: unknown solver {solver!r}; accepted: {', '.join(KNOWN_SOLVERS)}",
@@ -521,20 +522,26 @@ def _run(taskfile: str, out: Path | None, solver: str | None, viz: bool, delay: 
         log.update(result.session.slave_station.explanation_columns())
         summary = summarize(log, task, result.wall_time)
         session_log = result.session.arrays() if result.session is not None else None
-        files = [write_log(log, out_dir / "log.npz", session_log=session_log),
-                 write_summary(summary, out_dir / "summary.json")]
-        if (out_dir / "session.mcap").exists():
-            files.insert(1, out_dir / "session.mcap")
-        files += write_figures(log, out_dir, summary)
-        replay = _replay(log, task, out_dir)
-        if replay is not None:
-            files.append(replay)
+        written = write_run_outputs(
+            out_dir, log, summary, session_log=session_log,
+            figures=[Output("figures", lambda folder: write_figures(log, folder, summary))],
+            replay=replay_output(log, task.model, task.thresholds.manipulability,
+                                 f"qpctrl replay: {task.name}", float(task.control.internal_force[0]),
+                                 float(task.thresholds.force_band)))
         print(summary_table(summary))
-        print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files), flush=True)
+        _print_outputs(written)
         _keep_viewer_open(scene, viz_close)
     finally:
         _close(scene, stream)
     return 0 if summary["passed"] else 1
+
+
+def _print_outputs(written) -> None:  # noqa: ANN001
+    """The outputs line of a run (an :class:`~qpctrl.io.outputs.OutputResult`), and one line on
+    stderr per output that could not be written."""
+    for name, reason in written.failed.items():
+        print(f"qpctrl: {name} not written: {reason}", file=sys.stderr)
+    print(f"outputs in {written.out_dir}/: " + ", ".join(f.name for f in written.written), flush=True)
 
 
 def _close(*things) -> None:  # noqa: ANN002
@@ -589,17 +596,10 @@ def _run_teleop(tf, out: Path | None, solver: str | None, viz: bool,  # noqa: AN
         _close(scene, stream)
         raise
     try:
-        log = summary.pop("_log")
+        summary.pop("_log")
         summary.pop("_session")
-        files = [out_dir / "log.npz", out_dir / "summary.json"] + [Path(f) for f in summary["figures"]]
-        if (out_dir / "session.mcap").exists():
-            files.insert(1, out_dir / "session.mcap")
-        summary["_log"] = log
-        replay = _replay_teleop(summary, task, out_dir)
-        if replay is not None:
-            files.append(replay)
         print("\n".join(summary_lines(summary)))
-        print(f"outputs in {out_dir}/: " + ", ".join(f.name for f in files), flush=True)
+        _print_outputs(summary.pop("_outputs"))
         _keep_viewer_open(scene, viz_close)
     finally:
         _close(scene, stream)
@@ -644,51 +644,6 @@ def _preview_dial(scene, threshold: float):  # noqa: ANN001, ANN202
 def _viz_phase(phase: str) -> str:
     """The viewer's phase for a runner phase (the grasp shows as HOLD: nothing moves)."""
     return "HOLD" if phase == "grasp" else phase.upper()
-
-
-def _replay_teleop(summary: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
-    """replay.html of a teleoperation log (``summary["_log"]``, popped here)."""
-    log = summary.pop("_log", None)
-    if log is None:
-        import numpy as np
-
-        with np.load(out_dir / "log.npz") as z:
-            log = {k: z[k] for k in z.files}
-    return _write_replay(log, task.model, task.config.threshold, f"qpctrl replay: {task.name}", out_dir,
-                         float(task.config.internal_force[0]), float(task.force_band))
-
-
-def _replay(log: dict, task, out_dir: Path) -> Path | None:  # noqa: ANN001
-    """replay.html of a Sec. V run."""
-    return _write_replay(log, task.model, task.thresholds.manipulability, f"qpctrl replay: {task.name}",
-                         out_dir, float(task.control.internal_force[0]), float(task.thresholds.force_band))
-
-
-def _write_replay(log: dict, model: str, threshold: float, title: str, out_dir: Path,
-                  force_setpoint: float = 50.0, force_band: float = 5.0) -> Path | None:
-    """The one replay writer: a self-contained replay.html of any run's log."""
-    import numpy as np
-
-    try:
-        from .viz import write_replay
-    except ImportError as err:
-        print(f"qpctrl: replay.html skipped: the Meshcat viewer (qpctrl.viz) cannot be imported "
-              f"({err})", file=sys.stderr)
-        return None
-    from .robot import load_robot
-
-    obj = log["object_slave"]
-    robot = load_robot(model)
-    rj = log.get("redundant_joints")
-    if rj is None and "redundant_index" in log:  # a Sec. V log: one joint per arm for the run
-        rj = np.tile(np.asarray(log["redundant_index"]), (len(log["t"]), 1))
-    return write_replay(out_dir / "replay.html", robot, log["t"],
-                        [_viz_phase(str(p)) for p in log["phase"]], log["q_virtual"],
-                        q_slave=log["q_slave"], q_ghost=log.get("q_ghost"),
-                        object_pose=obj if np.all(np.isfinite(obj)) else None,
-                        manipulability=log["w_virtual"], title=title, threshold=threshold,
-                        internal_force=log["h_r"][:, 0] if "h_r" in log else None,
-                        redundant_joints=rj, force_setpoint=force_setpoint, force_band=force_band)
 
 
 _SIGNAL: list[int] = []  # the signal that interrupted a one-process run

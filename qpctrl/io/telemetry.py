@@ -27,7 +27,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -44,7 +43,9 @@ _log = logging.getLogger("qpctrl")
 
 def write_log(log: dict[str, np.ndarray], path: Path, mcap: bool = True,
               session_log: dict[str, np.ndarray] | None = None) -> Path:
-    """Write ``log`` as ``path`` (``log.npz``) and, with ``mcap``, ``session.mcap`` beside it.
+    """Write ``log`` as ``path`` (``log.npz``) and, with ``mcap``, ``session.mcap`` beside it,
+    each atomically (:mod:`qpctrl.io.outputs`; a run's full set of outputs is
+    :func:`~qpctrl.io.outputs.write_run_outputs`).
 
     Args:
         log: the run's columns (the table above).
@@ -53,19 +54,15 @@ def write_log(log: dict[str, np.ndarray], path: Path, mcap: bool = True,
             ``mcap`` extra is installed; without it only ``log.npz`` is written (logged at INFO).
         session_log: more columns for ``session.mcap`` only (a Sec. V run's station log: the
             wrist sensors, the ghost), under those of ``log``.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, **log)  # type: ignore[arg-type]
-    if mcap:
-        try:
-            from .mcap_writer import write_session_mcap
 
-            write_session_mcap({**(session_log or {}), **log}, path.with_name("session.mcap"))
-        except ImportError as err:
-            _log.info("session.mcap not written: %s", err)
-        except Exception as err:  # noqa: BLE001 - the second format never costs the first
-            _log.warning("session.mcap not written (%s: %s); log.npz is", type(err).__name__, err)
+    A file that cannot be written is logged, never raised (this also writes the log of a run
+    stopped by an exception, which must go on).
+    """
+    from .outputs import mcap_output, npz_output, write_outputs
+
+    path = Path(path)
+    outputs = [npz_output(log, path.name)] + ([mcap_output(log, session_log)] if mcap else [])
+    write_outputs(path.parent, outputs)
     return path
 
 
@@ -406,8 +403,11 @@ def _safe_hold_check(sh: np.ndarray, t: np.ndarray, t_grasp: float, faults: bool
 
 
 def write_summary(summary: dict[str, Any], path: Path) -> Path:
+    """Write ``summary`` as ``path`` (JSON), atomically; a failure is logged, not raised."""
+    from .outputs import json_output, write_outputs
+
     path = Path(path)
-    path.write_text(json.dumps(summary, indent=2) + "\n")
+    write_outputs(path.parent, [json_output(summary, path.name)])
     return path
 
 

@@ -19,7 +19,6 @@ one master that owns its session (:mod:`qpctrl.teleop.admission`) and counts the
 
 from __future__ import annotations
 
-import json
 import logging
 import signal
 import time
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from ..io.outputs import write_run_outputs
 from ..io.telemetry import (
     _safe_hold_check,
     _setpoint_reached,
@@ -205,12 +205,13 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
     finally:
         L = station.arrays()
         L["wall"] = np.array(walls[:len(L["t"])])
-        out_dir.mkdir(parents=True, exist_ok=True)
-        write_log(L, out_dir / "log.npz")
-        summary = slave_summary(station, L, task, reason)
-        summary["link_security"] = _link_security(keys, insecure)
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-        link.close()
+        try:
+            summary = slave_summary(station, L, task, reason)
+            summary["link_security"] = _link_security(keys, insecure)
+            # the slave's outputs: its log and summary (no figures: the master draws them)
+            write_run_outputs(out_dir, L, summary)
+        finally:
+            link.close()
     return summary
 
 
@@ -304,8 +305,7 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
                 time.sleep(cfg.dt)
     except BaseException:
         try:  # the log of the ticks run so far; the link closed whatever happens (or Zenoh's
-            out_dir.mkdir(parents=True, exist_ok=True)  # threads keep the process alive)
-            write_log(station.arrays(), out_dir / "log.npz")
+            write_log(station.arrays(), out_dir / "log.npz")  # threads keep the process alive)
         finally:
             station.close()
             link.close()
@@ -314,23 +314,26 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
     L = station.arrays()
     extra = {"transport": {"kind": "zenoh", "connect": connect, "key": key,
                            **_link_security(keys, insecure)}, "stopped": reason}
+    def finish(summary: dict[str, Any]) -> None:
+        _finish_master_summary(summary, station.link)
+
     try:
         if task.source is not None:
             summary = _write_timeline_outputs(station, L, task, out_dir, time.perf_counter() - t_start,
-                                              extra)
+                                              extra, finish)
         else:
-            summary = write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra)
+            summary = write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra,
+                                           finish)
     finally:
         link.close()
-    _finish_master_summary(summary, station.link, out_dir)
     if stop.signal is not None:
         raise Interrupted(stop.signal, summary)
     return summary
 
 
-def _finish_master_summary(summary: dict[str, Any], link: Link, out_dir: Path) -> None:
+def _finish_master_summary(summary: dict[str, Any], link: Link) -> None:
     """Add the link's stalls and the check that the slave followed this master (it named this
-    master its owner in every report after the handshake); rewrite summary.json."""
+    master its owner in every report after the handshake), before the summary is written."""
     gaps = [g for _, g in link.gaps]
     summary["link_stalls"] = {"count": len(gaps), "longest_ms": max(gaps) * 1e3 if gaps else 0.0,
                               "total_ms": sum(gaps) * 1e3, "threshold_ms": link.gap * 1e3}
@@ -346,31 +349,20 @@ def _finish_master_summary(summary: dict[str, Any], link: Link, out_dir: Path) -
                        if link.bound else "the slave never accepted this master"})
     summary["passed"] = all(c["passed"] for c in summary["checks"])
     summary["result"] = "PASSED" if summary["passed"] else "FAILED"
-    public = {k: v for k, v in summary.items() if not k.startswith("_")}
-    (out_dir / "summary.json").write_text(json.dumps(public, indent=2, default=_json_default))
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return str(x)
 
 
 def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], task: Any, out_dir: Path,
-                            wall: float, extra: dict[str, Any]) -> dict[str, Any]:
+                            wall: float, extra: dict[str, Any], finish: Any = None) -> dict[str, Any]:
     """A Sec. V run's outputs from the master's log (the slave's state as reported back)."""
     from ..io.figures import write_figures
-    from ..io.telemetry import summarize, write_summary
+    from ..io.outputs import Output, replay_output
+    from ..io.telemetry import summarize
     from .redundancy_experiment import experiment_log_from
 
     src = task.source
     mass = src.object_mass
     log = experiment_log_from(L, station.robot, src, mass)
     log["solver"] = np.array(task.config.solver)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_log(log, out_dir / "log.npz")
     summary = summarize(log, src, wall)
     rtt = L["rtt"][np.isfinite(L["rtt"])]
     st = station.link.stats.as_dict()
@@ -378,8 +370,13 @@ def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], ta
                                          "p99": float(np.percentile(rtt, 99)) * 1e3 if rtt.size else None},
                        "master": st, "loss": st["lost"] / max(1, st["lost"] + st["received"])}
     summary.update(extra)
-    summary["figures"] = [str(p) for p in write_figures(log, out_dir, summary)]
-    write_summary(summary, out_dir / "summary.json")
+    if finish is not None:
+        finish(summary)
+    figures = Output("figures", lambda folder: write_figures(log, folder, summary))
+    summary["_outputs"] = write_run_outputs(
+        out_dir, log, summary, figures=[figures],
+        replay=replay_output(log, task.model, src.thresholds.manipulability, f"qpctrl replay: {task.name}",
+                             float(src.control.internal_force[0]), float(src.thresholds.force_band)))
     summary["_log"] = log
     summary["_session"] = station
     return summary
@@ -427,7 +424,7 @@ def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True
         with StopFlag() as stop:
             reason = drive(tick, cfg.dt, realtime=realtime, stop=stop).reason
     except BaseException:
-        write_log(session.arrays(), out_dir / "log.npz")
+        write_log(session.arrays(), out_dir / "log.npz")  # the ticks run so far
         raise
     L = session.arrays()
     extra = {"stopped": reason}

@@ -13,7 +13,6 @@ A teleoperation task file shares ``[task]``, ``[robot]``, ``[control]``, ``[gras
 
 from __future__ import annotations
 
-import json
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 
 from ..errors import InvalidInput, TaskFileError
 from ..io.figures import write_teleop_figures
+from ..io.outputs import Output, replay_output, write_run_outputs
 from ..io.progress import sim_time_stepper
 from ..io.taskfile import KNOWN_SOLVERS, TELEOP, TaskFile, default_force_band, find_task, read_task
 from ..io.telemetry import (
@@ -555,34 +555,45 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
 
 
 def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTask, out_dir: Path,
-                         wall: float, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Write log.npz, summary.json and the figures of a session; return the summary.
+                         wall: float, extra: dict[str, Any] | None = None,
+                         finish: Any = None) -> dict[str, Any]:
+    """Summarise a session and write its outputs (:func:`qpctrl.io.outputs.write_run_outputs`):
+    log.npz, summary.json, session.mcap, recorded.toml, the figures and replay.html; return the
+    summary (``"outputs"`` names what was written and what failed).
 
     Args:
         session: a :class:`TeleopSession` or a :class:`~qpctrl.teleop.master_station.MasterStation`.
         extra: more entries for summary.json (e.g. the transport's endpoints).
+        finish: ``finish(summary)`` completes the summary before anything is written (the
+            master's link checks).
     """
     from .recording import script_from_inputs, write_recorded_task
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_log(L, out_dir / "log.npz")
     summary = summarize_teleop(session, L, task, wall)
     if extra:
         summary.update(extra)
+    if finish is not None:
+        finish(summary)
     # every session records the operator's input as a [[master]] script that `qpctrl run` replays
     station = getattr(session, "master_station", session)
+    files = []
     if "recorded_script" not in summary and getattr(station, "inputs", None):
         script = script_from_inputs(station.inputs, task.config.dt)
         duration = max(0.0, len(L["t"]) * task.config.dt - task.config.grasp_duration)
-        summary["recorded_script"] = str(write_recorded_task(out_dir / "recorded.toml", task.path, script,
-                                                             duration, name=f"{task.name}_recorded"))
-    summary["figures"] = [str(p) for p in write_teleop_figures(L, out_dir, task.name, task.config)]
-    fig = _self_motion_figure(session, L, task, summary, out_dir)
-    if fig is not None:
-        summary["figures"].append(str(fig))
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+        summary["recorded_script"] = str(Path(out_dir) / "recorded.toml")
+        files.append(Output("recorded.toml", lambda folder: write_recorded_task(
+            folder / "recorded.toml", task.path, script, duration, name=f"{task.name}_recorded")))
+    cfg = task.config
+    written = write_run_outputs(
+        Path(out_dir), L, summary, extra=files,
+        figures=[Output("timeline.png", lambda folder: write_teleop_figures(L, folder, task.name, cfg)),
+                 Output("selfmotion.png", lambda folder: _self_motion_figure(session, L, task, summary,
+                                                                             folder))],
+        replay=replay_output(L, task.model, cfg.threshold, f"qpctrl replay: {task.name}",
+                             float(cfg.internal_force[0]), float(task.force_band)))
     summary["_log"] = L
     summary["_session"] = session
+    summary["_outputs"] = written
     return summary
 
 
@@ -590,33 +601,27 @@ def _self_motion_figure(session: Any, L: dict[str, np.ndarray], task: TeleopTask
                         summary: dict[str, Any], out_dir: Path) -> Path | None:
     """``selfmotion.png``: w along the stopped arm's self-motion at the HOLD (none without one).
 
-    A figure that cannot be made (a map that cannot be traced) is logged, never an error: the
-    run's other outputs stand.
+    A figure that cannot be made (a map that cannot be traced) raises; the writer logs it and
+    names it in the summary's ``outputs``, and the run's other outputs stand.
     """
     hold = summary.get("hold")
     if not hold:
         return None
-    import logging
-
     from ..selfmotion import plot_self_motion, self_motion_map
 
-    try:
-        k = int(np.searchsorted(L["t"], hold["t"]))
-        q = L["q_virtual"][min(k, len(L["t"]) - 1)]
-        arm = int(np.argmin(L["w_virtual"][min(k, len(L["t"]) - 1)]))
-        auto = summary.get("auto_redundant_joint", {}).get("choices", [])
-        if task.config.redundant_joint == "auto" and auto:  # the joint chosen at the stop
-            joint = auto[0]["joint"]
-        else:  # the joint in use at the stop (this robot's name, whatever the file wrote)
-            station = getattr(session, "master_station", session)
-            joint = session.robot.short_joint_names(arm)[int(station._default_joints[arm])]
-        smap = self_motion_map(session.robot, q, arm, joint=joint)
-        goal = suggest_goal(task.config.threshold)
-        return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",
-                                     w_goal=goal, title=f"{task.name}: arm {arm + 1} at the HOLD"))
-    except Exception as err:  # noqa: BLE001 - the other outputs stand
-        logging.getLogger("qpctrl").warning("no self-motion figure: %s", err)
-        return None
+    k = int(np.searchsorted(L["t"], hold["t"]))
+    q = L["q_virtual"][min(k, len(L["t"]) - 1)]
+    arm = int(np.argmin(L["w_virtual"][min(k, len(L["t"]) - 1)]))
+    auto = summary.get("auto_redundant_joint", {}).get("choices", [])
+    if task.config.redundant_joint == "auto" and auto:  # the joint chosen at the stop
+        joint = auto[0]["joint"]
+    else:  # the joint in use at the stop (this robot's name, whatever the file wrote)
+        station = getattr(session, "master_station", session)
+        joint = session.robot.short_joint_names(arm)[int(station._default_joints[arm])]
+    smap = self_motion_map(session.robot, q, arm, joint=joint)
+    goal = suggest_goal(task.config.threshold)
+    return Path(plot_self_motion(smap, task.config.threshold, out_dir / "selfmotion.png",
+                                 w_goal=goal, title=f"{task.name}: arm {arm + 1} at the HOLD"))
 
 
 def _joint_text(joint: Any, robot: Any) -> str:
@@ -646,14 +651,6 @@ def _rounded(v: Any) -> Any:
     if isinstance(v, dict):
         return {k: _rounded(x) for k, x in v.items()}
     return v
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def summary_lines(s: dict[str, Any]) -> list[str]:

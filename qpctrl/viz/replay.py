@@ -317,10 +317,17 @@ class Recorder:
                            statuses=statuses if len(statuses) == len(frames) else None)
 
     def write(self, path: str | os.PathLike, title: str = "qpctrl replay") -> Path:
-        """Write the replay page to ``path`` (parent folders are created); returns the path."""
+        """Write the replay page to ``path`` (parent folders are created), atomically: a temporary
+        file beside it, renamed over it, so a failed write leaves no half page; returns the path."""
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(self.html(title), encoding="utf-8")
+        text = self.html(title)
+        tmp = out.with_name(f".{out.name}.{os.getpid()}.partial")
+        try:
+            tmp.write_text(text, encoding="utf-8")
+            os.replace(tmp, out)
+        finally:
+            tmp.unlink(missing_ok=True)
         return out
 
 
