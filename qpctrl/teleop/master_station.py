@@ -34,6 +34,7 @@ from .faults import (
 )
 from .link import Link
 from .master import MasterDevice, MasterInput, redundant_rates_from_forces
+from .master_parts import grasp_ramp, grasp_settled, mirror_safe_hold, operator_setpoints, safe_hold_reason
 from .messages import (
     Ack,
     CommandKind,
@@ -55,7 +56,6 @@ from .station_common import (
     Transition,
     make_controller,
     pose_from7,
-    raised_cosine,
     safe_tick,
     stop_scale,
 )
@@ -258,14 +258,38 @@ class MasterStation:
     # ------------------------------------------------------------------------------------------
 
     def step(self, t: float) -> None:
-        """One master tick at master time ``t`` [s] (grasp included)."""
-        cfg, dt = self.cfg, self.cfg.dt
+        """One master tick at master time ``t`` [s] (grasp included): read, decide, command, record.
+
+        Read the operator's device, the slave's reports and the twin's kinematics; decide whether
+        the master mirrors a slave SAFE_HOLD (:func:`~qpctrl.teleop.master_parts.mirror_safe_hold`)
+        and the phase (:func:`~qpctrl.teleop.phases.next_phase`); command: move the twin (or the
+        ghost) as the phase says and send this tick's stream command; record the tick
+        (:class:`~qpctrl.teleop.records.MasterTick`).
+        """
         self.t = t
-        tau = max(0.0, t - cfg.grasp_duration)
+        inp = self._read_device(t)
+        self._take_messages(t)
+        w_v = self._read_twin()
+        safe = self._watch_slave(t)
+        self._operator_resume(t, inp)
+        self._decide_phase(t, inp, w_v, safe)
+        self._collect_check()
+        twist, s3_cmd = self._command(t, inp)
+        self._record(t, s3_cmd, twist)
+
+    # -- read -----------------------------------------------------------------------------------
+
+    def _read_device(self, t: float) -> MasterInput:
+        """The operator's input for this tick (master time from the end of the grasp)."""
+        tau = max(0.0, t - self.cfg.grasp_duration)
         inp = self.master.read(tau)
         self.last_input = inp
         self.inputs.append((tau, inp))
-        in_grasp = t < cfg.grasp_duration
+        return inp
+
+    def _take_messages(self, t: float) -> None:
+        """The slave's reports (the latest kept, its echo timing the round trip); the link's
+        re-sends of what must arrive."""
         for msg in self.link.receive(t):
             if isinstance(msg, SlaveState):
                 self.report = msg
@@ -274,123 +298,164 @@ class MasterStation:
             elif isinstance(msg, Ack):  # pragma: no cover - consumed by the link
                 pass
         self.link.service(t)
-        # the twin's kinematics at this tick's configuration: its controller's one pass, which
-        # the twin's tick reuses; the log records this configuration and these values
+
+    def _read_twin(self) -> tuple[float, float]:
+        """The twin's kinematics at this tick's configuration: its controller's one pass, which
+        the twin's tick reuses; the log records this configuration and these values. Returns w."""
         kin_v = self.ctrl_virtual.state_at(self.q_virtual)
         self._q_logged = kin_v.q.copy()
         self._w_logged, self._flanges_logged = kin_v.manipulability(), kin_v.world_T(kin_v.flanges)
-        w_v = tuple(self._w_logged.tolist())
-        self.held = update_held(self.held, w_v, cfg.threshold, cfg.hysteresis)  # type: ignore[arg-type]
+        w_v = (float(self._w_logged[0]), float(self._w_logged[1]))
+        self.held = update_held(self.held, w_v, self.cfg.threshold, self.cfg.hysteresis)
+        return w_v
 
-        # the slave's safety, mirrored
-        silent = self.link.last_valid is None or t - self.link.last_valid > cfg.timeout + 1e-9
-        slave_hold = self.report is not None and self.report.safe_hold is not HoldReason.NONE
-        started = self.link.last_valid is not None or t > cfg.grasp_duration
-        safe = started and (slave_hold or (silent and self.report is not None))
-        if self.phase is Phase.SAFE_HOLD and not safe:
-            # leave only on reports that have been clear for a round trip and the timeout
-            if self._clear_since is None:
-                self._clear_since = t
-            wait = cfg.timeout + (self.rtt[-1] if self.rtt else 2 * cfg.delay)
-            safe = t - self._clear_since < wait - 1e-9
-        else:
-            self._clear_since = None
-        if safe and self.phase is not Phase.SAFE_HOLD:
-            why = (f"slave in SAFE_HOLD ({HOLD_NAMES[self.report.safe_hold]})" if slave_hold and self.report
-                   else f"no slave report for {cfg.timeout:g} s")
-            self._safe_reason = why
+    # -- decide ---------------------------------------------------------------------------------
+
+    def _watch_slave(self, t: float) -> bool:
+        """The slave's safety, mirrored: True while the master holds in (or enters) SAFE_HOLD."""
+        cfg, r = self.cfg, self.report
+        slave_hold = r is not None and r.safe_hold is not HoldReason.NONE
+        mirror = mirror_safe_hold(
+            t, in_safe_hold=self.phase is Phase.SAFE_HOLD, last_valid=self.link.last_valid,
+            reported=r is not None, slave_hold=slave_hold, timeout=cfg.timeout,
+            grasp_end=cfg.grasp_duration, clear_since=self._clear_since,
+            clear_wait=cfg.timeout + (self.rtt[-1] if self.rtt else 2 * cfg.delay))
+        self._clear_since = mirror.clear_since
+        if mirror.safe and self.phase is not Phase.SAFE_HOLD:
+            self._safe_reason = safe_hold_reason(HOLD_NAMES[r.safe_hold] if slave_hold and r else None,
+                                                 cfg.timeout)
+        return mirror.safe
+
+    def _operator_resume(self, t: float, inp: MasterInput) -> None:
+        """The operator's resume after a SAFE_HOLD: sent once (must arrive)."""
         if inp.resume and self.phase is Phase.SAFE_HOLD and not self._resume_sent:
             self.link.send_reliable(t, Resume())
             self._resume_sent = True
             self.events.append((t, "operator: resume"))
 
-        if in_grasp and not safe:
-            if t + dt >= cfg.grasp_duration - 1e-9:
+    def _decide_phase(self, t: float, inp: MasterInput, w_v: tuple[float, float], safe: bool) -> None:
+        """The phase machine's step: the grasp's end, or :func:`next_phase` on this tick's signals."""
+        cfg = self.cfg
+        if t < cfg.grasp_duration and not safe:
+            if grasp_settled(t, cfg.dt, cfg.grasp_duration):
                 self._transition(Phase.COOPERATIVE, "grasp settled at the internal-force setpoint")
-        else:
-            done = self.report is not None and self._execution_id >= 0 and \
-                self.report.done_id == self._execution_id
-            signals = Signals(manipulability=w_v, lever_up=inp.lever_up, select=inp.select,  # type: ignore[arg-type]
-                              ghost=cfg.ghost, rehearsal=self._rehearsal_outcome,
-                              execution_done=done and self.phase is Phase.EXECUTION, held=self.held,
-                              safe_hold=safe, stopping=self._stop is not None)
-            new, reason = next_phase(self.phase, signals, cfg.threshold, cfg.hysteresis)
-            if new is Phase.SAFE_HOLD:
-                reason = f"{reason}: {self._safe_reason}"
-            if new is not self.phase:
-                self._transition(new, reason)
-                if self.phase is Phase.PREVIEW and self._rehearsal_outcome is RehearsalOutcome.REFUSED:
-                    self._rehearsal_outcome = RehearsalOutcome.RUNNING
+            return
+        done = self.report is not None and self._execution_id >= 0 and \
+            self.report.done_id == self._execution_id
+        signals = Signals(manipulability=w_v, lever_up=inp.lever_up, select=inp.select,
+                          ghost=cfg.ghost, rehearsal=self._rehearsal_outcome,
+                          execution_done=done and self.phase is Phase.EXECUTION, held=self.held,
+                          safe_hold=safe, stopping=self._stop is not None)
+        new, reason = next_phase(self.phase, signals, cfg.threshold, cfg.hysteresis)
+        if new is Phase.SAFE_HOLD:
+            reason = f"{reason}: {self._safe_reason}"
+        if new is not self.phase:
+            self._transition(new, reason)
+            if self.phase is Phase.PREVIEW and self._rehearsal_outcome is RehearsalOutcome.REFUSED:
+                self._rehearsal_outcome = RehearsalOutcome.RUNNING
 
+    def _collect_check(self) -> None:
+        """A rehearsal check finished in the worker thread: applied if still rehearsing."""
         if self._pending_check is not None and self._pending_check.done():
             report = self._pending_check.result()
             self._pending_check = None
             if self.phase is Phase.REHEARSAL:
                 self._apply_check(report)
-        spec = PHASES[self.phase]
+
+    # -- command --------------------------------------------------------------------------------
+
+    def _command(self, t: float, inp: MasterInput) -> tuple[np.ndarray, np.ndarray]:
+        """Move the twin (or the ghost) as the phase says and send this tick's stream command.
+
+        Returns the commanded object twist (6,) [m/s, rad/s] and redundant-axis rates (2,)
+        [rad/s], for the record.
+        """
+        cfg = self.cfg
         s3_cmd = np.zeros(2)
         kind = CommandKind.HOLD
         twist: tuple[float, ...] = (0.0,) * 6
         rates: tuple[float, float] = (0.0, 0.0)
         scale, release = 1.0, False
-        if in_grasp and self.phase is not Phase.SAFE_HOLD:
+        if t < cfg.grasp_duration and self.phase is not Phase.SAFE_HOLD:
             kind = CommandKind.GRASP
-            scale = raised_cosine(t / cfg.squeeze_time)
-            release = t >= cfg.squeeze_time + cfg.settle_time
+            scale, release = grasp_ramp(t, cfg.squeeze_time, cfg.settle_time)
         elif self.phase is Phase.COOPERATIVE:
-            qdot = self._tick(self.ctrl_virtual, self.q_virtual, Command(Mode.COOPERATIVE, inp.object_twist))
-            self.q_virtual = self.q_virtual + dt * qdot
+            self._move_twin(Command(Mode.COOPERATIVE, inp.object_twist))
             kind, twist = CommandKind.COOPERATIVE, tuple(float(x) for x in inp.object_twist)
         elif self.phase is Phase.HOLD and self._stop is not None:
-            # the stop's ramp: the last command's twist times stop_scale, down to zero (an abrupt
-            # stop of a carry jolts the internal force; a stop that ends decelerating leaves the
-            # arms swinging on their servos into the hold)
-            t0, v0 = self._stop
-            s = stop_scale((t + dt - t0) / STOP_TIME)
-            if s <= 0.0:
-                self._stop = None
-            else:
-                v = s * v0
-                qdot = self._tick(self.ctrl_virtual, self.q_virtual, Command(Mode.COOPERATIVE, v))
-                self.q_virtual = self.q_virtual + dt * qdot
+            v = self._stopping(t)
+            if v is not None:
                 kind, twist = CommandKind.COOPERATIVE, tuple(float(x) for x in v)
         elif self.phase is Phase.REDUNDANCY:
-            s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, spec.S1_matrix())
-            qdot = self._tick(self.ctrl_virtual, self.q_virtual,
-                              Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
-            self.q_virtual = self.q_virtual + dt * qdot
+            s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, PHASES[self.phase].S1_matrix())
+            self._move_twin(Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
             kind, rates = CommandKind.RATES, (float(s3_cmd[0]), float(s3_cmd[1]))
         elif self.phase is Phase.PREVIEW and self.q_ghost is not None:
-            if inp.suggest:
-                self._suggest()
-            if self._suggested:  # the ghost walks the suggested self-motion, one step a tick
-                self.q_ghost = self._suggested.pop(0)
-            else:
-                s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, spec.S1_matrix())
-                qdot = self._tick(self.ctrl_ghost, self.q_ghost,
-                                  Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
-                self.q_ghost = self.q_ghost + dt * qdot
-            self._ghost_path.add(t + dt, self.q_ghost)
+            s3_cmd = self._move_ghost(t, inp)
         elif self.phase is Phase.REHEARSAL and self._rehearsal is not None and \
                 self._rehearsal_outcome is RehearsalOutcome.RUNNING:
-            tau_r = t - self._rehearsal_t0
-            r = self._rehearsal.rates(tau_r, self.q_virtual[self._jidx], dt)
-            qdot = self._tick(self.ctrl_virtual, self.q_virtual, Command(Mode.REDUNDANCY, redundant_rates=r))
-            self.q_virtual = self.q_virtual + dt * qdot
-            self._virtual_path.add(tau_r + dt, self.q_virtual)
-            self._check_rehearsal(tau_r + dt)
+            self._rehearse(t)
         elif self.phase is Phase.EXECUTION:
             kind = CommandKind.FOLLOW
-        force = (math.nan,) * 6 if inp.internal_force is None else \
-            tuple(float(x) for x in inp.internal_force)
-        mask = 255 if inp.relative_mode is None else \
-            sum(1 << i for i, mode in enumerate(inp.relative_mode) if mode == "position")
+        force, mask = operator_setpoints(inp.internal_force, inp.relative_mode)
         self.link.send(t, StreamCommand(kind=kind, tick=self.k, twist=twist, rates=rates,
                                         scale=scale, release=release, internal_force=force,
                                         position_mask=mask))
-        self._log(t, s3_cmd, np.array(twist))
+        return np.array(twist), s3_cmd
+
+    def _move_twin(self, command: Command) -> None:
+        """One tick of the virtual twin under ``command`` (integrated over dt)."""
+        qdot = self._tick(self.ctrl_virtual, self.q_virtual, command)
+        self.q_virtual = self.q_virtual + self.cfg.dt * qdot
+
+    def _stopping(self, t: float) -> np.ndarray | None:
+        """The stop's ramp: the last command's twist times stop_scale, down to zero (an abrupt
+        stop of a carry jolts the internal force; a stop that ends decelerating leaves the arms
+        swinging on their servos into the hold). Returns this tick's twist, None once at rest."""
+        assert self._stop is not None
+        t0, v0 = self._stop
+        s = stop_scale((t + self.cfg.dt - t0) / STOP_TIME)
+        if s <= 0.0:
+            self._stop = None
+            return None
+        v = s * v0
+        self._move_twin(Command(Mode.COOPERATIVE, v))
+        return v
+
+    def _move_ghost(self, t: float, inp: MasterInput) -> np.ndarray:
+        """PREVIEW: the ghost walks a suggested self-motion (one step a tick) or follows the
+        operator's z-forces; its path is recorded. Returns the redundant-axis rates [rad/s]."""
+        assert self.q_ghost is not None
+        cfg = self.cfg
+        s3_cmd = np.zeros(2)
+        if inp.suggest:
+            self._suggest()
+        if self._suggested:
+            self.q_ghost = self._suggested.pop(0)
+        else:
+            s3_cmd = redundant_rates_from_forces(inp.forces, cfg.K_a, PHASES[self.phase].S1_matrix())
+            qdot = self._tick(self.ctrl_ghost, self.q_ghost, Command(Mode.REDUNDANCY, redundant_rates=s3_cmd))
+            self.q_ghost = self.q_ghost + cfg.dt * qdot
+        self._ghost_path.add(t + cfg.dt, self.q_ghost)
+        return s3_cmd
+
+    def _rehearse(self, t: float) -> None:
+        """REHEARSAL: the twin follows the checked path; its own path is recorded and judged."""
+        assert self._rehearsal is not None
+        dt = self.cfg.dt
+        tau_r = t - self._rehearsal_t0
+        r = self._rehearsal.rates(tau_r, self.q_virtual[self._jidx], dt)
+        self._move_twin(Command(Mode.REDUNDANCY, redundant_rates=r))
+        self._virtual_path.add(tau_r + dt, self.q_virtual)
+        self._check_rehearsal(tau_r + dt)
+
+    # -- record ---------------------------------------------------------------------------------
+
+    def _record(self, t: float, s3_cmd: np.ndarray, twist: np.ndarray) -> None:
+        """This tick's record; the clock moves on."""
+        self._log(t, s3_cmd, twist)
         self.k += 1
-        self.t = t + dt
+        self.t = t + self.cfg.dt
 
     def _choose_joints(self) -> tuple[int, int]:
         """``redundant_joint = "auto"``: the stopped arm's redundant joint, from its self-motion
