@@ -247,3 +247,104 @@ def test_a_recorded_session_keeps_the_model_path(tmp_path):
     task = load_teleop_task(rec)
     assert Path(task.model).resolve() == (tmp_path / "my_robot.toml").resolve()
     assert task.duration == 2.0 and task.config.threshold == 0.08
+
+
+# -- the one reader and its schema ---------------------------------------------------------------
+
+MINIMAL = {
+    "timeline": '[task]\nname = "a"\n[control]\n[[timeline]]\nphase = "hold"\nduration = 1.0\n',
+    "teleop": '[task]\nname = "b"\n[control]\n[teleop]\nduration = 1.0\n[[master]]\nt = 0.0\n',
+}
+BAD = {"number": '"x"', "string": "1", "bool": '"yes"', "vector": '"x"', "force": '"x"', "modes": "3",
+       "joint": "3.5", "q": "[1.0]"}
+
+
+def _schema_cases():
+    from qpctrl.io.taskfile import SCHEMA
+
+    for kind in ("timeline", "teleop"):
+        for table, keys in SCHEMA.items():
+            for key in keys:
+                if kind in key.kinds:
+                    yield pytest.param(kind, table, key, id=f"{kind}-{table}.{key.name}")
+
+
+def _with(kind: str, table: str, line: str) -> str:
+    """The minimal file of ``kind`` with ``line`` in ``[table]`` (the table added if absent)."""
+    text = MINIMAL[kind]
+    if f"[{table}]\n" in text:
+        return text.replace(f"[{table}]\n", f"[{table}]\n{line}\n", 1)
+    return f"[{table}]\n{line}\n" + text
+
+
+@pytest.mark.parametrize("kind, table, key", list(_schema_cases()))
+def test_every_schema_key_refuses_a_wrong_type_naming_key_line_and_what_it_accepts(tmp_path, kind, table,
+                                                                                   key):
+    """Each key of SCHEMA, given a value of the wrong type, is refused by the one reader with the
+    file, its line, the dotted key, what it got and what it accepts."""
+    from qpctrl.io.taskfile import read_task
+
+    text = _with(kind, table, f"{key.name} = {BAD[key.type]}")
+    if (table, key.name) in (("task", "name"), ("teleop", "duration")):  # the minimal file has it
+        for old, new in {"name": [('name = "a"\n', ""), ('name = "b"\n', "")],
+                         "duration": [("duration = 1.0\n[[master]]", "[[master]]")]}[key.name]:
+            text = text.replace(old, new, 1)
+    path = _write(tmp_path, text)
+    line = text.splitlines().index(f"{key.name} = {BAD[key.type]}") + 1
+    with pytest.raises(TaskFileError) as err:
+        read_task(path)
+    msg = str(err.value)
+    assert f"{path}:{line}: key '{table}.{key.name}'" in msg, msg
+    assert "accepted" in msg and ("got" in msg or BAD[key.type] in msg), msg
+
+
+@pytest.mark.parametrize("kind, other", [("timeline", "teleop"), ("teleop", "timeline")])
+def test_a_key_of_the_other_kind_is_refused_with_the_keys_accepted_here(tmp_path, kind, other):
+    from qpctrl.io.taskfile import SCHEMA, keys_of, read_task
+
+    refused = 0
+    for table in SCHEMA:
+        if table == "teleop":
+            continue  # the table that makes a file a teleoperation file
+        mine = list(dict.fromkeys(k.name for k in keys_of(table, kind)))
+        for key in keys_of(table, other):
+            if key.name in mine:
+                continue
+            path = _write(tmp_path, _with(kind, table, f"{key.name} = 1.0"), f"{table}-{key.name}.toml")
+            with pytest.raises(TaskFileError, match=re.escape(f"key '{table}.{key.name}': unknown key; "
+                                                              f"accepted keys here: {', '.join(mine)}")):
+                read_task(path)
+            refused += 1
+    assert refused >= 4  # e.g. link.jitter in a Sec. V file, thresholds.moment in a teleoperation file
+
+
+def test_the_kinds_of_task_are_views_of_one_read(tmp_path):
+    from qpctrl.io.taskfile import TELEOP, TIMELINE, read_task
+    from qpctrl.teleop.scenario import stations_task
+
+    sec5 = read_task(_write(tmp_path, MINIMAL["timeline"], "a.toml"))
+    sec6 = read_task(_write(tmp_path, MINIMAL["teleop"], "b.toml"))
+    assert (sec5.kind, sec6.kind) == (TIMELINE, TELEOP)
+    assert sec5.experiment().timeline[0].duration == 1.0
+    st = stations_task(sec5)  # a Sec. V file's stations' task: its timeline plays the operator
+    assert st.source is not None and st.config.ghost is False and st.duration == pytest.approx(1.5)
+    st6 = stations_task(sec6)
+    assert st6.source is None and st6.config.timeout == 0.2 and st6.master == ({"t": 0.0},)
+    with pytest.raises(TaskFileError, match="teleoperation task file"):
+        sec6.experiment()
+    with pytest.raises(TaskFileError, match="teleoperation task file"):
+        load_task(sec6.path)
+    from qpctrl.errors import InvalidInput
+
+    with pytest.raises(InvalidInput, match="no operator to replace"):
+        stations_task(sec5, live=True)
+
+
+def test_the_defaults_are_the_schemas():
+    from qpctrl.io.taskfile import DEFAULTS, SCHEMA, Key
+
+    assert DEFAULTS["control.dt"] == 0.01 and DEFAULTS["link.timeout"] == 0.2
+    assert DEFAULTS["thresholds.force_band"] == 5.0 and DEFAULTS["teleop.K_a"] == 0.01
+    assert all(isinstance(k, Key) and k.unit is not None for keys in SCHEMA.values() for k in keys)
+    dt = next(k for k in SCHEMA["control"] if k.name == "dt")
+    assert dt.accepted() == "a number > 0 [s] (default 0.01)"

@@ -423,8 +423,8 @@ class Reader:
             if isinstance(v, str):
                 v = [v] * 6
             if not isinstance(v, list) or len(v) != 6 or any(x not in RELATIVE_MODES for x in v):
-                raise self.fail(full, "must be \"force\", \"position\" or a list of 6 of them "
-                                      f"(one per Sigma_a axis x, y, z, rx, ry, rz), got {v!r}")
+                raise self.fail(full, f"got {v!r}; accepted: \"force\", \"position\" or a list of 6 of "
+                                      "them (one per Sigma_a axis x, y, z, rx, ry, rz)")
             return tuple(v)
         raise AssertionError(f"{full}: the type {key.type!r} is read by its own function")
 
