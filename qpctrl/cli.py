@@ -306,7 +306,7 @@ def _teleop(args: argparse.Namespace) -> int:
     status = None
     try:
         summary = run_teleop_live(task, device, out, max_time=args.max_time, on_tick=on_tick,
-                                  status=status)
+                                  status=status, replay=True)
     except BaseException:
         _close(scene)
         raise
@@ -352,7 +352,7 @@ def _master(args: argparse.Namespace) -> int:
     interrupted = None
     try:
         s = run_master(task, args.connect, out, device=device, key=args.key, wait=args.wait,
-                       progress=stepper, tls=args.tls, insecure=args.insecure)
+                       progress=stepper, tls=args.tls, insecure=args.insecure, replay=True)
     except Interrupted as err:
         if err.summary is None:
             raise
@@ -591,7 +591,7 @@ def _run_teleop(tf, out: Path | None, solver: str | None, viz: bool,  # noqa: AN
     try:
         # a run to watch is paced in real time (drive(realtime=True)); --fast: as fast as possible
         summary = run_teleop_task(task, out_dir, solver=solver, progress=progress, on_tick=on_tick,
-                                  realtime=on_tick is not None and not fast)
+                                  realtime=on_tick is not None and not fast, replay=True)
     except BaseException:
         _close(scene, stream)
         raise

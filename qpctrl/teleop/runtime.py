@@ -217,7 +217,7 @@ def run_slave(task: Any, listen: str, out_dir: Path, key: str = "qpctrl",
 
 def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: str = "qpctrl",
                wait: float = 30.0, progress: Any = None, tls: Any = None,
-               insecure: bool = False) -> dict[str, Any]:
+               insecure: bool = False, replay: bool = False) -> dict[str, Any]:
     """Run the master station in real time against a slave over Zenoh; write the outputs.
 
     Args:
@@ -228,6 +228,7 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
         wait: give up when no slave has reported after this long [s].
         progress: optional ``f(dt)`` called every tick.
         tls: the key folder (``qpctrl keys new``); None: loopback only (or ``insecure``).
+        replay: also write ``replay.html`` (``qpctrl master`` does).
 
     Raises:
         QpctrlError: no slave answered within ``wait``, or the slave is taken by another master.
@@ -320,10 +321,10 @@ def run_master(task: Any, connect: str, out_dir: Path, device: Any = None, key: 
     try:
         if task.source is not None:
             summary = _write_timeline_outputs(station, L, task, out_dir, time.perf_counter() - t_start,
-                                              extra, finish)
+                                              extra, finish, replay)
         else:
             summary = write_teleop_outputs(station, L, task, out_dir, time.perf_counter() - t_start, extra,
-                                           finish)
+                                           finish, replay)
     finally:
         link.close()
     if stop.signal is not None:
@@ -352,7 +353,8 @@ def _finish_master_summary(summary: dict[str, Any], link: Link) -> None:
 
 
 def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], task: Any, out_dir: Path,
-                            wall: float, extra: dict[str, Any], finish: Any = None) -> dict[str, Any]:
+                            wall: float, extra: dict[str, Any], finish: Any = None,
+                            replay: bool = False) -> dict[str, Any]:
     """A Sec. V run's outputs from the master's log (the slave's state as reported back)."""
     from ..io.figures import write_figures
     from ..io.outputs import Output, replay_output
@@ -376,7 +378,8 @@ def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], ta
     summary["_outputs"] = write_run_outputs(
         out_dir, log, summary, figures=[figures],
         replay=replay_output(log, task.model, src.thresholds.manipulability, f"qpctrl replay: {task.name}",
-                             float(src.control.internal_force[0]), float(src.thresholds.force_band)))
+                             float(src.control.internal_force[0]), float(src.thresholds.force_band))
+        if replay else None)
     summary["_log"] = log
     summary["_session"] = station
     return summary
@@ -384,7 +387,7 @@ def _write_timeline_outputs(station: MasterStation, L: dict[str, np.ndarray], ta
 
 def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True,
                     max_time: float | None = None, on_tick: Any = None,
-                    status: Any = None) -> dict[str, Any]:
+                    status: Any = None, replay: bool = False) -> dict[str, Any]:
     """A live-device session, both stations in one process; records the operator's input.
 
     Runs until the operator quits (``MasterInput.quit``), ``max_time`` [s] of master time after
@@ -397,6 +400,7 @@ def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True
         realtime: pace the loop at the control rate (False: as fast as possible, for tests).
         on_tick: called with the session after every tick (the live viewer).
         status: called with the session about once a second (a status line).
+        replay: also write ``replay.html`` (``qpctrl teleop`` does).
     """
     from .scenario import write_teleop_outputs
     from .session import TeleopSession
@@ -428,4 +432,5 @@ def run_teleop_live(task: Any, device: Any, out_dir: Path, realtime: bool = True
         raise
     L = session.arrays()
     extra = {"stopped": reason}
-    return write_teleop_outputs(session, L, task, out_dir, time.perf_counter() - t_start, extra)
+    return write_teleop_outputs(session, L, task, out_dir, time.perf_counter() - t_start, extra,
+                                replay=replay)

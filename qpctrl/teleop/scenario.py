@@ -518,13 +518,14 @@ def _link_of(session: Any) -> Any:
 
 def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
                     progress: bool = True, on_tick: Any = None,
-                    realtime: bool = False) -> dict[str, Any]:
+                    realtime: bool = False, replay: bool = False) -> dict[str, Any]:
     """Run a teleoperation task headless, both stations in one process; write the outputs.
 
     ``on_tick(session)`` is called after every tick (a live viewer); ``realtime`` paces the ticks
     on the wall clock (a run someone watches), else they run as fast as possible.
     ``log.npz`` is written even when the run stops on an exception or Ctrl-C (the ticks run so
-    far), and the exception is raised again after it.
+    far), and the exception is raised again after it. ``replay``: also write ``replay.html``
+    (the command line's runs do; 2-10 s of a run's writing).
     """
     import time
 
@@ -551,14 +552,14 @@ def run_teleop_task(task: TeleopTask, out_dir: Path, solver: str | None = None,
     except BaseException:
         write_log(session.arrays(), out_dir / "log.npz")
         raise
-    return write_teleop_outputs(session, L, task, out_dir, time.perf_counter() - t0)
+    return write_teleop_outputs(session, L, task, out_dir, time.perf_counter() - t0, replay=replay)
 
 
 def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTask, out_dir: Path,
                          wall: float, extra: dict[str, Any] | None = None,
-                         finish: Any = None) -> dict[str, Any]:
+                         finish: Any = None, replay: bool = False) -> dict[str, Any]:
     """Summarise a session and write its outputs (:func:`qpctrl.io.outputs.write_run_outputs`):
-    log.npz, summary.json, session.mcap, recorded.toml, the figures and replay.html; return the
+    log.npz, summary.json, session.mcap, recorded.toml, the figures (and replay.html); return the
     summary (``"outputs"`` names what was written and what failed).
 
     Args:
@@ -566,6 +567,7 @@ def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTas
         extra: more entries for summary.json (e.g. the transport's endpoints).
         finish: ``finish(summary)`` completes the summary before anything is written (the
             master's link checks).
+        replay: also write ``replay.html`` (the viz extra).
     """
     from .recording import script_from_inputs, write_recorded_task
 
@@ -590,7 +592,7 @@ def write_teleop_outputs(session: Any, L: dict[str, np.ndarray], task: TeleopTas
                  Output("selfmotion.png", lambda folder: _self_motion_figure(session, L, task, summary,
                                                                              folder))],
         replay=replay_output(L, task.model, cfg.threshold, f"qpctrl replay: {task.name}",
-                             float(cfg.internal_force[0]), float(task.force_band)))
+                             float(cfg.internal_force[0]), float(task.force_band)) if replay else None)
     summary["_log"] = L
     summary["_session"] = session
     summary["_outputs"] = written
