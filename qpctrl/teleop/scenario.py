@@ -8,7 +8,10 @@ A teleoperation task file shares ``[task]``, ``[robot]``, ``[control]``, ``[gras
 ``[[master]]``: the operator's script, segments of :class:`~qpctrl.teleop.devices.ScriptedMaster`
 (``t``, ``until``/``duration``, ``object_twist``, ``force_z``, ``lever``, ``select``).
 
-:func:`run_teleop_task` runs it headless and writes ``log.npz``, ``summary.json`` and the figures.
+The file is read by the one reader, :func:`qpctrl.io.taskfile.read_task` (every key of these
+tables is in its ``SCHEMA``); :func:`stations_task` is the stations' view of any task file,
+:func:`teleop_task` a teleoperation file's. :func:`run_teleop_task` runs it headless and writes
+its outputs with the one writer (:func:`qpctrl.io.outputs.write_run_outputs`).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import InvalidInput, TaskFileError
+from ..errors import InvalidInput
 from ..io.figures import write_teleop_figures
 from ..io.outputs import Output, replay_output, write_run_outputs
 from ..io.progress import sim_time_stepper
@@ -78,7 +81,7 @@ def is_teleop_task(path: str | Path) -> bool:
     """True if the task file has a ``[teleop]`` table (else it is a redundancy-experiment file)."""
     try:
         return "teleop" in tomllib.loads(find_task(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError, TaskFileError):
+    except (OSError, tomllib.TOMLDecodeError):
         return False
 
 
