@@ -14,12 +14,14 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev,quadprog,devices,sim,viz,solvers,bench,net,robots,mcap,foxglove]'
 	touch $(STAMP)
 
+# The whole suite, in two lanes at once: the real-time tests one at a time, the rest on every core
+# at the lowest priority (tests/run_suite.py says why).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python tests/run_suite.py
 
 # The contributors' tier: everything but the real-time, browser, process and whole-run tests.
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" -n 2
 
 demo: $(STAMP)
 	$(BIN)/qpctrl demo

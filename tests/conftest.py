@@ -1,5 +1,5 @@
 """Shared fixtures: the robot model loaded once per session, seeded random configurations; the
-fast tier's marks."""
+marks of the fast tier (``slow``) and of the real-time lane (``realtime``, see tests/run_suite.py)."""
 
 from __future__ import annotations
 
@@ -9,14 +9,10 @@ import pytest
 import qpctrl
 
 #: The modules the fast tier (``make test-fast``: ``pytest -m "not slow"``) leaves out, and why:
-#: they run in real time, drive a browser, start processes or simulate whole task files.
+#: they start processes or simulate whole task files (and every module of REALTIME_MODULES).
 SLOW_MODULES = {
-    "test_two_stations": "two real-time processes over Zenoh",
-    "test_security": "real-time processes over mutual TLS and an impaired link",
     "test_examples": "every example as a subprocess",
     "test_readme": "the README's command blocks as processes",
-    "test_viz": "a browser on live runs",
-    "test_dial": "a browser",
     "test_cli": "the command line as processes, with simulated runs",
     "test_sim": "whole simulated Sec. V task files",
     "test_sim_spec": "simulated robots built from their specs",
@@ -31,11 +27,40 @@ SLOW_MODULES = {
 }
 
 
+#: The modules that run on the wall clock: ``make test`` runs them one at a time at normal
+#: priority while the rest of the suite runs at the lowest (tests/run_suite.py), because a
+#: busy CPU makes their 10 ms ticks late.
+REALTIME_MODULES = {
+    "test_two_stations": "two stations over Zenoh in real time",
+    "test_impaired_link": "real-time stations over an impaired mutual-TLS link",
+    "test_viz_live": "a live viewer paced by the wall clock",
+    "test_viz": "a browser on live runs",
+    "test_dial": "a browser",
+    "test_foxglove": "a live WebSocket server",
+}
+
+
+def _module_fixture_group(item: pytest.Item, module: str) -> str | None:
+    """The module's name when the item uses a module-scoped fixture of its own module, so that
+    pytest-xdist (``--dist loadgroup``) runs that module on one worker and builds the fixture once."""
+    defs = getattr(getattr(item, "_fixtureinfo", None), "name2fixturedefs", {})
+    for fixturedefs in defs.values():
+        for d in fixturedefs:
+            if getattr(d, "scope", None) == "module" and module in str(getattr(d, "baseid", "")):
+                return module
+    return None
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
         module = item.module.__name__.rpartition(".")[2] if item.module is not None else ""
-        if module in SLOW_MODULES:
+        if module in SLOW_MODULES or module in REALTIME_MODULES:
             item.add_marker(pytest.mark.slow)
+        if module in REALTIME_MODULES:
+            item.add_marker(pytest.mark.realtime)
+        group = _module_fixture_group(item, module)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture(scope="session")
