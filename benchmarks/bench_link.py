@@ -5,7 +5,7 @@ Run with ``python benchmarks/bench_link.py [--seconds S] [--out DIR]``. Results 
 
 - Round trip: an echo peer runs in a second process (``--echo ENDPOINT``), listening on a free
   127.0.0.1 port; this process connects and publishes one encoded
-  :class:`~qpctrl.teleop.messages.StreamCommand` (the master's per-tick message, 106 bytes) per
+  :class:`~qpctrl.teleop.messages.StreamCommand` (the master's per-tick message, 147 bytes; 211 sealed) per
   period; the echo publishes the same bytes back. The round trip is measured on the monotonic
   clock from just before ``put`` to the arrival callback, so it contains both Zenoh stacks, the
   loopback TCP link and the two processes' scheduling, but no station tick.
