@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     LOGS.mkdir(exist_ok=True)
     t0 = time.monotonic()
     print(f"run_suite: kernels compiled or loaded in {_warm(env):.0f} s", flush=True)
-    pytest = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"]
+    pytest = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--durations=20"]
     lanes = {
         "realtime": ([*pytest, "-m", "realtime", *extra], None),
         "cpu": ([*pytest, "-m", "not realtime", "-n", str(args.workers), "--dist", "loadgroup",

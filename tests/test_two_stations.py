@@ -21,7 +21,9 @@ import pytest
 pytest.importorskip("zenoh")
 
 ROOT = Path(__file__).resolve().parents[1]
-SEC6 = ROOT / "tasks" / "singularity_avoidance.toml"
+# the shortest Sec. VI file that goes through every phase (30 s after the grasp, against 50 s for
+# tasks/singularity_avoidance.toml, whose run the task tests judge in one process)
+SEC6 = ROOT / "tasks" / "singularity_avoidance_shoulder.toml"
 ENV = dict(os.environ, PYTHONPATH=str(ROOT))
 
 CARRY = """
