@@ -348,3 +348,15 @@ def test_the_defaults_are_the_schemas():
     assert all(isinstance(k, Key) and k.unit is not None for keys in SCHEMA.values() for k in keys)
     dt = next(k for k in SCHEMA["control"] if k.name == "dt")
     assert dt.accepted() == "a number > 0 [s] (default 0.01)"
+
+
+def test_a_shipped_task_is_found_by_its_name_with_or_without_its_folder():
+    from qpctrl.io.taskfile import find_task
+
+    root = tasks_dir()
+    assert find_task("faults/link_loss") == root / "faults" / "link_loss.toml"
+    panda5 = root / "dual_panda" / "redundancy_experiment.toml"
+    assert find_task("dual_panda/redundancy_experiment.toml") == panda5
+    assert find_task("singularity_avoidance") == root / "singularity_avoidance.toml"
+    with pytest.raises(TaskFileError, match=r"no_such_fault: no such task file; shipped tasks: .*faults/"):
+        find_task("faults/no_such_fault")

@@ -569,14 +569,17 @@ def robot_defaults(r: Reader, model: str) -> RobotDefaults:
 
 
 def find_task(name_or_path: str | Path) -> Path:
-    """A task file path: an existing path, or a name (with or without .toml) under tasks/."""
+    """A task file path: an existing path, or a shipped task's name under tasks/, with or without
+    .toml and with its subfolder (``singularity_avoidance``, ``faults/link_loss``,
+    ``dual_panda/redundancy_experiment``)."""
     p = Path(name_or_path)
     if p.is_file():
         return p
-    for cand in (tasks_dir() / p.name, tasks_dir() / f"{p.name}.toml"):
+    root = tasks_dir()
+    for cand in (root / p, root / f"{p}.toml", root / p.name, root / f"{p.name}.toml"):
         if cand.is_file():
             return cand
-    known = sorted(x.stem for x in tasks_dir().glob("*.toml"))
+    known = sorted(x.relative_to(root).with_suffix("").as_posix() for x in root.rglob("*.toml"))
     raise TaskFileError(f"{p}: no such task file; shipped tasks: {', '.join(known)}")
 
 
