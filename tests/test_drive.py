@@ -53,8 +53,13 @@ def test_without_a_flag_ctrl_c_raises_out_of_the_loop():
             os.kill(os.getpid(), signal.SIGINT)
         return None
 
-    with pytest.raises(KeyboardInterrupt):
-        drive(step, 0.01, max_ticks=50)
+    # Python's own handler, as in a plain process (a pytest-xdist worker ignores SIGINT)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            drive(step, 0.01, max_ticks=50)
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_a_flag_of_the_caller_is_used_and_left_installed():
