@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING
@@ -285,6 +286,129 @@ def _clearances(points: np.ndarray, world_T_object: np.ndarray | None, radii: np
 
 
 _NO_OBJECT = np.eye(4)
+
+
+class _HullGaps:
+    """The rehearsal's collision pairs (:func:`qpctrl.safety.collision_geometry`: arm-arm,
+    arm-object, arm-body) with each mesh taken as its convex hull: coal's GJK on a hull costs
+    ~10 us where the mesh's BVH costs ~2.5 ms (the xArm7's wrist), and the hull encloses the
+    mesh, so its gap is never more than the rehearsal check's."""
+
+    def __init__(self, robot: DualArm) -> None:
+        import coal
+
+        from .safety import collision_geometry
+
+        cg = collision_geometry(robot)
+        self._cg, self._coal = cg, coal
+        self._names = sorted({n for pair in cg.pair_names for n in pair[:2]})
+        self._index = {n: i for i, n in enumerate(self._names)}
+        self._shapes: list[object] = []
+        centres, radii = [], []
+        for n in self._names:
+            shape = cg.shape(n)
+            if isinstance(shape, coal.BVHModelBase):
+                shape.buildConvexRepresentation(False)  # the vertices' hull, for GJK
+                shape = shape.convex
+            shape.computeLocalAABB()
+            self._shapes.append(shape)
+            centres.append(np.array(shape.aabb_center))
+            radii.append(float(shape.aabb_radius))
+        self._centres, self._radii = np.array(centres), np.array(radii)
+        self._pairs = cg.pair_names
+        self._split: dict[tuple[int, bool], tuple[np.ndarray, np.ndarray]] = {}
+        self._static: tuple[object, float] = (None, math.inf)
+        self._arm_bodies = (set(cg.bodies[0]), set(cg.bodies[1]))
+        self._body = robot.capabilities.body
+        self._request, self._result = coal.DistanceRequest(), coal.DistanceResult()
+        self._request.enable_signed_distance = True
+
+    def _pairs_of(self, moving_arm: int, moving: bool, with_object: bool) -> np.ndarray:
+        """(P, 2) body indices of the pairs that involve the moving arm (or do not)."""
+        mine = self._arm_bodies[moving_arm]
+        return np.array([(self._index[a], self._index[b]) for a, b, kind in self._pairs
+                         if (kind != "arm-object" or with_object) and (kind != "arm-body" or self._body)
+                         and (a in mine or b in mine) == moving], dtype=int).reshape(-1, 2)
+
+    def _min_gap(self, pairs: np.ndarray, poses: np.ndarray, best: float) -> float:
+        coal = self._coal
+        if len(pairs) == 0:
+            return best
+        # broad phase: the bounding spheres' gap is a lower bound, nearest first
+        c = np.einsum("bij,bj->bi", poses[:, :3, :3], self._centres) + poses[:, :3, 3]
+        lower = (np.linalg.norm(c[pairs[:, 0]] - c[pairs[:, 1]], axis=1)
+                 - self._radii[pairs[:, 0]] - self._radii[pairs[:, 1]])
+        for k in np.argsort(lower, kind="stable"):
+            if lower[k] >= best:
+                break
+            a, b = pairs[k]
+            self._result.clear()
+            d = coal.distance(self._shapes[a], coal.Transform3s(poses[a, :3, :3], poses[a, :3, 3]),
+                              self._shapes[b], coal.Transform3s(poses[b, :3, :3], poses[b, :3, 3]),
+                              self._request, self._result)
+            best = min(best, float(d))
+        return best
+
+    def _poses(self, q: np.ndarray, world_T_object: np.ndarray | None) -> np.ndarray:
+        found = self._cg.body_poses(q)
+        if world_T_object is not None:
+            found["object"] = world_T_object
+        out = np.tile(np.eye(4), (len(self._names), 1, 1))
+        for i, n in enumerate(self._names):
+            if n in found:
+                out[i] = found[n]
+        return out
+
+    def gaps(self, q_full: np.ndarray, arm: int, qa: np.ndarray,
+             world_T_object: np.ndarray | None) -> np.ndarray:
+        """(N,) smallest gap [m] with arm ``arm``'s joints at ``qa`` (N, n) [rad], the rest of the
+        configuration ``q_full`` (2n,); the gaps the arm does not take part in are computed once."""
+        sl = self._cg.robot.arm_slice(arm)
+        with_object = world_T_object is not None and self._cg.object_size is not None
+        T_obj = np.asarray(world_T_object, dtype=float) if with_object else None
+        key = (arm, with_object)
+        if key not in self._split:
+            self._split[key] = (self._pairs_of(arm, False, with_object),
+                                self._pairs_of(arm, True, with_object))
+        static_pairs, moving_pairs = self._split[key]
+        q = q_full.copy()
+        q[sl] = qa[0]
+        # the other arm and the object stay put along a self-motion: one static gap per stop
+        other = np.delete(q_full, np.arange(q_full.size)[sl])
+        memo = (key, other.tobytes(), None if T_obj is None else T_obj.tobytes())
+        if self._static[0] != memo:
+            self._static = (memo, self._min_gap(static_pairs, self._poses(q, T_obj), math.inf))
+        static = self._static[1]
+        out = np.empty(len(qa))
+        for i in range(len(qa)):
+            q[sl] = qa[i]
+            out[i] = self._min_gap(moving_pairs, self._poses(q, T_obj), static)
+        return out
+
+
+_HULLS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # robot -> _HullGaps
+
+
+def _exact_where_close(robot: DualArm, q_full: np.ndarray, arm: int, qa: np.ndarray,
+                       clearance: np.ndarray, world_T_object: np.ndarray | None,
+                       limit: float) -> np.ndarray:
+    """The capsules' gaps, with the model's own gap (:class:`_HullGaps`, coal on the collision
+    bodies' hulls) wherever the capsules say a sample is closer than ``limit`` [m].
+
+    The skeleton capsules are a fast screen; near the hands they can be far too conservative
+    (the xArm7's forearm capsule, 0.11 m around its skeleton: -20 mm at the grasp where coal
+    measures 28 mm), so where they block a sample the bodies themselves decide. ``qa`` (N, n)
+    are the moving arm's joints [rad] of the samples, ``q_full`` (2n,) the rest.
+    """
+    close = np.flatnonzero(clearance < limit)
+    if close.size == 0:
+        return clearance
+    hulls = _HULLS.get(robot)
+    if hulls is None:
+        hulls = _HULLS[robot] = _HullGaps(robot)
+    out = clearance.copy()
+    out[close] = hulls.gaps(q_full, arm, qa[close], world_T_object)
+    return out
 
 
 def _limit_margins(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
@@ -663,6 +787,7 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
     world_elbows = elbows[:n] @ srs_arm.world_T_base[:3, :3].T + srs_arm.world_T_base[:3, 3]
     clear_loop = _clearances(_skeletons(robot, qv, a, world_elbows), T_obj, skeleton_radii(robot),
                              _object_half_sizes(robot), moving_arm=a)
+    clear_loop = _exact_where_close(robot, qv, a, loop, clear_loop, T_obj, lim.clearance)
     w_loop = _srs_manipulability(srs_arm, loop)
     lower, upper = robot.lower[7 * a: 7 * a + 7], robot.upper[7 * a: 7 * a + 7]
     closed = bool(np.max(np.abs(winding)) < 1e-6)
@@ -721,8 +846,16 @@ def _continuation_map(robot, qv, a, j, h, lim, T_obj, family, max_length) -> Sel
 
     radii, half = skeleton_radii(robot), _object_half_sizes(robot)
 
-    def clearance_of(q: np.ndarray) -> float:  # the closed form's skeleton capsules, one sample
-        return float(_clearances(robot.skeleton_points(q)[None], T_obj, radii, half)[0])
+    seen: dict[bytes, float] = {}
+
+    def clearance_of(q: np.ndarray) -> float:  # the closed form's skeleton capsules, one sample,
+        # the bodies' own gap where they say it is too close (as the closed form's)
+        key = q.tobytes()
+        if key not in seen:
+            gap = _clearances(robot.skeleton_points(q)[None], T_obj, radii, half)
+            seen[key] = float(_exact_where_close(robot, q, a, q[sl][None], gap, T_obj,
+                                                 lim.clearance)[0])
+        return seen[key]
 
     q0 = qv[sl].copy()
 

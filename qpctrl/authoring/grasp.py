@@ -21,11 +21,13 @@ import pinocchio as pin
 
 from ..robot import DualArm
 
-__all__ = ["GraspResult", "hand_targets", "find_grasp", "find_pairs", "MARGIN", "GOOD_MARGIN"]
+__all__ = ["GraspResult", "hand_targets", "find_grasp", "find_pairs", "rows_clearance", "MARGIN",
+           "GOOD_MARGIN", "ROWS_MARGIN"]
 
 _log = logging.getLogger("qpctrl")
 MARGIN = 0.1  # [rad or m] kept from every joint limit
 GOOD_MARGIN = 0.35  # [rad] (20 deg) a grasp whose joints all keep this much is preferred
+ROWS_MARGIN = 0.01  # [m] a grasp keeps the collision rows' capsules this much above their minimum
 
 
 @dataclass
@@ -142,6 +144,27 @@ def find_grasp(robot: DualArm, world_T_object: np.ndarray, length: float, *, sta
     best.error = float(max(np.linalg.norm(T[a, :3, 3] - targets[a, :3, 3]) for a in range(2)))
     best.alternatives = pairs[1:]
     return best
+
+
+def rows_clearance(robot: DualArm, q: np.ndarray, world_T_object: np.ndarray
+                   ) -> tuple[float, str, float]:
+    """The gap the controller's collision rows see at ``q`` (2n,) [rad] with the box at
+    ``world_T_object`` (4, 4) [m]: the smallest surface gap of the capsules fitted to the arms'
+    bodies (:class:`qpctrl.qp.CollisionAvoidance` with its defaults, the task files'), the pair,
+    and the rows' ``minimum`` [m]. A grasp closer than that minimum starts every tick with a
+    row that asks the pair to open faster than the joints can: the tick fails.
+    """
+    from ..cooperative import Grasp
+    from ..qp.collision_limit import CollisionAvoidance
+    from ..qp.state import TickState
+    from ..qp.tasks import CooperativeTask
+
+    lim = CollisionAvoidance(0.01, robot)
+    grasp = Grasp.from_object_pose(robot.frame_poses(q, "hand"), world_T_object)
+    state = TickState(robot, CooperativeTask(grasp).hand_T_tip, lim.point_names)
+    state.update(np.asarray(q, dtype=float))
+    lim.inequalities(state)
+    return lim.last_distance, lim.last_pair, lim.minimum
 
 
 def _margin(robot: DualArm, arm: int, qa: np.ndarray) -> float:
