@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InvalidInput, ModelError
 from ..spec import SceneSpec, load_spec, pose_matrix, resolve_model_path
-from .grasp import GraspResult, find_grasp
+from .grasp import ROWS_MARGIN, GraspResult, find_grasp, rows_clearance
 from .urdf_chains import ArmChain, UrdfTree, find_arms
 
 __all__ = ["NewRobot", "new_robot", "THRESHOLD_RATIO", "DEFAULT_OBJECT_SIZE"]
@@ -101,10 +101,11 @@ def _spec_text(d: _Draft) -> str:
             out.append(f'base = "{arm.base}"')
         out.append(f'flange = "{arm.flange}"')
         rpy = _list(arm.hand_rpy) if arm.hand_rpy is not None else "[0.0, 0.0, 0.0]"
-        if arm.hand is not None and arm.hand_rpy is None:
+        tool = f"[0.0, 0.0, {_fmt(arm.tool_length)}]"  # along the hand frame's z (the approach)
+        if arm.hand is not None and arm.hand_rpy is None and arm.tool_length == 0.0:
             out.append(f'hand = "{arm.hand}"')
         elif arm.hand is not None:
-            out.append(f'hand = {{ parent = "{arm.hand}", xyz = [0.0, 0.0, 0.0], rpy = {rpy} }}')
+            out.append(f'hand = {{ parent = "{arm.hand}", xyz = {tool}, rpy = {rpy} }}')
         else:
             assert arm.hand_offset is not None
             parent = arm.hand_parent or arm.flange
@@ -203,6 +204,7 @@ def _rank(g: object) -> tuple[bool, float]:
     return (g.margin < GOOD_MARGIN, -float(min(g.w)))  # type: ignore[attr-defined]
 
 
+TOOL_STEP = 0.005  # [m] a tool is lengthened in steps of this
 ROOM = 0.3  # [rad] of redundant-joint self-motion each way a grasp should leave (Sec. V)
 
 
@@ -372,34 +374,60 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
                            - shoulders, axis=1).max() for _ in range(200)]
     reach = float(np.percentile(dist, 95))
     centre0 = shoulders.mean(axis=0)
-    robot.object_size = np.array(object_size, dtype=float)  # the maps' object, before [scene]
-    robot.object_mass = object_mass
-    geometry = CollisionGeometry(robot, object_size=np.array(object_size))
-    best = None
-    scored = []
-    for fx in (0.35, 0.5, 0.65):
-        for fz in (-0.3, -0.1, 0.1):
-            T = pose_matrix([centre0[0] + fx * reach, centre0[1], centre0[2] + fz * reach],
-                            [0.0, 0.0, math.pi / 2])
-            g = find_grasp(robot, T, object_size[0], starts=12, rolls=4, keep=3, seed=seed,
-                           geometry=geometry)
-            scored.append((fx, fz, None if g.q is None else float(min(g.w)), g.reason))
-            if g.q is not None and (best is None or _rank(g) < _rank(best[1])):
-                best = (T, g)
-    if best is None:
-        why = "; ".join(sorted({r for *_, r in scored if r}))
-        raise ModelError(f"no box position in front of the arms (x {centre0[0]:.2f} + 0.35..0.65 x "
-                         f"{reach:.2f} m, z {centre0[2]:.2f} - 0.3 .. + 0.1 x {reach:.2f} m) lets both "
-                         f"hands reach the box's end faces clear of the robot ({why}); check the "
-                         "hand frames, or pass --object-size")
-    T, _ = best
-    g = find_grasp(robot, T, object_size[0], starts=starts, rolls=8, keep=6, seed=seed + 1,
-                   geometry=geometry)
-    if g.q is None:
-        g = best[1]
-    moved, room_note = _roomiest(robot, g, T, geometry)
-    assert isinstance(moved, GraspResult) and moved.q is not None
-    g = moved
+    for attempt in range(3):  # a third time only after two tool lengthenings
+        robot.object_size = np.array(object_size, dtype=float)  # the maps' object, before [scene]
+        robot.object_mass = object_mass
+        geometry = CollisionGeometry(robot, object_size=np.array(object_size))
+        best = None
+        scored = []
+        for fx in (0.35, 0.5, 0.65):
+            for fz in (-0.3, -0.1, 0.1):
+                T = pose_matrix([centre0[0] + fx * reach, centre0[1], centre0[2] + fz * reach],
+                                [0.0, 0.0, math.pi / 2])
+                g = find_grasp(robot, T, object_size[0], starts=12, rolls=4, keep=3, seed=seed,
+                               geometry=geometry)
+                scored.append((fx, fz, None if g.q is None else float(min(g.w)), g.reason))
+                if g.q is not None and (best is None or _rank(g) < _rank(best[1])):
+                    best = (T, g)
+        if best is None:
+            why = "; ".join(sorted({r for *_, r in scored if r}))
+            raise ModelError(f"no box position in front of the arms (x {centre0[0]:.2f} + 0.35..0.65 x "
+                             f"{reach:.2f} m, z {centre0[2]:.2f} - 0.3 .. + 0.1 x {reach:.2f} m) lets both "
+                             f"hands reach the box's end faces clear of the robot ({why}); check the "
+                             "hand frames, or pass --object-size")
+        T, _ = best
+        g = find_grasp(robot, T, object_size[0], starts=starts, rolls=8, keep=6, seed=seed + 1,
+                       geometry=geometry)
+        if g.q is None:
+            g = best[1]
+        moved, room_note = _roomiest(robot, g, T, geometry)
+        assert isinstance(moved, GraspResult) and moved.q is not None
+        g = moved
+        # the controller's collision rows (capsules on the bodies) must start clear of their
+        # minimum, or the first tick asks a pair to open faster than the joints can
+        rows_gap, rows_pair, rows_min = rows_clearance(robot, g.q, T)
+        short = rows_min + ROWS_MARGIN - rows_gap
+        bare = [k for k in range(2) if arms[k].hand is not None and arms[k].hand_rpy is None
+                and not arms[k].finger_joints and arms[k].finger_length == 0.0]
+        if short <= 0 or attempt == 2 or "object" not in rows_pair or len(bare) < 2:
+            break
+        # a hand at a bare flange (no gripper in the URDF): the box would sit on the wrist's
+        # housings; hold it on a tool that long, the same on both arms
+        extra = math.ceil(short / TOOL_STEP) * TOOL_STEP
+        for k in bare:
+            arms[k].tool_length = round(arms[k].tool_length + extra, 4)
+        for k in bare:
+            notes[f"arm{k}"] = [n for n in notes[f"arm{k}"] if not n.startswith("tool:")] + [
+                f"tool: the hand {arms[k].hand!r} has no gripper below it; the box held on a tool "
+                f"{arms[k].tool_length:.3f} m long along its z (the controller's collision rows "
+                f"keep {1e3 * rows_min:.0f} mm + {1e3 * ROWS_MARGIN:.0f} mm between the capsules "
+                f"and the box: {rows_pair} was {1e3 * rows_gap:.1f} mm at the grasp on the "
+                f"flange); mount one that long or correct it"]
+        choices.append(f"tool {arms[0].tool_length:.3f} m along the hand's z on both arms: "
+                       f"{rows_pair} {1e3 * rows_gap:.1f} mm from the box at the grasp (the "
+                       f"collision rows' minimum {1e3 * rows_min:.0f} mm + {1e3 * ROWS_MARGIN:.0f} mm)")
+        spec_path.write_text(_spec_text(draft))
+        robot = DualArm(spec=load_spec(spec_path))
     w_min = float(min(g.w))
     thr = float(f"{THRESHOLD_RATIO * w_min:.3g}")
     draft.threshold = thr
@@ -415,7 +443,11 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
         f"nominal_q: the grasp finder (qpctrl.authoring.grasp, {starts} starts per arm): hands on the end",
         f"faces, z into the box, the most w; clearance {1e3 * g.clearance:.0f} mm "
         f"({g.pair[0]} - {g.pair[1]}),",
-        f"least joint margin {math.degrees(g.margin):.0f} deg; {room_note}",
+        f"least joint margin {math.degrees(g.margin):.0f} deg; {room_note};",
+        f"the collision rows' capsules {1e3 * rows_gap:.1f} mm apart at the grasp ({rows_pair}, "
+        f"minimum {1e3 * rows_min:.0f} mm)" + ("" if short <= 0 else
+                                              " WARNING: below it + "
+                                              f"{1e3 * ROWS_MARGIN:.0f} mm, the ticks may fail"),
     ]
     draft.scene = (f"object_size = {_list(object_size)}\nobject_mass = {_fmt(object_mass)}\n"
                    f"object_pose = {_pose(T)}\n"

@@ -127,6 +127,7 @@ class ArmChain:
     notes: list[str] = field(default_factory=list)
     hand_rpy: np.ndarray | None = None  # (3,) a turn of the hand frame so that its z is the approach [rad]
     hand_parent: str | None = None  # the link the offset hand hangs from (default the flange)
+    tool_length: float = 0.0  # [m] the hand moved out along its z (a tool on a bare flange)
 
 
 def _chains(tree: UrdfTree) -> dict[str, list[str]]:

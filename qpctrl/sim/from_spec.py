@@ -381,6 +381,9 @@ def _subtree(body: mujoco.MjsBody) -> list[mujoco.MjsBody]:
     return out
 
 
+PAD_DENSITY = 1000.0  # [kg/m^3] a pad that is the only mass beyond a wrist sensor
+
+
 def build_scene(robot: DualArm, sim: SpecSimParameters | None = None,
                 object_mass: float | None = None) -> SceneBuild:
     """The MuJoCo scene of a spec robot (see the module docstring).
@@ -456,6 +459,18 @@ def build_scene(robot: DualArm, sim: SpecSimParameters | None = None,
                                     conaffinity=1, condim=sim.condim,
                                     friction=sim.friction[:1] + sim.friction[2:4],
                                     group=1)
+        if sum(float(b.mass) for b in _subtree(ft_body)) == 0.0:
+            # a hand with no body of its own (a bare flange): a sensor carrying nothing reads
+            # exact zeros until contact, which the slave's frozen-sensor check rightly refuses;
+            # the pad gets its own mass (PAD_DENSITY), as a real pad or tool has
+            hb = mj.body(hand_body)
+            pad_mass = PAD_DENSITY * float(np.prod(2 * hz))
+            hb.explicitinertial = True
+            hb.mass, hb.ipos = pad_mass, T[:3, 3]
+            hb.iquat = quat
+            hb.inertia = pad_mass / 3 * (np.sum(hz ** 2) - hz ** 2)  # a solid box's
+            log.info("robot %s arm %d: nothing beyond the wrist sensor has mass; the pad weighs "
+                     "%.1f g", robot.name, k + 1, 1e3 * pad_mass)
     for b in mj.bodies:
         if b.name != "world":
             b.gravcomp = 0.0 if b.name in tool_bodies else 1.0
