@@ -91,16 +91,18 @@ def test_find_arms_torso_shared_and_hand_from_fingers() -> None:
         assert a.hand_rpy is not None and abs(abs(a.hand_rpy[0]) - np.pi) < 1e-6  # z = approach
 
 
+XARM = "xarm_description/urdf/xarm7.urdf"
+
+
 @pytest.fixture(scope="module")
 def xarm(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A spec written by robot new from example-robot-data's single-arm Panda URDF (two copies,
-    its own box, grasp and threshold: not the shipped dual_panda spec). The dual-arm URDFs of
-    example-robot-data do not get through yet (README "Your own robot")."""
+    """A spec written by robot new from example-robot-data's single-arm xArm7 URDF (two copies;
+    a robot the project does not ship: its own box, grasp, tool and threshold)."""
     from qpctrl.authoring.spec_writer import new_robot
 
-    _urdf("panda_description/urdf/panda.urdf")
+    _urdf(XARM)
     root = tmp_path_factory.mktemp("models")
-    made = new_robot("my_pandas", ERD + "panda_description/urdf/panda.urdf", root, starts=8)
+    made = new_robot("my_xarms", ERD + XARM, root, starts=8)
     return made.spec_path
 
 
@@ -136,9 +138,25 @@ def test_robot_new_bad_input(tmp_path: Path) -> None:
         new_robot("a b", ERD + "panda_description/urdf/panda.urdf", tmp_path)
 
 
+def test_bare_flange_gets_a_tool_the_collision_rows_accept(xarm: Path) -> None:
+    """The xArm7 has no gripper: on its flange the box sat 9.7 mm from the wrist's capsules
+    (the collision rows keep 20 mm), so every tick failed; robot new holds it on a tool."""
+    import qpctrl
+    from qpctrl.authoring.grasp import ROWS_MARGIN, rows_clearance
+
+    raw = tomllib.loads(xarm.read_text())
+    for arm in raw["arms"]:
+        assert arm["hand"]["parent"] == "link_eef" and arm["hand"]["xyz"][2] > 0.0
+    assert "tool: the hand 'link_eef' has no gripper" in xarm.read_text()
+    robot = qpctrl.load_robot(xarm)
+    gap, pair, minimum = rows_clearance(robot, robot.nominal_q, robot.world_T_object)
+    assert gap >= minimum + ROWS_MARGIN, (gap, pair)
+
+
 @pytest.mark.slow
-def test_pandas_from_urdf_to_passed(xarm: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    """robot check, then both task files written on the twin and run in MuJoCo to PASSED."""
+def test_xarms_from_urdf_to_passed(xarm: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """robot check, then both task files written on the twin and run in MuJoCo to PASSED (the
+    xArm7 pair: not a shipped robot)."""
     from qpctrl.cli import main
 
     assert main(["robot", "check", str(xarm)]) == 0

@@ -41,6 +41,8 @@ class GraspResult:
     pair: tuple[str, str] = ("", "")
     reason: str = ""
     margin: float = 0.0  # smallest joint-limit margin [rad]
+    rows_gap: float = np.inf  # the collision rows' capsule gap (rows_clearance) [m]
+    rows_pair: str = ""
     alternatives: list[GraspResult] = field(default_factory=list)  # the next best pairs
 
 
@@ -96,7 +98,8 @@ def solve_arm(robot: DualArm, arm: int, target: np.ndarray, q0: np.ndarray, iter
 
 def find_grasp(robot: DualArm, world_T_object: np.ndarray, length: float, *, starts: int = 16,
                seed: int = 0, rolls: int = 8, keep: int = 6, min_clearance: float = 0.012,
-               geometry: object | None = None, q_seed: np.ndarray | None = None) -> GraspResult:
+               geometry: object | None = None, q_seed: np.ndarray | None = None,
+               rows_min: float | None = None) -> GraspResult:
     """The grasp of the box of ``length`` along its x at ``world_T_object`` (see the module doc).
 
     Args:
@@ -107,6 +110,8 @@ def find_grasp(robot: DualArm, world_T_object: np.ndarray, length: float, *, sta
         geometry: a :class:`qpctrl.collision.CollisionGeometry` of the robot (with the object), or
             None for no clearance check.
         q_seed: (2n,) a configuration for the other arm while one is solved (default: mid-limits).
+        rows_min: the smallest gap of the controller's collision rows' capsules a grasp may have
+            (:func:`rows_clearance`) [m], or None for no such check.
 
     Returns:
         The :class:`GraspResult` (``q`` None and ``reason`` when no pair reaches both faces).
@@ -133,8 +138,16 @@ def find_grasp(robot: DualArm, world_T_object: np.ndarray, length: float, *, sta
         missing = [f"arm {a + 1}" for a in range(2) if not found[a]]
         return GraspResult(None, np.zeros(2), np.inf, -np.inf,
                            reason=f"{' and '.join(missing)} cannot put the hand on the box's end face")
-    pairs = find_pairs(robot, found, world_T_object, keep, min_clearance, geometry)
+    rejected: list[tuple[float, str]] = []
+    pairs = find_pairs(robot, found, world_T_object, keep, min_clearance, geometry, rows_min,
+                       rejected)
     if not pairs:
+        if rejected:
+            gap, pair = max(rejected)
+            return GraspResult(None, np.zeros(2), 0.0, -np.inf, rows_gap=gap, rows_pair=pair,
+                               reason=f"every grasp found has the collision rows' capsules closer "
+                                      f"than {1e3 * rows_min:.0f} mm (best {1e3 * gap:.1f} mm, "  # type: ignore[operator]
+                                      f"{pair})")
         return GraspResult(None, np.zeros(2), 0.0, -np.inf,
                            reason="every grasp found touches the robot (closer than "
                                   f"{1e3 * min_clearance:.0f} mm)")
@@ -173,9 +186,13 @@ def _margin(robot: DualArm, arm: int, qa: np.ndarray) -> float:
 
 
 def find_pairs(robot: DualArm, found: list[list[tuple[float, np.ndarray]]], world_T_object: np.ndarray,
-               keep: int, min_clearance: float, geometry: object | None) -> list[GraspResult]:
+               keep: int, min_clearance: float, geometry: object | None,
+               rows_min: float | None = None,
+               rejected: list[tuple[float, str]] | None = None) -> list[GraspResult]:
     """The collision-free pairs of the arms' results, best first: those whose joints all keep
-    ``GOOD_MARGIN`` from their limits first, then by min(w)."""
+    ``GOOD_MARGIN`` from their limits first, then by min(w). With ``rows_min`` [m] a pair must
+    also keep the collision rows' capsules that far apart (:func:`rows_clearance`); the gaps of
+    the pairs refused for it are appended to ``rejected``."""
     out = []
     for w1, q1 in found[0][:keep]:
         for w2, q2 in found[1][:keep]:
@@ -186,7 +203,15 @@ def find_pairs(robot: DualArm, found: list[list[tuple[float, np.ndarray]]], worl
                 clear, pair = float(c.distance), c.pair
                 if clear < min_clearance:
                     continue
+            rows_gap, rows_pair = np.inf, ""
+            if rows_min is not None:
+                rows_gap, rows_pair, _ = rows_clearance(robot, q, world_T_object)
+                if rows_gap < rows_min:
+                    if rejected is not None:
+                        rejected.append((rows_gap, rows_pair))
+                    continue
             margin = min(_margin(robot, 0, q1), _margin(robot, 1, q2))
-            out.append(GraspResult(q, np.array([w1, w2]), 0.0, clear, pair, margin=margin))
+            out.append(GraspResult(q, np.array([w1, w2]), 0.0, clear, pair, margin=margin,
+                                   rows_gap=rows_gap, rows_pair=rows_pair))
     out.sort(key=lambda g: (g.margin < GOOD_MARGIN, -min(g.w)))
     return out

@@ -235,6 +235,9 @@ def _roomiest(robot: Any, g: Any, T: np.ndarray, geometry: Any) -> tuple[Any, st
         c = geometry.clearance(q, T)  # type: ignore[attr-defined]
         if c.distance < 0.012:  # the grasp finder's minimum (the rehearsal's 10 mm and a little)
             continue
+        rows_gap, rows_pair, rows_min = rows_clearance(robot, q, T)
+        if rows_gap < rows_min + ROWS_MARGIN:  # the controller's collision rows (see find_grasp)
+            continue
         moved = dataclasses.replace(cand, q=q, w=robot.manipulability(q),  # type: ignore[attr-defined]
                                     clearance=float(c.distance), pair=c.pair, alternatives=[])
         sl = [robot.arm_slice(a) for a in range(2)]  # type: ignore[attr-defined]
@@ -273,6 +276,7 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
         InvalidInput / ModelError: a choice that cannot be made, naming what to pass.
     """
     from ..collision import CollisionGeometry
+    from ..qp.collision_limit import CollisionAvoidance
     from ..robot import DualArm
 
     if not name or not all(c.isalnum() or c in "_-" for c in name):
@@ -374,6 +378,7 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
                            - shoulders, axis=1).max() for _ in range(200)]
     reach = float(np.percentile(dist, 95))
     centre0 = shoulders.mean(axis=0)
+    rows_need = CollisionAvoidance(0.01, robot).minimum + ROWS_MARGIN
     for attempt in range(3):  # a third time only after two tool lengthenings
         robot.object_size = np.array(object_size, dtype=float)  # the maps' object, before [scene]
         robot.object_mass = object_mass
@@ -385,56 +390,62 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
                 T = pose_matrix([centre0[0] + fx * reach, centre0[1], centre0[2] + fz * reach],
                                 [0.0, 0.0, math.pi / 2])
                 g = find_grasp(robot, T, object_size[0], starts=12, rolls=4, keep=3, seed=seed,
-                               geometry=geometry)
-                scored.append((fx, fz, None if g.q is None else float(min(g.w)), g.reason))
+                               geometry=geometry, rows_min=rows_need)
+                scored.append((fx, fz, None if g.q is None else float(min(g.w)), g.reason, g))
                 if g.q is not None and (best is None or _rank(g) < _rank(best[1])):
                     best = (T, g)
+        # the controller's collision rows (capsules on the bodies) must start clear of their
+        # minimum, or the first tick asks a pair to open faster than the joints can: a hand on
+        # a bare flange (no gripper in the URDF) may hold the box on the wrist's housings
+        bare = [k for k in range(2) if arms[k].hand is not None and arms[k].hand_rpy is None
+                and not arms[k].finger_joints and arms[k].finger_length == 0.0]
+        rows_only = [c[4] for c in scored if c[4].q is None and np.isfinite(c[4].rows_gap)]
+        if best is None and rows_only and len(bare) == 2 and attempt < 2:
+            # long enough for every box cell's best grasp (the nearest cell alone gives the arms
+            # the least w)
+            near = min(rows_only, key=lambda r: r.rows_gap)
+            extra = math.ceil((rows_need - near.rows_gap) / TOOL_STEP) * TOOL_STEP
+            for k in bare:
+                arms[k].tool_length = round(arms[k].tool_length + extra, 4)
+                notes[f"arm{k}"] = [n for n in notes[f"arm{k}"] if not n.startswith("tool:")] + [
+                    f"tool: the hand {arms[k].hand!r} has no gripper below it; the box held on a "
+                    f"tool {arms[k].tool_length:.3f} m long along its z (the controller's collision "
+                    f"rows keep {1e3 * (rows_need - ROWS_MARGIN):.0f} mm + {1e3 * ROWS_MARGIN:.0f} "
+                    f"mm between the capsules and the box; without it the box positions' best grasps "
+                    f"had {near.rows_pair} down to {1e3 * near.rows_gap:.1f} mm); mount one that long "
+                    "or correct it"]
+            choices.append(f"tool {arms[0].tool_length:.3f} m along the hand's z on both arms: "
+                           f"without it the box positions' best grasps had {near.rows_pair} down "
+                           f"to {1e3 * near.rows_gap:.1f} mm from the box (the collision rows' "
+                           f"minimum {1e3 * (rows_need - ROWS_MARGIN):.0f} mm + "
+                           f"{1e3 * ROWS_MARGIN:.0f} mm)")
+            spec_path.write_text(_spec_text(draft))
+            robot = DualArm(spec=load_spec(spec_path))
+            continue
         if best is None:
-            why = "; ".join(sorted({r for *_, r in scored if r}))
+            why = "; ".join(sorted({c[3] for c in scored if c[3]}))
             raise ModelError(f"no box position in front of the arms (x {centre0[0]:.2f} + 0.35..0.65 x "
                              f"{reach:.2f} m, z {centre0[2]:.2f} - 0.3 .. + 0.1 x {reach:.2f} m) lets both "
                              f"hands reach the box's end faces clear of the robot ({why}); check the "
                              "hand frames, or pass --object-size")
         T, _ = best
         g = find_grasp(robot, T, object_size[0], starts=starts, rolls=8, keep=6, seed=seed + 1,
-                       geometry=geometry)
+                       geometry=geometry, rows_min=rows_need)
         if g.q is None:
             g = best[1]
         moved, room_note = _roomiest(robot, g, T, geometry)
         assert isinstance(moved, GraspResult) and moved.q is not None
         g = moved
-        # the controller's collision rows (capsules on the bodies) must start clear of their
-        # minimum, or the first tick asks a pair to open faster than the joints can
-        rows_gap, rows_pair, rows_min = rows_clearance(robot, g.q, T)
-        short = rows_min + ROWS_MARGIN - rows_gap
-        bare = [k for k in range(2) if arms[k].hand is not None and arms[k].hand_rpy is None
-                and not arms[k].finger_joints and arms[k].finger_length == 0.0]
-        if short <= 0 or attempt == 2 or "object" not in rows_pair or len(bare) < 2:
-            break
-        # a hand at a bare flange (no gripper in the URDF): the box would sit on the wrist's
-        # housings; hold it on a tool that long, the same on both arms
-        extra = math.ceil(short / TOOL_STEP) * TOOL_STEP
-        for k in bare:
-            arms[k].tool_length = round(arms[k].tool_length + extra, 4)
-        for k in bare:
-            notes[f"arm{k}"] = [n for n in notes[f"arm{k}"] if not n.startswith("tool:")] + [
-                f"tool: the hand {arms[k].hand!r} has no gripper below it; the box held on a tool "
-                f"{arms[k].tool_length:.3f} m long along its z (the controller's collision rows "
-                f"keep {1e3 * rows_min:.0f} mm + {1e3 * ROWS_MARGIN:.0f} mm between the capsules "
-                f"and the box: {rows_pair} was {1e3 * rows_gap:.1f} mm at the grasp on the "
-                f"flange); mount one that long or correct it"]
-        choices.append(f"tool {arms[0].tool_length:.3f} m along the hand's z on both arms: "
-                       f"{rows_pair} {1e3 * rows_gap:.1f} mm from the box at the grasp (the "
-                       f"collision rows' minimum {1e3 * rows_min:.0f} mm + {1e3 * ROWS_MARGIN:.0f} mm)")
-        spec_path.write_text(_spec_text(draft))
-        robot = DualArm(spec=load_spec(spec_path))
+        break
+    rows_gap, rows_pair, rows_min = rows_clearance(robot, g.q, T)
+    short = rows_need - rows_gap
     w_min = float(min(g.w))
     thr = float(f"{THRESHOLD_RATIO * w_min:.3g}")
     draft.threshold = thr
     notes["threshold"] = [f"{int(THRESHOLD_RATIO * 100)} % of the smaller w at the grasp "
                           f"({g.w[0]:.4f} / {g.w[1]:.4f}), the PA10's ratio (0.1 of 0.163)"]
     cells = ", ".join(f"({fx:+.2f}, {fz:+.2f}): {'-' if w is None else f'{w:.3f}'}"
-                      for fx, fz, w, _ in scored)
+                      for fx, fz, w, *_ in scored)
     notes["scene"] = [
         f"the box {object_size} m, {object_mass} kg, x_a (its x) along world +y from arm 1 to arm 2;",
         "placed in front of the arms where both reach it with the most manipulability: centre",
