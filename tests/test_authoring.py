@@ -138,7 +138,7 @@ def test_robot_new_bad_input(tmp_path: Path) -> None:
         new_robot("a b", ERD + "panda_description/urdf/panda.urdf", tmp_path)
 
 
-def test_bare_flange_gets_a_tool_the_collision_rows_accept(xarm: Path) -> None:
+def test_bare_flange_gets_a_tool_the_collision_rows_accept(xarm: Path, tmp_path: Path) -> None:
     """The xArm7 has no gripper: on its flange the box sat 9.7 mm from the wrist's capsules
     (the collision rows keep 20 mm), so every tick failed; robot new holds it on a tool."""
     import qpctrl
@@ -151,6 +151,17 @@ def test_bare_flange_gets_a_tool_the_collision_rows_accept(xarm: Path) -> None:
     robot = qpctrl.load_robot(xarm)
     gap, pair, minimum = rows_clearance(robot, robot.nominal_q, robot.world_T_object)
     assert gap >= minimum + ROWS_MARGIN, (gap, pair)
+    # the same spec with the tool taken off: the box sits on the wrist, and robot check says so
+    from qpctrl.authoring.check import check_robot
+
+    text = re.sub(r'hand = \{ parent = "link_eef", xyz = \[0.0, 0.0, [0-9.]+\]',
+                  'hand = { parent = "link_eef", xyz = [0.0, 0.0, 0.0]', xarm.read_text())
+    assert text.count('hand = { parent = "link_eef", xyz = [0.0, 0.0, 0.0]') == 2
+    (tmp_path / "bare.toml").write_text(text)
+    bare = qpctrl.load_robot(tmp_path / "bare.toml")
+    report = check_robot(bare, simulate=False)
+    assert any("collision rows' capsules" in p and "under their 20 mm" in p for p in report.problems), \
+        report.problems
 
 
 @pytest.mark.slow

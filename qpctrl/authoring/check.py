@@ -131,6 +131,17 @@ def check_robot(robot: DualArm, *, simulate: bool = True) -> RobotCheck:
                 out.problems.append(f"at the grasp {c.pair[0]} and {c.pair[1]} are "
                                     f"{1e3 * c.distance:.0f} mm apart (the rehearsal needs "
                                     f"{1e3 * MIN_CLEARANCE:.0f} mm)")
+    if robot.world_T_object is not None:
+        from .grasp import rows_clearance
+
+        gap, pair, minimum = rows_clearance(robot, q, robot.world_T_object)
+        L.append(f"collision rows' capsules {1e3 * gap:.0f} mm apart ({pair}; the rows keep "
+                 f"{1e3 * minimum:.0f} mm)")
+        if gap < minimum:
+            out.problems.append(f"at the grasp the collision rows' capsules of {pair} are "
+                                f"{1e3 * gap:.1f} mm apart, under their {1e3 * minimum:.0f} mm: "
+                                "every tick would ask them to open faster than the joints can "
+                                "(give the hand a tool, or move the grasp)")
     for a in range(2):
         joint = redundant_name(robot, a)
         m = self_motion_map(robot, q, a, joint=joint)
