@@ -437,6 +437,7 @@ def new_robot(name: str, model: str, out_dir: Path, *, tips: tuple[str, str] | N
         assert isinstance(moved, GraspResult) and moved.q is not None
         g = moved
         break
+    assert g.q is not None
     rows_gap, rows_pair, rows_min = rows_clearance(robot, g.q, T)
     short = rows_need - rows_gap
     w_min = float(min(g.w))
