@@ -151,12 +151,17 @@ def test_bare_flange_gets_a_tool_the_collision_rows_accept(xarm: Path, tmp_path:
     robot = qpctrl.load_robot(xarm)
     gap, pair, minimum = rows_clearance(robot, robot.nominal_q, robot.world_T_object)
     assert gap >= minimum + ROWS_MARGIN, (gap, pair)
-    # the same spec with the tool taken off: the box sits on the wrist, and robot check says so
+    # the same grasp without the tool: the box as long as the flanges are apart, so its end faces
+    # sit on them; robot check says why the ticks would fail
     from qpctrl.authoring.check import check_robot
 
+    tool = raw["arms"][0]["hand"]["xyz"][2]
     text = re.sub(r'hand = \{ parent = "link_eef", xyz = \[0.0, 0.0, [0-9.]+\]',
                   'hand = { parent = "link_eef", xyz = [0.0, 0.0, 0.0]', xarm.read_text())
     assert text.count('hand = { parent = "link_eef", xyz = [0.0, 0.0, 0.0]') == 2
+    size = raw["scene"]["object_size"]
+    text = text.replace(f"object_size = {size}",
+                        f"object_size = {[round(size[0] + 2 * tool, 6), size[1], size[2]]}")
     (tmp_path / "bare.toml").write_text(text)
     bare = qpctrl.load_robot(tmp_path / "bare.toml")
     report = check_robot(bare, simulate=False)
