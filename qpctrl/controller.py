@@ -47,6 +47,7 @@ from .qp.solvers import available_solvers, make_backend
 from .qp.solving import DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
+from .qp.tick_kernel import direct_tick
 from .robot import DualArm, joint_shares
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
@@ -534,7 +535,9 @@ class Controller:
         self._stats: dict[tuple, SolverStats] = {}
         self._direct_stats = SolverStats(self.solver_name, DIRECT.path, DIRECT.status, 0)
         self._ticks = 0
+        self._plans: dict[Mode, tuple | None | bool] = {}  # Controller._direct_plan, per mode
         self._warm_up()
+        self._warm_up_tick()
         self._max_linear, self._max_angular, vmax100 = _command_limits(
             robot, self._state.tips[:, :, 3].copy())
         self._vmax100 = vmax100
@@ -629,6 +632,12 @@ class Controller:
 
     def set_internal_force(self, h: object) -> None:
         """Change the internal-force setpoint (6,) in Sigma_a [N, N m] at run time."""
+        # a station sets it every tick, mostly to the value it has: the validated copy of the
+        # same six numbers (bit for bit) would change nothing, so skip it; anything else is
+        # validated
+        if type(h) is np.ndarray and h.shape == (6,) and h.dtype == np.float64 \
+                and h.tobytes() == np.array(self._params.internal_force).tobytes():
+            return
         self.update_params(internal_force=h)
 
     @property
@@ -780,22 +789,47 @@ class Controller:
         sensed = None if wrenches is None else \
             _kernel_array(as_finite_array(wrenches, (2, 6), "wrenches"))
 
-        if not (reuse_state and self._state.is_at(qv)):
-            self._state.update(qv)
-        t1 = time.perf_counter()
-        state_before = self._coop.state.copy()  # a failed tick must not move the references
-        self._coop.set_command(S1, twist, sensed)
-        if sel.redundancy_level:
-            self._rates_task.set_rates(rates)
-        build_problem(self._state, tasks, self._limits, prob)
-        t2 = time.perf_counter()
-        qdot, res = np.empty(self._nq), np.empty(len(ends))
         solver = self._solver
-        if solver.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot,
-                                                       res) and not prob.G.shape[0]:
-            result, finite = DIRECT, True  # the common tick (TickSolver.solve's first attempt)
+        plan = self._plans.get(mode, False)
+        if plan is False:  # (built on a mode's first tick)
+            plan = self._plans[mode] = self._direct_plan(mode)
+        if plan is not None and solver.direct_solve:
+            # the common tick in one compiled call (qpctrl.qp.tick_kernel): the same kernels on
+            # the same arrays as the parts below; timings: the call counts as assembly
+            run_pass = not (reuse_state and self._state.is_at(qv))
+            t1 = time.perf_counter()
+            state_before = self._coop.state.copy()  # a failed tick must not move the references
+            self._coop.set_command(S1, twist, sensed)  # (the task's inputs, as the parts set them)
+            if sel.redundancy_level:
+                self._rates_task.set_rates(rates)
+            qdot, res = np.empty(self._nq), np.empty(len(ends))
+            wrench = self._coop._wrench
+            self._state._passed = True
+            self._state.passes += run_pass
+            solved = direct_tick(qv, twist, wrench, sensed is not None, rates[0], rates[1],
+                                 run_pass, qdot, res, *plan)
+            prob.synced = True
+            t2 = time.perf_counter()
+            if solved:
+                result, finite = DIRECT, True
+            else:
+                qdot, res, result, finite = solver.solve(prob, ends)
         else:
-            qdot, res, result, finite = solver.solve(prob, ends)
+            if not (reuse_state and self._state.is_at(qv)):
+                self._state.update(qv)
+            t1 = time.perf_counter()
+            state_before = self._coop.state.copy()  # a failed tick must not move the references
+            self._coop.set_command(S1, twist, sensed)
+            if sel.redundancy_level:
+                self._rates_task.set_rates(rates)
+            build_problem(self._state, tasks, self._limits, prob)
+            t2 = time.perf_counter()
+            qdot, res = np.empty(self._nq), np.empty(len(ends))
+            if solver.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL,
+                                                           qdot, res) and not prob.G.shape[0]:
+                result, finite = DIRECT, True  # the common tick (TickSolver.solve's first attempt)
+            else:
+                qdot, res, result, finite = solver.solve(prob, ends)
         t3 = time.perf_counter()
         h_r = self._coop.h_r.copy() if sensed is not None else None
         tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, sel, h_r,
@@ -804,6 +838,37 @@ class Controller:
             self._coop.state[:] = state_before
         self._ticks += 1
         return tick
+
+    def _warm_up_tick(self) -> None:
+        """Compile (or load) :func:`~qpctrl.qp.tick_kernel.direct_tick` now, not in a tick: one
+        call on scratch copies of everything it writes, with the argument types of a tick."""
+        plan = self._direct_plan(Mode.REDUNDANCY)
+        if plan is None:
+            return
+        scratch = list(plan)
+        for k in (0, 4, 9, 10, 11, 12):  # state q, placements, cooperative state, A, packed
+            scratch[k] = plan[k].copy()
+        scratch[5] = np.asfortranarray(plan[5].copy())  # J (Fortran-ordered, as the pass's)
+        q = np.clip(np.zeros(self._nq), self.robot.lower, self.robot.upper)
+        direct_tick(q, self._zero6, self._coop._wrench, False, 0.0, 0.0, True,
+                    np.empty(self._nq), np.empty(len(self._modes[Mode.REDUNDANCY][3])), *scratch)
+
+    def _direct_plan(self, mode: Mode) -> tuple | None:
+        """The controller's own arrays that :func:`qpctrl.qp.tick_kernel.direct_tick` reads for
+        ``mode``, or None where its tick is not the common one (collision rows or another limit,
+        Pinocchio's pass): that tick takes the parts."""
+        kin = self._state._kin
+        if kin is None or len(self._limits) != 1 or type(self._limits[0]) is not JointLimits:
+            return None
+        sel, tasks, prob, ends, S1 = self._modes[mode]
+        if type(tasks[0]) is not CooperativeTask or not (
+                len(tasks) == 1 or (len(tasks) == 2 and type(tasks[1]) is RedundantRateTask)):
+            return None
+        lim, coop, st = self._limits[0], tasks[0], self._state
+        return (st.q, kin._ints, kin._floats, kin.nj, kin.placements, kin.J, st.cols, S1,
+                coop.params, coop.axes, coop.state, prob.A, prob.packed,
+                coop.size if len(tasks) == 2 else -1, lim.limits, float(lim.scale),
+                float(lim.dt), bool(lim.may_cross), ends, RANK_TOL)
 
     def _check_twist(self, twist: np.ndarray) -> None:
         v0, v1, v2, w0, w1, w2 = twist.tolist()

@@ -321,27 +321,27 @@ def test_bad_step_input(robot, q, cmd, wrenches, match):
     assert isinstance(err.value, ValueError) and isinstance(err.value, qpctrl.QpctrlError)
 
 
-def test_state_at_then_reuse_runs_one_pass_and_the_same_tick(robot, monkeypatch):
+def test_state_at_then_reuse_runs_one_pass_and_the_same_tick(robot):
     q = np.array(DUAL_SCENE.nominal_q)
     cmd = qpctrl.Command(qpctrl.Mode.REDUNDANCY, redundant_rates=(0.1, -0.1))
     plain = qpctrl.Controller(robot)  # the same ticks without reuse
     reference = plain.step(q, cmd)
     ctrl = qpctrl.Controller(robot)
-    passes = []
-    update = ctrl.state.update
-    monkeypatch.setattr(ctrl.state, "update", lambda qq: (passes.append(qq.copy()), update(qq)))
+    # the passes the state counts (TickState.update's, and those of the common tick's one
+    # compiled call, qpctrl.qp.tick_kernel)
+    start = ctrl.state.passes
     state = ctrl.state_at(q)
     assert state is ctrl.state and np.array_equal(state.q, q)
     tick = ctrl.step(q, cmd, reuse_state=True)
-    assert len(passes) == 1  # read before the tick, reused by it
+    assert ctrl.state.passes - start == 1  # read before the tick, reused by it
     np.testing.assert_array_equal(tick.qdot, reference.qdot)
     # a state elsewhere is not reused: the tick still runs its pass at its own q
     q2 = q + 1e-3
     tick2 = ctrl.step(q2, cmd, reuse_state=True)
-    assert len(passes) == 2 and np.array_equal(ctrl.state.q, q2)
+    assert ctrl.state.passes - start == 2 and np.array_equal(ctrl.state.q, q2)
     np.testing.assert_array_equal(tick2.qdot, plain.step(q2, cmd).qdot)
     ctrl.state_at(q2)  # already there: no pass
-    assert len(passes) == 2
+    assert ctrl.state.passes - start == 2
     with pytest.raises(qpctrl.InvalidInput, match="q must be finite"):
         ctrl.state_at(np.full(14, np.nan))
 

@@ -183,6 +183,9 @@ def _break_everything(monkeypatch, ctrl):
     monkeypatch.setattr(ctrl.solver, "backend", Broken())
     monkeypatch.setattr(qpctrl.qp.solving, "make_backend", lambda *a, **k: Broken())
     monkeypatch.setattr(kernel, "solve_direct", lambda *a: False)
+    # the tick from its parts (whose direct solve is the patched one), not the common tick's
+    # one compiled call (qpctrl.qp.tick_kernel, which runs the real direct solve inside it)
+    monkeypatch.setattr(ctrl, "_plans", dict.fromkeys(qpctrl.Mode))
     monkeypatch.setattr(kernel, "bounded_lsq", lambda *a: -1)
     monkeypatch.setattr(kernel, "level1_optimum", lambda *a: -1)
     monkeypatch.setattr(kernel, "solve_degraded", lambda *a: 0)

@@ -71,6 +71,7 @@ class TickState:
         self._pin_q = pin_q_writer(robot._arm_cols)
         self.q = np.zeros(robot.nq)
         self._passed = False
+        self.passes = 0  # kinematics passes run (here, or in Controller.step's one compiled call)
         self.cols = np.array([c.start for c in robot._arm_cols], dtype=np.int64)
         # the compiled pass (qpctrl._kinematics), its frames in the order tips, F/T sensors,
         # flanges, points; Pinocchio's where the model has a joint it does not handle
@@ -96,6 +97,7 @@ class TickState:
     def update(self, q: np.ndarray) -> None:
         """One pass at ``q`` (14,) [rad], arm 1 first (validated by the caller)."""
         self._passed = True
+        self.passes += 1
         self.q[:] = q
         if self._kin is not None:
             self._kin.update(self.q)  # (reads q in our order)

@@ -373,7 +373,15 @@ class MujocoSlave:
                 sign = 1.0 if int(c.geom1) == self._pads[a] else -1.0
                 f, n = sign * f, sign * n
                 out[a, :3] += f
-                out[a, 3:] += n + np.cross(c.pos - points[a], f)
+                # r x f by hand (np.cross costs ~10x a contact's other work here), the same
+                # products and differences as np.cross, so the same bits
+                r0, r1, r2 = (c.pos - points[a]).tolist()
+                f0, f1, f2 = f.tolist()
+                n0, n1, n2 = n.tolist()
+                o = out[a]
+                o[3] += n0 + (r1 * f2 - r2 * f1)
+                o[4] += n1 + (r2 * f0 - r0 * f2)
+                o[5] += n2 + (r0 * f1 - r1 * f0)
         return out
 
     def servo_target(self) -> np.ndarray:

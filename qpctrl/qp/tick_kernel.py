@@ -1,0 +1,69 @@
+"""The common tick in one compiled call: kinematics pass, level 1 and 2, bounds, direct solve.
+
+:meth:`qpctrl.Controller.step` builds its problem from parts (:func:`qpctrl.qp.build.build_problem`:
+the tasks write their rows, the limits their bounds) and then solves it; each part is a compiled
+kernel, but each call from Python into Numba costs about 0.3 us plus 0.1 us per argument, and a
+tick made 4 of them with 31 arguments, besides the Python between them: about a fifth of the
+tick. For the tick every run makes (the compiled kinematics pass, the cooperative task with or
+without the redundant-rate task, the joint limits as the only limit, the direct solve first)
+:func:`direct_tick` makes the same calls, in the same order and on the same arrays, inside one
+compiled function; the results are the same to the bit (``tests/test_tick_kernel.py`` checks
+that against the parts). Every other tick (collision rows, another task or limit, Pinocchio's
+pass, the back-end answering) takes the parts as before.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from .._kinematics import forward_pass
+from .kernel import cooperative_rows, solve_direct, write_bounds
+
+__all__ = ["direct_tick"]
+
+_jit = njit(cache=True, error_model="numpy", nogil=True)
+
+
+@_jit
+def direct_tick(q, twist, wrench, has_wrench, r0, r1, run_pass, x, res,
+                state_q, ints, floats, nj, placements, J, cols, S1, params, axes, coop_state,
+                A, packed, rate_row, limits, scale, dt, may_cross, level_ends, rank_tol):
+    """One tick's problem written and, where level 1 is met within the bounds, solved.
+
+    The first arguments change every tick, the rest are the controller's own arrays (see
+    :meth:`qpctrl.Controller.step`).
+
+    Args:
+        q: (nq,) the validated configuration [rad]; copied into ``state_q`` and, with
+            ``run_pass``, the kinematics pass is run there (:func:`qpctrl._kinematics.forward_pass`;
+            False: the state is already at q).
+        twist, wrench, has_wrench: the cooperative task's command
+            (:func:`qpctrl.qp.kernel.cooperative_rows`); r0, r1: the redundant rates [rad/s],
+            written as the targets of rows ``rate_row``, ``rate_row + 1`` (-1: no such level).
+        x, res: the solve's output (:func:`qpctrl.qp.kernel.solve_direct`).
+        ints .. J: the pass's model and buffers (:class:`qpctrl._kinematics.KinematicsPass`);
+            the stick tips are its frames 0, 1 and the F/T sensors 2, 3 (as
+            :class:`qpctrl.qp.state.TickState` adds them).
+        cols .. packed: :func:`qpctrl.qp.kernel.cooperative_rows`' arguments.
+        limits .. may_cross: :func:`qpctrl.qp.kernel.write_bounds`' (into ``packed[:, :n]``).
+
+    Returns:
+        True with x and res written when the direct solve answered, else False (the problem is
+        written either way: the caller's back-end takes it).
+    """
+    for i in range(q.shape[0]):
+        state_q[i] = q[i]
+    if run_pass:
+        forward_pass(state_q, ints, floats, nj, placements, J)
+    # the live views of TickState.tips / .ft: column-major [R | p] read as (2, 3, 4)
+    tips = placements[nj:nj + 2].transpose((0, 2, 1))
+    ft = placements[nj + 2:nj + 4].transpose((0, 2, 1))
+    cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, axes, coop_state,
+                     A, packed)
+    n = A.shape[1]
+    if rate_row >= 0:
+        col = n + rate_row
+        packed[0, col] = packed[1, col] = r0
+        packed[0, col + 1] = packed[1, col + 1] = r1
+    write_bounds(state_q, limits, scale, dt, may_cross, packed[:, :n])
+    return solve_direct(A, packed, level_ends, rank_tol, x, res)
