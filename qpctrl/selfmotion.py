@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING
@@ -310,15 +311,11 @@ def _reachable(blocked: np.ndarray, index: int) -> np.ndarray:
     """The run of unblocked samples around ``index`` (which always counts as reachable)."""
     n = len(blocked)
     out = np.zeros(n, dtype=bool)
-    out[index] = True
-    i = index + 1
-    while i < n and not blocked[i]:
-        out[i] = True
-        i += 1
-    i = index - 1
-    while i >= 0 and not blocked[i]:
-        out[i] = True
-        i -= 1
+    # the first blocked sample each way ends the run (argmax: the first True)
+    ahead, behind = blocked[index + 1:], blocked[:index][::-1]
+    hi = index + 1 + (int(np.argmax(ahead)) if ahead.any() else len(ahead))
+    lo = index - (int(np.argmax(behind)) if behind.any() else len(behind))
+    out[lo:hi] = True
     return out
 
 
@@ -549,7 +546,7 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
     method = check_choice(method, METHODS, "method")
     lim = limits or _default_limits()
     if world_T_object is None and check_object:
-        grasp = nominal_grasp(robot)  # before robot.kinematics(qv): both use the robot's state
+        grasp = _nominal_grasp(robot)  # before robot.kinematics(qv): both use the robot's state
         T_obj: np.ndarray | None = cooperative_kinematics(robot.kinematics(qv),
                                                           grasp).world_T_object.copy()
     elif check_object:
@@ -575,6 +572,21 @@ def self_motion_map(robot: DualArm, q: object, arm: int, joint: str = "S3",
     _log.debug("self-motion map of arm %d (%s): %d samples, %s, %.2f ms", a + 1, joint,
                len(result), result.method, 1e3 * result.elapsed)
     return result
+
+
+_GRASPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _nominal_grasp(robot: DualArm):
+    """:func:`qpctrl.cooperative.nominal_grasp` of ``robot``, kept while the robot's scene (its
+    nominal configuration, object pose and mass) is the same: a map asks for it every time."""
+    key = (None if robot.nominal_q is None else np.asarray(robot.nominal_q).tobytes(),
+           None if robot.world_T_object is None else np.asarray(robot.world_T_object).tobytes(),
+           robot.object_mass)
+    hit = _GRASPS.get(robot)
+    if hit is None or hit[0] != key:
+        hit = _GRASPS[robot] = (key, nominal_grasp(robot))
+    return hit[1]
 
 
 def _skeletons(robot: DualArm, q_full: np.ndarray, arm: int, elbows: np.ndarray) -> np.ndarray:
@@ -692,7 +704,6 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
         tiles = range(-2, 3)
         allq = np.concatenate([loop + k * winding for k in tiles])
         allw, allc = np.tile(w_loop, 5), np.tile(clear_loop, 5)
-        allm = _limit_margins(allq, lower, upper)
         all_lim = _limit_blocked(allq, lower, upper, qa, lim.joint_margin)
         allb = all_lim | (allc < lim.clearance)
         i0 = 2 * n
@@ -704,7 +715,8 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
         else:
             start, stop = max(lo - 1, 0), min(hi + 2, 5 * n)
         sel = slice(start, stop)
-        qs, w, clearance, margin, blocked = allq[sel], allw[sel], allc[sel], allm[sel], allb[sel]
+        qs, w, clearance, blocked = allq[sel], allw[sel], allc[sel], allb[sel]
+        margin = _limit_margins(qs, lower, upper)  # (row by row: of the kept samples only)
         by_limit = all_lim[sel]
         index = i0 - start
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(qs, axis=0), axis=1))])
