@@ -27,7 +27,9 @@ import enum
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -311,9 +313,12 @@ class Tick:
 
 
 def _binding(bounds: np.ndarray, qdot: np.ndarray, vmax: np.ndarray, names: tuple[str, ...],
-             G: np.ndarray, h: np.ndarray, closest: str
+             G: np.ndarray, h: np.ndarray, closest: str | Callable[[], str]
              ) -> tuple[tuple[BindingJoint, ...], tuple[str, ...]]:
-    """The joints at a bound and the inequality rows that bind (a degraded tick's why)."""
+    """The joints at a bound and the inequality rows that bind (a degraded tick's why);
+    ``closest``: the closest pair's name, or what makes it."""
+    if callable(closest):
+        closest = closest()
     out = []
     for i in range(qdot.shape[0]):
         v = float(qdot[i])
@@ -825,8 +830,10 @@ class Controller:
             build_problem(self._state, tasks, self._limits, prob)
             t2 = time.perf_counter()
             qdot, res = np.empty(self._nq), np.empty(len(ends))
-            if solver.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL,
-                                                           qdot, res) and not prob.G.shape[0]:
+            # (with inequality rows TickSolver.solve makes the direct solve itself, then checks
+            # the rows)
+            if solver.direct_solve and not prob.G.shape[0] and kernel.solve_direct(
+                    prob.A, prob.packed, ends, RANK_TOL, qdot, res):
                 result, finite = DIRECT, True  # the common tick (TickSolver.solve's first attempt)
             else:
                 qdot, res, result, finite = solver.solve(prob, ends)
@@ -909,7 +916,9 @@ class Controller:
                 what = LEVEL_WHAT.get(name, f"level {name}")
                 binding = (prob.bounds.copy(), qdot, self.robot.velocity_limit,
                            self.robot.joint_names, prob.G.copy(), prob.h.copy(),
-                           self.collision.last_pair if prob.G.shape[0] and self.collision else "")
+                           # the closest pair's name, made only if the tick is asked why
+                           partial(self.collision.pair_name, int(self.collision._closest[1]))
+                           if prob.G.shape[0] and self.collision else "")
                 t4 = time.perf_counter()
                 return Tick(qdot=qdot, status=Status.DEGRADED, mode=mode, degraded_level=level,
                             residual=rk, level_residuals=tuple(res), solver=stats, h_r=h_r,

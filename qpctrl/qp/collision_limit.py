@@ -182,7 +182,12 @@ class CollisionAvoidance:
     def last_pair(self) -> str:
         """Which pair that was, e.g. ``arm 1 r_link3_0 / arm 2 l_link3_0`` or ``arm 2 l_link5_0 /
         object``."""
-        m, K = int(self._closest[1]), len(self._pairs)
+        return self.pair_name(int(self._closest[1]))
+
+    def pair_name(self, m: int) -> str:
+        """The name of pair ``m`` (arm-arm pairs first, then arm-object; "" for -1), as
+        :attr:`last_pair` gives it."""
+        K = len(self._pairs)
         if m < 0:
             return ""
         if m < K:

@@ -461,6 +461,56 @@ def min_norm_into(rows, rhs, rank_tol, y, null, Wt, Vt):
 
 
 @_jit
+def line_interval(lb, ub, lo, x0, nv):
+    """The bounds along one arm's self-motion line ``x0 + t nv`` (7 joints from column ``lo``):
+    ``(ok, t_lo, t_hi)``; ok False when a joint that does not move along the line is outside
+    its bounds (the line misses them). Shared by :func:`solve_direct` and
+    :func:`qpctrl.qp.rows_kernel.solve_lines`."""
+    t_lo, t_hi = -np.inf, np.inf
+    for c in range(7):
+        lo_c, hi_c = lb[lo + c] - x0[c], ub[lo + c] - x0[c]
+        # a joint with no part in the self-motion (the PA10's E1: |n_c| ~ 1e-17) does not
+        # move along the line; dividing its rounding-level bound gap by n_c would cut the
+        # interval anywhere
+        if nv[c] > 1e-12:
+            t_lo, t_hi = max(t_lo, lo_c / nv[c]), min(t_hi, hi_c / nv[c])
+        elif nv[c] < -1e-12:
+            t_lo, t_hi = max(t_lo, hi_c / nv[c]), min(t_hi, lo_c / nv[c])
+        elif not (lo_c <= 1e-12 and hi_c >= -1e-12):
+            return False, t_lo, t_hi
+    return True, t_lo, t_hi
+
+
+@_jit
+def arm_level2(A, lo, x0, nv):
+    """One arm's level-2 row (rows 12.. of A), the 7 columns from ``lo``, seen from its
+    self-motion line ``x0 + t nv``: ``(found, r, g . n, g . x0, g . g)``; found is 1 for one
+    row on this arm's columns only, 0 for none, -1 when the rows are not per arm (a row on both
+    arms, or two on this one). Shared by :func:`solve_direct` and
+    :func:`qpctrl.qp.rows_kernel.solve_lines`."""
+    m, n = A.shape
+    found, row = 0, -1
+    gn_r = gx_r = gg_r = 0.0
+    for r in range(12, m):
+        gn = gx = gg = 0.0
+        mine = other = False
+        for i in range(n):
+            if A[r, i] != 0.0:
+                if lo <= i < lo + 7:
+                    mine = True
+                    gn += A[r, i] * nv[i - lo]
+                    gx += A[r, i] * x0[i - lo]
+                    gg += A[r, i] * A[r, i]
+                else:
+                    other = True
+        if mine and (other or found):
+            return -1, row, gn_r, gx_r, gg_r
+        if mine:
+            found, row, gn_r, gx_r, gg_r = 1, r, gn, gx, gg
+    return found, row, gn_r, gx_r, gg_r
+
+
+@_jit
 def solve_direct(A, packed, level_ends, rank_tol, x, res):
     """The hierarchy's exact optimum whenever level 1 can be met within the bounds (see the module).
 
@@ -498,19 +548,9 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
             rhs[i] = b[ab + i] + sign * 0.5 * b[rel + i]
         if not min_norm_into(rows, rhs, rank_tol, x0, nv, Wt, Vt):
             return False
-        # the bounds along the self-motion line
-        t_lo, t_hi = -np.inf, np.inf
-        for c in range(7):
-            lo_c, hi_c = lb[lo + c] - x0[c], ub[lo + c] - x0[c]
-            # a joint with no part in the self-motion (the PA10's E1: |n_c| ~ 1e-17) does not
-            # move along the line; dividing its rounding-level bound gap by n_c would cut the
-            # interval anywhere
-            if nv[c] > 1e-12:
-                t_lo, t_hi = max(t_lo, lo_c / nv[c]), min(t_hi, hi_c / nv[c])
-            elif nv[c] < -1e-12:
-                t_lo, t_hi = max(t_lo, hi_c / nv[c]), min(t_hi, lo_c / nv[c])
-            elif not (lo_c <= 1e-12 and hi_c >= -1e-12):
-                return False
+        ok, t_lo, t_hi = line_interval(lb, ub, lo, x0, nv)
+        if not ok:
+            return False
         if not t_lo <= t_hi:  # also False for NaN
             # a level 1 that is only just reachable (a degraded tick's targets, see
             # bounded_lsq) can leave an interval of one point, crossed by rounding
@@ -519,27 +559,13 @@ def solve_direct(A, packed, level_ends, rank_tol, x, res):
             t_lo = t_hi = 0.5 * (t_lo + t_hi)
         # level 2 on this arm, if any: at most one row, on this arm's columns only
         t = 0.0
-        found = False
-        for r in range(12, m):
-            gn = gx = gg = 0.0
-            mine = other = False
-            for i in range(n):
-                if A[r, i] != 0.0:
-                    if lo <= i < lo + 7:
-                        mine = True
-                        gn += A[r, i] * nv[i - lo]
-                        gx += A[r, i] * x0[i - lo]
-                        gg += A[r, i] * A[r, i]
-                    else:
-                        other = True
-            if mine and (other or found):
-                return False  # not the per-arm structure
-            if mine:
-                found = True
-                # |g . n| is the row's distance from level 1's rows: below the rank tolerance it
-                # has no authority (g . x is constant on the line) and level 3 decides
-                if abs(gn) > rank_tol * math.sqrt(gg):
-                    t = (b[r] - gx) / gn
+        found, r, gn, gx, gg = arm_level2(A, lo, x0, nv)
+        if found < 0:
+            return False  # not the per-arm structure
+        # |g . n| is the row's distance from level 1's rows: below the rank tolerance it
+        # has no authority (g . x is constant on the line) and level 3 decides
+        if found and abs(gn) > rank_tol * math.sqrt(gg):
+            t = (b[r] - gx) / gn
         t = min(max(t, t_lo), t_hi)
         for c in range(7):  # the clip only removes rounding at an active bound
             x[lo + c] = min(max(x0[c] + t * nv[c], lb[lo + c]), ub[lo + c])

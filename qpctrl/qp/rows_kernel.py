@@ -27,7 +27,6 @@ Numba's cache).
 from __future__ import annotations
 
 import math
-import threading
 
 import numpy as np
 from numba import njit
@@ -67,41 +66,20 @@ def solve_lines(A, packed, level_ends, x0, nv, G, h, rank_tol, x, res):
     centre, weight = np.zeros(2), np.ones(2)
     rows = 0
     for a in range(2):
-        lo = 7 * a
-        tl, th = -np.inf, np.inf
-        for c in range(7):  # the bounds along the line (as solve_direct)
-            lo_c, hi_c = lb[lo + c] - x0[a, c], ub[lo + c] - x0[a, c]
-            v = nv[a, c]
-            if v > 1e-12:
-                tl, th = max(tl, lo_c / v), min(th, hi_c / v)
-            elif v < -1e-12:
-                tl, th = max(tl, hi_c / v), min(th, lo_c / v)
-            elif not (lo_c <= 1e-12 and hi_c >= -1e-12):
-                return False
-        if not tl <= th:
+        # the bounds along the line and this arm's redundant-axis row, if any (the direct
+        # solve's helpers)
+        ok, tl, th = kernel.line_interval(lb, ub, 7 * a, x0[a], nv[a])
+        if not (ok and tl <= th):
             return False
         t_lo[a], t_hi[a] = tl, th
-        found = False
-        for r in range(12, m):  # this arm's redundant-axis row, if any
-            gn = gx = gg = 0.0
-            mine = other = False
-            for i in range(n):
-                if A[r, i] != 0.0:
-                    if lo <= i < lo + 7:
-                        mine = True
-                        gn += A[r, i] * nv[a, i - lo]
-                        gx += A[r, i] * x0[a, i - lo]
-                        gg += A[r, i] * A[r, i]
-                    else:
-                        other = True
-            if mine and (other or found):
-                return False
-            if mine:
-                found = True
-                if not abs(gn) > rank_tol * math.sqrt(gg):
-                    return False  # level 3 would decide this arm beside level 2's: DAQP
-                centre[a], weight[a] = (b[r] - gx) / gn, gn * gn
-        rows += 1 if found else 0
+        found, r, gn, gx, gg = kernel.arm_level2(A, 7 * a, x0[a], nv[a])
+        if found < 0:
+            return False
+        if found:
+            if not abs(gn) > rank_tol * math.sqrt(gg):
+                return False  # level 3 would decide this arm beside level 2's: DAQP
+            centre[a], weight[a] = (b[r] - gx) / gn, gn * gn
+        rows += found
     if rows == 1:
         return False
     # the polygon in s = sqrt(weight) (t - centre): rows (g0, g1, c) of g . s <= c
@@ -193,20 +171,17 @@ def arm_rows(A, packed, level_ends, rows, rhs):
             rows[1, i, c] = -A[rel + i, 7 + c]
 
 
-class _Scratch(threading.local):
-    """Per-thread work arrays (ticks of controllers in other threads do not share them)."""
-
-    def __init__(self) -> None:
-        self.rows = np.empty((2, 6, 7))
-        self.rhs = np.empty((2, 6))
-        self.x0 = np.empty((2, 7))
-        self.nv = np.empty((2, 7))
-        self.Wt = np.empty((6, 7))
-        self.Vt = np.empty((6, 7))
-        self.arms = [(self.rows[a], self.rhs[a], self.x0[a], self.nv[a]) for a in range(2)]
-
-
-_SCRATCH = _Scratch()
+@_jit
+def _solve_rows(A, packed, level_ends, G, h, rank_tol, x, res):
+    """:func:`solve_with_rows` in one compiled call (each arm's line, then :func:`solve_lines`)."""
+    rows, rhs = np.empty((2, 6, 7)), np.empty((2, 6))
+    x0, nv = np.empty((2, 7)), np.empty((2, 7))
+    Wt, Vt = np.empty((6, 7)), np.empty((6, 7))
+    arm_rows(A, packed, level_ends, rows, rhs)
+    for a in range(2):  # (the direct solve's per-arm line)
+        if not kernel.min_norm_into(rows[a], rhs[a], rank_tol, x0[a], nv[a], Wt, Vt):
+            return False  # a singular arm
+    return solve_lines(A, packed, level_ends, x0, nv, G, h, rank_tol, x, res)
 
 
 def solve_with_rows(A: np.ndarray, packed: np.ndarray, level_ends: np.ndarray, G: np.ndarray,
@@ -216,12 +191,7 @@ def solve_with_rows(A: np.ndarray, packed: np.ndarray, level_ends: np.ndarray, G
     7 joints (14 columns) only."""
     if A.shape[1] != 14 or G.shape[0] == 0:
         return False
-    w = _SCRATCH
-    arm_rows(A, packed, level_ends, w.rows, w.rhs)
-    for rows, rhs, x0, nv in w.arms:  # (the direct solve's per-arm line)
-        if not kernel.min_norm_into(rows, rhs, rank_tol, x0, nv, w.Wt, w.Vt):
-            return False  # a singular arm
-    return bool(solve_lines(A, packed, level_ends, w.x0, w.nv, np.ascontiguousarray(G),
+    return bool(_solve_rows(A, packed, level_ends, np.ascontiguousarray(G),
                             np.ascontiguousarray(h), rank_tol, x, res))
 
 
