@@ -49,7 +49,7 @@ from .qp.solvers import available_solvers, make_backend
 from .qp.solving import DIRECT, RANK_TOL, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
-from .qp.tick_kernel import direct_tick
+from .qp.tick_kernel import direct_tick, direct_tick_rows
 from .robot import DualArm, joint_shares
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
@@ -811,14 +811,21 @@ class Controller:
             wrench = self._coop._wrench
             self._state._passed = True
             self._state.passes += run_pass
-            solved = direct_tick(qv, twist, wrench, sensed is not None, rates[0], rates[1],
-                                 run_pass, qdot, res, *plan)
+            if len(plan) == 20:
+                solved = direct_tick(qv, twist, wrench, sensed is not None, rates[0], rates[1],
+                                     run_pass, qdot, res, *plan)
+            else:  # with the collision rows (CollisionAvoidance.inequalities' arrays)
+                k, solved = direct_tick_rows(qv, twist, wrench, sensed is not None, rates[0],
+                                             rates[1], run_pass, qdot, res, *plan)
+                col = self._limits[1]
+                prob.G, prob.h = (col._G[:k], col._h[:k]) if k else col._empty
             prob.synced = True
             t2 = time.perf_counter()
-            if solved:
+            if solved and not prob.G.shape[0]:
                 result, finite = DIRECT, True
-            else:
-                qdot, res, result, finite = solver.solve(prob, ends)
+            else:  # (TickSolver.solve after its direct solve: the rows, or the back-end)
+                qdot, res, result, finite = solver.solve_after_direct(prob, ends, qdot, res,
+                                                                      solved)
         else:
             if not (reuse_state and self._state.is_at(qv)):
                 self._state.update(qv)
@@ -857,25 +864,38 @@ class Controller:
             scratch[k] = plan[k].copy()
         scratch[5] = np.asfortranarray(plan[5].copy())  # J (Fortran-ordered, as the pass's)
         q = np.clip(np.zeros(self._nq), self.robot.lower, self.robot.upper)
-        direct_tick(q, self._zero6, self._coop._wrench, False, 0.0, 0.0, True,
-                    np.empty(self._nq), np.empty(len(self._modes[Mode.REDUNDANCY][3])), *scratch)
+        args = (q, self._zero6, self._coop._wrench, False, 0.0, 0.0, True, np.empty(self._nq),
+                np.empty(len(self._modes[Mode.REDUNDANCY][3])))
+        if len(plan) == 20:
+            direct_tick(*args, *scratch)
+        else:  # (the rows' outputs too; the views of the pass keep their types)
+            for k in (24, 25, 26, 27):  # capsule ends, G, h, the closest pair
+                scratch[k] = plan[k].copy()
+            direct_tick_rows(*args, *scratch)
 
     def _direct_plan(self, mode: Mode) -> tuple | None:
         """The controller's own arrays that :func:`qpctrl.qp.tick_kernel.direct_tick` reads for
         ``mode``, or None where its tick is not the common one (collision rows or another limit,
         Pinocchio's pass): that tick takes the parts."""
-        kin = self._state._kin
-        if kin is None or len(self._limits) != 1 or type(self._limits[0]) is not JointLimits:
+        kin, limits, st = self._state._kin, self._limits, self._state
+        if kin is None or type(limits[0]) is not JointLimits or not (
+                len(limits) == 1 or (len(limits) == 2 and type(limits[1]) is CollisionAvoidance
+                                     and st.point_names == limits[1].point_names)):
             return None
         sel, tasks, prob, ends, S1 = self._modes[mode]
         if type(tasks[0]) is not CooperativeTask or not (
                 len(tasks) == 1 or (len(tasks) == 2 and type(tasks[1]) is RedundantRateTask)):
             return None
-        lim, coop, st = self._limits[0], tasks[0], self._state
-        return (st.q, kin._ints, kin._floats, kin.nj, kin.placements, kin.J, st.cols, S1,
+        lim, coop = limits[0], tasks[0]
+        plan = (st.q, kin._ints, kin._floats, kin.nj, kin.placements, kin.J, st.cols, S1,
                 coop.params, coop.axes, coop.state, prob.A, prob.packed,
                 coop.size if len(tasks) == 2 else -1, lim.limits, float(lim.scale),
                 float(lim.dt), bool(lim.may_cross), ends, RANK_TOL)
+        if len(limits) == 2:  # the arguments of CollisionAvoidance.inequalities' call
+            col = limits[1]
+            plan += (st.points_view, st.J, col._ints, col._floats, col._ends, col._G, col._h,
+                     col._closest)
+        return plan
 
     def _check_twist(self, twist: np.ndarray) -> None:
         v0, v1, v2, w0, w1, w2 = twist.tolist()

@@ -55,9 +55,27 @@ def test_fused_tick_is_the_parts_tick(name):
     assert kinds["direct"] > 300 and kinds["other"] > 0, kinds
 
 
-def test_collision_rows_take_the_parts():
+@pytest.mark.parametrize("kw, rates", [({}, (-1.0, 0.0)),  # arm 1's forearm into the object
+                                       ({"minimum": 0.16, "detection": 0.25}, (-1.0, 1.0))])
+def test_fused_tick_with_collision_rows_is_the_parts_tick(kw, rates):
+    """S3 swings into the object (the rows bind, the exact lines solve answers) or the elbows
+    together (level 1 out of reach beside the rows: DAQP answers): the one compiled call with
+    the collision rows against the parts, tick by tick, the binding rows' report included."""
     robot = qpctrl.load_robot("dual_pa10")
-    ctrl = qpctrl.Controller(robot, collision=True)
-    ctrl.step(np.array(DUAL_SCENE.nominal_q), qpctrl.Command(qpctrl.Mode.REDUNDANCY))
-    assert ctrl._plans[qpctrl.Mode.REDUNDANCY] is None
+    fused, parts = (qpctrl.Controller(robot, collision=qpctrl.qp.CollisionAvoidance(
+        0.001, robot, **kw)) for _ in range(2))
+    parts._plans = dict.fromkeys(qpctrl.Mode)
+    q = np.array(DUAL_SCENE.nominal_q)
+    cmd = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, rates)
+    paths = set()
+    for i in range(2200):  # (the forearm reaches the object after about 1600 ticks)
+        wrenches = np.zeros((2, 6)) if i % 4 == 0 else None
+        a, b = fused.step(q, cmd, wrenches), parts.step(q, cmd, wrenches)
+        _same(a, b)
+        assert a.binding_rows == b.binding_rows
+        assert fused.collision.last_distance == parts.collision.last_distance
+        paths.add(a.solver.path)
+        q = q + fused.dt * a.qdot
+    assert len(fused._plans[qpctrl.Mode.REDUNDANCY]) > 20  # the call with the rows did run
+    assert "inequality-rows" in paths
 

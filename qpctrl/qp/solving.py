@@ -138,13 +138,24 @@ class TickSolver:
         if ends is None:
             ends = np.array(prob.level_ends, dtype=np.int64)
         qdot, res = np.empty(prob.n), np.empty(len(ends))
-        if self.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot, res):
+        direct = bool(self.direct_solve) and kernel.solve_direct(prob.A, prob.packed, ends,
+                                                                 RANK_TOL, qdot, res)
+        return self.solve_after_direct(prob, ends, qdot, res, direct)
+
+    def solve_after_direct(self, prob: HierarchyProblem, ends: np.ndarray, qdot: np.ndarray,
+                           res: np.ndarray, direct: bool
+                           ) -> tuple[np.ndarray, np.ndarray, SolveResult, bool]:
+        """The rest of :meth:`solve` after its first attempt, the direct solve, made by the
+        caller into ``qdot``, ``res`` (``direct``: whether it answered; False also when
+        :attr:`direct_solve` is off); the common tick's one compiled call
+        (:mod:`qpctrl.qp.tick_kernel`) makes it itself."""
+        if direct:
             result, finite = DIRECT, True
         else:
             if self._active_set.shape[1] != prob.n:
                 self._active_set = np.zeros((2, prob.n), dtype=np.int8)
             result, finite = self._solve_declined(prob, ends, qdot, res)
-        if prob.G.shape[0] and (not finite or np.any(prob.G @ qdot > prob.h + 1e-12)):
+        if prob.G.shape[0] and (not finite or (prob.G @ qdot > prob.h + 1e-12).any()):
             # an inequality row binds: the answer without it is not the optimum with it
             result, finite = self._solve_with_rows(prob, ends, qdot, res)
         return qdot, res, result, finite

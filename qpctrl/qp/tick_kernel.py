@@ -16,12 +16,37 @@ from __future__ import annotations
 
 from numba import njit
 
+from .._geometry import collision_rows
 from .._kinematics import forward_pass
 from .kernel import cooperative_rows, solve_direct, write_bounds
 
-__all__ = ["direct_tick"]
+__all__ = ["direct_tick", "direct_tick_rows"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
+
+
+@_jit
+def _write(q, twist, wrench, has_wrench, r0, r1, run_pass, state_q, ints, floats, nj, placements,
+           J, cols, S1, params, axes, coop_state, A, packed, rate_row, limits, scale, dt,
+           may_cross):
+    """The problem's rows, targets and bounds (see :func:`direct_tick`); returns the stick tips'
+    (2, 3, 4) view."""
+    for i in range(q.shape[0]):
+        state_q[i] = q[i]
+    if run_pass:
+        forward_pass(state_q, ints, floats, nj, placements, J)
+    # the live views of TickState.tips / .ft: column-major [R | p] read as (2, 3, 4)
+    tips = placements[nj:nj + 2].transpose((0, 2, 1))
+    ft = placements[nj + 2:nj + 4].transpose((0, 2, 1))
+    cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, axes, coop_state,
+                     A, packed)
+    n = A.shape[1]
+    if rate_row >= 0:
+        col = n + rate_row
+        packed[0, col] = packed[1, col] = r0
+        packed[0, col + 1] = packed[1, col + 1] = r1
+    write_bounds(state_q, limits, scale, dt, may_cross, packed[:, :n])
+    return tips
 
 
 @_jit
@@ -51,19 +76,27 @@ def direct_tick(q, twist, wrench, has_wrench, r0, r1, run_pass, x, res,
         True with x and res written when the direct solve answered, else False (the problem is
         written either way: the caller's back-end takes it).
     """
-    for i in range(q.shape[0]):
-        state_q[i] = q[i]
-    if run_pass:
-        forward_pass(state_q, ints, floats, nj, placements, J)
-    # the live views of TickState.tips / .ft: column-major [R | p] read as (2, 3, 4)
-    tips = placements[nj:nj + 2].transpose((0, 2, 1))
-    ft = placements[nj + 2:nj + 4].transpose((0, 2, 1))
-    cooperative_rows(J, cols, tips, ft, S1, twist, wrench, has_wrench, params, axes, coop_state,
-                     A, packed)
-    n = A.shape[1]
-    if rate_row >= 0:
-        col = n + rate_row
-        packed[0, col] = packed[1, col] = r0
-        packed[0, col + 1] = packed[1, col + 1] = r1
-    write_bounds(state_q, limits, scale, dt, may_cross, packed[:, :n])
+    _write(q, twist, wrench, has_wrench, r0, r1, run_pass, state_q, ints, floats, nj, placements,
+           J, cols, S1, params, axes, coop_state, A, packed, rate_row, limits, scale, dt,
+           may_cross)
     return solve_direct(A, packed, level_ends, rank_tol, x, res)
+
+
+@_jit
+def direct_tick_rows(q, twist, wrench, has_wrench, r0, r1, run_pass, x, res,
+                     state_q, ints, floats, nj, placements, J, cols, S1, params, axes, coop_state,
+                     A, packed, rate_row, limits, scale, dt, may_cross, level_ends, rank_tol,
+                     points, J_arms, c_ints, c_floats, c_ends, G, h, closest):
+    """:func:`direct_tick` with the collision rows (:func:`qpctrl._geometry.collision_rows`,
+    the arguments of :meth:`qpctrl.qp.CollisionAvoidance.inequalities`) written after the
+    bounds, as :func:`~qpctrl.qp.build.build_problem` orders the limits.
+
+    Returns:
+        ``(k, direct)``: the rows written (``G[:k]``, ``h[:k]``) and whether the direct solve,
+        made without them, answered (the caller checks the rows against it).
+    """
+    tips = _write(q, twist, wrench, has_wrench, r0, r1, run_pass, state_q, ints, floats, nj,
+                  placements, J, cols, S1, params, axes, coop_state, A, packed, rate_row, limits,
+                  scale, dt, may_cross)
+    k = collision_rows(points, J_arms, tips, c_ints, c_floats, c_ends, G, h, closest)
+    return k, solve_direct(A, packed, level_ends, rank_tol, x, res)
