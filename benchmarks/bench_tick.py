@@ -197,9 +197,11 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         rows[f"{DEFAULT}, {label}"] = _time(
             lambda ctrl=ctrl, nxt_d=nxt_d, cmd=cmd, wr=wr: ctrl.step(nxt_d(), cmd, wr), ticks)
     kin_t, asm_t, sol_t, total_t = parts(qpctrl.Controller(robot), red, ticks)
-    solve_only["default tick, part: validation + kinematics pass"] = kin_t
-    solve_only["default tick, part: build_problem (tasks and limits)"] = asm_t
-    solve_only["default tick, part: direct solve"] = sol_t
+    # (the common tick is one compiled call, qpctrl.qp.tick_kernel: Tick.timings counts it as
+    # the assembly)
+    solve_only["default tick, part: validation"] = kin_t
+    solve_only["default tick, part: the one compiled call (pass, rows, bounds, direct solve)"] = asm_t
+    solve_only["default tick, part: after the call (0 when the direct solve answered)"] = sol_t
     solve_only["default tick, part: residual check and the Tick"] = total_t - kin_t - asm_t - sol_t
     # a bound binds every tick: S3 asked for 5 rad/s (limit 2), saturated along the self-motion
     sat = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (5.0, -5.0))

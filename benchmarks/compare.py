@@ -236,8 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     for k in names:
         b = med([run[k] for run in runs["base"]])
         t = med([run[k] for run in runs["this"]])
-        rb = [run[k] / run[REF] for run in runs["base"]] if k in ROWS else []
-        rt = [run[k] / run[REF] for run in runs["this"]] if k in ROWS else []
+        ticks = k in ROWS and "map" not in k  # (the ratio to the reference: ticks only)
+        rb = [run[k] / run[REF] for run in runs["base"]] if ticks else []
+        rt = [run[k] / run[REF] for run in runs["this"]] if ticks else []
         table[k] = {"base": b, "this": t, "this/base": t / b if b else math.nan,
                     "base_rounds": [run[k] for run in runs["base"]],
                     "this_rounds": [run[k] for run in runs["this"]],

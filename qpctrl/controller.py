@@ -116,7 +116,13 @@ class Command:
 
 
 class TickTimings(NamedTuple):
-    """Wall-clock time of the parts of a tick [s] (a tuple: cheaper to build every tick)."""
+    """Wall-clock time of the parts of a tick [s] (a tuple: cheaper to build every tick).
+
+    In the common tick, made by one compiled call (:mod:`qpctrl.qp.tick_kernel`), that call (the
+    kinematics pass, the rows, the bounds and the direct solve) counts as ``assembly``:
+    ``kinematics`` is then the validation only and ``solve`` what follows the call (0 when the
+    direct solve answered).
+    """
 
     kinematics: float  # validation and the kinematics pass
     assembly: float  # every level's rows, the bounds, the targets
@@ -795,9 +801,10 @@ class Controller:
             _kernel_array(as_finite_array(wrenches, (2, 6), "wrenches"))
 
         solver = self._solver
-        plan = self._plans.get(mode, False)
-        if plan is False:  # (built on a mode's first tick)
-            plan = self._plans[mode] = self._direct_plan(mode)
+        got = self._plans.get(mode, False)
+        if got is False:  # (built on a mode's first tick)
+            got = self._plans[mode] = self._direct_plan(mode)
+        plan: tuple | None = got if isinstance(got, tuple) else None
         if plan is not None and solver.direct_solve:
             # the common tick in one compiled call (qpctrl.qp.tick_kernel): the same kernels on
             # the same arrays as the parts below; timings: the call counts as assembly
@@ -887,7 +894,7 @@ class Controller:
                 len(tasks) == 1 or (len(tasks) == 2 and type(tasks[1]) is RedundantRateTask)):
             return None
         lim, coop = limits[0], tasks[0]
-        plan = (st.q, kin._ints, kin._floats, kin.nj, kin.placements, kin.J, st.cols, S1,
+        plan: tuple = (st.q, kin._ints, kin._floats, kin.nj, kin.placements, kin.J, st.cols, S1,
                 coop.params, coop.axes, coop.state, prob.A, prob.packed,
                 coop.size if len(tasks) == 2 else -1, lim.limits, float(lim.scale),
                 float(lim.dt), bool(lim.may_cross), ends, RANK_TOL)
