@@ -40,13 +40,13 @@ from ._validate import as_finite_array
 from .cooperative import Grasp, nominal_grasp
 from .errors import InvalidInput
 from .params import RELATIVE_MODES, ControllerParams
-from .qp import kernel
+from .qp import kernel, tick_kernel
 from .qp.build import build_problem, problem_for
 from .qp.collision_limit import CollisionAvoidance
 from .qp.limits import JointLimits
 from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import available_solvers, make_backend
-from .qp.solving import DIRECT, RANK_TOL, TickSolver
+from .qp.solving import DIRECT, RANK_TOL, ROWS_DIRECT, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
 from .qp.tick_kernel import direct_tick, direct_tick_rows
@@ -819,20 +819,26 @@ class Controller:
             self._state._passed = True
             self._state.passes += run_pass
             if len(plan) == 20:
-                solved = direct_tick(qv, twist, wrench, sensed is not None, rates[0], rates[1],
-                                     run_pass, qdot, res, *plan)
+                outcome = tick_kernel.DIRECT if direct_tick(
+                    qv, twist, wrench, sensed is not None, rates[0], rates[1], run_pass, qdot,
+                    res, *plan) else tick_kernel.DECLINED
             else:  # with the collision rows (CollisionAvoidance.inequalities' arrays)
-                k, solved = direct_tick_rows(qv, twist, wrench, sensed is not None, rates[0],
-                                             rates[1], run_pass, qdot, res, *plan)
+                k, outcome = direct_tick_rows(qv, twist, wrench, sensed is not None, rates[0],
+                                              rates[1], run_pass, qdot, res, *plan)
                 col = self._limits[1]
                 prob.G, prob.h = (col._G[:k], col._h[:k]) if k else col._empty
             prob.synced = True
             t2 = time.perf_counter()
-            if solved and not prob.G.shape[0]:
+            # what TickSolver.solve would have gone on with after its direct solve
+            if outcome == tick_kernel.DIRECT:
                 result, finite = DIRECT, True
-            else:  # (TickSolver.solve after its direct solve: the rows, or the back-end)
-                qdot, res, result, finite = solver.solve_after_direct(prob, ends, qdot, res,
-                                                                      solved)
+            elif outcome == tick_kernel.ROWS:  # the rows bind; their exact solve answered
+                result, finite = ROWS_DIRECT, True
+            elif outcome == tick_kernel.ROWS_DECLINED:  # they bind; DAQP's hierarchy answers
+                result, finite = solver._solve_with_rows(prob, ends, qdot, res)
+            else:  # declined (the back-end), or a row within rounding of its test
+                qdot, res, result, finite = solver.solve_after_direct(
+                    prob, ends, qdot, res, outcome == tick_kernel.UNDECIDED)
         else:
             if not (reuse_state and self._state.is_at(qv)):
                 self._state.update(qv)

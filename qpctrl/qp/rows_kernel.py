@@ -33,7 +33,7 @@ from numba import njit
 
 from . import kernel
 
-__all__ = ["solve_lines", "solve_with_rows"]
+__all__ = ["solve_lines", "solve_rows", "solve_with_rows"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
 
@@ -172,7 +172,7 @@ def arm_rows(A, packed, level_ends, rows, rhs):
 
 
 @_jit
-def _solve_rows(A, packed, level_ends, G, h, rank_tol, x, res):
+def solve_rows(A, packed, level_ends, G, h, rank_tol, x, res):
     """:func:`solve_with_rows` in one compiled call (each arm's line, then :func:`solve_lines`)."""
     rows, rhs = np.empty((2, 6, 7)), np.empty((2, 6))
     x0, nv = np.empty((2, 7)), np.empty((2, 7))
@@ -191,7 +191,7 @@ def solve_with_rows(A: np.ndarray, packed: np.ndarray, level_ends: np.ndarray, G
     7 joints (14 columns) only."""
     if A.shape[1] != 14 or G.shape[0] == 0:
         return False
-    return bool(_solve_rows(A, packed, level_ends, np.ascontiguousarray(G),
+    return bool(solve_rows(A, packed, level_ends, np.ascontiguousarray(G),
                             np.ascontiguousarray(h), rank_tol, x, res))
 
 

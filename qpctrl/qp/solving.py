@@ -40,7 +40,7 @@ MAX_ENTRY = 1e12
 # the outcome of a tick the direct solve answered (one shared instance: the common tick)
 DIRECT = SolveResult(None, "ok", 0, "direct")
 _DEGRADED_DIRECT = SolveResult(None, "ok", 0, "direct+bounded-lsq")
-_ROWS_DIRECT = SolveResult(None, "ok", 0, "inequality-rows")  # rows_kernel answered
+ROWS_DIRECT = SolveResult(None, "ok", 0, "inequality-rows")  # rows_kernel answered
 
 
 class Solution(NamedTuple):
@@ -166,7 +166,7 @@ class TickSolver:
         lines (:func:`qpctrl.qp.rows_kernel.solve_with_rows`), else DAQP's hierarchy."""
         if rows_kernel.solve_with_rows(prob.A, prob.packed, ends, prob.G, prob.h, RANK_TOL, qdot,
                                        res):
-            return _ROWS_DIRECT, True
+            return ROWS_DIRECT, True
         import daqp
 
         n, k = prob.n, prob.G.shape[0]

@@ -19,10 +19,14 @@ from numba import njit
 from .._geometry import collision_rows
 from .._kinematics import forward_pass
 from .kernel import cooperative_rows, solve_direct, write_bounds
+from .rows_kernel import solve_rows
 
 __all__ = ["direct_tick", "direct_tick_rows"]
 
 _jit = njit(cache=True, error_model="numpy", nogil=True)
+
+# direct_tick_rows' outcomes
+DIRECT, ROWS, ROWS_DECLINED, DECLINED, UNDECIDED = 0, 1, 2, 3, 4
 
 
 @_jit
@@ -91,12 +95,45 @@ def direct_tick_rows(q, twist, wrench, has_wrench, r0, r1, run_pass, x, res,
     the arguments of :meth:`qpctrl.qp.CollisionAvoidance.inequalities`) written after the
     bounds, as :func:`~qpctrl.qp.build.build_problem` orders the limits.
 
+    Then, as :meth:`qpctrl.qp.solving.TickSolver.solve_after_direct` goes on: the direct
+    solve's answer checked against the rows and, where they bind, the exact solve on the
+    self-motion lines (:func:`qpctrl.qp.rows_kernel.solve_rows`).
+
     Returns:
-        ``(k, direct)``: the rows written (``G[:k]``, ``h[:k]``) and whether the direct solve,
-        made without them, answered (the caller checks the rows against it).
+        ``(k, outcome)``: the rows written (``G[:k]``, ``h[:k]``) and :data:`DIRECT` (the
+        direct solve answered, no row binds), :data:`ROWS` (the rows bind, the lines' solve
+        answered: x, res written), :data:`ROWS_DECLINED` (they bind, DAQP must answer),
+        :data:`DECLINED` (the direct solve declined) or :data:`UNDECIDED` (a row within
+        rounding of the test: the caller makes it).
     """
     tips = _write(q, twist, wrench, has_wrench, r0, r1, run_pass, state_q, ints, floats, nj,
                   placements, J, cols, S1, params, axes, coop_state, A, packed, rate_row, limits,
                   scale, dt, may_cross)
     k = collision_rows(points, J_arms, tips, c_ints, c_floats, c_ends, G, h, closest)
-    return k, solve_direct(A, packed, level_ends, rank_tol, x, res)
+    if not solve_direct(A, packed, level_ends, rank_tol, x, res):
+        return k, DECLINED
+    if k == 0:
+        return k, DIRECT
+    # TickSolver.solve_after_direct's test, ``any(G @ x > h + 1e-12)``, where its answer is
+    # certain: numpy's product (BLAS) may round differently from this sum, by far less than
+    # the margin kept here; a row closer than that is left to numpy
+    binds = False
+    for r in range(k):
+        s = 0.0
+        mag = 0.0
+        for i in range(x.shape[0]):
+            s += G[r, i] * x[i]
+            mag += abs(G[r, i] * x[i])
+        lim = h[r] + 1e-12
+        margin = 64.0 * 2.220446049250313e-16 * (mag + abs(lim))
+        if s > lim + margin:
+            binds = True
+        elif not s < lim - margin:
+            return k, UNDECIDED  # (NaN too)
+    if not binds:
+        return k, DIRECT
+    if A.shape[1] != 14:
+        return k, ROWS_DECLINED
+    # the rows bind: TickSolver._solve_with_rows' compiled solve on the self-motion lines
+    return k, ROWS if solve_rows(A, packed, level_ends, G[:k], h[:k], rank_tol, x,
+                                 res) else ROWS_DECLINED
