@@ -32,7 +32,7 @@ def as_finite_array(value: object, shape: tuple[int, ...], name: str) -> np.ndar
     arr = raw.astype(np.float64, copy=False)
     if arr.shape != shape:
         raise InvalidInput(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # (the method: np.all's Python wrapper costs more, every tick)
         bad = np.argwhere(~np.isfinite(arr))[0]
         index = tuple(int(i) for i in bad)
         raise InvalidInput(f"{name} must be finite; entry {index} is {arr[index]}")

@@ -79,3 +79,21 @@ def test_fused_tick_with_collision_rows_is_the_parts_tick(kw, rates):
     assert len(fused._plans[qpctrl.Mode.REDUNDANCY]) > 20  # the call with the rows did run
     assert "inequality-rows" in paths
 
+
+
+def test_set_internal_force_skips_only_the_same_bits():
+    """A station sets the setpoint every tick: the same six floats change nothing (the params
+    object stays); another value, another sign of zero or a bad one goes through validation."""
+    ctrl = qpctrl.Controller(qpctrl.load_robot("dual_pa10"))
+    p0 = ctrl.params
+    ctrl.set_internal_force(np.array(p0.internal_force, dtype=float))
+    assert ctrl.params is p0
+    ctrl.set_internal_force(np.array([40.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    assert ctrl.params is not p0 and ctrl.params.internal_force[0] == 40.0
+    p1 = ctrl.params
+    ctrl.set_internal_force(np.array([40.0, -0.0, 0.0, 0.0, 0.0, 0.0]))  # -0.0: validated
+    assert ctrl.params is not p1 and np.signbit(ctrl.params.internal_force[1])
+    with pytest.raises(qpctrl.InvalidInput, match="internal_force"):
+        ctrl.set_internal_force(np.array([np.nan, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    with pytest.raises(qpctrl.InvalidInput, match="internal_force"):
+        ctrl.set_internal_force(np.zeros(5))
