@@ -22,6 +22,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -46,7 +47,8 @@ REF = "closed form, fast numpy, with kinematics"
 ROWS = (REF, "default tick", "default tick, level 1 out of reach (degraded)",
         "collision rows on, far from contact", "collision rows binding (arm-object)",
         "collision rows binding (arm-arm)", "PA10 self-motion map, CPU time")
-SIM = ("singularity_avoidance run, wall [s]", "singularity_avoidance slave tick median [us]")
+SIM = ("singularity_avoidance run, wall [s]", "singularity_avoidance run, CPU time [s]",
+       "singularity_avoidance slave tick median [us]")
 
 
 # -- the worker (runs in the tree under test) -----------------------------------------------------
@@ -153,12 +155,16 @@ def _sim(tree: Path, core: str | None) -> dict[str, float]:
     try:
         cmd = [sys.executable, "-m", "qpctrl.cli", "run", "tasks/singularity_avoidance.toml",
                "--no-viz", "--no-progress", "--out", str(out)]
-        t0 = time.perf_counter()
+        t0, r0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
         subprocess.run(_pinned(cmd, core), cwd=tree, env=_env(tree), check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        # the CPU time of the run (user + system): steadier than the wall clock when other jobs
+        # share the core
+        cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
         summary = json.loads((out / "summary.json").read_text())
-        return {SIM[0]: wall, SIM[1]: _find_tick_median(summary)}
+        return {SIM[0]: wall, SIM[1]: cpu, SIM[2]: _find_tick_median(summary)}
     finally:
         shutil.rmtree(out, ignore_errors=True)
 
@@ -203,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--maps", type=int, default=10, help="maps per self-motion case")
     parser.add_argument("--core", default="1", help="the core to pin to ('none': no pinning)")
     parser.add_argument("--sim", action="store_true", help="also run tasks/singularity_avoidance.toml")
+    parser.add_argument("--sim-only", action="store_true",
+                        help="only the run of tasks/singularity_avoidance.toml (no tick rows)")
     parser.add_argument("--json", type=Path, default=ROOT / "out" / "bench" / "compare.json")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -220,8 +228,8 @@ def main(argv: list[str] | None = None) -> int:
     runs: dict[str, list[dict[str, float]]] = {"base": [], "this": []}
     for r in range(args.rounds):
         for name, tree in trees.items():
-            row = _run_worker(tree, core, args.ticks, args.maps)
-            if args.sim:
+            row = {} if args.sim_only else _run_worker(tree, core, args.ticks, args.maps)
+            if args.sim or args.sim_only:
                 row.update(_sim(tree, core))
             runs[name].append(row)
             print(f"round {r + 1}/{args.rounds} {name}: done (load {_load()})", file=sys.stderr)
@@ -231,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         xs = sorted(xs)
         return xs[len(xs) // 2] if len(xs) % 2 else 0.5 * (xs[len(xs) // 2 - 1] + xs[len(xs) // 2])
 
-    names = list(ROWS) + (list(SIM) if args.sim else [])
+    names = ([] if args.sim_only else list(ROWS)) + (list(SIM) if args.sim or args.sim_only else [])
     table = {}
     for k in names:
         b = med([run[k] for run in runs["base"]])
@@ -243,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
                     "base_rounds": [run[k] for run in runs["base"]],
                     "this_rounds": [run[k] for run in runs["this"]],
                     "base_over_ref": rb, "this_over_ref": rt}
-    free = {n: [run["default tick"] for run in runs[n]] for n in runs}
+    free = {n: [run.get("default tick", math.nan) for run in runs[n]] for n in runs}
     width = max(len(k) for k in names)
     print(f"base {trees['base']}  vs  this {trees['this']}; {args.rounds} rounds, core "
           f"{core or 'any'}; load average before {load_before}, after {load_after}")
@@ -258,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{v['this/base']:.2f} | {fmt(f'{x:.2f}' for x in v['base_over_ref'])} | "
               f"{fmt(f'{x:.2f}' for x in v['this_over_ref'])} |")
     print("(ticks [us], map [ms], run [s]; medians of the round medians)")
-    for n in runs:
+    for n in runs if not args.sim_only else ():
         ratios = [run["collision rows binding (arm-object)"] / f for run, f in zip(runs[n], free[n],
                                                                                     strict=True)]
         ratios2 = [run["collision rows binding (arm-arm)"] / f for run, f in zip(runs[n], free[n],
