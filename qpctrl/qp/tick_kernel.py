@@ -3,13 +3,17 @@
 :meth:`qpctrl.Controller.step` builds its problem from parts (:func:`qpctrl.qp.build.build_problem`:
 the tasks write their rows, the limits their bounds) and then solves it; each part is a compiled
 kernel, but each call from Python into Numba costs about 0.3 us plus 0.1 us per argument, and a
-tick made 4 of them with 31 arguments, besides the Python between them: about a fifth of the
-tick. For the tick every run makes (the compiled kinematics pass, the cooperative task with or
-without the redundant-rate task, the joint limits as the only limit, the direct solve first)
-:func:`direct_tick` makes the same calls, in the same order and on the same arrays, inside one
-compiled function; the results are the same to the bit (``tests/test_tick_kernel.py`` checks
-that against the parts). Every other tick (collision rows, another task or limit, Pinocchio's
-pass, the back-end answering) takes the parts as before.
+tick made 4 of them with 31 arguments (5 with the collision rows), besides the Python between
+them: about a fifth of the tick. For the tick every run makes (the compiled kinematics pass, the
+cooperative task with or without the redundant-rate task, the joint limits alone or with
+:class:`~qpctrl.qp.CollisionAvoidance`, the direct solve first) :func:`direct_tick` and
+:func:`direct_tick_rows` make the same calls, in the same order and on the same arrays, inside
+one compiled function; with collision rows, also the test whether they bind and their exact
+solve on the self-motion lines (:func:`qpctrl.qp.rows_kernel.solve_rows`), as
+:meth:`qpctrl.qp.solving.TickSolver.solve_after_direct` goes on. The results are the same to the
+bit (``tests/test_tick_kernel.py`` checks that against the parts). Every other tick (another task
+or limit, Pinocchio's pass) takes the parts as before, and whatever the compiled call leaves (the
+back-end, DAQP's hierarchy with the rows) is the solver's.
 """
 
 from __future__ import annotations
