@@ -27,7 +27,9 @@ import enum
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -38,15 +40,16 @@ from ._validate import as_finite_array
 from .cooperative import Grasp, nominal_grasp
 from .errors import InvalidInput
 from .params import RELATIVE_MODES, ControllerParams
-from .qp import kernel
+from .qp import kernel, tick_kernel
 from .qp.build import build_problem, problem_for
 from .qp.collision_limit import CollisionAvoidance
 from .qp.limits import JointLimits
 from .qp.problem import HierarchyProblem, save_problem
 from .qp.solvers import available_solvers, make_backend
-from .qp.solving import DIRECT, RANK_TOL, TickSolver
+from .qp.solving import DIRECT, RANK_TOL, ROWS_DIRECT, TickSolver
 from .qp.state import TickState
 from .qp.tasks import CooperativeTask, RedundantRateTask
+from .qp.tick_kernel import direct_tick, direct_tick_rows
 from .robot import DualArm, joint_shares
 
 __all__ = ["Controller", "ControllerParams", "Command", "Mode", "ModeSelection", "MODE_SELECTIONS",
@@ -113,7 +116,13 @@ class Command:
 
 
 class TickTimings(NamedTuple):
-    """Wall-clock time of the parts of a tick [s] (a tuple: cheaper to build every tick)."""
+    """Wall-clock time of the parts of a tick [s] (a tuple: cheaper to build every tick).
+
+    In the common tick, made by one compiled call (:mod:`qpctrl.qp.tick_kernel`), that call (the
+    kinematics pass, the rows, the bounds and the direct solve) counts as ``assembly``:
+    ``kinematics`` is then the validation only and ``solve`` what follows the call (0 when the
+    direct solve answered).
+    """
 
     kinematics: float  # validation and the kinematics pass
     assembly: float  # every level's rows, the bounds, the targets
@@ -310,9 +319,12 @@ class Tick:
 
 
 def _binding(bounds: np.ndarray, qdot: np.ndarray, vmax: np.ndarray, names: tuple[str, ...],
-             G: np.ndarray, h: np.ndarray, closest: str
+             G: np.ndarray, h: np.ndarray, closest: str | Callable[[], str]
              ) -> tuple[tuple[BindingJoint, ...], tuple[str, ...]]:
-    """The joints at a bound and the inequality rows that bind (a degraded tick's why)."""
+    """The joints at a bound and the inequality rows that bind (a degraded tick's why);
+    ``closest``: the closest pair's name, or what makes it."""
+    if callable(closest):
+        closest = closest()
     out = []
     for i in range(qdot.shape[0]):
         v = float(qdot[i])
@@ -534,7 +546,9 @@ class Controller:
         self._stats: dict[tuple, SolverStats] = {}
         self._direct_stats = SolverStats(self.solver_name, DIRECT.path, DIRECT.status, 0)
         self._ticks = 0
+        self._plans: dict[Mode, tuple | None | bool] = {}  # Controller._direct_plan, per mode
         self._warm_up()
+        self._warm_up_tick()
         self._max_linear, self._max_angular, vmax100 = _command_limits(
             robot, self._state.tips[:, :, 3].copy())
         self._vmax100 = vmax100
@@ -629,6 +643,12 @@ class Controller:
 
     def set_internal_force(self, h: object) -> None:
         """Change the internal-force setpoint (6,) in Sigma_a [N, N m] at run time."""
+        # a station sets it every tick, mostly to the value it has: the validated copy of the
+        # same six numbers (bit for bit) would change nothing, so skip it; anything else is
+        # validated
+        if type(h) is np.ndarray and h.shape == (6,) and h.dtype == np.float64 \
+                and h.tobytes() == np.array(self._params.internal_force).tobytes():
+            return
         self.update_params(internal_force=h)
 
     @property
@@ -780,22 +800,63 @@ class Controller:
         sensed = None if wrenches is None else \
             _kernel_array(as_finite_array(wrenches, (2, 6), "wrenches"))
 
-        if not (reuse_state and self._state.is_at(qv)):
-            self._state.update(qv)
-        t1 = time.perf_counter()
-        state_before = self._coop.state.copy()  # a failed tick must not move the references
-        self._coop.set_command(S1, twist, sensed)
-        if sel.redundancy_level:
-            self._rates_task.set_rates(rates)
-        build_problem(self._state, tasks, self._limits, prob)
-        t2 = time.perf_counter()
-        qdot, res = np.empty(self._nq), np.empty(len(ends))
         solver = self._solver
-        if solver.direct_solve and kernel.solve_direct(prob.A, prob.packed, ends, RANK_TOL, qdot,
-                                                       res) and not prob.G.shape[0]:
-            result, finite = DIRECT, True  # the common tick (TickSolver.solve's first attempt)
+        got = self._plans.get(mode, False)
+        if got is False:  # (built on a mode's first tick)
+            got = self._plans[mode] = self._direct_plan(mode)
+        plan: tuple | None = got if isinstance(got, tuple) else None
+        if plan is not None and solver.direct_solve:
+            # the common tick in one compiled call (qpctrl.qp.tick_kernel): the same kernels on
+            # the same arrays as the parts below; timings: the call counts as assembly
+            run_pass = not (reuse_state and self._state.is_at(qv))
+            t1 = time.perf_counter()
+            state_before = self._coop.state.copy()  # a failed tick must not move the references
+            self._coop.set_command(S1, twist, sensed)  # (the task's inputs, as the parts set them)
+            if sel.redundancy_level:
+                self._rates_task.set_rates(rates)
+            qdot, res = np.empty(self._nq), np.empty(len(ends))
+            wrench = self._coop._wrench
+            self._state._passed = True
+            self._state.passes += run_pass
+            if len(plan) == 20:
+                outcome = tick_kernel.DIRECT if direct_tick(
+                    qv, twist, wrench, sensed is not None, rates[0], rates[1], run_pass, qdot,
+                    res, *plan) else tick_kernel.DECLINED
+            else:  # with the collision rows (CollisionAvoidance.inequalities' arrays)
+                k, outcome = direct_tick_rows(qv, twist, wrench, sensed is not None, rates[0],
+                                              rates[1], run_pass, qdot, res, *plan)
+                col = self._limits[1]
+                prob.G, prob.h = (col._G[:k], col._h[:k]) if k else col._empty
+            prob.synced = True
+            t2 = time.perf_counter()
+            # what TickSolver.solve would have gone on with after its direct solve
+            if outcome == tick_kernel.DIRECT:
+                result, finite = DIRECT, True
+            elif outcome == tick_kernel.ROWS:  # the rows bind; their exact solve answered
+                result, finite = ROWS_DIRECT, True
+            elif outcome == tick_kernel.ROWS_DECLINED:  # they bind; DAQP's hierarchy answers
+                result, finite = solver._solve_with_rows(prob, ends, qdot, res)
+            else:  # declined (the back-end), or a row within rounding of its test
+                qdot, res, result, finite = solver.solve_after_direct(
+                    prob, ends, qdot, res, outcome == tick_kernel.UNDECIDED)
         else:
-            qdot, res, result, finite = solver.solve(prob, ends)
+            if not (reuse_state and self._state.is_at(qv)):
+                self._state.update(qv)
+            t1 = time.perf_counter()
+            state_before = self._coop.state.copy()  # a failed tick must not move the references
+            self._coop.set_command(S1, twist, sensed)
+            if sel.redundancy_level:
+                self._rates_task.set_rates(rates)
+            build_problem(self._state, tasks, self._limits, prob)
+            t2 = time.perf_counter()
+            qdot, res = np.empty(self._nq), np.empty(len(ends))
+            # (with inequality rows TickSolver.solve makes the direct solve itself, then checks
+            # the rows)
+            if solver.direct_solve and not prob.G.shape[0] and kernel.solve_direct(
+                    prob.A, prob.packed, ends, RANK_TOL, qdot, res):
+                result, finite = DIRECT, True  # the common tick (TickSolver.solve's first attempt)
+            else:
+                qdot, res, result, finite = solver.solve(prob, ends)
         t3 = time.perf_counter()
         h_r = self._coop.h_r.copy() if sensed is not None else None
         tick = self._finish(prob, result, finite, qdot, res.tolist(), mode, sel, h_r,
@@ -804,6 +865,50 @@ class Controller:
             self._coop.state[:] = state_before
         self._ticks += 1
         return tick
+
+    def _warm_up_tick(self) -> None:
+        """Compile (or load) :func:`~qpctrl.qp.tick_kernel.direct_tick` now, not in a tick: one
+        call on scratch copies of everything it writes, with the argument types of a tick."""
+        plan = self._direct_plan(Mode.REDUNDANCY)
+        if plan is None:
+            return
+        scratch = list(plan)
+        for k in (0, 4, 9, 10, 11, 12):  # state q, placements, cooperative state, A, packed
+            scratch[k] = plan[k].copy()
+        scratch[5] = np.asfortranarray(plan[5].copy())  # J (Fortran-ordered, as the pass's)
+        q = np.clip(np.zeros(self._nq), self.robot.lower, self.robot.upper)
+        args = (q, self._zero6, self._coop._wrench, False, 0.0, 0.0, True, np.empty(self._nq),
+                np.empty(len(self._modes[Mode.REDUNDANCY][3])))
+        if len(plan) == 20:
+            direct_tick(*args, *scratch)
+        else:  # (the rows' outputs too; the views of the pass keep their types)
+            for k in (24, 25, 26, 27):  # capsule ends, G, h, the closest pair
+                scratch[k] = plan[k].copy()
+            direct_tick_rows(*args, *scratch)
+
+    def _direct_plan(self, mode: Mode) -> tuple | None:
+        """The controller's own arrays that :func:`qpctrl.qp.tick_kernel.direct_tick` reads for
+        ``mode``, or None where its tick is not the common one (collision rows or another limit,
+        Pinocchio's pass): that tick takes the parts."""
+        kin, limits, st = self._state._kin, self._limits, self._state
+        if kin is None or type(limits[0]) is not JointLimits or not (
+                len(limits) == 1 or (len(limits) == 2 and type(limits[1]) is CollisionAvoidance
+                                     and st.point_names == limits[1].point_names)):
+            return None
+        sel, tasks, prob, ends, S1 = self._modes[mode]
+        if type(tasks[0]) is not CooperativeTask or not (
+                len(tasks) == 1 or (len(tasks) == 2 and type(tasks[1]) is RedundantRateTask)):
+            return None
+        lim, coop = limits[0], tasks[0]
+        plan: tuple = (st.q, kin._ints, kin._floats, kin.nj, kin.placements, kin.J, st.cols, S1,
+                coop.params, coop.axes, coop.state, prob.A, prob.packed,
+                coop.size if len(tasks) == 2 else -1, lim.limits, float(lim.scale),
+                float(lim.dt), bool(lim.may_cross), ends, RANK_TOL)
+        if len(limits) == 2:  # the arguments of CollisionAvoidance.inequalities' call
+            col = limits[1]
+            plan += (st.points_view, st.J, col._ints, col._floats, col._ends, col._G, col._h,
+                     col._closest)
+        return plan
 
     def _check_twist(self, twist: np.ndarray) -> None:
         v0, v1, v2, w0, w1, w2 = twist.tolist()
@@ -844,7 +949,9 @@ class Controller:
                 what = LEVEL_WHAT.get(name, f"level {name}")
                 binding = (prob.bounds.copy(), qdot, self.robot.velocity_limit,
                            self.robot.joint_names, prob.G.copy(), prob.h.copy(),
-                           self.collision.last_pair if prob.G.shape[0] and self.collision else "")
+                           # the closest pair's name, made only if the tick is asked why
+                           partial(self.collision.pair_name, int(self.collision._closest[1]))
+                           if prob.G.shape[0] and self.collision else "")
                 t4 = time.perf_counter()
                 return Tick(qdot=qdot, status=Status.DEGRADED, mode=mode, degraded_level=level,
                             residual=rk, level_residuals=tuple(res), solver=stats, h_r=h_r,
