@@ -453,6 +453,7 @@ class Controller:
             keyword arguments below override its fields (``kp``, ``kf``, ``internal_force``,
             ``relative_mode``, ``position_gamma``, ``max_pose_error``, ``sensor_sign``,
             ``tool_mass``, ``tool_com``, ``authority_threshold``, ``degraded_tol``,
+            ``degraded_damping``, ``limit_margin``,
             ``solver_budget``: see there for units and ranges).
         qp_path: ``fast`` (native hierarchy / warm solver object) or ``generic`` (qpsolvers).
         failure_dir: if set, a FAILED tick saves its problem there as ``.npz`` for replay.
@@ -504,7 +505,8 @@ class Controller:
             raise InvalidInput(f"failure_dir must be a folder path (str or pathlib.Path) or None, "
                                f"got {failure_dir!r}")
         self.failure_dir = None if failure_dir is None else Path(failure_dir)
-        self._solver = TickSolver(backend, direct_solve, self._params.degraded_tol, budget)
+        self._solver = TickSolver(backend, direct_solve, self._params.degraded_tol, budget,
+                                  self._params.degraded_damping)
         self.solver_name = self._solver.name
 
         # the tick's parts: one state, the tasks and limits of each mode, one problem per mode
@@ -518,7 +520,10 @@ class Controller:
         self.collision = collision or None
         points = () if self.collision is None else self.collision.point_names
         self._state = TickState(robot, self._coop.hand_T_tip, points)
-        joint_limits = JointLimits(robot.lower, robot.upper, robot.velocity_limit,
+        # (a joint whose range is narrower than twice the margin keeps its own limits)
+        margin = np.where(robot.upper - robot.lower > 4.0 * self._params.limit_margin,
+                          self._params.limit_margin, 0.0)
+        joint_limits = JointLimits(robot.lower + margin, robot.upper - margin, robot.velocity_limit,
                                    self._params.dt, self._params.position_gamma,
                                    robot.deceleration_limit)
         self._limits: tuple = (joint_limits,) if self.collision is None else \
@@ -569,6 +574,7 @@ class Controller:
                              force_axes=P.force_axes.astype(float), tool_mass=P.tool_mass,
                              tool_com=P.tool_com, sensor_sign=P.sensor_sign)
         self._solver.degraded_tol = self._tol = P.degraded_tol
+        self._solver.degraded_damping = P.degraded_damping
         self._authority = P.authority_threshold
         self._authority_args = (self.joint_index, self.robot.joint_names, self._authority)
 
@@ -593,9 +599,10 @@ class Controller:
         x, res = np.zeros(nq), np.zeros(len(ends))
         kernel.solve_direct(scratch.A, scratch.packed, ends, RANK_TOL, x, res)
         kernel.solve_degraded(scratch.A, scratch.packed, ends, RANK_TOL, np.empty(nq),
-                              np.zeros((2, nq), dtype=np.int8), False, x, res)
+                              np.zeros((2, nq), dtype=np.int8), False, x, res,
+                              self._params.degraded_damping)
         kernel.level1_optimum(scratch.A, scratch.b, ends, scratch.lb, scratch.ub, np.empty(nq),
-                              np.zeros((2, nq), dtype=np.int8), False)
+                              np.zeros((2, nq), dtype=np.int8), False, self._params.degraded_damping)
         kernel.finish(scratch.A, scratch.packed, ends, x, np.empty(nq), res)
         self._coop.state[:] = saved
         elapsed = time.perf_counter() - t0

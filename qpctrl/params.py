@@ -68,6 +68,15 @@ class ControllerParams:
         tool_com: the tool's centre of mass along each sensor's z axis [m].
         authority_threshold: report an arm when ``|n_j| / |n|`` of its redundant joint is below.
         degraded_tol: a level residual above this makes the tick DEGRADED [m/s, rad/s].
+        degraded_damping: where the object's rows (level 1b) are out of reach, their least squares
+            is damped by ``lam = degraded_damping * rms column norm`` of their rows
+            (dimensionless, >= 0; 0: the exact bounded least squares). The exact optimum of an
+            unreachable twist is a vertex of the bounds: next to a wrist limit it runs the
+            self-motion at the velocity limits, flipping sign tick by tick, for a few per cent
+            of residual (:func:`qpctrl.qp.kernel.level1_optimum`).
+        limit_margin: the position bounds stop each joint this far inside its limits [rad] (0:
+            at the limits; a slave sets it to its servos' error, so that lag under load never
+            carries a joint past a limit the controller stopped it on).
         solver_budget: time budget of a back-end's solve in one tick [s]; None: 10 dt.
     """
 
@@ -83,6 +92,8 @@ class ControllerParams:
     tool_com: float = TOOL.com
     authority_threshold: float = 0.02
     degraded_tol: float = 1e-5
+    degraded_damping: float = 0.05
+    limit_margin: float = 0.0
     solver_budget: float | None = None
     force_axes: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -126,6 +137,9 @@ class ControllerParams:
         put(self, "authority_threshold", positive_float(self.authority_threshold,
                                                         "authority_threshold"))
         put(self, "degraded_tol", positive_float(self.degraded_tol, "degraded_tol"))
+        put(self, "limit_margin", nonnegative_float(self.limit_margin, "limit_margin", "rad"))
+        put(self, "degraded_damping", nonnegative_float(self.degraded_damping, "degraded_damping",
+                                                        "1"))
         put(self, "solver_budget", 10.0 * dt if budget is None else
             positive_float(budget, "solver_budget"))
 

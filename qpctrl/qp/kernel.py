@@ -1180,39 +1180,79 @@ def _polish_eq(A, b, E, lb, ub, x, side):
 
 
 @_jit
-def level1_optimum(A, b, level_ends, lb, ub, x1, side, warm):
+def level1_optimum(A, b, level_ends, lb, ub, x1, side, warm, damping=0.0):
     """The cooperative rows' strictly prioritised optimum within the bounds into ``x1``: level
     1a's (the relative rows) bounded least squares, then level 1b's (the absolute rows) inside
     1a's optimal set (:func:`bounded_lsq_eq` with ``A_1a x = A_1a x1a``); with one level of 12
     rows its bounded least squares. ``side`` (2, n) int8: the active sets of 1a and 1b
-    (``warm``: start from them). Returns the active-set steps, -1 on failure."""
+    (``warm``: start from them). Returns the active-set steps, -1 on failure.
+
+    ``damping`` (dimensionless, >= 0): where 1b is out of reach, its least squares is damped,
+    ``||A_1b x - b_1b||^2 + lam^2 ||x||^2`` with ``lam = damping * sqrt(trace(A_1b^T A_1b) / n)``
+    (the rms column norm, so the damping is relative to the arm's own gains: directions that
+    buy less than ``damping`` of a typical joint's object motion are suppressed). The exact
+    optimum of an unreachable object twist is a vertex of the bounds; near a wrist limit it
+    drives the self-motion at the velocity limits and flips between two vertices tick by tick
+    (TIAGo++ at arm_left_6_joint's limit: arm_left_5_joint at -1.95, +1.95, ... rad/s) for a
+    few per cent of residual, which a real or simulated arm cannot follow with the grasp held.
+    The exact stage runs first: a 1b that is reachable after all stays exact (1b met, x1 as
+    without damping); the damped stage starts from its answer.
+    """
     if level1_count(level_ends) == 1:
         m1 = level_ends[0]
         return bounded_lsq(A[:m1], b[:m1].copy(), lb, ub, x1, side[0], warm)
     E = np.ascontiguousarray(A[:6])
+    A1b = np.ascontiguousarray(A[6:12])
+    steps = -1
     if warm:  # the last degraded tick's face, where 1a usually is met exactly: no 1a stage
         for i in range(x1.shape[0]):
             x1[i] = min(max(0.0, lb[i]), ub[i])
         if _warm_face(E, b[:6].copy(), lb, ub, x1, side[1]):
-            more = bounded_lsq_eq(np.ascontiguousarray(A[6:12]), b[6:12].copy(), E,
-                                  b[:6].copy(), lb, ub, x1, side[1], False)
-            if more >= 0:
-                return more
-    steps = bounded_lsq(A[:6], b[:6].copy(), lb, ub, x1, side[0], warm)
+            steps = bounded_lsq_eq(A1b, b[6:12].copy(), E, b[:6].copy(), lb, ub, x1, side[1],
+                                   False)
     if steps < 0:
-        return -1
+        steps = bounded_lsq(A[:6], b[:6].copy(), lb, ub, x1, side[0], warm)
+        if steps < 0:
+            return -1
+        more = bounded_lsq_eq(A1b, b[6:12].copy(), E, E @ x1, lb, ub, x1, side[1], warm)
+        if more < 0:
+            return -1
+        steps += more
+    if not damping > 0.0:
+        return steps
+    n = x1.shape[0]
+    r2 = 0.0
+    big = 1.0
+    trace = 0.0
+    for i in range(6):
+        s = -b[6 + i]
+        for j in range(n):
+            s += A1b[i, j] * x1[j]
+            trace += A1b[i, j] * A1b[i, j]
+        r2 += s * s
+        big = max(big, abs(b[6 + i]))
+    if math.sqrt(r2) <= 1e-12 * big:
+        return steps  # 1b reachable: no damping, the exact answer stands
+    lam = damping * math.sqrt(trace / n)
+    Ad = np.zeros((6 + n, n))  # [A_1b; lam I] x ~ [b_1b; 0]
+    bd = np.zeros(6 + n)
+    for i in range(6):
+        bd[i] = b[6 + i]
+        for j in range(n):
+            Ad[i, j] = A1b[i, j]
+    for j in range(n):
+        Ad[6 + j, j] = lam
     e = E @ x1
-    more = bounded_lsq_eq(np.ascontiguousarray(A[6:12]), b[6:12].copy(), E, e, lb, ub, x1,
-                          side[1], warm)
+    more = bounded_lsq_eq(Ad, bd, E, e, lb, ub, x1, np.zeros(n, dtype=np.int8), False)
     return -1 if more < 0 else steps + more
 
 
 @_jit
-def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res):
+def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res, damping=0.0):
     """A tick whose level 1 is out of reach, in two stages, in one call.
 
-    Level 1's optimum ``x1`` within the bounds (:func:`level1_optimum`: 1a, then 1b inside it),
-    then the whole hierarchy by :func:`solve_direct` with level 1's targets replaced by
+    Level 1's optimum ``x1`` within the bounds (:func:`level1_optimum`: 1a, then 1b inside it,
+    damped by ``damping`` where 1b is out of reach), then the whole hierarchy by :func:`solve_direct` with level 1's targets replaced by
     ``A_1 x1`` (reachable), so that the lower levels are optimised only inside level 1's
     optimal set; the targets are put back and ``res`` is against them. Returns 1 when ``qdot``
     holds that answer; 0 when level 1 is reachable after all (the direct solve declined a
@@ -1223,7 +1263,8 @@ def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res):
     m, n = A.shape
     m1 = level_ends[level1_count(level_ends) - 1]
     b = packed[1, n:]
-    steps = level1_optimum(A, b, level_ends, packed[0, :n], packed[1, :n], x1, side, warm)
+    steps = level1_optimum(A, b, level_ends, packed[0, :n], packed[1, :n], x1, side, warm,
+                           damping)
     if steps < 0:
         return 0
     r2 = 0.0

@@ -108,11 +108,15 @@ class TickSolver:
         direct: try the direct solve first (False: the back-end answers every tick).
         degraded_tol: a level-1 residual above this counts as not met [m/s, rad/s].
         time_limit: the budget of the DAQP fall-back's solve [s].
+        degraded_damping: the damping of an unreachable level 1b, relative to its rms column
+            norm (dimensionless; 0: its exact bounded least squares; see
+            :func:`qpctrl.qp.kernel.level1_optimum`).
     """
 
     def __init__(self, backend: Any, direct: bool = True, degraded_tol: float = 1e-5,
-                 time_limit: float = 0.01) -> None:
+                 time_limit: float = 0.01, degraded_damping: float = 0.0) -> None:
         self.backend = backend
+        self.degraded_damping = float(degraded_damping)
         self.direct_solve = direct
         self.degraded_tol = degraded_tol
         self.time_limit = time_limit
@@ -198,7 +202,7 @@ class TickSolver:
         if direct:  # both stages in one compiled call when the direct solve takes the second
             x1 = np.empty(n)
             done = kernel.solve_degraded(A, packed, ends, RANK_TOL, x1, self._active_set,
-                                         self._warm_active_set, qdot, res)
+                                         self._warm_active_set, qdot, res, self.degraded_damping)
             self._warm_active_set = done != 0
             if done == 1:
                 return _DEGRADED_DIRECT, True
@@ -271,7 +275,7 @@ class TickSolver:
         x1, side = np.empty(prob.n), self._active_set
         ends = np.array(prob.level_ends, dtype=np.int64)
         steps = kernel.level1_optimum(prob.A, np.ascontiguousarray(prob.b), ends, prob.lb, prob.ub,
-                                      x1, side, self._warm_active_set)
+                                      x1, side, self._warm_active_set, self.degraded_damping)
         self._warm_active_set = steps >= 0
         if steps < 0:
             log.warning("qpctrl: the bounded least-squares stage did not converge")
@@ -322,17 +326,19 @@ class TickSolver:
 
 
 def solve(problem: HierarchyProblem, backend: Any = "daqp", direct: bool = True,
-          degraded_tol: float = 1e-5) -> Solution:
+          degraded_tol: float = 1e-5, degraded_damping: float = 0.0) -> Solution:
     """Solve one problem (a replay, a test) the way a :class:`~qpctrl.Controller` tick does.
 
     Args:
         problem: e.g. :func:`qpctrl.qp.build.build_problem`'s or :func:`load_problem`'s.
         backend: a solver name (:func:`qpctrl.available_solvers`) or a back-end object.
         direct: try the direct solve first.
-        degraded_tol: see :class:`TickSolver`.
+        degraded_tol, degraded_damping: see :class:`TickSolver` (a Controller's default damping
+            is :class:`~qpctrl.params.ControllerParams`'s ``degraded_damping``).
     """
     if isinstance(backend, str):
         backend = make_backend(backend)
     if not problem.synced:
         problem.sync_packed()
-    return Solution(*TickSolver(backend, direct, degraded_tol).solve(problem))
+    return Solution(*TickSolver(backend, direct, degraded_tol,
+                                degraded_damping=degraded_damping).solve(problem))

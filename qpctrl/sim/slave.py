@@ -60,6 +60,11 @@ __all__ = ["Slave", "MujocoSlave", "LoadedScene", "scene_path"]
 
 JOINT_NAMES = tuple(p + j for p in PREFIXES for j in JOINTS)
 LIMIT_APPROACH = 4.0  # a servo target nears a joint limit at 1/LIMIT_APPROACH of the servo's bandwidth
+# the servo targets stop this far inside a joint limit [rad]: a joint pressed against its limit by
+# the controller (a carry into a wrist limit) rests within its servo's error of the target, which
+# limit-cycled +/-2.4e-7 rad across the limit itself with the controller's position bound (TIAGo++,
+# arm_left_6_joint); from 1e-6 inside, the controller's bound keeps one sign and the joint stays in
+LIMIT_MARGIN = 1e-6
 
 
 def scene_path(model: str = "dual_pa10") -> Path:
@@ -199,6 +204,8 @@ class MujocoSlave:
         rng = np.array([m.jnt_range[j] for j in jids], dtype=float).reshape(len(jids), 2)
         self._lower = np.where(limited, rng[:, 0], -np.inf)
         self._upper = np.where(limited, rng[:, 1], np.inf)
+        margin = np.where(rng[:, 1] - rng[:, 0] > 4.0 * LIMIT_MARGIN, LIMIT_MARGIN, 0.0)
+        self._lower_d, self._upper_d = self._lower + margin, self._upper - margin  # (see LIMIT_MARGIN)
         kp = m.actuator_gainprm[[m.actuator(n + "_pos").id for n in names], 0]
         kv = m.actuator_gainprm[[m.actuator(n + "_vel").id for n in names], 0]
         # each servo's bandwidth (2 kp / kv = omega for a critically damped servo, less when
@@ -299,7 +306,7 @@ class MujocoSlave:
         """Advance the servo targets by one physics step ``h`` [s]; returns their rates (2n,) [rad/s].
 
         The targets integrate the commanded rates but never leave the joint limits, and a target
-        nearing a limit slows down, ``|qdot_d| <= lambda (limit - q_d)``, with ``lambda`` a quarter
+        nearing a limit slows down, ``|qdot_d| <= lambda (limit - LIMIT_MARGIN - q_d)``, with ``lambda`` a quarter
         of the servo's bandwidth: it reaches the limit exponentially, never stepping from a rate to
         rest there. A servo with velocity feedforward overshoots a target that stops abruptly by
         about ``v / (e omega)`` (0.9 mrad at 0.15 rad/s and 60 rad/s, which a self-motion stopped
@@ -308,8 +315,8 @@ class MujocoSlave:
         out of a limit is followed at once.
         """
         with np.errstate(invalid="ignore"):  # 0 * inf of a servo without velocity gain
-            rate = np.minimum(self._qdot_d, self._approach * (self._upper - self._q_d))
-            rate = np.maximum(rate, self._approach * (self._lower - self._q_d))
+            rate = np.minimum(self._qdot_d, self._approach * (self._upper_d - self._q_d))
+            rate = np.maximum(rate, self._approach * (self._lower_d - self._q_d))
         rate = np.where(np.isfinite(rate), rate, self._qdot_d)  # unlimited joints
         self._q_d = np.clip(self._q_d + rate * h, self._lower, self._upper)
         return rate

@@ -81,7 +81,12 @@ from .station_common import (
     safe_tick,
 )
 
-__all__ = ["SlaveStation", "SensorMonitor", "SensorLimits"]
+__all__ = ["SlaveStation", "SensorMonitor", "SensorLimits", "SERVO_LIMIT_MARGIN"]
+
+#: how far inside its limits the slave's controller stops a joint [rad]: a carry into a wrist limit
+#: (TIAGo++, arm_left_6_joint) whose stop jolted the arm left the simulated servo 7.4e-6 rad past
+#: the limit the controller had stopped it on; 0.1 mrad is 13 times that, and 0.04 mm at the hand
+SERVO_LIMIT_MARGIN = 1e-4
 
 log = logging.getLogger("qpctrl")
 
@@ -233,7 +238,9 @@ class SlaveStation:
                  faults: tuple[Fault, ...] = (), sensor_limits: SensorLimits | None = None) -> None:
         self.robot, self.slave, self.cfg, self.link = robot, slave, config, link
         self.grasp = nominal_grasp(robot)
-        self.ctrl = make_controller(robot, config, self.grasp)
+        # the robot's controller stops a joint SERVO_LIMIT_MARGIN inside its limits, so that the
+        # servos' lag under load never carries it past (the twin's stops at the limits)
+        self.ctrl = make_controller(robot, config, self.grasp, limit_margin=SERVO_LIMIT_MARGIN)
         self.faults = tuple(faults)
         self._call = FaultyController(self.ctrl, self.faults)
         self.monitor = SensorMonitor(sensor_limits or SensorLimits(), config.dt)

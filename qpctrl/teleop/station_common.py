@@ -66,8 +66,10 @@ class PathFollower:
         return float(self.times[-1])
 
 
-def make_controller(robot: DualArm, cfg: TeleopConfig, grasp: Any) -> Controller:
-    """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.config.TeleopConfig`)."""
+def make_controller(robot: DualArm, cfg: TeleopConfig, grasp: Any, **settings: Any) -> Controller:
+    """A Controller with the session's gains (``cfg``: a :class:`~qpctrl.teleop.config.TeleopConfig`;
+    ``settings``: further :class:`~qpctrl.params.ControllerParams` fields, e.g. the slave's
+    ``limit_margin``)."""
     kf = (cfg.force_gain,) * 3 + (cfg.moment_gain,) * 3
     # "auto" is chosen per arm at each stop (MasterStation._choose_joints); until then the default
     joint = "default" if cfg.redundant_joint == "auto" else cfg.redundant_joint
@@ -75,7 +77,7 @@ def make_controller(robot: DualArm, cfg: TeleopConfig, grasp: Any) -> Controller
                       grasp=grasp, kp=cfg.pose_gain, kf=kf, internal_force=cfg.internal_force,
                       relative_mode=tuple(cfg.relative_mode),
                       collision=cfg.collision,
-                      tool_mass=robot.tool_mass, tool_com=robot.tool_com)
+                      tool_mass=robot.tool_mass, tool_com=robot.tool_com, **settings)
 
 
 def safe_tick(call: Any, *args: Any) -> tuple[Any, str]:
