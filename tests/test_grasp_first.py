@@ -15,6 +15,8 @@ from scipy.optimize import lsq_linear
 import qpctrl
 from qpctrl.description import DUAL_SCENE
 from qpctrl.qp import kernel
+from qpctrl.qp.problem import level_residuals
+from qpctrl.qp.solving import solve
 
 Q0 = np.array(DUAL_SCENE.nominal_q)
 COOP, RED = qpctrl.Mode.COOPERATIVE, qpctrl.Mode.REDUNDANCY
@@ -30,12 +32,17 @@ def _tips_relative(robot, ctrl, q):
     return np.linalg.inv(T[0]) @ T[1]
 
 
-def _reference_1b(prob):
-    """Level 1b's optimal residual inside level 1a's optimum (1a by BVLS, then a QP)."""
+def _reference_1b(prob, damping=0.0, x_out=None):
+    """Level 1b's optimal residual inside level 1a's optimum (1a by BVLS, then a QP); with
+    ``damping`` the damped least squares ``||A_1b x - b||^2 + lam^2 ||x||^2``, ``lam = damping
+    * rms column norm of A_1b`` (ControllerParams.degraded_damping's definition)."""
     A1a, b1a, A1b, b1b = prob.A[:6], prob.b[:6], prob.A[6:12], prob.b[6:12]
     x1a = lsq_linear(A1a, b1a, bounds=(prob.lb, prob.ub), method="bvls", tol=1e-15).x
-    x = qpsolvers.solve_qp(A1b.T @ A1b + 1e-13 * np.eye(14), -(A1b.T @ b1b), A=A1a, b=A1a @ x1a,
-                           lb=prob.lb, ub=prob.ub, solver=_REF)
+    lam2 = damping ** 2 * float(np.sum(A1b ** 2)) / A1b.shape[1]
+    x = qpsolvers.solve_qp(A1b.T @ A1b + (lam2 + 1e-13) * np.eye(14), -(A1b.T @ b1b), A=A1a,
+                           b=A1a @ x1a, lb=prob.lb, ub=prob.ub, solver=_REF)
+    if x_out is not None:
+        x_out[:] = x
     return float(np.linalg.norm(A1a @ x1a - b1a)), float(np.linalg.norm(A1b @ x - b1b))
 
 
@@ -64,7 +71,7 @@ def carry(robot):
             break
         v = 2.0 * v
     v = 1.5 * v
-    ctrl = qpctrl.Controller(robot, dt=0.01)
+    ctrl = qpctrl.Controller(robot, dt=0.01, degraded_damping=0.0)  # the exact least squares
     rel0 = _tips_relative(robot, ctrl, q)
     ticks, probs = [], []
     q_old = q.copy()  # the old tick: one least-squares level of all 12 rows (A_1 x unique)
@@ -129,9 +136,33 @@ def test_every_back_end_meets_the_grasp_first(robot, carry):
         tick = ctrl.step(q, qpctrl.Command(COOP, carry["v"]))
         assert tick.degraded_level_name == "1b", (solver, tick.explain())
         assert tick.level_residual("1a") < 1e-9, (solver, tick.level_residuals)
-        if prob_ref is None:
-            prob_ref = _reference_1b(ctrl.problem(COOP))
+        if prob_ref is None:  # (the default damping: the back-end's second stage inside it)
+            prob_ref = _reference_1b(ctrl.problem(COOP), ctrl.params.degraded_damping)
         assert tick.level_residual("1b") == pytest.approx(prob_ref[1], rel=1e-5), solver
+
+
+def test_a_damped_degraded_tick_is_the_damped_least_squares_optimum(carry):
+    """With the default damping (ControllerParams.degraded_damping) a degraded tick's answer is
+    the damped least squares of 1b inside 1a's optimum, against an independent QP; where the
+    exact one runs joints at their velocity limits the damped one stays well inside them."""
+    damping = qpctrl.ControllerParams().degraded_damping
+    assert damping > 0.0
+    checked = 0
+    for tick, prob in carry["probs"]:
+        if tick.status is not qpctrl.Status.DEGRADED:
+            continue
+        sol = solve(prob.copy(), "daqp", degraded_damping=damping)
+        x_ref = np.empty(14)
+        r1a, r1b = _reference_1b(prob, damping, x_ref)
+        res = level_residuals(prob, sol.qdot)
+        assert res[0] < 1e-11, res  # the grasp first, exactly
+        assert res[1] == pytest.approx(r1b, rel=1e-6), (res, r1b)
+        np.testing.assert_allclose(sol.qdot, x_ref, rtol=0, atol=1e-6)
+        # more residual than the exact optimum, far less speed
+        assert res[1] >= tick.level_residual("1b") - 1e-12
+        assert np.abs(sol.qdot).max() < np.abs(tick.qdot).max()
+        checked += 1
+    assert checked >= 5
 
 
 def test_a_degraded_tick_explains_itself(carry):
