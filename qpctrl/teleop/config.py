@@ -31,6 +31,10 @@ class SensorLimits:
             velocity limit times the time since the previous reading, plus this, is bad (an
             encoder glitch) [rad]. While readings are bad the servos hold their targets (zero
             rates), so the joints do not move away from the last good reading.
+
+    The defaults are the dual PA10's (its 50 N squeeze, 5 N band, 0.7 kg tools, 0.395 m from
+    sensor to tip, 10 ms ticks); :meth:`for_task` derives the force and torque figures for any
+    robot, object and task, and is what the slave uses unless the config names its own.
     """
 
     force_range: float = 300.0
@@ -43,6 +47,52 @@ class SensorLimits:
     settle_time: float = 1.0
     joint_margin: float = 0.05
     joint_jump: float = 0.01
+
+    @classmethod
+    def for_task(cls, setpoint: float, force_band: float | None, object_weight: float,
+                 tool_weight: float, lever: float, dt: float) -> SensorLimits:
+        """The limits scaled with the task, the object and the robot's tools.
+
+        Args:
+            setpoint: the internal force's setpoint ``|h_r,d x|`` [N].
+            force_band: the task's band around it [N] (None: 10 % of the setpoint, the task
+                files' default, at least 1 N).
+            object_weight: m g of the object [N]; tool_weight: m g of what hangs beyond each
+                wrist sensor (``DualArm.tool_mass`` g) [N].
+            lever: the distance from a wrist sensor to its grasp point [m].
+            dt: the control tick [s] (one reading a tick).
+
+        Derivation (each within 8 % of the PA10's default):
+
+        - ``agreement = max(4 force_band, object_weight + tool_weight)``: the force loop's error
+          four times the band the task accepts is no longer control error (PA10 Sec. VI: 20 N);
+          the hands' total force must equal the object's weight after the tools' compensation,
+          and an error as large as the whole load carried by a sensor is no measurement error.
+        - ``max_force_rate = 0.75 agreement / dt``: a valid reading does not move by three
+          quarters of the agreement band within one tick (1500 N/s); the force loop cannot
+          (it corrects ``K_f`` times the error per second, well under 1 / dt) and the jolts of
+          an arm braking at its deceleration limit move the tools' inertial force by
+          ``m_tool a r`` per tick, a few N/s; a spike or a glitch does.
+        - ``max_torque_rate = 0.5 lever max_force_rate`` (296 N m/s): a force change at the tip
+          seen as a moment at the sensor, mostly along the stick (half the lever).
+        - ``force_range = 4 (setpoint + agreement)`` (280 N): the readings a task can make,
+          with room; ``torque_range = 0.25 lever force_range`` (27.7 N m).
+        """
+        band = max(0.1 * abs(setpoint), 1.0) if force_band is None else float(force_band)
+        if not (band > 0.0 and dt > 0.0 and lever >= 0.0 and object_weight >= 0.0
+                and tool_weight >= 0.0):
+            from ..errors import InvalidInput
+
+            raise InvalidInput(f"SensorLimits.for_task needs force_band > 0 [N], dt > 0 [s], "
+                               f"lever, object_weight, tool_weight >= 0; got force_band={band}, "
+                               f"dt={dt}, lever={lever}, object_weight={object_weight}, "
+                               f"tool_weight={tool_weight}")
+        agreement = max(4.0 * band, object_weight + tool_weight)
+        rate = 0.75 * agreement / dt
+        f_range = 4.0 * (abs(setpoint) + agreement)
+        lever = max(lever, 0.05)  # (a sensor at its grasp point: moments of a 5 cm lever)
+        return cls(force_range=f_range, torque_range=0.25 * lever * f_range,
+                   max_force_rate=rate, max_torque_rate=0.5 * lever * rate, agreement=agreement)
 
 
 @dataclass(frozen=True)
@@ -70,7 +120,9 @@ class TeleopConfig:
         timeout: the link watchdog: no valid message for this long is a lost link [s].
         loss: in-process link: probability that a message is dropped, each direction.
         resend_after: a must-arrive message unacknowledged this long is sent again [s].
-        sensors: the slave's wrist-reading validation (:class:`~qpctrl.teleop.slave_station.SensorLimits`).
+        sensors: the slave's wrist-reading validation (:class:`SensorLimits`); None: derived by
+            the slave from the task (:meth:`SensorLimits.for_task`).
+        force_band: the task's band around the internal-force setpoint [N] (None: 10 % of it).
         relative_mode: the per-axis relative control, six "force" | "position".
         collision: arm–arm and arm–object collision-avoidance rows in every controller tick
             (master twin, ghost and slave; :class:`~qpctrl.qp.CollisionAvoidance` defaults: 2 cm
@@ -104,7 +156,8 @@ class TeleopConfig:
     timeout: float = 0.2
     loss: float = 0.0
     resend_after: float = 0.25
-    sensors: SensorLimits = field(default_factory=SensorLimits)
+    sensors: SensorLimits | None = None
+    force_band: float | None = None
     relative_mode: tuple[str, ...] = ("force",) * 6
     collision: bool = True
     object_mass: float | None = None

@@ -50,7 +50,7 @@ def teleop_config(task: Task, solver: str | None = None) -> Any:
                         squeeze_time=g.squeeze_time, settle_time=g.settle_time,
                         after_release=g.after_release, ghost=False,
                         relative_mode=tuple(c.relative_mode), object_mass=task.object_mass,
-                        model=task.model)
+                        model=task.model, force_band=task.thresholds.force_band)
 
 
 _SLAVE_PHASE = {"GRASP": "HOLD", "HOLD": "HOLD", "COOPERATIVE": "COOPERATIVE", "RATES": "REDUNDANCY",

@@ -163,6 +163,9 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
         track_gain=r.number(tp, "teleop", "track_gain", default=2.0, positive=True),
         divergence_tolerance=r.number(tp, "teleop", "divergence_tolerance", default=0.01,
                                       positive=True),
+        force_band=r.number(th, "thresholds", "force_band", default=default_force_band(
+            tuple(r.vector(c, "control", "internal_force", 6, default=D["control.internal_force"]))),
+            positive=True),
     )
     faults = read_faults(r, doc)
     master = doc.get("master")
@@ -179,8 +182,7 @@ def load_teleop_task(path: str | Path) -> TeleopTask:
                       initial_q=initial_q,
                       config=config, duration=r.number(tp, "teleop", "duration", positive=True),
                       master=tuple(master), faults=tuple(faults),
-                      force_band=r.number(th, "thresholds", "force_band",
-                                          default=default_force_band(config.internal_force), positive=True))
+                      force_band=float(config.force_band))  # type: ignore[arg-type]
 
 
 def _max_drift(flanges: np.ndarray) -> tuple[float, float]:

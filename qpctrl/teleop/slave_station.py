@@ -120,6 +120,7 @@ class SensorMonitor:
         self._setpoint_t = -np.inf
         self.q_good: np.ndarray | None = None  # the last good joint reading [rad]
         self.real_excursion = False  # the last bad reading was a real force excursion
+        self._prev_squeeze: np.ndarray | None = None  # the last reading's squeeze per hand [N]
         self._t_prev = -np.inf  # the time of the previous joint reading [s]
 
     def check_joints(self, q: np.ndarray, t: float, robot: DualArm) -> str:
@@ -152,10 +153,13 @@ class SensorMonitor:
               t: float | None = None, squeeze: np.ndarray | None = None) -> str:
         """The reason the reading ``w`` (2, 6) is bad, or "" when it is good.
 
-        After a call, :attr:`real_excursion` tells the one case that is not a bad sensor: the
-        internal force is out of its band while both sensors and the model agree on it (each
-        hand's squeeze ``squeeze`` the same within ``agreement`` / 2, and the hands' total
-        force the object's weight within ``agreement``): a real squeeze, not a sensor fault.
+        After a call, :attr:`real_excursion` tells the cases that are not a bad sensor, where
+        both sensors and the model agree (each hand's squeeze ``squeeze`` the same within
+        ``agreement`` / 2, and the hands' total force the object's weight within ``agreement``):
+        the internal force out of its band (a real squeeze), or a reading that changes faster
+        than ``max_force_rate`` / ``max_torque_rate`` with both hands' squeeze changing alike
+        (within ``agreement`` / 2 since the last reading: a real jolt, e.g. an arm stopped hard
+        at a limit). A change on one sensor, or one that unbalances the total, is a bad sensor.
 
         Args:
             h_r: internal wrench computed from it, Sigma_a [N, N m] (None: not computed).
@@ -191,17 +195,33 @@ class SensorMonitor:
         if np.abs(w[:, :3]).max() > L.force_range or np.abs(w[:, 3:]).max() > L.torque_range:
             return (f"wrist reading out of range (|f| {np.abs(w[:, :3]).max():.0f} N, "
                     f"|n| {np.abs(w[:, 3:]).max():.1f} N m)")
+        good_squeeze = squeeze is not None and bool(np.all(np.isfinite(squeeze)))
+        prev_squeeze, self._prev_squeeze = self._prev_squeeze, (
+            np.array(squeeze, dtype=float) if good_squeeze else None)
+        balanced = f_a is not None and weight is not None and \
+            float(np.linalg.norm(f_a - np.array([0.0, 0.0, weight]))) <= L.agreement
+        alike = good_squeeze and abs(float(squeeze[0] - squeeze[1])) <= 0.5 * L.agreement  # type: ignore[index]
         if prev is not None and np.all(np.isfinite(prev)):
             df = np.abs(w[:, :3] - prev[:, :3]).max() / self.dt
             dn = np.abs(w[:, 3:] - prev[:, 3:]).max() / self.dt
             if df > L.max_force_rate or dn > L.max_torque_rate:
-                return f"wrist reading changes too fast ({df:.0f} N/s, {dn:.0f} N m/s)"
+                # a real jolt (the arms stopped hard, the object's inertia) changes both hands'
+                # squeeze alike and keeps their total force on the object's weight; a glitch or
+                # a spike is one sensor's, or unbalances the total
+                if alike and balanced and prev_squeeze is not None:
+                    d = np.asarray(squeeze, dtype=float) - prev_squeeze
+                    if abs(float(d[0] - d[1])) <= 0.5 * L.agreement:
+                        self.real_excursion = True
+                        return (f"real force excursion: the wrist readings change at {df:.0f} N/s "
+                                f"({dn:.0f} N m/s); both sensors' squeeze changed alike "
+                                f"({d[0]:+.1f} N, {d[1]:+.1f} N) and the object's weight agrees, so "
+                                "the sensors are right")
+                return (f"bad sensor: wrist reading changes too fast ({df:.0f} N/s, {dn:.0f} N m/s)"
+                        + ("" if alike and balanced else
+                           "; the sensors disagree on the squeeze" if not alike else
+                           "; the hands' total force is off the object's weight"))
         if h_r is not None and force_controlled and steady and h_r_des[0] >= 1.0 and \
                 abs(h_r[0] - h_r_des[0]) > L.agreement:
-            balanced = f_a is not None and weight is not None and \
-                float(np.linalg.norm(f_a - np.array([0.0, 0.0, weight]))) <= L.agreement
-            alike = squeeze is not None and bool(np.all(np.isfinite(squeeze))) and \
-                abs(float(squeeze[0] - squeeze[1])) <= 0.5 * L.agreement
             if balanced and alike:
                 self.real_excursion = True
                 return (f"real force excursion: internal force {h_r[0]:.1f} N against the setpoint "
@@ -243,7 +263,11 @@ class SlaveStation:
         self.ctrl = make_controller(robot, config, self.grasp, limit_margin=SERVO_LIMIT_MARGIN)
         self.faults = tuple(faults)
         self._call = FaultyController(self.ctrl, self.faults)
-        self.monitor = SensorMonitor(sensor_limits or SensorLimits(), config.dt)
+        if sensor_limits is None:
+            sensor_limits = config.sensors or self._derived_limits(robot, slave, config)
+        # (the command vetting reads the sensors' ranges from the config)
+        self.cfg = config = replace(config, sensors=sensor_limits)
+        self.monitor = SensorMonitor(sensor_limits, config.dt)
         j = self.ctrl.joint_index
         self._jidx = np.array([j[0], robot.arm_dof + j[1]])
         # one stream command a tick, in order; a late or lost motion command is extrapolated
@@ -284,6 +308,17 @@ class SlaveStation:
         self.refused: dict[str, int] = {}
         self.limits: Any = None  # CommandLimits, made at the first command (at the reading's q)
         self.log: TickRecords[SlaveTick] = TickRecords(SlaveTick)
+
+    def _derived_limits(self, robot: DualArm, slave: Any, config: TeleopConfig) -> SensorLimits:
+        """:meth:`SensorLimits.for_task` for this robot, object and task: the tools' weight, the
+        object's (the slave's own, else the config's; 0 unknown), the sensor-to-tip lever at the
+        spec's grasp."""
+        g = 9.81
+        mass = getattr(slave, "object_mass", None) or config.object_mass or 0.0
+        kin = self.ctrl.state_at(np.array(robot.nominal_q, dtype=float))
+        lever = float(np.mean([np.linalg.norm(kin.tips[a][:, 3] - kin.ft[a][:, 3]) for a in range(2)]))
+        return SensorLimits.for_task(abs(float(config.internal_force[0])), config.force_band,
+                                     float(mass) * g, float(robot.tool_mass) * g, lever, config.dt)
 
     # -- safety state ---------------------------------------------------------------------------
 
