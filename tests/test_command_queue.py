@@ -65,11 +65,37 @@ def test_a_far_backlog_is_merged_keeping_the_total_motion():
     q = CommandQueue(max_backlog=3, max_extrapolation=0)
     for k in range(6):
         q.push(cmd(C, k, v=0.01))
-    first, fresh = q.next(True)
-    # six waiting, three allowed: the first four merge into one command of four ticks' motion
-    assert fresh and first.tick == 3 and first.twist[0] == pytest.approx(0.04)
-    assert [q.next(True)[0].tick for _ in range(2)] == [4, 5]
-    assert len(q) == 0
+    played = [q.next(True)[0] for _ in range(3)]
+    # six waiting, three allowed: the three oldest are spread over the three newest, in order
+    assert [c.tick for c in played] == [3, 4, 5] and len(q) == 0
+    assert sum(c.twist[0] for c in played) == pytest.approx(0.06)
+    assert sum(c.rates[1] for c in played) == pytest.approx(-0.06)
+    # in shares: no tick plays more than twice its own share (merged into one, the first had 4x)
+    assert max(c.twist[0] for c in played) < 0.025
+
+
+def test_a_slowly_growing_backlog_speeds_up_smoothly():
+    """A slave that loses one tick in 25 (the master's command of that tick waits): the queue
+    grows to its backlog and then plays it a little faster, keeping every command's motion,
+    with no step between two ticks above 1 / max_backlog = 5 % of the rate (merging one into the next stepped by
+    100 %: a jolt the grasp feels)."""
+    q = CommandQueue(max_backlog=20, max_extrapolation=0)
+    v, sent, played, master = 0.15, 0, [], 0
+    for k in range(2000):
+        q.push(cmd(R, master, v=v))
+        master += 1
+        sent += 1
+        if k % 25 == 24:
+            continue  # the slave's loop was late: this tick plays nothing
+        c, fresh = q.next(True)
+        assert fresh
+        played.append(c.rates[0])
+    while len(q):
+        played.append(q.next(True)[0].rates[0])
+    assert sum(played) == pytest.approx(sent * v, rel=1e-12)
+    steps = [abs(b - a) for a, b in zip(played, played[1:], strict=False)]
+    assert max(steps) <= 0.05 * v + 1e-12, max(steps)  # (1 / max_backlog of the rate)
+    assert max(played) > v  # it did catch up
 
 
 def test_commands_of_other_kinds_are_not_merged():

@@ -6,9 +6,15 @@ command to execute now) or stale (hold: the arms stop).
 
 - **In order, one per tick.** Commands play in the order the master sent them, one per slave
   tick, so a slave that fell behind plays its backlog out while it catches up.
-- **A far backlog is merged.** Beyond ``max_backlog`` waiting commands (a stalled loop), the
-  oldest motion commands are merged into the next of the same kind (twists and rates add), which
-  keeps the total motion at the cost of a jerk, so only then.
+- **A far backlog is merged, smoothly.** Beyond ``max_backlog`` waiting commands, the oldest
+  motion command is spread over the next ``max_backlog`` waiting commands of its kind (its twist
+  or rates added to theirs in equal shares), which keeps the total motion. A slave loop that
+  loses a tick now and then under CPU load (its clock is the wall clock; its queue grows by one
+  command for each tick it loses) so plays its backlog a few per cent faster for a while, instead
+  of one tick at twice the speed: merging each into the next command had stepped the PA10's
+  joint 3 by its full 0.15 rad/s a tick and turned the flanges 0.18 mrad in a Sec. V run over
+  Zenoh (0.089 in one process). After a stall (many at once) the speed-up is larger, as it must
+  be to keep the motion.
 - **A late or lost command is extrapolated.** A tick with no new command repeats the last twist
   or rates (COOPERATIVE / RATES only) for at most ``max_extrapolation`` ticks, instead of stopping
   the arms for a tick (a jolt the grasp feels). The master's tick numbers tell a late command from
@@ -35,7 +41,8 @@ class CommandQueue:
     """Which stream command each slave tick plays.
 
     Attributes:
-        max_backlog: waiting commands beyond this many are merged (>= 1).
+        max_backlog: waiting commands beyond this many are merged (>= 1), each spread over
+            this many of the next.
         max_extrapolation: a motion command is repeated for at most this many ticks (>= 0).
         command: the command the last tick played (a GRASP at zero squeeze before any arrives).
         played: the master tick number of the last command played (or extrapolated).
@@ -89,12 +96,19 @@ class CommandQueue:
         if not following:
             return self.command, False
         q = self.pending
-        while len(q) > self.max_backlog:  # far behind: merge, keeping the total motion
+        while len(q) > self.max_backlog:  # far behind: spread, keeping the total motion
             a = q.popleft()
-            b = q[0]
-            if a.kind is b.kind and a.kind in _MOTION:
-                q[0] = replace(b, twist=tuple(np.add(a.twist, b.twist)),
-                               rates=tuple(np.add(a.rates, b.rates)))
+            if a.kind not in _MOTION:
+                continue  # (dropped: a HOLD or a GRASP has no motion to keep)
+            k = 0  # the run of waiting commands of its kind that takes its motion
+            while k < min(len(q), self.max_backlog) and q[k].kind is a.kind:
+                k += 1
+            if k:
+                dv, dr = np.divide(a.twist, k), np.divide(a.rates, k)
+                for i in range(k):
+                    b = q[i]
+                    q[i] = replace(b, twist=tuple(np.add(b.twist, dv)),
+                                   rates=tuple(np.add(b.rates, dr)))
         while q and self.ahead and q[0].kind is self.command.kind and \
                 self.played - self.ahead < q[0].tick <= self.played:
             q.popleft()  # late: its tick was already played ahead
