@@ -306,12 +306,12 @@ def test_sigterm_on_the_master_writes_its_outputs_and_ends_the_slave(tmp_path):
     assert ss["stopped"] == "master ended the session" and ss["safe_hold"] == []
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "open regression: over Zenoh the PA10's Sec. V flanges turn 0.137-0.175 mrad (limit 0.1 mrad; "
-    "0.089 mrad in one process) since this round's merges (mTLS seals, braking bounds, servo "
-    "targets kept inside the limits); the other checks pass; tracked in the issue-19/20 notes"))
 def test_sec5_timeline_file_over_zenoh(tmp_path):
-    """The same runtime for the Sec. V file: its timeline plays the operator on the master."""
+    """The same runtime for the Sec. V file: its timeline plays the operator on the master.
+
+    (Under CPU load the real-time slave loses ticks and its command queue grows past its
+    backlog; merging a command into the next stepped joint 3 by 0.15 rad/s and turned the
+    flanges 0.18 mrad. The queue now spreads it: 0.089-0.093 mrad, as in one process.)"""
     sec5 = ROOT / "tasks" / "redundancy_experiment.toml"
     ref = subprocess.run([sys.executable, "-m", "qpctrl.cli", "run", str(sec5), "--out",
                           str(tmp_path / "inproc"), "--no-progress"], env=ENV, capture_output=True,
