@@ -77,8 +77,8 @@ def test_a_far_backlog_is_merged_keeping_the_total_motion():
 def test_a_slowly_growing_backlog_speeds_up_smoothly():
     """A slave that loses one tick in 25 (the master's command of that tick waits): the queue
     grows to its backlog and then plays it a little faster, keeping every command's motion,
-    with no step between two ticks above 1 / max_backlog = 5 % of the rate (merging one into the next stepped by
-    100 %: a jolt the grasp feels)."""
+    with no step between two ticks above 1 / max_backlog = 5 % of the rate (merging one into the
+    next stepped by 100 %: a jolt the grasp feels)."""
     q = CommandQueue(max_backlog=20, max_extrapolation=0)
     v, sent, played, master = 0.15, 0, [], 0
     for k in range(2000):

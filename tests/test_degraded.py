@@ -43,21 +43,27 @@ def _oversized_ticks(robot, seed):
 _REF_SOLVER = "quadprog" if "quadprog" in qpsolvers.available_solvers else "daqp"
 
 
-def _level1_optima(prob):
-    """(1a's optimal residual, 1b's optimal residual inside 1a's optimum, A_1 x* (12,))."""
+def _level1_optima(prob, damping=0.0):
+    """(1a's optimal residual, 1b's optimal residual inside 1a's optimum, A_1 x* (12,)); with
+    ``damping`` 1b's damped least squares (``lam = damping`` times the rms column norm of its
+    rows, as ControllerParams.degraded_damping defines it)."""
     A1a, b1a, A1b, b1b = prob.A[:6], prob.b[:6], prob.A[6:12], prob.b[6:12]
     ref = lsq_linear(A1a, b1a, bounds=(prob.lb, prob.ub), method="bvls", tol=1e-15)
     t1a = A1a @ ref.x
-    x = qpsolvers.solve_qp(A1b.T @ A1b + 1e-13 * np.eye(14), -(A1b.T @ b1b), A=A1a, b=t1a,
-                           lb=prob.lb, ub=prob.ub, solver=_REF_SOLVER)
+    lam2 = damping ** 2 * float(np.sum(A1b ** 2)) / A1b.shape[1]
+    x = qpsolvers.solve_qp(A1b.T @ A1b + (lam2 + 1e-13) * np.eye(14), -(A1b.T @ b1b), A=A1a,
+                           b=t1a, lb=prob.lb, ub=prob.ub, solver=_REF_SOLVER)
     assert x is not None
     x = np.clip(x, prob.lb, prob.ub)  # (so that A_1 x is exactly reachable)
     return (float(np.linalg.norm(t1a - b1a)), float(np.linalg.norm(A1b @ x - b1b)), prob.A[:12] @ x)
 
 
-def _level1_optimum(prob):
-    """The optimal residual of the first level of level 1 that cannot be met, and A_1 x*."""
+def _level1_optimum(prob, damping=0.0):
+    """The optimal residual of the first level of level 1 that cannot be met, and A_1 x*
+    (the damping acts on 1b alone, where 1a is met)."""
     r1a, r1b, targets = _level1_optima(prob)
+    if r1a <= 1e-9 and damping > 0.0:
+        r1a, r1b, targets = _level1_optima(prob, damping)
     return (r1a if r1a > 1e-9 else r1b), targets
 
 
@@ -72,7 +78,9 @@ def _min_norm_inside(prob, targets):
 @pytest.mark.parametrize(("solver", "direct", "tol"), BACKENDS,
                          ids=[f"{s}-{'direct' if d else 'backend'}" for s, d, _ in BACKENDS])
 def test_degraded_level1_is_the_bounded_least_squares_optimum(robot, solver, direct, tol):
-    ctrl = qpctrl.Controller(robot, solver=solver, direct_solve=direct)
+    """(Undamped, ``degraded_damping=0``: the exact bounded least squares; the default damped
+    one is checked against its own reference in tests/test_grasp_first.py.)"""
+    ctrl = qpctrl.Controller(robot, solver=solver, direct_solve=direct, degraded_damping=0.0)
     n = N_TICKS[direct] if solver == "daqp" else 200
     worst, degraded, checked_norm = 0.0, 0, 0
     for q, cmd in _oversized_ticks(robot, 11):
@@ -102,13 +110,20 @@ def test_degraded_level1_is_the_bounded_least_squares_optimum(robot, solver, dir
 
 
 def test_the_issue_example_reaches_the_optimum_on_the_default_path(robot):
-    ctrl = qpctrl.Controller(robot)
+    ctrl = qpctrl.Controller(robot, degraded_damping=0.0)
     tick = ctrl.step(Q0, qpctrl.Command(COOP, [0.5, 0.5, 0.5, 1, 1, 1]))
     r_opt, _ = _level1_optimum(ctrl.problem(COOP))
     assert tick.solver.path == "direct+bounded-lsq"
     # (0.2919 when level 1 was one least-squares level: the grasp then gave way too)
     assert tick.residual == pytest.approx(r_opt, rel=1e-9) and r_opt == pytest.approx(0.3262, abs=1e-4)
     assert tick.degraded_level_name == "1b" and tick.level_residuals[0] < 1e-12
+    # the default, damped: its own optimum, a little more residual for less speed
+    damped = qpctrl.Controller(robot)
+    tick_d = damped.step(Q0, qpctrl.Command(COOP, [0.5, 0.5, 0.5, 1, 1, 1]))
+    r_d, _ = _level1_optimum(damped.problem(COOP), damped.params.degraded_damping)
+    assert tick_d.solver.path == "direct+bounded-lsq" and tick_d.level_residuals[0] < 1e-12
+    assert tick_d.residual == pytest.approx(r_d, rel=1e-7) and r_opt <= r_d < 1.2 * r_opt
+    assert np.linalg.norm(tick_d.qdot) < np.linalg.norm(tick.qdot)
 
 
 @pytest.mark.parametrize(("case", "solver"), [("proxqp_slow_tick", "proxqp"),
@@ -128,7 +143,7 @@ def test_fuzzed_ticks_are_answered_in_bounded_time(robot, case, solver, direct, 
     elapsed = time.perf_counter() - t0
     assert elapsed < 2.0, f"{elapsed:.1f} s"  # a hang guard, not a benchmark (budget 10 ms)
     assert tick.status is qpctrl.Status.DEGRADED, tick.describe()
-    r_opt, _ = _level1_optimum(ctrl.problem(cmd.mode))
+    r_opt, _ = _level1_optimum(ctrl.problem(cmd.mode), ctrl.params.degraded_damping)
     assert tick.residual == pytest.approx(r_opt, rel=1e-6)
 
 

@@ -1252,13 +1252,13 @@ def solve_degraded(A, packed, level_ends, rank_tol, x1, side, warm, qdot, res, d
     """A tick whose level 1 is out of reach, in two stages, in one call.
 
     Level 1's optimum ``x1`` within the bounds (:func:`level1_optimum`: 1a, then 1b inside it,
-    damped by ``damping`` where 1b is out of reach), then the whole hierarchy by :func:`solve_direct` with level 1's targets replaced by
-    ``A_1 x1`` (reachable), so that the lower levels are optimised only inside level 1's
-    optimal set; the targets are put back and ``res`` is against them. Returns 1 when ``qdot``
-    holds that answer; 0 when level 1 is reachable after all (the direct solve declined a
-    singular arm) or the bounded solve failed; -1 when ``x1`` holds level 1's optimum but the
-    second stage needs the back-end: ``packed`` then holds the staged targets and
-    ``qdot[:m1]`` the original ones (m1 = 12, the cooperative rows).
+    damped by ``damping`` where 1b is out of reach), then the whole hierarchy by
+    :func:`solve_direct` with level 1's targets replaced by ``A_1 x1`` (reachable), so that the
+    lower levels are optimised only inside level 1's optimal set; the targets are put back and
+    ``res`` is against them. Returns 1 when ``qdot`` holds that answer; 0 when level 1 is reachable
+    after all (the direct solve declined a singular arm) or the bounded solve failed; -1 when ``x1``
+    holds level 1's optimum but the second stage needs the back-end: ``packed`` then holds the
+    staged targets and ``qdot[:m1]`` the original ones (m1 = 12, the cooperative rows).
     """
     m, n = A.shape
     m1 = level_ends[level1_count(level_ends) - 1]

@@ -306,13 +306,13 @@ class MujocoSlave:
         """Advance the servo targets by one physics step ``h`` [s]; returns their rates (2n,) [rad/s].
 
         The targets integrate the commanded rates but never leave the joint limits, and a target
-        nearing a limit slows down, ``|qdot_d| <= lambda (limit - LIMIT_MARGIN - q_d)``, with ``lambda`` a quarter
-        of the servo's bandwidth: it reaches the limit exponentially, never stepping from a rate to
-        rest there. A servo with velocity feedforward overshoots a target that stops abruptly by
-        about ``v / (e omega)`` (0.9 mrad at 0.15 rad/s and 60 rad/s, which a self-motion stopped
-        by the controller exactly at a limit showed); following this approach it does not (a
-        critically damped servo's overshoot is below 1e-9 rad up to 1.5 rad/s). A commanded rate
-        out of a limit is followed at once.
+        nearing a limit slows down, ``|qdot_d| <= lambda (limit - LIMIT_MARGIN - q_d)``, with
+        ``lambda`` a quarter of the servo's bandwidth: it reaches the limit exponentially, never
+        stepping from a rate to rest there. A servo with velocity feedforward overshoots a target
+        that stops abruptly by about ``v / (e omega)`` (0.9 mrad at 0.15 rad/s and 60 rad/s, which a
+        self-motion stopped by the controller exactly at a limit showed); following this approach it
+        does not (a critically damped servo's overshoot is below 1e-9 rad up to 1.5 rad/s). A
+        commanded rate out of a limit is followed at once.
         """
         with np.errstate(invalid="ignore"):  # 0 * inf of a servo without velocity gain
             rate = np.minimum(self._qdot_d, self._approach * (self._upper_d - self._q_d))
