@@ -71,7 +71,34 @@ def test_a_far_backlog_is_merged_keeping_the_total_motion():
     assert sum(c.twist[0] for c in played) == pytest.approx(0.06)
     assert sum(c.rates[1] for c in played) == pytest.approx(-0.06)
     # in shares: no tick plays more than twice its own share (merged into one, the first had 4x)
-    assert max(c.twist[0] for c in played) < 0.025
+    assert max(c.twist[0] for c in played) < 0.03
+
+
+def test_a_merged_backlog_still_ends_a_ramp_at_rest():
+    """The shares follow each command's own motion: a slave that plays one command a tick while
+    six arrive every five ticks (its loop at 12 ms) keeps every command's motion and still ends a
+    carry's ramp down at rest, so the HOLD after it does not stop a moving arm (equal shares left
+    it moving at a fifth of the carry's speed: 0.07 mm of HOLD drift over Zenoh)."""
+    q = CommandQueue.for_tick(0.01)  # the slave's: 50 commands of backlog
+    q.max_extrapolation = 0
+    ramp = [0.05] * 400 + [0.05 * (1.0 - k / 100) for k in range(100)] + [0.0] * 20
+    stream = [cmd(C, k, v=v) for k, v in enumerate(ramp)] + [cmd(H, len(ramp) + k, v=0.0)
+                                                            for k in range(30)]
+    played, k = [], 0
+    while stream or len(q):
+        for _ in range(2 if k % 5 == 0 else 1):  # six arrive in five ticks
+            if stream:
+                q.push(stream.pop(0))
+        c, fresh = q.next(True)
+        assert fresh or not stream
+        played.append((c.kind, c.twist[0]))
+        k += 1
+    twists = [v for kind, v in played if kind is C]
+    assert sum(twists) == pytest.approx(sum(ramp), rel=1e-12)
+    assert max(twists) > 0.05  # it did catch up
+    assert twists[-1] < 1e-3 * 0.05  # at rest when the HOLD comes
+    steps = [abs(b - a) for a, b in zip(twists, twists[1:], strict=False)]
+    assert max(steps) < 0.05 * 0.05, max(steps)  # no jolt (merged: 100 % steps)
 
 
 def test_a_slowly_growing_backlog_speeds_up_smoothly():

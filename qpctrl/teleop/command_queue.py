@@ -8,7 +8,8 @@ command to execute now) or stale (hold: the arms stop).
   tick, so a slave that fell behind plays its backlog out while it catches up.
 - **A far backlog is merged, smoothly.** Beyond ``max_backlog`` waiting commands, the oldest
   motion command is spread over the next ``max_backlog`` waiting commands of its kind (its twist
-  or rates added to theirs in equal shares), which keeps the total motion. A slave loop that
+  or rates added to theirs in shares proportional to their own, as if they were played a little
+  faster: a ramp to a stop still ends at rest), which keeps the total motion. A slave loop that
   loses a tick now and then under CPU load (its clock is the wall clock; its queue grows by one
   command for each tick it loses) so plays its backlog a few per cent faster for a while, instead
   of one tick at twice the speed: merging each into the next command had stepped the PA10's
@@ -104,11 +105,20 @@ class CommandQueue:
             while k < min(len(q), self.max_backlog) and q[k].kind is a.kind:
                 k += 1
             if k:
-                dv, dr = np.divide(a.twist, k), np.divide(a.rates, k)
+                # shares in proportion to each command's own motion (playing them a little
+                # faster): a ramp down to a stop keeps ending at rest; equal shares had left the
+                # last commands of a carry moving and the HOLD after it jolted (0.07 mm)
+                size = np.array([np.abs(q[i].twist).sum() + np.abs(q[i].rates).sum()
+                                 for i in range(k)])
+                if size.sum() > 0.0:
+                    share = size / size.sum()
+                else:  # nothing moving to scale (a stall before a stop): into the next, at once
+                    share = np.zeros(k)
+                    share[0] = 1.0
                 for i in range(k):
                     b = q[i]
-                    q[i] = replace(b, twist=tuple(np.add(b.twist, dv)),
-                                   rates=tuple(np.add(b.rates, dr)))
+                    q[i] = replace(b, twist=tuple(np.add(b.twist, share[i] * np.asarray(a.twist))),
+                                   rates=tuple(np.add(b.rates, share[i] * np.asarray(a.rates))))
         while q and self.ahead and q[0].kind is self.command.kind and \
                 self.played - self.ahead < q[0].tick <= self.played:
             q.popleft()  # late: its tick was already played ahead
