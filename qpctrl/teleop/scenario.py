@@ -120,7 +120,8 @@ def teleop_task(tf: TaskFile) -> TeleopTask:
         pose_gain=v["control.pose_gain"], squeeze_time=v["grasp.squeeze_time"],
         settle_time=v["grasp.settle_time"], after_release=v["grasp.after_release"],
         ghost=v["teleop.ghost"], rehearsal_speed=v["teleop.rehearsal_speed"],
-        track_gain=v["teleop.track_gain"], divergence_tolerance=v["teleop.divergence_tolerance"])
+        track_gain=v["teleop.track_gain"], divergence_tolerance=v["teleop.divergence_tolerance"],
+        force_band=v["thresholds.force_band"])
     try:
         ScriptedMaster(list(tf.master))
     except TimelineError as err:
