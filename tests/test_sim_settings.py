@@ -78,7 +78,7 @@ def test_sim_settings_reach_the_built_scene(tmp_path) -> None:
     np.testing.assert_array_equal(default.model.dof_damping[dofs], 0.0)
     np.testing.assert_array_equal(urdf.model.dof_frictionloss[dofs], 1.0)  # the URDF's values
     np.testing.assert_array_equal(urdf.model.dof_damping[dofs], 1.0)
-    np.testing.assert_allclose(urdf.kp, default.kp / 4.0, rtol=1e-9)  # omega 30 against 60
+    np.testing.assert_allclose(urdf.kp, default.kp / 16.0, rtol=1e-9)  # omega 30 against 120
 
 
 def _without_sim(text: str) -> str:
@@ -223,8 +223,9 @@ def test_tiagos_servos_hold_the_hands_in_a_self_motion(tmp_path) -> None:
 
     src = _without_sim((models_dir() / "tiago_dual" / "tiago_dual.toml").read_text())
     plain, urdf_path = tmp_path / "plain.toml", tmp_path / "tiago.toml"
-    plain.write_text(src)  # the default servos (60 rad/s), not the spec's stiffer ones
-    urdf_path.write_text(src + '\n[sim]\njoint_friction = "urdf"\njoint_damping = "urdf"\n')
+    # the softer servos of the measurement (60 rad/s; 120 is the default): friction / kp is the error
+    plain.write_text(src + "\n[sim]\nomega = 60.0\n")
+    urdf_path.write_text(src + '\n[sim]\nomega = 60.0\njoint_friction = "urdf"\njoint_damping = "urdf"\n')
     robot, urdf = qpctrl.load_robot(plain), qpctrl.load_robot(urdf_path)
     error, error_urdf = (_open_loop_flange_error(r, MujocoSlave(model=r)) for r in (robot, urdf))
     assert error < 1e-4 and error_urdf > 2e-3, (error, error_urdf)

@@ -32,8 +32,11 @@ PA10 pair's generated ``models/dual_pa10/scene.xml`` (see :mod:`qpctrl.sim.slave
 
 Servo gains: per joint ``kp = M_jj omega^2`` and ``kv = 2 zeta M_jj omega`` from the diagonal of
 the joint-space inertia at the nominal grasp (armature included), so every joint of every robot
-gets the same bandwidth (``omega`` 60 rad/s, ``zeta`` 1: the PA10 scene's hand-set gains span
-57-167 rad/s). Joint torques are limited to the URDF's effort limits (gravity compensation counted).
+gets the same bandwidth (``omega`` 120 rad/s, ``zeta`` 1: the PA10 scene's hand-set gains span
+57-167 rad/s). 120, not 60: a PD servo gives ``tau / kp`` under the squeeze's joint torques, and that
+deflection changes along a self-motion, which turns the hands; light wrists (small ``M_jj``) are the
+soft ones. Measured in Sec. V with a 20 N squeeze, 60 against 120 rad/s: TIAGo++ 0.21 / 0.076 mrad,
+two xArm7 from ``qpctrl robot new`` 0.103 / 0.029, Baxter 0.095 / 0.027, the Panda pair 0.004 / 0.001. Joint torques are limited to the URDF's effort limits (gravity compensation counted).
 The arm joints' URDF damping and friction are left out of the plant (the drive compensates them;
 ``[sim] joint_damping`` / ``joint_friction`` put them back), and links fixed to their parent whose
 inertia MuJoCo refuses are repaired with a logged note (:func:`_repair_inertias`). Every setting
@@ -108,7 +111,7 @@ class SpecSimParameters:
     Every field can be set in a robot spec's ``[sim]`` table (:func:`sim_parameters`).
     """
 
-    omega: float = 60.0
+    omega: float = 120.0
     zeta: float = 1.0
     armature: float = 0.05
     friction: tuple[float, ...] = SIM.friction
