@@ -252,8 +252,9 @@ def _binding_collision(robot, object_rows: bool = False):
     if object_rows:
         limit = qpctrl.qp.CollisionAvoidance(0.001, robot)
         rates = (-1.0, 0.0)
-    else:
-        limit = qpctrl.qp.CollisionAvoidance(0.001, robot, minimum=0.16, detection=0.25)
+    else:  # the arm-arm pairs only: with 0.16 m for the arm-object pairs too, the forearm would
+        # start 0.12 m from the box, inside its minimum, and no motion would meet the rows
+        limit = qpctrl.qp.CollisionAvoidance(0.001, robot, minimum=0.16, detection=0.25, arm_object=False)
         rates = (-1.0, 1.0)
     ctrl = qpctrl.Controller(robot, collision=limit)
     q, cmd = np.array(DUAL_SCENE.nominal_q), qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, rates)

@@ -46,7 +46,8 @@ SHOULDER_STOP = [-0.49110027850464305, 0.11682338971793495, 0.10156791093645715,
 REF = "closed form, fast numpy, with kinematics"
 ROWS = (REF, "default tick", "default tick, level 1 out of reach (degraded)",
         "collision rows on, far from contact", "collision rows binding (arm-object)",
-        "collision rows binding (arm-arm)", "PA10 self-motion map, CPU time")
+        "collision rows binding (arm-arm)", "collision rows out of reach (DAQP)",
+        "PA10 self-motion map, CPU time")
 SIM = ("singularity_avoidance run, wall [s]", "singularity_avoidance run, CPU time [s]",
        "singularity_avoidance slave tick median [us]")
 
@@ -116,8 +117,12 @@ def _worker(ticks: int, maps: int) -> dict:
         lambda: ctrl2.step(nxt2(), rush), ticks)
     ctrl3, nxt3 = qpctrl.Controller(robot, collision=True), cycle()
     rows["collision rows on, far from contact"] = timed(lambda: ctrl3.step(nxt3(), red), ticks)
-    for label, kw, r in (("arm-object", {}, (-1.0, 0.0)),
-                         ("arm-arm", {"minimum": 0.16, "detection": 0.25}, (-1.0, 1.0))):
+    for label, kw, r in (
+            ("binding (arm-object)", {}, (-1.0, 0.0)),
+            ("binding (arm-arm)", {"minimum": 0.16, "detection": 0.25, "arm_object": False}, (-1.0, 1.0)),
+            # the same 0.16 m for the arm-object pairs too: the forearm starts 0.12 m from the box,
+            # inside its minimum, so no motion meets the rows (a tick out of reach: DAQP answers)
+            ("out of reach (DAQP)", {"minimum": 0.16, "detection": 0.25}, (-1.0, 1.0))):
         # bench_tick.py's binding ticks: S3 swinging arm 1's forearm into the object (stopped
         # 2 cm off it), or both elbows together (stopped 0.16 m apart), replayed
         limit = qpctrl.qp.CollisionAvoidance(0.001, robot, **kw)
@@ -125,7 +130,7 @@ def _worker(ticks: int, maps: int) -> dict:
         qb, cmd = np.array(DUAL_SCENE.nominal_q), qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, r)
         for _ in range(3000):
             qb = qb + c.dt * c.step(qb, cmd).qdot
-        rows[f"collision rows binding ({label})"] = timed(lambda c=c, qb=qb, cmd=cmd: c.step(qb, cmd),
+        rows[f"collision rows {label}"] = timed(lambda c=c, qb=qb, cmd=cmd: c.step(qb, cmd),
                                                          ticks)
     # the self-motion maps of bench_selfmotion.py's cases, CPU time of this thread
     cases = [(np.array(DEMO_STOP), 1), (np.array(SHOULDER_STOP), 1)]

@@ -411,6 +411,43 @@ def _exact_where_close(robot: DualArm, q_full: np.ndarray, arm: int, qa: np.ndar
     return out
 
 
+def _exact_along_run(robot: DualArm, q_full: np.ndarray, arm: int, loop: np.ndarray,
+                     clearance: np.ndarray, by_limit: np.ndarray, index: int, periodic: bool,
+                     world_T_object: np.ndarray | None, limit: float) -> np.ndarray:
+    """:func:`_exact_where_close` where it can change the reachable run, and nowhere else.
+
+    From ``index`` each way, up to the first sample that a joint limit or the model's own gap
+    blocks, every sample the capsules block gets the bodies' gap (:class:`_HullGaps`); the
+    samples beyond keep the capsules' (never more than the bodies'). So the run, and where the
+    loop is cut, are those of the bodies' gaps everywhere, for a few coal calls instead of one per
+    close sample (35 ms against 2.4 ms per PA10 map). ``clearance`` and ``by_limit`` (N,) are the
+    samples' capsule gaps [m] and joint-limit blocks; sample ``i`` is ``loop[i % len(loop)]``
+    (tiled helices); ``periodic``: the samples form a closed loop. Returns the gaps (a copy).
+    """
+    out = clearance.copy()
+    m, n = len(loop), len(out)
+    seen: dict[int, float] = {}
+    for step in (1, -1):
+        i = index
+        for _ in range(n - 1):
+            i += step
+            if periodic:
+                i %= n
+            elif not 0 <= i < n:
+                break
+            if by_limit[i]:
+                break
+            if out[i] < limit:
+                k = i % m
+                if k not in seen:
+                    seen[k] = float(_exact_where_close(robot, q_full, arm, loop[k][None], out[i:i + 1],
+                                                       world_T_object, limit)[0])
+                out[i] = seen[k]
+                if out[i] < limit:
+                    break
+    return out
+
+
 def _limit_margins(qa: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     return np.min(np.minimum(qa - lower, upper - qa), axis=-1)
 
@@ -798,14 +835,15 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
     world_elbows = elbows[:n] @ srs_arm.world_T_base[:3, :3].T + srs_arm.world_T_base[:3, 3]
     clear_loop = _clearances(_skeletons(robot, qv, a, world_elbows), T_obj, skeleton_radii(robot),
                              _object_half_sizes(robot), moving_arm=a)
-    clear_loop = _exact_where_close(robot, qv, a, loop, clear_loop, T_obj, lim.clearance)
     w_loop = _srs_manipulability(srs_arm, loop)
     lower, upper = robot.lower[7 * a: 7 * a + 7], robot.upper[7 * a: 7 * a + 7]
     closed = bool(np.max(np.abs(winding)) < 1e-6)
     if closed:
-        qs, w, clearance, index = loop, w_loop, clear_loop, 0
+        qs, w, index = loop, w_loop, 0
         margin = _limit_margins(qs, lower, upper)
         by_limit = _limit_blocked(qs, lower, upper, qa, lim.joint_margin)
+        clearance = _exact_along_run(robot, qv, a, loop, clear_loop, by_limit, 0, True, T_obj,
+                                     lim.clearance)
         blocked = by_limit | (clearance < lim.clearance)
         others = blocked.copy()
         others[0] = False  # the current sample (index 0) always counts as reachable
@@ -829,8 +867,9 @@ def _closed_form_map(robot, qv, a, j, h, lim, T_obj, srs_arm, family) -> SelfMot
         allq = np.concatenate([loop + k * winding for k in tiles])
         allw, allc = np.tile(w_loop, 5), np.tile(clear_loop, 5)
         all_lim = _limit_blocked(allq, lower, upper, qa, lim.joint_margin)
-        allb = all_lim | (allc < lim.clearance)
         i0 = 2 * n
+        allc = _exact_along_run(robot, qv, a, loop, allc, all_lim, i0, False, T_obj, lim.clearance)
+        allb = all_lim | (allc < lim.clearance)
         run = np.flatnonzero(_reachable(allb, i0))
         lo, hi = int(run[0]), int(run[-1])
         if hi - lo + 1 < n:
