@@ -36,7 +36,8 @@ gets the same bandwidth (``omega`` 120 rad/s, ``zeta`` 1: the PA10 scene's hand-
 57-167 rad/s). 120, not 60: a PD servo gives ``tau / kp`` under the squeeze's joint torques, and that
 deflection changes along a self-motion, which turns the hands; light wrists (small ``M_jj``) are the
 soft ones. Measured in Sec. V with a 20 N squeeze, 60 against 120 rad/s: TIAGo++ 0.21 / 0.076 mrad,
-two xArm7 from ``qpctrl robot new`` 0.103 / 0.029, Baxter 0.095 / 0.027, the Panda pair 0.004 / 0.001. Joint torques are limited to the URDF's effort limits (gravity compensation counted).
+two xArm7 from ``qpctrl robot new`` 0.103 / 0.029, Baxter 0.095 / 0.027, the Panda pair
+0.004 / 0.001. Joint torques are limited to the URDF's effort limits (gravity compensation counted).
 The arm joints' URDF damping and friction are left out of the plant (the drive compensates them;
 ``[sim] joint_damping`` / ``joint_friction`` put them back), and links fixed to their parent whose
 inertia MuJoCo refuses are repaired with a logged note (:func:`_repair_inertias`). Every setting
