@@ -24,35 +24,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from common import selfmotion_cases  # noqa: E402
+
 import qpctrl  # noqa: E402
 from qpctrl.description import DUAL_SCENE  # noqa: E402
-
-# The Sec. VI stops (see tests/test_selfmotion.py for how they were obtained).
-DEMO_STOP = [-0.03418491862416802, 0.3153568193114031, 0.31031731819188973, 1.3634978267744056,
-             1.501424593873764, 1.3013592392779347, -1.6677936659213661, 0.7618236132375649,
-             0.8197285168446747, -0.10607817383966334, 0.594594659004471, -1.6252026258013954,
-             2.261925216646242, 1.3641027024776495]
-SHOULDER_STOP = [-0.49110027850464305, 0.11682338971793495, 0.10156791093645715,
-                 1.5881786142374255, 1.5043901274278468, 1.9557805922015237, -1.7150177179588273,
-                 1.5398295036531306, 0.522694278653962, -1.5720660923927017, 1.5881789785700156,
-                 -1.0486198401948579, 1.530052439469054, 1.5852171095401577]
-
-
-def _cases(robot: qpctrl.DualArm, n_random: int) -> list[tuple[str, np.ndarray, int]]:
-    cases = [("demo stop, arm 2 (family A)", np.array(DEMO_STOP), 1),
-             ("shoulder stop, arm 2 (family B-)", np.array(SHOULDER_STOP), 1)]
-    rng = np.random.default_rng(0)
-    nominal = np.array(DUAL_SCENE.nominal_q)
-    for arm in (0, 1):
-        sl = robot.arm_slice(arm)
-        k = 0
-        while k < n_random:
-            q = nominal.copy()
-            q[sl] = rng.uniform(robot.lower[sl] + 0.1, robot.upper[sl] - 0.1)
-            if robot.manipulability(q)[arm] >= 0.05:
-                cases.append((f"random, arm {arm + 1}", q, arm))
-                k += 1
-    return cases
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     step = math.radians(args.step_deg)
     rows = []
     all_times = []
-    for name, q, arm in _cases(robot, args.random):
+    for name, q, arm in selfmotion_cases(robot, DUAL_SCENE.nominal_q, args.random):
         qpctrl.self_motion_map(robot, q, arm, step=step)  # warm-up (model cache)
         times = []
         for _ in range(args.repeat):

@@ -14,11 +14,9 @@ to one core with ``taskset -c <core>`` for steadier numbers.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import platform
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -27,27 +25,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from common import time_calls  # noqa: E402
+
 import qpctrl  # noqa: E402
 from qpctrl.closed_form import dual_arm_law, fast_dual_arm_law  # noqa: E402
 from qpctrl.cooperative import nominal_grasp, stick_tip_jacobians  # noqa: E402
 from qpctrl.description import DUAL_SCENE  # noqa: E402
 
 DEFAULT = "Controller.step, default (direct solve)"
-
-
-def _time(fn, ticks: int, warmup: int = 200) -> np.ndarray:
-    for _ in range(warmup):
-        fn()
-    out = np.empty(ticks)
-    gc.disable()
-    try:
-        for i in range(ticks):
-            t0 = time.perf_counter()
-            fn()
-            out[i] = time.perf_counter() - t0
-    finally:
-        gc.enable()
-    return out * 1e6  # [us]
 
 
 def _trajectory(robot, n: int) -> np.ndarray:
@@ -97,8 +82,8 @@ def _robot_rows(name: str, ticks: int) -> dict[str, np.ndarray]:
         Jt = stick_tip_jacobians(k.world_T_hand, k.J_hand, grasp.sticks)
         return fast_dual_arm_law(Jt, zero6, zero6, rates, j, True)
 
-    return {f"robot {name}: {DEFAULT}, full tick": _time(lambda: ctrl.step(nxt(), cmd), ticks),
-            f"robot {name}: closed form, fast numpy, with kinematics": _time(cf, ticks)}
+    return {f"robot {name}: {DEFAULT}, full tick": time_calls(lambda: ctrl.step(nxt(), cmd), ticks),
+            f"robot {name}: closed form, fast numpy, with kinematics": time_calls(cf, ticks)}
 
 
 def bench(ticks: int, repeat: int = 1, robots: tuple[str, ...] = ROBOT_ROWS) -> dict:
@@ -152,7 +137,7 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     rows: dict[str, np.ndarray] = {}
 
     nxt = _cycle(qs)
-    rows["kinematics only (Pinocchio pass + stick-tip Jacobians)"] = _time(
+    rows["kinematics only (Pinocchio pass + stick-tip Jacobians)"] = time_calls(
         lambda: stick_tip_jacobians(*(lambda k: (k.world_T_hand, k.J_hand))(
             robot.kinematics(nxt(), out=kin_state, validate=False)), grasp.sticks), ticks)
 
@@ -170,13 +155,13 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         Jt = stick_tip_jacobians(k.world_T_hand, k.J_hand, grasp.sticks)
         return dual_arm_law(Jt, zero6, zero6, S1, S2, rates, robust=True)
 
-    rows["closed form, fast numpy, with kinematics"] = _time(cf_fast_kin, ticks)
-    rows["closed form, fast numpy, with the tick's kinematics pass"] = _time(
+    rows["closed form, fast numpy, with kinematics"] = time_calls(cf_fast_kin, ticks)
+    rows["closed form, fast numpy, with the tick's kinematics pass"] = time_calls(
         _lean_closed_form(robot, grasp, nxt, rates), ticks)
-    rows["closed form, fast numpy, without kinematics"] = _time(
+    rows["closed form, fast numpy, without kinematics"] = time_calls(
         lambda: fast_dual_arm_law(J_tip, zero6, zero6, rates, 2, True), ticks)
-    rows["closed form, np.linalg.pinv, with kinematics"] = _time(cf_pinv_kin, ticks)
-    rows["closed form, np.linalg.pinv, without kinematics"] = _time(
+    rows["closed form, np.linalg.pinv, with kinematics"] = time_calls(cf_pinv_kin, ticks)
+    rows["closed form, np.linalg.pinv, without kinematics"] = time_calls(
         lambda: dual_arm_law(J_tip, zero6, zero6, S1, S2, rates, robust=True), ticks)
 
     red = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1))
@@ -186,7 +171,7 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     def parts(ctrl, cmd, n):
         """Tick.timings along the trajectory (n,) x 4 [us]: kinematics, assembly, solve, total."""
         nxt_s, out = _cycle(qs), []
-        _time(lambda: out.append(tuple(ctrl.step(nxt_s(), cmd).timings)), n)
+        time_calls(lambda: out.append(tuple(ctrl.step(nxt_s(), cmd).timings)), n)
         return np.array(out[-n:]).T * 1e6
 
     # the default controller: the direct solve, DAQP's hierarchy when level 1 is out of reach
@@ -194,7 +179,7 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     for label, cmd, wr in (("full tick", red, None), ("cooperative mode", coop, None),
                            ("with wrenches", red, np.zeros((2, 6)))):
         nxt_d = _cycle(qs)
-        rows[f"{DEFAULT}, {label}"] = _time(
+        rows[f"{DEFAULT}, {label}"] = time_calls(
             lambda ctrl=ctrl, nxt_d=nxt_d, cmd=cmd, wr=wr: ctrl.step(nxt_d(), cmd, wr), ticks)
     kin_t, asm_t, sol_t, total_t = parts(qpctrl.Controller(robot), red, ticks)
     # (the common tick is one compiled call, qpctrl.qp.tick_kernel: Tick.timings counts it as
@@ -210,20 +195,20 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
     for label, cmd in (("S3 rate saturated", sat),
                        ("level 1 out of reach (two stages, bounded least squares)", rush)):
         ctrl, nxt_b = qpctrl.Controller(robot), _cycle(qs)
-        rows[f"{DEFAULT}, {label}"] = _time(
+        rows[f"{DEFAULT}, {label}"] = time_calls(
             lambda ctrl=ctrl, nxt_b=nxt_b, cmd=cmd: ctrl.step(nxt_b(), cmd), ticks)
     # collision rows on (arm-arm and arm-object, capsules fitted to the model's collision
     # bodies): far from contact (no rows), and with rows binding (the elbows held 0.16 m apart
     # while S3 swings them together; arm 1's forearm held 2 cm off the object; DAQP's hierarchy
     # with the rows)
     ctrl, nxt_b = qpctrl.Controller(robot, collision=True), _cycle(qs)
-    rows[f"{DEFAULT}, collision rows on, far from contact"] = _time(
+    rows[f"{DEFAULT}, collision rows on, far from contact"] = time_calls(
         lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), red), ticks)
-    rows[f"{DEFAULT}, collision rows binding (arm-arm)"] = _time(_binding_collision(robot), ticks)
-    rows[f"{DEFAULT}, collision rows binding (arm-object)"] = _time(
+    rows[f"{DEFAULT}, collision rows binding (arm-arm)"] = time_calls(_binding_collision(robot), ticks)
+    rows[f"{DEFAULT}, collision rows binding (arm-object)"] = time_calls(
         _binding_collision(robot, object_rows=True), ticks)
     ctrl, nxt_b = qpctrl.Controller(robot, direct_solve=False), _cycle(qs)
-    rows["Controller.step, daqp (native-hierarchy), S3 rate saturated"] = _time(
+    rows["Controller.step, daqp (native-hierarchy), S3 rate saturated"] = time_calls(
         lambda ctrl=ctrl, nxt_b=nxt_b: ctrl.step(nxt_b(), sat), ticks)
 
     # every back-end and path on its own (direct_solve=False)
@@ -234,7 +219,7 @@ def _bench_rows(ticks: int) -> dict[str, np.ndarray]:
         n = ticks if solver in ("daqp", "proxqp", "quadprog", "piqp") else max(ticks // 5, 200)
         nxt = _cycle(qs)
         label = ctrl.backend.path if path == "fast" else "generic"
-        rows[f"Controller.step, {solver} ({label}), full tick"] = _time(
+        rows[f"Controller.step, {solver} ({label}), full tick"] = time_calls(
             lambda ctrl=ctrl, nxt=nxt: ctrl.step(nxt(), red), n)
         if solver == "daqp" and path == "fast":
             solve_only["daqp solve only (inside the tick)"] = parts(
@@ -317,7 +302,7 @@ def _bench_mink(robot, qs, ticks) -> np.ndarray:
         qpos[adr] = nxt()
         cfg.update(qpos)
         mink.solve_ik(cfg, tasks, dt, solver="daqp", damping=1e-12)
-    return _time(step, max(ticks // 2, 200))
+    return time_calls(step, max(ticks // 2, 200))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -33,16 +33,6 @@ from pathlib import Path
 HERE = Path(__file__).resolve()
 ROOT = HERE.parents[1]
 
-# the Sec. VI stops of bench_selfmotion.py (see tests/test_selfmotion.py)
-DEMO_STOP = [-0.03418491862416802, 0.3153568193114031, 0.31031731819188973, 1.3634978267744056,
-             1.501424593873764, 1.3013592392779347, -1.6677936659213661, 0.7618236132375649,
-             0.8197285168446747, -0.10607817383966334, 0.594594659004471, -1.6252026258013954,
-             2.261925216646242, 1.3641027024776495]
-SHOULDER_STOP = [-0.49110027850464305, 0.11682338971793495, 0.10156791093645715,
-                 1.5881786142374255, 1.5043901274278468, 1.9557805922015237, -1.7150177179588273,
-                 1.5398295036531306, 0.522694278653962, -1.5720660923927017, 1.5881789785700156,
-                 -1.0486198401948579, 1.530052439469054, 1.5852171095401577]
-
 REF = "closed form, fast numpy, with kinematics"
 ROWS = (REF, "default tick", "default tick, level 1 out of reach (degraded)",
         "collision rows on, far from contact", "collision rows binding (arm-object)",
@@ -55,28 +45,17 @@ SIM = ("singularity_avoidance run, wall [s]", "singularity_avoidance run, CPU ti
 # -- the worker (runs in the tree under test) -----------------------------------------------------
 
 def _worker(ticks: int, maps: int) -> dict:
-    import gc
 
     import numpy as np
+    from common import selfmotion_cases, time_calls  # this tree's benchmarks/ (sys.path[0])
 
     import qpctrl
     from qpctrl.closed_form import fast_dual_arm_law
     from qpctrl.cooperative import nominal_grasp, stick_tip_jacobians
     from qpctrl.description import DUAL_SCENE
 
-    def timed(fn, n: int, warmup: int = 200) -> float:
-        for _ in range(warmup):
-            fn()
-        out = np.empty(n)
-        gc.disable()
-        try:
-            for i in range(n):
-                t0 = time.perf_counter()
-                fn()
-                out[i] = time.perf_counter() - t0
-        finally:
-            gc.enable()
-        return float(np.median(out)) * 1e6  # [us]
+    def timed(fn, n: int) -> float:
+        return float(np.median(time_calls(fn, n)))  # [us]
 
     robot = qpctrl.load_robot("dual_pa10")
     red = qpctrl.Command(qpctrl.Mode.REDUNDANCY, None, (0.1, -0.1))
@@ -133,19 +112,8 @@ def _worker(ticks: int, maps: int) -> dict:
         rows[f"collision rows {label}"] = timed(lambda c=c, qb=qb, cmd=cmd: c.step(qb, cmd),
                                                          ticks)
     # the self-motion maps of bench_selfmotion.py's cases, CPU time of this thread
-    cases = [(np.array(DEMO_STOP), 1), (np.array(SHOULDER_STOP), 1)]
-    rng = np.random.default_rng(0)
-    nominal = np.array(DUAL_SCENE.nominal_q)
-    for arm in (0, 1):
-        sl, k = robot.arm_slice(arm), 0
-        while k < 5:
-            qc = nominal.copy()
-            qc[sl] = rng.uniform(robot.lower[sl] + 0.1, robot.upper[sl] - 0.1)
-            if robot.manipulability(qc)[arm] >= 0.05:
-                cases.append((qc, arm))
-                k += 1
     times = []
-    for qc, arm in cases:
+    for _, qc, arm in selfmotion_cases(robot, DUAL_SCENE.nominal_q, 5):
         qpctrl.self_motion_map(robot, qc, arm)  # warm-up
         for _ in range(maps):
             t0 = time.thread_time()
